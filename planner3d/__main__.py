@@ -1,0 +1,3 @@
+from planner3d.cli import main
+
+raise SystemExit(main())

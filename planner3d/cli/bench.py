@@ -1,0 +1,19 @@
+"""``planner3d bench NAME``: benchmarks that print figures (ours next to a reference, one run)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCHMARKS = ("geometry",)
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("bench", help="run a benchmark and print its figures")
+    parser.add_argument("name", choices=BENCHMARKS, help="which benchmark")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes (for smoke tests)")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    return importlib.import_module(f"planner3d.bench.{args.name}").run(quick=args.quick)

@@ -1,0 +1,11 @@
+"""The one exception family the planner raises for bad input (a user can act on its message)."""
+
+from __future__ import annotations
+
+
+class PlannerError(ValueError):
+    """Bad input or an impossible request; the message says which file, field and what was expected."""
+
+
+class DegenerateConfigurationError(PlannerError):
+    """The data cannot determine the quantity asked for (too few points, coplanar, collinear...)."""

@@ -1,0 +1,1 @@
+"""Reading and writing the planner's files: marker files, recorded cases, images."""

@@ -1,0 +1,1 @@
+"""The needle-positioning arm: description file, kinematics, URDF, workspace, error propagation."""

@@ -1,0 +1,848 @@
+"""Recorded cases: read, validate and write the exchange format (``../shared/spec/recorded-case.md``, version 1).
+
+A recorded case is one folder (``case.json``, the marker files, optionally ``arm.json``, and the
+calibration and target images of each view). ``load_case`` checks everything and reports *every*
+problem at once (file, field, reason) in one ``CaseError``; ``write_case`` writes a whole case
+into a temporary sibling folder, validates it by loading it back, and only then renames it into
+place, refusing to replace an existing case unless asked. Cases are never modified in place.
+
+Optional fields this module adds to the format (all may be absent):
+
+- ``carm.image_size_px``: [width, height] of every image of the case, px.
+- ``views[i].source``: free JSON object (e.g. the technical DICOM tags of an imported image).
+- ``ground_truth`` (simulated or measured truth, for rehearsal scoring and tests; a planner never
+  plans from it). Besides the contract's ``entry_world_mm`` / ``target_world_mm`` (shape (3,), mm):
+
+  - ``joint_angles_deg``: (5,) the arm's true joint angles at imaging (``joint_angles_deg`` of the
+    case is their read-out, quantised to ``joint_step_deg``).
+  - ``T_world_base``: (4, 4) pose of the arm's base in the world frame, mm.
+  - ``views``: per view name, an object with
+    ``calibration_P`` / ``target_P`` (3, 4): the true pinhole P = K R [I | -C] of the calibration
+    and of the target image (they differ by the C-arm's re-positioning error), mapping world mm to
+    *ideal* (undistorted) pixels; ``calibration_distortion`` / ``target_distortion``: the true
+    image-intensifier field of that image as a JSON object (``planner3d.simulate.intensifier``
+    rebuilds it; it maps ideal -> raw pixels); ``sphere_centres_px`` (35, 2): the raw-pixel image of
+    each calibration sphere's centre (projection through P, then the distortion), in the order
+    of the calibration-object file; ``sphere_blob_centres_px`` (35, 2): the raw-pixel image of the
+    centre of each sphere's imaged ellipse (a cone beam does not image a sphere's centre at its
+    blob's centre); ``marker_centres_px`` (4, 2): the same for the wrist markers' centres in the
+    target image (marker-file order); ``entry_px`` / ``target_px`` (2,): noiseless raw pixels of
+    the entry and target points in the target image.
+  - ``scene``: free JSON object describing what was imaged (kind, phantom sizes, poses).
+
+Unknown top-level fields are kept in ``RecordedCase.extra`` and written back unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from planner3d.errors import PlannerError
+from planner3d.io.images import read_image, write_bytes_atomic, write_image
+from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
+
+FORMAT = "planner3d-case"
+VERSION = 1
+CASE_FILE = "case.json"
+N_JOINTS = 5
+IMAGE_KINDS = ("calibration", "target")
+
+
+def joint_step_deg(adc_bits: int = 10) -> tuple[float, ...]:
+    """One read-out count per joint (thesis Section 7.4.4): 270° pots on joints 1-3, 360° on 4-5.
+
+    Args:
+        adc_bits: 10 (Arduino, 0…1023) or 12 (0…4095).
+
+    Returns:
+        shape (5,), degrees per count.
+    """
+    counts = (1 << adc_bits) - 1
+    return (270.0 / counts,) * 3 + (360.0 / counts,) * 2
+
+
+DEFAULT_JOINT_STEP_DEG = joint_step_deg(10)
+
+_KNOWN_KEYS = {
+    "format", "version", "title", "calibration_object", "wrist_markers", "arm", "carm", "views",
+    "joint_angles_deg", "joint_step_deg", "gyro_offset_mm", "selections", "ground_truth",
+    "calibration_from",
+}  # fmt: skip
+
+
+class CaseError(PlannerError):
+    """A case that cannot be used; ``problems`` lists every reason found (file: field: reason)."""
+
+    def __init__(self, folder: Path | str, problems: list[str]):
+        self.problems = tuple(problems)
+        super().__init__(f"{folder}: case refused, {len(problems)} problem(s): " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class CArmNominal:
+    """Nominal C-arm values read off its scales (hints, never exact).
+
+    Attributes:
+        sid_mm: source-to-image distance, mm.
+        sod_mm: source-to-isocentre distance, mm.
+        pixel_mm: detector pixel size, mm.
+        image_size_px: (width, height) of the images, px, or None if not stated.
+    """
+
+    sid_mm: float
+    sod_mm: float
+    pixel_mm: float
+    image_size_px: tuple[int, int] | None = None
+
+
+@dataclass(frozen=True)
+class CaseView:
+    """One C-arm pose of the case and its images (paths relative to the case folder).
+
+    ``calibration_image`` is None when the case takes its calibration from another case
+    (``RecordedCase.calibration_from``); ``target_image`` is None in a calibration-only case.
+    """
+
+    name: str
+    orbital_deg: float
+    lateral_mm: float
+    calibration_image: str | None
+    target_image: str | None
+    source: Mapping[str, object] | None = None
+
+
+@dataclass(frozen=True)
+class ViewSelection:
+    """What the user picked in one view's target image (raw pixels, x right, y down).
+
+    Attributes:
+        wrist_markers: marker id -> (x, y) px; may hold fewer than all markers.
+        entry: (x, y) px or None.
+        target: (x, y) px or None.
+    """
+
+    wrist_markers: Mapping[str, tuple[float, float]]
+    entry: tuple[float, float] | None = None
+    target: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class ViewTruth:
+    """Ground truth of one view (see the module docstring for each field's meaning); None = absent."""
+
+    calibration_P: npt.NDArray[np.float64] | None = None
+    target_P: npt.NDArray[np.float64] | None = None
+    calibration_distortion: Mapping[str, object] | None = None
+    target_distortion: Mapping[str, object] | None = None
+    sphere_centres_px: npt.NDArray[np.float64] | None = None
+    sphere_blob_centres_px: npt.NDArray[np.float64] | None = None
+    marker_centres_px: npt.NDArray[np.float64] | None = None
+    entry_px: npt.NDArray[np.float64] | None = None
+    target_px: npt.NDArray[np.float64] | None = None
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ViewTruth) and _view_truth_json(self) == _view_truth_json(other)
+
+
+_TRUTH_ARRAYS = {
+    "calibration_P": (3, 4),
+    "target_P": (3, 4),
+    "sphere_centres_px": (-1, 2),
+    "sphere_blob_centres_px": (-1, 2),
+    "marker_centres_px": (-1, 2),
+    "entry_px": (2,),
+    "target_px": (2,),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """What really was there (module docstring); ``entry_world_mm``/``target_world_mm`` shape (3,), mm."""
+
+    entry_world_mm: npt.NDArray[np.float64]
+    target_world_mm: npt.NDArray[np.float64]
+    joint_angles_deg: npt.NDArray[np.float64] | None = None
+    T_world_base: npt.NDArray[np.float64] | None = None
+    views: Mapping[str, ViewTruth] = field(default_factory=dict)
+    scene: Mapping[str, object] | None = None
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, GroundTruth) and _truth_json(self) == _truth_json(other)
+
+
+@dataclass(frozen=True)
+class RecordedCase:
+    """One recorded planning session (``case.json`` plus the files it names).
+
+    Attributes:
+        title: human title.
+        carm: the nominal C-arm values.
+        views: the poses (normally "0deg" and "20deg"), in file order.
+        calibration_object: path of the calibration-object CMM file, relative to the folder.
+        wrist_markers: path of the wrist-marker file, relative to the folder.
+        arm: path of the arm description, or None for the bundled prototype.
+        joint_angles_deg: θ1…θ5 read off the arm at the target images, or None (calibration only).
+        joint_step_deg: the read-out resolution per joint (default: 10-bit).
+        gyro_offset_mm: gyro-centre distance before the entry point, or None (calibration only).
+        selections: per view name the recorded picks, or None (a trainee's case).
+        ground_truth: the truth, or None.
+        calibration_from: the sibling case folder whose calibration images this case uses, or None.
+        extra: unknown top-level fields, kept as read.
+        folder: where it was read from (not part of equality).
+    """
+
+    title: str
+    carm: CArmNominal
+    views: tuple[CaseView, ...]
+    calibration_object: str = "calibration_object.csv"
+    wrist_markers: str = "wrist_markers.csv"
+    arm: str | None = None
+    joint_angles_deg: tuple[float, ...] | None = None
+    joint_step_deg: tuple[float, ...] = DEFAULT_JOINT_STEP_DEG
+    gyro_offset_mm: float | None = None
+    selections: Mapping[str, ViewSelection] | None = None
+    ground_truth: GroundTruth | None = None
+    calibration_from: str | None = None
+    extra: Mapping[str, object] = field(default_factory=dict)
+    folder: Path | None = field(default=None, compare=False)
+
+    @property
+    def name(self) -> str:
+        """The case folder's name (``""`` for a case not read from disk)."""
+        return self.folder.name if self.folder is not None else ""
+
+    def view(self, name: str) -> CaseView:
+        """The view called ``name``; PlannerError naming the known views otherwise."""
+        for view in self.views:
+            if view.name == name:
+                return view
+        raise PlannerError(f"{self._where()}: no view named {name!r} (views: {', '.join(v.name for v in self.views)})")
+
+    def image_path(self, view_name: str, kind: str) -> Path:
+        """The file of a view's ``"calibration"`` or ``"target"`` image (following ``calibration_from``)."""
+        folder = self._require_folder()
+        if kind not in IMAGE_KINDS:
+            raise PlannerError(f"image kind must be one of {IMAGE_KINDS}, got {kind!r}")
+        view = self.view(view_name)
+        if kind == "target":
+            if view.target_image is None:
+                raise PlannerError(f"{self._where()}: view {view_name!r} has no target image (calibration-only case)")
+            return folder / view.target_image
+        if self.calibration_from is None:
+            return folder / view.calibration_image  # type: ignore[operator]
+        other = load_case_json(folder.parent / self.calibration_from)
+        for v in other.get("views", []):
+            name = v.get("name") if isinstance(v, dict) else None
+            image = v.get("calibration_image") if name == view_name else None
+            if isinstance(image, str) and not Path(image).is_absolute() and ".." not in Path(image).parts:
+                return folder.parent / self.calibration_from / image
+        raise PlannerError(f"{folder.parent / self.calibration_from}: no calibration image for view {view_name!r}")
+
+    def load_image(self, view_name: str, kind: str) -> np.ndarray:
+        """A view's image, shape (H, W), uint8 or uint16 (``read_image``)."""
+        return read_image(self.image_path(view_name, kind))
+
+    def load_calibration_object(self) -> MarkerSet:
+        """The calibration object's spheres (world frame, mm)."""
+        return read_calibration_object(self._require_folder() / self.calibration_object)
+
+    def load_wrist_markers(self) -> MarkerSet:
+        """The wrist markers (wrist frame, mm)."""
+        return read_wrist_markers(self._require_folder() / self.wrist_markers)
+
+    def arm_path(self) -> Path | None:
+        """The arm description file of this case, or None for the bundled prototype."""
+        return None if self.arm is None else self._require_folder() / self.arm
+
+    def to_json(self) -> dict:
+        """The ``case.json`` object of this case."""
+        return case_to_json(self)
+
+    def _require_folder(self) -> Path:
+        if self.folder is None:
+            raise PlannerError(f"case {self.title!r} was not read from a folder: its files are unknown")
+        return self.folder
+
+    def _where(self) -> str:
+        return str(self.folder / CASE_FILE) if self.folder else f"case {self.title!r}"
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading
+
+
+class _Problems:
+    """Collects every problem found while reading a case (file: field: reason)."""
+
+    def __init__(self, where: str):
+        self.where = where
+        self.items: list[str] = []
+
+    def add(self, field_name: str, reason: str, where: str | None = None) -> None:
+        self.items.append(f"{where or self.where}: field {field_name!r}: {reason}")
+
+    def add_file(self, where: str, reason: str) -> None:
+        self.items.append(f"{where}: {reason}")
+
+
+def load_case_json(folder: str | Path) -> dict:
+    """The raw ``case.json`` object of a folder (no validation beyond JSON).
+
+    Raises:
+        PlannerError: missing folder or file, invalid JSON, not an object.
+    """
+    path = Path(folder) / CASE_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise PlannerError(f"{path}: not found (a case folder holds a {CASE_FILE})") from None
+    except OSError as exc:
+        raise PlannerError(f"{path}: cannot read ({exc.strerror})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PlannerError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise PlannerError(f"{path}: expected a JSON object at the top level, got {type(data).__name__}")
+    return data
+
+
+def load_case(folder: str | Path, *, check_images: bool = True) -> RecordedCase:
+    """Read and validate a recorded case.
+
+    Args:
+        folder: the case folder (holding ``case.json``).
+        check_images: read every image to check it decodes and that sizes agree (default).
+
+    Returns:
+        the case, with ``folder`` set.
+
+    Raises:
+        CaseError: with every problem found (missing file, unreadable image, unexpected size, wrong
+            number of joint angles, a selection naming an unknown marker or view, a path leaving the
+            case folder, bad types...), each as "file: field 'name': reason".
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise CaseError(folder, [f"{folder}: case folder not found"])
+    try:
+        data = load_case_json(folder)
+    except PlannerError as exc:
+        raise CaseError(folder, [str(exc)]) from None
+    problems = _Problems(str(folder / CASE_FILE))
+    case = _parse_case(data, folder, problems)
+    if case is not None and not problems.items:
+        _check_files(case, folder, problems, check_images)
+    if problems.items or case is None:
+        raise CaseError(folder, problems.items)
+    return case
+
+
+def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase | None:
+    if data.get("format") != FORMAT:
+        p.add("format", f"must be {FORMAT!r}, got {data.get('format')!r}")
+    if data.get("version") != VERSION:
+        p.add("version", f"must be {VERSION} (the version this planner reads), got {data.get('version')!r}")
+    title = data.get("title", "")
+    if not isinstance(title, str):
+        p.add("title", f"must be a string, got {title!r}")
+    paths = {key: _relative_path(data.get(key, default), key, folder, p)
+             for key, default in (("calibration_object", None), ("wrist_markers", None))}  # fmt: skip
+    arm = _relative_path(data["arm"], "arm", folder, p) if data.get("arm") is not None else None
+    carm = _parse_carm(data.get("carm"), p)
+    calibration_from = _parse_calibration_from(data.get("calibration_from"), folder, p)
+    views = _parse_views(data.get("views"), folder, calibration_from is not None, p)
+    targeting = any(v.target_image is not None for v in views)
+    angles = _vector(data.get("joint_angles_deg"), N_JOINTS, "joint_angles_deg", p, required=targeting)
+    steps = _vector(data.get("joint_step_deg"), N_JOINTS, "joint_step_deg", p, required=False, positive=True)
+    gyro = data.get("gyro_offset_mm")
+    if gyro is None and targeting:
+        p.add("gyro_offset_mm", "missing (a case with target images needs it, mm)")
+    elif gyro is not None and not (_is_number(gyro) and gyro >= 0):
+        p.add("gyro_offset_mm", f"must be a number >= 0 (mm), got {gyro!r}")
+    selections = _parse_selections(data.get("selections"), views, p)
+    truth = _parse_truth(data.get("ground_truth"), views, p)
+    if p.items:
+        return None
+    return RecordedCase(
+        title=title,
+        carm=carm,  # type: ignore[arg-type]
+        views=tuple(views),
+        calibration_object=paths["calibration_object"],  # type: ignore[arg-type]
+        wrist_markers=paths["wrist_markers"],  # type: ignore[arg-type]
+        arm=arm,
+        joint_angles_deg=angles,
+        joint_step_deg=steps if steps is not None else DEFAULT_JOINT_STEP_DEG,
+        gyro_offset_mm=float(gyro) if gyro is not None else None,
+        selections=selections,
+        ground_truth=truth,
+        calibration_from=calibration_from,
+        extra={k: v for k, v in data.items() if k not in _KNOWN_KEYS},
+        folder=folder,
+    )
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _relative_path(value: object, name: str, folder: Path, p: _Problems) -> str | None:
+    """A path inside the case folder (checked lexically and after resolving links)."""
+    if not isinstance(value, str) or not value:
+        p.add(name, f"must be a file name relative to the case folder, got {value!r}")
+        return None
+    rel = Path(value)
+    root = folder.resolve()
+    if rel.is_absolute() or ".." in rel.parts or not (root / rel).resolve().is_relative_to(root):
+        p.add(name, f"path {value!r} leaves the case folder (paths must stay inside it)")
+        return None
+    return value
+
+
+def _parse_carm(value: object, p: _Problems) -> CArmNominal | None:
+    if not isinstance(value, dict):
+        p.add("carm", f"must be an object with sid_mm, sod_mm, pixel_mm, got {value!r}")
+        return None
+    numbers = {}
+    for key in ("sid_mm", "sod_mm", "pixel_mm"):
+        v = value.get(key)
+        if not (_is_number(v) and v > 0):
+            p.add(f"carm.{key}", f"must be a number > 0, got {v!r}")
+        numbers[key] = v
+    if all(_is_number(v) and v > 0 for v in numbers.values()) and numbers["sod_mm"] >= numbers["sid_mm"]:
+        p.add("carm.sod_mm", f"must be less than sid_mm ({numbers['sid_mm']}), got {numbers['sod_mm']}")
+    size = value.get("image_size_px")
+    if size is not None and not (
+        isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and s > 0 for s in size)
+    ):
+        p.add("carm.image_size_px", f"must be [width, height] in whole pixels, got {size!r}")
+        size = None
+    if any(not (_is_number(v) and v > 0) for v in numbers.values()):
+        return None
+    return CArmNominal(*(float(numbers[k]) for k in ("sid_mm", "sod_mm", "pixel_mm")), tuple(size) if size else None)
+
+
+def _parse_calibration_from(value: object, folder: Path, p: _Problems) -> str | None:
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value or value in (".", "..") or Path(value).name != value:
+        p.add("calibration_from", f"must name a sibling case folder (a plain folder name), got {value!r}")
+        return None
+    if not (folder.parent / value / CASE_FILE).is_file():
+        p.add("calibration_from", f"no case {value!r} beside this one ({folder.parent / value / CASE_FILE} not found)")
+        return None
+    return value
+
+
+def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Problems) -> list[CaseView]:
+    if not isinstance(value, list) or len(value) < 2:
+        p.add("views", f"must be a list of at least 2 views (a stereo pair), got {value!r}")
+        return []
+    views, names = [], set()
+    for i, v in enumerate(value):
+        where = f"views[{i}]"
+        if not isinstance(v, dict):
+            p.add(where, f"must be an object, got {v!r}")
+            continue
+        name = v.get("name")
+        if not isinstance(name, str) or not name:
+            p.add(f"{where}.name", f"must be a non-empty string, got {name!r}")
+            continue
+        if name in names:
+            p.add(f"{where}.name", f"duplicate view name {name!r}")
+        names.add(name)
+        for key in ("orbital_deg", "lateral_mm"):
+            if not _is_number(v.get(key)):
+                p.add(f"{where}.{key}", f"must be a number, got {v.get(key)!r}")
+        cal = v.get("calibration_image")
+        if shared_calibration and cal is not None:
+            p.add(f"{where}.calibration_image", "must be absent: the case takes its calibration from 'calibration_from'")
+        elif not shared_calibration:
+            cal = _relative_path(cal, f"{where}.calibration_image", folder, p)
+        tgt = v.get("target_image")
+        if tgt is not None:
+            tgt = _relative_path(tgt, f"{where}.target_image", folder, p)
+        elif shared_calibration:
+            p.add(f"{where}.target_image", "missing: a case that borrows its calibration must have target images")
+        source = v.get("source")
+        if source is not None and not isinstance(source, dict):
+            p.add(f"{where}.source", f"must be an object, got {source!r}")
+        if _is_number(v.get("orbital_deg")) and _is_number(v.get("lateral_mm")):
+            views.append(CaseView(name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source))
+    return views
+
+
+def _vector(value, n: int, name: str, p: _Problems, required: bool, positive: bool = False):
+    if value is None:
+        if required:
+            p.add(name, f"missing (expected {n} numbers)")
+        return None
+    if not isinstance(value, list) or len(value) != n:
+        got = f"{len(value)} values" if isinstance(value, list) else repr(value)
+        p.add(name, f"must be a list of {n} numbers (θ1…θ5), got {got}")
+        return None
+    if not all(_is_number(v) and (v > 0 or not positive) for v in value):
+        p.add(name, f"must hold {n} finite numbers{' > 0' if positive else ''}, got {value!r}")
+        return None
+    return tuple(float(v) for v in value)
+
+
+def _pixel(value: object, name: str, p: _Problems) -> tuple[float, float] | None:
+    if isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value):
+        return (float(value[0]), float(value[1]))
+    p.add(name, f"must be a pixel [x, y] of two finite numbers, got {value!r}")
+    return None
+
+
+def _parse_selections(value: object, views: list[CaseView], p: _Problems) -> dict[str, ViewSelection] | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        p.add("selections", f"must be an object keyed by view name, got {value!r}")
+        return None
+    names = {v.name for v in views}
+    out = {}
+    for view_name, sel in value.items():
+        where = f"selections.{view_name}"
+        if names and view_name not in names:
+            p.add(where, f"names no view of the case (views: {', '.join(sorted(names))})")
+            continue
+        if not isinstance(sel, dict):
+            p.add(where, f"must be an object, got {sel!r}")
+            continue
+        markers_in = sel.get("wrist_markers", {})
+        markers = {}
+        if not isinstance(markers_in, dict):
+            p.add(f"{where}.wrist_markers", f"must be an object marker id -> [x, y], got {markers_in!r}")
+        else:
+            for marker_id, px in markers_in.items():
+                xy = _pixel(px, f"{where}.wrist_markers.{marker_id}", p)
+                if xy is not None:
+                    markers[marker_id] = xy
+        entry = _pixel(sel["entry"], f"{where}.entry", p) if sel.get("entry") is not None else None
+        target = _pixel(sel["target"], f"{where}.target", p) if sel.get("target") is not None else None
+        out[view_name] = ViewSelection(markers, entry, target)
+    return out
+
+
+def _array(value: object, shape: tuple[int, ...], name: str, p: _Problems) -> np.ndarray | None:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    ok = (
+        arr is not None
+        and arr.ndim == len(shape)
+        and all(s == -1 or s == t for s, t in zip(shape, arr.shape))
+        and np.all(np.isfinite(arr))
+    )
+    if not ok:
+        want = " x ".join("N" if s == -1 else str(s) for s in shape)
+        p.add(name, f"must be a {want} array of finite numbers, got {str(value)[:60]!r}")
+        return None
+    return arr
+
+
+def _parse_truth(value: object, views: list[CaseView], p: _Problems) -> GroundTruth | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        p.add("ground_truth", f"must be an object, got {value!r}")
+        return None
+    entry = _array(value.get("entry_world_mm"), (3,), "ground_truth.entry_world_mm", p)
+    target = _array(value.get("target_world_mm"), (3,), "ground_truth.target_world_mm", p)
+    angles = value.get("joint_angles_deg")
+    angles = _array(angles, (N_JOINTS,), "ground_truth.joint_angles_deg", p) if angles is not None else None
+    T = value.get("T_world_base")
+    T = _array(T, (4, 4), "ground_truth.T_world_base", p) if T is not None else None
+    truth_views = {}
+    names = {v.name for v in views}
+    views_in = value.get("views", {})
+    if not isinstance(views_in, dict):
+        p.add("ground_truth.views", f"must be an object keyed by view name, got {views_in!r}")
+        views_in = {}
+    for view_name, vt in views_in.items():
+        where = f"ground_truth.views.{view_name}"
+        if view_name not in names or not isinstance(vt, dict):
+            p.add(where, "must be an object for one of the case's views")
+            continue
+        fields = {}
+        for key, shape in _TRUTH_ARRAYS.items():
+            if vt.get(key) is not None:
+                fields[key] = _array(vt[key], shape, f"{where}.{key}", p)
+        for key in ("calibration_distortion", "target_distortion"):
+            if vt.get(key) is not None:
+                if isinstance(vt[key], dict):
+                    fields[key] = vt[key]
+                else:
+                    p.add(f"{where}.{key}", f"must be an object, got {vt[key]!r}")
+        truth_views[view_name] = ViewTruth(**fields)
+    scene = value.get("scene")
+    if scene is not None and not isinstance(scene, dict):
+        p.add("ground_truth.scene", f"must be an object, got {scene!r}")
+    if entry is None or target is None:
+        return None
+    return GroundTruth(entry, target, angles, T, truth_views, scene)
+
+
+def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: bool) -> None:
+    """The files a parsed case names exist and parse; images decode and agree in size; picks are inside."""
+    markers = None
+    try:
+        read_calibration_object(folder / case.calibration_object)
+    except PlannerError as exc:
+        p.add("calibration_object", str(exc))
+    try:
+        markers = read_wrist_markers(folder / case.wrist_markers)
+    except PlannerError as exc:
+        p.add("wrist_markers", str(exc))
+    if case.arm is not None:
+        arm_file = folder / case.arm
+        try:
+            json.loads(arm_file.read_text(encoding="utf-8"))
+        except OSError:
+            p.add("arm", f"file {case.arm!r} not found or unreadable")
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            p.add("arm", f"{case.arm!r} is not valid JSON ({exc})")
+    sizes: dict[str, tuple[int, int]] = {}
+    for i, view in enumerate(case.views):
+        for kind in IMAGE_KINDS:
+            if kind == "target" and view.target_image is None:
+                continue
+            field_name = f"views[{i}].{kind}_image"
+            try:
+                path = case.image_path(view.name, kind)
+            except PlannerError as exc:
+                p.add(field_name, str(exc))
+                continue
+            if not path.is_file():
+                p.add(field_name, f"file {str(path.relative_to(folder.parent))!r} not found")
+                continue
+            if check_images:
+                try:
+                    image = read_image(path)
+                except PlannerError as exc:
+                    p.add(field_name, f"unreadable image ({exc})")
+                    continue
+                sizes[f"{view.name} {kind}"] = (image.shape[1], image.shape[0])
+    expected = case.carm.image_size_px or (next(iter(sizes.values())) if sizes else None)
+    for label, size in sizes.items():
+        if size != expected:
+            p.add(
+                "views",
+                f"{label} image is {size[0]}x{size[1]} px, expected {expected[0]}x{expected[1]} px "
+                f"({'carm.image_size_px' if case.carm.image_size_px else 'the size of the first image'})",
+            )
+    _check_selections(case, markers, expected, p)
+
+
+def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _Problems) -> None:
+    for view_name, sel in (case.selections or {}).items():
+        where = f"selections.{view_name}"
+        if case.view(view_name).target_image is None:
+            p.add(where, "the view has no target image to pick in")
+        points = dict(sel.wrist_markers)
+        if markers is not None:
+            for marker_id in sel.wrist_markers:
+                if marker_id not in markers.ids:
+                    p.add(f"{where}.wrist_markers.{marker_id}",
+                          f"names no marker of {case.wrist_markers} (markers: {', '.join(markers.ids)})")  # fmt: skip
+        points.update({k: v for k, v in (("entry", sel.entry), ("target", sel.target)) if v is not None})
+        if size is None:
+            continue
+        for key, (x, y) in points.items():
+            if not (-0.5 <= x <= size[0] - 0.5 and -0.5 <= y <= size[1] - 0.5):
+                p.add(f"{where}.{key}", f"pixel ({x}, {y}) lies outside the {size[0]}x{size[1]} image")
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing
+
+
+def _as_list(value) -> list | None:
+    return None if value is None else np.asarray(value, dtype=np.float64).tolist()
+
+
+def _view_truth_json(vt: ViewTruth) -> dict:
+    out: dict = {}
+    for key in _TRUTH_ARRAYS:
+        if getattr(vt, key) is not None:
+            out[key] = _as_list(getattr(vt, key))
+    for key in ("calibration_distortion", "target_distortion"):
+        if getattr(vt, key) is not None:
+            out[key] = dict(getattr(vt, key))
+    return out
+
+
+def _truth_json(truth: GroundTruth) -> dict:
+    out: dict = {"entry_world_mm": _as_list(truth.entry_world_mm), "target_world_mm": _as_list(truth.target_world_mm)}
+    if truth.joint_angles_deg is not None:
+        out["joint_angles_deg"] = _as_list(truth.joint_angles_deg)
+    if truth.T_world_base is not None:
+        out["T_world_base"] = _as_list(truth.T_world_base)
+    if truth.views:
+        out["views"] = {name: _view_truth_json(vt) for name, vt in truth.views.items()}
+    if truth.scene is not None:
+        out["scene"] = dict(truth.scene)
+    return out
+
+
+def case_to_json(case: RecordedCase) -> dict:
+    """The ``case.json`` object of a case (contract fields first, then the optional ones)."""
+    carm: dict = {"sid_mm": case.carm.sid_mm, "sod_mm": case.carm.sod_mm, "pixel_mm": case.carm.pixel_mm}
+    if case.carm.image_size_px is not None:
+        carm["image_size_px"] = list(case.carm.image_size_px)
+    out: dict = {"format": FORMAT, "version": VERSION, "title": case.title,
+                 "calibration_object": case.calibration_object, "wrist_markers": case.wrist_markers}  # fmt: skip
+    if case.arm is not None:
+        out["arm"] = case.arm
+    if case.calibration_from is not None:
+        out["calibration_from"] = case.calibration_from
+    out["carm"] = carm
+    views = []
+    for v in case.views:
+        view: dict = {"name": v.name, "orbital_deg": v.orbital_deg, "lateral_mm": v.lateral_mm}
+        if v.calibration_image is not None:
+            view["calibration_image"] = v.calibration_image
+        if v.target_image is not None:
+            view["target_image"] = v.target_image
+        if v.source is not None:
+            view["source"] = dict(v.source)
+        views.append(view)
+    out["views"] = views
+    if case.joint_angles_deg is not None:
+        out["joint_angles_deg"] = list(case.joint_angles_deg)
+    out["joint_step_deg"] = list(case.joint_step_deg)
+    if case.gyro_offset_mm is not None:
+        out["gyro_offset_mm"] = case.gyro_offset_mm
+    if case.selections is not None:
+        out["selections"] = {
+            name: {
+                "wrist_markers": {k: list(xy) for k, xy in sel.wrist_markers.items()},
+                **({"entry": list(sel.entry)} if sel.entry is not None else {}),
+                **({"target": list(sel.target)} if sel.target is not None else {}),
+            }
+            for name, sel in case.selections.items()
+        }
+    if case.ground_truth is not None:
+        out["ground_truth"] = _truth_json(case.ground_truth)
+    out.update(case.extra)
+    return out
+
+
+CaseFile = np.ndarray | bytes | str | Path
+
+
+def write_case(
+    case: RecordedCase,
+    folder: str | Path,
+    files: Mapping[str, CaseFile],
+    *,
+    overwrite: bool = False,
+) -> RecordedCase:
+    """Write a whole case atomically and return it as read back.
+
+    Everything goes into a temporary sibling folder, which is then validated with ``load_case``
+    and renamed into place; on any problem nothing is left behind.
+
+    Args:
+        case: the case (its ``folder`` is ignored).
+        folder: the case folder to create.
+        files: relative file name -> content: an image array (H, W) uint8/uint16 (encoded from the
+            name's suffix), bytes, or a path (str or Path) of a file to copy. ``case.json`` is
+            written from ``case`` and must not be in ``files``.
+        overwrite: replace an existing case folder (default: refuse).
+
+    Raises:
+        PlannerError: the folder exists (and not ``overwrite``), a file name leaves the folder.
+        CaseError: the written case does not load (every problem listed).
+    """
+    folder = Path(folder)
+    if folder.exists() and not overwrite:
+        raise PlannerError(f"{folder}: a case (or file) already exists there; refusing to overwrite it")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    try:
+        for name, content in files.items():
+            rel = Path(name)
+            if name == CASE_FILE or rel.is_absolute() or ".." in rel.parts:
+                raise PlannerError(f"{folder}: cannot write file {name!r} into a case (stays inside, not {CASE_FILE})")
+            target = tmp / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if isinstance(content, np.ndarray):
+                write_image(target, content)
+            elif isinstance(content, bytes):
+                write_bytes_atomic(target, content)
+            else:
+                shutil.copyfile(content, target)
+        text = json.dumps(case_to_json(case), indent=1) + "\n"
+        write_bytes_atomic(tmp / CASE_FILE, text.encode("utf-8"))
+        load_case(tmp)
+        _replace_folder(tmp, folder, overwrite)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return replace(load_case(folder, check_images=False), folder=folder)
+
+
+def _replace_folder(tmp: Path, folder: Path, overwrite: bool) -> None:
+    if not folder.exists():
+        os.rename(tmp, folder)
+        return
+    if not overwrite:
+        raise PlannerError(f"{folder}: appeared while writing; refusing to overwrite it")
+    old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".old", dir=folder.parent))
+    os.rename(folder, old / folder.name)
+    os.rename(tmp, folder)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def case_files(case: RecordedCase) -> dict[str, Path]:
+    """The files of a loaded case that live in its own folder (relative name -> path), for copying."""
+    folder = case._require_folder()
+    names = [case.calibration_object, case.wrist_markers] + ([case.arm] if case.arm else [])
+    for v in case.views:
+        names += [n for n in (v.calibration_image, v.target_image) if n is not None]
+    return {n: folder / n for n in names}
+
+
+def trainee_copy(
+    source: str | Path, destination: str | Path, *, share_calibration: bool = True, overwrite: bool = False
+) -> RecordedCase:
+    """A rehearsal copy of a case: selections removed, ground truth kept (for scoring).
+
+    Args:
+        source: the expert's case folder.
+        destination: the new case folder.
+        share_calibration: when the destination is a sibling of the source, take the calibration
+            images through ``calibration_from`` instead of copying them.
+        overwrite: replace an existing destination.
+
+    Returns:
+        the copy, as read back.
+    """
+    source, destination = Path(source), Path(destination)
+    case = load_case(source)
+    files = case_files(case)
+    views = case.views
+    calibration_from = case.calibration_from
+    same_parent = source.resolve().parent == destination.resolve().parent
+    if calibration_from is None and share_calibration and same_parent:
+        calibration_from = source.name
+        views = tuple(replace(v, calibration_image=None) for v in views)
+        for v in case.views:
+            files.pop(v.calibration_image, None)  # type: ignore[arg-type]
+    elif calibration_from is not None and not same_parent:
+        raise PlannerError(
+            f"{source}: takes its calibration from {calibration_from!r}; its trainee copy must be a sibling folder"
+        )
+    copy = replace(case, selections=None, views=views, calibration_from=calibration_from, folder=None)
+    return write_case(copy, destination, files, overwrite=overwrite)

@@ -1,0 +1,267 @@
+"""C-arm images: reading and writing the grey images a recorded case carries.
+
+Images come off the C-arm on a USB stick as 8-bit screen captures (PNG, JPEG, BMP, TIFF) or as
+DICOM objects (X-ray angiographic, X-ray radiofluoroscopic, secondary capture); a 16-bit TIFF or
+PNG export also occurs (hardware README, "C-arm"). Everything is returned as one grey array,
+shape (H, W), ``uint8`` or ``uint16``, with the stored bit depth kept. A colour capture becomes
+grey (ITU-R BT.601 weights, as OpenCV's ``COLOR_BGR2GRAY``).
+
+DICOM needs the optional ``pydicom`` dependency (``pip install 'planner3d[dicom]'``). Importing a
+DICOM image into a case (``import_image``) writes the pixels as PNG and keeps only an allow-list of
+technical tags (``dicom_technical_tags``): no patient, study, operator or institution data.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from planner3d.errors import PlannerError
+
+#: Suffixes read through OpenCV (lower case).
+RASTER_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: Suffixes read through pydicom.
+DICOM_SUFFIXES = (".dcm", ".dicom")
+#: SOP classes accepted from DICOM: X-ray angiographic, X-ray RF, secondary capture (incl. multi-frame grey).
+DICOM_SOP_CLASSES = {
+    "1.2.840.10008.5.1.4.1.1.12.1": "X-ray angiographic image",
+    "1.2.840.10008.5.1.4.1.1.12.2": "X-ray radiofluoroscopic image",
+    "1.2.840.10008.5.1.4.1.1.7": "secondary capture image",
+    "1.2.840.10008.5.1.4.1.1.7.2": "multi-frame grayscale byte secondary capture image",
+    "1.2.840.10008.5.1.4.1.1.7.3": "multi-frame grayscale word secondary capture image",
+    "1.2.840.10008.5.1.4.1.1.7.4": "multi-frame true colour secondary capture image",
+}
+#: DICOM keywords copied on import: geometry and acquisition technique only, nothing identifying.
+DICOM_TECHNICAL_KEYWORDS = (
+    "Modality",
+    "SOPClassUID",
+    "Rows",
+    "Columns",
+    "BitsStored",
+    "PhotometricInterpretation",
+    "ImagerPixelSpacing",
+    "PixelSpacing",
+    "DistanceSourceToDetector",
+    "DistanceSourceToPatient",
+    "PositionerPrimaryAngle",
+    "PositionerSecondaryAngle",
+    "KVP",
+    "XRayTubeCurrent",
+    "ExposureTime",
+)
+
+GreyImage = npt.NDArray[np.uint8] | npt.NDArray[np.uint16]
+
+
+def is_dicom_path(path: str | Path) -> bool:
+    """True for ``.dcm``/``.dicom`` files or a file that starts with the DICOM preamble tag ``DICM``."""
+    path = Path(path)
+    if path.suffix.lower() in DICOM_SUFFIXES:
+        return True
+    if path.suffix.lower() in RASTER_SUFFIXES:
+        return False
+    try:
+        with path.open("rb") as f:
+            head = f.read(132)
+    except OSError:
+        return False
+    return len(head) == 132 and head[128:] == b"DICM"
+
+
+def read_image(path: str | Path) -> GreyImage:
+    """Read one grey image.
+
+    Args:
+        path: a PNG, JPEG, BMP, TIFF or DICOM file.
+
+    Returns:
+        shape (H, W), ``uint8`` or ``uint16`` (the stored depth); colour captures made grey.
+
+    Raises:
+        PlannerError: missing or unreadable file, unsupported format or depth, pydicom absent.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PlannerError(f"{path}: image file not found")
+    if is_dicom_path(path):
+        return read_dicom(path)[0]
+    if path.suffix.lower() not in RASTER_SUFFIXES:
+        raise PlannerError(
+            f"{path}: unsupported image type {path.suffix!r} "
+            f"(expected one of {', '.join(RASTER_SUFFIXES + DICOM_SUFFIXES)})"
+        )
+    data = np.fromfile(path, dtype=np.uint8)
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if image is None:
+        raise PlannerError(f"{path}: not a readable {path.suffix.lstrip('.').upper()} image")
+    return to_grey(image, str(path))
+
+
+def to_grey(image: np.ndarray, source: str = "image") -> GreyImage:
+    """Make an OpenCV-decoded array grey, keeping 8 or 16 bit.
+
+    Args:
+        image: shape (H, W), (H, W, 3) BGR or (H, W, 4) BGRA, uint8 or uint16.
+        source: a name for messages.
+
+    Returns:
+        shape (H, W), same dtype.
+    """
+    if image.dtype not in (np.uint8, np.uint16):
+        raise PlannerError(f"{source}: unsupported pixel type {image.dtype} (expected 8 or 16 bit grey or colour)")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    elif image.ndim == 3 and image.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        image = cv2.cvtColor(image, code)
+    if image.ndim != 2 or image.size == 0:
+        raise PlannerError(f"{source}: expected a 2-D grey or colour image, got shape {image.shape}")
+    return np.ascontiguousarray(image)
+
+
+def write_image(path: str | Path, image: np.ndarray) -> None:
+    """Write a grey image atomically (temporary file in the same folder, then ``os.replace``).
+
+    Args:
+        path: target file; the suffix picks the format (PNG, BMP, TIFF: lossless; JPEG: quality 95).
+        image: shape (H, W), uint8 or uint16 (16 bit only for PNG and TIFF).
+    """
+    path = Path(path)
+    image = np.asarray(image)
+    suffix = path.suffix.lower()
+    if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
+        raise PlannerError(f"{path}: can only write (H, W) uint8/uint16 grey images, got {image.shape} {image.dtype}")
+    if suffix not in RASTER_SUFFIXES:
+        raise PlannerError(f"{path}: cannot write {suffix!r} images (expected {', '.join(RASTER_SUFFIXES)})")
+    if image.dtype == np.uint16 and suffix not in (".png", ".tif", ".tiff"):
+        raise PlannerError(f"{path}: 16-bit images can only be written as PNG or TIFF")
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 9] if suffix == ".png" else []
+    if suffix in (".jpg", ".jpeg"):
+        params = [cv2.IMWRITE_JPEG_QUALITY, 95]
+    ok, encoded = cv2.imencode(suffix, image, params)
+    if not ok:
+        raise PlannerError(f"{path}: OpenCV could not encode the image")
+    write_bytes_atomic(path, encoded.tobytes())
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _pydicom():
+    try:
+        import pydicom
+    except ImportError:
+        raise PlannerError(
+            "reading DICOM needs the optional dependency pydicom: pip install 'planner3d[dicom]'"
+        ) from None
+    return pydicom
+
+
+def read_dicom(path: str | Path) -> tuple[GreyImage, dict]:
+    """Read a DICOM X-ray image (XA, RF or secondary capture) and its technical tags.
+
+    Args:
+        path: the DICOM file.
+
+    Returns:
+        (image, tags): image shape (H, W) uint8 or uint16 (first frame of a multi-frame object,
+        MONOCHROME1 inverted to MONOCHROME2, colour made grey); tags from ``dicom_technical_tags``.
+
+    Raises:
+        PlannerError: pydicom missing, unreadable file, an SOP class that is not an X-ray image or
+            secondary capture, compressed pixel data without a decoder, unsupported depth.
+    """
+    pydicom = _pydicom()
+    path = Path(path)
+    try:
+        ds = pydicom.dcmread(path)
+    except Exception as exc:  # pydicom raises several unrelated types for a bad file
+        raise PlannerError(f"{path}: not a readable DICOM file ({exc})") from None
+    sop = str(ds.get("SOPClassUID", ""))
+    if sop not in DICOM_SOP_CLASSES:
+        raise PlannerError(
+            f"{path}: DICOM SOP class {sop or 'missing'} is not an X-ray angiographic, RF or secondary-capture image"
+        )
+    try:
+        pixels = ds.pixel_array
+    except Exception as exc:
+        raise PlannerError(f"{path}: cannot decode the DICOM pixel data ({exc})") from None
+    photometric = str(ds.get("PhotometricInterpretation", "MONOCHROME2"))
+    frames = int(ds.get("NumberOfFrames", 1) or 1)
+    is_colour = photometric in ("RGB", "YBR_FULL", "YBR_FULL_422")
+    if frames > 1:
+        pixels = pixels[0]
+    if is_colour:
+        if photometric != "RGB":
+            pixels = pydicom.pixels.convert_color_space(pixels, photometric, "RGB")
+        pixels = cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_RGB2GRAY)
+    bits = int(ds.get("BitsStored", 8 * pixels.dtype.itemsize))
+    if pixels.dtype.kind == "i":
+        pixels = np.clip(pixels, 0, None)
+    pixels = pixels.astype(np.uint8 if bits <= 8 else np.uint16)
+    if photometric == "MONOCHROME1":
+        pixels = (np.iinfo(pixels.dtype).max if bits > 8 else 255) - pixels
+        if bits > 8:
+            pixels = pixels & np.uint16((1 << bits) - 1)
+    return to_grey(pixels, str(path)), dicom_technical_tags(ds)
+
+
+def dicom_technical_tags(ds) -> dict:
+    """The allow-listed, non-identifying tags of a pydicom dataset as JSON-able values.
+
+    Args:
+        ds: a ``pydicom.Dataset``.
+
+    Returns:
+        {keyword: value} for each keyword of ``DICOM_TECHNICAL_KEYWORDS`` present (numbers, strings
+        or lists of numbers).
+    """
+    tags = {}
+    for keyword in DICOM_TECHNICAL_KEYWORDS:
+        if keyword not in ds:
+            continue
+        value = ds.data_element(keyword).value
+        if isinstance(value, (list, tuple)) or type(value).__name__ == "MultiValue":
+            tags[keyword] = [float(v) for v in value]
+        elif isinstance(value, (int, float)):
+            tags[keyword] = value
+        else:
+            tags[keyword] = str(value)
+    return tags
+
+
+def import_image(source: str | Path, destination: str | Path) -> dict:
+    """Bring a C-arm image into a case folder as a grey PNG (or TIFF), keeping the bit depth.
+
+    A DICOM source is decoded and only its technical tags are returned; its patient, study and
+    institution data are not written anywhere. A raster source is re-encoded grey.
+
+    Args:
+        source: the image from the C-arm (any format ``read_image`` reads).
+        destination: the file to write inside the case folder (``.png`` or ``.tif``).
+
+    Returns:
+        the technical tags (DICOM) or ``{}`` (raster), for the case's records.
+    """
+    source = Path(source)
+    if is_dicom_path(source):
+        image, tags = read_dicom(source)
+    else:
+        image, tags = read_image(source), {}
+    write_image(destination, image)
+    return tags

@@ -1,0 +1,222 @@
+"""Recorded cases: a valid case round-trips; every malformed case is refused with its own reason."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner3d.errors import PlannerError
+from planner3d.io.case import (
+    DEFAULT_JOINT_STEP_DEG,
+    CArmNominal,
+    CaseError,
+    CaseView,
+    GroundTruth,
+    RecordedCase,
+    ViewSelection,
+    ViewTruth,
+    joint_step_deg,
+    load_case,
+    trainee_copy,
+    write_case,
+)
+
+W, H = 64, 48
+
+
+def _image(seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (H, W), dtype=np.uint8)
+
+
+def _case(**changes) -> RecordedCase:
+    views = (
+        CaseView("0deg", 0.0, 0.0, "cal_0.png", "tgt_0.png"),
+        CaseView("20deg", 20.0, 40.0, "cal_20.png", "tgt_20.png"),
+    )
+    selections = {
+        "0deg": ViewSelection({"M1": (10.5, 12.0), "M2": (20.0, 30.25)}, (30.0, 20.0), (31.0, 25.0)),
+        "20deg": ViewSelection({"M3": (1.0, 2.0)}, (33.0, 21.0), None),
+    }
+    truth = GroundTruth(
+        np.array([1.0, 2.0, -50.0]),
+        np.array([1.5, 2.5, -60.0]),
+        joint_angles_deg=np.array([1.0, 2.0, 3.0, 4.0, 5.0]),
+        T_world_base=np.eye(4),
+        views={"0deg": ViewTruth(target_P=np.arange(12.0).reshape(3, 4), entry_px=np.array([30.1, 19.9]),
+                                 target_distortion={"model": "x", "k": 1.0})},  # fmt: skip
+        scene={"kind": "phantom1", "washer_inner_diameter_mm": 8.0},
+    )
+    case = RecordedCase(
+        title="phantom 1, test",
+        carm=CArmNominal(1000.0, 610.0, 0.305, (W, H)),
+        views=views,
+        joint_angles_deg=(12.3, 35.1, -71.8, 4.2, -10.5),
+        gyro_offset_mm=40.0,
+        selections=selections,
+        ground_truth=truth,
+        extra={"note": "kept"},
+    )
+    from dataclasses import replace
+
+    return replace(case, **changes)
+
+
+def _files(hardware_dir: Path) -> dict:
+    return {
+        "calibration_object.csv": hardware_dir / "calibration_object.csv",
+        "wrist_markers.csv": hardware_dir / "wrist_markers.csv",
+        "cal_0.png": _image(0),
+        "cal_20.png": _image(1),
+        "tgt_0.png": _image(2),
+        "tgt_20.png": _image(3),
+    }
+
+
+@pytest.fixture()
+def good_case(tmp_path: Path, hardware_dir: Path) -> Path:
+    write_case(_case(), tmp_path / "good", _files(hardware_dir))
+    return tmp_path / "good"
+
+
+def test_written_case_reads_back_equal(good_case: Path, hardware_dir: Path) -> None:
+    case = load_case(good_case)
+    assert case == _case()
+    assert case.joint_step_deg == DEFAULT_JOINT_STEP_DEG
+    assert np.array_equal(case.load_image("20deg", "target"), _image(3))
+    assert case.load_calibration_object().ids[0] == "0"
+    assert json.loads((good_case / "case.json").read_text())["note"] == "kept"
+
+
+def test_ground_truth_equality_sees_a_change(good_case: Path) -> None:
+    from dataclasses import replace
+
+    case = load_case(good_case)
+    moved = replace(case.ground_truth, target_world_mm=case.ground_truth.target_world_mm + [0, 0, 1e-3])
+    assert replace(case, ground_truth=moved) != case
+
+
+def test_write_refuses_to_overwrite_then_overwrites_when_asked(good_case: Path, hardware_dir: Path) -> None:
+    with pytest.raises(PlannerError, match="refusing to overwrite"):
+        write_case(_case(), good_case, _files(hardware_dir))
+    write_case(_case(title="second"), good_case, _files(hardware_dir), overwrite=True)
+    assert load_case(good_case).title == "second"
+    assert [p.name for p in good_case.parent.iterdir()] == ["good"]  # no temporary leftovers
+
+
+def test_write_of_an_invalid_case_leaves_nothing(tmp_path: Path, hardware_dir: Path) -> None:
+    files = _files(hardware_dir)
+    del files["tgt_20.png"]
+    with pytest.raises(CaseError, match="tgt_20.png' not found"):
+        write_case(_case(), tmp_path / "bad", files)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_joint_step_default_is_ten_bit() -> None:
+    assert DEFAULT_JOINT_STEP_DEG[0] == pytest.approx(0.264, abs=1e-3)
+    assert DEFAULT_JOINT_STEP_DEG[4] == pytest.approx(0.352, abs=1e-3)
+    assert joint_step_deg(12)[0] == pytest.approx(270 / 4095)
+
+
+def _edit(folder: Path, edit) -> None:
+    data = json.loads((folder / "case.json").read_text())
+    edit(data)
+    (folder / "case.json").write_text(json.dumps(data))
+
+
+def _set(path: str, value):
+    def edit(data):
+        keys = path.split(".")
+        node = data
+        for k in keys[:-1]:
+            node = node[int(k)] if isinstance(node, list) else node[k]
+        if value is _DELETE:
+            del node[keys[-1]]
+        else:
+            node[keys[-1]] = value
+
+    return edit
+
+
+_DELETE = object()
+
+MALFORMED = {
+    "wrong format": (_set("format", "other"), "'format': must be 'planner3d-case'"),
+    "future version": (_set("version", 2), "'version': must be 1"),
+    "four angles": (_set("joint_angles_deg", [1, 2, 3, 4]), "'joint_angles_deg': must be a list of 5 numbers"),
+    "missing angles": (_set("joint_angles_deg", _DELETE), "'joint_angles_deg': missing"),
+    "non-numeric angle": (_set("joint_angles_deg", [1, 2, "x", 4, 5]), "'joint_angles_deg': must hold 5 finite"),
+    "unknown marker": (_set("selections.0deg.wrist_markers.M9", [1, 2]), "'selections.0deg.wrist_markers.M9': names no marker"),
+    "unknown view in selections": (_set("selections.45deg", {}), "'selections.45deg': names no view"),
+    "pick outside image": (_set("selections.0deg.entry", [100, 10]), "'selections.0deg.entry': pixel (100.0, 10.0) lies outside"),
+    "path leaves folder": (_set("views.0.target_image", "../elsewhere.png"), "leaves the case folder"),
+    "absolute path": (_set("calibration_object", "/etc/passwd"), "leaves the case folder"),
+    "missing image file": (_set("views.1.calibration_image", "nothere.png"), "'views[1].calibration_image': file"),
+    "negative sid": (_set("carm.sid_mm", -1), "'carm.sid_mm': must be a number > 0"),
+    "one view": (lambda d: d["views"].pop(), "'views': must be a list of at least 2 views"),
+    "bad ground truth": (_set("ground_truth.target_world_mm", [1, 2]), "'ground_truth.target_world_mm': must be a 3 array"),
+    "bad P": (_set("ground_truth.views.0deg.target_P", [[1, 2]]), "target_P': must be a 3 x 4 array"),
+    "missing gyro offset": (_set("gyro_offset_mm", _DELETE), "'gyro_offset_mm': missing"),
+    "calibration_from not a sibling": (_set("calibration_from", "../x"), "'calibration_from': must name a sibling"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MALFORMED))
+def test_malformed_case_is_refused_with_its_reason(name: str, good_case: Path, tmp_path: Path) -> None:
+    edit, reason = MALFORMED[name]
+    bad = tmp_path / "bad"
+    shutil.copytree(good_case, bad)
+    _edit(bad, edit)
+    with pytest.raises(CaseError) as info:
+        load_case(bad)
+    assert any(reason in problem for problem in info.value.problems), info.value.problems
+
+
+def test_file_level_problems_are_reported(good_case: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad"
+    shutil.copytree(good_case, bad)
+    (bad / "cal_0.png").write_bytes(b"not a png")
+    big = np.zeros((H + 2, W), np.uint8)
+    import cv2
+
+    cv2.imwrite(str(bad / "tgt_20.png"), big)
+    (bad / "wrist_markers.csv").write_text("id,x_mm\nM1,0\n")
+    with pytest.raises(CaseError) as info:
+        load_case(bad)
+    problems = " | ".join(info.value.problems)
+    assert "unreadable image" in problems and "cal_0.png" in problems
+    assert f"20deg target image is {W}x{H + 2} px, expected {W}x{H} px" in problems
+    assert "'wrist_markers'" in problems and "lacks column" in problems
+    assert len(info.value.problems) == 3  # all three reported at once
+
+
+def test_not_a_case(tmp_path: Path) -> None:
+    with pytest.raises(CaseError, match="case folder not found"):
+        load_case(tmp_path / "none")
+    (tmp_path / "x").mkdir()
+    with pytest.raises(CaseError, match="case.json: not found"):
+        load_case(tmp_path / "x")
+    (tmp_path / "x" / "case.json").write_text("{broken")
+    with pytest.raises(CaseError, match="not valid JSON"):
+        load_case(tmp_path / "x")
+
+
+def test_trainee_copy_drops_selections_keeps_truth_and_shares_calibration(good_case: Path) -> None:
+    copy = trainee_copy(good_case, good_case.parent / "good-trainee")
+    expert = load_case(good_case)
+    assert copy.selections is None and copy.ground_truth == expert.ground_truth
+    assert copy.calibration_from == "good"
+    assert all(v.calibration_image is None for v in copy.views)
+    assert not (good_case.parent / "good-trainee" / "cal_0.png").exists()
+    assert np.array_equal(copy.load_image("0deg", "calibration"), expert.load_image("0deg", "calibration"))
+    assert np.array_equal(copy.load_image("0deg", "target"), expert.load_image("0deg", "target"))
+
+
+def test_borrowed_calibration_must_not_carry_its_own(good_case: Path, tmp_path: Path) -> None:
+    trainee_copy(good_case, good_case.parent / "t")
+    _edit(good_case.parent / "t", _set("views.0.calibration_image", "cal_0.png"))
+    with pytest.raises(CaseError, match="must be absent"):
+        load_case(good_case.parent / "t")

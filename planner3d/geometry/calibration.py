@@ -1,0 +1,177 @@
+"""Calibration of one C-arm view from a calibration object (thesis Sections 3.2.5, 6.1.3-6.1.4).
+
+Two stages:
+
+1. ``calibrate_thesis_loop``: the thesis's loop (Van der Merwe's algorithm, Section 3.2.5): the
+   radial coefficients (k1, k2) are optimised by least squares; each evaluation corrects the
+   measured centres, fits P by the normalised DLT and measures the back-projection error.
+2. ``refine_view``: a joint non-linear refinement of P (as K, R, C) and the distortion
+   parameters together, minimising the reprojection error in the *raw* image (where the
+   measurement noise lives) with a robust loss, started from stage 1.
+
+``calibrate_view`` runs both and is what the planner uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import scipy.optimize
+from scipy.spatial.transform import Rotation
+
+from planner3d.errors import PlannerError
+from planner3d.geometry.camera import decompose_projection, dlt_camera, normalise_projection, project, projection_from_krc
+from planner3d.geometry.checks import check_points, check_same_count
+from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
+
+Array = npt.NDArray[np.float64]
+
+#: Distortion models ``calibrate_view`` can fit, by name.
+MODELS = (ThesisRadial.name, IntensifierDistortion.name)
+
+#: Prior on the free distortion centre: its distance from the nominal centre, 1 sigma, px.
+CENTRE_PRIOR_SIGMA_PX = 40.0
+
+
+@dataclass(frozen=True, eq=False)
+class ViewCalibration:
+    """One calibrated view.
+
+    Attributes:
+        P: shape (3, 4), world (mm) -> corrected pixels, unit norm, det(P[:, :3]) > 0.
+        distortion: the raw <-> corrected pixel map.
+        residuals_px: shape (N, 2), reprojection residual in the raw image, predicted - measured.
+        method: how it was obtained (``"thesis_loop"`` or ``"joint_refinement"``).
+    """
+
+    P: Array
+    distortion: DistortionModel
+    residuals_px: Array
+    method: str
+
+    @property
+    def rms_px(self) -> float:
+        """Root-mean-square reprojection error in the raw image, px."""
+        return float(np.sqrt(np.mean(np.sum(self.residuals_px**2, axis=1))))
+
+    def project_raw(self, X_world: npt.ArrayLike) -> Array:
+        """World points (N, 3) mm -> raw (distorted) pixels (N, 2)."""
+        return self.distortion.to_raw(project(self.P, X_world))
+
+
+def calibrate_view(
+    X_world: npt.ArrayLike,
+    x_raw: npt.ArrayLike,
+    centre_px: npt.ArrayLike,
+    model: str = IntensifierDistortion.name,
+    radius_px: float = 500.0,
+    loss: str = "soft_l1",
+    loss_scale_px: float = 1.0,
+) -> ViewCalibration:
+    """Calibrate one view: the thesis loop, then the joint refinement with the chosen model.
+
+    Args:
+        X_world: shape (N, 3), N >= 6, sphere centres from the object file, mm.
+        x_raw: shape (N, 2), their detected centres in the raw image, px.
+        centre_px: shape (2,), the nominal distortion centre (the viewing circle's centre), px.
+        model: ``"thesis_radial"`` or ``"intensifier"``.
+        radius_px: the viewing circle's radius, px (normalises the intensifier model's radius).
+        loss: a ``scipy.optimize.least_squares`` loss (``"linear"``, ``"soft_l1"``, ``"huber"``...).
+        loss_scale_px: the robust loss's inlier scale, px.
+    """
+    if model not in MODELS:
+        raise PlannerError(f"unknown distortion model {model!r} (expected one of {', '.join(MODELS)})")
+    X_world = check_points(X_world, 3, "X_world", min_count=6)
+    x_raw = check_points(x_raw, 2, "x_raw", min_count=6)
+    check_same_count(X_world, x_raw, "X_world", "x_raw")
+    start = calibrate_thesis_loop(X_world, x_raw, centre_px, radius_px)
+    if model == IntensifierDistortion.name:
+        start = ViewCalibration(start.P, intensifier_from_thesis(start.distortion, radius_px), start.residuals_px, start.method)
+    return refine_view(X_world, x_raw, start, loss=loss, loss_scale_px=loss_scale_px)
+
+
+def calibrate_thesis_loop(X_world: Array, x_raw: Array, centre_px: npt.ArrayLike, radius_px: float = 500.0) -> ViewCalibration:
+    """The thesis's calibration loop (Section 3.2.5): (k1, k2) around a DLT, by least squares.
+
+    Steps 1-6 of Van der Merwe's algorithm: correct the measured points with the current
+    coefficients, fit P by DLT to the corrected points, back-project the world points, and let
+    ``least_squares`` adjust the coefficients to minimise the back-projection error.
+
+    Args:
+        X_world: shape (N, 3), mm.  x_raw: shape (N, 2), px.
+        centre_px: shape (2,), fixed distortion centre (the thesis used the image centre).
+        radius_px: scale of the coefficients during the search (k1 r0 and k2 r0^2 are O(1e-2)).
+
+    Returns:
+        ViewCalibration with a ThesisRadial model; residuals in the raw image.
+    """
+    centre = tuple(float(v) for v in np.asarray(centre_px, dtype=np.float64))
+    base = ThesisRadial(centre)
+    scales = np.array([1.0 / radius_px, 1.0 / radius_px**2])
+
+    def backprojection_residuals(k_scaled: Array) -> Array:
+        model = base.with_parameters(k_scaled * scales)
+        corrected = model.to_corrected(x_raw)
+        return (project(dlt_camera(X_world, corrected), X_world) - corrected).ravel()
+
+    fit = scipy.optimize.least_squares(backprojection_residuals, np.zeros(2), method="lm")
+    model = base.with_parameters(fit.x * scales)
+    P = dlt_camera(X_world, model.to_corrected(x_raw))
+    return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "thesis_loop")
+
+
+def intensifier_from_thesis(model: ThesisRadial, radius_px: float, samples: int = 50) -> IntensifierDistortion:
+    """The intensifier model closest to a thesis radial model (a start for the refinement).
+
+    The thesis model is radial about the same centre, so only L(rho) = |raw - c| / |corrected - c|
+    has to be matched: a linear least-squares fit of (k1, k2, k3) on radii up to 1.1 r0.
+    """
+    r_raw = np.linspace(0.05, 1.1, samples) * radius_px
+    raw = np.column_stack([model.centre_px[0] + r_raw, np.full(samples, model.centre_px[1])])
+    r_corrected = model.to_corrected(raw)[:, 0] - model.centre_px[0]
+    rho2 = (r_corrected / radius_px) ** 2
+    A = np.column_stack([rho2, rho2**2, rho2**3])
+    k, *_ = np.linalg.lstsq(A, r_raw / r_corrected - 1.0, rcond=None)
+    return IntensifierDistortion(model.centre_px, radius_px, tuple(float(v) for v in k))
+
+
+def refine_view(
+    X_world: Array,
+    x_raw: Array,
+    start: ViewCalibration,
+    loss: str = "soft_l1",
+    loss_scale_px: float = 1.0,
+) -> ViewCalibration:
+    """Joint non-linear refinement of P and the distortion, in the raw image (robust loss).
+
+    P is parametrised as K (fx, fy, skew, cx, cy), R (rotation vector) and C (mm): 11 parameters,
+    so no gauge freedom is left. A free distortion centre gets a weak prior (``CENTRE_PRIOR_SIGMA_PX``)
+    towards its starting value, since centre and decentring terms are nearly interchangeable.
+    """
+    K, R, C = decompose_projection(start.P)
+    camera0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], Rotation.from_matrix(R).as_rotvec(), C])
+    distortion0 = start.distortion.parameters()
+    free_centre = isinstance(start.distortion, IntensifierDistortion)
+    centre0 = np.asarray(start.distortion.centre_px)
+
+    def unpack(params: Array) -> tuple[Array, DistortionModel]:
+        fx, fy, skew, cx, cy = params[:5]
+        K_ = np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        P = projection_from_krc(K_, Rotation.from_rotvec(params[5:8]).as_matrix(), params[8:11])
+        return P, start.distortion.with_parameters(params[11:])
+
+    def residuals(params: Array) -> Array:
+        P, model = unpack(params)
+        r = (model.to_raw(project(P, X_world)) - x_raw).ravel()
+        if free_centre:
+            r = np.concatenate([r, (params[11:13] - centre0) * (loss_scale_px / CENTRE_PRIOR_SIGMA_PX)])
+        return r
+
+    fit = scipy.optimize.least_squares(
+        residuals, np.concatenate([camera0, distortion0]), loss=loss, f_scale=loss_scale_px, x_scale="jac", method="trf"
+    )
+    P, model = unpack(fit.x)
+    P = normalise_projection(P)
+    return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "joint_refinement")

@@ -1,0 +1,126 @@
+"""The thesis's calibration quality report and acceptance rule (Section 6.1.4, Appendix D).
+
+Measures, exactly the thesis's: ground-truth error (mm) of the calibration spheres triangulated
+from both views against the object file ("StereoCalError" 1); back-projection error of each view
+(px): object-file points through P against the distortion-corrected detected centres (2, 3); and
+triangulation errors (px): the triangulated points back-projected into each view, and both views
+pooled ("TriangulationError"). Each as min / mean / max / std. Rejected when the ground-truth std
+exceeds 2.5 mm, or any back-projection or triangulation std exceeds 2 px (thresholds configurable).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from planner3d.geometry.calibration import ViewCalibration
+from planner3d.geometry.camera import project
+from planner3d.geometry.checks import check_points, check_same_count
+from planner3d.geometry.triangulation import reprojection_errors, triangulate_dlt, triangulate_optimal
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Stats:
+    """min / mean / max / std (population std, as numpy) of a set of errors."""
+
+    min: float
+    mean: float
+    max: float
+    std: float
+
+    @staticmethod
+    def of(values: npt.ArrayLike) -> "Stats":
+        v = np.asarray(values, dtype=np.float64)
+        return Stats(float(v.min()), float(v.mean()), float(v.max()), float(v.std()))
+
+
+@dataclass(frozen=True)
+class AcceptanceThresholds:
+    """The thesis's acceptance rule (Section 6.1.4); every limit is on a standard deviation."""
+
+    ground_truth_std_mm: float = 2.5
+    backprojection_std_px: float = 2.0
+    triangulation_std_px: float = 2.0
+
+
+@dataclass(frozen=True)
+class QualityReport:
+    """The thesis's error report for a calibrated view pair.
+
+    Attributes:
+        ground_truth_mm: triangulated spheres vs the object file, mm.
+        backprojection_px: per view name, object points through P vs corrected detections, px.
+        triangulation_px: per view name and ``"combined"``, triangulated points back-projected, px.
+        accepted: the acceptance rule's verdict.  reasons: every limit exceeded, spelled out.
+        ground_truth_errors_mm: shape (N,), per sphere (for colouring in the viewer).
+    """
+
+    ground_truth_mm: Stats
+    backprojection_px: dict[str, Stats]
+    triangulation_px: dict[str, Stats]
+    accepted: bool
+    reasons: tuple[str, ...]
+    ground_truth_errors_mm: Array = field(repr=False, compare=False)
+
+    def to_dict(self) -> dict:
+        """The JSON form of ``planner3d calibrate --json`` (the spec's field names)."""
+        return {
+            "accepted": self.accepted,
+            "reasons": list(self.reasons),
+            "ground_truth_mm": asdict(self.ground_truth_mm),
+            "backprojection_px": {k: asdict(v) for k, v in self.backprojection_px.items()},
+            "triangulation_px": {k: asdict(v) for k, v in self.triangulation_px.items()},
+        }
+
+
+def quality_report(
+    X_world: npt.ArrayLike,
+    detections_raw: dict[str, npt.ArrayLike],
+    views: dict[str, ViewCalibration],
+    thresholds: AcceptanceThresholds = AcceptanceThresholds(),
+    method: str = "optimal",
+) -> QualityReport:
+    """The thesis's report for two calibrated views (Section 6.1.4).
+
+    Args:
+        X_world: shape (N, 3), the object file's centres of the spheres found in both views, mm.
+        detections_raw: view name -> shape (N, 2), detected centres in the raw image, same order.
+        views: view name -> its calibration (exactly two views, same names, in order).
+        thresholds: the acceptance limits.
+        method: ``"optimal"`` (ours) or ``"dlt"`` (the thesis's TriangulateDLT).
+    """
+    X_world = check_points(X_world, 3, "X_world")
+    names = list(views)
+    corrected = {}
+    for name in names:
+        raw = check_points(detections_raw[name], 2, f"detections of view {name}")
+        check_same_count(X_world, raw, "X_world", f"detections of view {name}")
+        corrected[name] = views[name].distortion.to_corrected(raw)
+    (n1, n2), (P1, P2) = names, (views[names[0]].P, views[names[1]].P)
+    solve = triangulate_optimal if method == "optimal" else triangulate_dlt
+    X_tri = solve(P1, P2, corrected[n1], corrected[n2])
+    ground_truth = np.linalg.norm(X_tri - X_world, axis=1)
+    back = {name: Stats.of(np.linalg.norm(project(views[name].P, X_world) - corrected[name], axis=1)) for name in names}
+    e1, e2 = reprojection_errors(P1, P2, corrected[n1], corrected[n2], X_tri)
+    tri = {n1: Stats.of(e1), n2: Stats.of(e2), "combined": Stats.of(np.concatenate([e1, e2]))}
+    reasons = acceptance_reasons(Stats.of(ground_truth), back, tri, thresholds)
+    return QualityReport(Stats.of(ground_truth), back, tri, not reasons, reasons, ground_truth)
+
+
+def acceptance_reasons(ground_truth: Stats, back: dict[str, Stats], tri: dict[str, Stats], limits: AcceptanceThresholds) -> tuple[str, ...]:
+    """Every limit of the thesis's rule that the report exceeds, as a sentence each."""
+    reasons = []
+    if ground_truth.std > limits.ground_truth_std_mm:
+        reasons.append(f"ground-truth error std {ground_truth.std:.2f} mm exceeds {limits.ground_truth_std_mm:g} mm")
+    for name, stats in back.items():
+        if stats.std > limits.backprojection_std_px:
+            reasons.append(f"back-projection error std of view {name} {stats.std:.2f} px exceeds {limits.backprojection_std_px:g} px")
+    for name, stats in tri.items():
+        if stats.std > limits.triangulation_std_px:
+            label = "both views combined" if name == "combined" else f"view {name}"
+            reasons.append(f"triangulation error std of {label} {stats.std:.2f} px exceeds {limits.triangulation_std_px:g} px")
+    return tuple(reasons)

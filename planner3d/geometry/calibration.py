@@ -16,13 +16,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 import scipy.optimize
-from scipy.spatial.transform import Rotation
 
 from planner3d.errors import PlannerError
-from planner3d.geometry.camera import decompose_projection, dlt_camera, normalise_projection, project, projection_from_krc
+from planner3d.geometry.camera import decompose_projection, dlt_camera, from_homogeneous, normalise_projection, project, to_homogeneous
 from planner3d.geometry.checks import check_points, check_same_count
 from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
 
@@ -151,27 +151,29 @@ def refine_view(
     towards its starting value, since centre and decentring terms are nearly interchangeable.
     """
     K, R, C = decompose_projection(start.P)
-    camera0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], Rotation.from_matrix(R).as_rotvec(), C])
+    camera0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], cv2.Rodrigues(R)[0][:, 0], C])
     distortion0 = start.distortion.parameters()
     free_centre = isinstance(start.distortion, IntensifierDistortion)
     centre0 = np.asarray(start.distortion.centre_px)
+    X_h = to_homogeneous(X_world)
+    prior_weight = loss_scale_px / CENTRE_PRIOR_SIGMA_PX
 
-    def unpack(params: Array) -> tuple[Array, DistortionModel]:
+    def camera(params: Array) -> Array:
         fx, fy, skew, cx, cy = params[:5]
         K_ = np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        P = projection_from_krc(K_, Rotation.from_rotvec(params[5:8]).as_matrix(), params[8:11])
-        return P, start.distortion.with_parameters(params[11:])
+        R_ = cv2.Rodrigues(params[5:8])[0]
+        return K_ @ np.hstack([R_, -(R_ @ params[8:11])[:, np.newaxis]])
 
     def residuals(params: Array) -> Array:
-        P, model = unpack(params)
-        r = (model.to_raw(project(P, X_world)) - x_raw).ravel()
+        corrected = from_homogeneous(X_h @ camera(params).T)
+        r = (start.distortion.to_raw_with(params[11:], corrected) - x_raw).ravel()
         if free_centre:
-            r = np.concatenate([r, (params[11:13] - centre0) * (loss_scale_px / CENTRE_PRIOR_SIGMA_PX)])
+            r = np.concatenate([r, (params[11:13] - centre0) * prior_weight])
         return r
 
     fit = scipy.optimize.least_squares(
         residuals, np.concatenate([camera0, distortion0]), loss=loss, f_scale=loss_scale_px, x_scale="jac", method="trf"
     )
-    P, model = unpack(fit.x)
-    P = normalise_projection(P)
+    P = normalise_projection(camera(fit.x))
+    model = start.distortion.with_parameters(fit.x[11:])
     return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "joint_refinement")

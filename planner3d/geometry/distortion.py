@@ -44,6 +44,8 @@ class DistortionModel(Protocol):
 
     def to_raw(self, corrected_px: npt.ArrayLike) -> Array: ...
 
+    def to_raw_with(self, params: Array, corrected: Array) -> Array: ...
+
     def parameters(self) -> Array: ...
 
     def with_parameters(self, values: Array) -> "DistortionModel": ...
@@ -77,18 +79,21 @@ class ThesisRadial:
         return c + (1.0 + self.k1_per_px * r + self.k2_per_px2 * r**2) * d
 
     def to_raw(self, corrected_px: npt.ArrayLike) -> Array:
-        """Corrected pixels (N, 2) -> raw pixels (N, 2), by Newton on the radius.
+        """Corrected pixels (N, 2) -> raw pixels (N, 2), by Newton on the radius."""
+        return self.to_raw_with(self.parameters(), check_points(corrected_px, 2, "corrected_px"))
+
+    def to_raw_with(self, params: Array, corrected: Array) -> Array:
+        """``to_raw`` with other parameters (k1, k2) and no input checks (for optimisers).
 
         The model is radial, so only r_raw has to be found from r_c = r (1 + k1 r + k2 r^2).
         """
-        corrected = check_points(corrected_px, 2, "corrected_px")
+        k1, k2 = params
         c = np.asarray(self.centre_px)
         d = corrected - c
-        rc = np.linalg.norm(d, axis=1)
+        rc = np.sqrt(np.sum(d**2, axis=1))
         r = rc.copy()
         for _ in range(NEWTON_MAX_ITERATIONS):
-            f = r * (1.0 + self.k1_per_px * r + self.k2_per_px2 * r**2) - rc
-            step = f / (1.0 + 2.0 * self.k1_per_px * r + 3.0 * self.k2_per_px2 * r**2)
+            step = (r * (1.0 + k1 * r + k2 * r**2) - rc) / (1.0 + 2.0 * k1 * r + 3.0 * k2 * r**2)
             r -= step
             if np.all(np.abs(step) < NEWTON_TOLERANCE_PX):
                 break
@@ -136,20 +141,21 @@ class IntensifierDistortion:
 
     def to_raw(self, corrected_px: npt.ArrayLike) -> Array:
         """Corrected pixels (N, 2) -> raw pixels (N, 2), analytic."""
-        corrected = check_points(corrected_px, 2, "corrected_px")
-        c = np.asarray(self.centre_px)
-        u = (corrected - c) / self.radius_px
-        rho2 = np.sum(u**2, axis=1)
-        rho = np.sqrt(rho2)
-        k1, k2, k3 = self.radial
-        gain = 1.0 + k1 * rho2 + k2 * rho2**2 + k3 * rho2**3
-        phi = self.s_curve_rad[0] * rho + self.s_curve_rad[1] * rho2
-        cos, sin = np.cos(phi), np.sin(phi)
-        rotated = np.stack([cos * u[:, 0] - sin * u[:, 1], sin * u[:, 0] + cos * u[:, 1]], axis=1)
-        p1, p2 = self.tangential_px[0] / self.radius_px, self.tangential_px[1] / self.radius_px
-        x, y = u[:, 0], u[:, 1]
-        decentring = np.stack([2 * p1 * x * y + p2 * (rho2 + 2 * x**2), p1 * (rho2 + 2 * y**2) + 2 * p2 * x * y], axis=1)
-        return c + self.radius_px * (gain[:, np.newaxis] * rotated + decentring)
+        return self.to_raw_with(self.parameters(), check_points(corrected_px, 2, "corrected_px"))
+
+    def to_raw_with(self, params: Array, corrected: Array) -> Array:
+        """``to_raw`` with other parameters (as ``parameters()``) and no input checks (for optimisers)."""
+        cx, cy, k1, k2, k3, s1, s2, p1, p2 = params
+        r0 = self.radius_px
+        x, y = (corrected[:, 0] - cx) / r0, (corrected[:, 1] - cy) / r0
+        rho2 = x * x + y * y
+        gain = 1.0 + rho2 * (k1 + rho2 * (k2 + rho2 * k3))
+        phi = s1 * np.sqrt(rho2) + s2 * rho2
+        cos, sin = gain * np.cos(phi), gain * np.sin(phi)
+        p1, p2 = p1 / r0, p2 / r0
+        raw_x = cos * x - sin * y + 2 * p1 * x * y + p2 * (rho2 + 2 * x * x)
+        raw_y = sin * x + cos * y + p1 * (rho2 + 2 * y * y) + 2 * p2 * x * y
+        return np.column_stack([cx + r0 * raw_x, cy + r0 * raw_y])
 
     def to_corrected(self, raw_px: npt.ArrayLike) -> Array:
         """Raw pixels (N, 2) -> corrected pixels (N, 2), by Newton on the 2D map."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHMARKS = ("geometry",)
+BENCHMARKS = ("geometry", "workspace")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -40,19 +40,6 @@ class ReadoutError:
     per_joint_position_mm: npt.NDArray[np.float64]
 
 
-def quantisation_steps_deg(ranges_deg: npt.ArrayLike, adc_bits: int) -> npt.NDArray[np.float64]:
-    """Read-out step per joint, range / (2^bits − 1) (thesis 7.4.4: 270/1023 = 0.26°, 360/1023 = 0.35°).
-
-    Args:
-        ranges_deg: shape (5,), the electrical range of each joint's potentiometer, degrees.
-        adc_bits: converter resolution (10 on the prototype, 12 recommended).
-
-    Returns:
-        shape (5,), degrees per count.
-    """
-    return np.asarray(ranges_deg, dtype=np.float64) / (2**adc_bits - 1)
-
-
 def jacobians(arm: ArmDescription, theta_deg: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Geometric Jacobians of the gyro-centre and of the needle direction.
 
@@ -83,7 +70,7 @@ def readout_error(
     Args:
         arm: the arm description.
         theta_deg: shape (5,), the pose, degrees.
-        step_deg: shape (5,), read-out step per joint, degrees (``quantisation_steps_deg``).
+        step_deg: shape (5,), read-out step per joint, degrees (``ReadoutMapping.step_deg``).
         depth_mm: the point of interest, this far from the gyro-centre along the needle
             (e.g. the needle tip at the target), mm.
 

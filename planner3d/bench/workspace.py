@@ -8,7 +8,7 @@ thesis's one-joint estimate ∂s = l·∂θ.
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 
 from planner3d.arm.description import ArmDescription, load_arm
-from planner3d.arm.error_propagation import quantisation_steps_deg, readout_error
+from planner3d.arm.error_propagation import readout_error
 from planner3d.arm.inverse_kinematics import inverse_kinematics
 from planner3d.arm.workspace import DOME_CENTRE_MM, DOME_RADIUS_MM, dome_coverage, workspace_picture
-from planner3d.errors import PlannerError
+from planner3d.readout.mapping import load_readout_mapping
 
 TIP_DEPTH_MM = 100.0  # a point on the needle this far past the gyro-centre (gyro offset + insertion depth)
 
@@ -45,7 +45,7 @@ def run(quick: bool) -> int:
 
 
 def _print_readout_errors(arm: ArmDescription) -> None:
-    ranges = _potentiometer_ranges_deg(arm)
+    mapping = load_readout_mapping(arm.source)  # the potentiometers' ranges (the arm file's readout section)
     poses = {"arm stretched out (theta = 0)": np.zeros(5)}
     for target, tilt_deg in (((350.0, 0.0, 250.0), 0.0), ((300.0, 0.0, 150.0), 45.0), ((250.0, 100.0, 150.0), 45.0)):
         # needle tilted from vertical towards the base: a vertical needle is out of theta5's range at
@@ -63,23 +63,14 @@ def _print_readout_errors(arm: ArmDescription) -> None:
           f"{'tip worst':>9s} {'tip RMS':>8s}")
     for name, theta in poses.items():
         for bits in (10, 12):
-            steps = quantisation_steps_deg(ranges, bits)
+            steps = dataclasses.replace(mapping, adc_bits=bits).step_deg
             gyro = readout_error(arm, theta, steps)
             tip = readout_error(arm, theta, steps, depth_mm=TIP_DEPTH_MM)
             print(f"  {name:44s} {bits:4d} {gyro.worst_position_mm:8.3f}mm {gyro.rms_position_mm:7.3f}mm "
                   f"{gyro.worst_direction_deg:8.3f}d {gyro.rms_direction_deg:7.3f}d "
                   f"{tip.worst_position_mm:7.3f}mm {tip.rms_position_mm:6.3f}mm")
-    steps10 = quantisation_steps_deg(ranges, 10)
+    steps10 = dataclasses.replace(mapping, adc_bits=10).step_deg
     stretched = readout_error(arm, np.zeros(5), steps10)
     print(f"  thesis B.1.1 (one joint, one full step of {steps10[2]:.2f} deg): joint 3 ds = l3 dtheta = "
           f"{arm.d_mm[3] * np.radians(steps10[2]):.3f} mm; ours, theta = 0, one full step of joint 3 alone: "
           f"{2 * stretched.per_joint_position_mm[2]:.3f} mm, of joint 2 alone: {2 * stretched.per_joint_position_mm[1]:.3f} mm")
-
-
-def _potentiometer_ranges_deg(arm: ArmDescription) -> np.ndarray:
-    """The potentiometers' ranges from the arm file's ``readout`` section (owned by the read-out code)."""
-    try:
-        joints = json.loads(Path(arm.source).read_text(encoding="utf-8"))["readout"]["joints"]
-        return np.array([float(j["range_deg"]) for j in joints])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise PlannerError(f"{arm.source}: field 'readout.joints[*].range_deg' is needed for the read-out error ({exc})") from None

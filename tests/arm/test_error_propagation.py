@@ -2,25 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
 import pytest
 
 from planner3d.arm.description import load_arm
-from planner3d.arm.error_propagation import jacobians, quantisation_steps_deg, readout_error
+from planner3d.arm.error_propagation import jacobians, readout_error
 from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
+from planner3d.readout.mapping import load_readout_mapping
 
 
 @pytest.fixture(scope="module")
 def arm():
     return load_arm()
-
-
-def test_steps_match_thesis_7_4_4():
-    steps = quantisation_steps_deg([270, 270, 270, 360, 360], 10)
-    assert steps[0] == pytest.approx(0.26, abs=0.005) and steps[4] == pytest.approx(0.35, abs=0.005)
-    np.testing.assert_allclose(quantisation_steps_deg([270] * 5, 12), 270 / 4095)
 
 
 def test_jacobian_matches_finite_differences(arm):
@@ -41,7 +37,7 @@ def test_jacobian_matches_finite_differences(arm):
 @pytest.mark.parametrize("depth_mm", [0.0, 100.0])
 def test_worst_and_rms_match_monte_carlo_on_exact_fk(arm, depth_mm):
     theta = np.array([15.0, 30.0, -80.0, 20.0, 25.0])
-    steps = quantisation_steps_deg([270, 270, 270, 360, 360], 10)
+    steps = dataclasses.replace(load_readout_mapping(), adc_bits=10).step_deg  # 0.26° / 0.35° (thesis 7.4.4)
     err = readout_error(arm, theta, steps, depth_mm=depth_mm)
 
     def point_and_dir(t):

@@ -170,35 +170,39 @@ def _branch(arm: ArmDescription, gyro_centre_mm: npt.ArrayLike, needle_dir: npt.
     return wrap_into_limits(arm, theta)
 
 
-def wrap_into_limits(arm: ArmDescription, theta_deg: npt.ArrayLike) -> npt.NDArray[np.float64]:
+def wrap_into_limits(arm: ArmDescription, theta_deg: npt.ArrayLike, joints: slice = slice(None)) -> npt.NDArray[np.float64]:
     """Each revolute angle shifted by a multiple of 360° into [lower, upper] where one fits.
 
     Args:
         arm: the arm description.
-        theta_deg: shape (..., 5), degrees.
+        theta_deg: shape (..., k), degrees, for the joints ``joints`` (default all five).
+        joints: which joints ``theta_deg`` holds.
 
     Returns:
-        shape (..., 5), degrees; angles with no equivalent inside the limits are left as given.
+        shape (..., k), degrees; angles with no equivalent inside the limits are left as given.
     """
     theta = np.asarray(theta_deg, dtype=np.float64)
-    lo, hi = arm.joint_limits_deg[:, 0], arm.joint_limits_deg[:, 1]
+    lo, hi = arm.joint_limits_deg[joints, 0], arm.joint_limits_deg[joints, 1]
     shifted = lo + np.mod(theta - lo, 360.0)
     return np.where(shifted <= hi + 1e-9, shifted, theta)
 
 
-def within_limits(arm: ArmDescription, theta_deg: npt.ArrayLike, tol_deg: float = 1e-9) -> npt.NDArray[np.bool_]:
+def within_limits(
+    arm: ArmDescription, theta_deg: npt.ArrayLike, tol_deg: float = 1e-9, joints: slice = slice(None)
+) -> npt.NDArray[np.bool_]:
     """Whether every joint angle lies inside its limits.
 
     Args:
         arm: the arm description.
-        theta_deg: shape (..., 5), degrees (NaN counts as outside).
+        theta_deg: shape (..., k), degrees (NaN counts as outside), for the joints ``joints``.
         tol_deg: slack on each bound, degrees.
+        joints: which joints ``theta_deg`` holds (default all five; ``slice(0, 3)`` for θ1…θ3).
 
     Returns:
         shape (...), bool.
     """
     theta = np.asarray(theta_deg, dtype=np.float64)
-    lo, hi = arm.joint_limits_deg[:, 0], arm.joint_limits_deg[:, 1]
+    lo, hi = arm.joint_limits_deg[joints, 0], arm.joint_limits_deg[joints, 1]
     return np.all((theta >= lo - tol_deg) & (theta <= hi + tol_deg), axis=-1)
 
 
@@ -225,12 +229,12 @@ def inverse_kinematics(
     reasons = _reach_reasons(arm, target)
     theta123 = position_ik(arm, target)
     if not reasons:
-        branches = [wrap_into_limits(arm, np.concatenate([position_ik(arm, target, f), [0.0, 0.0]]))[:3] for f in (False, True)]
+        branches = [wrap_into_limits(arm, position_ik(arm, target, f), slice(0, 3)) for f in (False, True)]
         theta123, reasons = min(((t, _limit_reasons(arm, t, range(3))) for t in branches), key=lambda b: len(b[1]))
     if reasons:
         theta123 = _closest_position(arm, target, theta123)
-    theta45 = wrap_into_limits(arm, np.concatenate([theta123, orientation_ik(arm, theta123, direction)]))[3:]
-    orientation_reasons = _limit_reasons(arm, np.concatenate([theta123, theta45]), range(3, 5), orientation=True)
+    theta45 = wrap_into_limits(arm, orientation_ik(arm, theta123, direction), slice(3, 5))
+    orientation_reasons = _limit_reasons(arm, theta45, range(3, 5), orientation=True)
     if orientation_reasons:
         theta45 = _closest_direction(arm, theta123, direction, theta45)
     theta = np.concatenate([theta123, theta45])
@@ -287,14 +291,15 @@ def _reach_reasons(arm: ArmDescription, target: np.ndarray) -> list[str]:
 
 
 def _limit_reasons(arm: ArmDescription, theta: np.ndarray, joints: range, orientation: bool = False) -> list[str]:
-    theta = wrap_into_limits(arm, np.concatenate([theta, np.zeros(5 - theta.size)]))
+    """One sentence per joint of ``joints`` whose angle (``theta`` holds exactly those joints) is beyond its limits."""
+    theta = wrap_into_limits(arm, theta, slice(joints.start, joints.stop))
     reasons = []
-    for j in joints:
+    for value, j in zip(theta, joints):
         lo, hi = arm.joint_limits_deg[j]
-        if not lo - 1e-9 <= theta[j] <= hi + 1e-9:
+        if not lo - 1e-9 <= value <= hi + 1e-9:
             what = "the needle direction" if orientation else "the gyro-centre"
             reasons.append(
-                f"{what} needs {arm.joint_names[j]} = {theta[j]:.1f} deg, beyond its range [{lo:g}, {hi:g}]"
+                f"{what} needs {arm.joint_names[j]} = {value:.1f} deg, beyond its range [{lo:g}, {hi:g}]"
                 + (" (orientation beyond the wrist's reach)" if orientation else "")
             )
     return reasons

@@ -11,7 +11,6 @@ Meshes are in metres, in the frame of the link that carries them.
 
 from __future__ import annotations
 
-import io
 import os
 import tempfile
 import xml.etree.ElementTree as ET

@@ -16,7 +16,13 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription
-from planner3d.arm.inverse_kinematics import analytic_ik, check_decoupled_structure, position_ik, within_limits
+from planner3d.arm.inverse_kinematics import (
+    analytic_ik,
+    check_decoupled_structure,
+    position_ik,
+    within_limits,
+    wrap_into_limits,
+)
 
 DOME_RADIUS_MM = 300.0
 DOME_CENTRE_MM = (300.0, 0.0, 0.0)
@@ -56,11 +62,8 @@ def reachable(arm: ArmDescription, gyro_centre_mm: npt.ArrayLike) -> npt.NDArray
     check_decoupled_structure(arm)
     ok = np.zeros(np.shape(gyro_centre_mm)[:-1], dtype=bool)
     for reach_over in (False, True):
-        theta = position_ik(arm, gyro_centre_mm, reach_over)
-        full = np.concatenate([theta, np.zeros(theta.shape[:-1] + (2,))], axis=-1)
-        lo, hi = arm.joint_limits_deg[:3].T
-        wrapped = lo + np.mod(theta - lo, 360.0)
-        ok |= np.all((wrapped >= lo - 1e-9) & (wrapped <= hi + 1e-9), axis=-1) & ~np.isnan(full).any(axis=-1)
+        theta = wrap_into_limits(arm, position_ik(arm, gyro_centre_mm, reach_over), slice(0, 3))
+        ok |= within_limits(arm, theta, joints=slice(0, 3))
     return ok
 
 
@@ -105,7 +108,8 @@ def workspace_picture(
     """Two sections of the workspace, side (y = 0) and top (z = dome centre + radius/3), as a BGR image.
 
     Green: reachable and inside the dome; red: inside the dome but unreachable; grey: reachable
-    outside the dome. The dome's outline is blue, the base axis and the shoulder black.
+    outside the dome. The dome's outline is blue; thin lines mark the base axis (x = 0, black) and
+    the bed surface (z = 0) or y = 0 (grey).
 
     Returns:
         shape (H, W, 3), uint8.
@@ -116,12 +120,12 @@ def workspace_picture(
     lo = np.array([min(-reach, centre[0] - radius_mm) - 20.0, min(arm.d_mm[0] - reach, centre[2]) - 20.0])
     hi = np.array([x_hi, max(arm.d_mm[0] + reach, centre[2] + radius_mm) + 20.0])
     y_extent = max(reach, abs(centre[1]) + radius_mm) + 20.0
-    side = _section(arm, mm_per_px, lo, hi, lambda u, v: np.stack([u, np.zeros_like(u), v], -1), centre, radius_mm,
+    side = _section(arm, mm_per_px, lo, hi, lambda u, v: np.stack([u, np.zeros_like(u), v], -1),
                     lambda u, v: (v >= centre[2]) & (np.hypot(u - centre[0], v - centre[2]) <= radius_mm))
     z_cut = centre[2] + radius_mm / 3.0
     r_cut = np.sqrt(radius_mm**2 - (z_cut - centre[2]) ** 2)
     top = _section(arm, mm_per_px, np.array([lo[0], -y_extent]), np.array([x_hi, y_extent]),
-                   lambda u, v: np.stack([u, v, np.full_like(u, z_cut)], -1), centre, radius_mm,
+                   lambda u, v: np.stack([u, v, np.full_like(u, z_cut)], -1),
                    lambda u, v: np.hypot(u - centre[0], v - centre[1]) <= r_cut)
     height = max(side.shape[0], top.shape[0]) + 80
     picture = np.full((height, side.shape[1] + top.shape[1] + 30, 3), 255, np.uint8)
@@ -138,8 +142,12 @@ def workspace_picture(
     return picture
 
 
-def _section(arm, mm_per_px, lo, hi, to_3d, centre, radius_mm, in_dome) -> np.ndarray:
-    """One section image: rows run from hi[1] down to lo[1], columns from lo[0] to hi[0]."""
+def _section(arm: ArmDescription, mm_per_px: float, lo: np.ndarray, hi: np.ndarray, to_3d, in_dome) -> np.ndarray:
+    """One section image: rows run from hi[1] down to lo[1] (mm), columns from lo[0] to hi[0].
+
+    ``to_3d(u, v)`` gives base-frame points (..., 3) of the section's coordinates; ``in_dome(u, v)``
+    says which lie inside the half-sphere.
+    """
     u = np.arange(lo[0], hi[0], mm_per_px) + mm_per_px / 2
     v = np.arange(hi[1], lo[1], -mm_per_px) - mm_per_px / 2
     U, V = np.meshgrid(u, v)

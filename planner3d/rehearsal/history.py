@@ -1,0 +1,140 @@
+"""Rehearsal attempts kept in a local SQLite database (standard library ``sqlite3``).
+
+One table, one row per scored attempt. The default file is
+``$XDG_DATA_HOME/planner3d/rehearsal.sqlite`` (``~/.local/share/planner3d/rehearsal.sqlite``);
+the environment variable ``PLANNER3D_REHEARSAL_DB`` or an explicit path overrides it. Every call
+opens its own connection (the viewer calls from several threads), and each write is one
+transaction, so a crash never leaves half an attempt.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sqlite3
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from planner3d.errors import PlannerError
+from planner3d.rehearsal.scoring import RehearsalScore
+
+ENVIRONMENT_VARIABLE = "PLANNER3D_REHEARSAL_DB"
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS attempts (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    trainee TEXT NOT NULL,
+    case_name TEXT NOT NULL,
+    case_title TEXT NOT NULL,
+    finished_utc TEXT NOT NULL,
+    target_miss_mm REAL NOT NULL,
+    entry_miss_mm REAL NOT NULL,
+    angle_error_deg REAL NOT NULL,
+    time_s REAL NOT NULL,
+    picks INTEGER NOT NULL,
+    joint_angles_deg TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS attempts_by_trainee_case ON attempts (trainee, case_name, id);
+"""
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One scored attempt.
+
+    Attributes:
+        trainee: who made it (free text, as typed).
+        case_name: the case folder's name.  case_title: the case's title.
+        finished_utc: ISO 8601 time the attempt was scored, UTC.
+        score: the score.
+        joint_angles_deg: the trainee's planned θ1…θ5, degrees (empty if no plan was made).
+        id: the database row id (None before it is stored).
+    """
+
+    trainee: str
+    case_name: str
+    case_title: str
+    finished_utc: str
+    score: RehearsalScore
+    joint_angles_deg: tuple[float, ...] = ()
+    id: int | None = None
+
+
+def default_database_path() -> Path:
+    """``$PLANNER3D_REHEARSAL_DB``, else ``$XDG_DATA_HOME`` (or ~/.local/share) ``/planner3d/rehearsal.sqlite``."""
+    override = os.environ.get(ENVIRONMENT_VARIABLE)
+    if override:
+        return Path(override)
+    data_home = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(data_home) / "planner3d" / "rehearsal.sqlite"
+
+
+class AttemptHistory:
+    """The attempt database at ``path`` (created on first use, with its parent folder).
+
+    Args:
+        path: the SQLite file (default ``default_database_path()``).
+    """
+
+    def __init__(self, path: str | Path | None = None) -> None:
+        self.path = Path(path) if path is not None else default_database_path()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with self._connect() as db:
+                db.executescript(_SCHEMA)
+                db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        except (OSError, sqlite3.Error) as exc:
+            raise PlannerError(f"{self.path}: cannot open the rehearsal database ({exc})") from None
+
+    def add(self, attempt: Attempt) -> Attempt:
+        """Store an attempt; returns it with its row ``id``."""
+        if not attempt.trainee.strip():
+            raise PlannerError("a rehearsal attempt needs the trainee's name")
+        s = attempt.score
+        row = (
+            attempt.trainee.strip(), attempt.case_name, attempt.case_title, attempt.finished_utc,
+            s.target_miss_mm, s.entry_miss_mm, s.angle_error_deg, s.time_s, s.picks,
+            json.dumps([float(v) for v in attempt.joint_angles_deg]),
+        )  # fmt: skip
+        try:
+            with self._connect() as db:
+                cursor = db.execute(
+                    "INSERT INTO attempts (trainee, case_name, case_title, finished_utc, target_miss_mm, entry_miss_mm,"
+                    " angle_error_deg, time_s, picks, joint_angles_deg) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    row,
+                )
+                row_id = cursor.lastrowid
+        except sqlite3.Error as exc:
+            raise PlannerError(f"{self.path}: cannot store the attempt ({exc})") from None
+        return Attempt(attempt.trainee.strip(), attempt.case_name, attempt.case_title, attempt.finished_utc, s,
+                       attempt.joint_angles_deg, row_id)  # fmt: skip
+
+    def attempts(self, trainee: str, case_name: str) -> list[Attempt]:
+        """Every attempt of one trainee on one case, oldest first."""
+        try:
+            with self._connect() as db:
+                rows = db.execute(
+                    "SELECT id, trainee, case_name, case_title, finished_utc, target_miss_mm, entry_miss_mm,"
+                    " angle_error_deg, time_s, picks, joint_angles_deg FROM attempts"
+                    " WHERE trainee = ? AND case_name = ? ORDER BY id",
+                    (trainee.strip(), case_name),
+                ).fetchall()
+        except sqlite3.Error as exc:
+            raise PlannerError(f"{self.path}: cannot read the attempts ({exc})") from None
+        return [
+            Attempt(r[1], r[2], r[3], r[4], RehearsalScore(r[5], r[6], r[7], r[8], r[9]), tuple(json.loads(r[10])), r[0])
+            for r in rows
+        ]
+
+    @contextlib.contextmanager
+    def _connect(self) -> Iterator[sqlite3.Connection]:
+        """A connection that commits on success, rolls back on error, and is always closed."""
+        db = sqlite3.connect(self.path, timeout=5.0)
+        try:
+            with db:
+                yield db
+        finally:
+            db.close()

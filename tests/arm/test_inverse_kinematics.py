@@ -12,7 +12,7 @@ from planner3d.arm.inverse_kinematics import (
     inverse_kinematics,
     within_limits,
 )
-from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
+from planner3d.arm.kinematics import forward_kinematics, frame_poses, gyro_centre, needle_direction
 from planner3d.errors import PlannerError
 
 
@@ -111,3 +111,24 @@ def test_bad_requests(arm):
         inverse_kinematics(arm, [300.0, 0.0, 100.0], [0.0, 0.0, 0.0])
     with pytest.raises(PlannerError, match=r"shape \(3,\)"):
         inverse_kinematics(arm, [300.0, 0.0], [0.0, 0.0, 1.0])
+
+
+def test_thesis_wrist_formulas_lose_theta4s_quadrant(arm):
+    """Thesis 5.3.1: θ4 = arctan(r21/r11), θ5 = arctan(−r31/√(1−r31²)) on R3_6 = R0_3ᵀ R0_6.
+
+    The first column of its eq. 5.8, (c4 c5, s4 c5, −s5), is right (it is the x column of our
+    R3_5), so θ5 agrees; but arctan of a ratio puts θ4 in (−90°, 90°): wrong by 180° whenever
+    r11 < 0, which FK shows as a needle pointing elsewhere.
+    """
+    theta, p, n = _random_elbow_up(arm, 2000, seed=9)
+    R0_3 = frame_poses(arm, np.c_[theta[:, :3], np.zeros((2000, 2))])[:, 3, :3, :3]
+    r = np.einsum("nji,nj->ni", R0_3, -n)  # first column of R3_6: x_wrist in frame 3
+    theta4 = np.degrees(np.arctan(r[:, 1] / r[:, 0]))
+    theta5 = np.degrees(np.arctan(-r[:, 2] / np.sqrt(1 - r[:, 2] ** 2)))
+    np.testing.assert_allclose(theta5, theta[:, 4], atol=1e-9)
+    thesis = np.c_[theta[:, :3], theta4, theta5]
+    miss = angle_between_deg(needle_direction(forward_kinematics(arm, thesis)), n)
+    negative = r[:, 0] < 0
+    assert negative.sum() > 500
+    assert miss[~negative].max() < 1e-9
+    assert miss[negative].min() > 180.0 - 2 * 50.0 - 1e-6  # θ4 off by 180° turns the needle by 180° − 2|θ5|

@@ -1,0 +1,283 @@
+"""Plan the needle from a case's target images (thesis Chapter 5, Section 6.2).
+
+``plan_case`` is what ``planner3d plan`` prints and what the viewer re-runs after every pick:
+
+1. Picks (raw pixels, both views): the four wrist markers, the entry and the target. Each is
+   refined from the image first (``detection.snap``): markers to their blob centres, entry and
+   target to the washer ring or calyx under them (switchable).
+2. Triangulation of all six points in the calibration's world frame.
+3. Wrist registration: the marker file fitted to the triangulated markers (rigid, default) or the
+   thesis's l1/l2 construction (5.2.2) -> T_world_wrist.
+4. World -> base through the wrist (eqs. 5.1, 5.3) with the joint angles read at imaging.
+5. The needle along entry -> target, the gyro-centre ``gyro_offset_mm`` before the entry, IK
+   (5.3.1), the insertion depth from the gyro-centre to the target.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from planner3d.arm.description import ArmDescription, load_arm
+from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
+from planner3d.arm.kinematics import forward_kinematics
+from planner3d.detection.snap import SnapResult, snap_pick
+from planner3d.errors import PlannerError
+from planner3d.geometry.calibration import ViewCalibration
+from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
+from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
+from planner3d.io.case import RecordedCase, ViewSelection
+from planner3d.io.marker_files import MarkerSet
+from planner3d.targeting.registration import (
+    MARKER_IDS,
+    T_base_world,
+    line_intersection_2d,
+    marker_tilt_deg,
+    rigid_fit,
+    thesis_wrist_frame,
+    transform_points,
+    wrist_marker_centres,
+)
+from planner3d.workflow.calibrate import CaseCalibration
+
+Array = npt.NDArray[np.float64]
+
+REGISTRATIONS = ("rigid", "thesis")
+#: Pick noise assumed for the uncertainty of triangulated points (1 sigma), px.
+PICK_SIGMA_PX = 0.5
+#: Quality limits: a flag is raised beyond them.
+REGISTRATION_RMS_LIMIT_MM = 0.5
+EPIPOLAR_LIMIT_PX = 2.0
+MIN_ENTRY_TARGET_MM = 5.0
+
+
+@dataclass(frozen=True, eq=False)
+class Picks:
+    """The refined picks of one view: marker id -> (2,), entry (2,), target (2,), raw px, and the snaps."""
+
+    wrist_markers: dict[str, Array]
+    entry: Array
+    target: Array
+    snaps: dict[str, SnapResult] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """The five angles to set, and everything they were made from.
+
+    Attributes:
+        joint_angles_deg: shape (5,), θ1…θ5 from IK (the closest alternative if unreachable).
+        joint_angles_display: shape (5,), the same rounded to the read-out step, as the LCD shows.
+        reachable, reasons: IK's verdict and why not.
+        gyro_centre_base_mm, needle_direction_base: the requested gyro-centre and direction, base frame.
+        insertion_depth_mm: gyro-centre to target along the needle, mm.
+        entry_world_mm, target_world_mm: triangulated entry and target, world mm.
+        markers_world_mm: marker id -> (3,), triangulated markers, world mm.
+        T_world_wrist, T_world_base: (4, 4) registration results.
+        registration_rms_mm: the rigid fit's RMS residual (NaN for the thesis method).
+        epipolar_px: point name -> distance of the view-2 pick from the view-1 pick's epipolar line, px.
+        covariance_mm2: "entry" / "target" -> (3, 3) for ``PICK_SIGMA_PX``.
+        flags: quality warnings, one sentence each.
+        picks: view name -> the refined picks used.
+        ik: the IK solution record.
+    """
+
+    joint_angles_deg: Array
+    joint_angles_display: Array
+    reachable: bool
+    reasons: tuple[str, ...]
+    gyro_centre_base_mm: Array
+    needle_direction_base: Array
+    insertion_depth_mm: float
+    entry_world_mm: Array
+    target_world_mm: Array
+    markers_world_mm: dict[str, Array]
+    T_world_wrist: Array
+    T_world_base: Array
+    registration_rms_mm: float
+    epipolar_px: dict[str, float]
+    covariance_mm2: dict[str, Array]
+    flags: tuple[str, ...]
+    picks: dict[str, Picks]
+    ik: IKSolution
+
+    def to_dict(self) -> dict:
+        """The JSON object of ``planner3d plan --json`` (../shared/spec/recorded-case.md)."""
+        return {
+            "joint_angles_deg": self.joint_angles_deg.tolist(),
+            "reachable": self.reachable,
+            "reasons": list(self.reasons),
+            "gyro_centre_base_mm": self.gyro_centre_base_mm.tolist(),
+            "needle_direction_base": self.needle_direction_base.tolist(),
+            "insertion_depth_mm": self.insertion_depth_mm,
+            "joint_angles_display_deg": self.joint_angles_display.tolist(),
+            "entry_world_mm": self.entry_world_mm.tolist(),
+            "target_world_mm": self.target_world_mm.tolist(),
+            "T_world_base": self.T_world_base.tolist(),
+            "registration_rms_mm": self.registration_rms_mm,
+            "epipolar_px": self.epipolar_px,
+            "flags": list(self.flags),
+            "picks": {
+                name: {
+                    "wrist_markers": {k: v.tolist() for k, v in p.wrist_markers.items()},
+                    "entry": p.entry.tolist(),
+                    "target": p.target.tolist(),
+                    "snaps": {k: {"feature": s.feature, "moved_px": s.moved_px} for k, s in p.snaps.items()},
+                }
+                for name, p in self.picks.items()
+            },
+        }
+
+
+def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, snap: bool) -> Picks:
+    """Snap a view's picks to the image features under them (markers always, entry/target if ``snap``)."""
+    missing = [m for m in markers.ids if m not in selection.wrist_markers]
+    if missing or selection.entry is None or selection.target is None:
+        absent = missing + [k for k in ("entry", "target") if getattr(selection, k) is None]
+        raise PlannerError(f"picks missing: {', '.join(absent)}")
+    snaps, wrist = {}, {}
+    for marker_id in markers.ids:
+        result = snap_pick(image, selection.wrist_markers[marker_id], "marker")
+        snaps[marker_id] = result
+        wrist[marker_id] = np.array(result.point_px)
+    points = {}
+    for name in ("entry", "target"):
+        click = np.asarray(getattr(selection, name), dtype=np.float64)
+        if snap:
+            result = snap_pick(image, click, "auto")
+            snaps[name] = result
+            points[name] = np.array(result.point_px)
+        else:
+            points[name] = click
+    return Picks(wrist, points["entry"], points["target"], snaps)
+
+
+def plan_case(
+    case: RecordedCase,
+    calibration: CaseCalibration,
+    selections: dict[str, ViewSelection] | None = None,
+    joint_angles_deg: npt.ArrayLike | None = None,
+    snap: bool = True,
+    registration: str = "rigid",
+    images: dict[str, np.ndarray] | None = None,
+    arm: ArmDescription | None = None,
+) -> Plan:
+    """The five joint angles for a case (module docstring).
+
+    Args:
+        case: the case (target images, marker file, gyro offset, read-out step, arm).
+        calibration: its calibrated views.
+        selections: view name -> picks; None = the case's recorded selections.
+        joint_angles_deg: (5,) θ1…θ5 at imaging; None = the case's.
+        snap: refine entry and target to the image feature under them.
+        registration: ``"rigid"`` (default) or ``"thesis"``.
+        images: view name -> target image (already loaded), else read from the case.
+        arm: the arm description; None = the case's (or the bundled prototype).
+
+    Raises:
+        PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
+    """
+    if registration not in REGISTRATIONS:
+        raise PlannerError(f"unknown registration {registration!r} (expected one of {', '.join(REGISTRATIONS)})")
+    selections = selections if selections is not None else (case.selections or {})
+    names = list(calibration.views)
+    absent = [n for n in names if n not in selections]
+    if absent:
+        raise PlannerError(f"{case.name or case.title}: no picks for view(s) {', '.join(absent)}")
+    theta = joint_angles_deg if joint_angles_deg is not None else case.joint_angles_deg
+    if theta is None or np.shape(theta) != (5,):
+        raise PlannerError(f"{case.name or case.title}: the joint angles read at imaging (joint_angles_deg, 5 values) are needed")
+    if case.gyro_offset_mm is None:
+        raise PlannerError(f"{case.name or case.title}: gyro_offset_mm is needed to place the gyro-centre before the entry")
+    arm = arm or load_arm(case.arm_path())
+    markers = case.load_wrist_markers()
+    images = images or {n: case.load_image(n, "target") for n in names}
+    picks = {n: refine_picks(images[n], selections[n], markers, snap) for n in names}
+    views = calibration.views
+    return plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm, np.asarray(case.joint_step_deg), arm, registration)
+
+
+def plan_from_picks(
+    views: dict[str, ViewCalibration],
+    picks: dict[str, Picks],
+    markers: MarkerSet,
+    theta_imaging_deg: Array,
+    gyro_offset_mm: float,
+    joint_step_deg: Array,
+    arm: ArmDescription,
+    registration: str = "rigid",
+) -> Plan:
+    """Steps 2-5 of the module docstring on already refined picks."""
+    (n1, v1), (n2, v2) = views.items()
+    labels = list(MARKER_IDS) + ["entry", "target"]
+    x1 = np.array([picks[n1].wrist_markers[m] for m in MARKER_IDS] + [picks[n1].entry, picks[n1].target])
+    x2 = np.array([picks[n2].wrist_markers[m] for m in MARKER_IDS] + [picks[n2].entry, picks[n2].target])
+    X = triangulate_raw(v1, v2, x1, x2)
+    markers_world = X[:4]
+    entry, target = X[4], X[5]
+    F = fundamental_from_projections(v1.P, v2.P)
+    lines = epipolar_lines(F, v1.distortion.to_corrected(x1))
+    epipolar = dict(zip(labels, np.abs(point_line_distance(lines, v2.distortion.to_corrected(x2))).tolist()))
+    if registration == "rigid":
+        T_world_wrist, rms = rigid_fit(wrist_marker_centres(markers), markers_world)
+    else:
+        T_world_wrist, rms = thesis_registration(v1, v2, x1[:4], x2[:4], markers_world, markers), float("nan")
+    T_base_wrist = forward_kinematics(arm, theta_imaging_deg)
+    T_bw = T_base_world(T_world_wrist, T_base_wrist)
+    entry_base, target_base = transform_points(T_bw, np.array([entry, target]))
+    axis = target_base - entry_base
+    length = float(np.linalg.norm(axis))
+    if length == 0:
+        raise PlannerError("entry and target triangulate to the same point: pick two distinct points")
+    direction = axis / length
+    gyro = entry_base - gyro_offset_mm * direction
+    ik = inverse_kinematics(arm, gyro, direction)
+    display = np.round(ik.theta_deg / joint_step_deg) * joint_step_deg
+    covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
+    flags = quality_flags(rms, epipolar, length)
+    return Plan(
+        joint_angles_deg=ik.theta_deg,
+        joint_angles_display=display,
+        reachable=ik.reachable,
+        reasons=ik.reasons,
+        gyro_centre_base_mm=gyro,
+        needle_direction_base=direction,
+        insertion_depth_mm=float(np.linalg.norm(target_base - gyro)),
+        entry_world_mm=entry,
+        target_world_mm=target,
+        markers_world_mm=dict(zip(MARKER_IDS, markers_world)),
+        T_world_wrist=T_world_wrist,
+        T_world_base=np.linalg.inv(T_bw),
+        registration_rms_mm=float(rms),
+        epipolar_px=epipolar,
+        covariance_mm2={"entry": covariance[0], "target": covariance[1]},
+        flags=flags,
+        picks=picks,
+        ik=ik,
+    )
+
+
+def thesis_registration(v1: ViewCalibration, v2: ViewCalibration, m1: Array, m2: Array, markers_world: Array, markers: MarkerSet) -> Array:
+    """The thesis's wrist frame (5.2.2): gyro-centre from the marker lines' intersection in each
+    (corrected) image, triangulated; axes from l1, l2 and the tilt (derived from the marker file)."""
+    gyro_px = []
+    for view, m in ((v1, m1), (v2, m2)):
+        c = view.distortion.to_corrected(m)  # rows M1, M2, M3, M4
+        gyro_px.append(view.distortion.to_raw(line_intersection_2d(c[[2, 3]], c[[1, 0]])[None])[0])
+    gyro_world = triangulate_raw(v1, v2, gyro_px[0][None], gyro_px[1][None])[0]
+    return thesis_wrist_frame(markers_world, gyro_world, tilt_deg=marker_tilt_deg(markers))
+
+
+def quality_flags(registration_rms_mm: float, epipolar_px: dict[str, float], entry_target_mm: float) -> tuple[str, ...]:
+    """Warnings a surgeon should see before setting the arm."""
+    flags = []
+    if registration_rms_mm > REGISTRATION_RMS_LIMIT_MM:
+        flags.append(f"wrist registration residual {registration_rms_mm:.2f} mm exceeds {REGISTRATION_RMS_LIMIT_MM} mm: check the marker picks")
+    for name, distance in epipolar_px.items():
+        if distance > EPIPOLAR_LIMIT_PX:
+            flags.append(f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same point")
+    if entry_target_mm < MIN_ENTRY_TARGET_MM:
+        flags.append(f"entry and target are only {entry_target_mm:.1f} mm apart: the needle direction is poorly determined")
+    return tuple(flags)

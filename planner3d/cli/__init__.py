@@ -13,12 +13,12 @@ import sys
 from planner3d import __version__
 from planner3d.errors import PlannerError
 
-SUBCOMMANDS = ("bench", "urdf", "arm")
+SUBCOMMANDS = ("bench", "urdf", "arm", "calibrate", "plan")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand of ``SUBCOMMANDS``."""
-    parser = argparse.ArgumentParser(prog="planner3d", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="planner3d", description="Plan fluoroscopy-guided needle placement with a 5-joint passive arm.")
     parser.add_argument("--version", action="version", version=f"planner3d {__version__}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in SUBCOMMANDS:

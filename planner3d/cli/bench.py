@@ -5,15 +5,17 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHMARKS = ("geometry", "workspace")
+BENCHMARKS = ("geometry", "workspace", "calibrate")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark and print its figures")
     parser.add_argument("name", choices=BENCHMARKS, help="which benchmark")
     parser.add_argument("--quick", action="store_true", help="smaller sizes (for smoke tests)")
+    parser.add_argument("--case", help="a recorded case for the benchmarks that run on one (default: a bundled case)")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    return importlib.import_module(f"planner3d.bench.{args.name}").run(quick=args.quick)
+    options = {"case_path": args.case} if args.case else {}
+    return importlib.import_module(f"planner3d.bench.{args.name}").run(quick=args.quick, **options)

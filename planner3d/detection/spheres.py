@@ -124,10 +124,8 @@ def split_merged(attenuation: Array, labels: np.ndarray, label: int, count: int,
     for _ in range(10):
         nearest = np.argmin(((points[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
         centres = np.array([np.average(points[nearest == k], axis=0, weights=weights[nearest == k]) if np.any(nearest == k) else centres[k] for k in range(count)])
-    margin = int(radius + 4)
     x0, x1 = max(0, xs.min() - 4), min(attenuation.shape[1], xs.max() + 5)
     y0, y1 = max(0, ys.min() - 4), min(attenuation.shape[0], ys.max() + 5)
-    del margin
     gy, gx = np.mgrid[y0:y1, x0:x1]
     patch = attenuation[y0:y1, x0:x1]
     peak = patch.max()

@@ -1,0 +1,48 @@
+"""``planner3d plan CASE [--json]``: the five joint angles from the case's recorded picks (thesis 6.2)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from planner3d.io.case import load_case
+from planner3d.workflow.calibrate import calibrate_case
+from planner3d.workflow.plan import REGISTRATIONS, Plan, plan_case
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("plan", help="plan the needle from a recorded case's picks")
+    parser.add_argument("case", help="the recorded-case folder (with selections)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
+    parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
+    parser.add_argument("--registration", choices=REGISTRATIONS, default="rigid", help="wrist registration (default: rigid fit)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    case = load_case(args.case)
+    calibration = calibrate_case(case)
+    if not calibration.accepted:
+        print("warning: the calibration was rejected: " + "; ".join(calibration.report.reasons), file=sys.stderr)
+    plan = plan_case(case, calibration, snap=not args.no_snap, registration=args.registration)
+    if args.json:
+        data = plan.to_dict()
+        data["calibration_accepted"] = calibration.accepted
+        print(json.dumps(data))
+    else:
+        print(plan_table(plan, case.joint_step_deg))
+    return 0
+
+
+def plan_table(plan: Plan, step_deg) -> str:
+    """The plan as the surgeon reads it: the angles as the LCD shows them, depth, verdict, flags."""
+    lines = ["Set the arm to:"]
+    for i, (value, step) in enumerate(zip(plan.joint_angles_display, step_deg), 1):
+        decimals = 2 if step < 0.1 else 1
+        lines.append(f"  theta{i} = {value:8.{decimals}f} deg   (step {step:.3f} deg)")
+    lines.append(f"Insertion depth (gyro-centre to target): {plan.insertion_depth_mm:.1f} mm")
+    lines.append("Reachable: yes" if plan.reachable else "NOT REACHABLE: " + "; ".join(plan.reasons) + " (angles shown are the closest reachable alternative)")
+    lines.append(f"Wrist registration residual: {plan.registration_rms_mm:.2f} mm")
+    lines += [f"  warning: {flag}" for flag in plan.flags]
+    return "\n".join(lines)

@@ -1,0 +1,56 @@
+"""PNG plots the command line writes (drawn with OpenCV; saved atomically)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from planner3d.io.case import RecordedCase
+from planner3d.io.images import write_bytes_atomic
+from planner3d.workflow.calibrate import CaseCalibration
+
+SCALE = 0.5
+RESIDUAL_GAIN = 50.0
+BLUE, RED, GREEN, GREY = (200, 80, 0), (0, 0, 220), (0, 150, 0), (120, 120, 120)
+
+
+def calibration_plot(case: RecordedCase, result: CaseCalibration) -> np.ndarray:
+    """Thesis Figure 6.3 for both views: detected centres (blue circles), their distortion-corrected
+    positions (red crosses, joined to the detection), and each sphere's reprojection residual in
+    the raw image magnified x50 (green). Returns a BGR image."""
+    panels = []
+    for name, calibration in result.views.items():
+        view = result.results[name]
+        h, w = case.carm.image_size_px[::-1] if case.carm.image_size_px else (1024, 1280)
+        panel = np.full((int(h * SCALE) + 40, int(w * SCALE), 3), 255, np.uint8)
+        c = np.array(view.circle.centre_px) * SCALE
+        cv2.circle(panel, tuple(int(v) for v in c), int(view.circle.radius_px * SCALE), GREY, 1, cv2.LINE_AA)
+        found = view.match.found
+        detected = view.centres_raw_px[found]
+        corrected = calibration.distortion.to_corrected(detected)
+        residuals = calibration.residuals_px
+        for d, k, r in zip(detected * SCALE, corrected * SCALE, residuals * SCALE * RESIDUAL_GAIN):
+            cv2.line(panel, _pt(d), _pt(k), GREY, 1, cv2.LINE_AA)
+            cv2.circle(panel, _pt(d), 4, BLUE, 1, cv2.LINE_AA)
+            cv2.drawMarker(panel, _pt(k), RED, cv2.MARKER_CROSS, 8, 1, cv2.LINE_AA)
+            cv2.arrowedLine(panel, _pt(d), _pt(d + r), GREEN, 1, cv2.LINE_AA, tipLength=0.2)
+        text = f"{name}: {found.sum()} spheres, model {calibration.distortion.name}, RMS {calibration.rms_px:.3f} px"
+        cv2.putText(panel, text, (8, panel.shape[0] - 22), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        legend = "blue: detected  red: corrected  green: residual x50"
+        cv2.putText(panel, legend, (8, panel.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        panels.append(panel)
+    return np.hstack(panels)
+
+
+def write_calibration_plot(path: str | Path, case: RecordedCase, result: CaseCalibration) -> None:
+    """Write ``calibration_plot`` as a PNG, atomically."""
+    ok, data = cv2.imencode(".png", calibration_plot(case, result))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    write_bytes_atomic(path, data.tobytes())
+
+
+def _pt(p: np.ndarray) -> tuple[int, int]:
+    return int(round(p[0])), int(round(p[1]))

@@ -30,7 +30,10 @@ from planner3d.detection.viewing_circle import ViewingCircle
 Array = npt.NDArray[np.float64]
 
 CENTROID_ITERATIONS = 8
+BACKGROUND_REDUCTION = 4
 WINDOW_MARGIN_PX = 3.0
+#: A blob must clear the field's rim by this much beyond its radius to count, px.
+RIM_CLEARANCE_PX = 2.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,13 +55,22 @@ class SphereDetections:
 
 
 def attenuation_image(image: np.ndarray, max_radius_px: float) -> Array:
-    """a = log(background) - log(image), background by a closing wider than any sphere (H, W)."""
+    """a = log(background) - log(image), shape (H, W).
+
+    The background is a grey-level closing wider than any sphere, computed on a 4x reduced image
+    (the background is smooth; this keeps the closing fast) and enlarged back.
+    """
     grey = image.astype(np.float32) + 1.0
-    size = int(2 * np.ceil(2.2 * max_radius_px) + 1)
+    h, w = grey.shape
+    factor = BACKGROUND_REDUCTION if min(h, w) >= 64 * BACKGROUND_REDUCTION else 1
+    small = cv2.resize(grey, (w // factor, h // factor), interpolation=cv2.INTER_AREA) if factor > 1 else grey
+    size = int(2 * np.ceil(2.2 * max_radius_px / factor) + 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
-    background = cv2.morphologyEx(grey, cv2.MORPH_CLOSE, kernel)
-    background = cv2.GaussianBlur(background, (0, 0), 2.0)
-    return np.maximum(np.log(background) - np.log(grey), 0.0).astype(np.float64)
+    background = cv2.morphologyEx(small, cv2.MORPH_CLOSE, kernel)
+    background = cv2.GaussianBlur(background, (0, 0), max(2.0 / factor, 0.8))
+    if factor > 1:
+        background = cv2.resize(background, (w, h), interpolation=cv2.INTER_LINEAR)
+    return np.maximum(np.log(np.maximum(background, grey)) - np.log(grey), 0.0).astype(np.float64)
 
 
 def noise_level(attenuation: Array, inside: npt.NDArray[np.bool_]) -> float:
@@ -113,9 +125,16 @@ def sphere_profiles(params: Array, xs: Array, ys: Array) -> Array:
     return model
 
 
-def split_merged(attenuation: Array, labels: np.ndarray, label: int, count: int, radius: float) -> list[Array]:
+def region_pixels(labels: np.ndarray, stats: np.ndarray, label: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column indices of one connected region, searched within its bounding box only."""
+    x, y, w, h = stats[label, :4]
+    ys, xs = np.nonzero(labels[y : y + h, x : x + w] == label)
+    return ys + y, xs + x
+
+
+def split_merged(attenuation: Array, labels: np.ndarray, stats: np.ndarray, label: int, count: int, radius: float) -> list[Array]:
     """Centres of ``count`` touching spheres in one region, by a joint fit of sphere profiles."""
-    ys, xs = np.nonzero(labels == label)
+    ys, xs = region_pixels(labels, stats, label)
     weights = attenuation[ys, xs]
     points = np.column_stack([xs, ys]).astype(np.float64)
     # weighted k-means for a start
@@ -167,13 +186,13 @@ def detect_spheres(
         area = stats[label, cv2.CC_STAT_AREA]
         if area < area_single_min:
             continue
-        ys, xs = np.nonzero(labels == label)
+        ys, xs = region_pixels(labels, stats, label)
         weights = a[ys, xs]
         start = np.array([np.average(xs, weights=weights), np.average(ys, weights=weights)])
         r_region = np.sqrt(area / np.pi)
         if area > 1.6 * np.pi * r_region_single(r_min, r_max) ** 2 and area < 4.5 * area_single_max:
             n = int(np.clip(round(area / (np.pi * r_region_single(r_min, r_max) ** 2)), 2, 4))
-            for c in split_merged(a, labels, label, n, r_region_single(r_min, r_max)):
+            for c in split_merged(a, labels, stats, label, n, r_region_single(r_min, r_max)):
                 centres.append(c)
                 radii.append(np.nan)
                 merged.append(True)
@@ -186,6 +205,8 @@ def detect_spheres(
             continue
         if a[int(round(centre[1])), int(round(centre[0]))] < 0.5 * weights.max():
             continue  # a ring (washer) or a crescent, not a filled disc
+        if circle.radius_px - np.hypot(*(centre - circle.centre_px)) < radius + RIM_CLEARANCE_PX:
+            continue  # cut by the field stop: its centroid would be biased
         centres.append(centre)
         radii.append(radius)
         merged.append(False)

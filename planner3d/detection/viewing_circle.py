@@ -32,8 +32,8 @@ class ViewingCircle:
 
     def mask(self, shape: tuple[int, int], margin_px: float = 0.0) -> npt.NDArray[np.bool_]:
         """Boolean image of ``shape`` (H, W), True inside the field shrunk by ``margin_px``."""
-        ys, xs = np.mgrid[0 : shape[0], 0 : shape[1]]
-        return np.hypot(xs - self.centre_px[0], ys - self.centre_px[1]) <= self.radius_px - margin_px
+        ys, xs = np.ogrid[0 : shape[0], 0 : shape[1]]
+        return (xs - self.centre_px[0]) ** 2 + (ys - self.centre_px[1]) ** 2 <= (self.radius_px - margin_px) ** 2
 
 
 def fit_circle(points: Array) -> tuple[Array, float]:

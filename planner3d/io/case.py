@@ -167,10 +167,13 @@ _TRUTH_ARRAYS = {
 
 @dataclass(frozen=True, eq=False)
 class GroundTruth:
-    """What really was there (module docstring); ``entry_world_mm``/``target_world_mm`` shape (3,), mm."""
+    """What really was there (module docstring); ``entry_world_mm``/``target_world_mm`` shape (3,), mm.
 
-    entry_world_mm: npt.NDArray[np.float64]
-    target_world_mm: npt.NDArray[np.float64]
+    Entry and target are None only in a calibration-only case (no target images).
+    """
+
+    entry_world_mm: npt.NDArray[np.float64] | None
+    target_world_mm: npt.NDArray[np.float64] | None
     joint_angles_deg: npt.NDArray[np.float64] | None = None
     T_world_base: npt.NDArray[np.float64] | None = None
     views: Mapping[str, ViewTruth] = field(default_factory=dict)
@@ -552,13 +555,17 @@ def _array(value: object, shape: tuple[int, ...], name: str, p: _Problems) -> np
 
 
 def _parse_truth(value: object, views: list[CaseView], p: _Problems) -> GroundTruth | None:
+    targeting = any(v.target_image is not None for v in views)
     if value is None:
         return None
     if not isinstance(value, dict):
         p.add("ground_truth", f"must be an object, got {value!r}")
         return None
-    entry = _array(value.get("entry_world_mm"), (3,), "ground_truth.entry_world_mm", p)
-    target = _array(value.get("target_world_mm"), (3,), "ground_truth.target_world_mm", p)
+    entry = target = None
+    if value.get("entry_world_mm") is not None or targeting:
+        entry = _array(value.get("entry_world_mm"), (3,), "ground_truth.entry_world_mm", p)
+    if value.get("target_world_mm") is not None or targeting:
+        target = _array(value.get("target_world_mm"), (3,), "ground_truth.target_world_mm", p)
     angles = value.get("joint_angles_deg")
     angles = _array(angles, (N_JOINTS,), "ground_truth.joint_angles_deg", p) if angles is not None else None
     T = value.get("T_world_base")
@@ -588,7 +595,7 @@ def _parse_truth(value: object, views: list[CaseView], p: _Problems) -> GroundTr
     scene = value.get("scene")
     if scene is not None and not isinstance(scene, dict):
         p.add("ground_truth.scene", f"must be an object, got {scene!r}")
-    if entry is None or target is None:
+    if targeting and (entry is None or target is None):
         return None
     return GroundTruth(entry, target, angles, T, truth_views, scene)
 
@@ -683,7 +690,11 @@ def _view_truth_json(vt: ViewTruth) -> dict:
 
 
 def _truth_json(truth: GroundTruth) -> dict:
-    out: dict = {"entry_world_mm": _as_list(truth.entry_world_mm), "target_world_mm": _as_list(truth.target_world_mm)}
+    out: dict = {}
+    if truth.entry_world_mm is not None:
+        out["entry_world_mm"] = _as_list(truth.entry_world_mm)
+    if truth.target_world_mm is not None:
+        out["target_world_mm"] = _as_list(truth.target_world_mm)
     if truth.joint_angles_deg is not None:
         out["joint_angles_deg"] = _as_list(truth.joint_angles_deg)
     if truth.T_world_base is not None:

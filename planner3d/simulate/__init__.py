@@ -1,0 +1,13 @@
+"""A simulated C-arm theatre: cone-beam X-ray images with known ground truth, written as recorded cases.
+
+Layers, one module each:
+
+- ``carm``: C-arm pose geometry (hardware README "C-arm") -> the true pinhole P = K R [I | -C].
+- ``intensifier``: the true image-intensifier distortion field and the video chain (vignetting,
+  blur, quantum noise, 8-bit display, circular field, burned-in text).
+- ``raycast``: exact line integrals (chord lengths) of rays through convex solids and shells.
+- ``scene``: what is in the beam: calibration object, phantoms, the arm at its joint angles.
+- ``render``: one image from bodies, camera and intensifier.
+- ``theatre``: a session (poses, re-positioning, read-out, clicks) -> a recorded case with truth.
+- ``library``: the bundled library of the thesis's test campaign (``assets/cases``).
+"""

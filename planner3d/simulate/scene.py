@@ -9,7 +9,7 @@ contrast medium clearly visible and perspex, PVC and foam faint (hardware README
 from __future__ import annotations
 
 import types
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -324,8 +324,23 @@ def arm_bodies(
     out.append(ring("inner yoke", gyro, W[:3, 0], 2 * (marker_radius - 5), 2 * min(marker_radius + 5, r_in), 16.0, pvc))
     needle = -W[:3, 0]
     offset, length = arm.link("needle_guide_offset_mm"), arm.link("needle_guide_length_mm")
-    out.append(rod("needle guide", gyro + offset * needle, gyro + (offset + length) * needle,
-                   arm.link("needle_guide_outer_diameter_mm"), pvc, bore_mm=1.5))  # fmt: skip
+    guide = arm.link("needle_guide_outer_diameter_mm")
+    out.append(rod("needle guide", gyro + offset * needle, gyro + (offset + length) * needle, guide, pvc,
+                   bore_mm=guide - 2.0))  # fmt: skip
     for marker_id, centre, diameter in zip(markers.ids, transform(W, markers.centres_mm), markers.diameters_mm):
         out.append(sphere(f"marker {marker_id}", centre, diameter, MU_PER_MM["steel"]))
     return out
+
+
+def centred_on_wrist(scene, T_world_bed: npt.ArrayLike, gyro_offset_mm: float, xy_bed_mm: npt.ArrayLike):
+    """The scene moved across the bed so that the midpoint of target and gyro-centre lies over ``xy_bed_mm``.
+
+    For an oblique approach the gyro-centre sits far to one side of the target; a surgeon then
+    places the patient (or the C) so that both stay in view. Returns a scene of the same type.
+    """
+    entry, target = scene.entry_target_world(T_world_bed)
+    gyro = entry - gyro_offset_mm * (target - entry) / np.linalg.norm(target - entry)
+    mid = transform(np.linalg.inv(np.asarray(T_world_bed)), [(gyro + target) / 2])[0]
+    shift = np.asarray(xy_bed_mm, dtype=np.float64) - mid[:2]
+    c = scene.centre_bed_mm
+    return replace(scene, centre_bed_mm=(float(c[0] + shift[0]), float(c[1] + shift[1]), float(c[2])))

@@ -1,0 +1,34 @@
+"""``planner3d cases [FOLDER] [--json] [--check] [--rebuild]``: the recorded-case library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from planner3d.simulate.library import LIBRARY_SEED, build_library, library_dir, list_cases
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("cases", help="list the recorded cases (default: the bundled library)")
+    parser.add_argument("folder", nargs="?", help="a folder of case folders (default: assets/cases)")
+    parser.add_argument("--json", action="store_true", help="print a JSON list on stdout")
+    parser.add_argument("--check", action="store_true", help="load every case fully (files, images, selections)")
+    parser.add_argument("--rebuild", action="store_true", help="re-make the simulated library into the folder first")
+    parser.add_argument("--seed", type=int, default=LIBRARY_SEED, help=f"library seed for --rebuild (default {LIBRARY_SEED})")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    folder = args.folder or library_dir()
+    if args.rebuild:
+        build_library(folder, seed=args.seed, overwrite=True, progress=lambda line: print(line, file=sys.stderr))
+    cases = list_cases(folder, validate=args.check)
+    if args.json:
+        print(json.dumps([c.to_json() for c in cases]))
+        return 0
+    width = max((len(c.name) for c in cases), default=4)
+    print(f"{'name':<{width}}  {'scene':<11} {'selections':<10}  title")
+    for c in cases:
+        print(f"{c.name:<{width}}  {c.scene:<11} {'yes' if c.has_selections else 'no':<10}  {c.title}")
+    return 0

@@ -77,3 +77,17 @@ def stereo() -> StereoScene:
     radii = {"entry": 3.0, "target": 4.5, "M1": 2.0, "M2": 2.0, "M3": 2.0, "M4": 2.0}
     images = {name: blob_image(list(raw[name].values()), [radii[k] for k in raw[name]], seed=i) for i, name in enumerate(P)}
     return StereoScene(views, images, points, raw, ("M1", "M2", "M3", "M4"))
+
+
+@pytest.fixture(scope="session")
+def simulated_case_folder(tmp_path_factory):
+    """A phantom-1 case from the simulated theatre (seed 1), with ground truth and expert picks."""
+    from planner3d.io.case import write_case
+    from planner3d.simulate.scene import Phantom1
+    from planner3d.simulate.theatre import calibration_shots, draw_session, make_case, targeting
+
+    session = draw_session(1)
+    case, files = make_case(session, "simulated phantom 1", calibration_shots(session), targeting(session, Phantom1(), 0, 40.0))
+    folder = tmp_path_factory.mktemp("cases") / "phantom1-seed1"
+    write_case(case, folder, files)
+    return folder

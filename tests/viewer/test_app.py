@@ -1,0 +1,132 @@
+"""The viewer's handlers on a simulated case, without a browser: calibrate, pick, plan, rehearse, live arm.
+
+Oracles: the simulator's ground truth (noiseless pixels, world points, the arm's true base pose)
+and the arm's forward kinematics, not the viewer's own numbers.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
+from planner3d.errors import PlannerError
+from planner3d.io.case import load_case
+from planner3d.viewer.app import PlannerViewer
+from planner3d.viewer.placement import world_from_pixel
+from planner3d.workflow.calibrate import calibrate_case
+from planner3d.workflow.plan import plan_case
+
+
+@pytest.fixture(scope="module")
+def viewer(simulated_case_folder, tmp_path_factory):
+    v = PlannerViewer(load_case(simulated_case_folder), port=8620, history_path=tmp_path_factory.mktemp("db") / "r.sqlite")
+    v.calibrate()
+    v.proceed()
+    yield v
+    v.stop()
+
+
+def point_line_distance(point, origin, direction):
+    d = direction / np.linalg.norm(direction)
+    offset = point - origin
+    return float(np.linalg.norm(offset - (offset @ d) * d))
+
+
+def test_calibration_report_and_volume_are_shown(viewer):
+    assert viewer.calibration.accepted
+    assert "PASS" in viewer.gui_report.content and "ground truth (mm)" in viewer.gui_report.content
+    assert not viewer.gui_proceed.disabled
+    # The images now sit on the calibrated detector planes: the source is the calibrated camera centre.
+    truth = viewer.case.ground_truth
+    from planner3d.geometry.camera import camera_centre
+
+    for n in viewer.names:
+        assert np.linalg.norm(viewer.placements[n].source_mm - camera_centre(truth.views[n].target_P)) < 10.0
+
+
+def test_recorded_picks_give_the_command_lines_plan(viewer):
+    expected = plan_case(viewer.case, calibrate_case(viewer.case))
+    np.testing.assert_allclose(viewer.plan.joint_angles_deg, expected.joint_angles_deg, atol=1e-6)
+    assert viewer.plan.insertion_depth_mm == pytest.approx(expected.insertion_depth_mm, abs=1e-6)
+    assert "Insertion depth" in viewer.gui_plan.content
+
+
+def test_picks_at_true_pixels_plan_a_needle_through_the_true_entry_and_target(viewer):
+    truth = viewer.case.ground_truth
+    viewer.gui_snap_feature.value = False
+    viewer.gui_snap_curve.value = False
+    viewer._set_snaps()
+    # The true imaging-time angles, typed in: the read-out's quantisation (up to half a count per
+    # joint, a millimetre or two at the wrist) is the accuracy report's business, not the viewer's.
+    viewer.set_joint_angles(truth.joint_angles_deg)
+    for n in viewer.names:
+        vt = truth.views[n]
+        for marker_id, px in zip(viewer.markers.ids, vt.marker_centres_px):
+            viewer.pick(n, px, kind=marker_id)
+        viewer.pick(n, vt.entry_px, kind="entry")
+        viewer.pick(n, vt.target_px, kind="target")
+    # The world points are off by the C-arm's re-positioning between the calibration and the target
+    # images (thesis 7.4.1, a few px here), but the wrist markers move with them, so what counts is
+    # the needle relative to the arm. Set the arm to the planned angles on its TRUE base: the needle must pass the true points.
+    T_world_wrist = truth.T_world_base @ forward_kinematics(viewer.arm, viewer.plan.joint_angles_deg)
+    origin, direction = gyro_centre(T_world_wrist), needle_direction(T_world_wrist)
+    assert point_line_distance(truth.target_world_mm, origin, direction) < 0.5
+    assert point_line_distance(truth.entry_world_mm, origin, direction) < 0.5
+    # And the needle's tip reaches the target at the planned depth (depth runs along the beams,
+    # the 20 degree pair's weak direction: 1.14 mm off on this case).
+    tip = origin + viewer.plan.insertion_depth_mm * direction
+    assert np.linalg.norm(tip - truth.target_world_mm) < 1.5
+
+
+def test_a_click_ray_through_a_pixel_picks_that_pixel(viewer):
+    placement = viewer.placements["0deg"]
+    pixel = np.array([612.3, 455.8])
+    on_image = world_from_pixel(placement, pixel[np.newaxis])[0]
+    eye = placement.source_mm + np.array([30.0, -20.0, 50.0])
+    got = viewer.pick_from_ray("0deg", eye, on_image - eye)
+    np.testing.assert_allclose(got, pixel, atol=1e-6)
+    assert viewer.last_pick[0] == "0deg"
+    np.testing.assert_allclose(viewer.last_pick[2], pixel, atol=1e-6)
+    assert viewer.pick_from_ray("0deg", eye, eye - on_image) is None  # pointing away
+
+
+def test_rehearsal_scores_against_ground_truth_and_keeps_history(viewer):
+    truth = viewer.case.ground_truth
+    viewer.gui_trainee.value = "Dr Test"
+    viewer.start_attempt()
+    assert viewer.session.picks() == ()
+    with pytest.raises(PlannerError, match="entry and the target"):
+        viewer.score()
+    for n in viewer.names:
+        viewer.pick(n, truth.views[n].entry_px + [1.0, 0.0], kind="entry")
+        viewer.pick(n, truth.views[n].target_px, kind="target")
+    attempt = viewer.score()
+    assert attempt.score.picks == 4
+    expected_target = np.linalg.norm(viewer.session.triangulated("target") - truth.target_world_mm)
+    assert attempt.score.target_miss_mm == pytest.approx(expected_target)
+    expected_entry = np.linalg.norm(viewer.session.triangulated("entry") - truth.entry_world_mm)
+    assert attempt.score.entry_miss_mm == pytest.approx(expected_entry) and expected_entry > 0
+    assert attempt.trainee == "Dr Test" and f"{attempt.score.target_miss_mm:.2f}" in viewer.gui_history.content
+    assert len(viewer.history.attempts("Dr Test", viewer.case.name)) == 1
+    assert viewer.server.scene.get_handle_by_name("/truth/target") is not None
+
+
+def test_live_arm_follows_at_20_hz_and_captures_the_imaging_angles(viewer):
+    viewer.start_live_arm()  # a simulated arm at the imaging angles, over TCP on 127.0.0.1
+    reading = viewer.live.reader.wait_for(lambda r: r.is_live, 5.0)
+    assert reading.is_live, reading.message
+    before, t0 = viewer.live.updates, time.monotonic()
+    time.sleep(1.0)
+    rate = (viewer.live.updates - before) / (time.monotonic() - t0)
+    assert rate >= 20.0 and viewer.live.last_error is None
+    target = np.array([20.0, 10.0, -35.0, 5.0, -12.0])  # well inside every potentiometer's travel
+    viewer.simulated_arm.set_theta(target)
+    viewer.live.reader.wait_for(lambda r: r.is_live and abs(r.theta_deg[0] - target[0]) < 0.3, 2.0)
+    time.sleep(0.1)  # a few follower periods
+    viewer.capture_imaging_angles()
+    np.testing.assert_allclose(viewer.theta_imaging, target, atol=viewer.live_step_deg.max())
+    np.testing.assert_allclose([h.value for h in viewer.gui_theta], target, atol=viewer.live_step_deg.max())
+    assert "live" in viewer.gui_live.content

@@ -77,3 +77,33 @@ def ellipse_of_conic(Q: npt.ArrayLike) -> tuple[Array, Array, float]:
 def sphere_image_centre(P: npt.ArrayLike, centre_mm: npt.ArrayLike, radius_mm: float) -> Array:
     """(2,) ideal-pixel centre of a sphere's elliptical image."""
     return ellipse_of_conic(sphere_conic(P, centre_mm, radius_mm))[0]
+
+
+def ellipse_outline(centre: npt.ArrayLike, semi_axes: npt.ArrayLike, angle_rad: float, n: int = 720) -> Array:
+    """(n, 2) points around an ellipse (centre, (major, minor), major-axis angle), counter-clockwise in (x, y)."""
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    u = np.array([np.cos(angle_rad), np.sin(angle_rad)])
+    v = np.array([-u[1], u[0]])
+    return np.asarray(centre) + np.outer(semi_axes[0] * np.cos(t), u) + np.outer(semi_axes[1] * np.sin(t), v)
+
+
+def polygon_centroid(points: npt.ArrayLike) -> Array:
+    """(2,) area centroid of a simple polygon given by its vertices (n, 2) (shoelace formula)."""
+    p = np.asarray(points, dtype=np.float64)
+    x, y = p[:, 0], p[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = cross.sum() / 2.0
+    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * area)
+
+
+def raw_blob_centroid(P: npt.ArrayLike, distort, centre_mm: npt.ArrayLike, radius_mm: float) -> Array:
+    """(2,) area centroid of a sphere's silhouette in the *raw* image.
+
+    The ideal silhouette is the sphere's conic; its outline is mapped through ``distort`` (ideal ->
+    raw pixels, (n, 2) -> (n, 2)) and the centroid of the resulting polygon taken. A distortion that
+    magnifies one side of a blob more than the other moves this centroid away from the image of the
+    ellipse's centre (by up to ~0.05 px at the field edge).
+    """
+    c, axes, angle = ellipse_of_conic(sphere_conic(P, centre_mm, radius_mm))
+    return polygon_centroid(distort(ellipse_outline(c, axes, angle)))

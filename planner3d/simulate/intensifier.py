@@ -279,16 +279,18 @@ def video_chain(
     """
     log_t = np.asarray(log_transmission, dtype=np.float64)
     h, w = log_t.shape
-    mask = field_mask((h, w), chain.field_centre_px, chain.field_radius_px)
-    quanta = rng.poisson(chain.photons_per_px * np.exp(log_t) * (mask > 0)).astype(np.float32)
-    light = cv2.GaussianBlur(quanta / np.float32(chain.photons_per_px), (0, 0), chain.blur_sigma_px)
     y, x = np.ogrid[:h, :w]
-    r2 = ((x - chain.field_centre_px[0]) ** 2 + (y - chain.field_centre_px[1]) ** 2) / chain.field_radius_px**2
-    light = light * (1.0 - chain.vignetting * r2).astype(np.float32)
+    r2 = (((x - chain.field_centre_px[0]) ** 2 + (y - chain.field_centre_px[1]) ** 2) / chain.field_radius_px**2).astype(np.float32)
+    mask = np.clip((chain.field_radius_px * (1.0 - np.sqrt(r2))) / np.float32(1.5) + np.float32(0.5), 0.0, 1.0)
+    lit = mask > 0
+    quanta = np.zeros((h, w), dtype=np.float32)
+    quanta[lit] = rng.poisson(chain.photons_per_px * np.exp(log_t[lit]))
+    light = cv2.GaussianBlur(quanta * np.float32(1.0 / chain.photons_per_px), (0, 0), chain.blur_sigma_px)
+    light *= np.float32(1.0) - np.float32(chain.vignetting) * r2
     inside = light[mask >= 1.0]
     reference = np.percentile(inside[:: max(1, inside.size // 20000)], chain.abc_percentile) if inside.size else 1.0
-    level = np.clip(light / max(float(reference), 1e-6), 0.0, 1.05) ** chain.gamma
-    grey = (chain.black_level + (chain.white_level - chain.black_level) * level) * mask
+    level = np.clip(light * np.float32(1.0 / max(float(reference), 1e-6)), 0.0, 1.05) ** np.float32(chain.gamma)
+    grey = (np.float32(chain.black_level) + np.float32(chain.white_level - chain.black_level) * level) * mask
     image = np.clip(np.rint(grey), 0, 255).astype(np.uint8)
     burn_in_text(image, text)
     return image

@@ -70,7 +70,12 @@ class Exposure:
         ideal = self.ideal_map.reshape(-1, 2)
         out = np.full((ideal.shape[0], 3), np.nan, dtype=np.float32)
         valid = np.isfinite(ideal[:, 0])
-        out[valid] = self.directions(ideal[valid])
+        Minv = self._inverse_M
+        # float32 is ample here (direction error ~1e-8 rad): these rays serve only the faint bodies
+        d = (ideal[valid] - self.field.centre_px).astype(np.float32) @ Minv[:, :2].T.astype(np.float32)
+        d += (Minv[:, :2] @ np.asarray(self.field.centre_px) + Minv[:, 2]).astype(np.float32)
+        d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+        out[valid] = d
         return out.reshape(self.height_px, self.width_px, 3)
 
     def raw_of_world(self, X_world: npt.ArrayLike) -> Array:
@@ -199,11 +204,14 @@ def _fine_log_transmission(body: Body, exposure: Exposure, origin: Array, box, s
     centre, d_dx, d_dy = _box_ideal(exposure, box)
     mu = body.mu_per_mm
     chord = body.chord(origin, exposure.directions(centre.reshape(-1, 2))).reshape(h, w)
-    hits = []
-    for sx, sy in ((-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)):
-        corner = centre + sx * d_dx + sy * d_dy
-        hits.append(body.chord(origin, exposure.directions(corner.reshape(-1, 2))).reshape(h, w) > 0)
-    hits = np.stack(hits)
+    # pixel corners on a shared (h + 1, w + 1) grid, each from its nearest pixel centre and the Jacobian
+    r = np.minimum(np.arange(h + 1), h - 1)
+    c = np.minimum(np.arange(w + 1), w - 1)
+    sy = np.where(np.arange(h + 1) < h, -0.5, 0.5)[:, None, None]
+    sx = np.where(np.arange(w + 1) < w, -0.5, 0.5)[None, :, None]
+    corner = centre[r][:, c] + sx * d_dx[r][:, c] + sy * d_dy[r][:, c]
+    grid = body.chord(origin, exposure.directions(corner.reshape(-1, 2))).reshape(h + 1, w + 1) > 0
+    hits = np.stack([grid[:-1, :-1], grid[:-1, 1:], grid[1:, :-1], grid[1:, 1:]])
     outline = (hits.any(axis=0) != hits.all(axis=0)) | (hits.any(axis=0) != (chord > 0))
     grown = outline.copy()
     grown[1:] |= outline[:-1]

@@ -36,7 +36,7 @@ from planner3d.io.case import (
 from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
 from planner3d.paths import assets_dir
 from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_camera, carm_projection, rotation_z
-from planner3d.simulate.conics import sphere_image_centre
+from planner3d.simulate.conics import raw_blob_centroid
 from planner3d.simulate.intensifier import IntensifierBuild, VideoChain, field_for_pose
 from planner3d.simulate.render import Exposure, render_image
 from planner3d.simulate.scene import (
@@ -177,7 +177,7 @@ def draw_session(
         earth_field_ut=(11.0 * np.cos(heading), 11.0 * np.sin(heading), 23.6),  # Cape Town: 26 µT, inclination -65°
         s_per_ut_rad=5.0e-4,
         s_intrinsic_rad=float(rng.normal(0.003, 0.001)),
-        deflection_per_ut_px=0.2,
+        deflection_per_ut_px=0.15,
         centre_offset_px=tuple(rng.normal(0.0, 3.0, 2)),
     )
     roll = rng.normal(s.roll_deg, s.roll_sd_deg)
@@ -386,9 +386,8 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
 
 
 def blob_centres_raw(exposure: Exposure, centres_mm: Array, diameters_mm: Array) -> Array:
-    """(N, 2) raw pixel of the centre of each sphere's imaged ellipse (the distortion applied to it)."""
-    ideal = np.array([sphere_image_centre(exposure.P, c, d / 2) for c, d in zip(centres_mm, diameters_mm)])
-    return exposure.field.distort(ideal)
+    """(N, 2) area centroid of each sphere's silhouette in the raw image (``conics.raw_blob_centroid``)."""
+    return np.array([raw_blob_centroid(exposure.P, exposure.field.distort, c, d / 2) for c, d in zip(centres_mm, diameters_mm)])
 
 
 def _clicks(session: Session, e: Exposure, markers_world: Array, entry: Array, target: Array, rng) -> ViewSelection:

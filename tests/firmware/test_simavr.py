@@ -1,10 +1,10 @@
 """The unmodified firmware end to end in simavr: pot voltages in, counts and angles out on the
 serial line (read with pyserial from the harness's pty) and on the LCD (simavr's HD44780 model).
 
-Oracles: the converter transfer functions (ATmega328P datasheet §24.7: count = floor(1024 Vin /
-Vref), clipped to 1023, which simavr implements as floor(1023 Vin / Vref): voltages are chosen
-where both agree; MCP3208 datasheet: floor(4096 Vin / Vref)), exact rational arithmetic for the
-angles, and the LCD layout of firmware/README.md.
+Oracles: the converters' transfer functions (ATmega328P datasheet, "ADC Conversion Result":
+count = floor(1024 Vin / Vref) clipped to 1023, which simavr models as floor(1023 Vin / Vref):
+the voltages are chosen where both agree; MCP3208 datasheet: floor(4096 Vin / Vref)), exact
+rational arithmetic for the angles, and the LCD layout of firmware/README.md.
 """
 
 from __future__ import annotations

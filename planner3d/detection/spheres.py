@@ -5,12 +5,12 @@ Default pipeline (``detect_spheres``):
 1. Attenuation image: the smooth background (vignetting, perspex, soft tissue) is estimated by a
    grey-level closing larger than any sphere, and a = log(background) - log(image): metal is dark
    on a light background, so a is the sphere's line integral up to the video chain.
-2. Candidates: connected regions of a above a noise-scaled threshold inside the viewing circle,
-   kept if their size fits the expected imaged radius.
-3. Centre: the attenuation-weighted centroid in a disc around the region, re-centred until it
-   stops moving (a sphere's chord-length profile is symmetric about its centre's image).
-   Regions holding two touching spheres (the cone beam merges some pairs) are split by fitting a
-   sum of sphere profiles.
+2. Candidates: local maxima of a centre-surround response at the spheres' scale inside the
+   viewing circle (a sphere on a wider dark structure is still found on its own).
+3. Centre: the background-subtracted attenuation's weighted centroid in a disc, re-centred until
+   it stops moving (a sphere's chord-length profile is symmetric about its centre's image), and
+   the radius from its second moment. Two touching spheres (the cone beam merges some pairs)
+   are fitted jointly as a sum of sphere profiles.
 
 ``detect_spheres_thesis`` is the thesis's baseline (threshold, Canny, contours,
 minEnclosingCircle, radius and viewing-circle filters), kept for comparison.
@@ -34,6 +34,8 @@ BACKGROUND_REDUCTION = 4
 WINDOW_MARGIN_PX = 3.0
 #: A blob must clear the field's rim by this much beyond its radius to count, px.
 RIM_CLEARANCE_PX = 2.0
+#: Candidates weaker than this fraction of the strongest blob response are ignored.
+PEAK_FRACTION = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,7 +66,7 @@ def attenuation_image(image: np.ndarray, max_radius_px: float) -> Array:
     h, w = grey.shape
     factor = BACKGROUND_REDUCTION if min(h, w) >= 64 * BACKGROUND_REDUCTION else 1
     small = cv2.resize(grey, (w // factor, h // factor), interpolation=cv2.INTER_AREA) if factor > 1 else grey
-    size = int(2 * np.ceil(2.2 * max_radius_px / factor) + 1)
+    size = int(2 * np.ceil((max_radius_px + 4.0) / factor) + 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
     background = cv2.morphologyEx(small, cv2.MORPH_CLOSE, kernel)
     background = cv2.GaussianBlur(background, (0, 0), max(2.0 / factor, 0.8))
@@ -79,16 +81,14 @@ def noise_level(attenuation: Array, inside: npt.NDArray[np.bool_]) -> float:
     return float(1.4826 * np.median(np.abs(values - np.median(values)))) + 1e-6
 
 
-def candidate_regions(attenuation: Array, inside: npt.NDArray[np.bool_], threshold: float) -> tuple[int, np.ndarray, np.ndarray]:
-    """Connected regions (8-connected) of attenuation > threshold inside the field."""
-    binary = ((attenuation > threshold) & inside).astype(np.uint8)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    return count, labels, stats
+def weighted_centroid(attenuation: Array, start: Array, radius: float, window: float | None = None) -> Array:
+    """Attenuation-weighted centroid in a disc, re-centred until it moves < 1e-4 px (2,).
 
-
-def weighted_centroid(attenuation: Array, start: Array, radius: float) -> Array:
-    """Attenuation-weighted centroid in a disc, re-centred until it moves < 1e-4 px (2,)."""
+    ``window`` bounds how far from ``start`` the disc may wander (default: its radius).
+    """
     h, w = attenuation.shape
+    origin = start.astype(np.float64)
+    limit = radius if window is None else window
     centre = start.astype(np.float64)
     for _ in range(CENTROID_ITERATIONS):
         x0, x1 = int(max(0, np.floor(centre[0] - radius))), int(min(w, np.ceil(centre[0] + radius) + 1))
@@ -99,6 +99,8 @@ def weighted_centroid(attenuation: Array, start: Array, radius: float) -> Array:
         if total <= 0:
             return centre
         new = np.array([(weights * xs).sum(), (weights * ys).sum()]) / total
+        if np.linalg.norm(new - origin) > limit:
+            return new
         moved = np.linalg.norm(new - centre)
         centre = new
         if moved < 1e-4:
@@ -125,30 +127,19 @@ def sphere_profiles(params: Array, xs: Array, ys: Array) -> Array:
     return model
 
 
-def region_pixels(labels: np.ndarray, stats: np.ndarray, label: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column indices of one connected region, searched within its bounding box only."""
-    x, y, w, h = stats[label, :4]
-    ys, xs = np.nonzero(labels[y : y + h, x : x + w] == label)
-    return ys + y, xs + x
+def split_merged(attenuation: Array, centres: list[Array], radii: list[float], background: float) -> list[Array]:
+    """Centres of touching spheres by a joint least-squares fit of their chord profiles.
 
-
-def split_merged(attenuation: Array, labels: np.ndarray, stats: np.ndarray, label: int, count: int, radius: float) -> list[Array]:
-    """Centres of ``count`` touching spheres in one region, by a joint fit of sphere profiles."""
-    ys, xs = region_pixels(labels, stats, label)
-    weights = attenuation[ys, xs]
-    points = np.column_stack([xs, ys]).astype(np.float64)
-    # weighted k-means for a start
-    order = np.argsort(points[:, 0] if np.ptp(points[:, 0]) > np.ptp(points[:, 1]) else points[:, 1])
-    centres = np.array([np.average(points[chunk], axis=0, weights=weights[chunk]) for chunk in np.array_split(order, count)])
-    for _ in range(10):
-        nearest = np.argmin(((points[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
-        centres = np.array([np.average(points[nearest == k], axis=0, weights=weights[nearest == k]) if np.any(nearest == k) else centres[k] for k in range(count)])
-    x0, x1 = max(0, xs.min() - 4), min(attenuation.shape[1], xs.max() + 5)
-    y0, y1 = max(0, ys.min() - 4), min(attenuation.shape[0], ys.max() + 5)
-    gy, gx = np.mgrid[y0:y1, x0:x1]
-    patch = attenuation[y0:y1, x0:x1]
-    peak = patch.max()
-    start = np.concatenate([[c[0], c[1], radius, peak / radius] for c in centres])
+    Args:
+        attenuation: the attenuation image.  centres, radii: the separate estimates (starts).
+        background: local background attenuation under the pair.
+    """
+    half = max(np.linalg.norm(c - centres[0]) + r for c, r in zip(centres, radii)) + 4.0
+    middle = np.mean(centres, axis=0)
+    gy, gx, patch = window(attenuation, middle, half)
+    patch = patch - background
+    peak = float(patch.max())
+    start = np.concatenate([[c[0], c[1], r, peak / max(r, 1.0)] for c, r in zip(centres, radii)])
     fit = scipy.optimize.least_squares(lambda p: (sphere_profiles(p, gx, gy) - patch).ravel(), start, method="lm")
     return [row[:2] for row in fit.x.reshape(-1, 4)]
 
@@ -160,62 +151,117 @@ def detect_spheres(
     threshold_sigmas: float = 8.0,
     edge_margin_px: float = 4.0,
 ) -> SphereDetections:
-    """Find sphere blobs and their sub-pixel centres (the default pipeline above).
+    """Find sphere blobs and their sub-pixel centres.
+
+    Candidates are the local maxima of a centre-surround (difference of Gaussians) response of the
+    attenuation image at the spheres' scale, so a sphere lying on a wider dark structure (a yoke, a
+    plate edge) is still found on its own. Each is then measured against its local background
+    (the median attenuation in an annulus around it): the background-subtracted attenuation's
+    weighted centroid, re-centred until it stops moving, and its radius from the second moment.
+    Two spheres closer than their radii allow are fitted jointly (``split_merged``).
 
     Args:
         image: shape (H, W), grey, metal dark on light.
-        circle: the viewing circle; blobs closer than ``edge_margin_px`` to its rim are dropped.
+        circle: the viewing circle; blobs that it cuts are dropped.
         radius_range_px: (min, max) expected imaged sphere radius, px.
-        threshold_sigmas: region threshold in noise sigmas of the attenuation image.
-        edge_margin_px: margin inside the field's rim.
+        threshold_sigmas: candidate threshold in noise sigmas of the response.
+        edge_margin_px: no candidate closer than this to the rim.
 
     Returns:
         SphereDetections, in no particular order.
     """
     r_min, r_max = radius_range_px
+    r_mid = float(np.sqrt(r_min * r_max))
     a = attenuation_image(image, r_max)
     inside = circle.mask(a.shape, margin_px=edge_margin_px)
-    sigma = noise_level(a, inside)
-    strong = np.percentile(a[inside], 99.9)
-    threshold = max(threshold_sigmas * sigma, 0.2 * strong)
-    count, labels, stats = candidate_regions(a, inside, threshold)
-    area_single_max = np.pi * (1.15 * r_max) ** 2
-    area_single_min = 0.25 * np.pi * r_min**2
-    centres, radii, merged = [], [], []
-    for label in range(1, count):
-        area = stats[label, cv2.CC_STAT_AREA]
-        if area < area_single_min:
+    a32 = a.astype(np.float32)
+    response = cv2.GaussianBlur(a32, (0, 0), 0.5 * r_mid) - cv2.GaussianBlur(a32, (0, 0), 1.5 * r_mid)
+    sigma = noise_level(response, inside)
+    size = int(2 * np.floor(r_min) + 1)
+    peaks = (response >= cv2.dilate(response, np.ones((size, size), np.uint8))) & inside
+    threshold = max(threshold_sigmas * sigma, PEAK_FRACTION * float(response[peaks].max(initial=0.0)))
+    ys, xs = np.nonzero(peaks & (response > threshold))
+    order = np.argsort(-response[ys, xs])
+    blobs = []
+    for x, y in zip(xs[order], ys[order]):
+        if any(np.hypot(x - b[0][0], y - b[0][1]) < r_min for b in blobs):
+            continue  # a second maximum on the same blob
+        measured = measure_blob(a, np.array([x, y], dtype=np.float64), r_mid)
+        if measured is None:
             continue
-        ys, xs = region_pixels(labels, stats, label)
-        weights = a[ys, xs]
-        start = np.array([np.average(xs, weights=weights), np.average(ys, weights=weights)])
-        r_region = np.sqrt(area / np.pi)
-        if area > 1.6 * np.pi * r_region_single(r_min, r_max) ** 2 and area < 4.5 * area_single_max:
-            n = int(np.clip(round(area / (np.pi * r_region_single(r_min, r_max) ** 2)), 2, 4))
-            for c in split_merged(a, labels, stats, label, n, r_region_single(r_min, r_max)):
-                centres.append(c)
-                radii.append(np.nan)
-                merged.append(True)
-            continue
-        if area > area_single_max:
-            continue
-        centre = weighted_centroid(a, start, r_region + WINDOW_MARGIN_PX)
-        radius = profile_radius(a, centre, r_region + WINDOW_MARGIN_PX)
+        centre, radius, background = measured
         if not (0.7 * r_min <= radius <= 1.3 * r_max):
             continue
-        if a[int(round(centre[1])), int(round(centre[0]))] < 0.5 * weights.max():
-            continue  # a ring (washer) or a crescent, not a filled disc
         if circle.radius_px - np.hypot(*(centre - circle.centre_px)) < radius + RIM_CLEARANCE_PX:
             continue  # cut by the field stop: its centroid would be biased
-        centres.append(centre)
-        radii.append(radius)
-        merged.append(False)
-    return SphereDetections(np.array(centres).reshape(-1, 2), np.array(radii), np.array(merged, dtype=bool))
+        blobs.append((centre, radius, background))
+    return resolve_touching(a, blobs)
 
 
-def r_region_single(r_min: float, r_max: float) -> float:
-    """The radius of a single sphere's thresholded region, taken midway in the expected range."""
-    return 0.5 * (r_min + r_max)
+def measure_blob(attenuation: Array, start: Array, radius: float) -> tuple[Array, float, float] | None:
+    """Centre (2,), radius and local background of the blob near ``start``, or None if no filled disc.
+
+    The background is the median in an annulus [r + 3, r + 7] px; centre and radius are refined
+    together three times (the window follows the radius).
+    """
+    half = int(np.ceil(3 * radius + 12))
+    h, w = attenuation.shape
+    x0, y0 = int(max(0, start[0] - half)), int(max(0, start[1] - half))
+    local = attenuation[y0 : int(min(h, start[1] + half + 1)), x0 : int(min(w, start[0] + half + 1))]
+    offset = np.array([x0, y0], dtype=np.float64)
+    centre = start - offset
+    background = 0.0
+    for _ in range(3):
+        background = annulus_median(local, centre, radius + 3.0, radius + 7.0)
+        excess = np.maximum(local - background, 0.0)
+        centre = weighted_centroid(excess, centre, radius + WINDOW_MARGIN_PX, window=radius + 8.0)
+        radius = profile_radius(excess, centre, radius + WINDOW_MARGIN_PX)
+        if not np.isfinite(radius) or radius <= 0 or radius > half / 3:
+            return None
+    row, col = int(round(centre[1])), int(round(centre[0]))
+    if not (0 <= row < local.shape[0] and 0 <= col < local.shape[1]):
+        return None
+    disc = disc_values(local, centre, radius) - background
+    if disc.size == 0 or local[row, col] - background < 0.5 * disc.max():
+        return None  # a ring (washer) or a crescent, not a filled disc
+    return centre + offset, float(radius), float(background)
+
+
+def resolve_touching(attenuation: Array, blobs: list[tuple[Array, float, float]]) -> SphereDetections:
+    """Refit pairs of blobs whose measurement windows overlap by a joint two-sphere fit."""
+    centres = [b[0] for b in blobs]
+    merged = np.zeros(len(blobs), dtype=bool)
+    for i in range(len(blobs)):
+        for j in range(i + 1, len(blobs)):
+            (ci, ri, bi), (cj, rj, bj) = blobs[i], blobs[j]
+            if np.linalg.norm(ci - cj) < ri + rj + WINDOW_MARGIN_PX:
+                centres[i], centres[j] = split_merged(attenuation, [ci, cj], [ri, rj], 0.5 * (bi + bj))
+                merged[i] = merged[j] = True
+    radii = np.array([b[1] for b in blobs])
+    return SphereDetections(np.array(centres).reshape(-1, 2), radii, merged)
+
+
+def annulus_median(attenuation: Array, centre: Array, inner: float, outer: float) -> float:
+    """Median attenuation in the annulus inner <= d < outer around ``centre``."""
+    ys, xs, patch = window(attenuation, centre, outer)
+    d2 = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2
+    ring = patch[(d2 >= inner**2) & (d2 < outer**2)]
+    return float(np.median(ring)) if ring.size else 0.0
+
+
+def disc_values(attenuation: Array, centre: Array, radius: float) -> Array:
+    """The attenuation values within ``radius`` of ``centre``."""
+    ys, xs, patch = window(attenuation, centre, radius)
+    return patch[(xs - centre[0]) ** 2 + (ys - centre[1]) ** 2 <= radius**2]
+
+
+def window(attenuation: Array, centre: Array, half: float) -> tuple[Array, Array, Array]:
+    """Pixel coordinate grids and values of the square window of half-size ``half`` (clipped)."""
+    h, w = attenuation.shape
+    x0, x1 = int(max(0, np.floor(centre[0] - half))), int(min(w, np.ceil(centre[0] + half) + 1))
+    y0, y1 = int(max(0, np.floor(centre[1] - half))), int(min(h, np.ceil(centre[1] + half) + 1))
+    ys, xs = np.mgrid[y0:y1, x0:x1]
+    return ys, xs, attenuation[y0:y1, x0:x1]
 
 
 def detect_spheres_thesis(

@@ -24,6 +24,8 @@ from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.detection.snap import SnapResult, snap_pick
+from planner3d.detection.viewing_circle import find_viewing_circle
+from planner3d.detection.wrist_markers import marker_candidates, snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
@@ -40,7 +42,7 @@ from planner3d.targeting.registration import (
     transform_points,
     wrist_marker_centres,
 )
-from planner3d.workflow.calibrate import CaseCalibration
+from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
 Array = npt.NDArray[np.float64]
 
@@ -131,17 +133,31 @@ class Plan:
         }
 
 
-def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, snap: bool) -> Picks:
-    """Snap a view's picks to the image features under them (markers always, entry/target if ``snap``)."""
+def marker_candidates_of(case: RecordedCase, image: np.ndarray, markers: MarkerSet, source: str = "target image") -> Array:
+    """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image."""
+    circle = find_viewing_circle(image, source)
+    return marker_candidates(image, circle, expected_radius_px(case, float(np.median(markers.diameters_mm))))
+
+
+def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, candidates: Array, snap: bool) -> Picks:
+    """Refine a view's picks from the image (thesis 6.2, improved).
+
+    Marker clicks take the sub-pixel centre of the marker candidate within 5 px (the thesis's
+    rule; a click with none stays as clicked and is reported); entry and target snap to the
+    feature under them if ``snap``.
+    """
     missing = [m for m in markers.ids if m not in selection.wrist_markers]
     if missing or selection.entry is None or selection.target is None:
         absent = missing + [k for k in ("entry", "target") if getattr(selection, k) is None]
         raise PlannerError(f"picks missing: {', '.join(absent)}")
     snaps, wrist = {}, {}
     for marker_id in markers.ids:
-        result = snap_pick(image, selection.wrist_markers[marker_id], "marker")
-        snaps[marker_id] = result
-        wrist[marker_id] = np.array(result.point_px)
+        click = np.asarray(selection.wrist_markers[marker_id], dtype=np.float64)
+        centre = snap_to_candidate(candidates, click)
+        point = click if centre is None else centre
+        feature = "none" if centre is None else "marker"
+        snaps[marker_id] = SnapResult(tuple(point), tuple(click), feature, float(np.linalg.norm(point - click)))
+        wrist[marker_id] = point
     points = {}
     for name in ("entry", "target"):
         click = np.asarray(getattr(selection, name), dtype=np.float64)
@@ -194,7 +210,7 @@ def plan_case(
     arm = arm or load_arm(case.arm_path())
     markers = case.load_wrist_markers()
     images = images or {n: case.load_image(n, "target") for n in names}
-    picks = {n: refine_picks(images[n], selections[n], markers, snap) for n in names}
+    picks = {n: refine_picks(images[n], selections[n], markers, marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))), snap) for n in names}
     views = calibration.views
     return plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm, np.asarray(case.joint_step_deg), arm, registration)
 

@@ -51,7 +51,8 @@ REGISTRATIONS = ("rigid", "thesis")
 PICK_SIGMA_PX = 0.5
 #: Quality limits: a flag is raised beyond them.
 REGISTRATION_RMS_LIMIT_MM = 0.5
-EPIPOLAR_LIMIT_PX = 2.0
+#: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal
+EPIPOLAR_LIMIT_PX = 6.0
 MIN_ENTRY_TARGET_MM = 5.0
 
 

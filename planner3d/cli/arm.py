@@ -2,7 +2,8 @@
 
 Shows the link status and, while live, θ1…θ5 from the arm file's read-out calibration; stops on
 Ctrl-C or after ``--duration`` seconds. ``--simulate`` serves a software arm speaking the real
-protocol on 127.0.0.1 and monitors it. ``--json`` prints the last reading on stdout at the end.
+protocol on 127.0.0.1 and monitors it (``--serve``: only serves it, printing its ``socket://`` URL
+for another program such as the viewer). ``--json`` prints the last reading on stdout at the end.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import asdict
 
@@ -39,6 +41,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="DEG",
         help="with --simulate: hold these joint angles (default: a slow ±10° sweep about zero)",
     )
+    parser.add_argument(
+        "--serve",
+        action="store_true",
+        help="with --simulate: only serve the simulated arm for another program (prints its socket:// URL)",
+    )
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     parser.add_argument(
         "--write-lcd-calibration",
@@ -50,8 +57,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.theta is not None and not args.simulate:
-        raise PlannerError("--theta only applies with --simulate")
+    if (args.theta is not None or args.serve) and not args.simulate:
+        raise PlannerError("--theta and --serve only apply with --simulate")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise PlannerError(f"--duration must be a positive number of seconds, not {args.duration}")
     mapping = load_readout_mapping(args.arm)
@@ -63,6 +70,8 @@ def _run(args: argparse.Namespace) -> int:
         else:
             simulated = SimulatedArm(mapping, motion=_sweep)
         port = simulated.serve_tcp()
+        if args.serve:
+            return _serve(simulated, port, args.duration)
     reading = None
     try:
         with JointReader(port, mapping) as reader:
@@ -73,6 +82,22 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(reading_to_json(reading), indent=2))
     return 0 if reading.is_live else 1
+
+
+def _serve(simulated: SimulatedArm, url: str, duration: float | None) -> int:
+    """Keep the simulated arm served (one client at a time) until Ctrl-C or ``duration``."""
+    print(url, flush=True)
+    print(f"planner3d arm: simulated arm on {url} (Ctrl-C to stop)", file=sys.stderr)
+    try:
+        if duration is None:
+            threading.Event().wait()
+        else:
+            time.sleep(duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        simulated.close()
+    return 0
 
 
 def _sweep(t: float) -> np.ndarray:

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 
 from planner3d.cli import main
 from planner3d.readout.mapping import load_readout_mapping
+from planner3d.readout.reader import JointReader
 
 
 def test_simulated_arm_monitor_json(capsys):
@@ -39,10 +42,32 @@ def test_missing_port_exits_1_with_the_reason(capsys):
 
 def test_bad_options_are_refused(capsys, tmp_path):
     assert main(["arm", "--port", "loop://", "--theta", "1", "2", "3", "4", "5", "--duration", "0.1"]) == 2
-    assert "--theta only applies with --simulate" in capsys.readouterr().err
+    assert "--theta and --serve only apply with --simulate" in capsys.readouterr().err
     assert main(["arm", "--simulate", "--duration", "-1"]) == 2
     assert "--duration must be a positive number" in capsys.readouterr().err
     bad = tmp_path / "arm.json"
     bad.write_text('{"readout": {"adc_bits": 14, "joints": []}}')
     assert main(["arm", "--simulate", "--arm", str(bad), "--duration", "0.1"]) == 2
     assert "readout.adc_bits" in capsys.readouterr().err
+
+
+def test_serve_only_gives_a_url_another_program_reads():
+    process = subprocess.Popen(
+        [sys.executable, "-m", "planner3d", "arm", "--simulate", "--serve", "--theta", "5", "6", "7", "8", "9", "--duration", "20"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        url = process.stdout.readline().strip()
+        assert url.startswith("socket://127.0.0.1:"), process.stderr.read()
+        with JointReader(url) as reader:
+            reading = reader.wait_for(lambda r: r.is_live, 5.0)
+        assert reading.is_live, reading.message
+        step = load_readout_mapping().step_deg
+        assert np.all(np.abs(reading.theta_deg - [5, 6, 7, 8, 9]) <= step / 2 + 1e-9)
+    finally:
+        process.terminate()
+        process.wait(timeout=5)
+        process.stdout.close()
+        process.stderr.close()

@@ -16,6 +16,8 @@
  *
  * Control, one line per command on stdin; replies on stdout (simavr's own chatter is discarded):
  *   mv CH MILLIVOLTS  ->  @ok
+ *   spike CH MILLIVOLTS PERIOD  ->  @ok   every PERIOD-th on-chip conversion of CH reads
+ *                                         MILLIVOLTS instead (PERIOD 0: off): filter tests
  *   lcd               ->  @lcd <row 0, 16 chars>|<row 1, 16 chars>
  *   time              ->  @time <simulated milliseconds>
  *   quit (or EOF)     ->  @bye
@@ -115,9 +117,23 @@ static void cs_hook(struct avr_irq_t *irq, uint32_t value, void *param) {
 }
 
 /* ---- potentiometers, LCD, EEPROM ---------------------------------------------------------- */
+static uint32_t spike_mv[8], spike_period[8], conversions[8];
+
 static void set_millivolts(int channel, uint32_t mv) {
   channel_mv[channel] = mv;
   if (!use_mcp3208) avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + channel), mv);
+}
+
+/* A conversion starts: the wiper voltage for it (the steady one, or a spike). */
+static void adc_trigger_hook(struct avr_irq_t *irq, uint32_t value, void *param) {
+  union { avr_adc_mux_t mux; uint32_t v; } e = {.v = value};
+  (void)irq; (void)param;
+  if (e.mux.kind != ADC_MUX_SINGLE || e.mux.src >= N_CHANNELS) return;
+  int channel = e.mux.src;
+  if (!spike_period[channel]) return;
+  int spike = ++conversions[channel] % spike_period[channel] == 0;
+  avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + channel),
+                spike ? spike_mv[channel] : channel_mv[channel]);
 }
 
 static void print_lcd(void) {
@@ -155,9 +171,15 @@ static size_t ctl_len = 0;
 /* Returns 0 when the harness should stop. */
 static int handle_control(const char *line, const char *eeprom_path) {
   int channel;
-  unsigned mv;
+  unsigned mv, period;
   if (sscanf(line, "mv %d %u", &channel, &mv) == 2 && channel >= 0 && channel < N_CHANNELS) {
     set_millivolts(channel, mv);
+    fprintf(ctl, "@ok\n");
+  } else if (sscanf(line, "spike %d %u %u", &channel, &mv, &period) == 3 && channel >= 0 && channel < N_CHANNELS) {
+    spike_mv[channel] = mv;
+    spike_period[channel] = period;
+    conversions[channel] = 0;
+    if (!period) set_millivolts(channel, channel_mv[channel]);
     fprintf(ctl, "@ok\n");
   } else if (strcmp(line, "lcd") == 0) {
     print_lcd();
@@ -239,6 +261,7 @@ int main(int argc, char **argv) {
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_SPI_GETIRQ(0), SPI_IRQ_OUTPUT), spi_out_hook, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 2), cs_hook, NULL);
   }
+  avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger_hook, NULL);
   for (int c = 0; c < N_CHANNELS; ++c) set_millivolts(c, VREF_MV / 2);
 
   if (openpty(&pty_master, &pty_slave, NULL, NULL, NULL) != 0) {

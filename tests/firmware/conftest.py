@@ -119,6 +119,11 @@ class SimulatedBoard:
         self._send(f"mv {channel} {millivolts}")
         self._reply("@ok")
 
+    def set_spikes(self, channel: int, millivolts: int, period: int) -> None:
+        """Every ``period``-th conversion of ``channel`` reads ``millivolts`` (0: no spikes)."""
+        self._send(f"spike {channel} {millivolts} {period}")
+        self._reply("@ok")
+
     def sim_ms(self) -> float:
         self._send("time")
         return float(self._reply("@time").split()[1])

@@ -112,6 +112,23 @@ def test_onchip_adc_counts_and_lcd(firmware_onchip, simulated_board):
     assert all(m.counts == counts for m in more)
 
 
+def test_trimmed_mean_rejects_spikes(firmware_onchip, simulated_board):
+    """Up to 3 outliers among a joint's 10 kept conversions per frame leave its count exact."""
+    base = (204, 512, 700, 511, 511)
+    board = simulated_board(firmware_onchip)
+    for channel, count in enumerate(base[:3]):
+        board.set_millivolts(channel, millivolts_for_count(count))
+    board.set_spikes(0, VREF_MV, 4)  # 2-3 full-scale spikes per frame
+    board.set_spikes(1, 0, 5)  # 2 spikes to 0 V per frame
+    board.set_spikes(2, VREF_MV, 2)  # half the conversions: more than the filter can drop
+    board.run_for_ms(30)
+    with serial.Serial(board.port, 115200, timeout=1.0) as port:
+        samples = read_messages(port, 20)[1:]
+    assert all(s.counts[:2] == base[:2] for s in samples), [s.counts for s in samples]
+    # the spikes do arrive: where they outnumber the trim, the count moves off the steady value
+    assert all(s.counts[2] > base[2] for s in samples)
+
+
 def test_identify_offsets_and_eeprom_persistence(firmware_onchip, simulated_board, tmp_path):
     eeprom = tmp_path / "eeprom.bin"
     count = 700

@@ -20,7 +20,7 @@ import numpy as np
 
 from planner3d.errors import PlannerError
 from planner3d.readout.mapping import load_readout_mapping
-from planner3d.readout.reader import JointReader, LinkStatus, Reading
+from planner3d.readout.reader import JointReader, Reading
 from planner3d.readout.simulator import SimulatedArm
 
 REFRESH_S = 0.1

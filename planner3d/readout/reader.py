@@ -141,7 +141,6 @@ class JointReader:
         identify_timeout_s: float = 3.0,
         retry_s: float = 0.5,
         start: bool = True,
-        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.port = port
         self.mapping = mapping if mapping is not None else load_readout_mapping()
@@ -149,7 +148,6 @@ class JointReader:
         self._silent_after_s = silent_after_s
         self._identify_timeout_s = identify_timeout_s
         self._retry_s = retry_s
-        self._clock = clock
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"JointReader({port})", daemon=True)
@@ -167,6 +165,7 @@ class JointReader:
         self._last_device_error = ""
         self._counters = LinkCounters()
         self._outbox: list[bytes] = []
+        self._crash: str | None = None
         if start:
             self.start()
 
@@ -190,7 +189,7 @@ class JointReader:
 
     def latest(self) -> Reading:
         """The latest sample with its age and the link status (never blocks on the port)."""
-        now = self._clock()
+        now = time.monotonic()
         with self._lock:
             sample = self._sample
             age = None if sample is None else now - sample.received_s
@@ -231,6 +230,8 @@ class JointReader:
         c = self._counters
         if self._closed:
             return LinkStatus.CLOSED, "reader closed"
+        if self._crash is not None:
+            return LinkStatus.DISCONNECTED, f"{self.port}: the reader stopped ({self._crash})"
         if not self._open:
             return LinkStatus.DISCONNECTED, f"{self.port}: {self._last_error} (retrying every {self._retry_s:g} s)"
         quiet = now - (self._last_byte_s if self._last_byte_s is not None else self._opened_s)
@@ -255,6 +256,14 @@ class JointReader:
 
     # ---- the thread ------------------------------------------------------------------------
     def _run(self) -> None:
+        try:
+            self._follow()
+        except Exception as exc:
+            with self._lock:
+                self._crash = repr(exc)  # a bug, not a wire fault: shown as a status, then raised
+            raise
+
+    def _follow(self) -> None:
         splitter = LineSplitter()
         port = None
         while not self._stop.is_set():
@@ -276,7 +285,7 @@ class JointReader:
             if data:
                 overflows, synced = splitter.overflows, splitter.synced
                 lines = splitter.feed(data)
-                self._receive(lines, splitter.overflows - overflows, self._clock())
+                self._receive(lines, splitter.overflows - overflows, time.monotonic())
                 if splitter.synced and not synced:
                     self._prompt_now()
         if port is not None:
@@ -293,7 +302,7 @@ class JointReader:
             return None
         with self._lock:
             self._open = True
-            self._opened_s = self._clock()
+            self._opened_s = time.monotonic()
             self._last_byte_s = None
             self._last_prompt_s = self._opened_s  # first prompt once in sync, or after PROMPT_S
             self._identity = None
@@ -316,7 +325,7 @@ class JointReader:
 
     def _due_commands(self) -> list[bytes]:
         """Queued commands, plus ``ID`` until identified and ``START`` while no sample is live."""
-        now = self._clock()
+        now = time.monotonic()
         with self._lock:
             commands, self._outbox = self._outbox, []
             if now - self._last_prompt_s >= PROMPT_S:

@@ -255,3 +255,17 @@ def test_checksum_helper_is_the_one_the_lines_carry():
     line = encode_sample(3, (1, 2, 3, 4, 5))
     payload, crc = line[1:].rstrip(b"\r\n").split(b"*")
     assert int(crc, 16) == line_checksum(payload)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_bug_in_the_reader_thread_is_a_status_not_a_live_angle(monkeypatch, mapping):
+    import planner3d.readout.reader as reader_module
+
+    def broken(*args):
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(reader_module, "counts_to_theta", broken)
+    with SimulatedArm(mapping) as arm, JointReader(arm.serve_tcp(), mapping, **FAST) as reader:
+        reading = reader.wait_for(lambda r: "stopped" in r.message, 2.0)
+    assert reading.status is LinkStatus.DISCONNECTED and reading.theta_deg is None
+    assert "RuntimeError('injected')" in reading.message

@@ -94,6 +94,34 @@ def theta_to_counts(mapping: ReadoutMapping, theta_deg: npt.ArrayLike) -> npt.ND
     return np.clip(np.rint(scale), 0, mapping.full_scale).astype(np.int64)
 
 
+def quantise_theta(mapping: ReadoutMapping, theta_deg: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The nearest angle the read-out can show: θ rounded to a whole count (thesis Section 7.4.4).
+
+    Args:
+        theta_deg: shape (..., 5), degrees.
+
+    Returns:
+        shape (..., 5), degrees, on the count grid (clipped to the potentiometers' travel).
+    """
+    return counts_to_theta(mapping, theta_to_counts(mapping, theta_deg))
+
+
+def within_one_count(
+    mapping: ReadoutMapping, target_deg: npt.ArrayLike, current_deg: npt.ArrayLike
+) -> npt.NDArray[np.bool_]:
+    """Per joint, whether the current angle is within one read-out count of the target.
+
+    Args:
+        target_deg: shape (..., 5), the planned joint angles, degrees.
+        current_deg: shape (..., 5), the live joint angles, degrees.
+
+    Returns:
+        shape (..., 5), True where |target − current| <= range / (2**bits − 1).
+    """
+    difference = np.abs(np.asarray(target_deg, dtype=np.float64) - np.asarray(current_deg, dtype=np.float64))
+    return difference <= mapping.step_deg * (1 + 1e-9)
+
+
 def lcd_calibration(mapping: ReadoutMapping) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """The firmware's EEPROM values for this mapping: offsets in centidegrees and signs (5 each)."""
     return tuple(int(round(v * 100)) for v in mapping.offset_deg), tuple(int(s) for s in mapping.sign)

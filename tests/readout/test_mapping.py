@@ -10,7 +10,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from planner3d.errors import PlannerError
-from planner3d.readout.mapping import ReadoutMapping, counts_to_theta, lcd_calibration, load_readout_mapping, theta_to_counts
+from planner3d.readout.mapping import (
+    ReadoutMapping,
+    counts_to_theta,
+    lcd_calibration,
+    load_readout_mapping,
+    quantise_theta,
+    theta_to_counts,
+    within_one_count,
+)
 
 
 def _write(tmp_path, readout, name="arm.json"):
@@ -109,3 +117,16 @@ def test_non_finite_offset_and_unreadable_files(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(PlannerError, match="not valid JSON"):
         load_readout_mapping(tmp_path / "bad.json")
+
+
+def test_quantise_and_within_one_count():
+    mapping = load_readout_mapping()
+    step = 270 / 1023
+    target = np.array([10.0, 20.0, -30.0, 45.0, 0.0])
+    shown = quantise_theta(mapping, target)
+    # on the count grid: (θ + offset) / step is a whole number, and within half a step of θ
+    grid = (mapping.sign * shown + mapping.offset_deg) / mapping.step_deg
+    np.testing.assert_allclose(grid, np.round(grid), atol=1e-9)
+    assert np.all(np.abs(shown - target) <= mapping.step_deg / 2 + 1e-12)
+    current = target + np.array([step * 0.99, -step, step * 1.01, 0.0, -0.36])
+    np.testing.assert_array_equal(within_one_count(mapping, target, current), [True, True, False, True, False])

@@ -23,9 +23,9 @@ Optional fields this module adds to the format (all may be absent):
     image-intensifier field of that image as a JSON object (``planner3d.simulate.intensifier``
     rebuilds it; it maps ideal -> raw pixels); ``sphere_centres_px`` (35, 2): the raw-pixel image of
     each calibration sphere's centre (projection through P, then the distortion), in the order
-    of the calibration-object file; ``sphere_blob_centres_px`` (35, 2): the raw-pixel image of the
-    centre of each sphere's imaged ellipse (a cone beam does not image a sphere's centre at its
-    blob's centre); ``marker_centres_px`` (4, 2): the same for the wrist markers' centres in the
+    of the calibration-object file; ``sphere_blob_centres_px`` (35, 2): the area centroid of each
+    sphere's silhouette in the raw image (a cone beam does not image a sphere's centre at its
+    blob's centre, and the distortion moves the centroid again); ``marker_centres_px`` (4, 2): the same for the wrist markers' centres in the
     target image (marker-file order); ``entry_px`` / ``target_px`` (2,): noiseless raw pixels of
     the entry and target points in the target image.
   - ``scene``: free JSON object describing what was imaged (kind, phantom sizes, poses).
@@ -56,6 +56,7 @@ VERSION = 1
 CASE_FILE = "case.json"
 N_JOINTS = 5
 IMAGE_KINDS = ("calibration", "target")
+TRAINEE_TITLE = " (trainee copy)"
 
 
 def joint_step_deg(adc_bits: int = 10) -> tuple[float, ...]:
@@ -855,5 +856,6 @@ def trainee_copy(
         raise PlannerError(
             f"{source}: takes its calibration from {calibration_from!r}; its trainee copy must be a sibling folder"
         )
-    copy = replace(case, selections=None, views=views, calibration_from=calibration_from, folder=None)
+    title = case.title if case.title.endswith(TRAINEE_TITLE) else case.title + TRAINEE_TITLE
+    copy = replace(case, title=title, selections=None, views=views, calibration_from=calibration_from, folder=None)
     return write_case(copy, destination, files, overwrite=overwrite)

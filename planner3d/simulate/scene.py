@@ -250,7 +250,7 @@ class PorcineKidney:
         for k in range(self.n_calyces):
             angle = np.radians(-150.0 + 300.0 * (k + rng.uniform(0.2, 0.8)) / self.n_calyces)
             direction = _unit([np.sin(angle), 0.55 + rng.uniform(-0.2, 0.2), np.cos(angle)])
-            length = rng.uniform(16.0, 24.0)
+            length = rng.uniform(22.0, 32.0)
             neck = hilum + direction * length * 0.55
             cup = hilum + direction * length + rng.normal(0.0, 1.0, 3)
             cup_axes = _axes_along(_unit(direction + rng.normal(0.0, 0.25, 3)))

@@ -1,0 +1,105 @@
+"""The bundled case library (assets/cases): complete, valid, within budget, reachable, and re-makeable."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner3d.arm.description import load_arm
+from planner3d.arm.kinematics import forward_kinematics
+from planner3d.cli import main
+from planner3d.io.case import load_case
+from planner3d.simulate.library import (
+    GYRO_OFFSET_MM,
+    TRAINEE_SUFFIX,
+    library_dir,
+    library_plan,
+    list_cases,
+    make_scene,
+)
+from planner3d.simulate.theatre import calibration_shots, draw_session, pointing_pose, targeting
+
+LIBRARY = library_dir()
+PLAN = {p.name: p for p in library_plan()}
+
+
+@pytest.fixture(scope="module")
+def summaries():
+    return {c.name: c for c in list_cases(LIBRARY, validate=True)}
+
+
+def test_library_holds_the_thesis_campaign_and_trainee_copies(summaries) -> None:
+    assert set(summaries) == set(PLAN) | {name + TRAINEE_SUFFIX for name in PLAN}
+    rep1 = [n for n in PLAN if n.startswith("rep1-")]
+    assert len(rep1) == 3 and all(summaries[n].calibration_from is None for n in rep1)  # three full runs
+    rep2 = [n for n in PLAN if n.startswith("rep2-")]
+    assert len(rep2) == 5 and sum(summaries[n].calibration_from == "rep2-pos1" for n in rep2) == 4
+    assert {n for n in PLAN if n.startswith("accuracy-")} == {"accuracy-7mm", "accuracy-5mm", "accuracy-4mm", "accuracy-3mm"}
+    assert {summaries[n].scene for n in PLAN} == {"phantom1", "phantom2", "porcine"}
+    for name in PLAN:
+        assert summaries[name].has_selections and summaries[name].has_ground_truth
+        trainee = summaries[name + TRAINEE_SUFFIX]
+        assert not trainee.has_selections and trainee.has_ground_truth and trainee.calibration_from is not None
+
+
+def test_library_fits_its_size_budget() -> None:
+    total = sum(p.stat().st_size for p in LIBRARY.rglob("*") if p.is_file())
+    assert total < 20e6, f"{total / 1e6:.1f} MB"
+    assert all(p.suffix in (".png", ".json", ".csv", ".md") for p in LIBRARY.rglob("*") if p.is_file())
+
+
+def test_scene_records_match_the_plan() -> None:
+    for name, planned in PLAN.items():
+        truth = load_case(LIBRARY / name, check_images=False).ground_truth
+        phantom = truth.scene["phantom"]
+        if planned.kind == "phantom1":
+            assert phantom["washer_inner_mm"] == planned.washer_mm
+            border = np.hypot(*phantom["centre_bed_mm"][:2])
+            assert border > 60 if name in ("rep2-pos2", "rep2-pos3", "rep2-pos4", "rep2-pos5") else border < 1
+        if planned.kind == "phantom2":
+            assert phantom["calyx"] == planned.calyx
+
+
+def test_every_target_is_reachable_and_the_wrist_in_view() -> None:
+    arm = load_arm()
+    lo, hi = arm.joint_limits_deg.T
+    for name in PLAN:
+        case = load_case(LIBRARY / name, check_images=False)
+        truth = case.ground_truth
+        assert np.all((truth.joint_angles_deg >= lo) & (truth.joint_angles_deg <= hi))
+        entry, target = truth.entry_world_mm, truth.target_world_mm
+        u = (target - entry) / np.linalg.norm(target - entry)
+        T_base_world = np.linalg.inv(truth.T_world_base)
+        gyro = T_base_world[:3, :3] @ (entry - case.gyro_offset_mm * u) + T_base_world[:3, 3]
+        theta = pointing_pose(arm, gyro, T_base_world[:3, :3] @ u)
+        assert theta is not None, name
+        T = forward_kinematics(arm, theta)
+        np.testing.assert_allclose(T[:3, 3], gyro, atol=1e-3)
+        for vt in truth.views.values():
+            r = np.hypot(*(np.vstack([vt.marker_centres_px, vt.entry_px, vt.target_px]) - [639.5, 511.5]).T)
+            assert np.all(r < 480), name
+
+
+def test_cli_lists_the_library(capsys) -> None:
+    assert main(["cases", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert {c["name"] for c in listed} >= set(PLAN)
+    assert main(["cases"]) == 0
+    assert "rep1-run1" in capsys.readouterr().out
+
+
+def test_library_is_remade_from_its_seed() -> None:
+    """Re-render the first case from the plan: the same truth and (up to rounding on another CPU) the same pixels."""
+    planned = PLAN["rep1-run1"]
+    session = draw_session(planned.session_seed)
+    shots = calibration_shots(session)
+    target = targeting(session, make_scene(planned.kind, session), planned.index, GYRO_OFFSET_MM[planned.kind])
+    bundled = load_case(LIBRARY / planned.name)
+    np.testing.assert_allclose(target.theta_true_deg, bundled.ground_truth.joint_angles_deg, atol=1e-9)
+    for view in ("0deg", "20deg"):
+        for made, kind in ((shots[view].image, "calibration"), (target.shots[view].image, "target")):
+            diff = np.abs(made.astype(int) - bundled.load_image(view, kind))
+            assert diff.max() <= 1 and diff.mean() < 1e-3, (view, kind)

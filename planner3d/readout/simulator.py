@@ -200,6 +200,7 @@ class SimulatedArm:
                 return
             with client:
                 client.setblocking(False)
+                client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # a line is sent when written
                 self._serve_fd(client.fileno())
 
     def _serve_fd(self, fd: int) -> None:

@@ -79,6 +79,14 @@ def read_messages(port: serial.Serial, n: int, kind=SampleLine, timeout_s: float
     return found
 
 
+def _newest_sample(port: serial.Serial, board) -> tuple[int, float]:
+    """(seq of the newest sample, simulated ms when it was read): read until caught up."""
+    while True:
+        (sample,) = read_messages(port, 1)
+        if port.in_waiting == 0:
+            return sample.seq, board.sim_ms()
+
+
 @pytest.fixture
 def mapping_10bit_defaults(tmp_path):
     """An arm file whose readout section matches the firmware's LCD defaults (10 bit)."""
@@ -103,10 +111,11 @@ def test_onchip_adc_counts_and_lcd(firmware_onchip, simulated_board):
         assert all(s.counts == counts for s in samples[1:])  # the first may predate the new voltages
         seqs = [s.seq for s in samples]
         assert seqs == list(range(seqs[0], seqs[0] + 5))
-        start_ms = board.sim_ms()
-        more = read_messages(port, 25)
-        rate_hz = 25 / ((board.sim_ms() - start_ms) / 1000)
-    assert 40 < rate_hz < 60  # about 50 Hz of simulated time (the UART is paced to real time)
+        seq_start, start_ms = _newest_sample(port, board)
+        more = read_messages(port, 40)
+        seq_end, end_ms = _newest_sample(port, board)
+    rate_hz = (seq_end - seq_start) / ((end_ms - start_ms) / 1000)
+    assert 45 < rate_hz < 55  # 50 Hz of simulated time
     board.run_for_ms(450)  # two LCD refreshes
     assert board.lcd() == expected_lcd(counts, 10)
     assert all(m.counts == counts for m in more)

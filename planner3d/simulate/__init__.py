@@ -6,8 +6,10 @@ Layers, one module each:
 - ``intensifier``: the true image-intensifier distortion field and the video chain (vignetting,
   blur, quantum noise, 8-bit display, circular field, burned-in text).
 - ``raycast``: exact line integrals (chord lengths) of rays through convex solids and shells.
+- ``conics``: analytic images of spheres and circles (test oracles, blob-centre truth).
 - ``scene``: what is in the beam: calibration object, phantoms, the arm at its joint angles.
 - ``render``: one image from bodies, camera and intensifier.
 - ``theatre``: a session (poses, re-positioning, read-out, clicks) -> a recorded case with truth.
-- ``library``: the bundled library of the thesis's test campaign (``assets/cases``).
+- ``library``: scenes by name, ``simulate_case``, and the bundled library of the thesis's test
+  campaign (``assets/cases``, ``build_library``).
 """

@@ -255,14 +255,6 @@ class VideoChain:
     abc_percentile: float = 97.0
 
 
-def field_mask(shape: tuple[int, int], centre_px: npt.ArrayLike, radius_px: float, edge_px: float = 1.5) -> Array:
-    """Soft-edged circular field stop: 1 inside, 0 outside, shape (H, W)."""
-    h, w = shape
-    y, x = np.ogrid[:h, :w]
-    r = np.hypot(x - centre_px[0], y - centre_px[1])
-    return np.clip((radius_px - r) / edge_px + 0.5, 0.0, 1.0)
-
-
 def video_chain(
     log_transmission: npt.ArrayLike, chain: VideoChain, rng: np.random.Generator, text: tuple[str, ...] = ()
 ) -> npt.NDArray[np.uint8]:

@@ -208,6 +208,7 @@ def test_trainee_copy_drops_selections_keeps_truth_and_shares_calibration(good_c
     copy = trainee_copy(good_case, good_case.parent / "good-trainee")
     expert = load_case(good_case)
     assert copy.selections is None and copy.ground_truth == expert.ground_truth
+    assert copy.title == expert.title + " (trainee copy)"
     assert copy.calibration_from == "good"
     assert all(v.calibration_image is None for v in copy.views)
     assert not (good_case.parent / "good-trainee" / "cal_0.png").exists()

@@ -19,7 +19,7 @@ from planner3d.io.case import load_case, load_case_json
 from planner3d.simulate.intensifier import IntensifierField
 from planner3d.simulate.library import simulate_case
 from planner3d.simulate.scene import transform
-from planner3d.simulate.theatre import TheatreSettings
+from planner3d.simulate.theatre import TheatreSettings, draw_session, read_out
 
 SEED = 11
 
@@ -38,8 +38,11 @@ def test_seed_reproduces_images_bit_for_bit(case_dir: Path, tmp_path: Path) -> N
     for view in ("0deg", "20deg"):
         for kind in ("calibration", "target"):
             assert np.array_equal(again.load_image(view, kind), first.load_image(view, kind))
-    other = simulate_case(tmp_path / "other", "phantom1", SEED + 1, washer_mm=5.0)
-    assert not np.array_equal(other.load_image("0deg", "target"), first.load_image("0deg", "target"))
+    other = simulate_case(tmp_path / "other", "calibration", SEED + 1)  # a calibration-only case
+    assert not np.array_equal(other.load_image("0deg", "calibration"), first.load_image("0deg", "calibration"))
+    assert other.joint_angles_deg is None and other.selections is None
+    assert all(v.target_image is None for v in other.views)
+    assert other.ground_truth.views["0deg"].sphere_centres_px.shape == (35, 2)
 
 
 def test_case_is_valid_and_carries_the_contract_fields(case_dir: Path) -> None:
@@ -125,12 +128,14 @@ def test_rendered_calibration_blobs_sit_on_the_true_centroids(case_dir: Path) ->
         assert np.median(errors) < 0.1 and max(errors) < 0.25, (view, np.round(errors, 3))
 
 
-def test_twelve_bit_read_out(tmp_path: Path) -> None:
-    case = simulate_case(tmp_path / "cal12", "calibration", 3, settings=TheatreSettings(adc_bits=12))
-    assert case.joint_step_deg[0] == pytest.approx(270 / 4095)
-    assert case.joint_angles_deg is None and case.selections is None
-    assert all(v.target_image is None for v in case.views)
-    assert case.ground_truth.views["0deg"].sphere_centres_px.shape == (35, 2)
+def test_twelve_bit_read_out() -> None:
+    session = draw_session(3, TheatreSettings(adc_bits=12))
+    theta = np.array([10.0, 20.0, -30.0, 40.0, -5.0])
+    shown = read_out(session, theta)
+    step = np.array([270 / 4095] * 3 + [360 / 4095] * 2)
+    assert np.all(np.abs(shown - theta) <= step / 2 + 1e-12)
+    counts = (shown - session.readout_zero_deg) / step
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)  # whole ADC counts
 
 
 def test_cli_simulate_refuses_to_overwrite(case_dir: Path, capsys) -> None:

@@ -21,3 +21,26 @@ def shared_dir() -> Path:
 @pytest.fixture(scope="session")
 def hardware_dir(shared_dir: Path) -> Path:
     return shared_dir / "hardware"
+
+
+@pytest.fixture(scope="session")
+def simulated_case(tmp_path_factory):
+    """A factory of simulated recorded cases, each rendered once per test session.
+
+    ``simulated_case(scene, seed, **options)`` -> the case folder (options as
+    ``planner3d.simulate.library.simulate_case``).
+    """
+    from planner3d.simulate.library import simulate_case
+
+    root = tmp_path_factory.mktemp("simulated")
+    made: dict = {}
+
+    def make(scene: str = "phantom1", seed: int = 0, **options) -> Path:
+        key = (scene, seed, tuple(sorted(options.items())))
+        if key not in made:
+            folder = root / f"{scene}-{seed}-{len(made)}"
+            simulate_case(folder, scene, seed, **options)
+            made[key] = folder
+        return made[key]
+
+    return make

@@ -34,6 +34,12 @@ BACKGROUND_REDUCTION = 4
 WINDOW_MARGIN_PX = 3.0
 #: A blob must clear the field's rim by this much beyond its radius to count, px.
 RIM_CLEARANCE_PX = 2.0
+#: ``measure_blob``'s verdict on a blob too elongated to be one sphere.
+ELONGATED = "elongated"
+#: A single sphere's blob is round; above this ratio of principal moments it is not one sphere.
+MAX_ELONGATION = 1.35
+#: ... unless it does not split into two spheres either, up to this ratio.
+LAST_RESORT_ELONGATION = 2.0
 #: Candidates weaker than this fraction of the strongest blob response are ignored.
 PEAK_FRACTION = 0.1
 
@@ -110,13 +116,26 @@ def weighted_centroid(attenuation: Array, start: Array, radius: float, window: f
 
 def profile_radius(attenuation: Array, centre: Array, window: float) -> float:
     """Radius of a sphere blob from its second moment: <d^2> = 2 R^2 / 5 for a chord profile."""
+    return float(np.sqrt(2.5 * np.trace(second_moments(attenuation, centre, window))))
+
+
+def second_moments(attenuation: Array, centre: Array, window: float) -> Array:
+    """Attenuation-weighted 2x2 covariance of pixel positions about ``centre`` within a disc."""
     h, w = attenuation.shape
     x0, x1 = int(max(0, centre[0] - window)), int(min(w, centre[0] + window + 1))
     y0, y1 = int(max(0, centre[1] - window)), int(min(h, centre[1] + window + 1))
     ys, xs = np.mgrid[y0:y1, x0:x1]
-    d2 = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2
-    weights = attenuation[y0:y1, x0:x1] * (d2 <= window**2)
-    return float(np.sqrt(2.5 * (weights * d2).sum() / max(weights.sum(), 1e-12)))
+    dx, dy = xs - centre[0], ys - centre[1]
+    weights = attenuation[y0:y1, x0:x1] * (dx**2 + dy**2 <= window**2)
+    total = max(weights.sum(), 1e-12)
+    sxx, syy, sxy = (weights * dx * dx).sum() / total, (weights * dy * dy).sum() / total, (weights * dx * dy).sum() / total
+    return np.array([[sxx, sxy], [sxy, syy]])
+
+
+def elongation(attenuation: Array, centre: Array, window: float) -> float:
+    """Ratio of the principal second moments (1 for a round blob, ~2+ for two touching spheres)."""
+    eigenvalues = np.linalg.eigvalsh(second_moments(attenuation, centre, window))
+    return float(eigenvalues[1] / max(eigenvalues[0], 1e-12))
 
 
 def sphere_profiles(params: Array, xs: Array, ys: Array) -> Array:
@@ -127,12 +146,16 @@ def sphere_profiles(params: Array, xs: Array, ys: Array) -> Array:
     return model
 
 
-def split_merged(attenuation: Array, centres: list[Array], radii: list[float], background: float) -> list[Array]:
+def split_merged(attenuation: Array, centres: list[Array], radii: list[float], background: float, with_radii: bool = False):
     """Centres of touching spheres by a joint least-squares fit of their chord profiles.
 
     Args:
         attenuation: the attenuation image.  centres, radii: the separate estimates (starts).
         background: local background attenuation under the pair.
+        with_radii: also return the fitted radii.
+
+    Returns:
+        list of (2,) centres (and, with ``with_radii``, the list of radii).
     """
     half = max(np.linalg.norm(c - centres[0]) + r for c, r in zip(centres, radii)) + 4.0
     middle = np.mean(centres, axis=0)
@@ -141,7 +164,34 @@ def split_merged(attenuation: Array, centres: list[Array], radii: list[float], b
     peak = float(patch.max())
     start = np.concatenate([[c[0], c[1], r, peak / max(r, 1.0)] for c, r in zip(centres, radii)])
     fit = scipy.optimize.least_squares(lambda p: (sphere_profiles(p, gx, gy) - patch).ravel(), start, method="lm")
-    return [row[:2] for row in fit.x.reshape(-1, 4)]
+    rows = fit.x.reshape(-1, 4)
+    centres_fit = [row[:2] for row in rows]
+    return (centres_fit, [abs(float(row[2])) for row in rows]) if with_radii else centres_fit
+
+
+def measure_pair(attenuation: Array, start: Array, radius: float, r_max: float) -> list[tuple[Array, float, float]]:
+    """Two overlapping spheres around ``start`` (one merged blob), by k-means then a joint fit.
+
+    Returns:
+        [(centre, radius, background)] * 2, or [] when the region does not split into two.
+    """
+    background = annulus_median(attenuation, start, 2 * r_max + 2.0, 2 * r_max + 6.0)
+    ys, xs, patch = window(attenuation, start, 2 * r_max)
+    excess = patch - background
+    inside = excess > 0.3 * excess.max()
+    points = np.column_stack([xs[inside], ys[inside]]).astype(np.float64)
+    weights = excess[inside]
+    if len(points) < 10:
+        return []
+    axis = np.linalg.svd((points - points.mean(axis=0)) * np.sqrt(weights[:, None]), full_matrices=False)[2][0]
+    side = (points - points.mean(axis=0)) @ axis > 0
+    centres = [np.average(points[mask], axis=0, weights=weights[mask]) for mask in (side, ~side) if mask.any()]
+    if len(centres) < 2:
+        return []
+    fitted, radii = split_merged(attenuation, centres, [radius, radius], background, with_radii=True)
+    if np.linalg.norm(fitted[0] - fitted[1]) < 0.5 * (radii[0] + radii[1]):
+        return []
+    return [(c, r, background) for c, r in zip(fitted, radii)]
 
 
 def detect_spheres(
@@ -186,9 +236,19 @@ def detect_spheres(
     for x, y in zip(xs[order], ys[order]):
         if any(np.hypot(x - b[0][0], y - b[0][1]) < r_min for b in blobs):
             continue  # a second maximum on the same blob
-        measured = measure_blob(a, np.array([x, y], dtype=np.float64), r_mid)
+        others = [(b[0], b[1]) for b in blobs]
+        measured = measure_blob(a, np.array([x, y], dtype=np.float64), r_mid, others)
         if measured is None:
             continue
+        if measured is ELONGATED or measured[1] > 1.3 * r_max:
+            pair = measure_pair(a, np.array([x, y], dtype=np.float64), r_mid, r_max)
+            if pair and all(0.7 * r_min <= r <= 1.3 * r_max for _, r, _ in pair):
+                blobs.extend(pair)  # resolve_touching refits them together and marks them merged
+                continue
+            # not two spheres: one on a curved structure (a marker on a washer's ring)
+            measured = measure_blob(a, np.array([x, y], dtype=np.float64), r_mid, others, max_elongation=LAST_RESORT_ELONGATION)
+            if not isinstance(measured, tuple):
+                continue
         centre, radius, background = measured
         if not (0.7 * r_min <= radius <= 1.3 * r_max):
             continue
@@ -198,22 +258,34 @@ def detect_spheres(
     return resolve_touching(a, blobs)
 
 
-def measure_blob(attenuation: Array, start: Array, radius: float) -> tuple[Array, float, float] | None:
-    """Centre (2,), radius and local background of the blob near ``start``, or None if no filled disc.
+def measure_blob(
+    attenuation: Array, start: Array, radius: float, others: list[tuple[Array, float]] = (), max_elongation: float | None = None
+) -> tuple[Array, float, float] | str | None:
+    """Centre (2,), radius and local background of the blob near ``start``; None if no filled disc,
+    ``ELONGATED`` if the blob is too elongated to be a single sphere.
 
     The background is the median in an annulus [r + 3, r + 7] px; centre and radius are refined
-    together three times (the window follows the radius).
+    together three times (the window follows the radius). Pixels of blobs already measured
+    (``others``: (centre, radius)) are left out, so a touching neighbour neither pulls the
+    centroid nor raises the background.
     """
     half = int(np.ceil(3 * radius + 12))
     h, w = attenuation.shape
     x0, y0 = int(max(0, start[0] - half)), int(max(0, start[1] - half))
     local = attenuation[y0 : int(min(h, start[1] + half + 1)), x0 : int(min(w, start[0] + half + 1))]
     offset = np.array([x0, y0], dtype=np.float64)
+    local = local.copy()
+    gy, gx = np.mgrid[0 : local.shape[0], 0 : local.shape[1]]
+    for c, r in others:
+        c = c - offset
+        if np.hypot(*(c - (start - offset))) < r + 3 * radius + 12:
+            local[(gx - c[0]) ** 2 + (gy - c[1]) ** 2 <= (r + 1.5) ** 2] = np.nan
     centre = start - offset
     background = 0.0
     for _ in range(3):
-        background = annulus_median(local, centre, radius + 3.0, radius + 7.0)
-        excess = np.maximum(local - background, 0.0)
+        plane = annulus_plane(local, centre, radius + 3.0, radius + 7.0)
+        background = plane[0]
+        excess = np.nan_to_num(np.maximum(local - (plane[0] + plane[1] * (gx - centre[0]) + plane[2] * (gy - centre[1])), 0.0))
         centre = weighted_centroid(excess, centre, radius + WINDOW_MARGIN_PX, window=radius + 8.0)
         radius = profile_radius(excess, centre, radius + WINDOW_MARGIN_PX)
         if not np.isfinite(radius) or radius <= 0 or radius > half / 3:
@@ -221,8 +293,10 @@ def measure_blob(attenuation: Array, start: Array, radius: float) -> tuple[Array
     row, col = int(round(centre[1])), int(round(centre[0]))
     if not (0 <= row < local.shape[0] and 0 <= col < local.shape[1]):
         return None
-    disc = disc_values(local, centre, radius) - background
-    if disc.size == 0 or local[row, col] - background < 0.5 * disc.max():
+    if elongation(excess, centre, radius + WINDOW_MARGIN_PX) > (max_elongation or MAX_ELONGATION):
+        return ELONGATED  # two overlapping spheres (or a streak), not one: the caller may try a pair
+    disc = disc_values(np.nan_to_num(local), centre, radius) - background
+    if disc.size == 0 or not np.isfinite(local[row, col]) or local[row, col] - background < 0.5 * disc.max():
         return None  # a ring (washer) or a crescent, not a filled disc
     return centre + offset, float(radius), float(background)
 
@@ -241,11 +315,35 @@ def resolve_touching(attenuation: Array, blobs: list[tuple[Array, float, float]]
     return SphereDetections(np.array(centres).reshape(-1, 2), radii, merged)
 
 
+def annulus_plane(attenuation: Array, centre: Array, inner: float, outer: float) -> Array:
+    """Background plane (b0, bx, by) fitted to the annulus inner <= d < outer around ``centre``.
+
+    b0 is the background at ``centre``; a robust second pass drops annulus pixels farther than
+    3 MAD from the first plane (a neighbouring structure crossing the annulus). A blob lying on a
+    sloping background (a marker on the edge of the yoke or a washer) is then measured against
+    the slope, not against a flat median that would pull its centroid downhill.
+    """
+    ys, xs, patch = window(attenuation, centre, outer)
+    d2 = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2
+    use = (d2 >= inner**2) & (d2 < outer**2) & np.isfinite(patch)
+    if use.sum() < 6:
+        return np.array([annulus_median(attenuation, centre, inner, outer), 0.0, 0.0])
+    A = np.column_stack([np.ones(use.sum()), xs[use] - centre[0], ys[use] - centre[1]])
+    v = patch[use]
+    coefficients = np.linalg.lstsq(A, v, rcond=None)[0]
+    residual = v - A @ coefficients
+    keep = np.abs(residual) <= 3 * 1.4826 * np.median(np.abs(residual)) + 1e-12
+    if keep.sum() >= 6:
+        coefficients = np.linalg.lstsq(A[keep], v[keep], rcond=None)[0]
+    return coefficients
+
+
 def annulus_median(attenuation: Array, centre: Array, inner: float, outer: float) -> float:
     """Median attenuation in the annulus inner <= d < outer around ``centre``."""
     ys, xs, patch = window(attenuation, centre, outer)
     d2 = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2
     ring = patch[(d2 >= inner**2) & (d2 < outer**2)]
+    ring = ring[np.isfinite(ring)]
     return float(np.median(ring)) if ring.size else 0.0
 
 

@@ -60,7 +60,11 @@ def find_viewing_circle(image: np.ndarray, source: str = "image", min_radius_fra
     level = float(np.percentile(grey, 99.5))
     if level <= 0:
         raise PlannerError(f"{source}: the image is black: no circular field")
-    bright = (grey > 0.08 * level).astype(np.uint8)
+    # black border against a brighter field: Otsu's level on a smoothed image (noise-proof)
+    smooth = cv2.GaussianBlur(grey, (0, 0), 3.0)
+    scaled = np.clip(smooth * (255.0 / level), 0, 255).astype(np.uint8)
+    otsu, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    bright = (scaled > min(otsu, 0.35 * 255)).astype(np.uint8)
     bright = cv2.morphologyEx(bright, cv2.MORPH_CLOSE, np.ones((15, 15), np.uint8))
     count, labels, stats, _ = cv2.connectedComponentsWithStats(bright, connectivity=8)
     if count < 2:

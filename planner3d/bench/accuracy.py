@@ -1,0 +1,472 @@
+"""``planner3d bench accuracy``: the thesis's Chapter 7 on the simulated theatre, end to end.
+
+Every case runs the whole chain: rendered images, detection, calibration, the expert's recorded
+picks (click noise), their refinement, triangulation, wrist registration, IK, and the simulated
+surgeon setting the arm by its LCD (``bench.surgeon.set_arm``: the reading nearest the planner's
+displayed angle, the true angle anywhere within that count). The needle line as set is then
+taken from the ground truth (true base pose and forward kinematics of the true set angles) and
+its miss measured at the true entry and target; success (thesis 7.2.1) = the line crosses both
+washer planes within the washer's inner radius.
+
+Printed:
+
+1. Tables 7.1-7.5 (thesis Appendix D, min/mean/max/std) side by side with the thesis's own
+   figures: the calibration and triangulation errors of the thesis's quality report and the
+   insertion result, on the library's campaign (repeatability 1: three own calibrations;
+   repeatability 2: one calibration, five positions; accuracy: one calibration, washers 7, 5, 4,
+   3 mm) -- the bundled ``assets/cases`` when present, else the same campaign simulated afresh
+   from the library's seed.
+2. Over a batch of freshly seeded sessions: median and 95th-percentile target miss for 10-bit and
+   12-bit read-out (the same images; only the read-out differs), entry/target snap off and on,
+   and first-round success per washer size.
+3. The error budget: the same batch with one source switched off at a time (click noise: true
+   pixels as picks; detection: true blob centroids for spheres and markers; the distortion
+   model: the thesis's radial model instead of ours; C-arm re-positioning: the target images
+   re-rendered without it; joint quantisation: true read-out at imaging, joints set exactly),
+   and all of them off; plus the plan's own error terms (triangulated points, base pose).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import zlib
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, fields, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from planner3d.arm.description import ArmDescription, load_arm
+from planner3d.arm.kinematics import forward_kinematics
+from planner3d.bench.surgeon import lcd_reading, set_arm
+from planner3d.errors import PlannerError
+from planner3d.geometry.calibration import ViewCalibration, calibrate_view
+from planner3d.geometry.quality import QualityReport
+from planner3d.io.case import RecordedCase, joint_step_deg, load_case, write_case
+from planner3d.io.marker_files import MarkerSet
+from planner3d.simulate.library import GYRO_OFFSET_MM, LIBRARY_SEED, library_dir, library_plan, make_scene
+from planner3d.simulate.scene import Phantom1, transform
+from planner3d.simulate.theatre import (
+    Targeting,
+    blob_centres_raw,
+    calibration_shots,
+    draw_session,
+    make_case,
+    stream,
+    targeting,
+)
+from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
+from planner3d.targeting.registration import MARKER_IDS
+from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
+from planner3d.workflow.plan import Picks, marker_candidates_of, plan_from_picks, refine_picks
+
+Array = npt.NDArray[np.float64]
+
+#: The thesis's own figures (Appendix D, Tables D.1-D.5): (min, mean, max, std) of camera 1 and
+#: camera 2 back-projection (px) and ground truth (mm) for the calibration, then camera 1,
+#: camera 2 and combined back-projection (px) for the triangulation.
+THESIS_TABLES = {
+    "7.1": ((0.1, 1.2, 2.8, 0.6), (0.4, 1.5, 3.9, 0.9), (0.2, 0.9, 2.2, 0.6), (0.1, 1.2, 2.8, 0.6), (0.1, 1.4, 3.9, 1.0), (0.1, 1.3, 3.9, 0.8)),
+    "7.2": ((0.2, 1.2, 2.8, 0.7), (0.3, 1.9, 4.8, 1.0), (0.2, 1.1, 7.1, 1.2), (0.2, 1.2, 2.8, 0.7), (0.3, 1.2, 2.8, 0.6), (0.2, 1.2, 2.8, 0.7)),
+    "7.3": ((0.4, 1.2, 3.2, 0.7), (0.6, 2.8, 7.6, 1.7), (0.2, 1.0, 3.1, 0.7), (0.4, 1.2, 3.2, 0.7), (0.5, 1.6, 3.4, 0.8), (0.8, 1.4, 3.4, 0.8)),
+    "7.4": ((0.1, 1.7, 3.8, 0.9), (0.6, 1.9, 3.8, 0.8), (0.2, 1.0, 3.0, 0.7), (0.2, 1.7, 3.8, 0.9), (0.7, 1.8, 3.3, 0.7), (0.2, 1.7, 3.8, 0.8)),
+    "7.5": ((0.2, 1.7, 3.8, 0.9), (0.6, 1.9, 3.9, 0.8), (0.2, 1.0, 3.0, 0.7), (0.2, 1.7, 3.8, 0.9), (0.5, 1.8, 3.3, 0.7), (0.2, 1.7, 3.8, 0.8)),
+}
+#: The thesis's insertion results (Tables 7.1-7.5 and the text of 7.2.2-7.2.3).
+THESIS_INSERTIONS = {
+    "rep1-run1": "successful", "rep1-run2": "successful", "rep1-run3": "successful",
+    "rep2-pos1": "successful", **{f"rep2-pos{k}": "successful, 2 rounds" for k in range(2, 6)},
+    "accuracy-7mm": "successful", "accuracy-5mm": "successful", "accuracy-4mm": "successful, 2 rounds",
+    "accuracy-3mm": "unsuccessful after 2 rounds",
+}  # fmt: skip
+#: Which library cases make each table (Table 7.4: repeatability 2; Table 7.5: accuracy).
+TABLE_CASES = {
+    "7.1": ("repeatability 1, run 1", ("rep1-run1",)),
+    "7.2": ("repeatability 1, run 2", ("rep1-run2",)),
+    "7.3": ("repeatability 1, run 3", ("rep1-run3",)),
+    "7.4": ("repeatability 2 (one calibration, five positions)", tuple(f"rep2-pos{k}" for k in range(1, 6))),
+    "7.5": ("accuracy (one calibration, washers 7, 5, 4, 3 mm)", ("accuracy-7mm", "accuracy-5mm", "accuracy-4mm", "accuracy-3mm")),
+}
+QUICK_TABLE_CASES = ("rep1-run1",)
+WASHERS_MM = (7.0, 5.0, 4.0, 3.0)
+BATCH_SEEDS = 16
+QUICK_BATCH_SEEDS = 1
+BATCH_SEED0 = 5000
+#: The switches of the error budget (module docstring), in print order.
+BUDGET = (
+    ("all sources on", "base"),
+    ("click noise off (true pixels as picks)", "clicks"),
+    ("detection off (true blob centroids)", "detection"),
+    ("distortion: thesis radial model, not ours", "thesis_model"),
+    ("C-arm re-positioning off", "reposition"),
+    ("joint quantisation off (read and set exactly)", "quantisation"),
+    ("surgeon aims at the exact angle, not the display", "aim_exact"),
+    ("all of the above off", "all_off"),
+)
+
+
+@dataclass(frozen=True)
+class CaseTruth:
+    """The ground truth one targeting is judged by (from the case's ``ground_truth``).
+
+    Attributes:
+        entry_mm, target_mm: (3,) true washer centres, world mm.
+        washer_normal: (3,) the washers' axis.
+        washer_inner_mm: the washers' inner diameter.
+        T_world_base: (4, 4) the arm's true base pose.
+        theta_imaging_deg: (5,) true joint angles at the target images.
+        readout_zero_deg: (5,) the potentiometers' zero offsets (10-bit grid).
+    """
+
+    entry_mm: Array
+    target_mm: Array
+    washer_normal: Array
+    washer_inner_mm: float
+    T_world_base: Array
+    theta_imaging_deg: Array
+    readout_zero_deg: Array
+
+
+def case_truth(case: RecordedCase) -> CaseTruth:
+    """The truth of a simulated phantom-1 case (``io.case`` docstring, ``ground_truth``)."""
+    truth = case.ground_truth
+    scene = dict(truth.scene or {}) if truth is not None else {}
+    if truth is None or truth.T_world_base is None or scene.get("kind") != "phantom1":
+        raise PlannerError(f"{case.folder}: the accuracy benchmark needs a simulated phantom-1 case with its ground truth")
+    names = {f.name for f in fields(Phantom1)}
+    phantom = Phantom1(**{k: tuple(v) if isinstance(v, list) else v for k, v in dict(scene["phantom"]).items() if k in names})
+    T_world_bed = np.asarray(scene["T_world_bed"], dtype=np.float64)
+    return CaseTruth(
+        np.asarray(truth.entry_world_mm), np.asarray(truth.target_world_mm), phantom.washer_normal_world(T_world_bed),
+        phantom.washer_inner_mm, np.asarray(truth.T_world_base), np.asarray(truth.joint_angles_deg),
+        np.asarray(scene["readout_zero_deg"], dtype=np.float64),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One targeting judged by the truth (all mm).
+
+    Attributes:
+        case: the case's label.  variant: which switch / read-out / snap.
+        washer_mm: inner diameter.  reachable: IK's verdict.
+        miss_entry_mm, miss_target_mm: perpendicular miss of the set line at the true points.
+        washer_offsets_mm: (2,) where the line crosses each washer's plane, from its centre.
+        point_error_mm: (2,) |triangulated - true| entry, target.
+        base_error_mm: (2,) |T_base_world estimate - truth| applied to the true entry and target:
+            the error of the points in the base frame, which is what the arm sees.
+    """
+
+    case: str
+    variant: str
+    washer_mm: float
+    reachable: bool
+    miss_entry_mm: float
+    miss_target_mm: float
+    washer_offsets_mm: tuple[float, float]
+    point_error_mm: tuple[float, float]
+    base_error_mm: tuple[float, float]
+
+    @property
+    def success(self) -> bool:
+        return self.reachable and max(self.washer_offsets_mm) < self.washer_mm / 2
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What a plan is made from, ready for ``plan_from_picks``."""
+
+    views: dict[str, ViewCalibration]
+    picks: dict[str, Picks]
+    theta_imaging_deg: Array
+
+
+def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: CaseTruth, markers: MarkerSet,
+          arm: ArmDescription, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
+          aim_exact: bool = False) -> Outcome:  # fmt: skip
+    """Plan from ``inputs``, let the surgeon set the arm, and measure the set line against the truth."""
+    step = np.asarray(joint_step_deg(adc_bits))
+    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm)
+    zero = zero_for_bits(truth.readout_zero_deg, adc_bits)
+    wanted = plan.joint_angles_deg if (aim_exact or not quantised) else plan.joint_angles_display
+    theta_set = set_arm(wanted, zero, step, rng, quantised=quantised)
+    line = set_needle_line(arm, truth.T_world_base, theta_set)
+    miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
+    offsets = tuple(plane_crossing_offset(line, c, truth.washer_normal) for c in (truth.entry_mm, truth.target_mm))
+    T_bw_true = np.linalg.inv(truth.T_world_base)
+    T_bw_plan = np.linalg.inv(plan.T_world_base)
+    true_pts = np.array([truth.entry_mm, truth.target_mm])
+    planned = np.array([plan.entry_world_mm, plan.target_world_mm])
+    base_err = np.linalg.norm(transform(T_bw_plan, planned) - transform(T_bw_true, true_pts), axis=1)
+    return Outcome(label, variant, truth.washer_inner_mm, plan.reachable, float(miss_entry), float(miss_target), offsets,  # type: ignore[arg-type]
+                   tuple(np.linalg.norm(planned - true_pts, axis=1).tolist()), tuple(base_err.tolist()))  # fmt: skip
+
+
+def zero_for_bits(zero_10bit_deg: Array, adc_bits: int) -> Array:
+    """The read-out zero offsets on an ``adc_bits`` grid: the same pots, drawn as ``draw_session`` does."""
+    return np.asarray(zero_10bit_deg) * np.asarray(joint_step_deg(adc_bits)) / np.asarray(joint_step_deg(10))
+
+
+def recorded_picks(case: RecordedCase, images: dict, candidates: dict, markers: MarkerSet, snap: bool, selections=None) -> dict[str, Picks]:
+    """The case's recorded (or the given) selections refined as ``plan_case`` does."""
+    selections = selections if selections is not None else case.selections
+    return {n: refine_picks(images[n], selections[n], markers, candidates[n], snap) for n in images}
+
+
+@dataclass(frozen=True)
+class Loaded:
+    """A case loaded once for many plans."""
+
+    case: RecordedCase
+    truth: CaseTruth
+    images: dict
+    candidates: dict
+    markers: MarkerSet
+
+
+def load_for_bench(case: RecordedCase) -> Loaded:
+    markers = case.load_wrist_markers()
+    images = {v.name: case.load_image(v.name, "target") for v in case.views}
+    candidates = {n: marker_candidates_of(case, img, markers) for n, img in images.items()}
+    return Loaded(case, case_truth(case), images, candidates, markers)
+
+
+def table_outcomes(label: str, loaded: Loaded, calibration: CaseCalibration, arm: ArmDescription) -> list[Outcome]:
+    """A library case as recorded (10-bit), snap off and on."""
+    out = []
+    theta = np.asarray(loaded.case.joint_angles_deg)
+    bits = 12 if loaded.case.joint_step_deg[0] < 0.1 else 10
+    for snap in (False, True):
+        picks = recorded_picks(loaded.case, loaded.images, loaded.candidates, loaded.markers, snap)
+        rng = stream(LIBRARY_SEED, 70, zlib.crc32(label.encode()) % 1000)
+        out.append(judge(label, f"snap {'on' if snap else 'off'}", Inputs(calibration.views, picks, theta), loaded.case,
+                         loaded.truth, loaded.markers, arm, bits, rng))  # fmt: skip
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Work units (run in worker processes)
+
+
+@dataclass(frozen=True)
+class GroupResult:
+    """One calibration and the targetings that use it."""
+
+    names: tuple[str, ...]
+    report: QualityReport
+    outcomes: tuple[Outcome, ...]
+    seconds: float
+
+
+def library_group(names: tuple[str, ...], folder: str | None, work: str) -> GroupResult:
+    """Tables 7.1-7.5: the library cases ``names`` (one calibration), bundled in ``folder`` or simulated in ``work``."""
+    start = time.perf_counter()
+    arm = load_arm()
+    if folder is not None:
+        cases = [load_case(Path(folder) / n) for n in names]
+    else:
+        planned = {p.name: p for p in library_plan(LIBRARY_SEED)}
+        first = planned[names[0]]
+        session = draw_session(first.session_seed)
+        shots = calibration_shots(session)
+        cases = []
+        for n in names:
+            p = planned[n]
+            scene = make_scene(p.kind, session, washer_mm=p.washer_mm, position_mm=p.position_mm)
+            target = targeting(session, scene, p.index, GYRO_OFFSET_MM[p.kind])
+            case, files = make_case(session, p.title, shots, target)
+            cases.append(write_case(case, Path(work) / n, files))
+    owner = next(c for c in cases if c.calibration_from is None)
+    calibration = calibrate_case(owner)
+    outcomes = []
+    for n, case in zip(names, cases):
+        outcomes += table_outcomes(n, load_for_bench(case), calibration, arm)
+    return GroupResult(names, calibration.report, tuple(outcomes), time.perf_counter() - start)
+
+
+def truth_calibration(case: RecordedCase, calibration: CaseCalibration) -> dict[str, ViewCalibration]:
+    """The views calibrated from the true sphere blob centroids instead of the detections."""
+    objects = calibration.object
+    views = {}
+    for name, result in calibration.results.items():
+        centres = np.asarray(case.ground_truth.views[name].sphere_blob_centres_px)
+        views[name] = calibrate_view(objects.centres_mm, centres, result.circle.centre_px, radius_px=result.circle.radius_px)
+    return views
+
+
+def true_marker_picks(target: Targeting, markers: MarkerSet, arm: ArmDescription, entry_target: dict) -> dict[str, Picks]:
+    """Picks with the markers at their true blob centroids and entry/target as given (view -> (2, 2))."""
+    T_world_wrist = target.T_world_base @ forward_kinematics(arm, target.theta_true_deg)
+    world = transform(T_world_wrist, markers.centres_mm)
+    out = {}
+    for name, shot in target.shots.items():
+        blobs = dict(zip(markers.ids, blob_centres_raw(shot.exposure, world, markers.diameters_mm)))
+        out[name] = Picks({m: blobs[m] for m in MARKER_IDS}, entry_target[name][0], entry_target[name][1])
+    return out
+
+
+def seed_run(seed: int, washer_mm: float, work: str) -> GroupResult:
+    """One fresh session: a calibration and one targeting, every read-out, snap and budget variant."""
+    start = time.perf_counter()
+    arm = load_arm()
+    session = draw_session(seed)
+    shots = calibration_shots(session)
+    scene = make_scene("phantom1", session, washer_mm=washer_mm)
+    target = targeting(session, scene, 0, GYRO_OFFSET_MM["phantom1"])
+    case, files = make_case(session, f"batch seed {seed}, {washer_mm:g} mm", shots, target)
+    case = write_case(case, Path(work) / f"seed{seed}", files)
+    calibration = calibrate_case(case)
+    loaded = load_for_bench(case)
+    truth, markers = loaded.truth, loaded.markers
+    theta_true = truth.theta_imaging_deg
+    label = f"seed {seed}"
+    outcomes = []
+
+    def reading(bits: int) -> Array:
+        return lcd_reading(theta_true, zero_for_bits(truth.readout_zero_deg, bits), joint_step_deg(bits))
+
+    def run(variant: str, inputs_of_bits, bits: int, **options) -> None:
+        rng = stream(seed, 71, bits)
+        outcomes.append(judge(label, f"{variant} {bits}", inputs_of_bits(bits), case, truth, markers, arm, bits, rng, **options))
+
+    picks = {snap: recorded_picks(case, loaded.images, loaded.candidates, markers, snap) for snap in (False, True)}
+    for bits in (10, 12):
+        for snap in (False, True):
+            run(f"snap {'on' if snap else 'off'}", lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)), bits)
+    # error budget (snap off)
+    gt = case.ground_truth.views
+    true_points = {n: (np.asarray(gt[n].entry_px), np.asarray(gt[n].target_px)) for n in loaded.images}
+    clicked = {n: (picks[False][n].entry, picks[False][n].target) for n in loaded.images}
+    true_selection = {n: replace(case.selections[n], entry=tuple(true_points[n][0]), target=tuple(true_points[n][1])) for n in loaded.images}
+    picks_true_px = recorded_picks(case, loaded.images, loaded.candidates, markers, False, true_selection)
+    views_truth = truth_calibration(case, calibration)
+    picks_true_blobs = true_marker_picks(target, markers, arm, clicked)
+    thesis = calibrate_case(case, model="thesis_radial")
+    # the same targeting without C-arm re-positioning (TheatreSettings switch; same random streams)
+    still = replace(session, settings=replace(session.settings, reposition_orbital_sd_deg=0.0, reposition_mm=0.0))
+    target_still = targeting(still, scene, 0, GYRO_OFFSET_MM["phantom1"])
+    case_still, files_still = make_case(still, f"batch seed {seed}, no re-positioning", shots, target_still)
+    case_still = write_case(case_still, Path(work) / f"seed{seed}-still", files_still)
+    loaded_still = load_for_bench(case_still)
+    picks_still = recorded_picks(case_still, loaded_still.images, loaded_still.candidates, markers, False)
+    gt_still = case_still.ground_truth.views
+    still_true = {n: (np.asarray(gt_still[n].entry_px), np.asarray(gt_still[n].target_px)) for n in loaded.images}
+    picks_all_off = true_marker_picks(target_still, markers, arm, still_true)
+    for bits in (10, 12):
+        run("base", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits)
+        run("clicks", lambda b: Inputs(calibration.views, picks_true_px, reading(b)), bits)
+        run("detection", lambda b: Inputs(views_truth, picks_true_blobs, reading(b)), bits)
+        run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
+        rng = stream(seed, 71, bits)
+        outcomes.append(judge(label, f"reposition {bits}", Inputs(calibration.views, picks_still, reading(bits)), case_still,
+                              loaded_still.truth, markers, arm, bits, rng))  # fmt: skip
+        run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)
+        run("aim_exact", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, aim_exact=True)
+        rng = stream(seed, 71, bits)
+        outcomes.append(judge(label, f"all_off {bits}", Inputs(views_truth, picks_all_off, theta_true), case_still,
+                              loaded_still.truth, markers, arm, bits, rng, quantised=False))  # fmt: skip
+    return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start)
+
+
+# ----------------------------------------------------------------------------------------------
+# Printing
+
+
+def _stats_cell(ours: float, thesis: float) -> str:
+    return f"{ours:6.3f} |{thesis:4.1f}"
+
+
+def print_table(key: str, title: str, group: GroupResult | None) -> None:
+    print(f"\nTable {key}: {title}   (ours | thesis Table D.{key[-1]})")
+    if group is None:
+        print("  not run (--quick)")
+        return
+    r = group.report
+    n1, n2 = list(r.backprojection_px)
+    rows = (("calibration  cam 1 back-projection px", r.backprojection_px[n1]), ("calibration  cam 2 back-projection px", r.backprojection_px[n2]),
+            ("calibration  ground truth mm", r.ground_truth_mm), ("triangulation cam 1 back-projection px", r.triangulation_px[n1]),
+            ("triangulation cam 2 back-projection px", r.triangulation_px[n2]), ("triangulation combined px", r.triangulation_px["combined"]))  # fmt: skip
+    print(f"  {'':40s}{'min':>13s}{'mean':>13s}{'max':>13s}{'std':>13s}")
+    for (name, stats), thesis in zip(rows, THESIS_TABLES[key]):
+        cells = [_stats_cell(getattr(stats, k), t) for k, t in zip(("min", "mean", "max", "std"), thesis)]
+        print(f"  {name:40s}" + " ".join(cells))
+    print("  insertion (first targeting; miss at target / entry mm; washer offsets mm)      thesis")
+    for name in group.names:
+        for o in (o for o in group.outcomes if o.case == name):
+            verdict = "success" if o.success else ("UNREACHABLE" if not o.reachable else "FAIL")
+            print(f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:9s} {verdict:8s} {o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
+                  f"   ({o.washer_offsets_mm[0]:.2f}, {o.washer_offsets_mm[1]:.2f})      {THESIS_INSERTIONS.get(name, '')}")  # fmt: skip
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
+    print(f"\nTarget miss over {n_seeds} fresh session(s), first targeting (mm)      targets: median <= 1.0 (10-bit), <= 0.5 (12-bit)")
+    print(f"  {'read-out':9s}{'snap':6s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success by washer (n ok / n)")
+    for bits in (10, 12):
+        for snap in ("off", "on"):
+            rows = [o for o in outcomes if o.variant == f"snap {snap} {bits}"]
+            t = [o.miss_target_mm for o in rows]
+            e = [o.miss_entry_mm for o in rows]
+            by = "  ".join(f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
+                           for w in WASHERS_MM if any(o.washer_mm == w for o in rows))  # fmt: skip
+            print(f"  {bits:2d}-bit   {snap:6s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}")
+
+
+def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
+    print(f"\nError budget: target miss (mm) with one source off at a time, snap off, {n_seeds} session(s)")
+    print(f"  {'':50s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   {'gain 10/12 (median of per-case drop)':s}")
+    base = {bits: {o.case: o.miss_target_mm for o in outcomes if o.variant == f"base {bits}"} for bits in (10, 12)}
+    for title, key in BUDGET:
+        cells, gains = [], []
+        for bits in (10, 12):
+            rows = [o for o in outcomes if o.variant == f"{key} {bits}"]
+            t = [o.miss_target_mm for o in rows]
+            cells.append(f"{_pct(t, 50):11.3f}{_pct(t, 95):7.3f}")
+            gains.append(_pct([base[bits][o.case] - o.miss_target_mm for o in rows if o.case in base[bits]], 50))
+        print(f"  {title:50s}{cells[0]}{' ' + cells[1]}   {gains[0]:+.3f} / {gains[1]:+.3f}")
+    rows = [o for o in outcomes if o.variant == "base 10"]
+    if rows:
+        pe = np.array([o.point_error_mm for o in rows])
+        be = np.array([o.base_error_mm for o in rows])
+        print("  plan error terms (median, all sources on): triangulated entry/target vs truth "
+              f"{np.median(pe[:, 0]):.2f} / {np.median(pe[:, 1]):.2f} mm; the same in the base frame (after registration) "
+              f"{np.median(be[:, 0]):.2f} / {np.median(be[:, 1]):.2f} mm")  # fmt: skip
+
+
+def _workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def run(quick: bool = False, case_path: str | None = None) -> int:
+    """Print the tables (module docstring). ``case_path``: a folder of library cases (default: bundled)."""
+    start = time.perf_counter()
+    folder = Path(case_path) if case_path else library_dir()
+    table_keys = [k for k in TABLE_CASES if not quick or TABLE_CASES[k][1][0] in QUICK_TABLE_CASES]
+    groups = [TABLE_CASES[k][1] for k in table_keys]
+    bundled = all((folder / n / "case.json").is_file() for g in groups for n in g)
+    n_seeds = QUICK_BATCH_SEEDS if quick else BATCH_SEEDS
+    seeds = [(BATCH_SEED0 + k, WASHERS_MM[k % len(WASHERS_MM)]) for k in range(n_seeds)]
+    with tempfile.TemporaryDirectory(prefix="planner3d-accuracy-") as work:
+        with ProcessPoolExecutor(_workers(), mp_context=get_context("spawn")) as pool:
+            seed_jobs = [pool.submit(seed_run, s, w, work) for s, w in seeds]
+            group_jobs = [pool.submit(library_group, g, str(folder) if bundled else None, work) for g in groups]
+            tables = dict(zip(table_keys, (j.result() for j in group_jobs)))
+            batch = [j.result() for j in seed_jobs]
+    source = f"bundled cases in {folder}" if bundled else f"the library's campaign simulated afresh (seed {LIBRARY_SEED}; no bundled cases in {folder})"
+    print(f"Accuracy on the simulated theatre (thesis Chapter 7): tables from {source}")
+    print("Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by the LCD (10-bit unless said).")
+    for key, (title, _) in TABLE_CASES.items():
+        print_table(key, title, tables.get(key))
+    outcomes = [o for g in batch for o in g.outcomes]
+    print_batch(outcomes, len(batch))
+    print_budget(outcomes, len(batch))
+    print(f"\n({time.perf_counter() - start:.0f} s wall, {_workers()} worker(s); per session {np.median([g.seconds for g in batch]):.0f} s)")
+    return 0

@@ -1,0 +1,354 @@
+"""Verification before insertion (thesis 7.2.2-7.2.3, issue 5): where does the needle, as set, point?
+
+After the surgeon has set the arm to the plan, a new stereo pair is taken with the arm in view
+(the same calibration). The wrist markers in these *verify images* give the actual wrist frame
+in the world (rigid registration, as in planning), hence the actual needle line: through the
+gyro-centre along -x of the wrist frame. Before the needle goes in this reports
+
+- the predicted miss at the target and at the entry: the perpendicular distance from the
+  planned (triangulated) points to the actual line, and, when the verify selections carry entry
+  and target picks too, from those points triangulated again in the verify images (which share
+  the verify images' C-arm re-positioning with the line);
+- what a second targeting round would set (the thesis's second round): the plan re-run with the
+  verify images as target images and the verify joint angles as the imaging angles, and the
+  change per joint from the angles now set.
+
+The ``verify`` block of ``case.json`` (an optional top-level field of the recorded-case format;
+paths relative to the case folder, never leaving it)::
+
+    "verify": {
+      "views": {"0deg":  {"target_image": "verify_0.png"},
+                "20deg": {"target_image": "verify_20.png"}},
+      "joint_angles_deg": [t1, t2, t3, t4, t5],
+      "selections": {
+        "0deg":  {"wrist_markers": {"M1": [x, y], "M2": [x, y], "M3": [x, y], "M4": [x, y]},
+                  "entry": [x, y], "target": [x, y]},
+        "20deg": {"...": "same"}},
+      "ground_truth": {"joint_angles_deg": [t1, t2, t3, t4, t5]}
+    }
+
+- ``views``: one entry per view of the case (same names, same C-arm poses as the target images),
+  each with its verify image (any image format a case allows).
+- ``joint_angles_deg``: θ1…θ5 read off the arm (LCD) while the verify images were taken, degrees.
+- ``selections``: per view, the four wrist-marker clicks (raw pixels, as in the case's
+  ``selections``); ``entry`` and ``target`` are optional (both or neither in every view) and are
+  needed for the second round.
+- ``ground_truth`` (optional; simulated cases): the arm's true angles at the verify images,
+  for tests and rehearsal; never used to verify.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from planner3d.detection.wrist_markers import snap_to_candidate
+from planner3d.errors import PlannerError
+from planner3d.geometry.stereo import triangulate_raw
+from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
+from planner3d.io.images import read_image
+from planner3d.targeting.miss import NeedleLine, miss_distance, needle_line_from_wrist
+from planner3d.targeting.registration import MARKER_IDS, rigid_fit, wrist_marker_centres
+from planner3d.workflow.calibrate import CaseCalibration
+from planner3d.workflow.plan import Plan, marker_candidates_of, plan_case
+
+Array = npt.NDArray[np.float64]
+
+VERIFY_KEY = "verify"
+N_JOINTS = 5
+
+
+@dataclass(frozen=True)
+class VerifyBlock:
+    """The parsed ``verify`` block (module docstring).
+
+    Attributes:
+        images: view name -> verify image path, relative to the case folder.
+        joint_angles_deg: (5,) θ1…θ5 read at the verify images.
+        selections: view name -> the clicks in the verify images.
+        true_joint_angles_deg: (5,) the true angles (simulated cases), or None.
+    """
+
+    images: dict[str, str]
+    joint_angles_deg: tuple[float, ...]
+    selections: dict[str, ViewSelection]
+    true_joint_angles_deg: tuple[float, ...] | None = None
+
+    @property
+    def has_entry_target(self) -> bool:
+        return all(s.entry is not None and s.target is not None for s in self.selections.values())
+
+    def to_json(self) -> dict:
+        """The block as written in ``case.json``."""
+        out: dict = {
+            "views": {name: {"target_image": path} for name, path in self.images.items()},
+            "joint_angles_deg": list(self.joint_angles_deg),
+            "selections": {
+                name: {
+                    "wrist_markers": {k: list(v) for k, v in s.wrist_markers.items()},
+                    **({"entry": list(s.entry), "target": list(s.target)} if s.entry is not None and s.target is not None else {}),
+                }
+                for name, s in self.selections.items()
+            },
+        }
+        if self.true_joint_angles_deg is not None:
+            out["ground_truth"] = {"joint_angles_deg": list(self.true_joint_angles_deg)}
+        return out
+
+
+def _number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _angles(value: object, name: str, problems: list[str]) -> tuple[float, ...] | None:
+    if not isinstance(value, list) or len(value) != N_JOINTS or not all(_number(v) for v in value):
+        problems.append(f"field {name!r}: must be a list of {N_JOINTS} finite numbers (θ1…θ5, degrees), got {value!r}")
+        return None
+    return tuple(float(v) for v in value)
+
+
+def _pixel(value: object, name: str, problems: list[str]) -> tuple[float, float] | None:
+    if isinstance(value, list) and len(value) == 2 and all(_number(v) for v in value):
+        return (float(value[0]), float(value[1]))
+    problems.append(f"field {name!r}: must be a pixel [x, y] of two finite numbers, got {value!r}")
+    return None
+
+
+def _image_path(value: object, name: str, folder: Path | None, problems: list[str]) -> str | None:
+    if not isinstance(value, str) or not value:
+        problems.append(f"field {name!r}: must be an image file name relative to the case folder, got {value!r}")
+        return None
+    rel = Path(value)
+    if rel.is_absolute() or ".." in rel.parts:
+        problems.append(f"field {name!r}: path {value!r} leaves the case folder (paths must stay inside it)")
+        return None
+    if folder is not None:
+        root = folder.resolve()
+        if not (root / rel).resolve().is_relative_to(root):
+            problems.append(f"field {name!r}: path {value!r} leaves the case folder (paths must stay inside it)")
+            return None
+        if not (root / rel).is_file():
+            problems.append(f"field {name!r}: file {value!r} not found in the case folder")
+            return None
+    return value
+
+
+def _selection(value: object, where: str, problems: list[str]) -> ViewSelection | None:
+    if not isinstance(value, dict):
+        problems.append(f"field {where!r}: must be an object with 'wrist_markers' (and optionally 'entry', 'target'), got {value!r}")
+        return None
+    markers_in = value.get("wrist_markers")
+    markers = {}
+    if not isinstance(markers_in, dict):
+        problems.append(f"field '{where}.wrist_markers': must be an object marker id -> [x, y], got {markers_in!r}")
+    else:
+        absent = [m for m in MARKER_IDS if m not in markers_in]
+        if absent:
+            problems.append(f"field '{where}.wrist_markers': missing {', '.join(absent)} (all four markers are needed)")
+        for marker_id, px in markers_in.items():
+            if marker_id not in MARKER_IDS:
+                problems.append(f"field '{where}.wrist_markers.{marker_id}': unknown marker (expected {', '.join(MARKER_IDS)})")
+                continue
+            xy = _pixel(px, f"{where}.wrist_markers.{marker_id}", problems)
+            if xy is not None:
+                markers[marker_id] = xy
+    points = {k: _pixel(value[k], f"{where}.{k}", problems) if value.get(k) is not None else None for k in ("entry", "target")}
+    if (value.get("entry") is None) != (value.get("target") is None):
+        problems.append(f"field {where!r}: give both 'entry' and 'target' or neither")
+    return ViewSelection(markers, points["entry"], points["target"])
+
+
+def parse_verify(case: RecordedCase) -> VerifyBlock | None:
+    """The case's ``verify`` block, validated, or None if the case has none.
+
+    Raises:
+        PlannerError: a malformed block; every problem at once, each as file: field: reason.
+    """
+    data = case.extra.get(VERIFY_KEY)
+    if data is None:
+        return None
+    where = str(case.folder / CASE_FILE) if case.folder is not None else f"case {case.title!r}"
+    problems: list[str] = []
+    if not isinstance(data, dict):
+        raise PlannerError(f"{where}: field 'verify': must be an object with 'views', 'joint_angles_deg' and 'selections', got {data!r}")
+    unknown = sorted(set(data) - {"views", "joint_angles_deg", "selections", "ground_truth"})
+    if unknown:
+        problems.append(f"field 'verify': unknown key(s) {', '.join(unknown)}")
+    names = [v.name for v in case.views]
+    images: dict[str, str] = {}
+    views = data.get("views")
+    if not isinstance(views, dict):
+        problems.append(f"field 'verify.views': must be an object view name -> {{'target_image': file}}, got {views!r}")
+    else:
+        for name in names:
+            if name not in views:
+                problems.append(f"field 'verify.views': no verify image for view {name!r} (views: {', '.join(names)})")
+        for name, view in views.items():
+            if name not in names:
+                problems.append(f"field 'verify.views.{name}': names no view of the case (views: {', '.join(names)})")
+            elif not isinstance(view, dict):
+                problems.append(f"field 'verify.views.{name}': must be an object {{'target_image': file}}, got {view!r}")
+            else:
+                path = _image_path(view.get("target_image"), f"verify.views.{name}.target_image", case.folder, problems)
+                if path is not None:
+                    images[name] = path
+    angles = _angles(data.get("joint_angles_deg"), "verify.joint_angles_deg", problems)
+    selections: dict[str, ViewSelection] = {}
+    sel = data.get("selections")
+    if not isinstance(sel, dict):
+        problems.append(f"field 'verify.selections': must be an object keyed by view name, got {sel!r}")
+    else:
+        for name in names:
+            if name not in sel:
+                problems.append(f"field 'verify.selections': no wrist-marker picks for view {name!r}")
+        for name, value in sel.items():
+            if name not in names:
+                problems.append(f"field 'verify.selections.{name}': names no view of the case (views: {', '.join(names)})")
+                continue
+            parsed = _selection(value, f"verify.selections.{name}", problems)
+            if parsed is not None:
+                selections[name] = parsed
+        with_points = {n for n, s in selections.items() if s.entry is not None}
+        if with_points and len(with_points) != len(selections):
+            problems.append("field 'verify.selections': entry and target are picked in some views only (all views or none)")
+    truth = data.get("ground_truth")
+    true_angles = None
+    if truth is not None:
+        if not isinstance(truth, dict):
+            problems.append(f"field 'verify.ground_truth': must be an object, got {truth!r}")
+        else:
+            true_angles = _angles(truth.get("joint_angles_deg"), "verify.ground_truth.joint_angles_deg", problems)
+    if problems:
+        raise PlannerError(f"{where}: verify block refused, {len(problems)} problem(s): " + "; ".join(problems))
+    return VerifyBlock(images, angles, selections, true_angles)  # type: ignore[arg-type]
+
+
+def require_verify(case: RecordedCase) -> VerifyBlock:
+    """``parse_verify``, refusing a case without a ``verify`` block."""
+    block = parse_verify(case)
+    if block is None:
+        raise PlannerError(f"{case.folder / CASE_FILE if case.folder else case.title}: field 'verify': missing (no verify images to check the set arm)")
+    return block
+
+
+@dataclass(frozen=True, eq=False)
+class Verification:
+    """What the verify images say about the needle as set.
+
+    Attributes:
+        line: the actual needle line, world mm (registered wrist frame).
+        T_world_wrist: (4, 4) the registered wrist frame at the verify images.
+        registration_rms_mm: the rigid fit's RMS residual.
+        markers_px: view name -> (4, 2) the refined marker picks (M1…M4), raw px.
+        miss_target_mm, miss_entry_mm: the predicted misses at the planned target and entry.
+        miss_target_repicked_mm, miss_entry_repicked_mm: at entry and target triangulated in the
+            verify images (NaN without those picks).
+        second_round: the plan re-run on the verify images (None without entry and target picks).
+        correction_deg: (5,) second round's angles minus the angles read at the verify images
+            (NaN without a second round).
+    """
+
+    line: NeedleLine
+    T_world_wrist: Array
+    registration_rms_mm: float
+    markers_px: dict[str, Array]
+    miss_target_mm: float
+    miss_entry_mm: float
+    miss_target_repicked_mm: float
+    miss_entry_repicked_mm: float
+    second_round: Plan | None
+    correction_deg: Array
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary."""
+        return {
+            "miss_target_mm": self.miss_target_mm,
+            "miss_entry_mm": self.miss_entry_mm,
+            "miss_target_repicked_mm": None if math.isnan(self.miss_target_repicked_mm) else self.miss_target_repicked_mm,
+            "miss_entry_repicked_mm": None if math.isnan(self.miss_entry_repicked_mm) else self.miss_entry_repicked_mm,
+            "needle_origin_world_mm": self.line.origin_mm.tolist(),
+            "needle_direction_world": self.line.direction.tolist(),
+            "registration_rms_mm": self.registration_rms_mm,
+            "second_round_joint_angles_deg": None if self.second_round is None else self.second_round.joint_angles_deg.tolist(),
+            "second_round_display_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
+            "correction_deg": None if self.second_round is None else self.correction_deg.tolist(),
+        }
+
+
+def load_verify_images(case: RecordedCase, block: VerifyBlock) -> dict[str, np.ndarray]:
+    """view name -> verify image (H, W)."""
+    folder = case.folder
+    if folder is None:
+        raise PlannerError(f"case {case.title!r} was not read from a folder: its verify images are unknown")
+    return {name: read_image(folder / path) for name, path in block.images.items()}
+
+
+def verify_case(
+    case: RecordedCase,
+    calibration: CaseCalibration,
+    plan: Plan,
+    snap: bool = True,
+    block: VerifyBlock | None = None,
+) -> Verification:
+    """Measure the needle line as set from the verify images and predict the miss (module docstring).
+
+    Args:
+        case: the case with its ``verify`` block.
+        calibration: the case's calibration (the verify images use it too).
+        plan: the plan the arm was set to (its triangulated entry and target are checked).
+        snap: refine the verify entry/target picks to the feature under them (as in planning).
+        block: the parsed block (default: ``require_verify(case)``).
+
+    Raises:
+        PlannerError: no or a malformed block, a marker click with no marker blob near it.
+    """
+    block = block or require_verify(case)
+    images = load_verify_images(case, block)
+    markers = case.load_wrist_markers()
+    names = list(calibration.views)
+    refined = {}
+    for name in names:
+        candidates = marker_candidates_of(case, images[name], markers, str(case.folder / block.images[name]))
+        px = []
+        for marker_id in MARKER_IDS:
+            centre = snap_to_candidate(candidates, block.selections[name].wrist_markers[marker_id])
+            if centre is None:
+                raise PlannerError(f"{case.folder / block.images[name]}: no wrist-marker blob within reach of the {marker_id} click "
+                                   f"at {list(block.selections[name].wrist_markers[marker_id])} px")  # fmt: skip
+            px.append(centre)
+        refined[name] = np.array(px)
+    v1, v2 = (calibration.views[n] for n in names)
+    markers_world = triangulate_raw(v1, v2, refined[names[0]], refined[names[1]])
+    T_world_wrist, rms = rigid_fit(wrist_marker_centres(markers), markers_world)
+    line = needle_line_from_wrist(T_world_wrist)
+    miss_entry, miss_target = (float(v) for v in miss_distance(line, np.array([plan.entry_world_mm, plan.target_world_mm])))
+    repicked = (float("nan"), float("nan"))
+    second, correction = None, np.full(N_JOINTS, np.nan)
+    if block.has_entry_target:
+        second = plan_case(case, calibration, selections=block.selections, joint_angles_deg=block.joint_angles_deg,
+                           snap=snap, images=images)  # fmt: skip
+        repicked = tuple(float(v) for v in miss_distance(line, np.array([second.entry_world_mm, second.target_world_mm])))
+        correction = second.joint_angles_deg - np.asarray(block.joint_angles_deg)
+    return Verification(line, T_world_wrist, float(rms), refined, miss_target, miss_entry, repicked[1], repicked[0], second, correction)
+
+
+def verification_table(verification: Verification, step_deg) -> str:
+    """The verification as the surgeon reads it, before the needle goes in."""
+    v = verification
+    lines = [
+        "Verification (arm as set, from the verify images):",
+        f"  predicted miss at the target: {v.miss_target_mm:.2f} mm, at the entry: {v.miss_entry_mm:.2f} mm (planned points)",
+    ]
+    if not math.isnan(v.miss_target_repicked_mm):
+        lines.append(f"  predicted miss at the target: {v.miss_target_repicked_mm:.2f} mm, at the entry: "
+                     f"{v.miss_entry_repicked_mm:.2f} mm (points re-picked in the verify images)")  # fmt: skip
+    lines.append(f"  wrist registration residual: {v.registration_rms_mm:.2f} mm")
+    if v.second_round is not None:
+        lines.append("  a second targeting round would set:")
+        for i, (value, delta, step) in enumerate(zip(v.second_round.joint_angles_display, v.correction_deg, step_deg), 1):
+            lines.append(f"    theta{i} = {value:8.{2 if step < 0.1 else 1}f} deg   (change {delta:+.2f} deg)")
+    return "\n".join(lines)

@@ -15,9 +15,10 @@ from pathlib import Path
 
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
-from planner3d.paths import assets_dir
 
 DEFAULT_PORT = 8080
+#: The bundled case opened without an argument: the thesis's first full calibrate-and-target run.
+DEFAULT_CASE = "rep1-run1"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -35,17 +36,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def default_case_folder() -> Path:
-    """The bundled case the viewer opens without an argument: the first (by name) with target images and picks."""
-    root = assets_dir() / "cases"
-    candidates = sorted(p.parent for p in root.glob("*/case.json")) if root.is_dir() else []
-    for folder in candidates:
-        try:
-            case = load_case(folder, check_images=False)
-        except PlannerError:
-            continue
-        if case.selections and all(v.target_image for v in case.views):
-            return folder
-    raise PlannerError(f"{root}: no bundled case with target images and picks found; give a case folder")
+    """The bundled case the viewer opens without an argument (``DEFAULT_CASE``, else the first with picks)."""
+    from planner3d.simulate.library import library_dir, list_cases
+
+    cases = list_cases()
+    preferred = [c for c in cases if c.name == DEFAULT_CASE] or [c for c in cases if c.has_selections and c.calibration_from is None]
+    if not preferred:
+        raise PlannerError(f"{library_dir()}: no bundled case with expert picks found; give a case folder")
+    return library_dir() / preferred[0].name
 
 
 def is_loopback(host: str) -> bool:

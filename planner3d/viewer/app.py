@@ -32,8 +32,7 @@ import viser
 
 from planner3d.arm.description import load_arm
 from planner3d.detection.snap import snap_pick
-from planner3d.detection.viewing_circle import find_viewing_circle
-from planner3d.detection.wrist_markers import label_wrist_markers, marker_candidates
+from planner3d.detection.wrist_markers import label_wrist_markers, snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.stereo import triangulate_raw
 from planner3d.io.case import RecordedCase
@@ -46,8 +45,8 @@ from planner3d.viewer import scene
 from planner3d.viewer.live_arm import LiveArmFollower, joint_table_html
 from planner3d.viewer.picking import PickSession
 from planner3d.viewer.placement import detector_image, look_from, pixel_from_ray, world_from_pixel
-from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, expected_radius_px, nominal_projection
-from planner3d.workflow.plan import Picks, Plan, plan_from_picks
+from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, nominal_projection
+from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks
 
 Array = npt.NDArray[np.float64]
 
@@ -62,10 +61,18 @@ TICK_MM = 10.0
 PICK_SIGMA_PX = 0.5
 
 
-def feature_snapper(image: np.ndarray, click: Array, kind: str) -> tuple[Array, str] | None:
-    """``snap_pick`` for a pick kind: markers snap to blobs, entry and target to whatever is under them."""
-    result = snap_pick(image, click, "auto" if kind in ("entry", "target") else "marker")
-    return None if result.feature == "none" else (np.array(result.point_px), result.feature)
+def feature_snapper_for(images: dict[str, np.ndarray], candidates: dict[str, Array]):
+    """The feature snap as ``planner3d plan`` applies it (``refine_picks``): a marker click takes the
+    marker candidate within 5 px (thesis 6.2), entry and target snap to the feature under them."""
+
+    def snapper(view: str, click: Array, kind: str) -> tuple[Array, str] | None:
+        if kind in ("entry", "target"):
+            result = snap_pick(images[view], click, "auto")
+            return None if result.feature == "none" else (np.array(result.point_px), result.feature)
+        centre = snap_to_candidate(candidates[view], click)
+        return None if centre is None else (centre, "marker")
+
+    return snapper
 
 
 class PlannerViewer:
@@ -168,8 +175,12 @@ class PlannerViewer:
         if len(self.target_images) != 2:
             raise PlannerError(f"{self.case.name}: the case has no target images (a calibration-only case)")
         with self.lock:
+            self.marker_candidates = {
+                n: marker_candidates_of(self.case, self.target_images[n], self.markers, str(self.case.image_path(n, "target"))) for n in self.names
+            }
+            self.feature_snapper = feature_snapper_for(self.target_images, self.marker_candidates)
             self.session = PickSession(
-                self.calibration.views, self.target_images, tuple(self.markers.ids), feature_snapper, snap_to_curve=self.gui_snap_curve.value
+                self.calibration.views, self.target_images, tuple(self.markers.ids), self.feature_snapper, snap_to_curve=self.gui_snap_curve.value
             )
             if self.case.selections and not self.rehearsal:
                 self._load_recorded_selections()
@@ -192,7 +203,7 @@ class PlannerViewer:
             self.session.pick(view, kind, px)
             self.last_pick = (view, kind, px)
             self._advance_kind(kind)
-            self._after_picks()
+            self._after_picks(tuple(dict.fromkeys((kind, self.gui_kind.value))))
 
     def pick_from_ray(self, view: str, origin: npt.ArrayLike, direction: npt.ArrayLike) -> Array | None:
         """A click's world ray on a view's image -> its pixel, picked (None if it missed the image)."""
@@ -205,12 +216,7 @@ class PlannerViewer:
         """Find and label M1-M4 in both target images (``label_wrist_markers``)."""
         if self.session is None or self.calibration is None:
             raise PlannerError("proceed to targeting first")
-        radius = expected_radius_px(self.case, float(np.median(self.markers.diameters_mm)))
-        candidates = {}
-        for n in self.names:
-            image = self.target_images[n]
-            candidates[n] = marker_candidates(image, find_viewing_circle(image, str(self.case.image_path(n, "target"))), radius)
-        labelling = label_wrist_markers(candidates, self.calibration.views, self.markers)
+        labelling = label_wrist_markers(self.marker_candidates, self.calibration.views, self.markers)
         with self.lock:
             for n in self.names:
                 for marker_id, px in labelling.pixels[n].items():
@@ -267,6 +273,7 @@ class PlannerViewer:
     def camera_preset(self, client: viser.ClientHandle, preset: str) -> None:
         """Point a client's camera: ``overview``, ``needle`` (down the planned needle) or ``source <view>``."""
         centre = self._scene_centre()
+        self._show_only_image(preset.split(" ", 1)[1] if preset.startswith("source ") else None)
         if preset.startswith("source "):
             placement = self.placements[preset.split(" ", 1)[1]]
             position, wxyz = look_from(placement.source_mm, placement.centre_mm, placement.R_world_image[:, 1])
@@ -318,6 +325,13 @@ class PlannerViewer:
         self.gui_live.content = joint_table_html(
             None if plan is None else plan.joint_angles_deg, reading.theta_deg, self.live_step_deg, status
         )
+
+    def _show_only_image(self, view: str | None) -> None:
+        """Looking from one source, the other view's image would hide parts of it: show only ``view``'s (None: all)."""
+        stage = "target" if self.session is not None else "calibration"
+        for n, nodes in self.nodes.items():
+            if stage in nodes:
+                nodes[stage].visible = view is None or n == view
 
     # ---- rehearsal ---------------------------------------------------------------------------
     def start_attempt(self) -> None:
@@ -403,71 +417,73 @@ class PlannerViewer:
         c = self.calibration
         objects = c.object
         self.server.scene.add_point_cloud(
-            "/calibration/object", objects.centres_mm.astype(np.float32), (150, 150, 150), point_size=4.0, point_shape="circle", precision="float32"
+            "/calibration/object", objects.centres_mm.astype(np.float32), (150, 150, 150), point_size=1.5, point_shape="circle", precision="float32"
         )
         names = list(c.views)
         triangulated = triangulate_detections(c)
         errors = c.report.ground_truth_errors_mm
         colours = error_colours(errors, 1.0)
         self.server.scene.add_point_cloud(
-            "/calibration/triangulated", triangulated.astype(np.float32), colours, point_size=5.0, point_shape="circle", precision="float32"
+            "/calibration/triangulated", triangulated.astype(np.float32), colours, point_size=2.0, point_shape="circle", precision="float32"
         )
         lo, hi = objects.centres_mm.min(0), objects.centres_mm.max(0)
         self.server.scene.add_box("/calibration/box", (120, 120, 120), tuple(hi - lo + 20.0), wireframe=True, position=(lo + hi) / 2)
         self.server.scene.add_label("/calibration/label", f"calibrated volume ({', '.join(names)})", position=hi + 10.0)
 
-    def _after_picks(self) -> None:
-        """Redraw picks, curves, rays and the plan after any change (one atomic update)."""
+    def _after_picks(self, kinds: tuple[str, ...] | None = None) -> None:
+        """Redraw after a change: the overlays of ``kinds`` (default all), then re-plan and draw the plan."""
+        self.draw_picks(kinds)
         self.replan()
         with self.server.atomic():
-            self._draw_picks()
             self._draw_plan()
         self._show_status()
 
-    def _draw_picks(self) -> None:
+    def draw_picks(self, kinds: tuple[str, ...] | None = None) -> None:
+        """Overlays of the given kinds (default all): picks, snaps, curves, rays, points; and the suggestion."""
         session = self.session
         if session is None:
             return
-        selected = self.gui_kind.value
+        with self.server.atomic():
+            for kind in kinds or session.kinds:
+                self._draw_kind(kind)
+            self._draw_suggestion()
+
+    def _draw_kind(self, kind: str) -> None:
+        """One kind in both images (pick, snap, curve) and in 3D (rays, point, ellipsoid)."""
+        session = self.session
+        colour = KIND_COLOURS.get(kind, MARKER_COLOUR)
+        scene.remove(self.server, f"/rays/{kind}")
         for n in self.names:
-            root = f"/views/{n}/target/overlay"
+            root = f"/views/{n}/target/overlay/{kind}"
             scene.remove(self.server, root)
             placement = self.placements[n]
-            for p in session.picks():
-                if p.view != n:
-                    continue
-                colour = KIND_COLOURS.get(p.kind, MARKER_COLOUR)
-                scene.image_point(self.server, f"{root}/{p.kind}", placement, p.point_px, colour)
-                if np.linalg.norm(p.point_px - np.array(p.clicked_px)) > 0.05:
-                    scene.image_polyline(self.server, f"{root}/{p.kind}_snap", placement, [p.clicked_px, p.point_px], (255, 255, 255), 1.0)
-            for kind in session.kinds:
-                curve = session.curve(n, kind)
-                if curve is not None and len(curve) > 1 and (kind == selected or kind in ("entry", "target")):
-                    scene.image_polyline(self.server, f"{root}/curve_{kind}", placement, curve, KIND_COLOURS.get(kind, MARKER_COLOUR), 1.5)
-            if session.get(n, selected) is None and self.gui_suggest.value:
-                match = session.suggestion(n, selected)
-                if match is not None:
-                    scene.image_cross(self.server, f"{root}/suggestion", placement, match.point_px, SUGGESTION_COLOUR)
-        self._draw_rays()
-
-    def _draw_rays(self) -> None:
-        scene.remove(self.server, "/rays")
-        session = self.session
-        for kind in session.kinds:
-            X = session.triangulated(kind)
-            colour = KIND_COLOURS.get(kind, MARKER_COLOUR)
-            for n in self.names:
-                pick = session.get(n, kind)
-                if pick is None:
-                    continue
-                placement = self.placements[n]
+            pick = session.get(n, kind)
+            if pick is not None:
+                scene.image_point(self.server, f"{root}/pick", placement, pick.point_px, colour)
+                if np.linalg.norm(pick.point_px - np.array(pick.clicked_px)) > 0.05:
+                    scene.image_polyline(self.server, f"{root}/snap", placement, [pick.clicked_px, pick.point_px], (255, 255, 255), 1.0)
                 corrected = self.calibration.views[n].distortion.to_corrected(pick.point_px[np.newaxis])
                 end = world_from_pixel(placement, corrected)[0]
                 scene.world_segments(self.server, f"/rays/{kind}/{n}", placement.source_mm, end, colour, 1.0)
-            if X is not None:
-                self.server.scene.add_icosphere(f"/rays/{kind}/point", radius=1.2, color=colour, position=X)
-                covariance = session.covariance(kind, PICK_SIGMA_PX)
-                scene.ellipsoid(self.server, f"/rays/{kind}/ellipsoid", X, covariance, colour)
+            if pick is None or kind == self.gui_kind.value:
+                curve = session.curve(n, kind)
+                if curve is not None and len(curve) > 1:
+                    scene.image_polyline(self.server, f"{root}/curve", placement, curve, colour, 1.5)
+        X = session.triangulated(kind)
+        if X is not None:
+            self.server.scene.add_icosphere(f"/rays/{kind}/point", radius=1.2, color=colour, position=X)
+            scene.ellipsoid(self.server, f"/rays/{kind}/ellipsoid", X, session.covariance(kind, PICK_SIGMA_PX), colour)
+
+    def _draw_suggestion(self) -> None:
+        """The patch-match suggestion for the selected kind where it is not picked yet."""
+        selected = self.gui_kind.value
+        for n in self.names:
+            name = f"/views/{n}/target/overlay/suggestion"
+            scene.remove(self.server, name)
+            if self.gui_suggest.value and self.session.get(n, selected) is None:
+                match = self.session.suggestion(n, selected)
+                if match is not None:
+                    scene.image_cross(self.server, name, self.placements[n], match.point_px, SUGGESTION_COLOUR)
 
     def _draw_plan(self) -> None:
         scene.remove(self.server, "/plan")
@@ -551,7 +567,7 @@ class PlannerViewer:
         submit.on_click(lambda _: self._guarded(lambda: self.set_joint_angles([h.value for h in self.gui_theta])))
         self.gui_snap_curve.on_update(lambda _: self._guarded(self._set_snaps))
         self.gui_snap_feature.on_update(lambda _: self._guarded(self._set_snaps))
-        self.gui_kind.on_update(lambda _: self._guarded(self._after_picks))
+        self.gui_kind.on_update(lambda _: self._guarded(self.draw_picks))
         presets.on_click(lambda event: self.camera_preset(event.client, presets.value) if event.client is not None else None)
         capture.on_click(lambda _: self._guarded(self.capture_imaging_angles))
         from_live.on_click(lambda _: self._guarded(self.capture_imaging_angles))
@@ -570,7 +586,7 @@ class PlannerViewer:
             if self.session is None:
                 return
             self.session.snap_to_curve = self.gui_snap_curve.value
-            self.session.feature_snapper = feature_snapper if self.gui_snap_feature.value else None
+            self.session.feature_snapper = self.feature_snapper if self.gui_snap_feature.value else None
             for p in self.session.picks():
                 if p.feature_px is not None:
                     self.session.set_use_feature(p.view, p.kind, self.gui_snap_feature.value)

@@ -37,8 +37,8 @@ from planner3d.io.case import ViewSelection
 Array = npt.NDArray[np.float64]
 PointKinds = ("entry", "target")
 
-#: A feature snapper: (image (H, W), click (2,) px, pick kind) -> (snapped (2,) px, feature name) or None.
-FeatureSnapper = Callable[[np.ndarray, Array, str], "tuple[Array, str] | None"]
+#: A feature snapper: (view name, click (2,) px, pick kind) -> (snapped (2,) px, feature name) or None.
+FeatureSnapper = Callable[[str, Array, str], "tuple[Array, str] | None"]
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,7 @@ class PickSession:
         self.pick_count = 0
         self._picks: dict[tuple[str, str], Pick] = {}
         self._undo: list[dict[tuple[str, str], Pick]] = []
+        self._points_cache: tuple[dict, dict[str, Array]] | None = None
 
     # ---- picks -------------------------------------------------------------------------------
     def other(self, view: str) -> str:
@@ -127,7 +128,7 @@ class PickSession:
         click = np.asarray(clicked_px, dtype=np.float64).reshape(2)
         feature_px, feature = None, None
         if self.feature_snapper is not None:
-            snapped = self.feature_snapper(self.images[view], click, kind)
+            snapped = self.feature_snapper(view, click, kind)
             if snapped is not None:
                 feature_px, feature = tuple(float(v) for v in snapped[0]), snapped[1]
         new = Pick(view, kind, (float(click[0]), float(click[1])), feature_px, feature)
@@ -200,11 +201,21 @@ class PickSession:
 
     def triangulated(self, kind: str) -> Array | None:
         """The world point (3,) mm of ``kind`` picked in both views, or None."""
-        first, second = self._pair(kind)
-        if first is None or second is None:
-            return None
-        v1, v2 = self.views
-        return triangulate_raw(self.views[v1], self.views[v2], first.point_px, second.point_px)[0]
+        return self.triangulated_all().get(kind)
+
+    def triangulated_all(self) -> dict[str, Array]:
+        """kind -> world point (3,) mm of every kind picked in both views (one batched triangulation)."""
+        if self._points_cache is not None and self._points_cache[0] == self._picks:
+            return self._points_cache[1]
+        kinds = [k for k in self.kinds if all(p is not None for p in self._pair(k))]
+        points: dict[str, Array] = {}
+        if kinds:
+            v1, v2 = self.views
+            x1 = np.array([self._picks[(v1, k)].point_px for k in kinds])
+            x2 = np.array([self._picks[(v2, k)].point_px for k in kinds])
+            points = dict(zip(kinds, triangulate_raw(self.views[v1], self.views[v2], x1, x2)))
+        self._points_cache = (dict(self._picks), points)
+        return points
 
     def covariance(self, kind: str, sigma_px: float) -> Array | None:
         """The triangulated point's covariance (3, 3) mm² for a pick noise ``sigma_px``, or None."""

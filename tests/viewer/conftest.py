@@ -80,14 +80,11 @@ def stereo() -> StereoScene:
 
 
 @pytest.fixture(scope="session")
-def simulated_case_folder(tmp_path_factory):
-    """A phantom-1 case from the simulated theatre (seed 1), with ground truth and expert picks."""
-    from planner3d.io.case import write_case
-    from planner3d.simulate.scene import Phantom1
-    from planner3d.simulate.theatre import calibration_shots, draw_session, make_case, targeting
+def case_folder():
+    """The bundled repeatability-1 case (simulated theatre, seed 2026): ground truth and expert picks."""
+    from planner3d.paths import assets_dir
 
-    session = draw_session(1)
-    case, files = make_case(session, "simulated phantom 1", calibration_shots(session), targeting(session, Phantom1(), 0, 40.0))
-    folder = tmp_path_factory.mktemp("cases") / "phantom1-seed1"
-    write_case(case, folder, files)
+    folder = assets_dir() / "cases" / "rep1-run1"
+    if not (folder / "case.json").is_file():
+        pytest.fail(f"{folder} is missing: the bundled case library (planner3d cases --rebuild) is needed")
     return folder

@@ -77,7 +77,7 @@ def test_patch_match_suggests_the_corresponding_blob(stereo, session):
 def test_feature_snap_is_applied_shown_and_switchable(stereo):
     truth = stereo.raw_px["0deg"]["M1"]
 
-    def snapper(image, click, kind):
+    def snapper(view, click, kind):
         return (truth, "marker blob") if np.linalg.norm(click - truth) < 5 else None
 
     session = PickSession(stereo.views, stereo.images, stereo.marker_ids, feature_snapper=snapper)

@@ -13,12 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from playwright import sync_api
 
 from planner3d.io.case import load_case
 from planner3d.viewer.app import PlannerViewer
 from planner3d.viewer.placement import look_from, screen_from_world, world_from_pixel
-
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is in the test extra (pip install playwright)")
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [

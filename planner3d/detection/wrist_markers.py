@@ -11,8 +11,6 @@ rigid fit to the marker file is best are M1-M4.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import permutations
-
 import numpy as np
 import numpy.typing as npt
 
@@ -29,8 +27,9 @@ Array = npt.NDArray[np.float64]
 
 #: A click snaps to a candidate within this distance (thesis Section 6.2), px.
 SNAP_RADIUS_PX = 5.0
-#: Candidate pairs farther than this from each other's epipolar line are not the same marker, px.
-EPIPOLAR_GATE_PX = 4.0
+#: Candidate pairs farther than this from each other's epipolar line are not the same marker, px
+#: (the C-arm is re-positioned after calibration: the target images' epipolar lines are a few px off).
+EPIPOLAR_GATE_PX = 12.0
 #: Pairwise marker distances may differ from the marker file by this much in a labelling, mm.
 DISTANCE_GATE_MM = 2.0
 #: A labelling is accepted when its rigid-fit RMS residual is below this, mm.
@@ -87,14 +86,10 @@ def label_wrist_markers(
     X = triangulate_raw(views[name_a], views[name_b], a[pairs[:, 0]], b[pairs[:, 1]])
     model = markers.centres_mm
     model_distances = np.linalg.norm(model[:, None] - model[None], axis=2)
+    distances = np.linalg.norm(X[:, None] - X[None], axis=2)
     best = (np.inf, None)
-    for chosen in permutations(range(len(pairs)), len(markers)):
+    for chosen in consistent_labellings(pairs, distances, model_distances):
         idx = np.array(chosen)
-        if len(set(pairs[idx, 0])) < len(idx) or len(set(pairs[idx, 1])) < len(idx):
-            continue
-        distances = np.linalg.norm(X[idx][:, None] - X[idx][None], axis=2)
-        if np.abs(distances - model_distances).max() > DISTANCE_GATE_MM:
-            continue
         _, rms = rigid_fit(model, X[idx])
         if rms < best[0]:
             best = (rms, idx)
@@ -110,6 +105,26 @@ def label_wrist_markers(
         pixels[name_b][marker_id] = b[pairs[k, 1]]
         world[marker_id] = X[k]
     return MarkerLabelling(pixels, world, float(rms))
+
+
+def consistent_labellings(pairs: npt.NDArray[np.int64], distances: Array, model_distances: Array):
+    """Every assignment of candidate pairs to the markers, in marker order, whose pairwise 3D
+    distances match the marker file's within ``DISTANCE_GATE_MM`` (depth-first, pruned as it goes);
+    no candidate of either view is used twice."""
+    n = len(model_distances)
+
+    def extend(chosen: list[int]):
+        if len(chosen) == n:
+            yield tuple(chosen)
+            return
+        k = len(chosen)
+        for candidate in range(len(pairs)):
+            if any(pairs[candidate, 0] == pairs[c, 0] or pairs[candidate, 1] == pairs[c, 1] for c in chosen):
+                continue
+            if all(abs(distances[candidate, c] - model_distances[k, j]) <= DISTANCE_GATE_MM for j, c in enumerate(chosen)):
+                yield from extend(chosen + [candidate])
+
+    yield from extend([])
 
 
 def epipolar_pairs(a: Array, b: Array, view_a: ViewCalibration, view_b: ViewCalibration) -> npt.NDArray[np.int64]:

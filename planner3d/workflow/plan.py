@@ -6,8 +6,10 @@
    refined from the image first (``detection.snap``): markers to their blob centres, entry and
    target to the washer ring or calyx under them (switchable).
 2. Triangulation of all six points in the calibration's world frame.
-3. Wrist registration: the marker file fitted to the triangulated markers (rigid, default) or the
-   thesis's l1/l2 construction (5.2.2) -> T_world_wrist.
+3. Wrist registration -> T_world_wrist: by default the marker file fitted to the markers in both
+   target images while the second view's re-positioning error is estimated with it
+   (``targeting.view_refinement``, beyond the thesis); or the plain rigid fit to the triangulated
+   markers; or the thesis's l1/l2 construction (5.2.2).
 4. World -> base through the wrist (eqs. 5.1, 5.3) with the joint angles read at imaging.
 5. The needle along entry -> target, the gyro-centre ``gyro_offset_mm`` before the entry, IK
    (5.3.1), the insertion depth from the gyro-centre to the target.
@@ -42,11 +44,12 @@ from planner3d.targeting.registration import (
     transform_points,
     wrist_marker_centres,
 )
+from planner3d.targeting.view_refinement import refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
 Array = npt.NDArray[np.float64]
 
-REGISTRATIONS = ("rigid", "thesis")
+REGISTRATIONS = ("refined", "rigid", "thesis")
 #: Pick noise assumed for the uncertainty of triangulated points (1 sigma), px.
 PICK_SIGMA_PX = 0.5
 #: Quality limits: a flag is raised beyond them.
@@ -177,7 +180,7 @@ def plan_case(
     selections: dict[str, ViewSelection] | None = None,
     joint_angles_deg: npt.ArrayLike | None = None,
     snap: bool = True,
-    registration: str = "rigid",
+    registration: str = "refined",
     images: dict[str, np.ndarray] | None = None,
     arm: ArmDescription | None = None,
 ) -> Plan:
@@ -189,7 +192,9 @@ def plan_case(
         selections: view name -> picks; None = the case's recorded selections.
         joint_angles_deg: (5,) θ1…θ5 at imaging; None = the case's.
         snap: refine entry and target to the image feature under them.
-        registration: ``"rigid"`` (default) or ``"thesis"``.
+        registration: ``"refined"`` (default: the rigid marker fit with the second target view's
+            re-positioning estimated, ``targeting.view_refinement``), ``"rigid"`` (the rigid fit
+            of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
         images: view name -> target image (already loaded), else read from the case.
         arm: the arm description; None = the case's (or the bundled prototype).
 
@@ -224,7 +229,7 @@ def plan_from_picks(
     gyro_offset_mm: float,
     joint_step_deg: Array,
     arm: ArmDescription,
-    registration: str = "rigid",
+    registration: str = "refined",
 ) -> Plan:
     """Steps 2-5 of the module docstring on already refined picks."""
     (n1, v1), (n2, v2) = views.items()
@@ -239,6 +244,10 @@ def plan_from_picks(
     epipolar = dict(zip(labels, np.abs(point_line_distance(lines, v2.distortion.to_corrected(x2))).tolist()))
     if registration == "rigid":
         T_world_wrist, rms = rigid_fit(wrist_marker_centres(markers), markers_world)
+    elif registration == "refined":
+        refined = refine_target_views(v1, v2, wrist_marker_centres(markers), x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world)
+        T_world_wrist, (entry, target) = refined.T_world_wrist, refined.points_world_mm
+        rms = float(np.sqrt(np.mean(np.sum((transform_points(T_world_wrist, wrist_marker_centres(markers)) - markers_world) ** 2, axis=1))))
     else:
         T_world_wrist, rms = thesis_registration(v1, v2, x1[:4], x2[:4], markers_world, markers), float("nan")
     T_base_wrist = forward_kinematics(arm, theta_imaging_deg)

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from planner3d.simulate.intensifier import VideoChain
 from planner3d.simulate.library import SCENES, simulate_case
 from planner3d.simulate.theatre import TheatreSettings
 
@@ -20,6 +21,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--position", type=float, nargs=2, metavar=("X_MM", "Y_MM"), default=(0.0, 0.0),
                         help="where the phantom lies on the bed, mm (default: centre of the calibrated volume)")  # fmt: skip
     parser.add_argument("--adc-bits", type=int, choices=(10, 12), default=10, help="joint read-out converter")
+    parser.add_argument("--photons", type=float, default=VideoChain().photons_per_px,
+                        help="X-ray quanta per pixel of open beam: lower is noisier (default %(default)g)")  # fmt: skip
     parser.add_argument("--trainee", action="store_true", help="leave the expert's selections out")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing case folder")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -34,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
         washer_mm=args.washer_mm,
         calyx=args.calyx,
         position_mm=tuple(args.position),
-        settings=TheatreSettings(adc_bits=args.adc_bits),
+        settings=TheatreSettings(adc_bits=args.adc_bits, chain=VideoChain(photons_per_px=args.photons)),
         with_selections=not args.trainee,
         overwrite=args.overwrite,
     )

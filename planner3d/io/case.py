@@ -28,7 +28,13 @@ Optional fields this module adds to the format (all may be absent):
     blob's centre, and the distortion moves the centroid again); ``marker_centres_px`` (4, 2): the same for the wrist markers' centres in the
     target image (marker-file order); ``entry_px`` / ``target_px`` (2,): noiseless raw pixels of
     the entry and target points in the target image.
-  - ``scene``: free JSON object describing what was imaged (kind, phantom sizes, poses).
+  - ``scene``: free JSON object describing what was imaged; the simulator writes ``kind``,
+    ``session_seed``, ``phantom`` (its parameters), the true C-arm poses ``calibration_poses`` /
+    ``target_poses``, ``T_world_bed``, ``rail_x_mm``, ``readout_zero_deg`` and ``theatre`` (every
+    spread it used: re-positioning, click noise, ADC bits, the video chain and field stop).
+
+  A case that borrows its calibration (``calibration_from``) still carries the calibration
+  fields of its views' truth (the borrowed images' P, distortion and sphere pixels).
 
 Unknown top-level fields are kept in ``RecordedCase.extra`` and written back unchanged.
 """

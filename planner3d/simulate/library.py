@@ -183,7 +183,7 @@ def build_library(
         scene = make_scene(planned.kind, session, washer_mm=planned.washer_mm, calyx=planned.calyx,
                            position_mm=planned.position_mm)  # fmt: skip
         target = targeting(session, scene, planned.index, GYRO_OFFSET_MM[planned.kind])
-        case, files = make_case(session, planned.title, calibrations[planned.session_seed] if own else None, target,
+        case, files = make_case(session, planned.title, calibrations[planned.session_seed], target,
                                 calibration_from=planned.calibration_from)  # fmt: skip
         written.append(write_case(case, folder / planned.name, files, overwrite=overwrite).folder)
         trainee = trainee_copy(folder / planned.name, folder / (planned.name + TRAINEE_SUFFIX), overwrite=overwrite)

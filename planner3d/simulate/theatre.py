@@ -14,7 +14,8 @@ reproduces a case bit for bit.
 from __future__ import annotations
 
 import datetime as _dt
-from dataclasses import dataclass, field, replace
+import json
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -89,8 +90,8 @@ class TheatreSettings:
     roll_deg: float = 0.6
     roll_sd_deg: float = 0.3
     principal_sd_px: float = 3.0
-    reposition_orbital_sd_deg: float = 0.25
-    reposition_mm: float = 0.8
+    reposition_orbital_sd_deg: float = 0.15
+    reposition_mm: float = 0.5
     placement_sd_mm: float = 3.0
     placement_yaw_sd_deg: float = 1.0
     arm_set_sd_deg: float = 3.0
@@ -208,7 +209,7 @@ def reposition(session: Session, pose: CArmPose, rng: np.random.Generator) -> CA
         pose,
         orbital_deg=pose.orbital_deg + rng.normal(0.0, s.reposition_orbital_sd_deg),
         lateral_mm=pose.lateral_mm + rng.normal(0.0, s.reposition_mm),
-        angulation_deg=pose.angulation_deg + rng.normal(0.0, 0.1),
+        angulation_deg=pose.angulation_deg + rng.normal(0.0, 0.05),
         shift_mm=tuple(np.asarray(pose.shift_mm) + rng.normal(0.0, s.reposition_mm / 2, 3)),
     )
 
@@ -402,16 +403,14 @@ def _clicks(session: Session, e: Exposure, markers_world: Array, entry: Array, t
     return ViewSelection({m: click(b) for m, b in zip(session.markers.ids, blobs)}, click(picks[0]), click(picks[1]))
 
 
-def _view_truth(session: Session, cal: Shot | None, tgt: Targeting | None, name: str) -> ViewTruth:
-    fields: dict = {}
-    if cal is not None:
-        e = cal.exposure
-        fields.update(
-            calibration_P=e.P,
-            calibration_distortion=e.field.to_json(),
-            sphere_centres_px=e.raw_of_world(session.spheres.centres_mm),
-            sphere_blob_centres_px=blob_centres_raw(e, session.spheres.centres_mm, session.spheres.diameters_mm),
-        )
+def _view_truth(session: Session, cal: Shot, tgt: Targeting | None, name: str) -> ViewTruth:
+    e = cal.exposure
+    fields: dict = dict(
+        calibration_P=e.P,
+        calibration_distortion=e.field.to_json(),
+        sphere_centres_px=e.raw_of_world(session.spheres.centres_mm),
+        sphere_blob_centres_px=blob_centres_raw(e, session.spheres.centres_mm, session.spheres.diameters_mm),
+    )
     if tgt is not None:
         e = tgt.shots[name].exposure
         T_world_wrist = tgt.T_world_base @ forward_kinematics(session.arm, tgt.theta_true_deg)
@@ -441,7 +440,7 @@ def _pose_json(pose: CArmPose) -> dict:
 def make_case(
     session: Session,
     title: str,
-    calibration: dict[str, Shot] | None,
+    calibration: dict[str, Shot],
     target: Targeting | None,
     calibration_from: str | None = None,
     with_selections: bool = True,
@@ -451,26 +450,25 @@ def make_case(
     Args:
         session: the session the shots came from.
         title: the case's title.
-        calibration: the calibration shots, or None when ``calibration_from`` names the case holding them.
+        calibration: the session's calibration shots (their truth is recorded in every case of the
+            session; their images are written only when ``calibration_from`` is None).
         target: the targeting, or None for a calibration-only case.
         calibration_from: sibling case folder whose calibration images this case uses.
         with_selections: record the expert's picks (False: a trainee's case).
     """
-    if calibration is None and calibration_from is None:
-        raise PlannerError("a case needs its calibration images or a 'calibration_from' case")
     files: dict = {"calibration_object.csv": Path(session.spheres.source), "wrist_markers.csv": Path(session.markers.source)}
     views = []
     for name, orbital, lateral in NOMINAL_VIEWS:
         cal_name, tgt_name = IMAGE_NAMES[name]
-        if calibration is not None:
+        if calibration_from is None:
             files[cal_name] = calibration[name].image
         if target is not None:
             files[tgt_name] = target.shots[name].image
         views.append(
-            CaseView(name, orbital, lateral, cal_name if calibration is not None else None,
+            CaseView(name, orbital, lateral, cal_name if calibration_from is None else None,
                      tgt_name if target is not None else None)  # fmt: skip
         )
-    truth_views = {name: _view_truth(session, calibration[name] if calibration else None, target, name)
+    truth_views = {name: _view_truth(session, calibration[name], target, name)
                    for name, _, _ in NOMINAL_VIEWS}  # fmt: skip
     scene = {
         "kind": target.scene.kind if target else "calibration",
@@ -479,10 +477,12 @@ def make_case(
         "T_world_bed": session.T_world_bed.tolist(),
         "readout_zero_deg": session.readout_zero_deg.tolist(),
         "rail_x_mm": session.rail_x_mm,
+        "theatre": asdict(session.settings),
     }
     if target is not None:
         scene["phantom"] = target.scene.to_json()
         scene["target_poses"] = {n: _pose_json(s.pose) for n, s in target.shots.items()}
+    scene = json.loads(json.dumps(scene))  # tuples as lists, as read back
     truth = GroundTruth(
         entry_world_mm=target.entry_world_mm if target else None,
         target_world_mm=target.target_world_mm if target else None,

@@ -101,3 +101,29 @@ def test_library_is_remade_from_its_seed() -> None:
         for made, kind in ((shots[view].image, "calibration"), (target.shots[view].image, "target")):
             diff = np.abs(made.astype(int) - bundled.load_image(view, kind))
             assert diff.max() <= 1 and diff.mean() < 1e-3, (view, kind)
+
+
+def test_expert_picks_triangulate_onto_the_truth() -> None:
+    """OpenCV triangulation of the recorded picks through the true P and undistortion: about 1 px of clicks
+    gives well under a millimetre; through the calibration images' P the re-positioning error shows."""
+    import cv2
+
+    from planner3d.simulate.intensifier import IntensifierField
+
+    true_errors, calibration_errors = [], []
+    for name in PLAN:
+        case = load_case(LIBRARY / name, check_images=False)
+        truth = case.ground_truth
+        for key, world in (("entry", truth.entry_world_mm), ("target", truth.target_world_mm)):
+            ideal = []
+            for view in ("0deg", "20deg"):
+                vt = truth.views[view]
+                field = IntensifierField.from_json(dict(vt.target_distortion))
+                ideal.append(field.undistort(np.array(getattr(case.selections[view], key), dtype=float)))
+            for Ps, errors in (("target_P", true_errors), ("calibration_P", calibration_errors)):
+                P0, P1 = (getattr(truth.views[v], Ps) for v in ("0deg", "20deg"))
+                X = cv2.triangulatePoints(P0, P1, ideal[0].reshape(2, 1), ideal[1].reshape(2, 1))
+                errors.append(np.linalg.norm(X[:3, 0] / X[3, 0] - world))
+    assert np.median(true_errors) < 0.6 and max(true_errors) < 2.0
+    assert np.median(calibration_errors) > np.median(true_errors)  # re-positioning adds error
+    assert np.median(calibration_errors) < 4.0  # "a fraction of a degree, about a millimetre"

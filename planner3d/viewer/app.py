@@ -35,7 +35,7 @@ from planner3d.detection.snap import snap_pick
 from planner3d.detection.wrist_markers import label_wrist_markers, snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.stereo import triangulate_raw
-from planner3d.io.case import RecordedCase
+from planner3d.io.case import RecordedCase, load_case
 from planner3d.readout.mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader, Reading
 from planner3d.readout.simulator import SimulatedArm
@@ -44,6 +44,7 @@ from planner3d.rehearsal.scoring import RehearsalScore, score_attempt
 from planner3d.viewer import scene
 from planner3d.viewer.live_arm import LiveArmFollower, joint_table_html
 from planner3d.viewer.picking import PickSession
+from planner3d.viewer.uploads import case_with_calibration_image, decode_image
 from planner3d.viewer.placement import detector_image, look_from, pixel_from_ray, world_from_pixel
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, nominal_projection
 from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks
@@ -97,7 +98,9 @@ class PlannerViewer:
         self.plan: Plan | None = None
         self.plan_error = ""
         self.theta_imaging = np.array(case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(5), dtype=np.float64)
-        self.rehearsal = rehearsal and case.ground_truth is not None
+        # A trainee's copy (ground truth, no picks) opens in rehearsal mode.
+        self.rehearsal = case.ground_truth is not None and (rehearsal or not case.selections)
+        self.expert_selections = expert_selections(case)
         self.attempt_started = time.monotonic()
         self.last_pick: tuple[str, str, Array] | None = None
         self.history = AttemptHistory(history_path) if case.ground_truth is not None else None
@@ -167,6 +170,19 @@ class PlannerViewer:
             self.gui_residuals.visible = True
             self.gui_proceed.disabled = not calibration.accepted
         return calibration
+
+    def upload_calibration_image(self, view: str, content: bytes, name: str) -> None:
+        """Use an uploaded calibration image for ``view``: written as a new case, then shown (not yet calibrated)."""
+        image = decode_image(content, name)
+        case = case_with_calibration_image(self.case, view, image)
+        with self.lock:
+            self.case = case
+            self.calibration_images = {n: case.load_image(n, "calibration") for n in self.names}
+            self.calibration = None
+            self.gui_proceed.disabled = True
+            self.gui_report.content = ""
+            self._build_views()
+            self.gui_cal_images.content = f"Calibration images of `{case.folder}`"
 
     def proceed(self) -> PickSession:
         """To targeting: the target images, the pick session (with the case's picks unless rehearsing)."""
@@ -382,7 +398,7 @@ class PlannerViewer:
                 px = getattr(vt, f"{k}_px", None) if vt is not None else None
                 if px is not None:
                     scene.image_cross(self.server, f"{node}/{k}", self.placements[n], px, TRUTH_COLOUR, 10.0)
-            expert = (self.case.selections or {}).get(n)
+            expert = (self.expert_selections or {}).get(n)
             if expert is not None:
                 for k in ("entry", "target"):
                     if getattr(expert, k) is not None:
@@ -519,6 +535,7 @@ class PlannerViewer:
             self.gui_cal_images = gui.add_markdown(
                 "Calibration images: " + ", ".join(f"`{self.case.image_path(n, 'calibration').name}`" for n in self.names)
             )
+            uploads = {n: gui.add_upload_button(f"Upload {n} calibration image", mime_type="image/*") for n in self.names}
             self.gui_calibrate = gui.add_button("Calibrate", icon=viser.Icon.TARGET)
             self.gui_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.gui_stage = gui.add_markdown("")
@@ -559,6 +576,8 @@ class PlannerViewer:
         self.arm_plan[0].visible = self.arm_imaging[0].visible = False
 
         self.gui_calibrate.on_click(lambda _: self._guarded(self.calibrate))
+        for n, button in uploads.items():
+            button.on_upload(lambda _, n=n, b=button: self._guarded(lambda: self.upload_calibration_image(n, b.value.content, b.value.name)))
         self.gui_proceed.on_click(lambda _: self._guarded(self.proceed))
         accept.on_click(lambda _: self._guarded(self.accept_suggestion))
         markers.on_click(lambda _: self._guarded(self.label_markers))
@@ -648,6 +667,19 @@ class PlannerViewer:
 
 
 # ---- pure helpers for the panel -----------------------------------------------------------------
+def expert_selections(case: RecordedCase):
+    """The expert's picks to reveal after a rehearsal: the case's own, else those of the expert's
+    case a trainee copy was made from (the sibling folder without ``-trainee``), else None."""
+    if case.selections:
+        return case.selections
+    if case.folder is None or not case.name.endswith("-trainee"):
+        return None
+    try:
+        return load_case(case.folder.parent / case.name.removesuffix("-trainee"), check_images=False).selections
+    except PlannerError:
+        return None
+
+
 def triangulate_detections(calibration: CaseCalibration) -> Array:
     """The calibration spheres found in both views, triangulated (N, 3) mm (``triangulate_raw``)."""
     n1, n2 = calibration.views

@@ -133,3 +133,20 @@ def test_live_arm_follows_at_20_hz_and_captures_the_imaging_angles(viewer):
     np.testing.assert_allclose(viewer.theta_imaging, target, atol=viewer.live_step_deg.max())
     np.testing.assert_allclose([h.value for h in viewer.gui_theta], target, atol=viewer.live_step_deg.max())
     assert "live" in viewer.gui_live.content
+
+
+def test_a_trainee_copy_opens_in_rehearsal_with_no_picks_and_reveals_the_experts(case_folder, tmp_path):
+    trainee = load_case(case_folder.parent / f"{case_folder.name}-trainee")
+    assert trainee.selections is None and trainee.calibration_from is not None
+    v = PlannerViewer(trainee, port=8630, history_path=tmp_path / "r.sqlite")
+    try:
+        assert v.rehearsal
+        assert v.expert_selections == load_case(case_folder).selections
+        v.calibrate()  # through calibration_from: the expert case's calibration images
+        v.proceed()
+        assert v.session.picks() == () and v.plan is None
+        v.reveal()
+        for n in v.names:
+            assert v.server.scene.get_handle_by_name(f"/views/{n}/target/truth/expert_entry") is not None
+    finally:
+        v.stop()

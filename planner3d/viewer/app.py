@@ -48,6 +48,7 @@ from planner3d.viewer.uploads import case_with_calibration_image, decode_image
 from planner3d.viewer.placement import detector_image, look_from, pixel_from_ray, world_from_pixel
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, nominal_projection
 from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks
+from planner3d.workflow.verify import Verification, parse_verify, verification_table, verify_case
 
 Array = npt.NDArray[np.float64]
 
@@ -101,6 +102,8 @@ class PlannerViewer:
         # A trainee's copy (ground truth, no picks) opens in rehearsal mode.
         self.rehearsal = case.ground_truth is not None and (rehearsal or not case.selections)
         self.expert_selections = expert_selections(case)
+        self.verify_block = parse_verify(case)
+        self.verification: Verification | None = None
         self.attempt_started = time.monotonic()
         self.last_pick: tuple[str, str, Array] | None = None
         self.history = AttemptHistory(history_path) if case.ground_truth is not None else None
@@ -285,6 +288,21 @@ class PlannerViewer:
         except PlannerError as exc:
             self.plan, self.plan_error = None, str(exc)
         return self.plan
+
+    def verify(self) -> Verification:
+        """The verification round (``verify_case``): the needle as set, from the verify images."""
+        if self.verify_block is None:
+            raise PlannerError(f"{self.case.name}: the case has no verify block (no verify images)")
+        if self.plan is None or self.calibration is None:
+            raise PlannerError("make a plan before verifying it")
+        verification = verify_case(self.case, self.calibration, self.plan, block=self.verify_block)
+        self.verification = verification
+        line = verification.line
+        end = line.origin_mm + (self.plan.insertion_depth_mm + 30.0) * line.direction
+        scene.world_segments(self.server, "/verify/needle_as_set", line.origin_mm, end, (150, 0, 200), 3.0)
+        self.server.scene.add_label("/verify/label", f"as set: miss {verification.miss_target_mm:.2f} mm at the target", position=end)
+        self.gui_verify.content = "```\n" + verification_table(verification, self.case.joint_step_deg) + "\n```"
+        return verification
 
     def camera_preset(self, client: viser.ClientHandle, preset: str) -> None:
         """Point a client's camera: ``overview``, ``needle`` (down the planned needle) or ``source <view>``."""
@@ -561,6 +579,8 @@ class PlannerViewer:
         with gui.add_folder("3 · Plan"):
             self.gui_plan = gui.add_markdown("No plan yet.")
             presets = gui.add_button_group("View", ("overview", "needle", *(f"source {n}" for n in self.names)))
+            verify = gui.add_button("Verify (verify images)", visible=self.verify_block is not None)
+            self.gui_verify = gui.add_markdown("")
         self.gui_live_folder = gui.add_folder("Live arm", visible=False)
         with self.gui_live_folder:
             self.gui_live = gui.add_html("")
@@ -590,6 +610,7 @@ class PlannerViewer:
         presets.on_click(lambda event: self.camera_preset(event.client, presets.value) if event.client is not None else None)
         capture.on_click(lambda _: self._guarded(self.capture_imaging_angles))
         from_live.on_click(lambda _: self._guarded(self.capture_imaging_angles))
+        verify.on_click(lambda _: self._guarded(self.verify))
         start.on_click(lambda _: self._guarded(self.start_attempt))
         score.on_click(lambda _: self._guarded(self.score))
 

@@ -150,3 +150,31 @@ def test_a_trainee_copy_opens_in_rehearsal_with_no_picks_and_reveals_the_experts
             assert v.server.scene.get_handle_by_name(f"/views/{n}/target/truth/expert_entry") is not None
     finally:
         v.stop()
+
+
+def test_verification_round_draws_the_needle_as_set(case_folder, tmp_path):
+    """A verify pair that is the target pair itself (the arm not moved since imaging): the needle
+    'as set' is then the arm's needle at imaging, which the ground truth knows (true angles, true base)."""
+    from dataclasses import replace
+
+    from planner3d.io.case import case_files, write_case
+    from planner3d.workflow.verify import VerifyBlock
+
+    case = load_case(case_folder.parent / "rep1-run2")  # a case whose eight marker blobs are all detected
+    block = VerifyBlock({"0deg": "verify_0.png", "20deg": "verify_20.png"}, case.joint_angles_deg, dict(case.selections))
+    files = {**case_files(case), "verify_0.png": case.image_path("0deg", "target"), "verify_20.png": case.image_path("20deg", "target")}
+    verify_case_ = write_case(replace(case, extra={**case.extra, "verify": block.to_json()}), tmp_path / "with-verify", files)
+    v = PlannerViewer(verify_case_, port=8635, history_path=tmp_path / "r.sqlite")
+    try:
+        v.calibrate()
+        v.proceed()
+        verification = v.verify()
+        truth = case.ground_truth
+        T_world_wrist = truth.T_world_base @ forward_kinematics(v.arm, truth.joint_angles_deg)
+        true_origin, true_direction = gyro_centre(T_world_wrist), needle_direction(T_world_wrist)
+        assert np.degrees(np.arccos(np.clip(verification.line.direction @ true_direction, -1, 1))) < 1.0
+        assert point_line_distance(verification.line.origin_mm, true_origin, true_direction) < 1.5
+        assert "predicted miss at the target" in v.gui_verify.content
+        assert v.server.scene.get_handle_by_name("/verify/needle_as_set") is not None
+    finally:
+        v.stop()

@@ -1,4 +1,8 @@
-"""``planner3d plan CASE [--json]``: the five joint angles from the case's recorded picks (thesis 6.2)."""
+"""``planner3d plan CASE [--json]``: the five joint angles from the case's recorded picks (thesis 6.2).
+
+A case with a ``verify`` block (``workflow.verify``) also gets the predicted miss of the arm as set
+and the second round (JSON key ``"verify"``).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ import sys
 from planner3d.io.case import load_case
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import REGISTRATIONS, Plan, plan_case
+from planner3d.workflow.verify import parse_verify, verification_table, verify_case
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -16,7 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("case", help="the recorded-case folder (with selections)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
-    parser.add_argument("--registration", choices=REGISTRATIONS, default="refined", help="wrist registration (default: rigid fit with the re-positioning of the target views estimated)")
+    parser.add_argument("--registration", choices=REGISTRATIONS, default="rigid", help="wrist registration (default: rigid fit of the marker file; refined: also estimate the target views' re-positioning)")
     parser.set_defaults(func=run)
 
 
@@ -26,12 +31,18 @@ def run(args: argparse.Namespace) -> int:
     if not calibration.accepted:
         print("warning: the calibration was rejected: " + "; ".join(calibration.report.reasons), file=sys.stderr)
     plan = plan_case(case, calibration, snap=not args.no_snap, registration=args.registration)
+    block = parse_verify(case)
+    verification = verify_case(case, calibration, plan, snap=not args.no_snap, block=block) if block is not None else None
     if args.json:
         data = plan.to_dict()
         data["calibration_accepted"] = calibration.accepted
+        if verification is not None:
+            data["verify"] = verification.to_dict()
         print(json.dumps(data))
     else:
         print(plan_table(plan, case.joint_step_deg))
+        if verification is not None:
+            print(verification_table(verification, case.joint_step_deg))
     return 0
 
 

@@ -8,24 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner3d.geometry.camera import camera_looking_at
+from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.io.marker_files import read_calibration_object
 
 
 def nominal_carm_projection(orbital_deg: float, lateral_mm: float) -> np.ndarray:
-    """P of the C-arm at a nominal pose, built from ../shared/hardware/README.md's numbers.
-
-    Source 610 mm below the isocentre (0, 0, -135), image 1000 mm from the source, 0.305 mm/px,
-    1280 x 1024 px; the C turns by -orbital about +y around an axis 110 mm below the isocentre,
-    then moves lateral_mm along +x.
-    """
-    isocentre = np.array([0.0, 0.0, -135.0])
-    axis_point = isocentre - [0.0, 0.0, 110.0]
-    a = np.deg2rad(-orbital_deg)
-    R_y = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    source = axis_point + R_y @ (isocentre - [0, 0, 610.0] - axis_point) + [lateral_mm, 0, 0]
-    beam = R_y @ [0.0, 0.0, 1.0]
-    return camera_looking_at(source, source + 610.0 * beam, [0.0, 1.0, 0.0], 1000.0 / 0.305, [639.5, 511.5])
+    """P of the C-arm at a nominal pose (the simulator's model of ../shared/hardware/README.md)."""
+    return carm_projection(CArmGeometry(), CArmPose(orbital_deg, lateral_mm))
 
 
 @pytest.fixture(scope="session")

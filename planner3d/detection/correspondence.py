@@ -31,6 +31,8 @@ Array = npt.NDArray[np.float64]
 
 #: Tilts of the nominal pose tried in the search, degrees (covers a 5 degree pose error).
 SEARCH_TILTS_DEG = (-6.0, -3.0, 0.0, 3.0, 6.0)
+#: When the nominal pose lines up this fraction of the spheres, the display is taken as not flipped.
+EASY_FRACTION = 0.8
 #: Coarse tilts tried for each display orientation, degrees.
 COARSE_TILTS_DEG = (-5.0, 0.0, 5.0)
 #: In-plane detector rolls tried, degrees.
@@ -85,8 +87,7 @@ def vote_shift(predicted: Array, detections: Array) -> tuple[Array, int]:
         return np.zeros(2), 0
     bins = int(2 * SEARCH_RANGE_PX / VOTE_BIN_PX)
     cells = np.floor((offsets + SEARCH_RANGE_PX) / VOTE_BIN_PX).astype(int).clip(0, bins - 1)
-    votes = np.zeros((bins + 1, bins + 1))
-    np.add.at(votes, (cells[:, 0], cells[:, 1]), 1)
+    votes = np.bincount(cells[:, 0] * (bins + 1) + cells[:, 1], minlength=(bins + 1) ** 2).reshape(bins + 1, bins + 1)
     votes = votes[:-1, :-1] + votes[1:, :-1] + votes[:-1, 1:] + votes[1:, 1:]  # 2x2 cells: no bin-edge losses
     i, j = np.unravel_index(np.argmax(votes), votes.shape)
     in_peak = np.all((cells >= [i, j]) & (cells <= [i + 1, j + 1]), axis=1)
@@ -115,13 +116,14 @@ def search_pose(X_world: Array, detections: Array, P_nominal: Array, image_centr
         n, mean = count_within(predicted + shift, detections, COARSE_GATE_PX)
         return (n, -mean), predicted + shift
 
-    best_name, best_score = "identity", (-1, 0.0)
-    for name, flip in ORIENTATIONS.items():  # the display transform, on a coarse tilt grid
-        for tx in COARSE_TILTS_DEG:
-            for ty in COARSE_TILTS_DEG:
-                s, _ = score(predict(tx, ty, 0.0, flip))
-                if s > best_score:
-                    best_name, best_score = name, s
+    best_name, best_score = "identity", score(predict(0.0, 0.0, 0.0, ORIENTATIONS["identity"]))[0]
+    if best_score[0] < EASY_FRACTION * len(X_world):  # the nominal pose does not explain the image
+        for name, flip in ORIENTATIONS.items():  # the display transform, on a coarse tilt grid
+            for tx in COARSE_TILTS_DEG:
+                for ty in COARSE_TILTS_DEG:
+                    s, _ = score(predict(tx, ty, 0.0, flip))
+                    if s > best_score:
+                        best_name, best_score = name, s
     best, best_pred = (-1, 0.0), None
     for tx in SEARCH_TILTS_DEG:
         for ty in SEARCH_TILTS_DEG:

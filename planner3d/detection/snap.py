@@ -1,14 +1,32 @@
 """A pick refined from the image before it is triangulated (thesis Section 6.2, improved).
 
 Raw human clicks carry about a pixel of noise; with entry and target 10 mm apart that alone
-tilts the needle by a degree. So a click moves to the image feature under it:
+tilts the needle by a degree. So a click may move to the image feature under it, but only when
+the feature is unambiguous: a wrong snap is worse than none, so every check below refuses
+(feature ``"none"``, the click unchanged) rather than guess.
 
-- ``marker``: a wrist marker's blob -> its sub-pixel centre (attenuation-weighted centroid);
-- ``washer``: a washer's ring (seen obliquely, an elliptical ring) -> the centre of the ring,
-  the attenuation-weighted centroid of the ring's pixels (a ring's mass centre is its centre);
-- ``blob``: a contrast-filled calyx -> the centroid of the blob under the cursor;
-- ``auto``: whichever of these the structure under the click is (a region with a hole around the
-  click is a washer; a small filled disc a marker; anything else dark a blob).
+- ``washer`` (phantom 1, thesis 7.2.1): a steel washer seen obliquely is an elliptical ring whose
+  attenuation is point-symmetric about the image of its centre. Its centre is found by a local
+  least-squares fit of a blurred elliptical-ring model (centre, inner semi-axis, axis ratio, angle,
+  outer/inner ratio, contrast, blur) to the background-subtracted attenuation near the click,
+  with the other washer as a second ring sharing the shape when it overlaps (in the 0° view the
+  two rings nearly coincide), a plane for what is left of the background, and a robust loss so
+  that the sponge edges, the yoke and the needle guide crossing the window do not pull the
+  centre. The snap is refused unless the fit is good (residual, contrast over noise, centre
+  uncertainty), the click lies well inside that ring's hole and nearer its centre than any other
+  ring's, and a second fit started elsewhere lands on the same centre.
+- ``marker``: a wrist marker's blob -> its sub-pixel centre (``spheres.measure_blob``), refused
+  unless a filled disc of a marker's size is under the click.
+- ``blob``: a contrast-filled calyx -> the area centroid of its half-maximum region (the region
+  of a uniform ellipsoid's projection is an ellipse about the image of its centre; the area
+  centroid ignores a marker or yoke lying over the blob), refused unless the region is compact
+  (convex, not cut by the window) and contains the click.
+- ``auto`` (what ``planner3d plan`` and the viewer use for entry and target): ``washer`` only.
+  A calyx's blob centroid is its *target* (the simulator's ``target_px``, the calyx centre) but
+  not its *entry*, which lies ``entry_depth_mm`` back along the approach (``simulate.scene``,
+  ``_entry_target``): at the blob's end or outside it. ``auto`` does not know which of the two a
+  click is, so it never snaps to a blob; the ``blob`` kind is there for an explicit target snap.
+  Entry and target are never wrist markers, so ``auto`` does not snap to markers either.
 
 Every result says what it snapped to and how far the pick moved, so the user sees it and may
 switch it off.
@@ -16,22 +34,52 @@ switch it off.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 import numpy.typing as npt
+import scipy.optimize
+import scipy.special
 
-from planner3d.detection.spheres import attenuation_image, weighted_centroid
+from planner3d.detection.spheres import attenuation_image, measure_blob, noise_level
 from planner3d.errors import PlannerError
 
 Array = npt.NDArray[np.float64]
 
 KINDS = ("auto", "marker", "washer", "blob")
-#: Half-size of the window examined around a click, px.
-WINDOW_PX = 60
-#: A snap that would move the pick farther than this is refused (the click was not on a feature), px.
-MAX_MOVE_PX = 25.0
+#: Smallest washer inner semi-axis looked for, px (a 3 mm washer images at about 7 px).
+MIN_RING_PX = 3.0
+#: Scale step of the ring search (inner semi-axis ratio between neighbouring scales).
+RING_SCALE_STEP = 1.12
+#: The click must lie within this fraction of the fitted ring's inner ellipse, and within
+#: MAX_MOVE_PX of its centre: the snap corrects a click aimed at the centre (about 1 px of noise),
+#: not a click elsewhere.
+MAX_CLICK_RHO = 0.4
+MAX_MOVE_PX = 3.0
+#: The chosen ring's centre must be at most this fraction of the distance to any other ring's centre.
+MAX_DISTANCE_RATIO = 0.5
+#: The two washers of a pair image at the same size to within this fraction (their heights differ
+#: by 10 mm at about 600 mm from the source: under 2 %).
+PAIR_SIZE_TOLERANCE = 0.05
+#: Largest edge blur fitted, px.
+MAX_BLUR_PX = 3.0
+#: The fitted attenuation's background is a closing this many inner radii (plus 4 px) wide.
+BACKGROUND_SCALE = 1.0
+#: Edge blur used when screening for a second ring, px (the display's blur plus a washer's thickness seen at 20°).
+SCREEN_BLUR_PX = 1.2
+#: Largest accepted robust residual RMS inside the ring, as a fraction of its contrast.
+MAX_RELATIVE_RESIDUAL = 0.2
+#: Smallest accepted ring contrast, in noise sigmas of the attenuation.
+MIN_CONTRAST_SIGMAS = 8.0
+#: Largest accepted 1-sigma uncertainty of the fitted centre, px.
+MAX_CENTRE_SIGMA_PX = 0.15
+#: Two fits from different starts must agree to this, px.
+MAX_DISAGREEMENT_PX = 0.25
+#: Marker blobs: accepted imaged radius range, px, and the click's largest distance from the centre (radii).
+MARKER_RADIUS_PX = (2.5, 20.0)
+#: Blobs: smallest solidity (area / convex hull area) of the half-maximum region.
+MIN_BLOB_SOLIDITY = 0.93
 
 
 @dataclass(frozen=True)
@@ -51,104 +99,461 @@ class SnapResult:
     moved_px: float
 
 
-def _unsnapped(click: Array) -> SnapResult:
-    return SnapResult((float(click[0]), float(click[1])), (float(click[0]), float(click[1])), "none", 0.0)
+@dataclass(frozen=True)
+class RingFit:
+    """Washer rings fitted together (window px, one shared shape) and their quality figures.
+
+    Attributes:
+        centres_px: (K, 2) ring centres.  inner_px: (K,) inner semi-major axes.  contrasts: (K,)
+            attenuation of each ring's band.  centre_sigmas_px: (K,) 1-sigma centre uncertainty from
+            the fit's Jacobian.  relative_residuals: (K,) robust residual RMS over each ring's
+            support / its contrast.
+        axis_ratio: minor / major.  angle_rad: major-axis direction.  outer_ratio: outer / inner.
+        blur_px: edge blur sigma, px.
+        cost: the fit's robust cost.
+        params: the fitted ``ring_model`` parameters.
+        origin_px: (2,) the point the model's background plane is about.
+        index: the ring of interest.
+    """
+
+    centres_px: Array
+    inner_px: Array
+    contrasts: Array
+    centre_sigmas_px: Array
+    relative_residuals: Array
+    axis_ratio: float
+    angle_rad: float
+    outer_ratio: float
+    blur_px: float
+    cost: float
+    params: Array
+    origin_px: Array
+    index: int = 0
+
+    @property
+    def centre_px(self) -> Array:
+        """(2,) centre of the ring of interest."""
+        return self.centres_px[self.index]
+
+    @property
+    def others_px(self) -> Array:
+        """(K - 1, 2) centres of the other rings (those with at least a quarter of its contrast)."""
+        keep = np.arange(len(self.contrasts)) != self.index
+        keep &= self.contrasts >= 0.25 * self.contrasts[self.index]
+        return self.centres_px[keep]
+
+    def nearest(self, point: Array) -> RingFit:
+        """The same fit with the ring nearest ``point`` (2,) as the ring of interest."""
+        strong = self.contrasts >= 0.25 * self.contrasts.max()
+        d = np.where(strong, np.linalg.norm(self.centres_px - point, axis=1), np.inf)
+        return replace(self, index=int(np.argmin(d)))
+
+    def rho(self, points: Array) -> Array:
+        """Elliptical radius of points (N, 2) about the ring of interest, in inner semi-axes, (N,)."""
+        d = np.atleast_2d(points) - self.centre_px
+        c, s = np.cos(self.angle_rad), np.sin(self.angle_rad)
+        u, v = c * d[:, 0] + s * d[:, 1], (-s * d[:, 0] + c * d[:, 1]) / self.axis_ratio
+        return np.hypot(u, v) / self.inner_px[self.index]
 
 
-def snap_pick(image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", feature_radius_px: float = 30.0) -> SnapResult:
-    """Move a click to the feature under it (module docstring).
+@dataclass(frozen=True, eq=False)
+class FitWindow:
+    """The pixels a ring fit uses: a disc around the click (all (N,), window px)."""
+
+    xs: Array
+    ys: Array
+    values: Array
+    origin: Array
+
+
+def _result(click: Array, point: Array | None, feature: str) -> SnapResult:
+    c = (float(click[0]), float(click[1]))
+    if point is None:
+        return SnapResult(c, c, "none", 0.0)
+    return SnapResult((float(point[0]), float(point[1])), c, feature, float(np.linalg.norm(point - click)))
+
+
+def snap_pick(image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", feature_radius_px: float = 48.0) -> SnapResult:
+    """Move a click to the feature under it, or refuse (module docstring).
 
     Args:
         image: shape (H, W), raw grey image, metal and contrast dark on light.
         click_px: (2,) the click, raw px.
         kind: one of ``KINDS``.
-        feature_radius_px: the largest feature radius looked for (sets the background window), px.
+        feature_radius_px: the largest feature radius looked for (a washer's outer semi-axis,
+            a blob's half length), px; sets the window and the background estimate.
 
     Returns:
-        SnapResult; ``feature == "none"`` when no feature of that kind is under the click.
+        SnapResult; ``feature == "none"`` (and the click unchanged) unless a feature of that kind
+        is clearly under the click.
     """
     if kind not in KINDS:
         raise PlannerError(f"unknown snap kind {kind!r} (expected one of {', '.join(KINDS)})")
-    click = np.asarray(click_px, dtype=np.float64)
-    h, w = image.shape[:2]
-    half = int(max(WINDOW_PX, 2 * feature_radius_px))
-    x0, y0 = int(max(0, click[0] - half)), int(max(0, click[1] - half))
-    x1, y1 = int(min(w, click[0] + half + 1)), int(min(h, click[1] + half + 1))
-    if x1 - x0 < 8 or y1 - y0 < 8:
-        return _unsnapped(click)
-    a = attenuation_image(image[y0:y1, x0:x1], feature_radius_px)
-    local = click - [x0, y0]
-    region, has_hole = region_at(a, local)
-    if region is None:
-        return _unsnapped(click)
-    feature = classify(region, has_hole) if kind == "auto" else kind
-    if feature == "washer" and not has_hole:
-        return _unsnapped(click)
-    weights = a * region
-    if feature == "marker":
-        radius = np.sqrt(region.sum() / np.pi) + 3.0
-        centre = weighted_centroid(a, np.array(np.unravel_index(np.argmax(weights), a.shape)[::-1], dtype=np.float64), radius)
+    click = np.asarray(click_px, dtype=np.float64).reshape(2)
+    window = _window(image, click, int(np.ceil(1.6 * feature_radius_px + 8)))
+    if window is None:
+        return _result(click, None, "none")
+    grey, offset = window
+    local = click - offset
+    if kind in ("auto", "washer"):
+        centre, feature = snap_washer(grey, local, feature_radius_px), "washer"
+    elif kind == "marker":
+        centre, feature = snap_marker(attenuation_image(grey, feature_radius_px), local), "marker"
     else:
-        ys, xs = np.nonzero(region)
-        centre = np.array([np.average(xs, weights=weights[ys, xs]), np.average(ys, weights=weights[ys, xs])])
-    point = centre + [x0, y0]
-    moved = float(np.linalg.norm(point - click))
-    if moved > MAX_MOVE_PX:
-        return _unsnapped(click)
-    return SnapResult((float(point[0]), float(point[1])), (float(click[0]), float(click[1])), feature, moved)
+        centre, feature = snap_blob(attenuation_image(grey, feature_radius_px), local), "blob"
+    return _result(click, None if centre is None else centre + offset, feature)
 
 
-def region_at(attenuation: Array, point: Array) -> tuple[npt.NDArray[np.bool_] | None, bool]:
-    """The dark region under (or nearest within a few px of) a point, and whether it encloses it.
+def _window(image: np.ndarray, click: Array, half: int) -> tuple[np.ndarray, Array] | None:
+    """The square window of half-size ``half`` around the click (clipped), and its offset (2,)."""
+    h, w = image.shape[:2]
+    if not (0 <= click[0] < w and 0 <= click[1] < h):
+        return None
+    x0, y0 = int(max(0, np.floor(click[0]) - half)), int(max(0, np.floor(click[1]) - half))
+    x1, y1 = int(min(w, np.floor(click[0]) + half + 1)), int(min(h, np.floor(click[1]) + half + 1))
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    return image[y0:y1, x0:x1], np.array([x0, y0], dtype=np.float64)
 
-    Returns:
-        (mask of the region, True if the point lies in a hole of the region) or (None, False).
+
+# ---------------------------------------------------------------------------------------------
+# washers
+
+
+def snap_washer(grey: np.ndarray, click: Array, max_radius_px: float) -> Array | None:
+    """Centre (2,) of the washer ring whose hole holds the click, or None (module docstring).
+
+    1. the ring's scale from a ring detector at the click (``ring_scale``), on the attenuation
+       against a background wider than any washer;
+    2. the attenuation again, against a background just wider than this washer's band: the
+       edges of wider structures (the yoke, the sponge, the needle guide) go into the background;
+    3. one ring fitted from the click (its shape: axis ratio, angle, outer ratio, blur);
+    4. a second ring of that shape searched over a polar grid of offsets by linear least squares
+       of the contrasts (``second_ring_start``): the other washer, which may lie almost
+       concentric (20° view) or half a ring away (0° view);
+    5. both fitted together; the ring nearest the click is the one snapped to, if it passes the
+       checks (``_acceptable``).
+
+    Args:
+        grey: (H, W) the image window around the click.
+        click: (2,) the click in the window, px.
+        max_radius_px: the largest outer semi-axis looked for, px.
     """
-    values = attenuation[attenuation > 0]
-    if values.size == 0:
-        return None, False
-    sigma = 1.4826 * np.median(np.abs(attenuation - np.median(attenuation))) + 1e-6
-    threshold = max(6 * sigma, 0.3 * float(attenuation.max()))
-    binary = (attenuation > threshold).astype(np.uint8)
-    count, labels = cv2.connectedComponents(binary, connectivity=8)
-    px, py = int(round(point[0])), int(round(point[1]))
-    label = labels[py, px]
-    if label == 0:
-        # inside a hole, or a few px beside a region: take the region that surrounds or is nearest
-        filled_labels = [k for k in range(1, count) if _fill_holes(labels == k)[py, px]]
-        if filled_labels:
-            mask = labels == filled_labels[0]
-            return mask, True
-        distance, nearest = _nearest_label(labels, px, py)
-        if distance > 4:
-            return None, False
-        label = nearest
-    return labels == label, False
+    wide = attenuation_image(grey, max_radius_px)
+    noise = noise_level(wide, wide < np.percentile(wide, 60))
+    scale = ring_scale(wide, click, max_radius_px, noise)
+    if scale is None:
+        return None
+    attenuation = attenuation_image(grey, BACKGROUND_SCALE * scale)
+    data = _fit_window(attenuation, click, 2.0 * scale + 6.0)
+    if data is None:
+        return None
+    single = fit_rings(data, [(click, scale)])
+    if single is None:
+        return None
+    pair = second_ring_start(data, single, click, scale)
+    double = None if pair is None else fit_rings(data, list(pair), single, blur_px=SCREEN_BLUR_PX)
+    fit = single if double is None or double.cost >= single.cost else double
+    fit = fit.nearest(click)
+    if not _acceptable(fit, click, noise):
+        return None
+    return fit.centre_px
 
 
-def _fill_holes(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
-    """The mask with its enclosed holes filled."""
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    filled = np.zeros(mask.shape, np.uint8)
-    cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
-    return filled.astype(bool)
+def symmetry_centre(attenuation: Array, fit: RingFit) -> tuple[Array, float]:
+    """Centre (2,) about which the ring of interest is most nearly point-symmetric, and its asymmetry.
+
+    The rest of the fitted model (background plane, the other ring, their overlap) is taken off
+    the attenuation, and the centre c minimising sum_x (J(c + x) - J(c - x))^2 over a disc just
+    wider than the ring is found: a washer's image is symmetric under a 180° rotation about the
+    image of its centre whatever its blur, thickness or the display's response, so this is a
+    model-free second estimate. The asymmetry is that sum over 2 sum_x J(c + x)^2 at the optimum
+    (0 for a perfectly symmetric ring, 1 for no relation); anything else lying over the ring (a
+    marker, an edge the background did not take) raises it.
+
+    Args:
+        attenuation: (H, W) the attenuation the fit was made on.
+        fit: the ring fit.
+    """
+    h, w = attenuation.shape
+    ys, xs = np.mgrid[:h, :w].astype(np.float64)
+    n = len(fit.contrasts)
+    rest = ring_model(fit.params, xs, ys, n, fit.origin_px, skip=fit.index)
+    J = (attenuation - rest).astype(np.float32)
+    radius = fit.outer_ratio * fit.inner_px[fit.index] + 2.0 * fit.blur_px + 1.0
+    r = int(np.ceil(radius))
+    oy, ox = np.mgrid[-r : r + 1, -r : r + 1].astype(np.float32)
+    disc = ox**2 + oy**2 <= radius**2
+    ox, oy = ox[disc], oy[disc]
+
+    def sample(c: Array, sign: float) -> Array:
+        mx = (c[0] + sign * ox).astype(np.float32).reshape(1, -1)
+        my = (c[1] + sign * oy).astype(np.float32).reshape(1, -1)
+        return cv2.remap(J, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
+
+    def asymmetry(c: Array) -> float:
+        plus, minus = sample(c, 1.0), sample(c, -1.0)
+        if np.isnan(plus).any() or np.isnan(minus).any():
+            return np.inf
+        return float(np.sum((plus - minus) ** 2) / max(2.0 * np.sum(plus**2), 1e-12))
+
+    best = scipy.optimize.minimize(asymmetry, fit.centre_px, method="Nelder-Mead",
+                                   options={"xatol": 0.01, "fatol": 1e-7, "initial_simplex": fit.centre_px + [[0, 0], [1, 0], [0, 1]]})  # fmt: skip
+    return best.x, float(best.fun)
 
 
-def _nearest_label(labels: np.ndarray, px: int, py: int) -> tuple[float, int]:
-    ys, xs = np.nonzero(labels)
-    if len(xs) == 0:
-        return np.inf, 0
-    d = np.hypot(xs - px, ys - py)
-    i = int(np.argmin(d))
-    return float(d[i]), int(labels[ys[i], xs[i]])
+def _acceptable(fit: RingFit, click: Array, noise: float) -> bool:
+    i = fit.index
+    if fit.contrasts[i] < MIN_CONTRAST_SIGMAS * noise or fit.inner_px[i] < MIN_RING_PX:
+        return False
+    if fit.relative_residuals[i] > MAX_RELATIVE_RESIDUAL or fit.centre_sigmas_px[i] > MAX_CENTRE_SIGMA_PX:
+        return False
+    if fit.rho(click)[0] > MAX_CLICK_RHO or np.linalg.norm(click - fit.centre_px) > MAX_MOVE_PX:
+        return False  # the click was not aimed at this ring's centre
+    d = np.linalg.norm(click - fit.centre_px)
+    return all(d <= MAX_DISTANCE_RATIO * np.linalg.norm(click - o) for o in fit.others_px)
 
 
-def classify(region: npt.NDArray[np.bool_], has_hole: bool) -> str:
-    """``washer`` for a ring around the click, ``marker`` for a small compact disc, else ``blob``."""
-    if has_hole:
-        return "washer"
-    area = region.sum()
+def ring_kernel(scale: float) -> np.ndarray:
+    """Ring detector at inner radius ``scale``: mean over the band [1.15, 1.85] s minus mean over the hole [0, 0.75] s."""
+    half = int(np.ceil(1.9 * scale)) + 1
+    y, x = np.mgrid[-half : half + 1, -half : half + 1]
+    r = np.hypot(x, y)
+    band = ((r >= 1.15 * scale) & (r <= 1.85 * scale)).astype(np.float32)
+    hole = (r <= 0.75 * scale).astype(np.float32)
+    return band / band.sum() - hole / hole.sum()
+
+
+def ring_scale(attenuation: Array, click: Array, max_radius_px: float, noise: float) -> float | None:
+    """Inner radius (px) at which a ring detector around the click responds most, or None if too weak."""
+    scales = MIN_RING_PX * RING_SCALE_STEP ** np.arange(0, 40)
+    scales = scales[scales * 2.0 <= max_radius_px * 1.05]
+    x0, y0 = int(round(click[0])), int(round(click[1]))
+    h, w = attenuation.shape
+    best, best_scale = -np.inf, None
+    for s in scales:
+        kernel = ring_kernel(s)
+        k = kernel.shape[0] // 2
+        r = 2
+        if x0 - r - k < 0 or y0 - r - k < 0 or x0 + r + k >= w or y0 + r + k >= h:
+            break
+        patch = attenuation[y0 - r - k : y0 + r + k + 1, x0 - r - k : x0 + r + k + 1].astype(np.float32)
+        response = float(cv2.matchTemplate(patch, kernel, cv2.TM_CCORR).max())
+        if response > best:
+            best, best_scale = response, float(s)
+    if best_scale is None or best < 0.5 * MIN_CONTRAST_SIGMAS * noise:
+        return None
+    return best_scale
+def _solve_normal(A: Array, b: Array) -> Array:
+    """Least squares A x = b (A (M, K), K small) by the normal equations, without threaded LAPACK.
+
+    (einsum keeps the tall products off the BLAS thread pool, which stalls badly on a busy machine.)
+    """
+    AtA = np.einsum("mi,mj->ij", A, A) + 1e-12 * np.eye(A.shape[1])
+    return np.linalg.solve(AtA, np.einsum("mi,m->i", A, b))
+
+
+def ring_model(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array, skip: int | None = None) -> Array:
+    """Blurred elliptical rings plus a background plane, shape of ``xs``.
+
+    params: [q, angle, outer_ratio, blur, b0, bx, by, overlap] + [cx, cy, inner, contrast] of the
+    first ring + [cx, cy, inner / first inner, contrast] of each other ring (``_rings``).
+    Each ring is the band between two concentric similar ellipses (a thin plate seen obliquely:
+    uniform path length), its edges blurred by a Gaussian; where two rings overlap the sum is
+    reduced by ``overlap`` (the display compresses dark values). ``skip`` leaves that ring's own
+    band out (but keeps the overlap correction): what the rest of the model explains. The plane
+    is about ``origin`` (2,).
+    """
+    q, angle, ratio, blur, b0, bx, by, overlap = params[:8]
+    model = b0 + bx * (xs - origin[0]) + by * (ys - origin[1])
+    bands = []
+    for k, (cx, cy, inner, contrast) in enumerate(_rings(params, n_rings)):
+        band = _ring_band(xs, ys, (cx, cy), inner, q, angle, ratio, blur)
+        bands.append(band)
+        if k != skip:
+            model = model + contrast * band
+    if n_rings > 1:
+        model = model - overlap * bands[0] * bands[1]
+    return model
+
+
+def _rings(params: Array, n_rings: int) -> Array:
+    """(n_rings, 4) rows [cx, cy, inner, contrast] from ``ring_model``'s parameters."""
+    rows = params[8:].reshape(n_rings, 4).copy()
+    rows[1:, 2] *= rows[0, 2]
+    return rows
+
+
+def _fit_window(attenuation: Array, centre: Array, half: float) -> FitWindow | None:
+    """The pixels within ``half`` of ``centre``, or None if too few."""
+    h, w = attenuation.shape
+    x0, x1 = int(max(0, np.floor(centre[0] - half))), int(min(w, np.ceil(centre[0] + half) + 1))
+    y0, y1 = int(max(0, np.floor(centre[1] - half))), int(min(h, np.ceil(centre[1] + half) + 1))
+    ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float64)
+    inside = np.hypot(xs - centre[0], ys - centre[1]) <= half
+    if inside.sum() < 50:
+        return None
+    return FitWindow(xs[inside], ys[inside], attenuation[y0:y1, x0:x1][inside], np.asarray(centre, dtype=np.float64).copy())
+
+
+def _ring_band(xs: Array, ys: Array, centre: Array, inner: float, q: float, angle: float, ratio: float, blur: float) -> Array:
+    """One blurred elliptical band (0..1), shape of ``xs`` (see ``ring_model``)."""
+    c, s = np.cos(angle), np.sin(angle)
+    dx, dy = xs - centre[0], ys - centre[1]
+    u, v = c * dx + s * dy, (-s * dx + c * dy) / q
+    rho = np.hypot(u, v) + 1e-9
+    grad = np.hypot(u, v / q) / rho  # |d rho / d x|: the normal distance to an ellipse is (rho - a) / grad
+    width = np.sqrt(2.0) * blur * grad
+    return 0.5 * (scipy.special.erfc((rho - ratio * inner) / width) - scipy.special.erfc((rho - inner) / width))
+
+
+def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: float) -> list[tuple[Array, float]] | None:
+    """Starts [(centre (2,), inner radius)] x 2 for a pair of rings of one shape, or None.
+
+    The second ring is tried on a polar grid of offsets (0.2 to 2 inner radii) from the first,
+    which sits at the click or at the single ring's centre, with the single ring's shape or a
+    plain one (outer = 2 inner, the detector's scale, a sharp edge): a single ring fitted to two
+    near-concentric rings lands between them with a widened band and a blurred edge. For each,
+    the background plane and the contrasts are solved by linear least squares; the pair with the
+    smallest residual wins.
+    """
+    xs, ys, values = data.xs, data.ys, data.values
+    base = [np.ones_like(xs), xs - data.origin[0], ys - data.origin[1]]
+    q, angle = single.axis_ratio, single.angle_rad
+    shapes = [
+        (float(single.inner_px[0]), (q, angle, single.outer_ratio, min(single.blur_px, SCREEN_BLUR_PX))),
+        (scale, (q, angle, 2.0, SCREEN_BLUR_PX)),
+    ]
+
+    def cost(columns: list[Array]) -> float:
+        A = np.column_stack(columns)
+        coef = _solve_normal(A, values)
+        return float(np.sum((A @ coef - values) ** 2)) if coef[3] > 0 and coef[4] > 0 else np.inf
+
+    best, best_cost = None, np.inf
+    for inner, shape in shapes:
+        for first in (click, single.centre_px):
+            band1 = _ring_band(xs, ys, first, inner, *shape)
+            for r in np.array([0.2, 0.35, 0.5, 0.7, 0.9, 1.1, 1.35, 1.65, 2.0]) * inner:
+                for t in np.radians(np.arange(0, 360, 20 if r < inner else 12)):
+                    c2 = first + r * np.array([np.cos(t), np.sin(t)])
+                    band2 = _ring_band(xs, ys, c2, inner, *shape)
+                    value = cost([*base, band1, band2, band1 * band2])
+                    if value < best_cost:
+                        best, best_cost = [(first.copy(), inner), (c2, inner)], value
+    return best
+
+
+def fit_rings(
+    data: FitWindow, rings: list[tuple[Array, float]], shape: RingFit | None = None, blur_px: float | None = None
+) -> RingFit | None:
+    """Least-squares fit of ``ring_model`` (robust loss) to the window's pixels; None if it fails.
+
+    Args:
+        data: the pixels fitted.
+        rings: starts [(centre (2,), inner radius px)], one or two.
+        shape: a previous fit whose shape starts this one (default: a near-circular ring, outer = 2 inner).
+        blur_px: the starting edge blur (default: the shape's, or 1.2 px).
+    """
+    xs, ys, values = data.xs, data.ys, data.values
+    n = len(rings)
+    contrast = max(float(np.percentile(values, 90)), 1e-3)
+    if shape is None:
+        start = [0.95, 0.0, 2.0, 1.2, 0.0, 0.0, 0.0, 0.0]
+    else:
+        start = [shape.axis_ratio, shape.angle_rad, shape.outer_ratio, shape.blur_px, 0.0, 0.0, 0.0, 0.0]
+    if blur_px is not None:
+        start[3] = blur_px
+    lower = [0.35, -2 * np.pi, 1.3, 0.3, -np.inf, -np.inf, -np.inf, 0.0]
+    upper = [1.0, 2 * np.pi, 4.0, MAX_BLUR_PX, np.inf, np.inf, np.inf, np.inf]
+    for k, (c, s) in enumerate(rings):
+        if k == 0:
+            start += [c[0], c[1], s, contrast]
+            lower += [c[0] - s, c[1] - s, 0.5 * s, 0.0]
+            upper += [c[0] + s, c[1] + s, 2.0 * s, np.inf]
+        else:  # the other washer of the pair: the same size to within the magnification difference
+            start += [c[0], c[1], 1.0, contrast]
+            lower += [c[0] - 0.5 * s, c[1] - 0.5 * s, 1.0 - PAIR_SIZE_TOLERANCE, 0.0]
+            upper += [c[0] + 0.5 * s, c[1] + 0.5 * s, 1.0 + PAIR_SIZE_TOLERANCE, np.inf]
+    start = np.clip(start, np.array(lower) + 1e-9, np.array(upper) - 1e-9)
+    try:
+        fit = scipy.optimize.least_squares(
+            lambda p: ring_model(p, xs, ys, n, data.origin) - values, start, bounds=(lower, upper),
+            loss="soft_l1", f_scale=0.1 * contrast, x_scale="jac", max_nfev=300, tr_solver="lsmr",
+        )  # fmt: skip
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    if fit.status <= 0:
+        return None
+    p = fit.x
+    q, angle, ratio, blur = (float(v) for v in p[:4])
+    per_ring = _rings(p, n)
+    dof = max(values.size - p.size, 1)
+    try:
+        jac = np.asarray(fit.jac)
+        if n == 1:
+            jac[:, 7] = 0.0  # the overlap term does nothing for one ring
+        normal = np.einsum("mi,mj->ij", jac, jac)
+        normal[7, 7] += 1e-12 if n > 1 else 1.0
+        cov = np.linalg.inv(normal) * (2.0 * fit.cost / dof)
+        sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        sig = np.full(p.size, np.inf)
+    centre_sigmas = np.hypot(sig[8::4], sig[9::4])
+    residual = fit.fun
+    relative = []
+    for cx, cy, inner, ring_contrast in per_ring:
+        support = _ring_band(xs, ys, (cx, cy), inner, q, angle, ratio + 0.1, blur) > 0.5
+        support |= _ring_band(xs, ys, (cx, cy), 1e-3, q, angle, inner / 1e-3, blur) > 0.5  # the hole
+        rms = 1.4826 * float(np.median(np.abs(residual[support]))) if support.any() else np.inf
+        relative.append(rms / ring_contrast if ring_contrast > 0 else np.inf)
+    return RingFit(per_ring[:, :2].copy(), per_ring[:, 2].copy(), per_ring[:, 3].copy(), centre_sigmas,
+                   np.array(relative), q, angle, ratio, blur, float(fit.cost), p, data.origin)  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# markers and blobs
+
+
+def snap_marker(attenuation: Array, click: Array) -> Array | None:
+    """Sub-pixel centre (2,) of the filled disc (a wrist marker) under the click, or None."""
+    ys, xs = np.nonzero(attenuation > 0.5 * attenuation[_pixel(click)])
+    best = None
+    for radius in (4.0, 7.0, 11.0):
+        measured = measure_blob(attenuation, click, radius)
+        if measured is None:
+            continue
+        centre, r, _ = measured
+        if MARKER_RADIUS_PX[0] <= r <= MARKER_RADIUS_PX[1] and np.linalg.norm(centre - click) <= 0.7 * r:
+            if best is not None and np.linalg.norm(best - centre) > MAX_DISAGREEMENT_PX:
+                return None  # different starts disagree: not one clear disc
+            best = centre
+    del xs, ys
+    return best
+
+
+def snap_blob(attenuation: Array, click: Array) -> Array | None:
+    """Area centroid (2,) of the half-maximum region of the blob under the click, or None."""
+    h, w = attenuation.shape
+    row, col = _pixel(click)
+    level = float(np.median(attenuation[max(0, row - 2) : row + 3, max(0, col - 2) : col + 3]))
+    noise = noise_level(attenuation, attenuation < np.percentile(attenuation, 50))
+    if level < MIN_CONTRAST_SIGMAS * noise:
+        return None
+    count, labels = cv2.connectedComponents((attenuation > 0.5 * level).astype(np.uint8), connectivity=8)
+    region = labels == labels[row, col]
+    if labels[row, col] == 0 or region[0].any() or region[-1].any() or region[:, 0].any() or region[:, -1].any():
+        return None  # not under the click, or cut by the window: not a compact blob
     contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    perimeter = max(cv2.arcLength(max(contours, key=len), True), 1.0)
-    circularity = 4 * np.pi * area / perimeter**2
-    return "marker" if area < np.pi * 12**2 and circularity > 0.7 else "blob"
+    contour = max(contours, key=len)
+    hull = cv2.convexHull(contour)
+    area = float(region.sum())
+    if area < 20 or area / max(cv2.contourArea(hull), 1.0) < MIN_BLOB_SOLIDITY:
+        return None
+    yy, xx = np.nonzero(region)
+    del h, w, count
+    return np.array([xx.mean(), yy.mean()])
+
+
+def _pixel(point: Array) -> tuple[int, int]:
+    return int(round(point[1])), int(round(point[0]))

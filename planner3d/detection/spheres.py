@@ -81,6 +81,16 @@ def attenuation_image(image: np.ndarray, max_radius_px: float) -> Array:
     return np.maximum(np.log(np.maximum(background, grey)) - np.log(grey), 0.0).astype(np.float64)
 
 
+def smooth_wide(image: npt.NDArray[np.float32], sigma: float) -> npt.NDArray[np.float32]:
+    """A wide Gaussian blur computed on a 4x reduced image and enlarged back (it is smooth anyway)."""
+    h, w = image.shape
+    factor = BACKGROUND_REDUCTION if sigma >= 2 * BACKGROUND_REDUCTION and min(h, w) >= 64 * BACKGROUND_REDUCTION else 1
+    if factor == 1:
+        return cv2.GaussianBlur(image, (0, 0), sigma)
+    small = cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+    return cv2.resize(cv2.GaussianBlur(small, (0, 0), sigma / factor), (w, h), interpolation=cv2.INTER_LINEAR)
+
+
 def noise_level(attenuation: Array, inside: npt.NDArray[np.bool_]) -> float:
     """Robust sigma of the attenuation's noise in the field (median absolute deviation)."""
     values = attenuation[inside]
@@ -225,7 +235,7 @@ def detect_spheres(
     a = attenuation_image(image, r_max)
     inside = circle.mask(a.shape, margin_px=edge_margin_px)
     a32 = a.astype(np.float32)
-    response = cv2.GaussianBlur(a32, (0, 0), 0.5 * r_mid) - cv2.GaussianBlur(a32, (0, 0), 1.5 * r_mid)
+    response = cv2.GaussianBlur(a32, (0, 0), 0.5 * r_mid) - smooth_wide(a32, 1.5 * r_mid)
     sigma = noise_level(response, inside)
     size = int(2 * np.floor(r_min) + 1)
     peaks = (response >= cv2.dilate(response, np.ones((size, size), np.uint8))) & inside

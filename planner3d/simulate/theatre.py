@@ -90,8 +90,8 @@ class TheatreSettings:
     roll_deg: float = 0.6
     roll_sd_deg: float = 0.3
     principal_sd_px: float = 3.0
-    reposition_orbital_sd_deg: float = 0.15
-    reposition_mm: float = 0.5
+    reposition_orbital_sd_deg: float = 0.25
+    reposition_mm: float = 0.8
     placement_sd_mm: float = 3.0
     placement_yaw_sd_deg: float = 1.0
     arm_set_sd_deg: float = 3.0
@@ -209,7 +209,7 @@ def reposition(session: Session, pose: CArmPose, rng: np.random.Generator) -> CA
         pose,
         orbital_deg=pose.orbital_deg + rng.normal(0.0, s.reposition_orbital_sd_deg),
         lateral_mm=pose.lateral_mm + rng.normal(0.0, s.reposition_mm),
-        angulation_deg=pose.angulation_deg + rng.normal(0.0, 0.05),
+        angulation_deg=pose.angulation_deg + rng.normal(0.0, 0.1),
         shift_mm=tuple(np.asarray(pose.shift_mm) + rng.normal(0.0, s.reposition_mm / 2, 3)),
     )
 

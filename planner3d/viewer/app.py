@@ -207,6 +207,7 @@ class PlannerViewer:
             for n in self.names:
                 self.nodes[n]["calibration"].visible = False
                 self.nodes[n]["target"].visible = True
+            self.gui_calibration.expand_by_default = False
             self.gui_targeting.expand_by_default = True
             self._after_picks()
         return self.session
@@ -321,7 +322,7 @@ class PlannerViewer:
             sources = np.array([p.source_mm for p in self.placements.values()])
             detectors = np.array([p.centre_mm for p in self.placements.values()])
             side = np.cross(detectors.mean(0) - sources.mean(0), [0.0, 1.0, 0.0])
-            eye = centre + 1800.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -900.0, 0.0]
+            eye = centre + 1300.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -700.0, 0.0]
             position, wxyz = look_from(eye, centre, -(detectors.mean(0) - sources.mean(0)))
             client.camera.fov = np.radians(50.0)
         with client.atomic():
@@ -549,7 +550,8 @@ class PlannerViewer:
     def _build_gui(self) -> None:
         gui = self.server.gui
         gui.add_markdown(f"**planner3d** · {self.case.title or self.case.name}")
-        with gui.add_folder("1 · Calibration"):
+        self.gui_calibration = gui.add_folder("1 · Calibration")
+        with self.gui_calibration:
             self.gui_cal_images = gui.add_markdown(
                 "Calibration images: " + ", ".join(f"`{self.case.image_path(n, 'calibration').name}`" for n in self.names)
             )
@@ -728,7 +730,7 @@ def report_markdown(calibration: CaseCalibration) -> str:
     )  # fmt: skip
 
 
-def residual_plot(calibration: CaseCalibration, shape: tuple[int, int], gain: float = 50.0, width_px: int = 400) -> npt.NDArray[np.uint8]:
+def residual_plot(calibration: CaseCalibration, shape: tuple[int, int], gain: float = 50.0, width_px: int = 240) -> npt.NDArray[np.uint8]:
     """Each view's reprojection residuals as arrows (x ``gain``) at the detections, one panel per view."""
     height, width = shape[:2]
     scale = width_px / width
@@ -741,9 +743,10 @@ def residual_plot(calibration: CaseCalibration, shape: tuple[int, int], gain: fl
             start, end = tuple(int(round(v)) for v in p), tuple(int(round(v)) for v in p + gain * scale * r)
             cv2.circle(panel, start, 2, (120, 120, 120), -1)
             cv2.arrowedLine(panel, start, end, VIEW_COLOURS[i % 2], 1, tipLength=0.3)
-        cv2.putText(panel, f"{n}: rms {view.rms_px:.2f} px", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+        cv2.putText(panel, f"{n}: rms {view.rms_px:.2f} px", (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        cv2.rectangle(panel, (0, 0), (panel.shape[1] - 1, panel.shape[0] - 1), (200, 200, 200), 1)
         panels.append(panel)
-    return np.concatenate(panels, axis=0)
+    return np.concatenate(panels, axis=1)
 
 
 def plan_markdown(plan: Plan | None, error: str, step_deg: tuple[float, ...]) -> str:

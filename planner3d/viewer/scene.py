@@ -80,7 +80,7 @@ def image_polyline(server: viser.ViserServer, name: str, placement: DetectorImag
     server.scene.add_line_segments(name, np.stack([local[:-1], local[1:]], axis=1), color, thickness=thickness, thickness_units="screen")
 
 
-def image_point(server: viser.ViserServer, name: str, placement: DetectorImage, pixel: npt.ArrayLike, color: Color, radius_px: float = 4.0) -> None:
+def image_point(server: viser.ViserServer, name: str, placement: DetectorImage, pixel: npt.ArrayLike, color: Color, radius_px: float = 5.0) -> None:
     """A dot at a raw pixel on an image; ``name`` is a child of the image node."""
     local = _lifted(placement, np.asarray(pixel, dtype=np.float64).reshape(1, 2))[0]
     radius = radius_px * placement.render_width_mm / placement.width_px

@@ -62,7 +62,9 @@ def test_click_on_the_canvas_picks_the_pixel_under_it(viewer, page):
     client = wait_until(lambda: next(iter(viewer.server.get_clients().values()), None), 30.0, "the browser's websocket connection")
     for heading in ("1 · Calibration", "2 · Targeting", "3 · Plan"):
         page.get_by_text(heading).first.wait_for(timeout=30000)
-    assert page.get_by_text("PASS").first.is_visible()  # the thesis's report after calibrating
+    # After Proceed: the targeting tools, and the plan made from the case's recorded picks.
+    page.get_by_text("Snap to epipolar curve").first.wait_for(timeout=30000)
+    page.get_by_text("Insertion depth").first.wait_for(timeout=30000)
 
     viewer.camera_preset(client, "source 0deg")
     placement = viewer.placements["0deg"]

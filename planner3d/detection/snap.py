@@ -62,6 +62,9 @@ MAX_DISTANCE_RATIO = 0.5
 #: The two washers of a pair image at the same size to within this fraction (their heights differ
 #: by 10 mm at about 600 mm from the source: under 2 %).
 PAIR_SIZE_TOLERANCE = 0.05
+#: Residuals beyond this fraction of the brightest attenuation weigh less and less (Cauchy loss).
+ROBUST_SCALE = 0.1
+FIT_LOSS = "soft_l1"
 #: Largest edge blur fitted, px.
 MAX_BLUR_PX = 3.0
 #: The fitted attenuation's background is a closing this many inner radii (plus 4 px) wide.
@@ -74,8 +77,14 @@ MAX_RELATIVE_RESIDUAL = 0.2
 MIN_CONTRAST_SIGMAS = 8.0
 #: Largest accepted 1-sigma uncertainty of the fitted centre, px.
 MAX_CENTRE_SIGMA_PX = 0.15
-#: Two fits from different starts must agree to this, px.
-MAX_DISAGREEMENT_PX = 0.25
+#: The fitted centre and the model-free symmetry centre must agree to this, px.
+MAX_DISAGREEMENT_PX = 0.2
+#: Largest accepted asymmetry of the ring about its centre (``symmetry_centre``).
+MAX_ASYMMETRY = 0.15
+#: A second ring weaker than this fraction of the first is no partner (ignored); a partner
+#: weaker than MIN_PAIR_CONTRAST_RATIO is refused: two identical washers image equally dark.
+MIN_PARTNER_CONTRAST = 0.25
+MIN_PAIR_CONTRAST_RATIO = 0.7
 #: Marker blobs: accepted imaged radius range, px, and the click's largest distance from the centre (radii).
 MARKER_RADIUS_PX = (2.5, 20.0)
 #: Blobs: smallest solidity (area / convex hull area) of the half-maximum region.
@@ -139,12 +148,12 @@ class RingFit:
     def others_px(self) -> Array:
         """(K - 1, 2) centres of the other rings (those with at least a quarter of its contrast)."""
         keep = np.arange(len(self.contrasts)) != self.index
-        keep &= self.contrasts >= 0.25 * self.contrasts[self.index]
+        keep &= self.contrasts >= MIN_PARTNER_CONTRAST * self.contrasts[self.index]
         return self.centres_px[keep]
 
     def nearest(self, point: Array) -> RingFit:
         """The same fit with the ring nearest ``point`` (2,) as the ring of interest."""
-        strong = self.contrasts >= 0.25 * self.contrasts.max()
+        strong = self.contrasts >= MIN_PARTNER_CONTRAST * self.contrasts.max()
         d = np.where(strong, np.linalg.norm(self.centres_px - point, axis=1), np.inf)
         return replace(self, index=int(np.argmin(d)))
 
@@ -257,6 +266,9 @@ def snap_washer(grey: np.ndarray, click: Array, max_radius_px: float) -> Array |
     fit = fit.nearest(click)
     if not _acceptable(fit, click, noise):
         return None
+    symmetric, asymmetry = symmetry_centre(attenuation, fit)
+    if asymmetry > MAX_ASYMMETRY or np.linalg.norm(symmetric - fit.centre_px) > MAX_DISAGREEMENT_PX:
+        return None  # the model-free centre disagrees: something else lies over the ring
     return fit.centre_px
 
 
@@ -311,7 +323,10 @@ def _acceptable(fit: RingFit, click: Array, noise: float) -> bool:
     if fit.rho(click)[0] > MAX_CLICK_RHO or np.linalg.norm(click - fit.centre_px) > MAX_MOVE_PX:
         return False  # the click was not aimed at this ring's centre
     d = np.linalg.norm(click - fit.centre_px)
-    return all(d <= MAX_DISTANCE_RATIO * np.linalg.norm(click - o) for o in fit.others_px)
+    if any(d > MAX_DISTANCE_RATIO * np.linalg.norm(click - o) for o in fit.others_px):
+        return False  # another ring's centre is nearly as close: which one was meant?
+    ratio = fit.contrasts.min() / fit.contrasts.max()
+    return not (MIN_PARTNER_CONTRAST <= ratio < MIN_PAIR_CONTRAST_RATIO)  # a pair of unequal washers: doubtful
 
 
 def ring_kernel(scale: float) -> np.ndarray:
@@ -425,10 +440,19 @@ def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: flo
         (scale, (q, angle, 2.0, SCREEN_BLUR_PX)),
     ]
 
+    scale2 = (ROBUST_SCALE * max(float(np.percentile(values, 90)), 1e-3)) ** 2
+
     def cost(columns: list[Array]) -> float:
         A = np.column_stack(columns)
-        coef = _solve_normal(A, values)
-        return float(np.sum((A @ coef - values) ** 2)) if coef[3] > 0 and coef[4] > 0 else np.inf
+        weights = np.ones_like(values)
+        for _ in range(3):  # iteratively reweighted: what the pair cannot explain weighs little
+            sw = np.sqrt(weights)
+            coef = _solve_normal(A * sw[:, None], values * sw)
+            r2 = (A @ coef - values) ** 2
+            weights = 1.0 / (1.0 + r2 / scale2)
+        if coef[3] <= 0 or coef[4] <= 0:
+            return np.inf
+        return float(np.sum(np.log1p(r2 / scale2)))
 
     best, best_cost = None, np.inf
     for inner, shape in shapes:
@@ -479,7 +503,7 @@ def fit_rings(
     try:
         fit = scipy.optimize.least_squares(
             lambda p: ring_model(p, xs, ys, n, data.origin) - values, start, bounds=(lower, upper),
-            loss="soft_l1", f_scale=0.1 * contrast, x_scale="jac", max_nfev=300, tr_solver="lsmr",
+            loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=300, tr_solver="lsmr",
         )  # fmt: skip
     except (ValueError, np.linalg.LinAlgError):
         return None

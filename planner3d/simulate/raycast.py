@@ -32,14 +32,15 @@ class Slab:
         """t-interval inside the slab; dirs (N, 3) -> two (N,) arrays (empty when t0 > t1)."""
         a = float(self.normal @ origin)
         b = dirs @ self.normal.astype(dirs.dtype)
-        parallel = np.abs(b) < _EPS
         with np.errstate(divide="ignore", invalid="ignore"):
             t_lo = (self.lo - a) / b
             t_hi = (self.hi - a) / b
         t0, t1 = np.minimum(t_lo, t_hi), np.maximum(t_lo, t_hi)
-        inside = self.lo <= a <= self.hi
-        t0 = np.where(parallel, -np.inf if inside else np.inf, t0)
-        t1 = np.where(parallel, np.inf if inside else -np.inf, t1)
+        parallel = np.abs(b) < _EPS
+        if parallel.any():
+            inside = self.lo <= a <= self.hi
+            t0[parallel] = -np.inf if inside else np.inf
+            t1[parallel] = np.inf if inside else -np.inf
         return t0, t1
 
 
@@ -98,8 +99,8 @@ class Cylinder:
 Piece = Slab | Ellipsoid | Cylinder
 
 
-def convex_chord(pieces: tuple[Piece, ...], origin: Array, dirs: Array) -> Array:
-    """Length inside the intersection of convex pieces, (N,) mm, for rays from ``origin`` (3,) along ``dirs`` (N, 3)."""
+def convex_interval(pieces: tuple[Piece, ...], origin: Array, dirs: Array) -> tuple[Array, Array]:
+    """(t0, t1), each (N,): the part of each ray inside all pieces (empty where t0 >= t1)."""
     t0 = np.full(dirs.shape[0], -np.inf, dtype=dirs.dtype)
     t1 = np.full(dirs.shape[0], np.inf, dtype=dirs.dtype)
     for piece in pieces:
@@ -107,6 +108,12 @@ def convex_chord(pieces: tuple[Piece, ...], origin: Array, dirs: Array) -> Array
         np.maximum(t0, a, out=t0)
         np.minimum(t1, b, out=t1)
     np.maximum(t0, 0.0, out=t0)  # nothing behind the source
+    return t0, t1
+
+
+def convex_chord(pieces: tuple[Piece, ...], origin: Array, dirs: Array) -> Array:
+    """Length inside the intersection of convex pieces, (N,) mm, for rays from ``origin`` (3,) along ``dirs`` (N, 3)."""
+    t0, t1 = convex_interval(pieces, origin, dirs)
     return np.maximum(t1 - t0, 0.0)
 
 
@@ -132,9 +139,11 @@ class Body:
 
     def chord(self, origin: Array, dirs: Array) -> Array:
         """Chord length through the body, (N,) mm."""
-        length = convex_chord(self.pieces, origin, dirs)
-        for hole in self.holes:
-            length -= convex_chord(self.pieces + hole, origin, dirs)
+        t0, t1 = convex_interval(self.pieces, origin, dirs)
+        length = np.maximum(t1 - t0, 0.0)
+        for hole in self.holes:  # body ∩ hole: the body's interval cut by the hole's pieces
+            h0, h1 = convex_interval(hole, origin, dirs)
+            length -= np.maximum(np.minimum(t1, h1) - np.maximum(t0, h0), 0.0)
         return np.maximum(length, 0.0)
 
     def corners(self) -> Array:

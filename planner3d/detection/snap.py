@@ -85,10 +85,17 @@ MAX_ASYMMETRY = 0.15
 #: weaker than MIN_PAIR_CONTRAST_RATIO is refused: two identical washers image equally dark.
 MIN_PARTNER_CONTRAST = 0.25
 MIN_PAIR_CONTRAST_RATIO = 0.7
-#: Marker blobs: accepted imaged radius range, px, and the click's largest distance from the centre (radii).
+#: Marker blobs: accepted imaged radius range, px, the starting radius guesses, px, and the click's
+#: largest distance from the centre, in radii.
 MARKER_RADIUS_PX = (2.5, 20.0)
-#: Blobs: smallest solidity (area / convex hull area) of the half-maximum region.
+MARKER_START_RADII_PX = (4.0, 7.0, 11.0)
+MARKER_CLICK_RADII = 0.7
+MARKER_BACKGROUND_PX = 15.0
+#: Blobs: smallest solidity (area / convex hull area) and area of the half-maximum region, and the
+#: click's largest distance from its centroid as a fraction of its minor semi-axis.
 MIN_BLOB_SOLIDITY = 0.93
+MIN_BLOB_AREA_PX = 20.0
+BLOB_CLICK_FRACTION = 0.35
 
 
 @dataclass(frozen=True)
@@ -207,7 +214,7 @@ def snap_pick(image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", fe
     if kind in ("auto", "washer"):
         centre, feature = snap_washer(grey, local, feature_radius_px), "washer"
     elif kind == "marker":
-        centre, feature = snap_marker(attenuation_image(grey, feature_radius_px), local), "marker"
+        centre, feature = snap_marker(attenuation_image(grey, MARKER_BACKGROUND_PX), local), "marker"
     else:
         centre, feature = snap_blob(attenuation_image(grey, feature_radius_px), local), "blob"
     return _result(click, None if centre is None else centre + offset, feature)
@@ -540,43 +547,51 @@ def fit_rings(
 
 
 def snap_marker(attenuation: Array, click: Array) -> Array | None:
-    """Sub-pixel centre (2,) of the filled disc (a wrist marker) under the click, or None."""
-    ys, xs = np.nonzero(attenuation > 0.5 * attenuation[_pixel(click)])
-    best = None
-    for radius in (4.0, 7.0, 11.0):
+    """Sub-pixel centre (2,) of the filled disc (a wrist marker) under the click, or None.
+
+    ``spheres.measure_blob`` (local-background centroid, re-centred) is started at the click with
+    three radius guesses; all that find a disc of a marker's size holding the click must agree.
+    """
+    found = []
+    for radius in MARKER_START_RADII_PX:
         measured = measure_blob(attenuation, click, radius)
-        if measured is None:
-            continue
+        if not isinstance(measured, tuple):
+            continue  # no filled disc, or an elongated one (two spheres, a streak)
         centre, r, _ = measured
-        if MARKER_RADIUS_PX[0] <= r <= MARKER_RADIUS_PX[1] and np.linalg.norm(centre - click) <= 0.7 * r:
-            if best is not None and np.linalg.norm(best - centre) > MAX_DISAGREEMENT_PX:
-                return None  # different starts disagree: not one clear disc
-            best = centre
-    del xs, ys
-    return best
+        if MARKER_RADIUS_PX[0] <= r <= MARKER_RADIUS_PX[1] and np.linalg.norm(centre - click) <= MARKER_CLICK_RADII * r:
+            found.append(centre)
+    if not found or max(np.linalg.norm(c - found[0]) for c in found) > MAX_DISAGREEMENT_PX:
+        return None
+    return np.mean(found, axis=0)
 
 
 def snap_blob(attenuation: Array, click: Array) -> Array | None:
-    """Area centroid (2,) of the half-maximum region of the blob under the click, or None."""
-    h, w = attenuation.shape
+    """Area centroid (2,) of the half-maximum region of the blob under the click, or None.
+
+    Refused unless the region is compact (solidity), inside the window, and the click lies near
+    its centre (within BLOB_CLICK_FRACTION of its minor semi-axis): a click at the end of a
+    blob (a calyx's entry) is not moved to its middle.
+    """
     row, col = _pixel(click)
     level = float(np.median(attenuation[max(0, row - 2) : row + 3, max(0, col - 2) : col + 3]))
     noise = noise_level(attenuation, attenuation < np.percentile(attenuation, 50))
     if level < MIN_CONTRAST_SIGMAS * noise:
         return None
-    count, labels = cv2.connectedComponents((attenuation > 0.5 * level).astype(np.uint8), connectivity=8)
+    _, labels = cv2.connectedComponents((attenuation > 0.5 * level).astype(np.uint8), connectivity=8)
     region = labels == labels[row, col]
     if labels[row, col] == 0 or region[0].any() or region[-1].any() or region[:, 0].any() or region[:, -1].any():
         return None  # not under the click, or cut by the window: not a compact blob
     contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    contour = max(contours, key=len)
-    hull = cv2.convexHull(contour)
+    hull = cv2.convexHull(max(contours, key=len))
     area = float(region.sum())
-    if area < 20 or area / max(cv2.contourArea(hull), 1.0) < MIN_BLOB_SOLIDITY:
+    if area < MIN_BLOB_AREA_PX or area / max(cv2.contourArea(hull), 1.0) < MIN_BLOB_SOLIDITY:
         return None
     yy, xx = np.nonzero(region)
-    del h, w, count
-    return np.array([xx.mean(), yy.mean()])
+    centre = np.array([xx.mean(), yy.mean()])
+    minor = 2.0 * np.sqrt(max(np.linalg.eigvalsh(np.cov(np.vstack([xx, yy])))[0], 0.0))  # uniform ellipse: var = a^2 / 4
+    if np.linalg.norm(centre - click) > BLOB_CLICK_FRACTION * minor:
+        return None
+    return centre
 
 
 def _pixel(point: Array) -> tuple[int, int]:

@@ -44,8 +44,8 @@ from planner3d.rehearsal.scoring import RehearsalScore, score_attempt
 from planner3d.viewer import scene
 from planner3d.viewer.live_arm import LiveArmFollower, joint_table_html
 from planner3d.viewer.picking import PickSession
-from planner3d.viewer.uploads import case_with_calibration_image, decode_image
 from planner3d.viewer.placement import detector_image, look_from, pixel_from_ray, world_from_pixel
+from planner3d.viewer.uploads import case_with_calibration_image, decode_image, default_copy_folder, write_case_copy
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, nominal_projection
 from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks
 from planner3d.workflow.verify import Verification, parse_verify, verification_table, verify_case
@@ -268,6 +268,16 @@ class PlannerViewer:
                 handle.value = round(float(value), 3)
             self.case = replace(self.case, joint_angles_deg=tuple(float(v) for v in self.theta_imaging))
             self._after_picks()
+
+    def save_case(self, folder: str | Path | None = None) -> RecordedCase:
+        """Write the current picks and imaging-time angles as a new case (the open one is not touched)."""
+        if self.session is None:
+            raise PlannerError("proceed to targeting before saving picks")
+        selections = {n: s for n, s in self.session.selections().items()}
+        angles = tuple(float(v) for v in self.theta_imaging)
+        saved = write_case_copy(self.case, folder or default_copy_folder(self.case, "planned"), selections=selections, joint_angles_deg=angles)
+        self.gui_status.content = f"saved as `{saved.folder}`"
+        return saved
 
     # ---- 3. plan -----------------------------------------------------------------------------
     def replan(self) -> Plan | None:
@@ -578,6 +588,7 @@ class PlannerViewer:
             self.gui_theta = [gui.add_number(f"θ{i + 1}", round(float(v), 3), step=0.001) for i, v in enumerate(self.theta_imaging)]
             submit = gui.add_button("Submit angles")
             from_live = gui.add_button("Take angles from live arm")
+            save = gui.add_button("Save picks and angles as a new case")
         with gui.add_folder("3 · Plan"):
             self.gui_plan = gui.add_markdown("No plan yet.")
             presets = gui.add_button_group("View", ("overview", "needle", *(f"source {n}" for n in self.names)))
@@ -613,6 +624,7 @@ class PlannerViewer:
         capture.on_click(lambda _: self._guarded(self.capture_imaging_angles))
         from_live.on_click(lambda _: self._guarded(self.capture_imaging_angles))
         verify.on_click(lambda _: self._guarded(self.verify))
+        save.on_click(lambda _: self._guarded(self.save_case))
         start.on_click(lambda _: self._guarded(self.start_attempt))
         score.on_click(lambda _: self._guarded(self.score))
 

@@ -1,8 +1,9 @@
-"""Calibration images uploaded in the viewer become a new case (recorded cases are never modified).
+"""New cases written from the viewer (recorded cases are never modified in place).
 
-``case_with_calibration_image`` writes a copy of the case, with one view's calibration image
-replaced, into a new folder (atomically, ``write_case``) and returns it as read back. The copy
-carries its own calibration images (a ``calibration_from`` reference is resolved and copied).
+``write_case_copy`` writes a copy of a case, with changed fields (picks, joint angles) and
+optionally replaced calibration images, into a new folder (atomically, ``write_case``) and returns
+it as read back. The copy carries its own calibration images (a ``calibration_from`` reference is
+resolved and its images copied). ``case_with_calibration_image`` is the upload button's use of it.
 """
 
 from __future__ import annotations
@@ -20,10 +21,10 @@ from planner3d.io.case import RecordedCase, case_files, write_case
 from planner3d.io.images import to_grey
 
 
-def uploads_dir() -> Path:
-    """Where uploaded cases go: ``$XDG_DATA_HOME`` (or ~/.local/share) ``/planner3d/uploaded-cases``."""
+def viewer_cases_dir() -> Path:
+    """Where the viewer writes cases: ``$XDG_DATA_HOME`` (or ~/.local/share) ``/planner3d/cases``."""
     data_home = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
-    return Path(data_home) / "planner3d" / "uploaded-cases"
+    return Path(data_home) / "planner3d" / "cases"
 
 
 def decode_image(content: bytes, name: str) -> np.ndarray:
@@ -34,28 +35,42 @@ def decode_image(content: bytes, name: str) -> np.ndarray:
     return to_grey(image, name)
 
 
-def case_with_calibration_image(case: RecordedCase, view: str, image: np.ndarray, folder: str | Path | None = None) -> RecordedCase:
-    """A new case: ``case`` with view ``view``'s calibration image replaced by ``image`` (H, W).
+def default_copy_folder(case: RecordedCase, what: str) -> Path:
+    """A new, time-stamped folder for a copy of ``case`` in ``viewer_cases_dir()``."""
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    return viewer_cases_dir() / f"{case.name or 'case'}-{what}-{stamp}"
+
+
+def write_case_copy(
+    case: RecordedCase, folder: str | Path, *, calibration_images: dict[str, np.ndarray] | None = None, **changes: object
+) -> RecordedCase:
+    """Write a copy of ``case`` with ``changes`` (``RecordedCase`` fields) into a new folder.
 
     Args:
         case: a loaded case.
-        view: the view whose calibration image is replaced.
-        image: the new image, grey, uint8 or uint16, the size of the case's other images.
-        folder: the new case folder (default: a time-stamped folder in ``uploads_dir()``).
+        folder: the new case folder (must not exist).
+        calibration_images: view name -> a replacement calibration image (H, W), grey.
+        changes: fields to replace, e.g. ``selections=...``, ``joint_angles_deg=...``.
     """
-    case.view(view)  # a clear error for an unknown view
+    replaced = calibration_images or {}
+    for view in replaced:
+        case.view(view)  # a clear error for an unknown view
     files: dict = case_files(case)
     views = []
     for v in case.views:
         name = v.calibration_image or f"cal_{v.name}.png"
-        if v.name == view:
-            name = f"cal_{v.name}_uploaded.png"
+        if v.name in replaced:
             files.pop(v.calibration_image, None)
-            files[name] = image
+            name = f"cal_{v.name}_uploaded.png"
+            files[name] = replaced[v.name]
         elif v.calibration_image is None:
             files[name] = case.image_path(v.name, "calibration")
         views.append(replace(v, calibration_image=name))
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    folder = Path(folder) if folder is not None else uploads_dir() / f"{case.name or 'case'}-{view}-{stamp}"
-    copy = replace(case, views=tuple(views), calibration_from=None, folder=None)
+    copy = replace(case, views=tuple(views), calibration_from=None, folder=None, **changes)
     return write_case(copy, folder, files)
+
+
+def case_with_calibration_image(case: RecordedCase, view: str, image: np.ndarray, folder: str | Path | None = None) -> RecordedCase:
+    """A new case: ``case`` with view ``view``'s calibration image replaced by ``image`` (H, W)."""
+    folder = folder if folder is not None else default_copy_folder(case, f"{view}-upload")
+    return write_case_copy(case, folder, calibration_images={view: image})

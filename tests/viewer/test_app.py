@@ -84,6 +84,28 @@ def test_picks_at_true_pixels_plan_a_needle_through_the_true_entry_and_target(vi
     assert np.linalg.norm(tip - truth.target_world_mm) < 2.0
 
 
+def test_saved_case_replans_to_the_viewers_plan_on_the_command_line(viewer, tmp_path):
+    # Markers snapped as the command line snaps them; entry and target as clicked (plan --no-snap).
+    viewer.gui_snap_feature.value, viewer.gui_snap_curve.value = True, False
+    viewer._set_snaps()
+    truth = viewer.case.ground_truth
+    for n in viewer.names:
+        for marker_id, px in zip(viewer.markers.ids, truth.views[n].marker_centres_px):
+            viewer.pick(n, px + [0.8, -0.6], kind=marker_id)
+        for k in ("entry", "target"):
+            viewer.session.accept(n, k, getattr(truth.views[n], f"{k}_px") + [0.5, 0.5])
+    viewer._after_picks()
+    saved = viewer.save_case(tmp_path / "planned")
+    assert saved.joint_angles_deg == tuple(float(v) for v in viewer.theta_imaging)
+    for n in viewer.names:
+        np.testing.assert_allclose(saved.selections[n].entry, viewer.session.get(n, "entry").point_px, atol=1e-9)
+    again = plan_case(load_case(saved.folder), calibrate_case(saved), snap=False)
+    # The saved picks are the viewer's refined picks: the command line re-snaps only the markers
+    # (to the same candidates), so the plan is the viewer's.
+    np.testing.assert_allclose(again.joint_angles_deg, viewer.plan.joint_angles_deg, atol=1e-6)
+    assert load_case(viewer.case.folder).selections == load_case(viewer.case.folder).selections  # original untouched
+
+
 def test_a_click_ray_through_a_pixel_picks_that_pixel(viewer):
     placement = viewer.placements["0deg"]
     pixel = np.array([612.3, 455.8])

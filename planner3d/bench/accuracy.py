@@ -30,9 +30,9 @@ from __future__ import annotations
 
 import math
 import os
-import zlib
 import tempfile
 import time
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, fields, replace
 from multiprocessing import get_context
@@ -43,7 +43,7 @@ import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.bench.surgeon import lcd_reading, set_arm
+from planner3d.bench.surgeon import lcd_reading, set_arm, verify_shots, write_verify_case
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.quality import QualityReport
@@ -63,7 +63,8 @@ from planner3d.simulate.theatre import (
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
 from planner3d.targeting.registration import MARKER_IDS
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
-from planner3d.workflow.plan import Picks, marker_candidates_of, plan_from_picks, refine_picks
+from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
+from planner3d.workflow.verify import parse_verify, verify_case
 
 Array = npt.NDArray[np.float64]
 
@@ -102,9 +103,12 @@ BUDGET = (
     ("all sources on", "base"),
     ("click noise off (true pixels as picks)", "clicks"),
     ("detection off (true blob centroids)", "detection"),
+    ("  of which: calibration spheres only", "detection_spheres"),
+    ("  of which: wrist markers only", "detection_markers"),
     ("distortion: thesis radial model, not ours", "thesis_model"),
     ("C-arm re-positioning off", "reposition"),
     ("joint quantisation off (read and set exactly)", "quantisation"),
+    ("  of which: read exactly at imaging only", "quantisation_read"),
     ("surgeon aims at the exact angle, not the display", "aim_exact"),
     ("all of the above off", "all_off"),
 )
@@ -154,7 +158,7 @@ class Outcome:
 
     Attributes:
         case: the case's label.  variant: which switch / read-out / snap.
-        washer_mm: inner diameter.  reachable: IK's verdict.
+        washer_mm: inner diameter.  reachable, reasons: IK's verdict (the closest alternative is set if unreachable).
         miss_entry_mm, miss_target_mm: perpendicular miss of the set line at the true points.
         washer_offsets_mm: (2,) where the line crosses each washer's plane, from its centre.
         point_error_mm: (2,) |triangulated - true| entry, target.
@@ -166,6 +170,7 @@ class Outcome:
     variant: str
     washer_mm: float
     reachable: bool
+    reasons: tuple[str, ...]
     miss_entry_mm: float
     miss_target_mm: float
     washer_offsets_mm: tuple[float, float]
@@ -174,7 +179,8 @@ class Outcome:
 
     @property
     def success(self) -> bool:
-        return self.reachable and max(self.washer_offsets_mm) < self.washer_mm / 2
+        """The set line passes both washers (judged on the angles set, even if IK flagged them unreachable)."""
+        return max(self.washer_offsets_mm) < self.washer_mm / 2
 
 
 @dataclass(frozen=True)
@@ -192,9 +198,7 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
     """Plan from ``inputs``, let the surgeon set the arm, and measure the set line against the truth."""
     step = np.asarray(joint_step_deg(adc_bits))
     plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm)
-    zero = zero_for_bits(truth.readout_zero_deg, adc_bits)
-    wanted = plan.joint_angles_deg if (aim_exact or not quantised) else plan.joint_angles_display
-    theta_set = set_arm(wanted, zero, step, rng, quantised=quantised)
+    theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact)
     line = set_needle_line(arm, truth.T_world_base, theta_set)
     miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
     offsets = tuple(plane_crossing_offset(line, c, truth.washer_normal) for c in (truth.entry_mm, truth.target_mm))
@@ -203,8 +207,16 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
     true_pts = np.array([truth.entry_mm, truth.target_mm])
     planned = np.array([plan.entry_world_mm, plan.target_world_mm])
     base_err = np.linalg.norm(transform(T_bw_plan, planned) - transform(T_bw_true, true_pts), axis=1)
-    return Outcome(label, variant, truth.washer_inner_mm, plan.reachable, float(miss_entry), float(miss_target), offsets,  # type: ignore[arg-type]
+    return Outcome(label, variant, truth.washer_inner_mm, plan.reachable, tuple(plan.reasons), float(miss_entry), float(miss_target), offsets,  # type: ignore[arg-type]
                    tuple(np.linalg.norm(planned - true_pts, axis=1).tolist()), tuple(base_err.tolist()))  # fmt: skip
+
+
+def surgeon_sets(plan: Plan, truth: CaseTruth, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
+                 aim_exact: bool = False) -> Array:  # fmt: skip
+    """The true angles (5,) after the surgeon set the arm to the plan by an ``adc_bits`` LCD (``surgeon.set_arm``)."""
+    wanted = plan.joint_angles_deg if (aim_exact or not quantised) else plan.joint_angles_display
+    zero = zero_for_bits(truth.readout_zero_deg, adc_bits)
+    return set_arm(wanted, zero, joint_step_deg(adc_bits), rng, quantised=quantised)
 
 
 def zero_for_bits(zero_10bit_deg: Array, adc_bits: int) -> Array:
@@ -261,6 +273,26 @@ class GroupResult:
     report: QualityReport
     outcomes: tuple[Outcome, ...]
     seconds: float
+    verifications: tuple[VerifyOutcome, ...] = ()
+
+
+@dataclass(frozen=True)
+class VerifyOutcome:
+    """The verify round of one targeting (10-bit, snap off): predicted vs true miss, and the second round (mm).
+
+    Attributes:
+        true_mm: (target, entry) true miss of the arm as set.
+        predicted_mm: (target, entry) from the verify images at the planned points.
+        repicked_mm: (target, entry) at the points re-picked in the verify images (clicks as made).
+        repicked_snap_mm: the same with the re-picked points snapped to the washers.
+        second_round_mm: (target, entry) true miss after setting the second round's angles.
+    """
+
+    true_mm: tuple[float, float]
+    predicted_mm: tuple[float, float]
+    repicked_mm: tuple[float, float]
+    repicked_snap_mm: tuple[float, float]
+    second_round_mm: tuple[float, float]
 
 
 def library_group(names: tuple[str, ...], folder: str | None, work: str) -> GroupResult:
@@ -310,8 +342,12 @@ def true_marker_picks(target: Targeting, markers: MarkerSet, arm: ArmDescription
     return out
 
 
-def seed_run(seed: int, washer_mm: float, work: str) -> GroupResult:
-    """One fresh session: a calibration and one targeting, every read-out, snap and budget variant."""
+def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> GroupResult:
+    """One fresh session: a calibration and one targeting, every read-out, snap and budget variant.
+
+    ``full=False`` (``--quick``) leaves out what needs more rendering: the re-positioning switch
+    (and so "all off") and the verify round.
+    """
     start = time.perf_counter()
     arm = load_arm()
     session = draw_session(seed)
@@ -347,6 +383,18 @@ def seed_run(seed: int, washer_mm: float, work: str) -> GroupResult:
     views_truth = truth_calibration(case, calibration)
     picks_true_blobs = true_marker_picks(target, markers, arm, clicked)
     thesis = calibrate_case(case, model="thesis_radial")
+    for bits in (10, 12):
+        run("base", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits)
+        run("clicks", lambda b: Inputs(calibration.views, picks_true_px, reading(b)), bits)
+        run("detection", lambda b: Inputs(views_truth, picks_true_blobs, reading(b)), bits)
+        run("detection_spheres", lambda b: Inputs(views_truth, picks[False], reading(b)), bits)
+        run("detection_markers", lambda b: Inputs(calibration.views, picks_true_blobs, reading(b)), bits)
+        run("quantisation_read", lambda b: Inputs(calibration.views, picks[False], theta_true), bits)
+        run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
+        run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)
+        run("aim_exact", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, aim_exact=True)
+    if not full:
+        return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start)
     # the same targeting without C-arm re-positioning (TheatreSettings switch; same random streams)
     still = replace(session, settings=replace(session.settings, reposition_orbital_sd_deg=0.0, reposition_mm=0.0))
     target_still = targeting(still, scene, 0, GYRO_OFFSET_MM["phantom1"])
@@ -358,19 +406,36 @@ def seed_run(seed: int, washer_mm: float, work: str) -> GroupResult:
     still_true = {n: (np.asarray(gt_still[n].entry_px), np.asarray(gt_still[n].target_px)) for n in loaded.images}
     picks_all_off = true_marker_picks(target_still, markers, arm, still_true)
     for bits in (10, 12):
-        run("base", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits)
-        run("clicks", lambda b: Inputs(calibration.views, picks_true_px, reading(b)), bits)
-        run("detection", lambda b: Inputs(views_truth, picks_true_blobs, reading(b)), bits)
-        run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
         rng = stream(seed, 71, bits)
         outcomes.append(judge(label, f"reposition {bits}", Inputs(calibration.views, picks_still, reading(bits)), case_still,
                               loaded_still.truth, markers, arm, bits, rng))  # fmt: skip
-        run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)
-        run("aim_exact", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, aim_exact=True)
         rng = stream(seed, 71, bits)
         outcomes.append(judge(label, f"all_off {bits}", Inputs(views_truth, picks_all_off, theta_true), case_still,
                               loaded_still.truth, markers, arm, bits, rng, quantised=False))  # fmt: skip
-    return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start)
+    verification = verify_round(seed, session, target, case, calibration, Inputs(calibration.views, picks[False], reading(10)),
+                                truth, markers, arm, work)  # fmt: skip
+    return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start, (verification,))
+
+
+def verify_round(seed: int, session, target: Targeting, case: RecordedCase, calibration: CaseCalibration, inputs: Inputs,
+                 truth: CaseTruth, markers: MarkerSet, arm: ArmDescription, work: str) -> VerifyOutcome:  # fmt: skip
+    """Set the arm to the plan (10-bit), take the verify pair, verify, and set the second round too."""
+    step = np.asarray(joint_step_deg(10))
+    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm)
+    theta_set = surgeon_sets(plan, truth, 10, stream(seed, 71, 10))
+    shots, selections = verify_shots(session, target, theta_set)
+    zero = zero_for_bits(truth.readout_zero_deg, 10)
+    verify = write_verify_case(case, Path(work) / f"seed{seed}-verify", shots, selections, lcd_reading(theta_set, zero, step), theta_set)
+    block = parse_verify(verify)
+    result = verify_case(verify, calibration, plan, snap=False, block=block)
+    snapped = verify_case(verify, calibration, plan, snap=True, block=block)
+    points = np.array([truth.target_mm, truth.entry_mm])
+    true = miss_distance(set_needle_line(arm, truth.T_world_base, theta_set), points)
+    second = surgeon_sets(result.second_round, truth, 10, stream(seed, 72, 10))
+    second_miss = miss_distance(set_needle_line(arm, truth.T_world_base, second), points)
+    return VerifyOutcome(tuple(true.tolist()), (result.miss_target_mm, result.miss_entry_mm),
+                         (result.miss_target_repicked_mm, result.miss_entry_repicked_mm),
+                         (snapped.miss_target_repicked_mm, snapped.miss_entry_repicked_mm), tuple(second_miss.tolist()))  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------
@@ -398,9 +463,11 @@ def print_table(key: str, title: str, group: GroupResult | None) -> None:
     print("  insertion (first targeting; miss at target / entry mm; washer offsets mm)      thesis")
     for name in group.names:
         for o in (o for o in group.outcomes if o.case == name):
-            verdict = "success" if o.success else ("UNREACHABLE" if not o.reachable else "FAIL")
+            verdict = ("success" if o.success else "FAIL") + ("" if o.reachable else "*")
             print(f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:9s} {verdict:8s} {o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
                   f"   ({o.washer_offsets_mm[0]:.2f}, {o.washer_offsets_mm[1]:.2f})      {THESIS_INSERTIONS.get(name, '')}")  # fmt: skip
+            if not o.reachable:
+                print(f"      * IK flagged the plan unreachable (the closest alternative was set): {'; '.join(o.reasons)}")
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -417,7 +484,9 @@ def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
             e = [o.miss_entry_mm for o in rows]
             by = "  ".join(f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
                            for w in WASHERS_MM if any(o.washer_mm == w for o in rows))  # fmt: skip
-            print(f"  {bits:2d}-bit   {snap:6s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}")
+            flagged = sum(not o.reachable for o in rows)
+            print(f"  {bits:2d}-bit   {snap:6s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}"
+                  + (f"   (IK flagged {flagged} unreachable)" if flagged else ""))  # fmt: skip
 
 
 def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
@@ -426,6 +495,9 @@ def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
     base = {bits: {o.case: o.miss_target_mm for o in outcomes if o.variant == f"base {bits}"} for bits in (10, 12)}
     for title, key in BUDGET:
         cells, gains = [], []
+        if not any(o.variant == f"{key} 10" for o in outcomes):
+            print(f"  {title:50s}   not run (--quick)")
+            continue
         for bits in (10, 12):
             rows = [o for o in outcomes if o.variant == f"{key} {bits}"]
             t = [o.miss_target_mm for o in rows]
@@ -439,6 +511,25 @@ def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
         print("  plan error terms (median, all sources on): triangulated entry/target vs truth "
               f"{np.median(pe[:, 0]):.2f} / {np.median(pe[:, 1]):.2f} mm; the same in the base frame (after registration) "
               f"{np.median(be[:, 0]):.2f} / {np.median(be[:, 1]):.2f} mm")  # fmt: skip
+
+
+def print_verify(verifications: list[VerifyOutcome]) -> None:
+    if not verifications:
+        print("\nVerification before insertion: not run (--quick)")
+        return
+    true = np.array([v.true_mm for v in verifications])
+    pred = np.array([v.predicted_mm for v in verifications])
+    rep = np.array([v.repicked_mm for v in verifications])
+    rep_snap = np.array([v.repicked_snap_mm for v in verifications])
+    second = np.array([v.second_round_mm for v in verifications])
+    print(f"\nVerification before insertion ({len(verifications)} session(s), 10-bit, snap off): |predicted - true| miss, mm")
+    print(f"  {'':44s}{'target med':>11s}{'max':>7s}{'entry med':>11s}{'max':>7s}")
+    for title, values in (("at the planned points", pred), ("at the points re-picked in the verify pair", rep),
+                          ("the same, re-picked points snapped", rep_snap)):
+        d = np.abs(values - true)
+        print(f"  {title:44s}{np.median(d[:, 0]):11.3f}{d[:, 0].max():7.3f}{np.median(d[:, 1]):11.3f}{d[:, 1].max():7.3f}")
+    print(f"  true miss at the target: first round median {np.median(true[:, 0]):.3f} (max {true[:, 0].max():.3f}), "
+          f"after the second round (plan re-run on the verify pair) median {np.median(second[:, 0]):.3f} (max {second[:, 0].max():.3f})")  # fmt: skip
 
 
 def _workers() -> int:
@@ -456,7 +547,7 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     seeds = [(BATCH_SEED0 + k, WASHERS_MM[k % len(WASHERS_MM)]) for k in range(n_seeds)]
     with tempfile.TemporaryDirectory(prefix="planner3d-accuracy-") as work:
         with ProcessPoolExecutor(_workers(), mp_context=get_context("spawn")) as pool:
-            seed_jobs = [pool.submit(seed_run, s, w, work) for s, w in seeds]
+            seed_jobs = [pool.submit(seed_run, s, w, work, not quick) for s, w in seeds]
             group_jobs = [pool.submit(library_group, g, str(folder) if bundled else None, work) for g in groups]
             tables = dict(zip(table_keys, (j.result() for j in group_jobs)))
             batch = [j.result() for j in seed_jobs]
@@ -468,5 +559,6 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     outcomes = [o for g in batch for o in g.outcomes]
     print_batch(outcomes, len(batch))
     print_budget(outcomes, len(batch))
+    print_verify([v for g in batch for v in g.verifications])
     print(f"\n({time.perf_counter() - start:.0f} s wall, {_workers()} worker(s); per session {np.median([g.seconds for g in batch]):.0f} s)")
     return 0

@@ -17,8 +17,9 @@ physical causes, deliberately not from the polynomial models a planner fits
 
 Items 2 and 3 depend on the C's orientation (``field_for_pose``): the field differs between
 poses and, slightly, after re-positioning. The video chain (``video_chain``) adds quantum noise
-(Poisson), blur, output-brightness vignetting, automatic brightness control, an 8-bit display
-curve (metal dark, background light), black outside the circular field and burned-in text.
+(Poisson statistics in their Gaussian limit), blur, output-brightness vignetting, automatic
+brightness control, an 8-bit display curve (metal dark, background light), black outside the
+circular field and burned-in text.
 """
 
 from __future__ import annotations
@@ -263,7 +264,7 @@ def video_chain(
     Args:
         log_transmission: (H, W) sum over materials of -mu * chord per pixel (<= 0).
         chain: the chain's settings.
-        rng: the noise generator (Poisson quanta).
+        rng: the noise generator (quantum noise).
         text: lines burned in at the top left and bottom left (outside the field).
 
     Returns:
@@ -276,7 +277,10 @@ def video_chain(
     mask = np.clip((chain.field_radius_px * (1.0 - np.sqrt(r2))) / np.float32(1.5) + np.float32(0.5), 0.0, 1.0)
     lit = mask > 0
     quanta = np.zeros((h, w), dtype=np.float32)
-    quanta[lit] = rng.poisson(chain.photons_per_px * np.exp(log_t[lit]))
+    # Poisson quanta in their Gaussian limit (mean = variance = expected count, >= several hundred here):
+    # one normal draw per pixel keeps the random stream, and so the image, stable under tiny input changes
+    expected = chain.photons_per_px * np.exp(log_t[lit])
+    quanta[lit] = np.maximum(expected + np.sqrt(expected) * rng.standard_normal(expected.size), 0.0)
     light = cv2.GaussianBlur(quanta * np.float32(1.0 / chain.photons_per_px), (0, 0), chain.blur_sigma_px)
     light *= np.float32(1.0) - np.float32(chain.vignetting) * r2
     inside = light[mask >= 1.0]

@@ -67,16 +67,16 @@ class Exposure:
     @cached_property
     def direction_map(self) -> Array:
         """(H, W, 3) float32 unit world direction of each raw pixel centre's ray (NaN outside the field)."""
-        ideal = self.ideal_map.reshape(-1, 2)
-        out = np.full((ideal.shape[0], 3), np.nan, dtype=np.float32)
-        valid = np.isfinite(ideal[:, 0])
+        c = np.asarray(self.field.centre_px)
+        x = (self.ideal_map[..., 0] - c[0]).astype(np.float32)  # NaN outside the field stays NaN
+        y = (self.ideal_map[..., 1] - c[1]).astype(np.float32)
         Minv = self._inverse_M
-        # float32 is ample here (direction error ~1e-8 rad): these rays serve only the faint bodies
-        d = (ideal[valid] - self.field.centre_px).astype(np.float32) @ Minv[:, :2].T.astype(np.float32)
-        d += (Minv[:, :2] @ np.asarray(self.field.centre_px) + Minv[:, 2]).astype(np.float32)
-        d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
-        out[valid] = d
-        return out.reshape(self.height_px, self.width_px, 3)
+        offset = Minv[:, :2] @ c + Minv[:, 2]
+        out = np.empty((self.height_px, self.width_px, 3), dtype=np.float32)
+        for k in range(3):  # float32 is ample (direction error ~1e-8 rad): these rays serve only the faint bodies
+            out[..., k] = np.float32(Minv[k, 0]) * x + np.float32(Minv[k, 1]) * y + np.float32(offset[k])
+        out /= np.sqrt(np.sum(out * out, axis=-1, keepdims=True))
+        return out
 
     def raw_of_world(self, X_world: npt.ArrayLike) -> Array:
         """Raw pixels of world points (N, 3) -> (N, 2): P, then the distortion."""
@@ -148,8 +148,11 @@ def line_integrals(bodies: list[Body], exposure: Exposure, supersample: int = 4)
             continue
         dirs = exposure.direction_map[y0:y1, x0:x1].reshape(-1, 3)
         valid = np.isfinite(dirs[:, 0])
-        chord = np.zeros(dirs.shape[0], dtype=np.float32)
-        chord[valid] = body.chord(origin, dirs[valid])
+        if valid.all():
+            chord = body.chord(origin, dirs)
+        else:
+            chord = np.zeros(dirs.shape[0], dtype=np.float32)
+            chord[valid] = body.chord(origin, dirs[valid])
         log_t[y0:y1, x0:x1] -= body.mu_per_mm * chord.reshape(y1 - y0, x1 - x0)
     return log_t
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -141,3 +142,17 @@ def test_twelve_bit_read_out() -> None:
 def test_cli_simulate_refuses_to_overwrite(case_dir: Path, capsys) -> None:
     assert main(["simulate", str(case_dir), "--seed", "1"]) == 2
     assert "refusing to overwrite" in capsys.readouterr().err
+
+
+def test_quantum_noise_is_present_and_modest(case_dir: Path) -> None:
+    """Pixel-to-pixel differences on flat ground: noisy like a frame-averaged fluoroscopy capture, not clean."""
+    image = load_case(case_dir).load_image("0deg", "calibration").astype(float)
+    truth = load_case(case_dir).ground_truth.views["0deg"].sphere_blob_centres_px
+    near = np.zeros(image.shape, np.uint8)
+    for x, y in truth:
+        cv2.circle(near, (int(round(x)), int(round(y))), 25, 1, -1)
+    yy, xx = np.mgrid[:1024, :1280]
+    flat = (np.hypot(xx - 639.5, yy - 511.5) < 450) & (near == 0)
+    second = image[:, 2:] - 2 * image[:, 1:-1] + image[:, :-2]  # removes smooth shading
+    sigma = np.median(np.abs(second[flat[:, 1:-1]])) / 0.6745 / np.sqrt(6)
+    assert 0.15 < sigma < 3.0, sigma

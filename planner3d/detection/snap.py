@@ -425,7 +425,7 @@ def _ring_band(xs: Array, ys: Array, centre: Array, inner: float, q: float, angl
     u, v = c * dx + s * dy, (-s * dx + c * dy) / q
     rho = np.hypot(u, v) + 1e-9
     grad = np.hypot(u, v / q) / rho  # |d rho / d x|: the normal distance to an ellipse is (rho - a) / grad
-    width = np.sqrt(2.0) * blur * grad
+    width = np.sqrt(2.0) * blur * np.maximum(grad, 1e-3)
     return 0.5 * (scipy.special.erfc((rho - ratio * inner) / width) - scipy.special.erfc((rho - inner) / width))
 
 
@@ -439,7 +439,7 @@ def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: flo
     the background plane and the contrasts are solved by linear least squares; the pair with the
     smallest residual wins.
     """
-    xs, ys, values = data.xs, data.ys, data.values
+    xs, ys, values = data.xs[::2], data.ys[::2], data.values[::2]  # every other pixel is enough to rank starts
     base = [np.ones_like(xs), xs - data.origin[0], ys - data.origin[1]]
     q, angle = single.axis_ratio, single.angle_rad
     shapes = [
@@ -452,7 +452,7 @@ def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: flo
     def cost(columns: list[Array]) -> float:
         A = np.column_stack(columns)
         weights = np.ones_like(values)
-        for _ in range(3):  # iteratively reweighted: what the pair cannot explain weighs little
+        for _ in range(2):  # iteratively reweighted: what the pair cannot explain weighs little
             sw = np.sqrt(weights)
             coef = _solve_normal(A * sw[:, None], values * sw)
             r2 = (A @ coef - values) ** 2
@@ -465,8 +465,8 @@ def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: flo
     for inner, shape in shapes:
         for first in (click, single.centre_px):
             band1 = _ring_band(xs, ys, first, inner, *shape)
-            for r in np.array([0.2, 0.35, 0.5, 0.7, 0.9, 1.1, 1.35, 1.65, 2.0]) * inner:
-                for t in np.radians(np.arange(0, 360, 20 if r < inner else 12)):
+            for r in np.array([0.25, 0.5, 0.8, 1.1, 1.4, 1.7, 2.0]) * inner:
+                for t in np.radians(np.arange(0, 360, 30 if r < inner else 20)):
                     c2 = first + r * np.array([np.cos(t), np.sin(t)])
                     band2 = _ring_band(xs, ys, c2, inner, *shape)
                     value = cost([*base, band1, band2, band1 * band2])

@@ -174,30 +174,46 @@ def test_a_trainee_copy_opens_in_rehearsal_with_no_picks_and_reveals_the_experts
         v.stop()
 
 
-def test_verification_round_draws_the_needle_as_set(case_folder, tmp_path):
-    """A verify pair that is the target pair itself (the arm not moved since imaging): the needle
-    'as set' is then the arm's needle at imaging, which the ground truth knows (true angles, true base)."""
+@pytest.fixture(scope="module")
+def verify_viewer(case_folder, tmp_path_factory):
+    """rep1-run2 (all eight marker blobs detected) with a verify pair that is its target pair itself
+    (the arm not moved since imaging): the needle 'as set' is then the arm's needle at imaging,
+    which the ground truth knows (true angles, true base)."""
     from dataclasses import replace
 
     from planner3d.io.case import case_files, write_case
     from planner3d.workflow.verify import VerifyBlock
 
-    case = load_case(case_folder.parent / "rep1-run2")  # a case whose eight marker blobs are all detected
+    case = load_case(case_folder.parent / "rep1-run2")
     block = VerifyBlock({"0deg": "verify_0.png", "20deg": "verify_20.png"}, case.joint_angles_deg, dict(case.selections))
     files = {**case_files(case), "verify_0.png": case.image_path("0deg", "target"), "verify_20.png": case.image_path("20deg", "target")}
-    verify_case_ = write_case(replace(case, extra={**case.extra, "verify": block.to_json()}), tmp_path / "with-verify", files)
-    v = PlannerViewer(verify_case_, port=8635, history_path=tmp_path / "r.sqlite")
-    try:
-        v.calibrate()
-        v.proceed()
-        verification = v.verify()
-        truth = case.ground_truth
-        T_world_wrist = truth.T_world_base @ forward_kinematics(v.arm, truth.joint_angles_deg)
-        true_origin, true_direction = gyro_centre(T_world_wrist), needle_direction(T_world_wrist)
-        # Four markers a few cm apart, imaged after the C-arm was re-positioned: about a degree.
-        assert np.degrees(np.arccos(np.clip(verification.line.direction @ true_direction, -1, 1))) < 2.0
-        assert point_line_distance(verification.line.origin_mm, true_origin, true_direction) < 1.5
-        assert "predicted miss at the target" in v.gui_verify.content
-        assert v.server.scene.get_handle_by_name("/verify/needle_as_set") is not None
-    finally:
-        v.stop()
+    tmp = tmp_path_factory.mktemp("verify")
+    with_verify = write_case(replace(case, extra={**case.extra, "verify": block.to_json()}), tmp / "with-verify", files)
+    v = PlannerViewer(with_verify, port=8635, history_path=tmp / "r.sqlite")
+    v.calibrate()
+    v.proceed()
+    yield v
+    v.stop()
+
+
+def test_verification_round_draws_the_needle_as_set(verify_viewer):
+    v = verify_viewer
+    verification = v.verify()
+    truth = v.case.ground_truth
+    T_world_wrist = truth.T_world_base @ forward_kinematics(v.arm, truth.joint_angles_deg)
+    true_origin, true_direction = gyro_centre(T_world_wrist), needle_direction(T_world_wrist)
+    # Four markers a few cm apart, imaged after the C-arm was re-positioned: about a degree.
+    assert np.degrees(np.arccos(np.clip(verification.line.direction @ true_direction, -1, 1))) < 2.0
+    assert point_line_distance(verification.line.origin_mm, true_origin, true_direction) < 1.5
+    assert "predicted miss at the target" in v.gui_verify.content
+    assert v.server.scene.get_handle_by_name("/verify/needle_as_set") is not None
+
+
+def test_wrist_markers_are_auto_labelled_at_their_true_pixels(verify_viewer):
+    v = verify_viewer
+    v.session.clear()
+    v.label_markers()
+    for n in v.names:
+        got = np.array([v.session.get(n, m).point_px for m in v.markers.ids])
+        # Blob centres vs the projected sphere centres (a cone beam images a sphere's centre off its blob's).
+        assert np.all(np.linalg.norm(got - v.case.ground_truth.views[n].marker_centres_px, axis=1) < 2.0)

@@ -2,14 +2,15 @@
 
 Two figures (issue 6), each the median / 95th percentile / max over a series of picks:
 
-- *pick*: a click's pixel -> the pick set with its feature and curve snaps, its epipolar curve in
-  the other image, the patch-match suggestion, the triangulated point, rays and ellipsoid, all
-  drawn (the scene messages queued). Target: under 50 ms.
+- *pick*: a click's pixel -> the pick set with its curve snap, its epipolar curve in the other
+  image, the patch-match suggestion, the triangulated point, rays and ellipsoid, all drawn (the
+  scene messages queued). Target: under 50 ms. The feature snap (``snap_pick``: washer ring
+  model, calyx blob, marker candidates) follows and the pick is redrawn: timed separately.
 - *re-plan*: registration, IK, the plan table and the 3D plan (needle, ticks, gyro-centre, both
   arm URDFs re-posed). Target: under 100 ms.
 
-Next to them, as references, the core alone: the feature snap (``snap_pick`` / marker
-candidates) and ``plan_from_picks``, without any drawing; and the pick with the feature snap off. The picks
+Next to them, as references, the core alone: the feature snap and ``plan_from_picks``, without
+any drawing. The picks
 are the case's expert picks moved by up to 2 px, alternating between the two views and kinds.
 """
 
@@ -24,7 +25,7 @@ import numpy as np
 from planner3d.io.case import load_case
 from planner3d.workflow.plan import Picks, plan_from_picks
 
-TARGETS_MS = {"pick": 50.0, "pick, feature snap off": 50.0, "re-plan": 100.0}
+TARGETS_MS = {"pick": 50.0, "re-plan": 100.0}
 
 
 def _stats(times_s: list[float]) -> str:
@@ -54,25 +55,26 @@ def run(quick: bool = False) -> int:
 
 
 def measure(viewer, repeats: int) -> dict[str, list[float]]:
-    """Time picks (with drawing; with and without the feature snap), re-plans (with drawing), and
-    the core alone (the feature snap, ``plan_from_picks``)."""
+    """Time picks (drawn), their feature snap (redrawn), re-plans (drawn), and the core alone."""
     rng = np.random.default_rng(0)
     session = viewer.session
     expert = {(p.view, p.kind): np.array(p.clicked_px) for p in session.picks()}
     keys = [k for k in expert if k[1] in ("entry", "target", "M1")]
     snapper = session.feature_snapper
-    times: dict[str, list[float]] = {k: [] for k in ("pick", "pick, feature snap off", "re-plan", "feature snap alone (ref.)", "re-plan, core only (ref.)")}
+    times: dict[str, list[float]] = {k: [] for k in ("pick", "feature snap + redraw", "re-plan", "feature snap alone (ref.)", "re-plan, core only (ref.)")}
     for i in range(repeats):
         view, kind = keys[i % len(keys)]
         click = expert[(view, kind)] + rng.uniform(-2.0, 2.0, 2)
-        for label, snap in (("pick", snapper), ("pick, feature snap off", None)):
-            session.feature_snapper = snap
-            start = time.perf_counter()
-            with viewer.lock:
-                session.pick(view, kind, click)
-                viewer.draw_picks((kind,))
-            times[label].append(time.perf_counter() - start)
-        session.feature_snapper = snapper
+        start = time.perf_counter()
+        with viewer.lock:  # what the viewer does first on a click (PlannerViewer.pick)
+            session.pick(view, kind, click, snap_feature=False)
+            viewer.draw_picks((kind,))
+        times["pick"].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        with viewer.lock:  # then: the feature snap and the pick redrawn
+            session.refine_feature(view, kind)
+            viewer.draw_picks((kind,))
+        times["feature snap + redraw"].append(time.perf_counter() - start)
         start = time.perf_counter()
         snapper(view, click, kind)
         times["feature snap alone (ref.)"].append(time.perf_counter() - start)

@@ -220,10 +220,15 @@ class PlannerViewer:
                 raise PlannerError("proceed to targeting before picking")
             kind = kind or self.gui_kind.value
             px = np.asarray(pixel_px, dtype=np.float64)
-            self.session.pick(view, kind, px)
+            # First the click, its curve snap and curve, drawn at once; then the feature snap.
+            self.session.pick(view, kind, px, snap_feature=False)
             self.last_pick = (view, kind, px)
             self._advance_kind(kind)
-            self._after_picks(tuple(dict.fromkeys((kind, self.gui_kind.value))))
+            kinds = tuple(dict.fromkeys((kind, self.gui_kind.value)))
+            self.draw_picks(kinds)
+            if self.session.feature_snapper is not None:
+                self.session.refine_feature(view, kind)
+            self._after_picks(kinds)
 
     def pick_from_ray(self, view: str, origin: npt.ArrayLike, direction: npt.ArrayLike) -> Array | None:
         """A click's world ray on a view's image -> its pixel, picked (None if it missed the image)."""
@@ -641,9 +646,12 @@ class PlannerViewer:
                 return
             self.session.snap_to_curve = self.gui_snap_curve.value
             self.session.feature_snapper = self.feature_snapper if self.gui_snap_feature.value else None
+            on = self.gui_snap_feature.value
             for p in self.session.picks():
-                if p.feature_px is not None:
-                    self.session.set_use_feature(p.view, p.kind, self.gui_snap_feature.value)
+                if on and p.feature_px is None:
+                    self.session.refine_feature(p.view, p.kind)  # picked while the snap was off
+                if p.feature_px is not None or on:
+                    self.session.set_use_feature(p.view, p.kind, on)
             self._after_picks()
 
     def _remove_selected(self) -> None:

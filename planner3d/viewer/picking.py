@@ -120,21 +120,32 @@ class PickSession:
         height, width = self.images[view].shape[:2]
         return width, height
 
-    def pick(self, view: str, kind: str, clicked_px: npt.ArrayLike) -> Pick:
-        """Set (or move) the pick of ``kind`` in ``view`` at a click; returns it with its snaps."""
+    def pick(self, view: str, kind: str, clicked_px: npt.ArrayLike, snap_feature: bool = True) -> Pick:
+        """Set (or move) the pick of ``kind`` in ``view`` at a click; returns it with its snaps.
+
+        With ``snap_feature=False`` the feature snap is left for ``refine_feature`` (the viewer
+        draws the pick and its curve first, then refines it: the feature snap can take longer).
+        """
         self._check_view(view)
         if kind not in self.kinds:
             raise PlannerError(f"unknown pick kind {kind!r} (expected one of {', '.join(self.kinds)})")
         click = np.asarray(clicked_px, dtype=np.float64).reshape(2)
-        feature_px, feature = None, None
-        if self.feature_snapper is not None:
-            snapped = self.feature_snapper(view, click, kind)
-            if snapped is not None:
-                feature_px, feature = tuple(float(v) for v in snapped[0]), snapped[1]
-        new = Pick(view, kind, (float(click[0]), float(click[1])), feature_px, feature)
+        new = Pick(view, kind, (float(click[0]), float(click[1])))
         self._push()
         self._picks[(view, kind)] = self._curve_snapped(new)
         self.pick_count += 1
+        if snap_feature:
+            self.refine_feature(view, kind)
+        return self._picks[(view, kind)]
+
+    def refine_feature(self, view: str, kind: str) -> Pick | None:
+        """Apply the feature snap to a pick's click (then its curve snap again); part of the same pick, not undone separately."""
+        current = self._picks.get((view, kind))
+        if current is None or self.feature_snapper is None:
+            return current
+        snapped = self.feature_snapper(view, np.array(current.clicked_px), kind)
+        feature_px, feature = (None, None) if snapped is None else (tuple(float(v) for v in snapped[0]), snapped[1])
+        self._picks[(view, kind)] = self._curve_snapped(replace(current, feature_px=feature_px, feature=feature))
         return self._picks[(view, kind)]
 
     def set_use_feature(self, view: str, kind: str, use: bool) -> Pick | None:

@@ -87,6 +87,12 @@ def test_feature_snap_is_applied_shown_and_switchable(stereo):
     off = session.set_use_feature("0deg", "M1", False)
     np.testing.assert_allclose(off.point_px, truth + [2.0, -1.0])
     assert session.pick("0deg", "M2", truth + [40.0, 0.0]).feature is None
+    # Two phases, as the viewer draws them: the click first, its feature snap after; one undo step.
+    first = session.pick("0deg", "M1", truth + [1.0, 1.0], snap_feature=False)
+    assert first.feature is None
+    np.testing.assert_allclose(session.refine_feature("0deg", "M1").point_px, truth)
+    assert session.undo()
+    np.testing.assert_allclose(session.get("0deg", "M1").point_px, truth + [2.0, -1.0])
 
 
 def test_undo_restores_moves_and_removals(stereo, session):

@@ -52,11 +52,11 @@ def report_table(result: CaseCalibration) -> str:
         lines.append(f"  view {name}: {int(view.match.found.sum())} spheres found (missing: {missing}), "
                      f"{len(view.match.spurious)} spurious blobs, model {view.calibration.distortion.name}, "
                      f"raw reprojection RMS {view.calibration.rms_px:.3f} px")
-    header = f"  {'':22s}" + "".join(f"{h:>10s}" for h in ("min", "mean", "max", "std"))
+    header = f"  {'':30s}" + "".join(f"{h:>10s}" for h in ("min", "mean", "max", "std"))
     rows = [("ground truth (mm)", report.ground_truth_mm)]
     rows += [(f"back-projection {n} (px)", report.backprojection_px[n]) for n in names]
     rows += [(f"triangulation {n} (px)", report.triangulation_px[n]) for n in names + ["combined"]]
     lines.append(header)
     for label, s in rows:
-        lines.append(f"  {label:22s}{s.min:10.3f}{s.mean:10.3f}{s.max:10.3f}{s.std:10.3f}")
+        lines.append(f"  {label:30s}{s.min:10.3f}{s.mean:10.3f}{s.max:10.3f}{s.std:10.3f}")
     return "\n".join(lines)

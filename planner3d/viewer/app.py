@@ -372,6 +372,8 @@ class PlannerViewer:
             if plan is not None:
                 scene.set_pose(self.arm_live[0], plan.T_world_base)
         status = f"{reading.status.value}: {reading.message}" if not reading.is_live else f"live · {reading.port}"
+        if plan is None:
+            status += " · no plan yet: the arm is drawn at the world origin (its base is registered by the plan)"
         self.gui_live.content = joint_table_html(
             None if plan is None else plan.joint_angles_deg, reading.theta_deg, self.live_step_deg, status
         )

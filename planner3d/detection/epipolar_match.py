@@ -24,8 +24,9 @@ from planner3d.geometry.checks import check_points
 
 Array = npt.NDArray[np.float64]
 
-#: Default half-size of the matched patch, px (the patch is 2 r + 1 pixels square).
-PATCH_RADIUS_PX = 12
+#: Default half-size of the matched patch, px (the patch is 2 r + 1 pixels square). On the bundled
+#: simulated cases 12 px often matched the wrong washer or calyx; 20 px finds the right one.
+PATCH_RADIUS_PX = 20
 #: A patch whose grey-level std is below this is flat: nothing to match, px grey levels.
 FLAT_STD = 1e-6
 

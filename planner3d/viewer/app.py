@@ -249,14 +249,15 @@ class PlannerViewer:
             self._after_picks()
 
     def accept_suggestion(self) -> None:
-        """Take the patch-match suggestion for the selected kind as its pick in the view that lacks it."""
+        """Take the patch-match suggestion for the selected kind as a click in the view that lacks it
+        (so the feature snap then centres it on the washer, calyx or marker)."""
         with self.lock:
             kind = self.gui_kind.value
             for n in self.names:
                 if self.session.get(n, kind) is None:
                     match = self.session.suggestion(n, kind)
                     if match is not None:
-                        self.session.accept(n, kind, match.point_px)
+                        self.session.pick(n, kind, match.point_px)
             self._advance_kind(kind)
             self._after_picks()
 

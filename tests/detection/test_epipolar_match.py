@@ -75,3 +75,30 @@ def test_empty_curve_is_refused():
     image = blob_image((50, 50), [(25.0, 25.0)], [3.0])
     with pytest.raises(PlannerError, match="at least 1"):
         match_along_curve(image, (25.0, 25.0), image, np.zeros((0, 2)), radius_px=5)
+
+
+@pytest.fixture(scope="module")
+def porcine():
+    """The bundled porcine-like kidney case, calibrated (its calyx is the target)."""
+    from planner3d.io.case import load_case
+    from planner3d.paths import assets_dir
+    from planner3d.workflow.calibrate import calibrate_case
+
+    case = load_case(assets_dir() / "cases" / "porcine-kidney")
+    return case, calibrate_case(case)
+
+
+def test_suggestion_on_simulated_x_rays_finds_the_true_correspondence(porcine):
+    """Along a curve crossing the whole image, the match lands on the target's true pixel (ground truth)."""
+    from planner3d.geometry.stereo import epipolar_curve_of_pick
+
+    case, calibration = porcine
+    truth = case.ground_truth.views
+    images = {n: case.load_image(n, "target") for n in calibration.views}
+    for a, b in (("0deg", "20deg"), ("20deg", "0deg")):
+        pick = truth[a].target_px
+        size = (images[b].shape[1], images[b].shape[0])
+        curve = epipolar_curve_of_pick(calibration.views[a], calibration.views[b], pick, size, samples=400)
+        assert np.linalg.norm(curve[-1] - curve[0]) > 500  # a long search, not a local one
+        match = match_along_curve(images[a], pick, images[b], curve)
+        assert np.linalg.norm(match.point_px - truth[b].target_px) < 2.0

@@ -398,6 +398,8 @@ class PlannerViewer:
             self.attempt_started = time.monotonic()
             self.gui_score.content = "Attempt started: pick and plan, then press **Score attempt**."
             self._after_picks()
+        if self.history is not None:
+            self._show_history()
 
     def score(self) -> Attempt:
         """Score the trainee's entry and target against the ground truth, store and reveal it."""

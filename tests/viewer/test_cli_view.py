@@ -19,12 +19,12 @@ def test_default_case_is_a_bundled_case_with_expert_picks(case_folder):
     assert default_case_folder() == case_folder
 
 
-def test_view_prints_the_port_it_really_got_when_the_requested_one_is_taken(case_folder, capsys):
+def test_view_prints_the_port_it_really_got_when_the_requested_one_is_taken(case_folder, capsys, tmp_path):
     with socket.socket() as blocker:
         blocker.bind(("127.0.0.1", 0))
         blocker.listen()
         taken = blocker.getsockname()[1]
-        assert main(["view", str(case_folder), "--port", str(taken), "--duration", "0.5"]) == 0
+        assert main(["view", str(case_folder), "--port", str(taken), "--simulate-arm", "--history", str(tmp_path / "r.sqlite"), "--duration", "0.5"]) == 0
     err = capsys.readouterr().err
     line = next(line for line in err.splitlines() if line.startswith("planner3d view:"))
     port = int(line.rsplit(":", 1)[1])

@@ -13,6 +13,7 @@ technical tags (``dicom_technical_tags``): no patient, study, operator or instit
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -172,11 +173,31 @@ def _pydicom():
     return pydicom
 
 
-def read_dicom(path: str | Path) -> tuple[GreyImage, dict]:
+def read_image_bytes(content: bytes, name: str) -> tuple[GreyImage, dict]:
+    """An image file's bytes (an upload, a USB-stick file) as a grey image and its technical tags.
+
+    Args:
+        content: the whole file.
+        name: its name (the suffix picks the format; a DICOM preamble is recognised without one).
+
+    Returns:
+        (image (H, W) uint8/uint16, tags): tags as ``dicom_technical_tags`` for DICOM, else ``{}``.
+    """
+    suffix = Path(name).suffix.lower()
+    if suffix in DICOM_SUFFIXES or (suffix not in RASTER_SUFFIXES and content[128:132] == b"DICM"):
+        return read_dicom(io.BytesIO(content), name)
+    image = cv2.imdecode(np.frombuffer(content, np.uint8), cv2.IMREAD_UNCHANGED) if content else None
+    if image is None:
+        raise PlannerError(f"{name}: not a readable image (PNG, JPEG, BMP, TIFF or DICOM expected)")
+    return to_grey(image, name), {}
+
+
+def read_dicom(source, name: str | None = None) -> tuple[GreyImage, dict]:
     """Read a DICOM X-ray image (XA, RF or secondary capture) and its technical tags.
 
     Args:
-        path: the DICOM file.
+        source: the DICOM file (a path or a binary file object).
+        name: what to call it in messages (default: the path).
 
     Returns:
         (image, tags): image shape (H, W) uint8 or uint16 (first frame of a multi-frame object,
@@ -187,20 +208,20 @@ def read_dicom(path: str | Path) -> tuple[GreyImage, dict]:
             secondary capture, compressed pixel data without a decoder, unsupported depth.
     """
     pydicom = _pydicom()
-    path = Path(path)
+    label = name or (str(source) if isinstance(source, (str, Path)) else "DICOM data")
     try:
-        ds = pydicom.dcmread(path)
+        ds = pydicom.dcmread(source)
     except Exception as exc:  # pydicom raises several unrelated types for a bad file
-        raise PlannerError(f"{path}: not a readable DICOM file ({exc})") from None
+        raise PlannerError(f"{label}: not a readable DICOM file ({exc})") from None
     sop = str(ds.get("SOPClassUID", ""))
     if sop not in DICOM_SOP_CLASSES:
         raise PlannerError(
-            f"{path}: DICOM SOP class {sop or 'missing'} is not an X-ray angiographic, RF or secondary-capture image"
+            f"{label}: DICOM SOP class {sop or 'missing'} is not an X-ray angiographic, RF or secondary-capture image"
         )
     try:
         pixels = ds.pixel_array
     except Exception as exc:
-        raise PlannerError(f"{path}: cannot decode the DICOM pixel data ({exc})") from None
+        raise PlannerError(f"{label}: cannot decode the DICOM pixel data ({exc})") from None
     photometric = str(ds.get("PhotometricInterpretation", "MONOCHROME2"))
     frames = int(ds.get("NumberOfFrames", 1) or 1)
     is_colour = photometric in ("RGB", "YBR_FULL", "YBR_FULL_422")
@@ -214,11 +235,9 @@ def read_dicom(path: str | Path) -> tuple[GreyImage, dict]:
     if pixels.dtype.kind == "i":
         pixels = np.clip(pixels, 0, None)
     pixels = pixels.astype(np.uint8 if bits <= 8 else np.uint16)
-    if photometric == "MONOCHROME1":
-        pixels = (np.iinfo(pixels.dtype).max if bits > 8 else 255) - pixels
-        if bits > 8:
-            pixels = pixels & np.uint16((1 << bits) - 1)
-    return to_grey(pixels, str(path)), dicom_technical_tags(ds)
+    if photometric == "MONOCHROME1":  # white is zero: invert within the stored bits
+        pixels = (np.array((1 << min(bits, 16)) - 1).astype(pixels.dtype) - np.minimum(pixels, (1 << min(bits, 16)) - 1))
+    return to_grey(pixels, label), dicom_technical_tags(ds)
 
 
 def dicom_technical_tags(ds) -> dict:

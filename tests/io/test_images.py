@@ -112,3 +112,16 @@ def test_dicom_import_keeps_no_patient_data(tmp_path: Path) -> None:
         assert secret not in written
     assert set(tags) <= {"Modality", "SOPClassUID", "Rows", "Columns", "BitsStored", "PhotometricInterpretation",
                          "ImagerPixelSpacing", "DistanceSourceToDetector"}  # fmt: skip
+
+
+def test_image_bytes_raster_and_dicom(tmp_path: Path) -> None:
+    from planner3d.io.images import read_image_bytes
+
+    ok, png = cv2.imencode(".png", GREY16)
+    image, tags = read_image_bytes(png.tobytes(), "upload.png")
+    assert image.dtype == np.uint16 and np.array_equal(image, GREY16) and tags == {}
+    _dicom(tmp_path / "a.dcm", GREY8, XA)
+    image, tags = read_image_bytes((tmp_path / "a.dcm").read_bytes(), "IM0001")  # no suffix: the preamble says DICOM
+    assert np.array_equal(image, GREY8) and tags["Modality"] == "XA"
+    with pytest.raises(PlannerError, match="upload.bin: not a readable image"):
+        read_image_bytes(b"nonsense", "upload.bin")

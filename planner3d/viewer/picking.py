@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.detection.epipolar_match import CurveMatch, match_along_curve
+from planner3d.detection.epipolar_match import PATCH_RADIUS_PX, CurveMatch, match_along_curve
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.stereo import (
@@ -86,6 +86,7 @@ class PickSession:
         marker_ids: the wrist markers' ids (from the case's marker file).
         feature_snapper: the feature snap, or None for none.
         snap_to_curve: snap a second pick onto the first pick's epipolar curve (default on).
+        match_radius_px: half-size of the patch matched along the curve for the suggestion, px.
     """
 
     def __init__(
@@ -95,6 +96,7 @@ class PickSession:
         marker_ids: tuple[str, ...],
         feature_snapper: FeatureSnapper | None = None,
         snap_to_curve: bool = True,
+        match_radius_px: int = PATCH_RADIUS_PX,
     ) -> None:
         if len(views) != 2 or set(views) != set(images):
             raise PlannerError(f"picking needs two calibrated views with their images, got views {list(views)} and images {list(images)}")
@@ -104,6 +106,7 @@ class PickSession:
         self.marker_ids = tuple(marker_ids)
         self.feature_snapper = feature_snapper
         self.snap_to_curve = snap_to_curve
+        self.match_radius_px = match_radius_px
         self.pick_count = 0
         self._picks: dict[tuple[str, str], Pick] = {}
         self._undo: list[dict[tuple[str, str], Pick]] = []
@@ -206,7 +209,7 @@ class PickSession:
         if curve is None or source is None or len(curve) == 0:
             return None
         try:
-            return match_along_curve(self.images[source.view], source.point_px, self.images[view_to], curve)
+            return match_along_curve(self.images[source.view], source.point_px, self.images[view_to], curve, self.match_radius_px)
         except PlannerError:
             return None
 

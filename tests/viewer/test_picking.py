@@ -65,7 +65,9 @@ def test_covariance_is_symmetric_positive_and_scales_with_pick_noise(stereo, ses
     assert np.argmax(np.diag(c1)) == 2
 
 
-def test_patch_match_suggests_the_corresponding_blob(stereo, session):
+def test_patch_match_suggests_the_corresponding_blob(stereo):
+    # The synthetic blobs are a few px wide and 30 px apart: an 8 px patch holds one of them.
+    session = PickSession(stereo.views, stereo.images, stereo.marker_ids, match_radius_px=8)
     session.pick("0deg", "target", stereo.raw_px["0deg"]["target"])
     match = session.suggestion("20deg", "target")
     assert match is not None and match.score > 0.8

@@ -379,6 +379,16 @@ class PlannerViewer:
             None if plan is None else plan.joint_angles_deg, reading.theta_deg, self.live_step_deg, status
         )
 
+    def _show_layers(self) -> None:
+        """The arm (ghost, plan, live) and the calibration volume on or off (they hide picks seen from a source)."""
+        show = self.gui_show_arm.value
+        for frame in (self.arm_imaging[0], self.arm_plan[0]):
+            frame.visible = show and self.plan is not None
+        if self.live is not None:
+            self.arm_live[0].visible = show
+        if self.calibration is not None:
+            self.volume_frame.visible = self.gui_show_volume.value
+
     def _show_only_image(self, view: str | None) -> None:
         """Looking from one source, the other view's image would hide parts of it: show only ``view``'s (None: all)."""
         stage = "target" if self.session is not None else "calibration"
@@ -471,6 +481,7 @@ class PlannerViewer:
     def _draw_calibration_volume(self) -> None:
         c = self.calibration
         objects = c.object
+        self.volume_frame = self.server.scene.add_frame("/calibration", show_axes=False)
         self.server.scene.add_point_cloud(
             "/calibration/object", objects.centres_mm.astype(np.float32), (150, 150, 150), point_size=1.5, point_shape="circle", precision="float32"
         )
@@ -564,7 +575,7 @@ class PlannerViewer:
         scene.set_pose(self.arm_imaging[0], plan.T_world_base)
         self.arm_plan[1].update_cfg(np.radians(plan.joint_angles_deg))
         self.arm_imaging[1].update_cfg(np.radians(self.theta_imaging))
-        self.arm_plan[0].visible = self.arm_imaging[0].visible = True
+        self.arm_plan[0].visible = self.arm_imaging[0].visible = self.gui_show_arm.value
 
     # ---- panel -------------------------------------------------------------------------------
     def _build_gui(self) -> None:
@@ -602,6 +613,8 @@ class PlannerViewer:
         with gui.add_folder("3 · Plan"):
             self.gui_plan = gui.add_markdown("No plan yet.")
             presets = gui.add_button_group("View", ("overview", "needle", *(f"source {n}" for n in self.names)))
+            self.gui_show_arm = gui.add_checkbox("Show the arm", True)
+            self.gui_show_volume = gui.add_checkbox("Show the calibration volume", True)
             verify = gui.add_button("Verify (verify images)", visible=self.verify_block is not None)
             self.gui_verify = gui.add_markdown("")
         self.gui_live_folder = gui.add_folder("Live arm", visible=False)
@@ -634,6 +647,8 @@ class PlannerViewer:
         capture.on_click(lambda _: self._guarded(self.capture_imaging_angles))
         from_live.on_click(lambda _: self._guarded(self.capture_imaging_angles))
         verify.on_click(lambda _: self._guarded(self.verify))
+        self.gui_show_arm.on_update(lambda _: self._show_layers())
+        self.gui_show_volume.on_update(lambda _: self._show_layers())
         save.on_click(lambda _: self._guarded(self.save_case))
         start.on_click(lambda _: self._guarded(self.start_attempt))
         score.on_click(lambda _: self._guarded(self.score))

@@ -7,8 +7,11 @@ gyro-centre along -x of the wrist frame. Before the needle goes in this reports
 
 - the predicted miss at the target and at the entry: the perpendicular distance from the
   planned (triangulated) points to the actual line, and, when the verify selections carry entry
-  and target picks too, from those points triangulated again in the verify images (which share
-  the verify images' C-arm re-positioning with the line);
+  and target picks too, from those points triangulated again in the verify images. The second
+  is the better estimate: the points share the verify pair's C-arm re-positioning with the line,
+  while the planned points carry the target pair's (measured on the simulated theatre, 16
+  sessions: |predicted - true| median 0.26 mm, max 0.64 mm re-picked; median 0.87 mm, max
+  2.4 mm at the planned points; ``planner3d bench accuracy``);
 - what a second targeting round would set (the thesis's second round): the plan re-run with the
   verify images as target images and the verify joint angles as the imaging angles, and the
   change per joint from the angles now set.
@@ -339,13 +342,12 @@ def verify_case(
 def verification_table(verification: Verification, step_deg) -> str:
     """The verification as the surgeon reads it, before the needle goes in."""
     v = verification
-    lines = [
-        "Verification (arm as set, from the verify images):",
-        f"  predicted miss at the target: {v.miss_target_mm:.2f} mm, at the entry: {v.miss_entry_mm:.2f} mm (planned points)",
-    ]
+    lines = ["Verification (arm as set, from the verify images):"]
     if not math.isnan(v.miss_target_repicked_mm):
         lines.append(f"  predicted miss at the target: {v.miss_target_repicked_mm:.2f} mm, at the entry: "
-                     f"{v.miss_entry_repicked_mm:.2f} mm (points re-picked in the verify images)")  # fmt: skip
+                     f"{v.miss_entry_repicked_mm:.2f} mm (entry and target re-picked in the verify images)")  # fmt: skip
+    lines.append(f"  predicted miss at the target: {v.miss_target_mm:.2f} mm, at the entry: {v.miss_entry_mm:.2f} mm "
+                 "(planned points; less exact: the C-arm was re-positioned in between)")  # fmt: skip
     lines.append(f"  wrist registration residual: {v.registration_rms_mm:.2f} mm")
     if v.second_round is not None:
         lines.append("  a second targeting round would set:")

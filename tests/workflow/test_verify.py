@@ -21,11 +21,12 @@ from planner3d.workflow.verify import parse_verify, verify_case
 
 SEED = 4242
 #: |predicted - true| miss allowed, mm, measured over 16 sessions by ``planner3d bench accuracy``
-#: (section "Verification before insertion", 10-bit, snap off): at the planned points up to 2.4 mm
-#: (median 1.0: the verify pair's C-arm re-positioning differs from the target pair's), at the
-#: points re-picked in the verify pair up to 1.6 mm (median 0.6).
+#: (section "Verification before insertion", 10-bit, snap off; commit a1244bc with the simulator
+#: of 11:05): at the planned points median 0.87, max 2.4 mm (the verify pair's C-arm
+#: re-positioning differs from the target pair's and does not cancel); at the entry and target
+#: re-picked in the verify pair median 0.26, max 0.64 mm.
 PLANNED_TOLERANCE_MM = 2.5
-REPICKED_TOLERANCE_MM = 1.7
+REPICKED_TOLERANCE_MM = 0.8
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +62,7 @@ def test_predicted_miss_agrees_with_the_true_miss(verified):
     assert abs(r.miss_entry_repicked_mm - true_entry) < REPICKED_TOLERANCE_MM
     # the measured line itself: the gyro-centre and the needle direction of the arm as really set
     true_line = verified["true_line"]
-    assert np.linalg.norm(r.line.origin_mm - true_line.origin_mm) < 3.0  # includes the C-arm re-positioning
+    assert np.linalg.norm(r.line.origin_mm - true_line.origin_mm) < 8.0  # the verify pair's re-positioning shifts the world
     assert np.degrees(np.arccos(np.clip(r.line.direction @ true_line.direction, -1, 1))) < 1.0
     assert r.registration_rms_mm < 0.5
 

@@ -65,6 +65,8 @@ PAIR_SIZE_TOLERANCE = 0.05
 #: Residuals beyond this fraction of the brightest attenuation weigh less and less (Cauchy loss).
 ROBUST_SCALE = 0.1
 FIT_LOSS = "soft_l1"
+#: A fit that has not converged after this many model evaluations is given up (refused).
+MAX_FIT_EVALUATIONS = 40
 #: Largest edge blur fitted, px.
 MAX_BLUR_PX = 3.0
 #: The fitted attenuation's background is a closing this many inner radii (plus 4 px) wide.
@@ -91,6 +93,9 @@ MARKER_RADIUS_PX = (2.5, 20.0)
 MARKER_START_RADII_PX = (4.0, 7.0, 11.0)
 MARKER_CLICK_RADII = 0.7
 MARKER_BACKGROUND_PX = 15.0
+#: Largest accepted point asymmetry (``point_asymmetry``) of a marker's and of a blob's image.
+MAX_MARKER_ASYMMETRY = 0.05
+MAX_BLOB_ASYMMETRY = 0.01
 #: Blobs: smallest solidity (area / convex hull area) and area of the half-maximum region, and the
 #: click's largest distance from its centroid as a fraction of its minor semi-axis.
 MIN_BLOB_SOLIDITY = 0.93
@@ -220,6 +225,16 @@ def snap_pick(image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", fe
     return _result(click, None if centre is None else centre + offset, feature)
 
 
+def pixel_noise(attenuation: Array) -> float:
+    """Robust sigma of the attenuation's pixel noise, from differences of pixels 2 apart.
+
+    (A percentile of the values would take the yoke or the sponge for background when they fill
+    much of the window; differences are only disturbed along edges.)
+    """
+    diff = (attenuation[:, 2:] - attenuation[:, :-2]) / np.sqrt(2.0)
+    return noise_level(diff, np.ones(diff.shape, dtype=bool))
+
+
 def _window(image: np.ndarray, click: Array, half: int) -> tuple[np.ndarray, Array] | None:
     """The square window of half-size ``half`` around the click (clipped), and its offset (2,)."""
     h, w = image.shape[:2]
@@ -256,7 +271,7 @@ def snap_washer(grey: np.ndarray, click: Array, max_radius_px: float) -> Array |
         max_radius_px: the largest outer semi-axis looked for, px.
     """
     wide = attenuation_image(grey, max_radius_px)
-    noise = noise_level(wide, wide < np.percentile(wide, 60))
+    noise = pixel_noise(wide)
     scale = ring_scale(wide, click, max_radius_px, noise)
     if scale is None:
         return None
@@ -265,8 +280,8 @@ def snap_washer(grey: np.ndarray, click: Array, max_radius_px: float) -> Array |
     if data is None:
         return None
     single = fit_rings(data, [(click, scale)])
-    if single is None:
-        return None
+    if single is None or single.contrasts[0] < MIN_CONTRAST_SIGMAS * noise or single.rho(click)[0] > 1.0:
+        return None  # no ring, or the click is not in its hole: not worth looking for a pair
     pair = second_ring_start(data, single, click, scale)
     double = None if pair is None else fit_rings(data, list(pair), single, blur_px=SCREEN_BLUR_PX)
     fit = single if double is None or double.cost >= single.cost else double
@@ -300,25 +315,37 @@ def symmetry_centre(attenuation: Array, fit: RingFit) -> tuple[Array, float]:
     rest = ring_model(fit.params, xs, ys, n, fit.origin_px, skip=fit.index)
     J = (attenuation - rest).astype(np.float32)
     radius = fit.outer_ratio * fit.inner_px[fit.index] + 2.0 * fit.blur_px + 1.0
-    r = int(np.ceil(radius))
-    oy, ox = np.mgrid[-r : r + 1, -r : r + 1].astype(np.float32)
-    disc = ox**2 + oy**2 <= radius**2
-    ox, oy = ox[disc], oy[disc]
-
-    def sample(c: Array, sign: float) -> Array:
-        mx = (c[0] + sign * ox).astype(np.float32).reshape(1, -1)
-        my = (c[1] + sign * oy).astype(np.float32).reshape(1, -1)
-        return cv2.remap(J, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
-
-    def asymmetry(c: Array) -> float:
-        plus, minus = sample(c, 1.0), sample(c, -1.0)
-        if np.isnan(plus).any() or np.isnan(minus).any():
-            return np.inf
-        return float(np.sum((plus - minus) ** 2) / max(2.0 * np.sum(plus**2), 1e-12))
-
-    best = scipy.optimize.minimize(asymmetry, fit.centre_px, method="Nelder-Mead",
+    offsets = disc_offsets(radius)
+    best = scipy.optimize.minimize(lambda c: point_asymmetry(J, c, offsets), fit.centre_px, method="Nelder-Mead",
                                    options={"xatol": 0.01, "fatol": 1e-7, "initial_simplex": fit.centre_px + [[0, 0], [1, 0], [0, 1]]})  # fmt: skip
     return best.x, float(best.fun)
+
+
+def disc_offsets(radius: float) -> Array:
+    """(N, 2) integer offsets (x, y) within ``radius`` of the origin."""
+    r = int(np.ceil(radius))
+    oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
+    disc = ox**2 + oy**2 <= radius**2
+    return np.column_stack([ox[disc], oy[disc]]).astype(np.float64)
+
+
+def point_asymmetry(values: np.ndarray, centre: Array, offsets: Array) -> float:
+    """sum (J(c + x) - J(c - x))^2 / (2 sum J(c + x)^2) over offsets x (N, 2); inf if any falls outside.
+
+    0 for an image point-symmetric about ``centre`` (bilinear sampling of ``values`` (H, W)).
+    """
+    J = np.asarray(values, dtype=np.float32)
+    c = np.asarray(centre, dtype=np.float64)
+
+    def sample(sign: float) -> Array:
+        m = (c + sign * offsets).astype(np.float32)
+        return cv2.remap(J, m[None, :, 0], m[None, :, 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=np.nan).ravel()  # fmt: skip
+
+    plus, minus = sample(1.0), sample(-1.0)
+    if np.isnan(plus).any() or np.isnan(minus).any():
+        return np.inf
+    return float(np.sum((plus - minus) ** 2) / max(2.0 * np.sum(plus.astype(np.float64) ** 2), 1e-12))
 
 
 def _acceptable(fit: RingFit, click: Array, noise: float) -> bool:
@@ -510,12 +537,12 @@ def fit_rings(
     try:
         fit = scipy.optimize.least_squares(
             lambda p: ring_model(p, xs, ys, n, data.origin) - values, start, bounds=(lower, upper),
-            loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=300, tr_solver="lsmr",
+            loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS, tr_solver="lsmr",
         )  # fmt: skip
     except (ValueError, np.linalg.LinAlgError):
         return None
-    if fit.status <= 0:
-        return None
+    if fit.status < 0:
+        return None  # (status 0, out of evaluations, is judged by the quality checks like any other)
     p = fit.x
     q, angle, ratio, blur = (float(v) for v in p[:4])
     per_ring = _rings(p, n)
@@ -557,12 +584,16 @@ def snap_marker(attenuation: Array, click: Array) -> Array | None:
         measured = measure_blob(attenuation, click, radius)
         if not isinstance(measured, tuple):
             continue  # no filled disc, or an elongated one (two spheres, a streak)
-        centre, r, _ = measured
+        centre, r, background = measured
         if MARKER_RADIUS_PX[0] <= r <= MARKER_RADIUS_PX[1] and np.linalg.norm(centre - click) <= MARKER_CLICK_RADII * r:
-            found.append(centre)
-    if not found or max(np.linalg.norm(c - found[0]) for c in found) > MAX_DISAGREEMENT_PX:
-        return None
-    return np.mean(found, axis=0)
+            found.append((centre, r, background))
+    if len(found) < 2 or max(np.linalg.norm(c - found[0][0]) for c, _, _ in found) > MAX_DISAGREEMENT_PX:
+        return None  # fewer than two starts find the disc, or they disagree
+    centre = np.mean([c for c, _, _ in found], axis=0)
+    _, r, background = found[0]
+    if point_asymmetry(attenuation - background, centre, disc_offsets(r + 2.0)) > MAX_MARKER_ASYMMETRY:
+        return None  # a sphere's blob is point-symmetric: something else lies over this one
+    return centre
 
 
 def snap_blob(attenuation: Array, click: Array) -> Array | None:
@@ -574,7 +605,7 @@ def snap_blob(attenuation: Array, click: Array) -> Array | None:
     """
     row, col = _pixel(click)
     level = float(np.median(attenuation[max(0, row - 2) : row + 3, max(0, col - 2) : col + 3]))
-    noise = noise_level(attenuation, attenuation < np.percentile(attenuation, 50))
+    noise = pixel_noise(attenuation)
     if level < MIN_CONTRAST_SIGMAS * noise:
         return None
     _, labels = cv2.connectedComponents((attenuation > 0.5 * level).astype(np.uint8), connectivity=8)
@@ -591,6 +622,8 @@ def snap_blob(attenuation: Array, click: Array) -> Array | None:
     minor = 2.0 * np.sqrt(max(np.linalg.eigvalsh(np.cov(np.vstack([xx, yy])))[0], 0.0))  # uniform ellipse: var = a^2 / 4
     if np.linalg.norm(centre - click) > BLOB_CLICK_FRACTION * minor:
         return None
+    if point_asymmetry(attenuation, centre, np.column_stack([xx, yy]) - centre) > MAX_BLOB_ASYMMETRY:
+        return None  # an ellipsoid's blob is point-symmetric: something else lies over this one
     return centre
 
 

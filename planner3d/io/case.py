@@ -25,9 +25,14 @@ Optional fields this module adds to the format (all may be absent):
     each calibration sphere's centre (projection through P, then the distortion), in the order
     of the calibration-object file; ``sphere_blob_centres_px`` (35, 2): the area centroid of each
     sphere's silhouette in the raw image (a cone beam does not image a sphere's centre at its
-    blob's centre, and the distortion moves the centroid again); ``marker_centres_px`` (4, 2): the same for the wrist markers' centres in the
-    target image (marker-file order); ``entry_px`` / ``target_px`` (2,): noiseless raw pixels of
-    the entry and target points in the target image.
+    blob's centre, and the distortion moves the centroid again); ``marker_centres_px`` /
+    ``marker_blob_centres_px`` (4, 2): the same two for the wrist markers in the target image
+    (marker-file order); ``entry_px`` / ``target_px`` (2,): noiseless raw pixels of the entry and
+    target points in the target image.
+  - ``plan``: the true answer of ``planner3d plan`` (the spec's CLI contract, base frame):
+    ``joint_angles_deg`` (one elbow-up solution found on the forward kinematics; the wrist's
+    θ4 ± 180°, -θ5 twin gives the same needle line), ``gyro_centre_base_mm``,
+    ``needle_direction_base``, ``insertion_depth_mm``.
   - ``scene``: free JSON object describing what was imaged; the simulator writes ``kind``,
     ``session_seed``, ``phantom`` (its parameters), the true C-arm poses ``calibration_poses`` /
     ``target_poses``, ``T_world_bed``, ``rail_x_mm``, ``readout_zero_deg`` and ``theatre`` (every
@@ -36,7 +41,8 @@ Optional fields this module adds to the format (all may be absent):
   A case that borrows its calibration (``calibration_from``) still carries the calibration
   fields of its views' truth (the borrowed images' P, distortion and sphere pixels).
 
-Unknown top-level fields are kept in ``RecordedCase.extra`` and written back unchanged.
+Unknown top-level fields are kept in ``RecordedCase.extra`` (unknown ``ground_truth`` fields in
+``GroundTruth.extra``) and written back unchanged.
 """
 
 from __future__ import annotations
@@ -154,6 +160,7 @@ class ViewTruth:
     sphere_centres_px: npt.NDArray[np.float64] | None = None
     sphere_blob_centres_px: npt.NDArray[np.float64] | None = None
     marker_centres_px: npt.NDArray[np.float64] | None = None
+    marker_blob_centres_px: npt.NDArray[np.float64] | None = None
     entry_px: npt.NDArray[np.float64] | None = None
     target_px: npt.NDArray[np.float64] | None = None
 
@@ -167,9 +174,13 @@ _TRUTH_ARRAYS = {
     "sphere_centres_px": (-1, 2),
     "sphere_blob_centres_px": (-1, 2),
     "marker_centres_px": (-1, 2),
+    "marker_blob_centres_px": (-1, 2),
     "entry_px": (2,),
     "target_px": (2,),
 }
+
+
+_TRUTH_KEYS = {"entry_world_mm", "target_world_mm", "joint_angles_deg", "T_world_base", "views", "scene", "plan"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,6 +196,8 @@ class GroundTruth:
     T_world_base: npt.NDArray[np.float64] | None = None
     views: Mapping[str, ViewTruth] = field(default_factory=dict)
     scene: Mapping[str, object] | None = None
+    plan: Mapping[str, object] | None = None
+    extra: Mapping[str, object] = field(default_factory=dict)
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, GroundTruth) and _truth_json(self) == _truth_json(other)
@@ -599,12 +612,14 @@ def _parse_truth(value: object, views: list[CaseView], p: _Problems) -> GroundTr
                 else:
                     p.add(f"{where}.{key}", f"must be an object, got {vt[key]!r}")
         truth_views[view_name] = ViewTruth(**fields)
-    scene = value.get("scene")
-    if scene is not None and not isinstance(scene, dict):
-        p.add("ground_truth.scene", f"must be an object, got {scene!r}")
+    scene, plan = value.get("scene"), value.get("plan")
+    for key, block in (("scene", scene), ("plan", plan)):
+        if block is not None and not isinstance(block, dict):
+            p.add(f"ground_truth.{key}", f"must be an object, got {block!r}")
     if targeting and (entry is None or target is None):
         return None
-    return GroundTruth(entry, target, angles, T, truth_views, scene)
+    extra = {k: v for k, v in value.items() if k not in _TRUTH_KEYS}
+    return GroundTruth(entry, target, angles, T, truth_views, scene, plan, extra)
 
 
 def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: bool) -> None:
@@ -710,6 +725,9 @@ def _truth_json(truth: GroundTruth) -> dict:
         out["views"] = {name: _view_truth_json(vt) for name, vt in truth.views.items()}
     if truth.scene is not None:
         out["scene"] = dict(truth.scene)
+    if truth.plan is not None:
+        out["plan"] = dict(truth.plan)
+    out.update(truth.extra)
     return out
 
 

@@ -297,6 +297,7 @@ class Targeting:
     shots: dict[str, Shot]
     theta_true_deg: Array
     theta_read_deg: Array
+    theta_plan_deg: Array
     T_world_base: Array
     entry_world_mm: Array
     target_world_mm: Array
@@ -383,7 +384,8 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
         text = _text(name, (orbital, lateral), _session_time(session, 10 + 6 * index + 2 * i), noise)
         shots[name] = Shot(render_image(bodies, e, session.settings.chain, noise, text), poses[name], e)
         selections[name] = _clicks(session, e, markers_world, entry, target, stream(session.seed, 5, index, i))
-    return Targeting(scene, shots, theta, read_out(session, theta), T_world_base, entry, target, gyro_offset_mm, selections)
+    return Targeting(scene, shots, theta, read_out(session, theta), theta_plan, T_world_base, entry, target, gyro_offset_mm,
+                     selections)  # fmt: skip
 
 
 def blob_centres_raw(exposure: Exposure, centres_mm: Array, diameters_mm: Array) -> Array:
@@ -420,6 +422,7 @@ def _view_truth(session: Session, cal: Shot, tgt: Targeting | None, name: str) -
             target_P=e.P,
             target_distortion=e.field.to_json(),
             marker_centres_px=e.raw_of_world(markers_world),
+            marker_blob_centres_px=blob_centres_raw(e, markers_world, session.markers.diameters_mm),
             entry_px=entry_px,
             target_px=target_px,
         )
@@ -483,6 +486,15 @@ def make_case(
         scene["phantom"] = target.scene.to_json()
         scene["target_poses"] = {n: _pose_json(s.pose) for n, s in target.shots.items()}
     scene = json.loads(json.dumps(scene))  # tuples as lists, as read back
+    plan = None
+    if target is not None:
+        T_plan = forward_kinematics(session.arm, target.theta_plan_deg)
+        plan = {
+            "joint_angles_deg": target.theta_plan_deg.tolist(),
+            "gyro_centre_base_mm": T_plan[:3, 3].tolist(),
+            "needle_direction_base": (-T_plan[:3, 0]).tolist(),
+            "insertion_depth_mm": float(target.gyro_offset_mm + np.linalg.norm(target.target_world_mm - target.entry_world_mm)),
+        }
     truth = GroundTruth(
         entry_world_mm=target.entry_world_mm if target else None,
         target_world_mm=target.target_world_mm if target else None,
@@ -490,6 +502,7 @@ def make_case(
         T_world_base=target.T_world_base if target else None,
         views=truth_views,
         scene=scene,
+        plan=plan,
     )
     g = session.settings.geometry
     case = RecordedCase(

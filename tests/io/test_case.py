@@ -91,6 +91,15 @@ def test_written_case_reads_back_equal(good_case: Path, hardware_dir: Path) -> N
     assert json.loads((good_case / "case.json").read_text())["note"] == "kept"
 
 
+def test_unknown_ground_truth_fields_are_kept(good_case: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "copy"
+    shutil.copytree(good_case, copy)
+    _edit(copy, _set("ground_truth.measured_by", "CMM, 2026-03-02"))
+    case = load_case(copy)
+    assert case.ground_truth.extra == {"measured_by": "CMM, 2026-03-02"}
+    assert case.to_json()["ground_truth"]["measured_by"] == "CMM, 2026-03-02"
+
+
 def test_ground_truth_equality_sees_a_change(good_case: Path) -> None:
     from dataclasses import replace
 

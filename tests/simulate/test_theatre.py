@@ -156,3 +156,20 @@ def test_quantum_noise_is_present_and_modest(case_dir: Path) -> None:
     second = image[:, 2:] - 2 * image[:, 1:-1] + image[:, :-2]  # removes smooth shading
     sigma = np.median(np.abs(second[flat[:, 1:-1]])) / 0.6745 / np.sqrt(6)
     assert 0.15 < sigma < 3.0, sigma
+
+
+def test_true_plan_points_the_needle_through_entry_and_target(case_dir: Path) -> None:
+    """The truth's plan block, checked by forward kinematics alone (not by the planner's IK)."""
+    case = load_case(case_dir)
+    truth, plan = case.ground_truth, case.ground_truth.plan
+    arm = load_arm()
+    theta = np.array(plan["joint_angles_deg"])
+    assert np.all((theta >= arm.joint_limits_deg[:, 0]) & (theta <= arm.joint_limits_deg[:, 1]))
+    T_world_wrist = truth.T_world_base @ forward_kinematics(arm, theta)
+    u = truth.target_world_mm - truth.entry_world_mm
+    u /= np.linalg.norm(u)
+    np.testing.assert_allclose(T_world_wrist[:3, 3], truth.entry_world_mm - case.gyro_offset_mm * u, atol=1e-3)
+    np.testing.assert_allclose(-T_world_wrist[:3, 0], u, atol=1e-5)
+    np.testing.assert_allclose(truth.T_world_base[:3, :3] @ plan["needle_direction_base"], u, atol=1e-5)
+    gyro_to_target = np.linalg.norm(truth.target_world_mm - T_world_wrist[:3, 3])
+    assert plan["insertion_depth_mm"] == pytest.approx(gyro_to_target, abs=1e-3)

@@ -62,10 +62,11 @@ MAX_DISTANCE_RATIO = 0.5
 #: The two washers of a pair image at the same size to within this fraction (their heights differ
 #: by 10 mm at about 600 mm from the source: under 2 %).
 PAIR_SIZE_TOLERANCE = 0.05
-#: Residuals beyond this fraction of the brightest attenuation weigh less and less (Cauchy loss).
+#: Residuals beyond this fraction of the window's bright attenuation weigh less and less: the
+#: fit's robust loss (what a marker, an edge or the needle guide adds is not pulled towards).
 ROBUST_SCALE = 0.1
 FIT_LOSS = "soft_l1"
-#: A fit that has not converged after this many model evaluations is given up (refused).
+#: A fit stops after this many iterations; where it stands then is judged by the checks.
 MAX_FIT_EVALUATIONS = 40
 #: Largest edge blur fitted, px.
 MAX_BLUR_PX = 3.0
@@ -263,7 +264,9 @@ def snap_washer(grey: np.ndarray, click: Array, max_radius_px: float) -> Array |
        of the contrasts (``second_ring_start``): the other washer, which may lie almost
        concentric (20° view) or half a ring away (0° view);
     5. both fitted together; the ring nearest the click is the one snapped to, if it passes the
-       checks (``_acceptable``).
+       checks (``_acceptable``: contrast, residual, centre uncertainty, the click well inside its
+       hole and nearer its centre than the other's, the pair equally dark);
+    6. and if the model-free point-symmetry centre (``symmetry_centre``) agrees with it.
 
     Args:
         grey: (H, W) the image window around the click.
@@ -316,8 +319,11 @@ def symmetry_centre(attenuation: Array, fit: RingFit) -> tuple[Array, float]:
     J = (attenuation - rest).astype(np.float32)
     radius = fit.outer_ratio * fit.inner_px[fit.index] + 2.0 * fit.blur_px + 1.0
     offsets = disc_offsets(radius)
-    best = scipy.optimize.minimize(lambda c: point_asymmetry(J, c, offsets), fit.centre_px, method="Nelder-Mead",
-                                   options={"xatol": 0.01, "fatol": 1e-7, "initial_simplex": fit.centre_px + [[0, 0], [1, 0], [0, 1]]})  # fmt: skip
+    simplex = fit.centre_px + np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    best = scipy.optimize.minimize(
+        lambda c: point_asymmetry(J, c, offsets), fit.centre_px, method="Nelder-Mead",
+        options={"xatol": 0.01, "fatol": 1e-7, "initial_simplex": simplex},
+    )  # fmt: skip
     return best.x, float(best.fun)
 
 

@@ -36,6 +36,7 @@ from planner3d.detection.wrist_markers import label_wrist_markers, snap_to_candi
 from planner3d.errors import PlannerError
 from planner3d.geometry.stereo import triangulate_raw
 from planner3d.io.case import RecordedCase, load_case
+from planner3d.io.images import read_image_bytes
 from planner3d.readout.mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader, Reading
 from planner3d.readout.simulator import SimulatedArm
@@ -45,7 +46,7 @@ from planner3d.viewer import scene
 from planner3d.viewer.live_arm import LiveArmFollower, joint_table_html
 from planner3d.viewer.picking import PickSession
 from planner3d.viewer.placement import detector_image, look_from, pixel_from_ray, world_from_pixel
-from planner3d.viewer.uploads import case_with_calibration_image, decode_image, default_copy_folder, write_case_copy
+from planner3d.viewer.uploads import case_with_calibration_image, default_copy_folder, write_case_copy
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, nominal_projection
 from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks
 from planner3d.workflow.verify import Verification, parse_verify, verification_table, verify_case
@@ -175,8 +176,8 @@ class PlannerViewer:
         return calibration
 
     def upload_calibration_image(self, view: str, content: bytes, name: str) -> None:
-        """Use an uploaded calibration image for ``view``: written as a new case, then shown (not yet calibrated)."""
-        image = decode_image(content, name)
+        """Use an uploaded calibration image (raster or DICOM) for ``view``: written as a new case, then shown."""
+        image, _ = read_image_bytes(content, name)
         case = case_with_calibration_image(self.case, view, image)
         with self.lock:
             self.case = case
@@ -586,7 +587,7 @@ class PlannerViewer:
             self.gui_cal_images = gui.add_markdown(
                 "Calibration images: " + ", ".join(f"`{self.case.image_path(n, 'calibration').name}`" for n in self.names)
             )
-            uploads = {n: gui.add_upload_button(f"Upload {n} calibration image", mime_type="image/*") for n in self.names}
+            uploads = {n: gui.add_upload_button(f"Upload {n} calibration image") for n in self.names}
             self.gui_calibrate = gui.add_button("Calibrate", icon=viser.Icon.TARGET)
             self.gui_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.gui_stage = gui.add_markdown("")

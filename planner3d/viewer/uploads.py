@@ -13,26 +13,15 @@ from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase, case_files, write_case
-from planner3d.io.images import to_grey
 
 
 def viewer_cases_dir() -> Path:
     """Where the viewer writes cases: ``$XDG_DATA_HOME`` (or ~/.local/share) ``/planner3d/cases``."""
     data_home = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
     return Path(data_home) / "planner3d" / "cases"
-
-
-def decode_image(content: bytes, name: str) -> np.ndarray:
-    """An uploaded PNG / JPEG / BMP / TIFF file as a grey image (H, W), 8 or 16 bit."""
-    image = cv2.imdecode(np.frombuffer(content, np.uint8), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise PlannerError(f"{name}: not a readable image (PNG, JPEG, BMP or TIFF expected)")
-    return to_grey(image, name)
 
 
 def default_copy_folder(case: RecordedCase, what: str) -> Path:

@@ -81,17 +81,15 @@ def test_quaternion_round_trip():
 
 
 def test_uploaded_calibration_image_makes_a_new_case_and_leaves_the_original(case_folder, tmp_path):
-    from planner3d.errors import PlannerError
     from planner3d.io.case import load_case
-    from planner3d.viewer.uploads import case_with_calibration_image, decode_image
+    from planner3d.io.images import read_image_bytes
+    from planner3d.viewer.uploads import case_with_calibration_image
 
     case = load_case(case_folder)
     original = case.load_image("20deg", "calibration")
     flipped = np.ascontiguousarray(original[:, ::-1])
     ok, png = cv2.imencode(".png", flipped)
-    copy = case_with_calibration_image(case, "20deg", decode_image(png.tobytes(), "upload.png"), tmp_path / "uploaded")
+    copy = case_with_calibration_image(case, "20deg", read_image_bytes(png.tobytes(), "upload.png")[0], tmp_path / "uploaded")
     np.testing.assert_array_equal(copy.load_image("20deg", "calibration"), flipped)
     np.testing.assert_array_equal(copy.load_image("0deg", "calibration"), case.load_image("0deg", "calibration"))
     np.testing.assert_array_equal(load_case(case_folder).load_image("20deg", "calibration"), original)
-    with pytest.raises(PlannerError, match="not a readable image"):
-        decode_image(b"not an image", "x.png")

@@ -19,7 +19,11 @@ Printed:
 2. Over a batch of freshly seeded sessions: median and 95th-percentile target miss for 10-bit and
    12-bit read-out (the same images; only the read-out differs), entry/target snap off and on,
    and first-round success per washer size.
-3. The error budget: the same batch with one source switched off at a time (click noise: true
+3. Two proposals against joint quantisation (not what the planner does now): a display of the LCD
+   readings (of the 3^5 around the IK angles) whose line passes closest to the planned points,
+   and setting each joint where its LCD flips between two counts (a sharp, findable angle,
+   assumed to within a tenth of a count) at the best of the 4^5 nearest count edges.
+4. The error budget: the same batch with one source switched off at a time (click noise: true
    pixels as picks; detection: true blob centroids for spheres and markers; the distortion
    model: the thesis's radial model instead of ours; C-arm re-positioning: the target images
    re-rendered without it; joint quantisation: true read-out at imaging, joints set exactly),
@@ -110,6 +114,8 @@ BUDGET = (
     ("joint quantisation off (read and set exactly)", "quantisation"),
     ("  of which: read exactly at imaging only", "quantisation_read"),
     ("surgeon aims at the exact angle, not the display", "aim_exact"),
+    ("display: best LCD readings of the 3^5 around IK", "grid_best"),
+    ("set at count edges (LCD flips; best 4^5 around IK)", "edge"),
     ("all of the above off", "all_off"),
 )
 
@@ -194,11 +200,11 @@ class Inputs:
 
 def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: CaseTruth, markers: MarkerSet,
           arm: ArmDescription, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
-          aim_exact: bool = False) -> Outcome:  # fmt: skip
+          aim_exact: bool = False, grid_best: bool = False, edge: bool = False) -> Outcome:  # fmt: skip
     """Plan from ``inputs``, let the surgeon set the arm, and measure the set line against the truth."""
     step = np.asarray(joint_step_deg(adc_bits))
     plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm)
-    theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact)
+    theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact, arm if grid_best else None, arm if edge else None)
     line = set_needle_line(arm, truth.T_world_base, theta_set)
     miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
     offsets = tuple(plane_crossing_offset(line, c, truth.washer_normal) for c in (truth.entry_mm, truth.target_mm))
@@ -212,11 +218,60 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
 
 
 def surgeon_sets(plan: Plan, truth: CaseTruth, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
-                 aim_exact: bool = False) -> Array:  # fmt: skip
-    """The true angles (5,) after the surgeon set the arm to the plan by an ``adc_bits`` LCD (``surgeon.set_arm``)."""
-    wanted = plan.joint_angles_deg if (aim_exact or not quantised) else plan.joint_angles_display
+                 aim_exact: bool = False, grid_best: ArmDescription | None = None,
+                 edge: ArmDescription | None = None) -> Array:  # fmt: skip
+    """The true angles (5,) after the surgeon set the arm to the plan by an ``adc_bits`` LCD (``surgeon.set_arm``).
+
+    ``aim_exact``: aim at the exact IK angles instead of the display; ``grid_best`` (the arm): aim
+    at ``best_grid_reading``'s readings; ``edge`` (the arm): set each joint where its LCD flips
+    between two counts (``best_count_edges``), to within ``EDGE_FLICKER_COUNTS``.
+    """
     zero = zero_for_bits(truth.readout_zero_deg, adc_bits)
-    return set_arm(wanted, zero, joint_step_deg(adc_bits), rng, quantised=quantised)
+    step = np.asarray(joint_step_deg(adc_bits))
+    if edge is not None:
+        # set at the angle where the LCD flips between two counts, found to within the flicker band
+        return best_count_edges(plan, edge, zero, step) + rng.uniform(-EDGE_FLICKER_COUNTS, EDGE_FLICKER_COUNTS, 5) * step
+    if grid_best is not None:
+        wanted = best_grid_reading(plan, grid_best, zero, step)
+    else:
+        wanted = plan.joint_angles_deg if (aim_exact or not quantised) else plan.joint_angles_display
+    return set_arm(wanted, zero, step, rng, quantised=quantised)
+
+
+#: (243, 5): every combination of one count down, none, one count up on the five joints.
+_NEIGHBOURS = np.stack(np.meshgrid(*[(-1.0, 0.0, 1.0)] * 5, indexing="ij"), axis=-1).reshape(-1, 5)
+
+
+#: Half-width of the band where the LCD flickers between two counts, in counts (an assumption:
+#: potentiometer and converter noise of about a tenth of a count).
+EDGE_FLICKER_COUNTS = 0.1
+#: (1024, 5): the four count edges nearest each joint's angle, in every combination.
+_EDGES = np.stack(np.meshgrid(*[(-1.5, -0.5, 0.5, 1.5)] * 5, indexing="ij"), axis=-1).reshape(-1, 5)
+
+
+def _closest_line(plan: Plan, arm: ArmDescription, candidates: Array) -> Array:
+    """The candidate joint angles (5,) of ``candidates`` (K, 5) whose needle line passes closest
+    (worst of entry and target) to the planned points in the plan's base frame."""
+    T = forward_kinematics(arm, candidates)
+    points = transform(np.linalg.inv(plan.T_world_base), np.array([plan.entry_world_mm, plan.target_world_mm]))
+    origin, direction = T[:, :3, 3], -T[:, :3, 0]
+    v = points[None] - origin[:, None]
+    along = np.einsum("kpi,ki->kp", v, direction)
+    miss = np.linalg.norm(v - along[..., None] * direction[:, None], axis=-1)
+    return candidates[int(np.argmin(miss.max(axis=1)))]
+
+
+def best_count_edges(plan: Plan, arm: ArmDescription, zero_deg: Array, step_deg: Array) -> Array:
+    """The count edges (5,) (angles where the LCD flips, ``zero + (k + 1/2) step``) near the plan whose
+    needle line passes closest to the planned points: a proposed way of setting (module docstring)."""
+    return _closest_line(plan, arm, lcd_reading(plan.joint_angles_deg, zero_deg, step_deg) + _EDGES * step_deg)
+
+
+def best_grid_reading(plan: Plan, arm: ArmDescription, zero_deg: Array, step_deg: Array) -> Array:
+    """The LCD readings (5,) near the plan whose needle line (at the counts' centres) passes closest to
+    the planned entry and target in the plan's base frame: a quantisation-aware display (a proposal;
+    the planner itself shows the angles rounded to the step)."""
+    return _closest_line(plan, arm, lcd_reading(plan.joint_angles_deg, zero_deg, step_deg) + _NEIGHBOURS * step_deg)
 
 
 def zero_for_bits(zero_10bit_deg: Array, adc_bits: int) -> Array:
@@ -393,6 +448,8 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
         run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
         run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)
         run("aim_exact", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, aim_exact=True)
+        run("grid_best", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, grid_best=True)
+        run("edge", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, edge=True)
     if not full:
         return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start)
     # the same targeting without C-arm re-positioning (TheatreSettings switch; same random streams)

@@ -120,7 +120,8 @@ class PlannerViewer:
         self.urdf_path = scene.urdf_path_for(self.arm, bundled=case.arm is None)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
-        self.server.gui.configure_theme(control_width="large")
+        # No share button: viser's share URL would tunnel the patient images to the internet.
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self._build_views()
         self._build_gui()
         self.server.on_client_connect(self._on_connect)

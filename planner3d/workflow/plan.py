@@ -6,11 +6,12 @@
    refined from the image first (``detection.snap``): markers to their blob centres, entry and
    target to the washer ring or calyx under them (switchable).
 2. Triangulation of all six points in the calibration's world frame.
-3. Wrist registration -> T_world_wrist: by default the marker file rigidly fitted to the
-   triangulated markers; or that fit with the second target view's re-positioning estimated
-   from the markers (``targeting.view_refinement``: it removes most of the error across the
-   needle in the wrist frame, but on 13 simulated cases did not lower the miss at 10-bit
-   read-out, which the joint quantisation dominates); or the thesis's l1/l2 construction (5.2.2).
+3. Wrist registration -> T_world_wrist: by default the marker file fitted to the markers of both
+   target images while the second view's re-positioning error (thesis 7.4.1) is estimated with
+   it (``targeting.view_refinement``, beyond the thesis: on 12 simulated 3 mm-washer cases it
+   took the median target miss from 1.2 to 0.6 mm at 10-bit read-out and from 1.1 to 0.2 mm at
+   12-bit); or the plain rigid fit to the triangulated markers; or the thesis's l1/l2
+   construction (5.2.2).
 4. World -> base through the wrist (eqs. 5.1, 5.3) with the joint angles read at imaging.
 5. The needle along entry -> target, the gyro-centre ``gyro_offset_mm`` before the entry, IK
    (5.3.1), the insertion depth from the gyro-centre to the target.
@@ -50,7 +51,7 @@ from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
 Array = npt.NDArray[np.float64]
 
-REGISTRATIONS = ("rigid", "refined", "thesis")
+REGISTRATIONS = ("refined", "rigid", "thesis")
 #: Pick noise assumed for the uncertainty of triangulated points (1 sigma), px.
 PICK_SIGMA_PX = 0.5
 #: Quality limits: a flag is raised beyond them.
@@ -181,7 +182,7 @@ def plan_case(
     selections: dict[str, ViewSelection] | None = None,
     joint_angles_deg: npt.ArrayLike | None = None,
     snap: bool = True,
-    registration: str = "rigid",
+    registration: str = "refined",
     images: dict[str, np.ndarray] | None = None,
     arm: ArmDescription | None = None,
 ) -> Plan:
@@ -193,9 +194,9 @@ def plan_case(
         selections: view name -> picks; None = the case's recorded selections.
         joint_angles_deg: (5,) θ1…θ5 at imaging; None = the case's.
         snap: refine entry and target to the image feature under them.
-        registration: ``"rigid"`` (default: the rigid fit of the marker file to the triangulated
-            markers), ``"refined"`` (the same with the second target view's re-positioning
-            estimated, ``targeting.view_refinement``) or ``"thesis"`` (5.2.2).
+        registration: ``"refined"`` (default: the marker file fitted while the second target
+            view's re-positioning is estimated, ``targeting.view_refinement``), ``"rigid"`` (the
+            rigid fit of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
         images: view name -> target image (already loaded), else read from the case.
         arm: the arm description; None = the case's (or the bundled prototype).
 
@@ -230,7 +231,7 @@ def plan_from_picks(
     gyro_offset_mm: float,
     joint_step_deg: Array,
     arm: ArmDescription,
-    registration: str = "rigid",
+    registration: str = "refined",
 ) -> Plan:
     """Steps 2-5 of the module docstring on already refined picks."""
     (n1, v1), (n2, v2) = views.items()

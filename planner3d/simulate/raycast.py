@@ -20,6 +20,13 @@ Array = npt.NDArray[np.float64]
 _EPS = 1e-12
 
 
+def _dot(dirs: Array, v: Array) -> Array:
+    """(N, 3) · (3,) -> (N,) elementwise, not through BLAS: the rounding then does not depend on the
+    machine's thread count, so a seed renders the same image everywhere."""
+    v = np.asarray(v).astype(dirs.dtype)
+    return dirs[:, 0] * v[0] + dirs[:, 1] * v[1] + dirs[:, 2] * v[2]
+
+
 @dataclass(frozen=True, eq=False)
 class Slab:
     """lo <= n · x <= hi for a unit normal n (one side may be infinite)."""
@@ -31,7 +38,7 @@ class Slab:
     def interval(self, origin: Array, dirs: Array) -> tuple[Array, Array]:
         """t-interval inside the slab; dirs (N, 3) -> two (N,) arrays (empty when t0 > t1)."""
         a = float(self.normal @ origin)
-        b = dirs @ self.normal.astype(dirs.dtype)
+        b = _dot(dirs, self.normal)
         with np.errstate(divide="ignore", invalid="ignore"):
             t_lo = (self.lo - a) / b
             t_hi = (self.hi - a) / b
@@ -67,8 +74,8 @@ class Ellipsoid:
 
     def interval(self, origin: Array, dirs: Array) -> tuple[Array, Array]:
         o = origin - self.centre
-        Ad = dirs @ self.A.astype(dirs.dtype)
-        qb = 2.0 * (Ad @ o.astype(dirs.dtype))
+        Ad = np.stack([_dot(dirs, self.A[:, j]) for j in range(3)], axis=1)
+        qb = 2.0 * _dot(Ad, o)
         return _quadratic_interval(np.einsum("ij,ij->i", Ad, dirs), qb, float(o @ self.A @ o) - 1.0)
 
 
@@ -84,9 +91,9 @@ class Cylinder:
         o = origin - self.point
         o_perp = o - (o @ self.axis) * self.axis
         axis = self.axis.astype(dirs.dtype)
-        d_perp = dirs - np.outer(dirs @ axis, axis)
+        d_perp = dirs - _dot(dirs, axis)[:, None] * axis[None, :]
         qa = np.einsum("ij,ij->i", d_perp, d_perp)
-        qb = 2.0 * (d_perp @ o_perp.astype(dirs.dtype))
+        qb = 2.0 * _dot(d_perp, o_perp)
         qc = float(o_perp @ o_perp) - self.radius**2
         degenerate = qa < _EPS
         t0, t1 = _quadratic_interval(np.where(degenerate, 1.0, qa), qb, qc)

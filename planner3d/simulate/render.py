@@ -56,8 +56,9 @@ class Exposure:
     def directions(self, ideal_px: Array) -> Array:
         """Unit world directions of the rays through ideal pixels (N, 2) -> (N, 3)."""
         Minv = self._inverse_M
-        d = ideal_px @ Minv[:, :2].T + Minv[:, 2]
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        x, y = ideal_px[:, 0], ideal_px[:, 1]
+        d = np.stack([Minv[k, 0] * x + Minv[k, 1] * y + Minv[k, 2] for k in range(3)], axis=1)  # no BLAS (see raycast._dot)
+        return d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
 
     @cached_property
     def ideal_map(self) -> Array:

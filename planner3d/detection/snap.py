@@ -75,7 +75,7 @@ BACKGROUND_SCALE = 1.0
 #: Edge blur used when screening for a second ring, px (the display's blur plus a washer's thickness seen at 20°).
 SCREEN_BLUR_PX = 1.2
 #: Largest accepted robust residual RMS inside the ring, as a fraction of its contrast.
-MAX_RELATIVE_RESIDUAL = 0.2
+MAX_RELATIVE_RESIDUAL = 0.15
 #: Smallest accepted ring contrast, in noise sigmas of the attenuation.
 MIN_CONTRAST_SIGMAS = 8.0
 #: Largest accepted 1-sigma uncertainty of the fitted centre, px.
@@ -83,7 +83,7 @@ MAX_CENTRE_SIGMA_PX = 0.15
 #: The fitted centre and the model-free symmetry centre must agree to this, px.
 MAX_DISAGREEMENT_PX = 0.2
 #: Largest accepted asymmetry of the ring about its centre (``symmetry_centre``).
-MAX_ASYMMETRY = 0.15
+MAX_ASYMMETRY = 0.12
 #: A second ring weaker than this fraction of the first is no partner (ignored); a partner
 #: weaker than MIN_PAIR_CONTRAST_RATIO is refused: two identical washers image equally dark.
 MIN_PARTNER_CONTRAST = 0.25

@@ -75,7 +75,7 @@ BACKGROUND_SCALE = 1.0
 #: Edge blur used when screening for a second ring, px (the display's blur plus a washer's thickness seen at 20°).
 SCREEN_BLUR_PX = 1.2
 #: Largest accepted robust residual RMS inside the ring, as a fraction of its contrast.
-MAX_RELATIVE_RESIDUAL = 0.15
+MAX_RELATIVE_RESIDUAL = 0.12
 #: Smallest accepted ring contrast, in noise sigmas of the attenuation.
 MIN_CONTRAST_SIGMAS = 8.0
 #: Largest accepted 1-sigma uncertainty of the fitted centre, px.

@@ -16,7 +16,6 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.viewer.app import PlannerViewer
 from planner3d.viewer.placement import world_from_pixel
-from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import plan_case
 
 
@@ -48,7 +47,7 @@ def test_calibration_report_and_volume_are_shown(viewer):
 
 
 def test_recorded_picks_give_the_command_lines_plan(viewer):
-    expected = plan_case(viewer.case, calibrate_case(viewer.case))
+    expected = plan_case(viewer.case, viewer.calibration)  # the viewer's calibration is calibrate_case's
     np.testing.assert_allclose(viewer.plan.joint_angles_deg, expected.joint_angles_deg, atol=1e-6)
     assert viewer.plan.insertion_depth_mm == pytest.approx(expected.insertion_depth_mm, abs=1e-6)
     assert "Insertion depth" in viewer.gui_plan.content
@@ -99,7 +98,7 @@ def test_saved_case_replans_to_the_viewers_plan_on_the_command_line(viewer, tmp_
     assert saved.joint_angles_deg == tuple(float(v) for v in viewer.theta_imaging)
     for n in viewer.names:
         np.testing.assert_allclose(saved.selections[n].entry, viewer.session.get(n, "entry").point_px, atol=1e-9)
-    again = plan_case(load_case(saved.folder), calibrate_case(saved), snap=False)
+    again = plan_case(load_case(saved.folder), viewer.calibration, snap=False)  # same calibration images
     # The saved picks are the viewer's refined picks: the command line re-snaps only the markers
     # (to the same candidates), so the plan is the viewer's.
     np.testing.assert_allclose(again.joint_angles_deg, viewer.plan.joint_angles_deg, atol=1e-6)

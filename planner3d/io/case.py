@@ -362,14 +362,14 @@ def load_case(folder: str | Path, *, check_images: bool = True) -> RecordedCase:
         raise CaseError(folder, [str(exc)]) from None
     problems = _Problems(str(folder / CASE_FILE))
     case = _parse_case(data, folder, problems)
-    if case is not None and not problems.items:
-        _check_files(case, folder, problems, check_images)
-    if problems.items or case is None:
+    _check_files(case, folder, problems, check_images)  # also when fields were bad: report everything at once
+    if problems.items:
         raise CaseError(folder, problems.items)
     return case
 
 
-def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase | None:
+def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
+    """The case as far as its fields are valid (each bad field recorded in ``p`` and left at a placeholder)."""
     if data.get("format") != FORMAT:
         p.add("format", f"must be {FORMAT!r}, got {data.get('format')!r}")
     if data.get("version") != VERSION:
@@ -393,18 +393,16 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase | None:
         p.add("gyro_offset_mm", f"must be a number >= 0 (mm), got {gyro!r}")
     selections = _parse_selections(data.get("selections"), views, p)
     truth = _parse_truth(data.get("ground_truth"), views, p)
-    if p.items:
-        return None
     return RecordedCase(
-        title=title,
-        carm=carm,  # type: ignore[arg-type]
+        title=title if isinstance(title, str) else "",
+        carm=carm or CArmNominal(1.0, 0.5, 1.0),  # placeholder: carm's problems are recorded
         views=tuple(views),
-        calibration_object=paths["calibration_object"],  # type: ignore[arg-type]
-        wrist_markers=paths["wrist_markers"],  # type: ignore[arg-type]
+        calibration_object=paths["calibration_object"] or "",
+        wrist_markers=paths["wrist_markers"] or "",
         arm=arm,
         joint_angles_deg=angles,
         joint_step_deg=steps if steps is not None else DEFAULT_JOINT_STEP_DEG,
-        gyro_offset_mm=float(gyro) if gyro is not None else None,
+        gyro_offset_mm=float(gyro) if _is_number(gyro) else None,
         selections=selections,
         ground_truth=truth,
         calibration_from=calibration_from,
@@ -625,14 +623,16 @@ def _parse_truth(value: object, views: list[CaseView], p: _Problems) -> GroundTr
 def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: bool) -> None:
     """The files a parsed case names exist and parse; images decode and agree in size; picks are inside."""
     markers = None
-    try:
-        read_calibration_object(folder / case.calibration_object)
-    except PlannerError as exc:
-        p.add("calibration_object", str(exc))
-    try:
-        markers = read_wrist_markers(folder / case.wrist_markers)
-    except PlannerError as exc:
-        p.add("wrist_markers", str(exc))
+    if case.calibration_object:
+        try:
+            read_calibration_object(folder / case.calibration_object)
+        except PlannerError as exc:
+            p.add("calibration_object", str(exc))
+    if case.wrist_markers:
+        try:
+            markers = read_wrist_markers(folder / case.wrist_markers)
+        except PlannerError as exc:
+            p.add("wrist_markers", str(exc))
     if case.arm is not None:
         arm_file = folder / case.arm
         try:
@@ -646,6 +646,8 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
         for kind in IMAGE_KINDS:
             if kind == "target" and view.target_image is None:
                 continue
+            if kind == "calibration" and view.calibration_image is None and case.calibration_from is None:
+                continue  # a bad or missing name: already reported
             field_name = f"views[{i}].{kind}_image"
             try:
                 path = case.image_path(view.name, kind)
@@ -674,9 +676,12 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
 
 
 def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _Problems) -> None:
+    views = {v.name: v for v in case.views}
     for view_name, sel in (case.selections or {}).items():
         where = f"selections.{view_name}"
-        if case.view(view_name).target_image is None:
+        if view_name not in views:
+            continue  # the views themselves were refused
+        if views[view_name].target_image is None:
             p.add(where, "the view has no target image to pick in")
         points = dict(sel.wrist_markers)
         if markers is not None:

@@ -202,6 +202,27 @@ def test_file_level_problems_are_reported(good_case: Path, tmp_path: Path) -> No
     assert len(info.value.problems) == 3  # all three reported at once
 
 
+def test_field_and_file_problems_are_reported_together(good_case: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad"
+    shutil.copytree(good_case, bad)
+    (bad / "tgt_0.png").unlink()
+
+    def edit(data):
+        data["joint_angles_deg"] = [1, 2, 3]
+        data["carm"]["pixel_mm"] = "small"
+        data["views"][1]["calibration_image"] = "../../outside.png"
+        data["selections"]["0deg"]["wrist_markers"]["M7"] = [3, 4]
+
+    _edit(bad, edit)
+    with pytest.raises(CaseError) as info:
+        load_case(bad)
+    problems = " | ".join(info.value.problems)
+    for reason in ("'joint_angles_deg': must be a list of 5", "'carm.pixel_mm': must be a number > 0",
+                   "leaves the case folder", "'views[0].target_image': file", "wrist_markers.M7': names no marker"):  # fmt: skip
+        assert reason in problems, problems
+    assert len(info.value.problems) == 5
+
+
 def test_not_a_case(tmp_path: Path) -> None:
     with pytest.raises(CaseError, match="case folder not found"):
         load_case(tmp_path / "none")
@@ -230,3 +251,35 @@ def test_borrowed_calibration_must_not_carry_its_own(good_case: Path, tmp_path: 
     _edit(good_case.parent / "t", _set("views.0.calibration_image", "cal_0.png"))
     with pytest.raises(CaseError, match="must be absent"):
         load_case(good_case.parent / "t")
+
+
+def _paths(node, prefix=()):
+    yield prefix
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _paths(v, prefix + (k,))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _paths(v, prefix + (i,))
+
+
+def test_any_corrupted_field_gives_a_case_error_never_a_crash(good_case: Path, tmp_path: Path) -> None:
+    """Replace one value anywhere in case.json by junk: loading either succeeds or raises CaseError."""
+    original = json.loads((good_case / "case.json").read_text())
+    paths = [p for p in _paths(original) if p]
+    junk = [None, "x", -1, 0, [], {}, [1, 2], {"a": 1}, True, 1e300, "../x.png"]
+    rng = np.random.default_rng(5)
+    bad = tmp_path / "bad"
+    shutil.copytree(good_case, bad)
+    for _ in range(150):
+        data = json.loads(json.dumps(original))
+        path = paths[rng.integers(len(paths))]
+        node = data
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = junk[rng.integers(len(junk))]
+        (bad / "case.json").write_text(json.dumps(data))
+        try:
+            load_case(bad, check_images=False)
+        except CaseError as exc:
+            assert exc.problems and all(str(bad) in p for p in exc.problems), (path, exc.problems)

@@ -57,6 +57,7 @@ class QualityReport:
         triangulation_px: per view name and ``"combined"``, triangulated points back-projected, px.
         accepted: the acceptance rule's verdict.  reasons: every limit exceeded, spelled out.
         ground_truth_errors_mm: shape (N,), per sphere (for colouring in the viewer).
+        triangulated_mm: shape (N, 3), the spheres triangulated from both views, world mm.
     """
 
     ground_truth_mm: Stats
@@ -65,6 +66,7 @@ class QualityReport:
     accepted: bool
     reasons: tuple[str, ...]
     ground_truth_errors_mm: Array = field(repr=False, compare=False)
+    triangulated_mm: Array = field(repr=False, compare=False, default=None)
 
     def to_dict(self) -> dict:
         """The JSON form of ``planner3d calibrate --json`` (the spec's field names)."""
@@ -108,7 +110,7 @@ def quality_report(
     e1, e2 = reprojection_errors(P1, P2, corrected[n1], corrected[n2], X_tri)
     tri = {n1: Stats.of(e1), n2: Stats.of(e2), "combined": Stats.of(np.concatenate([e1, e2]))}
     reasons = acceptance_reasons(Stats.of(ground_truth), back, tri, thresholds)
-    return QualityReport(Stats.of(ground_truth), back, tri, not reasons, reasons, ground_truth)
+    return QualityReport(Stats.of(ground_truth), back, tri, not reasons, reasons, ground_truth, X_tri)
 
 
 def acceptance_reasons(ground_truth: Stats, back: dict[str, Stats], tri: dict[str, Stats], limits: AcceptanceThresholds) -> tuple[str, ...]:

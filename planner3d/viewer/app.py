@@ -34,18 +34,19 @@ from planner3d.arm.description import load_arm
 from planner3d.detection.snap import snap_pick
 from planner3d.detection.wrist_markers import label_wrist_markers, snap_to_candidate
 from planner3d.errors import PlannerError
-from planner3d.geometry.stereo import triangulate_raw
 from planner3d.io.case import RecordedCase, load_case
+from planner3d.io.plots import calibration_plot
 from planner3d.io.images import read_image_bytes
 from planner3d.readout.mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader, Reading
 from planner3d.readout.simulator import SimulatedArm
 from planner3d.rehearsal.history import Attempt, AttemptHistory
-from planner3d.rehearsal.scoring import RehearsalScore, score_attempt
+from planner3d.rehearsal.scoring import score_attempt
 from planner3d.viewer import scene
 from planner3d.viewer.live_arm import LiveArmFollower, joint_table_html
 from planner3d.viewer.picking import PickSession
 from planner3d.viewer.placement import detector_image, look_from, pixel_from_ray, world_from_pixel
+from planner3d.viewer.text import error_colours, plan_markdown, report_markdown, score_markdown
 from planner3d.viewer.uploads import case_with_calibration_image, default_copy_folder, write_case_copy
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, nominal_projection
 from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks
@@ -171,7 +172,7 @@ class PlannerViewer:
             self._build_views()
             self._draw_calibration_volume()
             self.gui_report.content = report_markdown(calibration)
-            self.gui_residuals.image = residual_plot(calibration, shape)
+            self.gui_residuals.image = residual_picture(self.case, calibration)
             self.gui_residuals.visible = True
             self.gui_proceed.disabled = not calibration.accepted
         return calibration
@@ -488,7 +489,7 @@ class PlannerViewer:
             "/calibration/object", objects.centres_mm.astype(np.float32), (150, 150, 150), point_size=1.5, point_shape="circle", precision="float32"
         )
         names = list(c.views)
-        triangulated = triangulate_detections(c)
+        triangulated = c.report.triangulated_mm
         errors = c.report.ground_truth_errors_mm
         colours = error_colours(errors, 1.0)
         self.server.scene.add_point_cloud(
@@ -745,70 +746,11 @@ def expert_selections(case: RecordedCase):
         return None
 
 
-def triangulate_detections(calibration: CaseCalibration) -> Array:
-    """The calibration spheres found in both views, triangulated (N, 3) mm (``triangulate_raw``)."""
-    n1, n2 = calibration.views
-    return triangulate_raw(calibration.views[n1], calibration.views[n2], calibration.detections_raw[n1], calibration.detections_raw[n2])
-
-
-def error_colours(errors_mm: npt.ArrayLike, full_scale_mm: float) -> npt.NDArray[np.uint8]:
-    """Green (0 mm) to red (``full_scale_mm`` and beyond), one RGB row per error (N, 3)."""
-    t = np.clip(np.asarray(errors_mm, dtype=np.float64) / full_scale_mm, 0.0, 1.0)[:, np.newaxis]
-    return np.round((1 - t) * np.array([40, 200, 60]) + t * np.array([230, 40, 40])).astype(np.uint8)
-
-
-def report_markdown(calibration: CaseCalibration) -> str:
-    """The thesis's error report (Section 6.1.4) with its verdict and every reason."""
-    r = calibration.report
-    verdict = "**PASS**" if r.accepted else "**FAIL**"
-    rows = [f"| ground truth (mm) | {r.ground_truth_mm.mean:.3f} | {r.ground_truth_mm.std:.3f} | {r.ground_truth_mm.max:.3f} |"]
-    rows += [f"| back-projection {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |" for n, s in r.backprojection_px.items()]
-    rows += [f"| triangulation {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |" for n, s in r.triangulation_px.items()]
-    reasons = "\n".join(f"- {reason}" for reason in r.reasons)
-    missing = "; ".join(f"{n}: {', '.join(ids)}" for n, ids in calibration.missing.items() if ids)
-    return (
-        f"{verdict} · {len(calibration.sphere_ids)} spheres in both views\n\n| error | mean | std | max |\n|---|---|---|---|\n"
-        + "\n".join(rows) + (f"\n\n{reasons}" if reasons else "") + (f"\n\nnot found: {missing}" if missing else "")
-    )  # fmt: skip
-
-
-def residual_plot(calibration: CaseCalibration, shape: tuple[int, int], gain: float = 50.0, width_px: int = 240) -> npt.NDArray[np.uint8]:
-    """Each view's reprojection residuals as arrows (x ``gain``) at the detections, one panel per view."""
-    height, width = shape[:2]
-    scale = width_px / width
-    panels = []
-    for i, (n, view) in enumerate(calibration.views.items()):
-        result = calibration.results[n]
-        at = result.centres_raw_px[result.match.found] * scale
-        panel = np.full((int(height * scale), width_px, 3), 255, np.uint8)
-        for p, r in zip(at, view.residuals_px):
-            start, end = tuple(int(round(v)) for v in p), tuple(int(round(v)) for v in p + gain * scale * r)
-            cv2.circle(panel, start, 2, (120, 120, 120), -1)
-            cv2.arrowedLine(panel, start, end, VIEW_COLOURS[i % 2], 1, tipLength=0.3)
-        cv2.putText(panel, f"{n}: rms {view.rms_px:.2f} px", (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-        cv2.rectangle(panel, (0, 0), (panel.shape[1] - 1, panel.shape[0] - 1), (200, 200, 200), 1)
-        panels.append(panel)
-    return np.concatenate(panels, axis=1)
-
-
-def plan_markdown(plan: Plan | None, error: str, step_deg: tuple[float, ...]) -> str:
-    """The five angles as the LCD shows them, depth, reachability and flags."""
-    if plan is None:
-        return error or "No plan yet."
-    digits = [max(0, int(np.ceil(-np.log10(s)))) for s in step_deg]
-    cells = " | ".join(f"{v:.{d}f}" for v, d in zip(plan.joint_angles_display, digits))
-    text = f"| θ1 | θ2 | θ3 | θ4 | θ5 |\n|---|---|---|---|---|\n| {cells} |\n\n**Insertion depth {plan.insertion_depth_mm:.1f} mm**"
-    text += "\n\nreachable" if plan.reachable else "\n\n**NOT reachable:** " + "; ".join(plan.reasons)
-    if np.isfinite(plan.registration_rms_mm):
-        text += f" · wrist registration {plan.registration_rms_mm:.2f} mm rms"
-    return text + "".join(f"\n- ⚠ {flag}" for flag in plan.flags)
-
-
-def score_markdown(score: RehearsalScore) -> str:
-    return (
-        f"**Score** · target miss {score.target_miss_mm:.2f} mm · entry miss {score.entry_miss_mm:.2f} mm · "
-        f"angle error {score.angle_error_deg:.2f}° · {score.time_s:.0f} s · {score.picks} picks"
-    )
+def residual_picture(case: RecordedCase, calibration: CaseCalibration, width_px: int = 480) -> npt.NDArray[np.uint8]:
+    """The command line's ``--plot`` picture (thesis Figure 6.3), RGB, ``width_px`` wide."""
+    picture = calibration_plot(case, calibration)[:, :, ::-1]
+    height = int(round(picture.shape[0] * width_px / picture.shape[1]))
+    return np.ascontiguousarray(cv2.resize(picture, (width_px, height), interpolation=cv2.INTER_AREA))
 
 
 def _size(shape: tuple[int, ...]) -> tuple[int, int]:

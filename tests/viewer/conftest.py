@@ -1,6 +1,6 @@
 """A synthetic calibrated stereo pair with known world points, for the viewer's handler tests.
 
-Two C-arm views built from the hardware README's nominal numbers (as tests/geometry/conftest.py),
+Two C-arm views from the simulator's nominal C-arm model (2 x 2 binned images),
 each with an image-intensifier distortion, and target images with dark blobs where the entry,
 target and wrist markers project, so that feature snapping and patch matching have something to find.
 """
@@ -14,21 +14,18 @@ import numpy as np
 import pytest
 
 from planner3d.geometry.calibration import ViewCalibration
-from planner3d.geometry.camera import camera_looking_at, decompose_projection
+from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.distortion import IntensifierDistortion
+from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_projection
 
 WIDTH, HEIGHT = 640, 512
 PIXEL_MM = 0.61  # 1280 x 1024 at 0.305 mm, binned 2 x 2
 
 
 def nominal_projection(orbital_deg: float, lateral_mm: float) -> np.ndarray:
-    isocentre = np.array([0.0, 0.0, -135.0])
-    axis_point = isocentre - [0.0, 0.0, 110.0]
-    a = np.deg2rad(-orbital_deg)
-    R_y = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    source = axis_point + R_y @ (isocentre - [0, 0, 610.0] - axis_point) + [lateral_mm, 0, 0]
-    beam = R_y @ [0.0, 0.0, 1.0]
-    return camera_looking_at(source, source + 610.0 * beam, [0.0, 1.0, 0.0], 1000.0 / PIXEL_MM, [(WIDTH - 1) / 2, (HEIGHT - 1) / 2])
+    """The simulator's nominal C-arm camera, for a 2 x 2 binned image."""
+    geometry = CArmGeometry(pixel_mm=PIXEL_MM, width_px=WIDTH, height_px=HEIGHT)
+    return carm_projection(geometry, CArmPose(orbital_deg, lateral_mm))
 
 
 def project_opencv(P: np.ndarray, X: np.ndarray) -> np.ndarray:

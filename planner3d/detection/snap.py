@@ -68,6 +68,8 @@ ROBUST_SCALE = 0.1
 FIT_LOSS = "soft_l1"
 #: A fit stops after this many iterations; where it stands then is judged by the checks.
 MAX_FIT_EVALUATIONS = 40
+#: A ring fit uses at most about this many pixels (a regular subsample of larger windows).
+MAX_FIT_PIXELS = 3000
 #: Largest edge blur fitted, px.
 MAX_BLUR_PX = 3.0
 #: The fitted attenuation's background is a closing this many inner radii (plus 4 px) wide.
@@ -448,7 +450,9 @@ def _fit_window(attenuation: Array, centre: Array, half: float) -> FitWindow | N
     inside = np.hypot(xs - centre[0], ys - centre[1]) <= half
     if inside.sum() < 50:
         return None
-    return FitWindow(xs[inside], ys[inside], attenuation[y0:y1, x0:x1][inside], np.asarray(centre, dtype=np.float64).copy())
+    step = int(np.ceil(inside.sum() / MAX_FIT_PIXELS))  # a large ring needs no more pixels than a small one
+    xs, ys, values = xs[inside][::step], ys[inside][::step], attenuation[y0:y1, x0:x1][inside][::step]
+    return FitWindow(xs, ys, values, np.asarray(centre, dtype=np.float64).copy())
 
 
 def _ring_band(xs: Array, ys: Array, centre: Array, inner: float, q: float, angle: float, ratio: float, blur: float) -> Array:

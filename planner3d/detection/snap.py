@@ -9,18 +9,22 @@ the feature is unambiguous: a wrong snap is worse than none, so every check belo
   attenuation is point-symmetric about the image of its centre. Its centre is found by a local
   least-squares fit of a blurred elliptical-ring model (centre, inner semi-axis, axis ratio, angle,
   outer/inner ratio, contrast, blur) to the background-subtracted attenuation near the click,
-  with the other washer as a second ring sharing the shape when it overlaps (in the 0° view the
-  two rings nearly coincide), a plane for what is left of the background, and a robust loss so
-  that the sponge edges, the yoke and the needle guide crossing the window do not pull the
-  centre. The snap is refused unless the fit is good (residual, contrast over noise, centre
-  uncertainty), the click lies well inside that ring's hole and nearer its centre than any other
-  ring's, and a second fit started elsewhere lands on the same centre.
+  with the other washer as a second ring of the same shape and size (phantom 1's washers are a
+  pair: in the 20° view nearly concentric, in the 0° view about half a ring apart), a plane for
+  what is left of the background, and a robust loss so that the sponge edges, the yoke and the
+  needle guide crossing the window pull the centre as little as possible. The snap is refused
+  unless the fit is good (residual, contrast over noise, centre uncertainty, the two washers
+  equally dark), the click lies well inside that ring's hole and nearer its centre than the
+  other's, and the model-free point-symmetry centre of the ring agrees with the fitted one. In the
+  0° view the needle guide, pointing down the target line, often images as a third ring over
+  the washers: most such clicks are refused.
 - ``marker``: a wrist marker's blob -> its sub-pixel centre (``spheres.measure_blob``), refused
-  unless a filled disc of a marker's size is under the click.
+  unless two of three starts find the same filled disc of a marker's size under the click and
+  the blob is point-symmetric about it (nothing else lies over it).
 - ``blob``: a contrast-filled calyx -> the area centroid of its half-maximum region (the region
-  of a uniform ellipsoid's projection is an ellipse about the image of its centre; the area
-  centroid ignores a marker or yoke lying over the blob), refused unless the region is compact
-  (convex, not cut by the window) and contains the click.
+  of a uniform ellipsoid's projection is an ellipse about the image of its centre), refused
+  unless the region is compact (convex, not cut by the window), point-symmetric about the
+  centroid (no marker or yoke over it) and the click lies near its centre.
 - ``auto`` (what ``planner3d plan`` and the viewer use for entry and target): ``washer`` only.
   A calyx's blob centroid is its *target* (the simulator's ``target_px``, the calyx centre) but
   not its *entry*, which lies ``entry_depth_mm`` back along the approach (``simulate.scene``,
@@ -401,6 +405,8 @@ def ring_scale(attenuation: Array, click: Array, max_radius_px: float, noise: fl
     if best_scale is None or best < 0.5 * MIN_CONTRAST_SIGMAS * noise:
         return None
     return best_scale
+
+
 def _solve_normal(A: Array, b: Array) -> Array:
     """Least squares A x = b (A (M, K), K small) by the normal equations, without threaded LAPACK.
 

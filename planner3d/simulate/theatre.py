@@ -61,6 +61,8 @@ NOMINAL_VIEWS = (("0deg", 0.0, 0.0), ("20deg", 20.0, 40.0))
 IMAGE_NAMES = {"0deg": ("cal_0.png", "tgt_0.png"), "20deg": ("cal_20.png", "tgt_20.png")}
 #: How far inside the field edge every sphere, marker and picked point must image, px.
 FIELD_MARGIN_PX = 25.0
+#: The least margin accepted for calibration spheres' centres (just more than an imaged radius), px.
+SPHERE_MARGIN_PX = 16.0
 
 
 @dataclass(frozen=True)
@@ -184,20 +186,28 @@ def draw_session(
     roll = rng.normal(s.roll_deg, s.roll_sd_deg)
     principal = tuple(rng.normal(0.0, s.principal_sd_px, 2))
     readout_zero = rng.uniform(0.0, 1.0, 5) * np.array(joint_step_deg(s.adc_bits))
-    for _ in range(100):
+    # The corner spheres image near the field's edge at 20°: ask first for a comfortable margin with
+    # the C where the scales put it; failing that, the radiographer moves the C over the object as
+    # it was placed (its offset on the bed added to the C's shift) and every sphere must be wholly
+    # inside (a 5 mm ball images with a radius of 11-14 px).
+    placement = np.array([T_bed_world[0, 3], T_bed_world[1, 3], 0.0])
+    for attempt in range(200):
+        recentred = attempt >= 100
+        margin = SPHERE_MARGIN_PX if recentred else FIELD_MARGIN_PX
         poses = {
             name: CArmPose(
                 orbital_deg=orbital + rng.normal(0.0, s.orbital_sd_deg),
                 lateral_mm=lateral + rng.normal(0.0, s.lateral_sd_mm),
                 angulation_deg=rng.normal(0.0, s.angulation_sd_deg),
-                shift_mm=tuple(rng.normal(0.0, s.shift_sd_mm, 3)),
+                shift_mm=tuple(rng.normal(0.0, s.shift_sd_mm, 3) + (placement if recentred else 0.0)),
                 roll_deg=roll,
                 principal_offset_px=principal,
             )
             for name, orbital, lateral in NOMINAL_VIEWS
         }
         session = Session(seed, s, poses, T_world_bed, rail_x, build, readout_zero, spheres, markers, arm)
-        if all(_in_field(session.exposure(p), session.exposure(p).raw_of_world(spheres.centres_mm)) for p in poses.values()):
+        exposures = [session.exposure(p) for p in poses.values()]
+        if all(_in_field(e, e.raw_of_world(spheres.centres_mm), margin) for e in exposures):
             return session
     raise PlannerError(f"seed {seed}: could not draw C-arm poses that keep the calibration object in the field")
 
@@ -359,6 +369,9 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
     entry, target, T_world_base, theta_plan = plan_arm(session, scene, gyro_offset_mm, rng)
     poses = {name: reposition(session, session.calibration_poses[name], rng) for name, _, _ in NOMINAL_VIEWS}
     exposures = {name: session.exposure(p) for name, p in poses.items()}
+    for name, e in exposures.items():
+        if not _in_field(e, e.raw_of_world(np.vstack([entry, target]))):
+            raise PlannerError(f"{scene.kind}: the entry or target images outside the {name} field (move the phantom inwards)")
     lo, hi = session.arm.joint_limits_deg.T
     for _ in range(200):
         theta = np.clip(theta_plan + rng.normal(0.0, session.settings.arm_set_sd_deg, 5), lo, hi)

@@ -32,6 +32,7 @@ Printed:
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import tempfile
@@ -200,10 +201,14 @@ class Inputs:
 
 def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: CaseTruth, markers: MarkerSet,
           arm: ArmDescription, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
-          aim_exact: bool = False, grid_best: bool = False, edge: bool = False) -> Outcome:  # fmt: skip
-    """Plan from ``inputs``, let the surgeon set the arm, and measure the set line against the truth."""
+          aim_exact: bool = False, grid_best: bool = False, edge: bool = False, registration: str | None = None) -> Outcome:  # fmt: skip
+    """Plan from ``inputs``, let the surgeon set the arm, and measure the set line against the truth.
+
+    ``registration``: the plan's wrist registration (None: the planner's default).
+    """
     step = np.asarray(joint_step_deg(adc_bits))
-    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm)
+    options = {} if registration is None else {"registration": registration}
+    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm, **options)
     theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact, arm if grid_best else None, arm if edge else None)
     line = set_needle_line(arm, truth.T_world_base, theta_set)
     miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
@@ -304,15 +309,16 @@ def load_for_bench(case: RecordedCase) -> Loaded:
 
 
 def table_outcomes(label: str, loaded: Loaded, calibration: CaseCalibration, arm: ArmDescription) -> list[Outcome]:
-    """A library case as recorded (10-bit), snap off and on."""
+    """A library case as recorded (10-bit): snap off and on with the planner's default registration, and the rigid fit."""
     out = []
     theta = np.asarray(loaded.case.joint_angles_deg)
     bits = 12 if loaded.case.joint_step_deg[0] < 0.1 else 10
-    for snap in (False, True):
+    for snap, registration in ((False, None), (True, None), (False, "rigid")):
         picks = recorded_picks(loaded.case, loaded.images, loaded.candidates, loaded.markers, snap)
         rng = stream(LIBRARY_SEED, 70, zlib.crc32(label.encode()) % 1000)
-        out.append(judge(label, f"snap {'on' if snap else 'off'}", Inputs(calibration.views, picks, theta), loaded.case,
-                         loaded.truth, loaded.markers, arm, bits, rng))  # fmt: skip
+        variant = f"snap {'on' if snap else 'off'}" + (f" {registration}" if registration else "")
+        out.append(judge(label, variant, Inputs(calibration.views, picks, theta), loaded.case,
+                         loaded.truth, loaded.markers, arm, bits, rng, registration=registration))  # fmt: skip
     return out
 
 
@@ -429,6 +435,8 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
     for bits in (10, 12):
         for snap in (False, True):
             run(f"snap {'on' if snap else 'off'}", lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)), bits)
+            run(f"rigid snap {'on' if snap else 'off'}", lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)), bits,
+                registration="rigid")  # fmt: skip
     # error budget (snap off)
     gt = case.ground_truth.views
     true_points = {n: (np.asarray(gt[n].entry_px), np.asarray(gt[n].target_px)) for n in loaded.images}
@@ -533,16 +541,16 @@ def _pct(values: list[float], q: float) -> float:
 
 def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
     print(f"\nTarget miss over {n_seeds} fresh session(s), first targeting (mm)      targets: median <= 1.0 (10-bit), <= 0.5 (12-bit)")
-    print(f"  {'read-out':9s}{'snap':6s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success by washer (n ok / n)")
+    print(f"  {'read-out':9s}{'snap (registration)':15s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success by washer (n ok / n)")
     for bits in (10, 12):
-        for snap in ("off", "on"):
-            rows = [o for o in outcomes if o.variant == f"snap {snap} {bits}"]
+        for snap, prefix in (("off", "snap off"), ("on", "snap on"), ("off (rigid)", "rigid snap off"), ("on (rigid)", "rigid snap on")):
+            rows = [o for o in outcomes if o.variant == f"{prefix} {bits}"]
             t = [o.miss_target_mm for o in rows]
             e = [o.miss_entry_mm for o in rows]
             by = "  ".join(f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
                            for w in WASHERS_MM if any(o.washer_mm == w for o in rows))  # fmt: skip
             flagged = sum(not o.reachable for o in rows)
-            print(f"  {bits:2d}-bit   {snap:6s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}"
+            print(f"  {bits:2d}-bit   {snap:15s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}"
                   + (f"   (IK flagged {flagged} unreachable)" if flagged else ""))  # fmt: skip
 
 
@@ -589,6 +597,11 @@ def print_verify(verifications: list[VerifyOutcome]) -> None:
           f"after the second round (plan re-run on the verify pair) median {np.median(second[:, 0]):.3f} (max {second[:, 0].max():.3f})")  # fmt: skip
 
 
+def default_registration() -> str:
+    """The wrist registration ``plan_from_picks`` uses by default."""
+    return inspect.signature(plan_from_picks).parameters["registration"].default
+
+
 def _workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
@@ -611,6 +624,7 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     source = f"bundled cases in {folder}" if bundled else f"the library's campaign simulated afresh (seed {LIBRARY_SEED}; no bundled cases in {folder})"
     print(f"Accuracy on the simulated theatre (thesis Chapter 7): tables from {source}")
     print("Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by the LCD (10-bit unless said).")
+    print(f"Registration: the planner's default ({default_registration()!r}) unless a row says 'rigid' (the plain marker fit).")
     for key, (title, _) in TABLE_CASES.items():
         print_table(key, title, tables.get(key))
     outcomes = [o for g in batch for o in g.outcomes]

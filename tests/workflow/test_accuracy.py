@@ -39,15 +39,15 @@ def test_tables_7_1_to_7_5_are_printed_next_to_the_thesis(printed):
         assert ours[0] <= ours[1] <= ours[2]  # min <= mean <= max
         assert [float(b) for _, b in pairs] == list(thesis)
     insertions = [line for line in table.splitlines() if "rep1-run1" in line]
-    assert len(insertions) == 2 and all(("success" in s or "FAIL" in s) for s in insertions)
+    assert len(insertions) == 3 and all(("success" in s or "FAIL" in s) for s in insertions)
 
 
 def test_batch_and_budget_figures_are_finite(printed):
     batch = printed.split("Target miss over")[1].split("Error budget")[0]
     lines = [line for line in batch.splitlines() if re.match(r"\s+1[02]-bit", line)]
-    assert len(lines) == 4
+    assert len(lines) == 8  # 10 and 12 bit, snap off / on, default and rigid registration
     for line in lines:
-        median, p95, largest = (float(v) for v in re.findall(NUMBER, line)[:3])
+        median, p95, largest = (float(v) for v in re.findall(NUMBER, line.replace("(rigid)", ""))[:3])
         assert 0 <= median <= p95 <= largest < 50
     budget = printed.split("Error budget")[1]
     for title, key in BUDGET:

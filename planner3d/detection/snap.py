@@ -72,6 +72,8 @@ ROBUST_SCALE = 0.1
 FIT_LOSS = "soft_l1"
 #: A fit stops after this many iterations; where it stands then is judged by the checks.
 MAX_FIT_EVALUATIONS = 40
+#: Fitting an intruder ring (``ring_model``) may move the washer's centre by at most this, px.
+MAX_INTRUDER_SHIFT_PX = 0.5
 #: A ring fit uses at most about this many pixels (a regular subsample of larger windows).
 MAX_FIT_PIXELS = 3000
 #: Largest edge blur fitted, px.
@@ -295,12 +297,50 @@ def snap_washer(grey: np.ndarray, click: Array, max_radius_px: float) -> Array |
     double = None if pair is None else fit_rings(data, list(pair), single, blur_px=SCREEN_BLUR_PX)
     fit = single if double is None or double.cost >= single.cost else double
     fit = fit.nearest(click)
-    if not _acceptable(fit, click, noise):
+    if _passes(fit, attenuation, click, noise):
+        return fit.centre_px
+    start = intruder_start(attenuation, fit)
+    if start is None:
         return None
+    rings = [(c, float(r)) for c, r in zip(fit.centres_px, fit.inner_px)]
+    again = fit_rings(data, rings, fit, intruder=start)
+    if again is None:
+        return None
+    again = again.nearest(click)
+    if np.linalg.norm(again.centre_px - fit.centre_px) > MAX_INTRUDER_SHIFT_PX:
+        return None  # explaining the intruder relocates the washer: neither fit is trusted
+    return again.centre_px if _passes(again, attenuation, click, noise) else None
+
+
+def _passes(fit: RingFit, attenuation: Array, click: Array, noise: float) -> bool:
+    """The fit's checks (``_acceptable``), then the model-free symmetry centre's agreement."""
+    if not _acceptable(fit, click, noise):
+        return False
     symmetric, asymmetry = symmetry_centre(attenuation, fit)
-    if asymmetry > MAX_ASYMMETRY or np.linalg.norm(symmetric - fit.centre_px) > MAX_DISAGREEMENT_PX:
-        return None  # the model-free centre disagrees: something else lies over the ring
-    return fit.centre_px
+    return asymmetry <= MAX_ASYMMETRY and np.linalg.norm(symmetric - fit.centre_px) <= MAX_DISAGREEMENT_PX
+
+
+def intruder_start(attenuation: Array, fit: RingFit) -> tuple[Array, float] | None:
+    """Start (centre (2,), inner radius) of a ring-shaped object the washer fit leaves in its residual, or None.
+
+    The ring detector (``ring_kernel``) runs over what the fit does not explain, at scales from
+    0.6 to 2.5 washer inner radii; its strongest response near the washers, at least half a
+    washer radius from their centres, is the start.
+    """
+    h, w = attenuation.shape
+    ys, xs = np.mgrid[:h, :w].astype(np.float64)
+    residual = (attenuation - ring_model(fit.params, xs, ys, len(fit.contrasts), fit.origin_px)).astype(np.float32)
+    inner = float(fit.inner_px[0])
+    near = np.hypot(xs - fit.centre_px[0], ys - fit.centre_px[1]) <= fit.outer_ratio * inner
+    for c in fit.centres_px:
+        near &= np.hypot(xs - c[0], ys - c[1]) >= 0.5 * inner
+    best, best_start = 0.0, None
+    for s in inner * np.geomspace(0.6, 2.5, 8):
+        response = cv2.filter2D(residual, -1, ring_kernel(s), borderType=cv2.BORDER_REPLICATE)
+        k = int(np.argmax(np.where(near, response, -np.inf)))
+        if response.flat[k] > best:
+            best, best_start = float(response.flat[k]), (np.array([xs.flat[k], ys.flat[k]]), float(s))
+    return best_start
 
 
 def symmetry_centre(attenuation: Array, fit: RingFit) -> tuple[Array, float]:
@@ -420,7 +460,9 @@ def ring_model(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array,
     """Blurred elliptical rings plus a background plane, shape of ``xs``.
 
     params: [q, angle, outer_ratio, blur, b0, bx, by, overlap] + [cx, cy, inner, contrast] of the
-    first ring + [cx, cy, inner / first inner, contrast] of each other ring (``_rings``).
+    first ring + [cx, cy, inner / first inner, contrast] of each other ring (``_rings``), and
+    optionally [cx, cy, inner, contrast, outer_ratio, q, angle] of an *intruder*: a ring-shaped
+    object of its own shape lying over the washers (the needle guide's tube seen end-on).
     Each ring is the band between two concentric similar ellipses (a thin plate seen obliquely:
     uniform path length), its edges blurred by a Gaussian; where two rings overlap the sum is
     reduced by ``overlap`` (the display compresses dark values). ``skip`` leaves that ring's own
@@ -437,12 +479,15 @@ def ring_model(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array,
             model = model + contrast * band
     if n_rings > 1:
         model = model - overlap * bands[0] * bands[1]
+    if params.size > 8 + 4 * n_rings:  # another ring-shaped object over the washers, its own shape
+        cx, cy, inner, contrast, own_ratio, own_q, own_angle = params[8 + 4 * n_rings :]
+        model = model + contrast * _ring_band(xs, ys, (cx, cy), inner, own_q, own_angle, own_ratio, blur)
     return model
 
 
 def _rings(params: Array, n_rings: int) -> Array:
     """(n_rings, 4) rows [cx, cy, inner, contrast] from ``ring_model``'s parameters."""
-    rows = params[8:].reshape(n_rings, 4).copy()
+    rows = params[8 : 8 + 4 * n_rings].reshape(n_rings, 4).copy()
     rows[1:, 2] *= rows[0, 2]
     return rows
 
@@ -519,7 +564,11 @@ def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: flo
 
 
 def fit_rings(
-    data: FitWindow, rings: list[tuple[Array, float]], shape: RingFit | None = None, blur_px: float | None = None
+    data: FitWindow,
+    rings: list[tuple[Array, float]],
+    shape: RingFit | None = None,
+    blur_px: float | None = None,
+    intruder: tuple[Array, float] | None = None,
 ) -> RingFit | None:
     """Least-squares fit of ``ring_model`` (robust loss) to the window's pixels; None if it fails.
 
@@ -528,6 +577,7 @@ def fit_rings(
         rings: starts [(centre (2,), inner radius px)], one or two.
         shape: a previous fit whose shape starts this one (default: a near-circular ring, outer = 2 inner).
         blur_px: the starting edge blur (default: the shape's, or 1.2 px).
+        intruder: start (centre (2,), inner radius px) of an intruder ring (``ring_model``), or None.
     """
     xs, ys, values = data.xs, data.ys, data.values
     n = len(rings)
@@ -549,6 +599,11 @@ def fit_rings(
             start += [c[0], c[1], 1.0, contrast]
             lower += [c[0] - 0.5 * s, c[1] - 0.5 * s, 1.0 - PAIR_SIZE_TOLERANCE, 0.0]
             upper += [c[0] + 0.5 * s, c[1] + 0.5 * s, 1.0 + PAIR_SIZE_TOLERANCE, np.inf]
+    if intruder is not None:
+        (c, s), q0 = intruder, start[0]
+        start += [c[0], c[1], s, contrast, 1.5, q0, start[1]]
+        lower += [c[0] - s, c[1] - s, 0.5 * s, 0.0, 1.1, 0.35, -2 * np.pi]
+        upper += [c[0] + s, c[1] + s, 2.0 * s, np.inf, 4.0, 1.0, 2 * np.pi]
     start = np.clip(start, np.array(lower) + 1e-9, np.array(upper) - 1e-9)
     try:
         fit = scipy.optimize.least_squares(
@@ -573,7 +628,7 @@ def fit_rings(
         sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         sig = np.full(p.size, np.inf)
-    centre_sigmas = np.hypot(sig[8::4], sig[9::4])
+    centre_sigmas = np.hypot(sig[8 : 8 + 4 * n : 4], sig[9 : 8 + 4 * n : 4])
     residual = fit.fun
     relative = []
     for cx, cy, inner, ring_contrast in per_ring:

@@ -17,7 +17,9 @@ the feature is unambiguous: a wrong snap is worse than none, so every check belo
   equally dark), the click lies well inside that ring's hole and nearer its centre than the
   other's, and the model-free point-symmetry centre of the ring agrees with the fitted one. In the
   0° view the needle guide, pointing down the target line, often images as a third ring over
-  the washers: most such clicks are refused.
+  the washers: when the checks fail, the fit is repeated with such an *intruder* ring (its own
+  shape, found in the residual), and taken only if it then passes and the washer's centre moved
+  less than 0.5 px; many 0° clicks are still refused.
 - ``marker``: a wrist marker's blob -> its sub-pixel centre (``spheres.measure_blob``), refused
   unless two of three starts find the same filled disc of a marker's size under the click and
   the blob is point-symmetric about it (nothing else lies over it).
@@ -274,7 +276,8 @@ def snap_washer(grey: np.ndarray, click: Array, max_radius_px: float) -> Array |
     5. both fitted together; the ring nearest the click is the one snapped to, if it passes the
        checks (``_acceptable``: contrast, residual, centre uncertainty, the click well inside its
        hole and nearer its centre than the other's, the pair equally dark);
-    6. and if the model-free point-symmetry centre (``symmetry_centre``) agrees with it.
+    6. and if the model-free point-symmetry centre (``symmetry_centre``) agrees with it;
+    7. failing that, once more with an intruder ring (``intruder_start``) in the model.
 
     Args:
         grey: (H, W) the image window around the click.

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
-import pytest
+# The suite runs many small least-squares problems at once on a 2-core machine; OpenBLAS's own
+# threads only fight over the cores there (measured: 20x slower SVDs under load). Set before numpy
+# loads; the product itself keeps the default.
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"

@@ -21,8 +21,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, RecordedCase, load_case, load_case_json, trainee_copy, write_case
 from planner3d.paths import assets_dir
@@ -62,11 +60,7 @@ def make_scene(kind: str, session: Session, *, washer_mm: float = 8.0, calyx: in
             raise PlannerError(f"phantom 2 has calyces 1, 2 and 3, not {calyx}")
         scene = Phantom2(calyx=calyx, yaw_deg=10.0)
     elif kind == "porcine":
-        # turn the kidney so that the target calyx opens towards the arm's side of the bed (-x): the
-        # gyro-centre then sits between the arm and the kidney, and no link crosses the target
-        _, outward = PorcineKidney(shape_seed=shape_seed).target_calyx()
-        yaw = 180.0 + 10.0 - np.degrees(np.arctan2(outward[1], outward[0]))
-        scene = PorcineKidney(shape_seed=shape_seed, yaw_deg=float((yaw + 180.0) % 360.0 - 180.0))
+        scene = PorcineKidney(shape_seed=shape_seed, yaw_deg=-15.0)
     else:
         raise PlannerError(f"unknown scene {kind!r} (expected one of {', '.join(SCENES)})")
     return centred_on_wrist(scene, session.T_world_bed, GYRO_OFFSET_MM[kind], position_mm)

@@ -130,13 +130,15 @@ class Phantom1:
                  MU_PER_MM["steel"], fine=True)  # fmt: skip
             for k, c in zip(("entry", "target"), self.entry_target_world(T_world_bed))
         ]
-        bottom = transform(np.linalg.inv(np.asarray(T_world_bed)), F[None, :3, 3])[0][2] - 35.0
-        lift = BED_TOP_MM + 5.0 - bottom  # the sponge's bottom rests on the bed, 5 mm frame base
-        sponge_centre = np.array([0.0, 0.0, lift])
-        parts = [box("sponge", F @ pose_matrix(np.eye(3), sponge_centre), (110.0, 110.0, 70.0), MU_PER_MM["sponge"])]
+        # the sponge stands on the frame's 5 mm base on the bed and covers the upper washer by 20 mm
+        height_on_bed = transform(np.linalg.inv(np.asarray(T_world_bed)), F[None, :3, 3])[0][2]
+        bottom, top = BED_TOP_MM + 5.0, height_on_bed + self.vertical_offset_mm / 2 + 20.0
+        sponge_centre = np.array([0.0, 0.0, (top + bottom) / 2 - height_on_bed])
+        parts = [box("sponge", F @ pose_matrix(np.eye(3), sponge_centre), (110.0, 110.0, top - bottom), MU_PER_MM["sponge"])]
+        wall = 0.6 * (top - bottom)  # the frame's walls hold the lower part of the sponge
         for k, (dx, dy, sx, sy) in enumerate(((-62, 0, 10, 134), (62, 0, 10, 134), (0, -62, 114, 10), (0, 62, 114, 10))):
-            T = F @ pose_matrix(np.eye(3), sponge_centre + [dx, dy, -10.0])
-            parts.append(box(f"wooden frame {k}", T, (sx, sy, 50.0), MU_PER_MM["wood"]))
+            T = F @ pose_matrix(np.eye(3), [dx, dy, bottom + wall / 2 - height_on_bed])
+            parts.append(box(f"wooden frame {k}", T, (sx, sy, wall), MU_PER_MM["wood"]))
         return washers + parts
 
     def to_json(self) -> dict:

@@ -2,8 +2,10 @@
 
 After the surgeon has set the arm to the plan, a new stereo pair is taken with the arm in view
 (the same calibration). The wrist markers in these *verify images* give the actual wrist frame
-in the world (rigid registration, as in planning), hence the actual needle line: through the
-gyro-centre along -x of the wrist frame. Before the needle goes in this reports
+in the world (registered as in planning: with entry and target re-picked in the verify pair,
+the planner's registration, which also estimates the pair's C-arm re-positioning; with the
+markers alone, the rigid marker fit), hence the actual needle line: through the gyro-centre
+along -x of the wrist frame. Before the needle goes in this reports
 
 - the predicted miss at the target and at the entry: the perpendicular distance from the
   planned (triangulated) points to the actual line, and, when the verify selections carry entry
@@ -244,8 +246,9 @@ class Verification:
 
     Attributes:
         line: the actual needle line, world mm (registered wrist frame).
-        T_world_wrist: (4, 4) the registered wrist frame at the verify images.
-        registration_rms_mm: the rigid fit's RMS residual.
+        T_world_wrist: (4, 4) the registered wrist frame at the verify images (the second round's
+            registration when entry and target are picked, else the rigid marker fit).
+        registration_rms_mm: the rigid marker fit's RMS residual (a check of the marker picks).
         markers_px: view name -> (4, 2) the refined marker picks (M1…M4), raw px.
         miss_target_mm, miss_entry_mm: the predicted misses at the planned target and entry.
         miss_target_repicked_mm, miss_entry_repicked_mm: at entry and target triangulated in the
@@ -296,6 +299,7 @@ def verify_case(
     plan: Plan,
     snap: bool = True,
     block: VerifyBlock | None = None,
+    registration: str | None = None,
 ) -> Verification:
     """Measure the needle line as set from the verify images and predict the miss (module docstring).
 
@@ -305,6 +309,8 @@ def verify_case(
         plan: the plan the arm was set to (its triangulated entry and target are checked).
         snap: refine the verify entry/target picks to the feature under them (as in planning).
         block: the parsed block (default: ``require_verify(case)``).
+        registration: the wrist registration of the second round and of the line (None: the
+            planner's default); without entry/target picks the line is the rigid marker fit.
 
     Raises:
         PlannerError: no or a malformed block, a marker click with no marker blob near it.
@@ -327,15 +333,20 @@ def verify_case(
     v1, v2 = (calibration.views[n] for n in names)
     markers_world = triangulate_raw(v1, v2, refined[names[0]], refined[names[1]])
     T_world_wrist, rms = rigid_fit(wrist_marker_centres(markers), markers_world)
-    line = needle_line_from_wrist(T_world_wrist)
-    miss_entry, miss_target = (float(v) for v in miss_distance(line, np.array([plan.entry_world_mm, plan.target_world_mm])))
     repicked = (float("nan"), float("nan"))
     second, correction = None, np.full(N_JOINTS, np.nan)
     if block.has_entry_target:
+        # the second round registers the wrist in the verify pair as planning does (its default
+        # registration also estimates the pair's re-positioning), with the re-picked points in the same frame
+        options = {} if registration is None else {"registration": registration}
         second = plan_case(case, calibration, selections=block.selections, joint_angles_deg=block.joint_angles_deg,
-                           snap=snap, images=images)  # fmt: skip
-        repicked = tuple(float(v) for v in miss_distance(line, np.array([second.entry_world_mm, second.target_world_mm])))
+                           snap=snap, images=images, **options)  # fmt: skip
+        T_world_wrist = second.T_world_wrist
         correction = second.joint_angles_deg - np.asarray(block.joint_angles_deg)
+    line = needle_line_from_wrist(T_world_wrist)
+    miss_entry, miss_target = (float(v) for v in miss_distance(line, np.array([plan.entry_world_mm, plan.target_world_mm])))
+    if second is not None:
+        repicked = tuple(float(v) for v in miss_distance(line, np.array([second.entry_world_mm, second.target_world_mm])))
     return Verification(line, T_world_wrist, float(rms), refined, miss_target, miss_entry, repicked[1], repicked[0], second, correction)
 
 

@@ -151,6 +151,7 @@ def match_spheres(
     P_nominal: npt.ArrayLike,
     image_centre_px: npt.ArrayLike,
     min_matches: int = 10,
+    ids: tuple[str, ...] | None = None,
 ) -> SphereMatch:
     """Assign detections to the object's spheres (steps 1 and 2 above).
 
@@ -160,6 +161,7 @@ def match_spheres(
         P_nominal: shape (3, 4), the camera of the case's nominal C-arm pose (a hint).
         image_centre_px: shape (2,), the viewing circle's centre (the distortion centre).
         min_matches: fewer matched spheres than this is an error.
+        ids: the spheres' names, for messages (default: their row numbers).
 
     Raises:
         PlannerError: too few blobs, or too few spheres could be matched (the object file does
@@ -176,10 +178,7 @@ def match_spheres(
         matched = refit_and_assign(X_world, detections, matched, gate, min_matches)
     found = matched >= 0
     if found.sum() < min_matches:
-        raise PlannerError(
-            f"only {found.sum()} of {len(X_world)} spheres could be matched to the {len(detections)} blobs found: "
-            "the calibration object file does not match the image, or the nominal C-arm pose is far off"
-        )
+        raise too_few_matched(found, ids, len(detections))
     calibration = calibrate_view(X_world[found], detections[matched[found]], centre)
     for _ in range(5):  # with the distortion modelled, the last gate can be tight
         previous = matched
@@ -190,13 +189,20 @@ def match_spheres(
         calibration = calibrate_view(X_world[found], detections[matched[found]], centre)
     found = matched >= 0
     if found.sum() < min_matches:
-        raise PlannerError(
-            f"only {found.sum()} of {len(X_world)} spheres could be matched to the {len(detections)} blobs found: "
-            "the calibration object file does not match the image, or the nominal C-arm pose is far off"
-        )
+        raise too_few_matched(found, ids, len(detections))
     residual = np.linalg.norm(calibration.project_raw(X_world[found]) - detections[matched[found]], axis=1)
     spurious = np.setdiff1d(np.arange(len(detections)), matched[found])
     return SphereMatch(matched, float(np.sqrt(np.mean(residual**2))), orientation, spurious)
+
+
+def too_few_matched(found: npt.NDArray[np.bool_], ids: tuple[str, ...] | None, blobs: int) -> PlannerError:
+    """The error for a match with too few spheres, naming the spheres that were not found."""
+    names = ids if ids is not None else tuple(str(i) for i in range(len(found)))
+    missing = ", ".join(name for name, ok in zip(names, found) if not ok)
+    return PlannerError(
+        f"only {found.sum()} of {len(found)} spheres could be matched to the {blobs} blobs found (not found: {missing}): "
+        "the calibration object file does not match the image, or the nominal C-arm pose is far off"
+    )
 
 
 def refit_and_assign(X_world: Array, detections: Array, matched: npt.NDArray[np.int64], gate: float, min_matches: int) -> npt.NDArray[np.int64]:

@@ -129,7 +129,7 @@ def calibrate_view_image(
     circle = find_viewing_circle(image, source)
     detections = detect_spheres(image, circle, radius_range_px)
     try:
-        match = match_spheres(objects.centres_mm, detections.centres_px, P_nominal, circle.centre_px)
+        match = match_spheres(objects.centres_mm, detections.centres_px, P_nominal, circle.centre_px, ids=objects.ids)
     except PlannerError as exc:
         raise PlannerError(f"{source}: {exc}") from None
     found = match.found
@@ -179,7 +179,8 @@ def calibrate_case(
     report_progress("quality report", 0.95)
     both = results[names[0]].match.found & results[names[1]].match.found
     if both.sum() < 6:
-        raise PlannerError(f"only {both.sum()} spheres were found in both views; at least 6 are needed")
+        missing = ", ".join(np.array(objects.ids)[~both])
+        raise PlannerError(f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed")
     detections = {name: results[name].centres_raw_px[both] for name in names}
     views = {name: results[name].calibration for name in names}
     report = quality_report(objects.centres_mm[both], detections, views, thresholds)

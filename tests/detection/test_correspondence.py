@@ -64,8 +64,9 @@ def test_an_object_file_that_does_not_match_is_refused(spheres):
     rng = np.random.default_rng(8)
     detections = true_detections(spheres, rng, 0.0, 0.0)
     wrong_object = rng.uniform(-80, 80, spheres.shape) * [1, 1, 1]
-    with pytest.raises(PlannerError, match="does not match the image"):
-        match_spheres(wrong_object, detections, carm_projection(GEOMETRY, CArmPose(0.0, 0.0)), CENTRE)
+    ids = tuple(f"s{i}" for i in range(len(spheres)))
+    with pytest.raises(PlannerError, match=r"not found: s\d+.*does not match the image"):
+        match_spheres(wrong_object, detections, carm_projection(GEOMETRY, CArmPose(0.0, 0.0)), CENTRE, ids=ids)
 
 
 def test_too_few_blobs_is_refused(spheres):

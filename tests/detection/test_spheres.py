@@ -50,6 +50,24 @@ def test_sphere_detection_precision_recall_and_centre_error(calibration_case):
         assert np.sqrt(np.mean(recall_err**2)) <= 0.15
 
 
+BUNDLED_WITH_CALIBRATION = ("rep1-run1", "rep1-run2", "rep1-run3", "rep2-pos1", "accuracy-7mm", "phantom2-calyx1", "porcine-kidney")
+
+
+@pytest.mark.parametrize("name", BUNDLED_WITH_CALIBRATION)
+def test_bundled_cases_have_no_miss_and_no_false_sphere(name):
+    from planner3d.paths import assets_dir
+
+    case = load_case(assets_dir() / "cases" / name)
+    radius_range = expected_radius_px(case, 5.0)
+    for view in case.views:
+        image = case.load_image(view.name, "calibration")
+        truth = case.ground_truth.views[view.name].sphere_blob_centres_px
+        found = detect_spheres(image, find_viewing_circle(image), radius_range)
+        recall_err, precision_err = nearest_errors(found.centres_px, truth)
+        assert len(found) == len(truth) and recall_err.max() < 1.0 and precision_err.max() < 1.0
+        assert np.sqrt(np.mean(recall_err**2)) <= 0.15
+
+
 def test_our_centres_beat_the_thesis_baseline(simulated_case):
     case = load_case(simulated_case("calibration", SEEDS[0]))
     radius_range = expected_radius_px(case, 5.0)

@@ -12,8 +12,8 @@ along -x of the wrist frame. Before the needle goes in this reports
   and target picks too, from those points triangulated again in the verify images. The second
   is the better estimate: the points share the verify pair's C-arm re-positioning with the line,
   while the planned points carry the target pair's (measured on the simulated theatre, 16
-  sessions: |predicted - true| median 0.26 mm, max 0.64 mm re-picked; median 0.87 mm, max
-  2.4 mm at the planned points; ``planner3d bench accuracy``);
+  sessions: |predicted - true| median 0.13 mm, max 0.41 mm re-picked; median 1.2 mm, max
+  3.0 mm at the planned points; ``planner3d bench accuracy``);
 - what a second targeting round would set (the thesis's second round): the plan re-run with the
   verify images as target images and the verify joint angles as the imaging angles, and the
   change per joint from the angles now set.

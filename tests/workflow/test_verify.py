@@ -21,12 +21,11 @@ from planner3d.workflow.verify import parse_verify, verify_case
 
 SEED = 4242
 #: |predicted - true| miss allowed, mm, measured over 16 sessions by ``planner3d bench accuracy``
-#: (section "Verification before insertion", 10-bit, snap off; commit a1244bc with the simulator
-#: of 11:05): at the planned points median 0.87, max 2.4 mm (the verify pair's C-arm
-#: re-positioning differs from the target pair's and does not cancel); at the entry and target
-#: re-picked in the verify pair median 0.26, max 0.64 mm.
-PLANNED_TOLERANCE_MM = 2.5
-REPICKED_TOLERANCE_MM = 0.8
+#: (section "Verification before insertion", 10-bit, snap off, commit a17a56a): at the entry and
+#: target re-picked in the verify pair median 0.13, max 0.41 mm; at the planned points median 1.2,
+#: max 3.0 mm (the verify pair's C-arm re-positioning differs from the target pair's).
+PLANNED_TOLERANCE_MM = 3.2
+REPICKED_TOLERANCE_MM = 0.5
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,8 @@ Printed:
    from the library's seed.
 2. Over a batch of freshly seeded sessions: median and 95th-percentile target miss for 10-bit and
    12-bit read-out (the same images; only the read-out differs), entry/target snap off and on,
-   and first-round success per washer size.
+   the planner's default wrist registration and the plain rigid marker fit, and first-round
+   success per washer size.
 3. Two proposals against joint quantisation (not what the planner does now): a display of the LCD
    readings (of the 3^5 around the IK angles) whose line passes closest to the planned points,
    and setting each joint where its LCD flips between two counts (a sharp, findable angle,
@@ -28,6 +29,8 @@ Printed:
    model: the thesis's radial model instead of ours; C-arm re-positioning: the target images
    re-rendered without it; joint quantisation: true read-out at imaging, joints set exactly),
    and all of them off; plus the plan's own error terms (triangulated points, base pose).
+5. Verification before insertion (``workflow.verify``) on a verify pair rendered after the
+   surgeon set the arm: predicted against true miss, and the true miss after the second round.
 """
 
 from __future__ import annotations
@@ -529,7 +532,7 @@ def print_table(key: str, title: str, group: GroupResult | None) -> None:
     for name in group.names:
         for o in (o for o in group.outcomes if o.case == name):
             verdict = ("success" if o.success else "FAIL") + ("" if o.reachable else "*")
-            print(f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:9s} {verdict:8s} {o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
+            print(f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:15s} {verdict:8s} {o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
                   f"   ({o.washer_offsets_mm[0]:.2f}, {o.washer_offsets_mm[1]:.2f})      {THESIS_INSERTIONS.get(name, '')}")  # fmt: skip
             if not o.reachable:
                 print(f"      * IK flagged the plan unreachable (the closest alternative was set): {'; '.join(o.reasons)}")

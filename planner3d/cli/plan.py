@@ -54,6 +54,6 @@ def plan_table(plan: Plan, step_deg) -> str:
         lines.append(f"  theta{i} = {value:8.{decimals}f} deg   (step {step:.3f} deg)")
     lines.append(f"Insertion depth (gyro-centre to target): {plan.insertion_depth_mm:.1f} mm")
     lines.append("Reachable: yes" if plan.reachable else "NOT REACHABLE: " + "; ".join(plan.reasons) + " (angles shown are the closest reachable alternative)")
-    lines.append(f"Wrist registration residual: {plan.registration_rms_mm:.2f} mm")
+    lines.append(f"Wrist markers: {plan.marker_reprojection_px:.2f} px (RMS) from their picks after registration; rigid-fit residual {plan.registration_rms_mm:.2f} mm")
     lines += [f"  warning: {flag}" for flag in plan.flags]
     return "\n".join(lines)

@@ -39,8 +39,7 @@ def plan_markdown(plan: Plan | None, error: str, step_deg: tuple[float, ...]) ->
     cells = " | ".join(f"{v:.{d}f}" for v, d in zip(plan.joint_angles_display, digits))
     text = f"| θ1 | θ2 | θ3 | θ4 | θ5 |\n|---|---|---|---|---|\n| {cells} |\n\n**Insertion depth {plan.insertion_depth_mm:.1f} mm**"
     text += "\n\nreachable" if plan.reachable else "\n\n**NOT reachable:** " + "; ".join(plan.reasons)
-    if np.isfinite(plan.registration_rms_mm):
-        text += f" · wrist registration {plan.registration_rms_mm:.2f} mm rms"
+    text += f" · wrist markers {plan.marker_reprojection_px:.2f} px from their picks (rms)"
     return text + "".join(f"\n- ⚠ {flag}" for flag in plan.flags)
 
 

@@ -55,7 +55,7 @@ REGISTRATIONS = ("refined", "rigid", "thesis")
 #: Pick noise assumed for the uncertainty of triangulated points (1 sigma), px.
 PICK_SIGMA_PX = 0.5
 #: Quality limits: a flag is raised beyond them.
-REGISTRATION_RMS_LIMIT_MM = 0.5
+MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal
 EPIPOLAR_LIMIT_PX = 6.0
 MIN_ENTRY_TARGET_MM = 5.0
@@ -84,7 +84,10 @@ class Plan:
         entry_world_mm, target_world_mm: triangulated entry and target, world mm.
         markers_world_mm: marker id -> (3,), triangulated markers, world mm.
         T_world_wrist, T_world_base: (4, 4) registration results.
-        registration_rms_mm: the rigid fit's RMS residual (NaN for the thesis method).
+        registration_rms_mm: RMS residual of the rigid fit of the marker file to the triangulated
+            markers, mm (re-positioning of the C-arm inflates it; see ``marker_reprojection_px``).
+        marker_reprojection_px: RMS distance of the registered markers from their picks, both
+            views, raw px: the check of the marker picks.
         epipolar_px: point name -> distance of the view-2 pick from the view-1 pick's epipolar line, px.
         covariance_mm2: "entry" / "target" -> (3, 3) for ``PICK_SIGMA_PX``.
         flags: quality warnings, one sentence each.
@@ -105,6 +108,7 @@ class Plan:
     T_world_wrist: Array
     T_world_base: Array
     registration_rms_mm: float
+    marker_reprojection_px: float
     epipolar_px: dict[str, float]
     covariance_mm2: dict[str, Array]
     flags: tuple[str, ...]
@@ -125,6 +129,7 @@ class Plan:
             "target_world_mm": self.target_world_mm.tolist(),
             "T_world_base": self.T_world_base.tolist(),
             "registration_rms_mm": self.registration_rms_mm,
+            "marker_reprojection_px": self.marker_reprojection_px,
             "epipolar_px": self.epipolar_px,
             "flags": list(self.flags),
             "picks": {
@@ -244,14 +249,16 @@ def plan_from_picks(
     F = fundamental_from_projections(v1.P, v2.P)
     lines = epipolar_lines(F, v1.distortion.to_corrected(x1))
     epipolar = dict(zip(labels, np.abs(point_line_distance(lines, v2.distortion.to_corrected(x2))).tolist()))
-    if registration == "rigid":
-        T_world_wrist, rms = rigid_fit(wrist_marker_centres(markers), markers_world)
-    elif registration == "refined":
-        refined = refine_target_views(v1, v2, wrist_marker_centres(markers), x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world)
+    model = wrist_marker_centres(markers)
+    T_world_wrist, rms = rigid_fit(model, markers_world)  # its residual is the quality check of the marker picks
+    if registration == "refined":
+        refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world)
         T_world_wrist, (entry, target) = refined.T_world_wrist, refined.points_world_mm
-        rms = float(np.sqrt(np.mean(np.sum((transform_points(T_world_wrist, wrist_marker_centres(markers)) - markers_world) ** 2, axis=1))))
+        marker_px = refined.marker_rms_px
     else:
-        T_world_wrist, rms = thesis_registration(v1, v2, x1[:4], x2[:4], markers_world, markers), float("nan")
+        if registration == "thesis":
+            T_world_wrist = thesis_registration(v1, v2, x1[:4], x2[:4], markers_world, markers)
+        marker_px = marker_reprojection_rms(v1, v2, transform_points(T_world_wrist, model), x1[:4], x2[:4])
     T_base_wrist = forward_kinematics(arm, theta_imaging_deg)
     T_bw = T_base_world(T_world_wrist, T_base_wrist)
     entry_base, target_base = transform_points(T_bw, np.array([entry, target]))
@@ -262,9 +269,9 @@ def plan_from_picks(
     direction = axis / length
     gyro = entry_base - gyro_offset_mm * direction
     ik = inverse_kinematics(arm, gyro, direction)
-    display = np.round(ik.theta_deg / joint_step_deg) * joint_step_deg
+    display = lcd_value(ik.theta_deg, theta_imaging_deg, joint_step_deg)
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
-    flags = quality_flags(rms, epipolar, length)
+    flags = quality_flags(marker_px, epipolar, length)
     return Plan(
         joint_angles_deg=ik.theta_deg,
         joint_angles_display=display,
@@ -279,6 +286,7 @@ def plan_from_picks(
         T_world_wrist=T_world_wrist,
         T_world_base=np.linalg.inv(T_bw),
         registration_rms_mm=float(rms),
+        marker_reprojection_px=float(marker_px),
         epipolar_px=epipolar,
         covariance_mm2={"entry": covariance[0], "target": covariance[1]},
         flags=flags,
@@ -298,11 +306,31 @@ def thesis_registration(v1: ViewCalibration, v2: ViewCalibration, m1: Array, m2:
     return thesis_wrist_frame(markers_world, gyro_world, tilt_deg=marker_tilt_deg(markers))
 
 
-def quality_flags(registration_rms_mm: float, epipolar_px: dict[str, float], entry_target_mm: float) -> tuple[str, ...]:
+def lcd_value(theta_deg: Array, theta_imaging_deg: Array, step_deg: Array) -> Array:
+    """The angles as the arm's LCD can show them (thesis 7.4.4), shape (5,).
+
+    The LCD shows count x step minus each potentiometer's zero offset, so its readings lie on a
+    grid shifted per joint; the imaging-time angles were read off that LCD and lie on it, so the
+    nearest reading to ``theta_deg`` is theta_imaging + round((theta - theta_imaging) / step) x step.
+    (Rounding to plain multiples of the step would put the surgeon up to a whole count off.)
+    """
+    return theta_imaging_deg + np.round((theta_deg - theta_imaging_deg) / step_deg) * step_deg
+
+
+def marker_reprojection_rms(v1: ViewCalibration, v2: ViewCalibration, markers_world: Array, m1_raw: Array, m2_raw: Array) -> float:
+    """RMS distance (px) of registered marker centres (4, 3) from their picks in both views."""
+    r = np.concatenate([v1.project_raw(markers_world) - m1_raw, v2.project_raw(markers_world) - m2_raw])
+    return float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
+
+
+def quality_flags(marker_reprojection_px: float, epipolar_px: dict[str, float], entry_target_mm: float) -> tuple[str, ...]:
     """Warnings a surgeon should see before setting the arm."""
     flags = []
-    if registration_rms_mm > REGISTRATION_RMS_LIMIT_MM:
-        flags.append(f"wrist registration residual {registration_rms_mm:.2f} mm exceeds {REGISTRATION_RMS_LIMIT_MM} mm: check the marker picks")
+    if marker_reprojection_px > MARKER_REPROJECTION_LIMIT_PX:
+        flags.append(
+            f"the wrist markers' picks are {marker_reprojection_px:.1f} px (RMS) from where the registered wrist puts them: "
+            "check the marker picks"
+        )
     for name, distance in epipolar_px.items():
         if distance > EPIPOLAR_LIMIT_PX:
             flags.append(f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same point")

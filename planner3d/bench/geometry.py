@@ -20,7 +20,7 @@ from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.geometry.triangulation import triangulate_dlt, triangulate_optimal
 from planner3d.io.marker_files import read_calibration_object
 from planner3d.paths import assets_dir
-from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 
 
 def median_ms(function, repeats: int) -> float:

@@ -2,7 +2,9 @@
 
 Layers, one module each:
 
-- ``carm``: C-arm pose geometry (hardware README "C-arm") -> the true pinhole P = K R [I | -C].
+The C-arm's pose geometry (true pinhole P = K R [I | -C] of a pose) is ``planner3d.geometry.carm``,
+shared with the planner.
+
 - ``intensifier``: the true image-intensifier distortion field and the video chain (vignetting,
   blur, quantum noise, 8-bit display, circular field, burned-in text).
 - ``raycast``: exact line integrals (chord lengths) of rays through convex solids and shells.
@@ -12,4 +14,5 @@ Layers, one module each:
 - ``theatre``: a session (poses, re-positioning, read-out, clicks) -> a recorded case with truth.
 - ``library``: scenes by name, ``simulate_case``, and the bundled library of the thesis's test
   campaign (``assets/cases``, ``build_library``).
+- ``surgeon``: after planning, the arm set by its LCD and the verify pair imaged.
 """

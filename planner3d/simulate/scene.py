@@ -17,7 +17,7 @@ import numpy.typing as npt
 from planner3d.arm.description import ArmDescription
 from planner3d.arm.kinematics import frame_poses
 from planner3d.io.marker_files import MarkerSet
-from planner3d.simulate.carm import rotation_z
+from planner3d.geometry.carm import rotation_z
 from planner3d.simulate.raycast import Body, box, ellipsoid, half_cylinder_shell, ring, rod, sphere, tube
 
 Array = npt.NDArray[np.float64]

@@ -36,7 +36,7 @@ from planner3d.io.case import (
 )
 from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
 from planner3d.paths import assets_dir
-from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_camera, carm_projection, rotation_z
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection, rotation_z
 from planner3d.simulate.conics import raw_blob_centroid
 from planner3d.simulate.intensifier import IntensifierBuild, VideoChain, field_for_pose
 from planner3d.simulate.render import Exposure, render_image

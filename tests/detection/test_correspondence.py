@@ -10,7 +10,7 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.camera import project
 from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.io.marker_files import read_calibration_object
-from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 
 CENTRE = np.array([639.5, 511.5])
 GEOMETRY = CArmGeometry()

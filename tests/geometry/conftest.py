@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.io.marker_files import read_calibration_object
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from planner3d.geometry.camera import decompose_projection, project
-from planner3d.simulate.carm import CArmGeometry, CArmPose, beam_direction, carm_camera, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, beam_direction, carm_camera, carm_projection
 from planner3d.simulate.intensifier import IntensifierBuild, IntensifierField, field_for_pose
 
 GEOMETRY = CArmGeometry()

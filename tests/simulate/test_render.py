@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner3d.geometry.camera import project
-from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_camera, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection
 from planner3d.simulate.conics import (
     circle_conic,
     ellipse_of_conic,

@@ -10,7 +10,7 @@ from planner3d.geometry.camera import project
 from planner3d.geometry.distortion import ThesisRadial
 from planner3d.geometry.triangulation import triangulate_optimal
 from planner3d.io.marker_files import read_wrist_markers
-from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.targeting.registration import invert_rigid, rigid_fit, transform_points, wrist_marker_centres
 from planner3d.targeting.view_refinement import refine_target_views
 

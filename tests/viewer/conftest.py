@@ -16,7 +16,7 @@ import pytest
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.distortion import IntensifierDistortion
-from planner3d.simulate.carm import CArmGeometry, CArmPose, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 
 WIDTH, HEIGHT = 640, 512
 PIXEL_MM = 0.61  # 1280 x 1024 at 0.305 mm, binned 2 x 2

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner3d.bench.accuracy import BUDGET, THESIS_TABLES, zero_for_bits
-from planner3d.bench.surgeon import lcd_reading, set_arm
+from planner3d.simulate.surgeon import lcd_reading, set_arm
 from planner3d.io.case import joint_step_deg
 
 NUMBER = r"[-+]?\d+\.\d+"

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner3d.bench.surgeon import lcd_reading, set_arm, verify_shots, write_verify_case, SET_STREAM
+from planner3d.simulate.surgeon import lcd_reading, set_arm, verify_shots, write_verify_case, SET_STREAM
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, load_case, write_case
 from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene

@@ -1,4 +1,7 @@
-"""C-arm pose geometry: where source and detector are for a pose, and the true pinhole P.
+"""C-arm pose geometry: where source and detector are for a pose, and its pinhole P.
+
+Shared by the planner (the nominal pose of a view is its hint for correspondence) and by the
+simulator (the true pose, nominal plus theatre errors).
 
 Follows the hardware README ("C-arm", Philips BV Pulsera, thesis Section 4.3.1). Frames: the *bed
 frame* has z up, x across the bed, y along it; at the nominal 0° pose the beam runs along +z

@@ -314,9 +314,6 @@ class _Problems:
     def add(self, field_name: str, reason: str, where: str | None = None) -> None:
         self.items.append(f"{where or self.where}: field {field_name!r}: {reason}")
 
-    def add_file(self, where: str, reason: str) -> None:
-        self.items.append(f"{where}: {reason}")
-
 
 def load_case_json(folder: str | Path) -> dict:
     """The raw ``case.json`` object of a folder (no validation beyond JSON).

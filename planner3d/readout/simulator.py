@@ -83,7 +83,6 @@ class SimulatedArm:
         self._offsets = OffsetsLine(from_eeprom=False, offset_cdeg=mid_travel_cdeg, sign=(1,) * N_JOINTS)
         self._seq = 0
         self._streaming = True
-        self._silent = False
         self._started_s = time.monotonic()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -106,11 +105,6 @@ class SimulatedArm:
     def counts(self) -> npt.NDArray[np.int64]:
         """shape (5,): the counts the board reports now."""
         return np.clip(theta_to_counts(self.mapping, self.theta_deg()), 0, self._full_scale)
-
-    def set_silent(self, silent: bool) -> None:
-        """A silent board sends nothing at all (streaming or replies) until set back."""
-        with self._lock:
-            self._silent = silent
 
     @property
     def streaming(self) -> bool:
@@ -224,9 +218,7 @@ class SimulatedArm:
                 next_sample += self._period_s
                 if self._streaming:
                     out.append(self.sample_line())
-            with self._lock:
-                silent = self._silent
-            if out and not silent:
+            if out:
                 try:
                     os.write(fd, b"".join(out))
                 except BlockingIOError:

@@ -118,12 +118,6 @@ def convex_interval(pieces: tuple[Piece, ...], origin: Array, dirs: Array) -> tu
     return t0, t1
 
 
-def convex_chord(pieces: tuple[Piece, ...], origin: Array, dirs: Array) -> Array:
-    """Length inside the intersection of convex pieces, (N,) mm, for rays from ``origin`` (3,) along ``dirs`` (N, 3)."""
-    t0, t1 = convex_interval(pieces, origin, dirs)
-    return np.maximum(t1 - t0, 0.0)
-
-
 @dataclass(frozen=True, eq=False)
 class Body:
     """One material region: the intersection of ``pieces`` minus (disjoint) ``holes``.

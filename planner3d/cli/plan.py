@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 
+from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import REGISTRATIONS, Plan, plan_case
@@ -27,6 +28,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     case = load_case(args.case)
+    if not case.selections:
+        raise PlannerError(f"{case.folder}: the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
     calibration = calibrate_case(case)
     if not calibration.accepted:
         print("warning: the calibration was rejected: " + "; ".join(calibration.report.reasons), file=sys.stderr)

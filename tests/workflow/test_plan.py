@@ -120,3 +120,11 @@ def test_cli_plan_json_contract(simulated_case):
     assert len(data["gyro_centre_base_mm"]) == 3
     assert np.linalg.norm(data["needle_direction_base"]) == pytest.approx(1.0)
     assert data["insertion_depth_mm"] > 0
+
+
+def test_cli_plan_refuses_a_case_without_picks():
+    from planner3d.paths import assets_dir
+
+    run = subprocess.run([sys.executable, "-m", "planner3d", "plan", str(assets_dir() / "cases" / "rep1-run1-trainee"), "--json"], capture_output=True, text=True)
+    assert run.returncode == 2 and run.stdout == ""
+    assert "no recorded selections" in run.stderr

@@ -13,6 +13,11 @@ if "numpy" not in sys.modules:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# Property tests check results, not speed: no per-example deadline on a shared 2-core machine.
+settings.register_profile("planner3d", deadline=None)
+settings.load_profile("planner3d")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"

@@ -51,7 +51,8 @@ import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.simulate.surgeon import lcd_reading, set_arm, verify_shots, write_verify_case
+from planner3d.readout.mapping import nearest_on_grid
+from planner3d.simulate.surgeon import set_arm, verify_shots, write_verify_case
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.quality import QualityReport
@@ -272,14 +273,14 @@ def _closest_line(plan: Plan, arm: ArmDescription, candidates: Array) -> Array:
 def best_count_edges(plan: Plan, arm: ArmDescription, zero_deg: Array, step_deg: Array) -> Array:
     """The count edges (5,) (angles where the LCD flips, ``zero + (k + 1/2) step``) near the plan whose
     needle line passes closest to the planned points: a proposed way of setting (module docstring)."""
-    return _closest_line(plan, arm, lcd_reading(plan.joint_angles_deg, zero_deg, step_deg) + _EDGES * step_deg)
+    return _closest_line(plan, arm, nearest_on_grid(plan.joint_angles_deg, zero_deg, step_deg) + _EDGES * step_deg)
 
 
 def best_grid_reading(plan: Plan, arm: ArmDescription, zero_deg: Array, step_deg: Array) -> Array:
     """The LCD readings (5,) near the plan whose needle line (at the counts' centres) passes closest to
     the planned entry and target in the plan's base frame: a quantisation-aware display (a proposal;
     the planner itself shows the angles rounded to the step)."""
-    return _closest_line(plan, arm, lcd_reading(plan.joint_angles_deg, zero_deg, step_deg) + _NEIGHBOURS * step_deg)
+    return _closest_line(plan, arm, nearest_on_grid(plan.joint_angles_deg, zero_deg, step_deg) + _NEIGHBOURS * step_deg)
 
 
 def zero_for_bits(zero_10bit_deg: Array, adc_bits: int) -> Array:
@@ -428,7 +429,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
     outcomes = []
 
     def reading(bits: int) -> Array:
-        return lcd_reading(theta_true, zero_for_bits(truth.readout_zero_deg, bits), joint_step_deg(bits))
+        return nearest_on_grid(theta_true, zero_for_bits(truth.readout_zero_deg, bits), joint_step_deg(bits))
 
     def run(variant: str, inputs_of_bits, bits: int, **options) -> None:
         rng = stream(seed, 71, bits)
@@ -493,7 +494,7 @@ def verify_round(seed: int, session, target: Targeting, case: RecordedCase, cali
     theta_set = surgeon_sets(plan, truth, 10, stream(seed, 71, 10))
     shots, selections = verify_shots(session, target, theta_set)
     zero = zero_for_bits(truth.readout_zero_deg, 10)
-    verify = write_verify_case(case, Path(work) / f"seed{seed}-verify", shots, selections, lcd_reading(theta_set, zero, step), theta_set)
+    verify = write_verify_case(case, Path(work) / f"seed{seed}-verify", shots, selections, nearest_on_grid(theta_set, zero, step), theta_set)
     block = parse_verify(verify)
     result = verify_case(verify, calibration, plan, snap=False, block=block)
     snapped = verify_case(verify, calibration, plan, snap=True, block=block)

@@ -106,6 +106,19 @@ def quantise_theta(mapping: ReadoutMapping, theta_deg: npt.ArrayLike) -> npt.NDA
     return counts_to_theta(mapping, theta_to_counts(mapping, theta_deg))
 
 
+def nearest_on_grid(theta_deg: npt.ArrayLike, grid_point_deg: npt.ArrayLike, step_deg: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The value of the grid ``grid_point + k * step`` nearest each angle (what an LCD can show).
+
+    An LCD shows count x step minus each potentiometer's zero, so its readings lie on a grid
+    shifted per joint; any reading taken off it (``grid_point_deg``) fixes that shift.
+
+    Args:
+        theta_deg, grid_point_deg, step_deg: shape (..., 5), degrees.
+    """
+    grid, step = np.asarray(grid_point_deg, dtype=np.float64), np.asarray(step_deg, dtype=np.float64)
+    return grid + step * np.round((np.asarray(theta_deg, dtype=np.float64) - grid) / step)
+
+
 def within_one_count(
     mapping: ReadoutMapping, target_deg: npt.ArrayLike, current_deg: npt.ArrayLike
 ) -> npt.NDArray[np.bool_]:

@@ -21,6 +21,7 @@ import numpy.typing as npt
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase, ViewSelection, case_files, write_case
+from planner3d.readout.mapping import nearest_on_grid
 from planner3d.simulate.render import render_image
 from planner3d.simulate.scene import arm_bodies, bed_bodies, transform
 from planner3d.simulate.theatre import (
@@ -43,12 +44,6 @@ SET_STREAM = 61
 VERIFY_IMAGES = {"0deg": "verify_0.png", "20deg": "verify_20.png"}
 
 
-def lcd_reading(theta_deg: npt.ArrayLike, zero_deg: npt.ArrayLike, step_deg: npt.ArrayLike) -> Array:
-    """The LCD reading (5,) of true angles (5,): the nearest value of the grid ``zero + k * step``."""
-    zero, step = np.asarray(zero_deg, dtype=np.float64), np.asarray(step_deg, dtype=np.float64)
-    return zero + step * np.round((np.asarray(theta_deg, dtype=np.float64) - zero) / step)
-
-
 def set_arm(wanted_deg: npt.ArrayLike, zero_deg: npt.ArrayLike, step_deg: npt.ArrayLike, rng: np.random.Generator,
             quantised: bool = True) -> Array:  # fmt: skip
     """The true joint angles (5,) after the surgeon set the arm to ``wanted_deg`` by its LCD (module docstring)."""
@@ -56,7 +51,7 @@ def set_arm(wanted_deg: npt.ArrayLike, zero_deg: npt.ArrayLike, step_deg: npt.Ar
     if not quantised:
         return wanted.copy()
     step = np.asarray(step_deg, dtype=np.float64)
-    return lcd_reading(wanted, zero_deg, step) + rng.uniform(-0.5, 0.5, wanted.shape) * step
+    return nearest_on_grid(wanted, zero_deg, step) + rng.uniform(-0.5, 0.5, wanted.shape) * step
 
 
 def verify_shots(session: Session, target: Targeting, theta_set_deg: npt.ArrayLike, index: int = 0) -> tuple[dict[str, Shot], dict[str, ViewSelection]]:

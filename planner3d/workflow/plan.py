@@ -36,6 +36,7 @@ from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_project
 from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
 from planner3d.io.case import RecordedCase, ViewSelection
 from planner3d.io.marker_files import MarkerSet
+from planner3d.readout.mapping import nearest_on_grid
 from planner3d.targeting.registration import (
     MARKER_IDS,
     T_base_world,
@@ -269,7 +270,10 @@ def plan_from_picks(
     direction = axis / length
     gyro = entry_base - gyro_offset_mm * direction
     ik = inverse_kinematics(arm, gyro, direction)
-    display = lcd_value(ik.theta_deg, theta_imaging_deg, joint_step_deg)
+    # the LCD's readings lie on a grid shifted by each potentiometer's zero (thesis 7.4.4); the
+    # imaging-time angles were read off it, so they fix the shift (plain multiples of the step
+    # would put the surgeon up to a whole count off)
+    display = nearest_on_grid(ik.theta_deg, theta_imaging_deg, joint_step_deg)
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
     return Plan(
@@ -304,17 +308,6 @@ def thesis_registration(v1: ViewCalibration, v2: ViewCalibration, m1: Array, m2:
         gyro_px.append(view.distortion.to_raw(line_intersection_2d(c[[2, 3]], c[[1, 0]])[None])[0])
     gyro_world = triangulate_raw(v1, v2, gyro_px[0][None], gyro_px[1][None])[0]
     return thesis_wrist_frame(markers_world, gyro_world, tilt_deg=marker_tilt_deg(markers))
-
-
-def lcd_value(theta_deg: Array, theta_imaging_deg: Array, step_deg: Array) -> Array:
-    """The angles as the arm's LCD can show them (thesis 7.4.4), shape (5,).
-
-    The LCD shows count x step minus each potentiometer's zero offset, so its readings lie on a
-    grid shifted per joint; the imaging-time angles were read off that LCD and lie on it, so the
-    nearest reading to ``theta_deg`` is theta_imaging + round((theta - theta_imaging) / step) x step.
-    (Rounding to plain multiples of the step would put the surgeon up to a whole count off.)
-    """
-    return theta_imaging_deg + np.round((theta_deg - theta_imaging_deg) / step_deg) * step_deg
 
 
 def marker_reprojection_rms(v1: ViewCalibration, v2: ViewCalibration, markers_world: Array, m1_raw: Array, m2_raw: Array) -> float:

@@ -15,6 +15,7 @@ from planner3d.readout.mapping import (
     counts_to_theta,
     lcd_calibration,
     load_readout_mapping,
+    nearest_on_grid,
     quantise_theta,
     theta_to_counts,
     within_one_count,
@@ -130,3 +131,14 @@ def test_quantise_and_within_one_count():
     assert np.all(np.abs(shown - target) <= mapping.step_deg / 2 + 1e-12)
     current = target + np.array([step * 0.99, -step, step * 1.01, 0.0, -0.36])
     np.testing.assert_array_equal(within_one_count(mapping, target, current), [True, True, False, True, False])
+
+
+def test_nearest_on_grid_keeps_the_grid_of_a_reading():
+    """Readings 0.3 deg off the multiples of the step stay on their own grid, not on k * step."""
+    step = np.full(5, 0.25)
+    reading = np.array([10.3, -4.7, 0.05, 90.3, -0.2])
+    theta = reading + np.array([0.26, -0.6, 0.12, 0.0, 1.01])
+    shown = nearest_on_grid(theta, reading, step)
+    np.testing.assert_allclose((shown - reading) / step, np.round((shown - reading) / step), atol=1e-12)
+    assert np.all(np.abs(shown - theta) <= step / 2 + 1e-12)
+    np.testing.assert_allclose(shown, reading + np.array([0.25, -0.5, 0.0, 0.0, 1.0]))

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from planner3d.bench.accuracy import BUDGET, THESIS_TABLES, zero_for_bits
-from planner3d.simulate.surgeon import lcd_reading, set_arm
+from planner3d.readout.mapping import nearest_on_grid
+from planner3d.simulate.surgeon import set_arm
 from planner3d.io.case import joint_step_deg
 
 NUMBER = r"[-+]?\d+\.\d+"
@@ -67,7 +68,7 @@ def test_the_surgeon_sets_within_one_count_of_the_lcd_reading():
     wanted = np.array([12.34, 40.0, -71.9, 3.3, -10.0])
     for _ in range(200):
         theta = set_arm(wanted, zero, step, rng)
-        shown = lcd_reading(theta, zero, step)
-        np.testing.assert_allclose(shown, lcd_reading(wanted, zero, step), atol=1e-9)  # the LCD shows the closest reading
+        shown = nearest_on_grid(theta, zero, step)
+        np.testing.assert_allclose(shown, nearest_on_grid(wanted, zero, step), atol=1e-9)  # the LCD shows the closest reading
         assert np.all(np.abs(theta - shown) <= step / 2 + 1e-12)
     np.testing.assert_array_equal(set_arm(wanted, zero, step, rng, quantised=False), wanted)

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner3d.simulate.surgeon import lcd_reading, set_arm, verify_shots, write_verify_case, SET_STREAM
+from planner3d.readout.mapping import nearest_on_grid
+from planner3d.simulate.surgeon import set_arm, verify_shots, write_verify_case, SET_STREAM
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, load_case, write_case
 from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene
@@ -43,7 +44,7 @@ def verified(tmp_path_factory):
     step = np.asarray(case.joint_step_deg)
     theta_set = set_arm(plan.joint_angles_display, session.readout_zero_deg, step, stream(SEED, SET_STREAM, 0))
     shots, selections = verify_shots(session, target, theta_set)
-    reading = lcd_reading(theta_set, session.readout_zero_deg, step)
+    reading = nearest_on_grid(theta_set, session.readout_zero_deg, step)
     verify = write_verify_case(case, root / "verify", shots, selections, reading, theta_set)
     verify = load_case(verify.folder)
     result = verify_case(verify, calibration, plan, snap=False)

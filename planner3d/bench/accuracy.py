@@ -20,10 +20,10 @@ Printed:
    12-bit read-out (the same images; only the read-out differs), entry/target snap off and on,
    the planner's default wrist registration and the plain rigid marker fit, and first-round
    success per washer size.
-3. Two proposals against joint quantisation (not what the planner does now): a display of the LCD
-   readings (of the 3^5 around the IK angles) whose line passes closest to the planned points,
-   and setting each joint where its LCD flips between two counts (a sharp, findable angle,
-   assumed to within a tenth of a count) at the best of the 4^5 nearest count edges.
+3. Joint quantisation: the planner's read-out-aware readings (``arm.readout_setting``) against
+   each IK angle rounded alone, and a proposal (not what the planner does): setting each joint
+   where its LCD flips between two counts (a sharp, findable angle, assumed to within a tenth of
+   a count) at the best of the 4^5 nearest count edges.
 4. The error budget: the same batch with one source switched off at a time (click noise: true
    pixels as picks; detection: true blob centroids for spheres and markers; the distortion
    model: the thesis's radial model instead of ours; C-arm re-positioning: the target images
@@ -119,7 +119,7 @@ BUDGET = (
     ("joint quantisation off (read and set exactly)", "quantisation"),
     ("  of which: read exactly at imaging only", "quantisation_read"),
     ("surgeon aims at the exact angle, not the display", "aim_exact"),
-    ("display: best LCD readings of the 3^5 around IK", "grid_best"),
+    ("display: each IK angle rounded alone (not read-out-aware)", "rounded"),
     ("set at count edges (LCD flips; best 4^5 around IK)", "edge"),
     ("all of the above off", "all_off"),
 )
@@ -205,7 +205,7 @@ class Inputs:
 
 def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: CaseTruth, markers: MarkerSet,
           arm: ArmDescription, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
-          aim_exact: bool = False, grid_best: bool = False, edge: bool = False, registration: str | None = None) -> Outcome:  # fmt: skip
+          aim_exact: bool = False, rounded: bool = False, edge: bool = False, registration: str | None = None) -> Outcome:  # fmt: skip
     """Plan from ``inputs``, let the surgeon set the arm, and measure the set line against the truth.
 
     ``registration``: the plan's wrist registration (None: the planner's default).
@@ -213,7 +213,7 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
     step = np.asarray(joint_step_deg(adc_bits))
     options = {} if registration is None else {"registration": registration}
     plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm, **options)
-    theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact, arm if grid_best else None, arm if edge else None)
+    theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact, rounded, arm if edge else None)
     line = set_needle_line(arm, truth.T_world_base, theta_set)
     miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
     offsets = tuple(plane_crossing_offset(line, c, truth.washer_normal) for c in (truth.entry_mm, truth.target_mm))
@@ -227,12 +227,12 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
 
 
 def surgeon_sets(plan: Plan, truth: CaseTruth, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
-                 aim_exact: bool = False, grid_best: ArmDescription | None = None,
+                 aim_exact: bool = False, rounded: bool = False,
                  edge: ArmDescription | None = None) -> Array:  # fmt: skip
     """The true angles (5,) after the surgeon set the arm to the plan by an ``adc_bits`` LCD (``surgeon.set_arm``).
 
-    ``aim_exact``: aim at the exact IK angles instead of the display; ``grid_best`` (the arm): aim
-    at ``best_grid_reading``'s readings; ``edge`` (the arm): set each joint where its LCD flips
+    ``aim_exact``: aim at the exact IK angles instead of the display; ``rounded``: aim at each IK
+    angle rounded alone (``plan.rounding``); ``edge`` (the arm): set each joint where its LCD flips
     between two counts (``best_count_edges``), to within ``EDGE_FLICKER_COUNTS``.
     """
     zero = zero_for_bits(truth.readout_zero_deg, adc_bits)
@@ -240,15 +240,11 @@ def surgeon_sets(plan: Plan, truth: CaseTruth, adc_bits: int, rng: np.random.Gen
     if edge is not None:
         # set at the angle where the LCD flips between two counts, found to within the flicker band
         return best_count_edges(plan, edge, zero, step) + rng.uniform(-EDGE_FLICKER_COUNTS, EDGE_FLICKER_COUNTS, 5) * step
-    if grid_best is not None:
-        wanted = best_grid_reading(plan, grid_best, zero, step)
+    if rounded:
+        wanted = plan.rounding.theta_deg
     else:
         wanted = plan.joint_angles_deg if (aim_exact or not quantised) else plan.joint_angles_display
     return set_arm(wanted, zero, step, rng, quantised=quantised)
-
-
-#: (243, 5): every combination of one count down, none, one count up on the five joints.
-_NEIGHBOURS = np.stack(np.meshgrid(*[(-1.0, 0.0, 1.0)] * 5, indexing="ij"), axis=-1).reshape(-1, 5)
 
 
 #: Half-width of the band where the LCD flickers between two counts, in counts (an assumption:
@@ -274,13 +270,6 @@ def best_count_edges(plan: Plan, arm: ArmDescription, zero_deg: Array, step_deg:
     """The count edges (5,) (angles where the LCD flips, ``zero + (k + 1/2) step``) near the plan whose
     needle line passes closest to the planned points: a proposed way of setting (module docstring)."""
     return _closest_line(plan, arm, nearest_on_grid(plan.joint_angles_deg, zero_deg, step_deg) + _EDGES * step_deg)
-
-
-def best_grid_reading(plan: Plan, arm: ArmDescription, zero_deg: Array, step_deg: Array) -> Array:
-    """The LCD readings (5,) near the plan whose needle line (at the counts' centres) passes closest to
-    the planned entry and target in the plan's base frame: a quantisation-aware display (a proposal;
-    the planner itself shows the angles rounded to the step)."""
-    return _closest_line(plan, arm, nearest_on_grid(plan.joint_angles_deg, zero_deg, step_deg) + _NEIGHBOURS * step_deg)
 
 
 def zero_for_bits(zero_10bit_deg: Array, adc_bits: int) -> Array:
@@ -460,7 +449,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
         run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
         run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)
         run("aim_exact", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, aim_exact=True)
-        run("grid_best", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, grid_best=True)
+        run("rounded", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, rounded=True)
         run("edge", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, edge=True)
     if not full:
         return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start)

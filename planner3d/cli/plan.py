@@ -55,7 +55,12 @@ def plan_table(plan: Plan, step_deg) -> str:
     for i, (value, step) in enumerate(zip(plan.joint_angles_display, step_deg), 1):
         decimals = 2 if step < 0.1 else 1
         lines.append(f"  theta{i} = {value:8.{decimals}f} deg   (step {step:.3f} deg)")
-    lines.append(f"Insertion depth (gyro-centre to target): {plan.insertion_depth_mm:.1f} mm")
+    lines.append(f"Insertion depth (gyro-centre to target): {plan.setting.insertion_depth_mm:.1f} mm")
+    lines.append(
+        f"Gyro-centre {plan.setting.gyro_offset_mm:.1f} mm before the entry; at these readings the needle line passes "
+        f"{plan.setting.target_miss_mm:.2f} mm from the target and {plan.setting.entry_miss_mm:.2f} mm from the entry "
+        f"(each angle rounded alone: {plan.rounding.target_miss_mm:.2f} / {plan.rounding.entry_miss_mm:.2f} mm)"
+    )
     lines.append("Reachable: yes" if plan.reachable else "NOT REACHABLE: " + "; ".join(plan.reasons) + " (angles shown are the closest reachable alternative)")
     lines.append(f"Wrist markers: {plan.marker_reprojection_px:.2f} px (RMS) from their picks after registration; rigid-fit residual {plan.registration_rms_mm:.2f} mm")
     lines += [f"  warning: {flag}" for flag in plan.flags]

@@ -85,10 +85,13 @@ def joint_step_deg(adc_bits: int = 10) -> tuple[float, ...]:
 
 
 DEFAULT_JOINT_STEP_DEG = joint_step_deg(10)
+#: The largest ``gyro_offset_range_mm`` accepted: beyond it the gyro-centre could leave the
+#: needle guide's travel before the entry (an assumption of the set-up, mm).
+MAX_GYRO_OFFSET_RANGE_MM = 50.0
 
 _KNOWN_KEYS = {
     "format", "version", "title", "calibration_object", "wrist_markers", "arm", "carm", "views",
-    "joint_angles_deg", "joint_step_deg", "gyro_offset_mm", "selections", "ground_truth",
+    "joint_angles_deg", "joint_step_deg", "gyro_offset_mm", "gyro_offset_range_mm", "selections", "ground_truth",
     "calibration_from",
 }  # fmt: skip
 
@@ -217,6 +220,9 @@ class RecordedCase:
         joint_angles_deg: θ1…θ5 read off the arm at the target images, or None (calibration only).
         joint_step_deg: the read-out resolution per joint (default: 10-bit).
         gyro_offset_mm: gyro-centre distance before the entry point, or None (calibration only).
+        gyro_offset_range_mm: how far (+-) the planner may move the gyro-centre from
+            ``gyro_offset_mm`` to set the needle line closer on the LCD grid, or None (the
+            planner's default, ``arm.readout_setting.GYRO_OFFSET_RANGE_MM``).
         selections: per view name the recorded picks, or None (a trainee's case).
         ground_truth: the truth, or None.
         calibration_from: the sibling case folder whose calibration images this case uses, or None.
@@ -233,6 +239,7 @@ class RecordedCase:
     joint_angles_deg: tuple[float, ...] | None = None
     joint_step_deg: tuple[float, ...] = DEFAULT_JOINT_STEP_DEG
     gyro_offset_mm: float | None = None
+    gyro_offset_range_mm: float | None = None
     selections: Mapping[str, ViewSelection] | None = None
     ground_truth: GroundTruth | None = None
     calibration_from: str | None = None
@@ -388,6 +395,10 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
         p.add("gyro_offset_mm", "missing (a case with target images needs it, mm)")
     elif gyro is not None and not (_is_number(gyro) and gyro >= 0):
         p.add("gyro_offset_mm", f"must be a number >= 0 (mm), got {gyro!r}")
+    gyro_range = data.get("gyro_offset_range_mm")
+    if gyro_range is not None and not (_is_number(gyro_range) and 0 <= gyro_range <= MAX_GYRO_OFFSET_RANGE_MM):
+        p.add("gyro_offset_range_mm", f"must be a number from 0 to {MAX_GYRO_OFFSET_RANGE_MM:g} (mm), got {gyro_range!r}")
+        gyro_range = None
     selections = _parse_selections(data.get("selections"), views, p)
     truth = _parse_truth(data.get("ground_truth"), views, p)
     return RecordedCase(
@@ -400,6 +411,7 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
         joint_angles_deg=angles,
         joint_step_deg=steps if steps is not None else DEFAULT_JOINT_STEP_DEG,
         gyro_offset_mm=float(gyro) if _is_number(gyro) else None,
+        gyro_offset_range_mm=None if gyro_range is None else float(gyro_range),
         selections=selections,
         ground_truth=truth,
         calibration_from=calibration_from,
@@ -761,6 +773,8 @@ def case_to_json(case: RecordedCase) -> dict:
     out["joint_step_deg"] = list(case.joint_step_deg)
     if case.gyro_offset_mm is not None:
         out["gyro_offset_mm"] = case.gyro_offset_mm
+    if case.gyro_offset_range_mm is not None:
+        out["gyro_offset_range_mm"] = case.gyro_offset_range_mm
     if case.selections is not None:
         out["selections"] = {
             name: {

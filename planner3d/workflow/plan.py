@@ -15,6 +15,9 @@
 4. World -> base through the wrist (eqs. 5.1, 5.3) with the joint angles read at imaging.
 5. The needle along entry -> target, the gyro-centre ``gyro_offset_mm`` before the entry, IK
    (5.3.1), the insertion depth from the gyro-centre to the target.
+6. The set-up on the LCD grid (``arm.readout_setting``, beyond the thesis): the readings, and
+   the gyro-centre offset within ``gyro_offset_range_mm`` of the requested one, whose needle line
+   at the counts' centres passes closest to entry and target -- not each angle rounded alone.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy.typing as npt
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
+from planner3d.arm.readout_setting import GYRO_OFFSET_RANGE_MM, ReadoutSetting, readout_aware_setting, rounded_setting
 from planner3d.detection.snap import SnapResult, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.detection.wrist_markers import marker_candidates, snap_to_candidate
@@ -36,7 +40,6 @@ from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_project
 from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
 from planner3d.io.case import RecordedCase, ViewSelection
 from planner3d.io.marker_files import MarkerSet
-from planner3d.readout.mapping import nearest_on_grid
 from planner3d.targeting.registration import (
     MARKER_IDS,
     T_base_world,
@@ -77,11 +80,14 @@ class Plan:
     """The five angles to set, and everything they were made from.
 
     Attributes:
-        joint_angles_deg: shape (5,), θ1…θ5 from IK (the closest alternative if unreachable).
-        joint_angles_display: shape (5,), the same rounded to the read-out step, as the LCD shows.
+        joint_angles_deg: shape (5,), θ1…θ5 from IK (the closest alternative if unreachable), exact.
+        joint_angles_display: shape (5,), the LCD readings to set: ``setting.theta_deg``.
         reachable, reasons: IK's verdict and why not.
         gyro_centre_base_mm, needle_direction_base: the requested gyro-centre and direction, base frame.
-        insertion_depth_mm: gyro-centre to target along the needle, mm.
+        insertion_depth_mm: requested gyro-centre to target along the needle, mm.
+        setting: the arm as set by its LCD (``arm.readout_setting``): the read-out-aware choice of
+            readings and gyro-centre offset, with the needle line it gives and its predicted miss.
+        rounding: the same for each IK angle rounded to its nearest reading (for comparison).
         entry_world_mm, target_world_mm: triangulated entry and target, world mm.
         markers_world_mm: marker id -> (3,), triangulated markers, world mm.
         T_world_wrist, T_world_base: (4, 4) registration results.
@@ -115,17 +121,35 @@ class Plan:
     flags: tuple[str, ...]
     picks: dict[str, Picks]
     ik: IKSolution
+    setting: ReadoutSetting
+    rounding: ReadoutSetting
 
     def to_dict(self) -> dict:
-        """The JSON object of ``planner3d plan --json`` (../shared/spec/recorded-case.md)."""
+        """The JSON object of ``planner3d plan --json`` (the recorded-case spec's contract).
+
+        ``joint_angles_deg``, ``gyro_centre_base_mm``, ``needle_direction_base`` and
+        ``insertion_depth_mm`` describe the set-up chosen on the LCD grid exactly (``setting``);
+        ``joint_angles_ik_deg`` and ``requested`` the exact request it approximates.
+        """
         return {
-            "joint_angles_deg": self.joint_angles_deg.tolist(),
+            "joint_angles_deg": self.setting.theta_deg.tolist(),
             "reachable": self.reachable,
             "reasons": list(self.reasons),
-            "gyro_centre_base_mm": self.gyro_centre_base_mm.tolist(),
-            "needle_direction_base": self.needle_direction_base.tolist(),
-            "insertion_depth_mm": self.insertion_depth_mm,
+            "gyro_centre_base_mm": self.setting.gyro_centre_mm.tolist(),
+            "needle_direction_base": self.setting.needle_direction.tolist(),
+            "insertion_depth_mm": self.setting.insertion_depth_mm,
             "joint_angles_display_deg": self.joint_angles_display.tolist(),
+            "joint_angles_ik_deg": self.joint_angles_deg.tolist(),
+            "requested": {
+                "gyro_centre_base_mm": self.gyro_centre_base_mm.tolist(),
+                "needle_direction_base": self.needle_direction_base.tolist(),
+                "insertion_depth_mm": self.insertion_depth_mm,
+            },
+            "readout_setting": {
+                "gyro_offset_mm": self.setting.gyro_offset_mm,
+                "predicted_miss_mm": {"entry": self.setting.entry_miss_mm, "target": self.setting.target_miss_mm},
+                "rounding_miss_mm": {"entry": self.rounding.entry_miss_mm, "target": self.rounding.target_miss_mm},
+            },
             "entry_world_mm": self.entry_world_mm.tolist(),
             "target_world_mm": self.target_world_mm.tolist(),
             "T_world_base": self.T_world_base.tolist(),
@@ -226,7 +250,9 @@ def plan_case(
     images = images or {n: case.load_image(n, "target") for n in names}
     picks = {n: refine_picks(images[n], selections[n], markers, marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))), snap) for n in names}
     views = calibration.views
-    return plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm, np.asarray(case.joint_step_deg), arm, registration)
+    offset_range = GYRO_OFFSET_RANGE_MM if case.gyro_offset_range_mm is None else case.gyro_offset_range_mm
+    return plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm,
+                           np.asarray(case.joint_step_deg), arm, registration, offset_range)  # fmt: skip
 
 
 def plan_from_picks(
@@ -238,8 +264,9 @@ def plan_from_picks(
     joint_step_deg: Array,
     arm: ArmDescription,
     registration: str = "refined",
+    gyro_offset_range_mm: float = GYRO_OFFSET_RANGE_MM,
 ) -> Plan:
-    """Steps 2-5 of the module docstring on already refined picks."""
+    """Steps 2-6 of the module docstring on already refined picks."""
     (n1, v1), (n2, v2) = views.items()
     labels = list(MARKER_IDS) + ["entry", "target"]
     x1 = np.array([picks[n1].wrist_markers[m] for m in MARKER_IDS] + [picks[n1].entry, picks[n1].target])
@@ -273,12 +300,16 @@ def plan_from_picks(
     # the LCD's readings lie on a grid shifted by each potentiometer's zero (thesis 7.4.4); the
     # imaging-time angles were read off it, so they fix the shift (plain multiples of the step
     # would put the surgeon up to a whole count off)
-    display = nearest_on_grid(ik.theta_deg, theta_imaging_deg, joint_step_deg)
+    rounding = rounded_setting(arm, ik.theta_deg, theta_imaging_deg, joint_step_deg, entry_base, target_base)
+    setting = None
+    if ik.reachable:
+        setting = readout_aware_setting(arm, entry_base, target_base, gyro_offset_mm, theta_imaging_deg, joint_step_deg, gyro_offset_range_mm)
+    setting = setting or rounding
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
     return Plan(
         joint_angles_deg=ik.theta_deg,
-        joint_angles_display=display,
+        joint_angles_display=setting.theta_deg,
         reachable=ik.reachable,
         reasons=ik.reasons,
         gyro_centre_base_mm=gyro,
@@ -296,6 +327,8 @@ def plan_from_picks(
         flags=flags,
         picks=picks,
         ik=ik,
+        setting=setting,
+        rounding=rounding,
     )
 
 

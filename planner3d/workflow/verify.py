@@ -279,7 +279,7 @@ class Verification:
             "needle_origin_world_mm": self.line.origin_mm.tolist(),
             "needle_direction_world": self.line.direction.tolist(),
             "registration_rms_mm": self.registration_rms_mm,
-            "second_round_joint_angles_deg": None if self.second_round is None else self.second_round.joint_angles_deg.tolist(),
+            "second_round_joint_angles_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
             "second_round_display_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
             "correction_deg": None if self.second_round is None else self.correction_deg.tolist(),
         }
@@ -342,7 +342,7 @@ def verify_case(
         second = plan_case(case, calibration, selections=block.selections, joint_angles_deg=block.joint_angles_deg,
                            snap=snap, images=images, **options)  # fmt: skip
         T_world_wrist = second.T_world_wrist
-        correction = second.joint_angles_deg - np.asarray(block.joint_angles_deg)
+        correction = second.joint_angles_display - np.asarray(block.joint_angles_deg)  # reading to reading, whole counts
     line = needle_line_from_wrist(T_world_wrist)
     miss_entry, miss_target = (float(v) for v in miss_distance(line, np.array([plan.entry_world_mm, plan.target_world_mm])))
     if second is not None:

@@ -19,6 +19,7 @@ from planner3d.io.case import (
     RecordedCase,
     ViewSelection,
     ViewTruth,
+    case_files,
     joint_step_deg,
     load_case,
     trainee_copy,
@@ -124,6 +125,18 @@ def test_write_of_an_invalid_case_leaves_nothing(tmp_path: Path, hardware_dir: P
     assert list(tmp_path.iterdir()) == []
 
 
+def test_gyro_offset_range_is_optional_and_round_trips(good_case: Path, tmp_path: Path, hardware_dir: Path) -> None:
+    assert load_case(good_case).gyro_offset_range_mm is None
+    edited = tmp_path / "edited"
+    shutil.copytree(good_case, edited)
+    _edit(edited, _set("gyro_offset_range_mm", 5.0))
+    case = load_case(edited)
+    assert case.gyro_offset_range_mm == 5.0
+    again = tmp_path / "again"
+    write_case(case, again, case_files(case))
+    assert load_case(again).gyro_offset_range_mm == 5.0
+
+
 def test_joint_step_default_is_ten_bit() -> None:
     assert DEFAULT_JOINT_STEP_DEG[0] == pytest.approx(0.264, abs=1e-3)
     assert DEFAULT_JOINT_STEP_DEG[4] == pytest.approx(0.352, abs=1e-3)
@@ -169,6 +182,8 @@ MALFORMED = {
     "bad ground truth": (_set("ground_truth.target_world_mm", [1, 2]), "'ground_truth.target_world_mm': must be a 3 array"),
     "bad P": (_set("ground_truth.views.0deg.target_P", [[1, 2]]), "target_P': must be a 3 x 4 array"),
     "missing gyro offset": (_set("gyro_offset_mm", _DELETE), "'gyro_offset_mm': missing"),
+    "negative gyro offset range": (_set("gyro_offset_range_mm", -1), "'gyro_offset_range_mm': must be a number from 0 to"),
+    "huge gyro offset range": (_set("gyro_offset_range_mm", 1e6), "'gyro_offset_range_mm': must be a number from 0 to"),
     "calibration_from not a sibling": (_set("calibration_from", "../x"), "'calibration_from': must name a sibling"),
 }
 

@@ -76,9 +76,28 @@ def test_the_plan_is_consistent_with_forward_kinematics(planned):
     T = forward_kinematics(load_arm(case.arm_path()), plan.joint_angles_deg)
     np.testing.assert_allclose(T[:3, 3], plan.gyro_centre_base_mm, atol=1e-6)
     np.testing.assert_allclose(-T[:3, 0], plan.needle_direction_base, atol=1e-9)
-    step = np.asarray(case.joint_step_deg)
-    assert np.all(np.abs(plan.joint_angles_display - plan.joint_angles_deg) <= step / 2 + 1e-9)
     assert plan.insertion_depth_mm == pytest.approx(case.gyro_offset_mm + np.linalg.norm(plan.target_world_mm - plan.entry_world_mm), rel=1e-6)
+
+
+def test_the_lcd_setting_is_on_the_grid_near_ik_and_described_exactly(planned):
+    """The readings to set lie on the LCD grid the imaging angles were read from, near IK's
+    angles; the JSON's gyro-centre, direction and depth are those of the arm set exactly to them
+    (forward kinematics); the line passes no farther from the points than plain rounding's."""
+    case, _, plan = planned
+    step, zero = np.asarray(case.joint_step_deg), np.asarray(case.joint_angles_deg)
+    counts = (plan.joint_angles_display - zero) / step
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    assert np.all(np.abs(plan.joint_angles_display - plan.joint_angles_deg) <= 3.0)  # a 10 mm gyro move turns joints ~2°
+    data = plan.to_dict()
+    T = forward_kinematics(load_arm(case.arm_path()), data["joint_angles_deg"])
+    np.testing.assert_allclose(T[:3, 3], data["gyro_centre_base_mm"], atol=1e-6)
+    np.testing.assert_allclose(-T[:3, 0], data["needle_direction_base"], atol=1e-9)
+    target_base = transform_points(invert_rigid(plan.T_world_base), plan.target_world_mm)
+    foot = T[:3, 3] - data["insertion_depth_mm"] * T[:3, 0]
+    assert np.linalg.norm(np.cross(target_base - T[:3, 3], -T[:3, 0])) == pytest.approx(plan.setting.target_miss_mm, abs=1e-6)
+    assert np.linalg.norm(foot - target_base) == pytest.approx(plan.setting.target_miss_mm, abs=1e-6)
+    assert abs(plan.setting.gyro_offset_mm - case.gyro_offset_mm) <= 10.5
+    assert max(plan.setting.entry_miss_mm, plan.setting.target_miss_mm) <= max(plan.rounding.entry_miss_mm, plan.rounding.target_miss_mm) + 1e-6
 
 
 def test_wrist_markers_are_labelled_automatically(simulated_case):

@@ -71,7 +71,7 @@ def test_second_round_is_a_small_correction_from_the_angles_read(verified):
     r = verified["result"]
     assert r.second_round is not None and r.second_round.reachable
     assert np.all(np.abs(r.correction_deg) < 4.0)
-    np.testing.assert_allclose(r.correction_deg, r.second_round.joint_angles_deg - verified["reading"], atol=1e-4)  # the block keeps 4 decimals
+    np.testing.assert_allclose(r.correction_deg, r.second_round.joint_angles_display - verified["reading"], atol=1e-4)  # the block keeps 4 decimals
 
 
 def test_the_source_case_is_left_alone_and_the_block_round_trips(verified):
@@ -149,7 +149,7 @@ def test_plan_command_prints_the_verification_next_to_the_contract(verified, cap
     data = json.loads(capsys.readouterr().out)
     for key in ("joint_angles_deg", "reachable", "reasons", "gyro_centre_base_mm", "needle_direction_base", "insertion_depth_mm"):
         assert key in data
-    np.testing.assert_allclose(data["joint_angles_deg"], verified["plan"].joint_angles_deg, atol=1e-9)
+    np.testing.assert_allclose(data["joint_angles_deg"], verified["plan"].joint_angles_display, atol=1e-9)
     assert data["verify"]["miss_target_mm"] == pytest.approx(verified["result"].miss_target_mm, abs=1e-9)
     assert len(data["verify"]["correction_deg"]) == 5
     assert main(["plan", str(verified["verify"].folder), "--no-snap"]) == 0

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import trimesh
-from scipy.spatial.transform import Rotation
 
 from planner3d.arm.description import N_JOINTS, ArmDescription
 from planner3d.arm.kinematics import dh_transform
+from planner3d.geometry.transforms import euler_from_matrix
 
 URDF_PATH = "urdf/needle_arm.urdf"
 MESH_FOLDER = "meshes"
@@ -183,7 +183,7 @@ def _stl_triangles(data: bytes) -> npt.NDArray[np.float32] | None:
 
 def _joint(robot: ET.Element, name: str, kind: str, parent: str, child: str, origin_mm: np.ndarray) -> ET.Element:
     joint = ET.SubElement(robot, "joint", name=name, type=kind)
-    rpy = Rotation.from_matrix(origin_mm[:3, :3]).as_euler("xyz")  # URDF rpy: R = Rz(yaw) Ry(pitch) Rx(roll)
+    rpy = euler_from_matrix(origin_mm[:3, :3], "xyz")  # URDF rpy: R = Rz(yaw) Ry(pitch) Rx(roll)
     ET.SubElement(joint, "origin", xyz=" ".join(_fmt(v * _MM) for v in origin_mm[:3, 3]), rpy=" ".join(_fmt(v) for v in rpy))
     ET.SubElement(joint, "parent", link=parent)
     ET.SubElement(joint, "child", link=child)

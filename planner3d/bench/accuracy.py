@@ -57,9 +57,10 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.quality import QualityReport
 from planner3d.io.case import RecordedCase, joint_step_deg, load_case, write_case
-from planner3d.io.marker_files import MarkerSet
+from planner3d.geometry.markers import MarkerSet, MARKER_IDS
 from planner3d.simulate.library import GYRO_OFFSET_MM, LIBRARY_SEED, library_dir, library_plan, make_scene
-from planner3d.simulate.scene import Phantom1, transform
+from planner3d.simulate.scene import Phantom1
+from planner3d.geometry.transforms import invert_rigid, transform_points
 from planner3d.simulate.theatre import (
     Targeting,
     blob_centres_raw,
@@ -70,7 +71,6 @@ from planner3d.simulate.theatre import (
     targeting,
 )
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
-from planner3d.targeting.registration import MARKER_IDS
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
 from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
 from planner3d.workflow.verify import parse_verify, verify_case
@@ -217,11 +217,11 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
     line = set_needle_line(arm, truth.T_world_base, theta_set)
     miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
     offsets = tuple(plane_crossing_offset(line, c, truth.washer_normal) for c in (truth.entry_mm, truth.target_mm))
-    T_bw_true = np.linalg.inv(truth.T_world_base)
-    T_bw_plan = np.linalg.inv(plan.T_world_base)
+    T_bw_true = invert_rigid(truth.T_world_base)
+    T_bw_plan = invert_rigid(plan.T_world_base)
     true_pts = np.array([truth.entry_mm, truth.target_mm])
     planned = np.array([plan.entry_world_mm, plan.target_world_mm])
-    base_err = np.linalg.norm(transform(T_bw_plan, planned) - transform(T_bw_true, true_pts), axis=1)
+    base_err = np.linalg.norm(transform_points(T_bw_plan, planned) - transform_points(T_bw_true, true_pts), axis=1)
     return Outcome(label, variant, truth.washer_inner_mm, plan.reachable, tuple(plan.reasons), float(miss_entry), float(miss_target), offsets,  # type: ignore[arg-type]
                    tuple(np.linalg.norm(planned - true_pts, axis=1).tolist()), tuple(base_err.tolist()))  # fmt: skip
 
@@ -262,7 +262,7 @@ def _closest_line(plan: Plan, arm: ArmDescription, candidates: Array) -> Array:
     """The candidate joint angles (5,) of ``candidates`` (K, 5) whose needle line passes closest
     (worst of entry and target) to the planned points in the plan's base frame."""
     T = forward_kinematics(arm, candidates)
-    points = transform(np.linalg.inv(plan.T_world_base), np.array([plan.entry_world_mm, plan.target_world_mm]))
+    points = transform_points(invert_rigid(plan.T_world_base), np.array([plan.entry_world_mm, plan.target_world_mm]))
     origin, direction = T[:, :3, 3], -T[:, :3, 0]
     v = points[None] - origin[:, None]
     along = np.einsum("kpi,ki->kp", v, direction)
@@ -399,7 +399,7 @@ def truth_calibration(case: RecordedCase, calibration: CaseCalibration) -> dict[
 def true_marker_picks(target: Targeting, markers: MarkerSet, arm: ArmDescription, entry_target: dict) -> dict[str, Picks]:
     """Picks with the markers at their true blob centroids and entry/target as given (view -> (2, 2))."""
     T_world_wrist = target.T_world_base @ forward_kinematics(arm, target.theta_true_deg)
-    world = transform(T_world_wrist, markers.centres_mm)
+    world = transform_points(T_world_wrist, markers.centres_mm)
     out = {}
     for name, shot in target.shots.items():
         blobs = dict(zip(markers.ids, blob_centres_raw(shot.exposure, world, markers.diameters_mm)))

@@ -67,13 +67,13 @@ def simulated_target_views(scene: str, seed: int, **options) -> dict[str, Target
     """
     from planner3d.arm.kinematics import forward_kinematics
     from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene
-    from planner3d.simulate.scene import transform
+    from planner3d.geometry.transforms import transform_points
     from planner3d.simulate.theatre import draw_session, targeting
 
     session = draw_session(seed, None)
     shot = targeting(session, make_scene(scene, session, **options), 0, GYRO_OFFSET_MM[scene])
     T_world_wrist = shot.T_world_base @ forward_kinematics(session.arm, shot.theta_true_deg)
-    markers_world = transform(T_world_wrist, session.markers.centres_mm)
+    markers_world = transform_points(T_world_wrist, session.markers.centres_mm)
     views = {}
     for name, selection in shot.selections.items():
         exposure = shot.shots[name].exposure

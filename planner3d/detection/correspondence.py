@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 import scipy.optimize
-from scipy.spatial.transform import Rotation
 
 from planner3d.errors import DegenerateConfigurationError, PlannerError
 from planner3d.geometry.calibration import calibrate_view
 from planner3d.geometry.camera import dlt_camera, project
+from planner3d.geometry.transforms import matrix_from_euler
 
 Array = npt.NDArray[np.float64]
 
@@ -106,7 +106,7 @@ def search_pose(X_world: Array, detections: Array, P_nominal: Array, image_centr
     centroid = X_world.mean(axis=0)
 
     def predict(tilt_x: float, tilt_y: float, roll: float, flip: np.ndarray) -> Array:
-        R = Rotation.from_euler("xy", [tilt_x, tilt_y], degrees=True).as_matrix()
+        R = matrix_from_euler("xy", [tilt_x, tilt_y], degrees=True)
         p = project(P_nominal, (X_world - centroid) @ R.T + centroid) - image_centre
         c, s = np.cos(np.radians(roll)), np.sin(np.radians(roll))
         return p @ np.array([[c, -s], [s, c]]).T @ flip.T + image_centre

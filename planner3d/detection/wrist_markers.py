@@ -20,8 +20,8 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
 from planner3d.geometry.stereo import triangulate_raw
-from planner3d.io.marker_files import MarkerSet
-from planner3d.targeting.registration import rigid_fit
+from planner3d.geometry.markers import MarkerSet
+from planner3d.geometry.transforms import rigid_fit
 
 Array = npt.NDArray[np.float64]
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import scipy.optimize
@@ -25,6 +24,7 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.camera import decompose_projection, dlt_camera, from_homogeneous, normalise_projection, project, to_homogeneous
 from planner3d.geometry.checks import check_points, check_same_count
 from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
+from planner3d.geometry.transforms import matrix_from_rotvec, rotvec_from_matrix
 
 Array = npt.NDArray[np.float64]
 
@@ -151,7 +151,7 @@ def refine_view(
     towards its starting value, since centre and decentring terms are nearly interchangeable.
     """
     K, R, C = decompose_projection(start.P)
-    camera0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], cv2.Rodrigues(R)[0][:, 0], C])
+    camera0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], rotvec_from_matrix(R), C])
     distortion0 = start.distortion.parameters()
     free_centre = isinstance(start.distortion, IntensifierDistortion)
     centre0 = np.asarray(start.distortion.centre_px)
@@ -161,7 +161,7 @@ def refine_view(
     def camera(params: Array) -> Array:
         fx, fy, skew, cx, cy = params[:5]
         K_ = np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        R_ = cv2.Rodrigues(params[5:8])[0]
+        R_ = matrix_from_rotvec(params[5:8])
         return K_ @ np.hstack([R_, -(R_ @ params[8:11])[:, np.newaxis]])
 
     def residuals(params: Array) -> Array:

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.geometry.camera import projection_from_krc
+from planner3d.geometry.transforms import rotation_x, rotation_y, rotation_z
 
 Array = npt.NDArray[np.float64]
 
@@ -77,24 +78,6 @@ class CArmPose:
     shift_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     roll_deg: float = 0.0
     principal_offset_px: tuple[float, float] = (0.0, 0.0)
-
-
-def rotation_x(angle_deg: float) -> Array:
-    """(3, 3) right-hand rotation about +x."""
-    c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rotation_y(angle_deg: float) -> Array:
-    """(3, 3) right-hand rotation about +y."""
-    c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rotation_z(angle_deg: float) -> Array:
-    """(3, 3) right-hand rotation about +z."""
-    c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def c_transform(geometry: CArmGeometry, pose: CArmPose) -> tuple[Array, Array]:

@@ -61,7 +61,8 @@ import numpy.typing as npt
 
 from planner3d.errors import PlannerError
 from planner3d.io.images import read_image, write_bytes_atomic, write_image
-from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
+from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
+from planner3d.geometry.markers import MarkerSet
 
 FORMAT = "planner3d-case"
 VERSION = 1

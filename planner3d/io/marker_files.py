@@ -7,58 +7,14 @@ Both are CSV with ``#`` comment lines and a header naming at least ``id``, ``x_m
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.geometry.markers import MarkerSet
 
 _REQUIRED = ("id", "x_mm", "y_mm", "z_mm", "diameter_mm")
-
-
-@dataclass(frozen=True, eq=False)
-class MarkerSet:
-    """Named spherical markers with known centres in one rigid frame.
-
-    Attributes:
-        ids: marker names, in file order (``"0"``…``"34"`` or ``"M1"``…``"M4"``).
-        centres_mm: shape (N, 3), sphere centres in the file's frame, mm.
-        diameters_mm: shape (N,), sphere diameters, mm.
-        groups: per marker the ``level`` (calibration object) or ``line`` (wrist markers) column,
-            ``""`` where the file has neither.
-        source: the file it was read from (for messages).
-    """
-
-    ids: tuple[str, ...]
-    centres_mm: npt.NDArray[np.float64]
-    diameters_mm: npt.NDArray[np.float64]
-    groups: tuple[str, ...]
-    source: str = ""
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-    def index(self, marker_id: str) -> int:
-        """Row of ``marker_id``; PlannerError naming the known ids if absent."""
-        try:
-            return self.ids.index(marker_id)
-        except ValueError:
-            raise PlannerError(
-                f"{self.source or 'marker set'}: no marker named {marker_id!r} "
-                f"(known: {', '.join(self.ids)})"
-            ) from None
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, MarkerSet):
-            return NotImplemented
-        return (
-            self.ids == other.ids
-            and self.groups == other.groups
-            and np.array_equal(self.centres_mm, other.centres_mm)
-            and np.array_equal(self.diameters_mm, other.diameters_mm)
-        )
 
 
 def read_marker_file(path: str | Path, group_column: str | None = None) -> MarkerSet:

@@ -16,8 +16,8 @@ import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription
 from planner3d.arm.kinematics import frame_poses
-from planner3d.io.marker_files import MarkerSet
-from planner3d.geometry.carm import rotation_z
+from planner3d.geometry.markers import MarkerSet
+from planner3d.geometry.transforms import invert_rigid, rotation_z, transform_from, transform_points
 from planner3d.simulate.raycast import Body, box, ellipsoid, half_cylinder_shell, ring, rod, sphere, tube
 
 Array = npt.NDArray[np.float64]
@@ -40,19 +40,6 @@ MU_PER_MM = types.MappingProxyType(
 BED_TOP_MM = -170.0
 
 
-def transform(T: npt.ArrayLike, points: npt.ArrayLike) -> Array:
-    """Apply a (4, 4) rigid transform to points (N, 3) -> (N, 3)."""
-    T = np.asarray(T, dtype=np.float64)
-    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
-
-
-def pose_matrix(R: npt.ArrayLike, t: npt.ArrayLike) -> Array:
-    """(4, 4) from a rotation (3, 3) and a translation (3,)."""
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T
-
-
 def calibration_object_bodies(spheres: MarkerSet, plate_thickness_mm: float = 10.0) -> list[Body]:
     """The 35 steel spheres in their perspex levels (world frame = the object's frame).
 
@@ -68,14 +55,14 @@ def calibration_object_bodies(spheres: MarkerSet, plate_thickness_mm: float = 10
         lo, hi = c.min(axis=0) - 10.0, c.max(axis=0) + 10.0
         centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, c[:, 2].mean()])
         size = np.array([hi[0] - lo[0], hi[1] - lo[1], plate_thickness_mm])
-        bodies.append(box(f"perspex level {level}", pose_matrix(np.eye(3), centre), size, MU_PER_MM["perspex"]))
+        bodies.append(box(f"perspex level {level}", transform_from(np.eye(3), centre), size, MU_PER_MM["perspex"]))
     return bodies
 
 
 def bed_bodies(T_world_bed: npt.ArrayLike) -> list[Body]:
     """The carbon-fibre table top (20 mm, 520 mm wide) under everything."""
-    centre = transform(T_world_bed, [[0.0, 0.0, BED_TOP_MM - 10.0]])[0]
-    T = pose_matrix(np.asarray(T_world_bed)[:3, :3], centre)
+    centre = transform_points(T_world_bed, [[0.0, 0.0, BED_TOP_MM - 10.0]])[0]
+    T = transform_from(np.asarray(T_world_bed)[:3, :3], centre)
     return [box("table top", T, (520.0, 2000.0, 20.0), MU_PER_MM["carbon_fibre"])]
 
 
@@ -111,11 +98,11 @@ class Phantom1:
 
     def frame(self, T_world_bed: npt.ArrayLike) -> Array:
         """(4, 4) the phantom's frame in the world."""
-        return np.asarray(T_world_bed) @ pose_matrix(rotation_z(self.yaw_deg), self.centre_bed_mm)
+        return np.asarray(T_world_bed) @ transform_from(rotation_z(self.yaw_deg), self.centre_bed_mm)
 
     def entry_target_world(self, T_world_bed: npt.ArrayLike) -> tuple[Array, Array]:
         """(entry (3,), target (3,)) world mm: the washer centres, upper first."""
-        e, t = transform(self.frame(T_world_bed), self._local())
+        e, t = transform_points(self.frame(T_world_bed), self._local())
         return e, t
 
     def washer_normal_world(self, T_world_bed: npt.ArrayLike) -> Array:
@@ -131,13 +118,13 @@ class Phantom1:
             for k, c in zip(("entry", "target"), self.entry_target_world(T_world_bed))
         ]
         # the sponge stands on the frame's 5 mm base on the bed and covers the upper washer by 20 mm
-        height_on_bed = transform(np.linalg.inv(np.asarray(T_world_bed)), F[None, :3, 3])[0][2]
+        height_on_bed = transform_points(invert_rigid(T_world_bed), F[None, :3, 3])[0][2]
         bottom, top = BED_TOP_MM + 5.0, height_on_bed + self.vertical_offset_mm / 2 + 20.0
         sponge_centre = np.array([0.0, 0.0, (top + bottom) / 2 - height_on_bed])
-        parts = [box("sponge", F @ pose_matrix(np.eye(3), sponge_centre), (110.0, 110.0, top - bottom), MU_PER_MM["sponge"])]
+        parts = [box("sponge", F @ transform_from(np.eye(3), sponge_centre), (110.0, 110.0, top - bottom), MU_PER_MM["sponge"])]
         wall = 0.6 * (top - bottom)  # the frame's walls hold the lower part of the sponge
         for k, (dx, dy, sx, sy) in enumerate(((-62, 0, 10, 134), (62, 0, 10, 134), (0, -62, 114, 10), (0, 62, 114, 10))):
-            T = F @ pose_matrix(np.eye(3), [dx, dy, bottom + wall / 2 - height_on_bed])
+            T = F @ transform_from(np.eye(3), [dx, dy, bottom + wall / 2 - height_on_bed])
             parts.append(box(f"wooden frame {k}", T, (sx, sy, wall), MU_PER_MM["wood"]))
         return washers + parts
 
@@ -148,7 +135,7 @@ class Phantom1:
 def _abdomen(T_world_bed: npt.ArrayLike, x_mm: float, y_mm: float) -> Body:
     """A bent foam sheet (half a cylindrical shell along the bed) as the abdomen (thesis 7.2.4)."""
     T = np.asarray(T_world_bed)
-    frame = T @ pose_matrix(np.eye(3), [x_mm, y_mm, BED_TOP_MM])
+    frame = T @ transform_from(np.eye(3), [x_mm, y_mm, BED_TOP_MM])
     return half_cylinder_shell("foam abdomen", frame, 165.0, 20.0, 320.0, MU_PER_MM["foam"])
 
 
@@ -182,7 +169,7 @@ class Phantom2:
     kind: str = "phantom2"
 
     def frame(self, T_world_bed: npt.ArrayLike) -> Array:
-        return np.asarray(T_world_bed) @ pose_matrix(rotation_z(self.yaw_deg), self.centre_bed_mm)
+        return np.asarray(T_world_bed) @ transform_from(rotation_z(self.yaw_deg), self.centre_bed_mm)
 
     def calyces_local(self) -> list[tuple[Array, Array]]:
         """(centre (3,), unit axis (3,)) of calyces 1-3 in the kidney frame, mm."""
@@ -203,7 +190,7 @@ class Phantom2:
         R = F[:3, :3]
         out = [ellipsoid("foam kidney", F[:3, 3], R, (55.0, 30.0, 25.0), MU_PER_MM["foam"])]
         for k, (c, a) in enumerate(self.calyces_local(), 1):
-            out.append(ellipsoid(f"calyx {k}", transform(F, [c])[0], R @ _axes_along(a), (9.0, 3.5, 3.5), MU_PER_MM["contrast"]))
+            out.append(ellipsoid(f"calyx {k}", transform_points(F, [c])[0], R @ _axes_along(a), (9.0, 3.5, 3.5), MU_PER_MM["contrast"]))
         x, y = self.centre_bed_mm[:2]
         return out + [_abdomen(T_world_bed, x, y)]
 
@@ -219,8 +206,8 @@ def _entry_target(F: Array, centre: Array, axis: Array, depth: float, max_tilt_d
         horizontal = _unit([up[0], up[1], 0.0])
         t = np.radians(max_tilt_deg)
         up = np.cos(t) * np.array([0.0, 0.0, 1.0]) + np.sin(t) * horizontal
-    target = transform(F, [centre])[0]
-    entry = transform(F, [centre + depth * up])[0]
+    target = transform_points(F, [centre])[0]
+    entry = transform_points(F, [centre + depth * up])[0]
     return entry, target
 
 
@@ -242,7 +229,7 @@ class PorcineKidney:
     kind: str = "porcine"
 
     def frame(self, T_world_bed: npt.ArrayLike) -> Array:
-        return np.asarray(T_world_bed) @ pose_matrix(rotation_z(self.yaw_deg), self.centre_bed_mm)
+        return np.asarray(T_world_bed) @ transform_from(rotation_z(self.yaw_deg), self.centre_bed_mm)
 
     def collecting_system(self) -> list[tuple[str, Array, Array, Array]]:
         """(name, centre (3,), axes (3, 3), semi-axes (3,)) of each contrast ellipsoid, kidney frame."""
@@ -275,7 +262,7 @@ class PorcineKidney:
         R = F[:3, :3]
         out = [ellipsoid("kidney", F[:3, 3], R, (55.0, 30.0, 24.0), MU_PER_MM["tissue"])]
         for name, c, axes, semi in self.collecting_system():
-            out.append(ellipsoid(name, transform(F, [c])[0], R @ axes, semi, MU_PER_MM["contrast"] * 0.8))
+            out.append(ellipsoid(name, transform_points(F, [c])[0], R @ axes, semi, MU_PER_MM["contrast"] * 0.8))
         x, y = self.centre_bed_mm[:2]
         return out + [_abdomen(T_world_bed, x, y)]
 
@@ -302,7 +289,7 @@ def arm_bodies(
     width, wall = arm.link("tube_width_mm"), arm.link("tube_wall_mm")
     origins = frames[:, :3, 3]
     out = [
-        box("column", frames[0] @ pose_matrix(np.eye(3), [0.0, 0.0, arm.d_mm[0] / 2]),
+        box("column", frames[0] @ transform_from(np.eye(3), [0.0, 0.0, arm.d_mm[0] / 2]),
             (arm.link("column_width_mm"),) * 2 + (arm.d_mm[0],), pvc),  # fmt: skip
     ]
     gyro = origins[5]
@@ -316,7 +303,7 @@ def arm_bodies(
             continue
         z = axis / np.linalg.norm(axis)
         R = _axes_along(z)[:, [1, 2, 0]]
-        out.append(tube(name, pose_matrix(R, start + z * length / 2), width, length, wall, pvc))
+        out.append(tube(name, transform_from(R, start + z * length / 2), width, length, wall, pvc))
     W = frames[5]
     section = arm.link("yoke_section_mm")
     r_out, r_in = arm.link("yoke_outer_radius_mm"), arm.link("yoke_inner_radius_mm")
@@ -329,7 +316,7 @@ def arm_bodies(
     guide = arm.link("needle_guide_outer_diameter_mm")
     out.append(rod("needle guide", gyro + offset * needle, gyro + (offset + length) * needle, guide, pvc,
                    bore_mm=guide - 2.0))  # fmt: skip
-    for marker_id, centre, diameter in zip(markers.ids, transform(W, markers.centres_mm), markers.diameters_mm):
+    for marker_id, centre, diameter in zip(markers.ids, transform_points(W, markers.centres_mm), markers.diameters_mm):
         out.append(sphere(f"marker {marker_id}", centre, diameter, MU_PER_MM["steel"]))
     return out
 
@@ -342,7 +329,7 @@ def centred_on_wrist(scene, T_world_bed: npt.ArrayLike, gyro_offset_mm: float, x
     """
     entry, target = scene.entry_target_world(T_world_bed)
     gyro = entry - gyro_offset_mm * (target - entry) / np.linalg.norm(target - entry)
-    mid = transform(np.linalg.inv(np.asarray(T_world_bed)), [(gyro + target) / 2])[0]
+    mid = transform_points(invert_rigid(T_world_bed), [(gyro + target) / 2])[0]
     shift = np.asarray(xy_bed_mm, dtype=np.float64) - mid[:2]
     c = scene.centre_bed_mm
     return replace(scene, centre_bed_mm=(float(c[0] + shift[0]), float(c[1] + shift[1]), float(c[2])))

@@ -23,7 +23,8 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase, ViewSelection, case_files, write_case
 from planner3d.readout.mapping import nearest_on_grid
 from planner3d.simulate.render import render_image
-from planner3d.simulate.scene import arm_bodies, bed_bodies, transform
+from planner3d.simulate.scene import arm_bodies, bed_bodies
+from planner3d.geometry.transforms import transform_points
 from planner3d.simulate.theatre import (
     FIELD_MARGIN_PX,
     NOMINAL_VIEWS,
@@ -71,7 +72,7 @@ def verify_shots(session: Session, target: Targeting, theta_set_deg: npt.ArrayLi
     """
     rng = stream(session.seed, VERIFY_STREAM, index)
     theta = np.asarray(theta_set_deg, dtype=np.float64)
-    markers_world = transform(target.T_world_base @ forward_kinematics(session.arm, theta), session.markers.centres_mm)
+    markers_world = transform_points(target.T_world_base @ forward_kinematics(session.arm, theta), session.markers.centres_mm)
     bodies = (
         target.scene.bodies(session.T_world_bed)
         + bed_bodies(session.T_world_bed)

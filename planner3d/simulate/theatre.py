@@ -34,9 +34,11 @@ from planner3d.io.case import (
     ViewTruth,
     joint_step_deg,
 )
-from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
+from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
+from planner3d.geometry.markers import MarkerSet
 from planner3d.paths import assets_dir
-from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection, rotation_z
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection
+from planner3d.geometry.transforms import invert_rigid, rotation_z, transform_from, transform_points
 from planner3d.simulate.conics import raw_blob_centroid
 from planner3d.simulate.intensifier import IntensifierBuild, VideoChain, field_for_pose
 from planner3d.simulate.render import Exposure, render_image
@@ -48,8 +50,6 @@ from planner3d.simulate.scene import (
     arm_bodies,
     bed_bodies,
     calibration_object_bodies,
-    pose_matrix,
-    transform,
 )
 
 Array = npt.NDArray[np.float64]
@@ -172,8 +172,8 @@ def draw_session(
     rng = stream(seed, 1)
     s = settings
     yaw = rng.normal(0.0, s.placement_yaw_sd_deg)
-    T_bed_world = pose_matrix(rotation_z(yaw), [rng.normal(0, s.placement_sd_mm), rng.normal(0, s.placement_sd_mm), 0.0])
-    T_world_bed = np.linalg.inv(T_bed_world)
+    T_bed_world = transform_from(rotation_z(yaw), [rng.normal(0, s.placement_sd_mm), rng.normal(0, s.placement_sd_mm), 0.0])
+    T_world_bed = invert_rigid(T_bed_world)
     rail_x = float(rng.normal(-280.0, 3.0))
     heading = rng.uniform(0, 2 * np.pi)
     build = IntensifierBuild(
@@ -333,16 +333,16 @@ def plan_arm(session: Session, scene: Scene, gyro_offset_mm: float, rng: np.rand
     entry, target = scene.entry_target_world(session.T_world_bed)
     u = (target - entry) / np.linalg.norm(target - entry)
     gyro = entry - gyro_offset_mm * u
-    gyro_bed = transform(np.linalg.inv(session.T_world_bed), [gyro])[0]
+    gyro_bed = transform_points(invert_rigid(session.T_world_bed), [gyro])[0]
     dx = gyro_bed[0] - session.rail_x_mm
     yaw = rng.normal(0.0, 1.0)
     for reach in CLAMP_REACH_MM:
         if reach <= abs(dx):
             continue
         y = gyro_bed[1] - np.sqrt(reach**2 - dx**2) + rng.normal(0.0, 3.0)
-        T_world_base = session.T_world_bed @ pose_matrix(rotation_z(yaw), [session.rail_x_mm, y, BED_TOP_MM])
-        T_base_world = np.linalg.inv(T_world_base)
-        theta = pointing_pose(session.arm, transform(T_base_world, [gyro])[0], T_base_world[:3, :3] @ u)
+        T_world_base = session.T_world_bed @ transform_from(rotation_z(yaw), [session.rail_x_mm, y, BED_TOP_MM])
+        T_base_world = invert_rigid(T_world_base)
+        theta = pointing_pose(session.arm, transform_points(T_base_world, [gyro])[0], T_base_world[:3, :3] @ u)
         if theta is not None:
             return entry, target, T_world_base, theta
     raise PlannerError(
@@ -376,7 +376,7 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
     for _ in range(200):
         theta = np.clip(theta_plan + rng.normal(0.0, session.settings.arm_set_sd_deg, 5), lo, hi)
         T_world_wrist = T_world_base @ forward_kinematics(session.arm, theta)
-        markers_world = transform(T_world_wrist, session.markers.centres_mm)
+        markers_world = transform_points(T_world_wrist, session.markers.centres_mm)
         above = T_world_wrist[2, 3] > entry[2] + 10.0
         visible = all(
             _in_field(e, e.raw_of_world(np.vstack([markers_world, entry, target]))) for e in exposures.values()
@@ -429,7 +429,7 @@ def _view_truth(session: Session, cal: Shot, tgt: Targeting | None, name: str) -
     if tgt is not None:
         e = tgt.shots[name].exposure
         T_world_wrist = tgt.T_world_base @ forward_kinematics(session.arm, tgt.theta_true_deg)
-        markers_world = transform(T_world_wrist, session.markers.centres_mm)
+        markers_world = transform_points(T_world_wrist, session.markers.centres_mm)
         entry_px, target_px = e.raw_of_world(np.vstack([tgt.entry_world_mm, tgt.target_world_mm]))
         fields.update(
             target_P=e.P,

@@ -1,7 +1,7 @@
 """Wrist registration: the wrist frame in the world from the four triangulated wrist markers.
 
 Two methods (thesis 5.2.2 and issue 5):
-  * ``rigid_fit`` (the default): the least-squares rigid transform (Kabsch / Umeyama without
+  * ``geometry.transforms.rigid_fit`` (the default): the least-squares rigid transform (Kabsch / Umeyama without
     scale) taking the marker file (wrist frame) onto the triangulated markers (world); its RMS
     residual is the quality check.
   * ``thesis_wrist_frame``: the thesis's construction: y = l2 (M2 -> M1), l1 = M3 -> M4,
@@ -17,43 +17,11 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import DegenerateConfigurationError, PlannerError
-from planner3d.geometry.checks import check_matrix, check_points, check_same_count
-from planner3d.io.marker_files import MarkerSet
+from planner3d.geometry.checks import check_matrix, check_points
+from planner3d.geometry.markers import MarkerSet, wrist_marker_centres
+from planner3d.geometry.transforms import invert_rigid, matrix_from_axis_angle
 
 THESIS_TILT_DEG = 17.0  # thesis 5.2.2, from its CMM measurement
-MARKER_IDS = ("M1", "M2", "M3", "M4")
-
-
-def rigid_fit(source_points: npt.ArrayLike, target_points: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], float]:
-    """Least-squares rigid transform with target ≈ R · source + t (Kabsch; Umeyama 1991 without scale).
-
-    Args:
-        source_points: shape (N, 3), e.g. the marker file's centres in the wrist frame, mm.
-        target_points: shape (N, 3), the same markers measured in the target frame (world), mm.
-
-    Returns:
-        (T_target_source (4, 4) with det R = +1, RMS residual |T·source − target| in mm).
-
-    Raises:
-        PlannerError: shapes differ or N < 3.
-        DegenerateConfigurationError: the source points are (nearly) collinear.
-    """
-    src = check_points(source_points, 3, "source_points", min_count=3)
-    dst = check_points(target_points, 3, "target_points", min_count=3)
-    check_same_count(src, dst, "source_points", "target_points")
-    src_mean, dst_mean = src.mean(axis=0), dst.mean(axis=0)
-    A, B = src - src_mean, dst - dst_mean
-    scale = max(np.abs(A).max(), 1e-300)
-    singular = np.linalg.svd(A / scale, compute_uv=False)
-    if singular[1] < 1e-9 * singular[0]:
-        raise DegenerateConfigurationError("rigid_fit: the source points are collinear; the rotation about their line is undetermined")
-    U, _, Vt = np.linalg.svd(B.T @ A)  # cross-covariance H = Σ b aᵀ = U S Vᵀ, R = U D Vᵀ
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])  # a proper rotation (det = +1)
-    R = U @ D @ Vt
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, dst_mean - R @ src_mean
-    residual = float(np.sqrt(np.mean(np.sum((src @ R.T + T[:3, 3] - dst) ** 2, axis=1))))
-    return T, residual
 
 
 def marker_lines(markers_mm: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
@@ -87,7 +55,7 @@ def marker_tilt_deg(markers: MarkerSet) -> float:
     Returns:
         degrees, signed by the right-hand rule about l2 (positive for the prototype).
     """
-    l2, l1 = marker_lines(_ordered_centres(markers))
+    l2, l1 = marker_lines(wrist_marker_centres(markers))
     x_prime = np.cross(l1, l2)
     x_prime /= np.linalg.norm(x_prime)
     x_axis = np.array([1.0, 0.0, 0.0]) - l2[0] * l2  # the wrist x made normal to l2 (the file's l2 is ~y)
@@ -110,7 +78,7 @@ def thesis_wrist_frame(
     l2, l1 = marker_lines(markers_world_mm)
     origin = check_points(gyro_centre_world_mm, 3, "gyro_centre_world_mm")[0]
     x_prime = np.cross(l1, l2)
-    x = _rotate_about(x_prime / np.linalg.norm(x_prime), l2, np.radians(tilt_deg))
+    x = matrix_from_axis_angle(l2, np.radians(tilt_deg)) @ (x_prime / np.linalg.norm(x_prime))
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, l2, np.cross(x, l2), origin
     return T
@@ -165,34 +133,3 @@ def T_base_world(T_world_wrist: npt.ArrayLike, T_base_wrist: npt.ArrayLike) -> n
     T_ww = check_matrix(T_world_wrist, (4, 4), "T_world_wrist")
     T_bw = check_matrix(T_base_wrist, (4, 4), "T_base_wrist")
     return T_bw @ invert_rigid(T_ww)
-
-
-def invert_rigid(T: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """Inverse of a rigid transform, shape (4, 4): [Rᵀ, −Rᵀ t]."""
-    T = np.asarray(T, dtype=np.float64)
-    inverse = np.eye(4)
-    inverse[:3, :3] = T[:3, :3].T
-    inverse[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return inverse
-
-
-def transform_points(T: npt.ArrayLike, points: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """Apply a (4, 4) transform to points of shape (N, 3) (or (3,)); returns the same shape."""
-    P = np.asarray(points, dtype=np.float64)
-    T = np.asarray(T, dtype=np.float64)
-    return P @ T[:3, :3].T + T[:3, 3]
-
-
-def _ordered_centres(markers: MarkerSet) -> np.ndarray:
-    return markers.centres_mm[[markers.index(m) for m in MARKER_IDS]]
-
-
-def wrist_marker_centres(markers: MarkerSet) -> npt.NDArray[np.float64]:
-    """The marker file's M1, M2, M3, M4 centres in that order, shape (4, 3), wrist frame, mm."""
-    return _ordered_centres(markers)
-
-
-def _rotate_about(v: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues: v turned by ``angle_rad`` about the unit ``axis`` (right-hand rule)."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1.0 - c)

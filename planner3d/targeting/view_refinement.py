@@ -19,14 +19,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import scipy.optimize
 
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import from_homogeneous, to_homogeneous
-from planner3d.targeting.registration import rigid_fit
+from planner3d.geometry.transforms import matrix_from_rotvec, rigid_fit, rotvec_from_matrix
 
 Array = npt.NDArray[np.float64]
 
@@ -60,7 +59,7 @@ def _project(view: ViewCalibration, X: Array) -> Array:
 
 
 def _rigid(params: Array) -> tuple[Array, Array]:
-    return cv2.Rodrigues(params[:3])[0], params[3:6]
+    return matrix_from_rotvec(params[:3]), params[3:6]
 
 
 def refine_target_views(
@@ -89,7 +88,7 @@ def refine_target_views(
     p1 = view1.distortion.to_corrected(points1_raw)
     p2 = view2.distortion.to_corrected(points2_raw)
     T0, _ = rigid_fit(markers_wrist_mm, start_markers_world_mm)
-    wrist0 = np.concatenate([cv2.Rodrigues(T0[:3, :3])[0][:, 0], T0[:3, 3]])
+    wrist0 = np.concatenate([rotvec_from_matrix(T0[:3, :3]), T0[:3, 3]])
     k = len(p1)
     sigma_rotation = np.radians(REPOSITION_SIGMA_DEG)
 

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial.transform import Rotation
 
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.checks import check_points
+from planner3d.geometry.transforms import matrix_from_wxyz, wxyz_from_matrix
 
 Array = npt.NDArray[np.float64]
 
@@ -119,19 +119,6 @@ def pixel_from_ray(image: DetectorImage, origin: npt.ArrayLike, direction: npt.A
     px = pixel_from_local(image, (o + t * d)[np.newaxis, :2])[0]
     inside = -0.5 <= px[0] <= image.width_px - 0.5 and -0.5 <= px[1] <= image.height_px - 0.5
     return px if inside else None
-
-
-def wxyz_from_matrix(R: npt.ArrayLike) -> Array:
-    """A rotation matrix (3, 3) as a unit quaternion (w, x, y, z) with w >= 0."""
-    x, y, z, w = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat()
-    q = np.array([w, x, y, z])
-    return q if w >= 0 else -q
-
-
-def matrix_from_wxyz(wxyz: npt.ArrayLike) -> Array:
-    """A unit quaternion (w, x, y, z) as a rotation matrix (3, 3)."""
-    w, x, y, z = np.asarray(wxyz, dtype=np.float64)
-    return Rotation.from_quat([x, y, z, w]).as_matrix()
 
 
 def screen_from_world(

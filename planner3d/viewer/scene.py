@@ -19,7 +19,8 @@ from viser.extras import ViserUrdf
 from planner3d.arm.description import ArmDescription
 from planner3d.arm.urdf_model import URDF_PATH, model_files, write_model_files
 from planner3d.paths import repository_root
-from planner3d.viewer.placement import DetectorImage, local_from_pixel, world_from_pixel, wxyz_from_matrix
+from planner3d.viewer.placement import DetectorImage, local_from_pixel, world_from_pixel
+from planner3d.geometry.transforms import wxyz_from_matrix
 
 Array = npt.NDArray[np.float64]
 Color = tuple[int, int, int]

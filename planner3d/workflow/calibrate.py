@@ -24,7 +24,7 @@ from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, quality_report
 from planner3d.io.case import RecordedCase
-from planner3d.io.marker_files import MarkerSet
+from planner3d.geometry.markers import MarkerSet
 from planner3d.geometry.carm import CArmGeometry, CArmPose, beam_direction, carm_projection
 
 Array = npt.NDArray[np.float64]

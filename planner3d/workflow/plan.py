@@ -35,18 +35,15 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
 from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
 from planner3d.io.case import RecordedCase, ViewSelection
-from planner3d.io.marker_files import MarkerSet
+from planner3d.geometry.markers import MarkerSet, MARKER_IDS, wrist_marker_centres
 from planner3d.readout.mapping import nearest_on_grid
 from planner3d.targeting.registration import (
-    MARKER_IDS,
     T_base_world,
     line_intersection_2d,
     marker_tilt_deg,
-    rigid_fit,
     thesis_wrist_frame,
-    transform_points,
-    wrist_marker_centres,
 )
+from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
 from planner3d.targeting.view_refinement import refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
@@ -288,7 +285,7 @@ def plan_from_picks(
         target_world_mm=target,
         markers_world_mm=dict(zip(MARKER_IDS, markers_world)),
         T_world_wrist=T_world_wrist,
-        T_world_base=np.linalg.inv(T_bw),
+        T_world_base=invert_rigid(T_bw),
         registration_rms_mm=float(rms),
         marker_reprojection_px=float(marker_px),
         epipolar_px=epipolar,

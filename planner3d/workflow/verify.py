@@ -57,7 +57,8 @@ from planner3d.geometry.stereo import triangulate_raw
 from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
 from planner3d.io.images import read_image
 from planner3d.targeting.miss import NeedleLine, miss_distance, needle_line_from_wrist
-from planner3d.targeting.registration import MARKER_IDS, rigid_fit, wrist_marker_centres
+from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
+from planner3d.geometry.transforms import rigid_fit
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan, marker_candidates_of, plan_case
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner3d.simulate.raycast import box, ellipsoid, half_cylinder_shell, ring, rod, sphere, tube
-from planner3d.simulate.scene import pose_matrix
+from planner3d.geometry.transforms import transform_from
 
 SOURCE = np.array([3.0, -2.0, -745.0])
 STEP = 0.002  # mm
@@ -38,7 +38,7 @@ def _cases():
     R = _rot(3)
     n = R[:, 2]
     ax = np.array([12.0, 5.0, 3.0])
-    T = pose_matrix(R, CENTRE)
+    T = transform_from(R, CENTRE)
     local = lambda x: (x - CENTRE) @ R  # noqa: E731
     yield "sphere", sphere("s", CENTRE, 5.0, 1.0), lambda x: np.linalg.norm(x - CENTRE, axis=1) <= 2.5
     yield "ellipsoid", ellipsoid("e", CENTRE, R, ax, 1.0), lambda x: np.sum((local(x) / ax) ** 2, axis=1) <= 1
@@ -68,7 +68,7 @@ def _cases():
 
     yield "rod", rod("r", a, b, 8.0, 1.0, bore_mm=6.0), in_rod
 
-    Ts = pose_matrix(np.eye(3), [0.0, 0.0, -170.0])
+    Ts = transform_from(np.eye(3), [0.0, 0.0, -170.0])
 
     def in_shell(x):
         p = x - [0.0, 0.0, -170.0]
@@ -99,6 +99,6 @@ def test_bounds_contain_the_body() -> None:
 
 
 def test_float32_directions_agree() -> None:
-    body = box("b", pose_matrix(_rot(1), CENTRE), (160.0, 160.0, 10.0), 1.0)
+    body = box("b", transform_from(_rot(1), CENTRE), (160.0, 160.0, 10.0), 1.0)
     dirs = _rays(CENTRE, 60.0, 500, seed=9)
     np.testing.assert_allclose(body.chord(SOURCE, dirs.astype(np.float32)), body.chord(SOURCE, dirs), atol=2e-3)

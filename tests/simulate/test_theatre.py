@@ -19,7 +19,7 @@ from planner3d.geometry.camera import project
 from planner3d.io.case import load_case, load_case_json
 from planner3d.simulate.intensifier import IntensifierField
 from planner3d.simulate.library import simulate_case
-from planner3d.simulate.scene import transform
+from planner3d.geometry.transforms import transform_points
 from planner3d.simulate.theatre import TheatreSettings, draw_session, read_out
 
 SEED = 11
@@ -68,7 +68,7 @@ def test_ground_truth_is_coherent_with_kinematics_and_markers(case_dir: Path) ->
     arm = load_arm()
     T_world_wrist = truth.T_world_base @ forward_kinematics(arm, truth.joint_angles_deg)
     markers = case.load_wrist_markers()
-    markers_world = transform(T_world_wrist, markers.centres_mm)
+    markers_world = transform_points(T_world_wrist, markers.centres_mm)
     for view, vt in truth.views.items():
         field = IntensifierField.from_json(dict(vt.target_distortion))
         np.testing.assert_allclose(field.distort(project(vt.target_P, markers_world)), vt.marker_centres_px, atol=1e-9)

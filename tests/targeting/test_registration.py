@@ -19,11 +19,10 @@ from planner3d.targeting.registration import (
     T_base_world,
     line_intersection_2d,
     marker_tilt_deg,
-    rigid_fit,
     thesis_wrist_frame,
-    transform_points,
-    wrist_marker_centres,
 )
+from planner3d.geometry.transforms import rigid_fit, transform_points
+from planner3d.geometry.markers import wrist_marker_centres
 
 
 def _random_rigid(rng):

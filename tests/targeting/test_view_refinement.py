@@ -11,7 +11,8 @@ from planner3d.geometry.distortion import ThesisRadial
 from planner3d.geometry.triangulation import triangulate_optimal
 from planner3d.io.marker_files import read_wrist_markers
 from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
-from planner3d.targeting.registration import invert_rigid, rigid_fit, transform_points, wrist_marker_centres
+from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
+from planner3d.geometry.markers import wrist_marker_centres
 from planner3d.targeting.view_refinement import refine_target_views
 
 

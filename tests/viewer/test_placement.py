@@ -12,12 +12,11 @@ import pytest
 from planner3d.viewer.placement import (
     detector_image,
     look_from,
-    matrix_from_wxyz,
     pixel_from_ray,
     screen_from_world,
     world_from_pixel,
-    wxyz_from_matrix,
 )
+from planner3d.geometry.transforms import matrix_from_wxyz, wxyz_from_matrix
 
 from .conftest import HEIGHT, WIDTH, project_opencv
 

@@ -15,7 +15,7 @@ from planner3d.arm.kinematics import forward_kinematics
 from planner3d.detection.wrist_markers import label_wrist_markers
 from planner3d.errors import PlannerError
 from planner3d.io.case import ViewSelection, load_case
-from planner3d.targeting.registration import invert_rigid, transform_points
+from planner3d.geometry.transforms import invert_rigid, transform_points
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import marker_candidates_of, plan_case
 

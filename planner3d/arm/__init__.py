@@ -1,1 +1,2 @@
-"""The needle-positioning arm: description file, kinematics, URDF, workspace, error propagation."""
+"""The needle-positioning arm: description file, kinematics, URDF, workspace, error propagation,
+and its joint read-out (``readout_mapping``: counts <-> θ, the LCD grid)."""

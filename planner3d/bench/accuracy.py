@@ -2,7 +2,7 @@
 
 Every case runs the whole chain: rendered images, detection, calibration, the expert's recorded
 picks (click noise), their refinement, triangulation, wrist registration, IK, and the simulated
-surgeon setting the arm by its LCD (``simulate.surgeon.set_arm``: the reading nearest the planner's
+surgeon setting the arm by its LCD (``bench.surgeon.set_arm``: the reading nearest the planner's
 displayed angle, the true angle anywhere within that count). The needle line as set is then
 taken from the ground truth (true base pose and forward kinematics of the true set angles) and
 its miss measured at the true entry and target; success (thesis 7.2.1) = the line crosses both
@@ -51,8 +51,8 @@ import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.readout.mapping import nearest_on_grid
-from planner3d.simulate.surgeon import set_arm, verify_shots, write_verify_case
+from planner3d.arm.readout_mapping import nearest_on_grid
+from planner3d.bench.surgeon import set_arm, verify_shots, write_verify_case
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.quality import QualityReport

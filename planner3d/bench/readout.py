@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from planner3d.readout.mapping import load_readout_mapping
+from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader, LinkStatus
 from planner3d.readout.simulator import SimulatedArm
 

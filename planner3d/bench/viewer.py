@@ -34,7 +34,7 @@ def _stats(times_s: list[float]) -> str:
 
 
 def run(quick: bool = False) -> int:
-    from planner3d.cli.view import default_case_folder
+    from planner3d.viewer.default_case import default_case_folder
     from planner3d.viewer.app import PlannerViewer
 
     case = load_case(default_case_folder())

@@ -20,7 +20,7 @@ from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.error_propagation import readout_error
 from planner3d.arm.inverse_kinematics import inverse_kinematics
 from planner3d.arm.workspace import DOME_CENTRE_MM, DOME_RADIUS_MM, dome_coverage, workspace_picture
-from planner3d.readout.mapping import load_readout_mapping
+from planner3d.arm.readout_mapping import load_readout_mapping
 
 TIP_DEPTH_MM = 100.0  # a point on the needle this far past the gyro-centre (gyro offset + insertion depth)
 

@@ -19,7 +19,7 @@ from dataclasses import asdict
 import numpy as np
 
 from planner3d.errors import PlannerError
-from planner3d.readout.mapping import load_readout_mapping
+from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader, Reading
 from planner3d.readout.simulator import SimulatedArm
 

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     thresholds = AcceptanceThresholds(args.max_ground_truth_std_mm, args.max_backprojection_std_px, args.max_triangulation_std_px)
     result = calibrate_case(case, model=args.model, thresholds=thresholds, progress=lambda stage, _: print(f"  {stage}", file=sys.stderr))
     if args.plot:
-        from planner3d.io.plots import write_calibration_plot
+        from planner3d.workflow.plots import write_calibration_plot
 
         write_calibration_plot(args.plot, case, result)
     if args.json:

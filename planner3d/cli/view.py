@@ -15,10 +15,9 @@ from pathlib import Path
 
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
+from planner3d.viewer.default_case import default_case_folder
 
 DEFAULT_PORT = 8080
-#: The bundled case opened without an argument: the thesis's first full calibrate-and-target run.
-DEFAULT_CASE = "rep1-run1"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -33,17 +32,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     arm.add_argument("--simulate-arm", action="store_true", help="live mode with a simulated arm (at the case's imaging angles)")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
     parser.set_defaults(func=_run)
-
-
-def default_case_folder() -> Path:
-    """The bundled case the viewer opens without an argument (``DEFAULT_CASE``, else the first with picks)."""
-    from planner3d.simulate.library import library_dir, list_cases
-
-    cases = list_cases()
-    preferred = [c for c in cases if c.name == DEFAULT_CASE] or [c for c in cases if c.has_selections and c.calibration_from is None]
-    if not preferred:
-        raise PlannerError(f"{library_dir()}: no bundled case with expert picks found; give a case folder")
-    return library_dir() / preferred[0].name
 
 
 def is_loopback(host: str) -> bool:

@@ -1,6 +1,6 @@
 """Live joint read-out: a background thread that follows the arm on a serial port.
 
-The thin serial edge around ``protocol`` and ``mapping``: it opens a port or any pyserial URL
+The thin serial edge around ``protocol`` and ``arm.readout_mapping``: it opens a port or any pyserial URL
 (``/dev/ttyACM0``, ``socket://127.0.0.1:PORT``, ``loop://``), asks the device who it is, checks the
 answer against the arm's calibration, converts every valid sample to θ1…θ5 and keeps the latest.
 Whatever happens on the wire (garbage, partial or corrupted lines, a device that goes away and
@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import serial
 
-from planner3d.readout.mapping import ReadoutMapping, counts_to_theta, lcd_calibration, load_readout_mapping
+from planner3d.arm.readout_mapping import ReadoutMapping, counts_to_theta, lcd_calibration, load_readout_mapping
 from planner3d.readout.protocol import (
     COMMAND_IDENTIFY,
     COMMAND_READ_OFFSETS,

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.readout.mapping import ReadoutMapping, load_readout_mapping, theta_to_counts
+from planner3d.arm.readout_mapping import ReadoutMapping, load_readout_mapping, theta_to_counts
 from planner3d.readout.protocol import (
     FIRMWARE_NAME,
     N_JOINTS,

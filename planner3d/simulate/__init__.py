@@ -14,5 +14,4 @@ shared with the planner.
 - ``theatre``: a session (poses, re-positioning, read-out, clicks) -> a recorded case with truth.
 - ``library``: scenes by name, ``simulate_case``, and the bundled library of the thesis's test
   campaign (``assets/cases``, ``build_library``).
-- ``surgeon``: after planning, the arm set by its LCD and the verify pair imaged.
 """

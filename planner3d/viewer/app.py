@@ -35,9 +35,9 @@ from planner3d.detection.snap import snap_pick
 from planner3d.detection.wrist_markers import label_wrist_markers, snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase, load_case
-from planner3d.io.plots import calibration_plot
+from planner3d.workflow.plots import calibration_plot
 from planner3d.io.images import read_image_bytes
-from planner3d.readout.mapping import load_readout_mapping
+from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader, Reading
 from planner3d.readout.simulator import SimulatedArm
 from planner3d.rehearsal.history import Attempt, AttemptHistory

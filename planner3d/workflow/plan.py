@@ -36,7 +36,7 @@ from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_project
 from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
 from planner3d.io.case import RecordedCase, ViewSelection
 from planner3d.geometry.markers import MarkerSet, MARKER_IDS, wrist_marker_centres
-from planner3d.readout.mapping import nearest_on_grid
+from planner3d.arm.readout_mapping import nearest_on_grid
 from planner3d.targeting.registration import (
     T_base_world,
     line_intersection_2d,

@@ -11,7 +11,7 @@ import pytest
 from planner3d.arm.description import load_arm
 from planner3d.arm.error_propagation import jacobians, readout_error
 from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
-from planner3d.readout.mapping import load_readout_mapping
+from planner3d.arm.readout_mapping import load_readout_mapping
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import serial
 
-from planner3d.readout.mapping import load_readout_mapping
+from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.readout.protocol import IdentityLine, OffsetsLine, ProtocolError, ReplyLine, SampleLine, parse_line
 from planner3d.readout.reader import JointReader, LinkStatus
 

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 
 from planner3d.cli import main
-from planner3d.readout.mapping import load_readout_mapping
+from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader
 
 

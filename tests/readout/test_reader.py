@@ -13,7 +13,7 @@ import tty
 import numpy as np
 import pytest
 
-from planner3d.readout.mapping import load_readout_mapping, theta_to_counts
+from planner3d.arm.readout_mapping import load_readout_mapping, theta_to_counts
 from planner3d.readout.protocol import IdentityLine, encode_identity, encode_sample, line_checksum
 from planner3d.readout.reader import JointReader, LinkStatus
 from planner3d.readout.simulator import SimulatedArm

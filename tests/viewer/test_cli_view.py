@@ -7,7 +7,8 @@ import socket
 import pytest
 
 from planner3d.cli import main
-from planner3d.cli.view import default_case_folder, is_loopback
+from planner3d.cli.view import is_loopback
+from planner3d.viewer.default_case import default_case_folder
 
 
 def test_loopback_addresses():

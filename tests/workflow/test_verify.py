@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner3d.readout.mapping import nearest_on_grid
-from planner3d.simulate.surgeon import set_arm, verify_shots, write_verify_case, SET_STREAM
+from planner3d.arm.readout_mapping import nearest_on_grid
+from planner3d.bench.surgeon import set_arm, verify_shots, write_verify_case, SET_STREAM
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, load_case, write_case
 from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene

@@ -1,7 +1,8 @@
 """The simulated surgeon after planning: set the arm by its LCD, take the verify pair (thesis 7.1, 7.4.4).
 
 Thin helpers on the simulator's public API (``planner3d.simulate.theatre``), for the accuracy
-benchmark and the verification tests; the simulator itself has no "set the arm" step.
+benchmark and the verification tests; the simulator itself has no "set the arm" step. It drives
+the workflow (``workflow.verify``), so it sits above it, with the benchmarks.
 
 Setting the arm: for each joint the surgeon turns it until the LCD shows the reading closest to
 the planner's displayed angle. The LCD's readings lie on the read-out grid
@@ -21,7 +22,7 @@ import numpy.typing as npt
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase, ViewSelection, case_files, write_case
-from planner3d.readout.mapping import nearest_on_grid
+from planner3d.arm.readout_mapping import nearest_on_grid
 from planner3d.simulate.render import render_image
 from planner3d.simulate.scene import arm_bodies, bed_bodies
 from planner3d.geometry.transforms import transform_points

@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from planner3d.errors import PlannerError
-from planner3d.readout.mapping import (
+from planner3d.arm.readout_mapping import (
     ReadoutMapping,
     counts_to_theta,
     lcd_calibration,

@@ -316,6 +316,11 @@ class _Problems:
         self.items.append(f"{where or self.where}: field {field_name!r}: {reason}")
 
 
+#: The problem collector the public field parsers below report into (``add(field, reason)``,
+#: ``items``): other blocks of ``case.json`` (``workflow.verify``) are parsed with the same rules.
+FieldProblems = _Problems
+
+
 def load_case_json(folder: str | Path) -> dict:
     """The raw ``case.json`` object of a folder (no validation beyond JSON).
 
@@ -534,22 +539,68 @@ def _parse_selections(value: object, views: list[CaseView], p: _Problems) -> dic
         if names and view_name not in names:
             p.add(where, f"names no view of the case (views: {', '.join(sorted(names))})")
             continue
-        if not isinstance(sel, dict):
-            p.add(where, f"must be an object, got {sel!r}")
-            continue
-        markers_in = sel.get("wrist_markers", {})
-        markers = {}
-        if not isinstance(markers_in, dict):
-            p.add(f"{where}.wrist_markers", f"must be an object marker id -> [x, y], got {markers_in!r}")
-        else:
-            for marker_id, px in markers_in.items():
-                xy = _pixel(px, f"{where}.wrist_markers.{marker_id}", p)
-                if xy is not None:
-                    markers[marker_id] = xy
-        entry = _pixel(sel["entry"], f"{where}.entry", p) if sel.get("entry") is not None else None
-        target = _pixel(sel["target"], f"{where}.target", p) if sel.get("target") is not None else None
-        out[view_name] = ViewSelection(markers, entry, target)
+        selection = parse_selection(sel, where, p)
+        if selection is not None:
+            out[view_name] = selection
     return out
+
+
+def parse_selection(
+    value: object, where: str, p: _Problems, required_markers: tuple[str, ...] | None = None, paired: bool = False
+) -> ViewSelection | None:
+    """One view's picks, ``{"wrist_markers": {id: [x, y]}, "entry": [x, y], "target": [x, y]}``.
+
+    Args:
+        value: the JSON value.
+        where: its field name for messages (``selections.0deg``).
+        p: collects the problems.
+        required_markers: if given, exactly these marker ids (all of them, no others).
+        paired: entry and target must come together (both or neither).
+
+    Returns:
+        the selection (bad pixels left out), or None if ``value`` is not an object.
+    """
+    if not isinstance(value, dict):
+        p.add(where, f"must be an object with 'wrist_markers' (and optionally 'entry', 'target'), got {value!r}")
+        return None
+    markers_in = value.get("wrist_markers", None if required_markers else {})
+    markers = {}
+    if not isinstance(markers_in, dict):
+        p.add(f"{where}.wrist_markers", f"must be an object marker id -> [x, y], got {markers_in!r}")
+    else:
+        absent = [m for m in required_markers or () if m not in markers_in]
+        if absent:
+            p.add(f"{where}.wrist_markers", f"missing {', '.join(absent)} (all {len(required_markers)} markers are needed)")
+        for marker_id, px in markers_in.items():
+            if required_markers and marker_id not in required_markers:
+                p.add(f"{where}.wrist_markers.{marker_id}", f"unknown marker (expected {', '.join(required_markers)})")
+                continue
+            xy = _pixel(px, f"{where}.wrist_markers.{marker_id}", p)
+            if xy is not None:
+                markers[marker_id] = xy
+    entry = _pixel(value["entry"], f"{where}.entry", p) if value.get("entry") is not None else None
+    target = _pixel(value["target"], f"{where}.target", p) if value.get("target") is not None else None
+    if paired and (value.get("entry") is None) != (value.get("target") is None):
+        p.add(where, "give both 'entry' and 'target' or neither")
+    return ViewSelection(markers, entry, target)
+
+
+def parse_image_path(value: object, name: str, folder: Path, p: _Problems) -> str | None:
+    """An image file inside the case folder (``_relative_path``) that exists.
+
+    Returns:
+        the path as written (relative to ``folder``), or None (the problem recorded in ``p``).
+    """
+    path = _relative_path(value, name, folder, p)
+    if path is not None and not (folder / path).is_file():
+        p.add(name, f"file {value!r} not found in the case folder")
+        return None
+    return path
+
+
+def parse_joint_angles(value: object, name: str, p: _Problems, required: bool = True) -> tuple[float, ...] | None:
+    """θ1…θ5 in degrees: a list of ``N_JOINTS`` finite numbers (None if absent and not required)."""
+    return _vector(value, N_JOINTS, name, p, required=required)
 
 
 def _array(value: object, shape: tuple[int, ...], name: str, p: _Problems) -> np.ndarray | None:

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -54,7 +53,7 @@ import numpy.typing as npt
 from planner3d.detection.wrist_markers import snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.stereo import triangulate_raw
-from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
+from planner3d.io.case import CASE_FILE, FieldProblems, RecordedCase, ViewSelection, parse_image_path, parse_joint_angles, parse_selection
 from planner3d.io.images import read_image
 from planner3d.targeting.miss import NeedleLine, miss_distance, needle_line_from_wrist
 from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
@@ -106,68 +105,6 @@ class VerifyBlock:
         return out
 
 
-def _number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _angles(value: object, name: str, problems: list[str]) -> tuple[float, ...] | None:
-    if not isinstance(value, list) or len(value) != N_JOINTS or not all(_number(v) for v in value):
-        problems.append(f"field {name!r}: must be a list of {N_JOINTS} finite numbers (θ1…θ5, degrees), got {value!r}")
-        return None
-    return tuple(float(v) for v in value)
-
-
-def _pixel(value: object, name: str, problems: list[str]) -> tuple[float, float] | None:
-    if isinstance(value, list) and len(value) == 2 and all(_number(v) for v in value):
-        return (float(value[0]), float(value[1]))
-    problems.append(f"field {name!r}: must be a pixel [x, y] of two finite numbers, got {value!r}")
-    return None
-
-
-def _image_path(value: object, name: str, folder: Path | None, problems: list[str]) -> str | None:
-    if not isinstance(value, str) or not value:
-        problems.append(f"field {name!r}: must be an image file name relative to the case folder, got {value!r}")
-        return None
-    rel = Path(value)
-    if rel.is_absolute() or ".." in rel.parts:
-        problems.append(f"field {name!r}: path {value!r} leaves the case folder (paths must stay inside it)")
-        return None
-    if folder is not None:
-        root = folder.resolve()
-        if not (root / rel).resolve().is_relative_to(root):
-            problems.append(f"field {name!r}: path {value!r} leaves the case folder (paths must stay inside it)")
-            return None
-        if not (root / rel).is_file():
-            problems.append(f"field {name!r}: file {value!r} not found in the case folder")
-            return None
-    return value
-
-
-def _selection(value: object, where: str, problems: list[str]) -> ViewSelection | None:
-    if not isinstance(value, dict):
-        problems.append(f"field {where!r}: must be an object with 'wrist_markers' (and optionally 'entry', 'target'), got {value!r}")
-        return None
-    markers_in = value.get("wrist_markers")
-    markers = {}
-    if not isinstance(markers_in, dict):
-        problems.append(f"field '{where}.wrist_markers': must be an object marker id -> [x, y], got {markers_in!r}")
-    else:
-        absent = [m for m in MARKER_IDS if m not in markers_in]
-        if absent:
-            problems.append(f"field '{where}.wrist_markers': missing {', '.join(absent)} (all four markers are needed)")
-        for marker_id, px in markers_in.items():
-            if marker_id not in MARKER_IDS:
-                problems.append(f"field '{where}.wrist_markers.{marker_id}': unknown marker (expected {', '.join(MARKER_IDS)})")
-                continue
-            xy = _pixel(px, f"{where}.wrist_markers.{marker_id}", problems)
-            if xy is not None:
-                markers[marker_id] = xy
-    points = {k: _pixel(value[k], f"{where}.{k}", problems) if value.get(k) is not None else None for k in ("entry", "target")}
-    if (value.get("entry") is None) != (value.get("target") is None):
-        problems.append(f"field {where!r}: give both 'entry' and 'target' or neither")
-    return ViewSelection(markers, points["entry"], points["target"])
-
-
 def parse_verify(case: RecordedCase) -> VerifyBlock | None:
     """The case's ``verify`` block, validated, or None if the case has none.
 
@@ -178,58 +115,60 @@ def parse_verify(case: RecordedCase) -> VerifyBlock | None:
     if data is None:
         return None
     where = str(case.folder / CASE_FILE) if case.folder is not None else f"case {case.title!r}"
-    problems: list[str] = []
+    p = FieldProblems(where)
     if not isinstance(data, dict):
         raise PlannerError(f"{where}: field 'verify': must be an object with 'views', 'joint_angles_deg' and 'selections', got {data!r}")
     unknown = sorted(set(data) - {"views", "joint_angles_deg", "selections", "ground_truth"})
     if unknown:
-        problems.append(f"field 'verify': unknown key(s) {', '.join(unknown)}")
+        p.add("verify", f"unknown key(s) {', '.join(unknown)}")
     names = [v.name for v in case.views]
     images: dict[str, str] = {}
     views = data.get("views")
     if not isinstance(views, dict):
-        problems.append(f"field 'verify.views': must be an object view name -> {{'target_image': file}}, got {views!r}")
+        p.add("verify.views", f"must be an object view name -> {{'target_image': file}}, got {views!r}")
     else:
         for name in names:
             if name not in views:
-                problems.append(f"field 'verify.views': no verify image for view {name!r} (views: {', '.join(names)})")
+                p.add("verify.views", f"no verify image for view {name!r} (views: {', '.join(names)})")
         for name, view in views.items():
             if name not in names:
-                problems.append(f"field 'verify.views.{name}': names no view of the case (views: {', '.join(names)})")
+                p.add(f"verify.views.{name}", f"names no view of the case (views: {', '.join(names)})")
             elif not isinstance(view, dict):
-                problems.append(f"field 'verify.views.{name}': must be an object {{'target_image': file}}, got {view!r}")
+                p.add(f"verify.views.{name}", f"must be an object {{'target_image': file}}, got {view!r}")
+            elif case.folder is None:
+                p.add(f"verify.views.{name}.target_image", "the case has no folder to read the verify image from")
             else:
-                path = _image_path(view.get("target_image"), f"verify.views.{name}.target_image", case.folder, problems)
+                path = parse_image_path(view.get("target_image"), f"verify.views.{name}.target_image", case.folder, p)
                 if path is not None:
                     images[name] = path
-    angles = _angles(data.get("joint_angles_deg"), "verify.joint_angles_deg", problems)
+    angles = parse_joint_angles(data.get("joint_angles_deg"), "verify.joint_angles_deg", p)
     selections: dict[str, ViewSelection] = {}
     sel = data.get("selections")
     if not isinstance(sel, dict):
-        problems.append(f"field 'verify.selections': must be an object keyed by view name, got {sel!r}")
+        p.add("verify.selections", f"must be an object keyed by view name, got {sel!r}")
     else:
         for name in names:
             if name not in sel:
-                problems.append(f"field 'verify.selections': no wrist-marker picks for view {name!r}")
+                p.add("verify.selections", f"no wrist-marker picks for view {name!r}")
         for name, value in sel.items():
             if name not in names:
-                problems.append(f"field 'verify.selections.{name}': names no view of the case (views: {', '.join(names)})")
+                p.add(f"verify.selections.{name}", f"names no view of the case (views: {', '.join(names)})")
                 continue
-            parsed = _selection(value, f"verify.selections.{name}", problems)
+            parsed = parse_selection(value, f"verify.selections.{name}", p, required_markers=MARKER_IDS, paired=True)
             if parsed is not None:
                 selections[name] = parsed
         with_points = {n for n, s in selections.items() if s.entry is not None}
         if with_points and len(with_points) != len(selections):
-            problems.append("field 'verify.selections': entry and target are picked in some views only (all views or none)")
+            p.add("verify.selections", "entry and target are picked in some views only (all views or none)")
     truth = data.get("ground_truth")
     true_angles = None
     if truth is not None:
         if not isinstance(truth, dict):
-            problems.append(f"field 'verify.ground_truth': must be an object, got {truth!r}")
+            p.add("verify.ground_truth", f"must be an object, got {truth!r}")
         else:
-            true_angles = _angles(truth.get("joint_angles_deg"), "verify.ground_truth.joint_angles_deg", problems)
-    if problems:
-        raise PlannerError(f"{where}: verify block refused, {len(problems)} problem(s): " + "; ".join(problems))
+            true_angles = parse_joint_angles(truth.get("joint_angles_deg"), "verify.ground_truth.joint_angles_deg", p)
+    if p.items:
+        raise PlannerError(f"{where}: verify block refused, {len(p.items)} problem(s): " + "; ".join(p.items))
     return VerifyBlock(images, angles, selections, true_angles)  # type: ignore[arg-type]
 
 

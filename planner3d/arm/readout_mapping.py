@@ -30,10 +30,9 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.arm.description import prototype_arm_path
+from planner3d.arm.description import N_JOINTS, prototype_arm_path
 from planner3d.errors import PlannerError
 
-N_JOINTS = 5
 ADC_BITS = (10, 12)
 
 
@@ -133,6 +132,28 @@ def within_one_count(
     """
     difference = np.abs(np.asarray(target_deg, dtype=np.float64) - np.asarray(current_deg, dtype=np.float64))
     return difference <= mapping.step_deg * (1 + 1e-9)
+
+
+def joint_step_deg(adc_bits: int = 10, path: str | Path | None = None) -> tuple[float, ...]:
+    """One read-out count per joint: the arm description's potentiometer travel over 2**adc_bits - 1.
+
+    Thesis Section 7.4.4: 270/1023 = 0.26° (joints 1-3) and 360/1023 = 0.35° (joints 4-5) for the
+    prototype at 10 bits.
+
+    Args:
+        adc_bits: 10 (the Uno's converter, 0…1023) or 12 (an MCP3208, 0…4095).
+        path: the arm description; None reads the bundled prototype.
+
+    Returns:
+        shape (5,), degrees per count.
+
+    Raises:
+        PlannerError: ``adc_bits`` not 10 or 12, or the arm file's ``readout`` section is bad.
+    """
+    if isinstance(adc_bits, bool) or adc_bits not in ADC_BITS:
+        raise PlannerError(f"adc_bits must be one of {', '.join(map(str, ADC_BITS))}, got {adc_bits!r}")
+    mapping = load_readout_mapping(path)
+    return tuple(float(v) for v in mapping.range_deg / ((1 << adc_bits) - 1))
 
 
 def lcd_calibration(mapping: ReadoutMapping) -> tuple[tuple[int, ...], tuple[int, ...]]:

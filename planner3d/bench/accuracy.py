@@ -51,12 +51,12 @@ import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.arm.readout_mapping import nearest_on_grid
+from planner3d.arm.readout_mapping import nearest_on_grid, joint_step_deg
 from planner3d.bench.surgeon import set_arm, verify_shots, write_verify_case
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.quality import QualityReport
-from planner3d.io.case import RecordedCase, joint_step_deg, load_case, write_case
+from planner3d.io.case import RecordedCase, load_case, write_case
 from planner3d.geometry.markers import MarkerSet, MARKER_IDS
 from planner3d.simulate.library import GYRO_OFFSET_MM, LIBRARY_SEED, library_dir, library_plan, make_scene
 from planner3d.simulate.scene import Phantom1

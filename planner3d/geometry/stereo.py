@@ -18,6 +18,12 @@ from planner3d.geometry.triangulation import triangulate_dlt, triangulate_optima
 Array = npt.NDArray[np.float64]
 
 TRIANGULATION_METHODS = ("optimal", "dlt")
+#: The planner's model of a clicked point's noise (entry, target, a marker before its snap): 1 sigma
+#: per image coordinate, px. Integer clicks alone give 1/sqrt(12) = 0.29 px; a point placed by eye
+#: on a feature a few px across, in an intensifier image blurred by about a pixel, repeats to about
+#: one pixel. Used for the triangulated points' covariance and to weigh clicks against detected
+#: marker centres in the targeting refinement (``targeting.view_refinement``).
+PICK_SIGMA_PX = 1.0
 
 
 def triangulate_raw(view1: ViewCalibration, view2: ViewCalibration, x1_raw: npt.ArrayLike, x2_raw: npt.ArrayLike, method: str = "optimal") -> Array:
@@ -30,7 +36,9 @@ def triangulate_raw(view1: ViewCalibration, view2: ViewCalibration, x1_raw: npt.
     return solve(view1.P, view2.P, x1, x2)
 
 
-def triangulation_covariance_raw(view1: ViewCalibration, view2: ViewCalibration, X_world: npt.ArrayLike, sigma_px: float) -> Array:
+def triangulation_covariance_raw(
+    view1: ViewCalibration, view2: ViewCalibration, X_world: npt.ArrayLike, sigma_px: float = PICK_SIGMA_PX
+) -> Array:
     """Covariances (N, 3, 3) mm^2 of triangulated points for a pick noise of ``sigma_px``."""
     return triangulation_covariance(view1.P, view2.P, X_world, sigma_px)
 

@@ -59,6 +59,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.arm.description import N_JOINTS
+from planner3d.arm.readout_mapping import joint_step_deg, load_readout_mapping
 from planner3d.errors import PlannerError
 from planner3d.io.images import read_image, write_bytes_atomic, write_image
 from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
@@ -67,24 +69,12 @@ from planner3d.geometry.markers import MarkerSet
 FORMAT = "planner3d-case"
 VERSION = 1
 CASE_FILE = "case.json"
-N_JOINTS = 5
 IMAGE_KINDS = ("calibration", "target")
 TRAINEE_TITLE = " (trainee copy)"
 
 
-def joint_step_deg(adc_bits: int = 10) -> tuple[float, ...]:
-    """One read-out count per joint (thesis Section 7.4.4): 270° pots on joints 1-3, 360° on 4-5.
-
-    Args:
-        adc_bits: 10 (Arduino, 0…1023) or 12 (0…4095).
-
-    Returns:
-        shape (5,), degrees per count.
-    """
-    counts = (1 << adc_bits) - 1
-    return (270.0 / counts,) * 3 + (360.0 / counts,) * 2
-
-
+#: A case without ``joint_step_deg`` and without its own arm file: one 10-bit count of the bundled
+#: arm description's potentiometers (the spec: absent means 10-bit).
 DEFAULT_JOINT_STEP_DEG = joint_step_deg(10)
 
 _KNOWN_KEYS = {
@@ -404,7 +394,7 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
         wrist_markers=paths["wrist_markers"] or "",
         arm=arm,
         joint_angles_deg=angles,
-        joint_step_deg=steps if steps is not None else DEFAULT_JOINT_STEP_DEG,
+        joint_step_deg=steps if steps is not None else _default_joint_step(folder, arm),
         gyro_offset_mm=float(gyro) if _is_number(gyro) else None,
         selections=selections,
         ground_truth=truth,
@@ -412,6 +402,16 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
         extra={k: v for k, v in data.items() if k not in _KNOWN_KEYS},
         folder=folder,
     )
+
+
+def _default_joint_step(folder: Path, arm: str | None) -> tuple[float, ...]:
+    """One 10-bit count of the case's own arm description (its problems are reported by ``_check_files``)."""
+    if arm is not None and (folder / arm).is_file():
+        try:
+            return joint_step_deg(10, folder / arm)
+        except PlannerError:
+            pass
+    return DEFAULT_JOINT_STEP_DEG
 
 
 def _is_number(value: object) -> bool:
@@ -686,10 +686,13 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
         arm_file = folder / case.arm
         try:
             json.loads(arm_file.read_text(encoding="utf-8"))
+            load_readout_mapping(arm_file)
         except OSError:
             p.add("arm", f"file {case.arm!r} not found or unreadable")
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             p.add("arm", f"{case.arm!r} is not valid JSON ({exc})")
+        except PlannerError as exc:
+            p.add("arm", str(exc))
     sizes: dict[str, tuple[int, int]] = {}
     for i, view in enumerate(case.views):
         for kind in IMAGE_KINDS:

@@ -20,10 +20,10 @@ import binascii
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from planner3d.arm.description import N_JOINTS
 from planner3d.errors import PlannerError
 
 FIRMWARE_NAME = "planner3d-arm"
-N_JOINTS = 5
 MAX_LINE_BYTES = 128
 SEQ_MODULUS = 1 << 16
 MAX_OFFSET_CDEG = 36000

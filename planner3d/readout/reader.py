@@ -26,7 +26,6 @@ from planner3d.readout.protocol import (
     COMMAND_READ_OFFSETS,
     COMMAND_START,
     FIRMWARE_NAME,
-    N_JOINTS,
     SEQ_MODULUS,
     IdentityLine,
     LineSplitter,
@@ -37,6 +36,7 @@ from planner3d.readout.protocol import (
     command_set_offset,
     parse_line,
 )
+from planner3d.arm.description import N_JOINTS
 
 BAUD_RATE = 115200
 READ_TIMEOUT_S = 0.005  # bounds the error of a sample's receive time

@@ -25,7 +25,6 @@ import numpy.typing as npt
 from planner3d.arm.readout_mapping import ReadoutMapping, load_readout_mapping, theta_to_counts
 from planner3d.readout.protocol import (
     FIRMWARE_NAME,
-    N_JOINTS,
     IdentityLine,
     LineSplitter,
     OffsetsLine,
@@ -37,6 +36,7 @@ from planner3d.readout.protocol import (
     encode_sample,
     parse_command,
 )
+from planner3d.arm.description import N_JOINTS
 
 SIMULATOR_VERSION = "sim-1.0.0"
 Motion = Callable[[float], npt.ArrayLike]

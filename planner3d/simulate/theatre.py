@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
-from planner3d.arm.description import ArmDescription, load_arm
+from planner3d.arm.description import N_JOINTS, ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics, frame_poses
 from planner3d.errors import PlannerError
 from planner3d.io.case import (
@@ -32,8 +32,8 @@ from planner3d.io.case import (
     RecordedCase,
     ViewSelection,
     ViewTruth,
-    joint_step_deg,
 )
+from planner3d.arm.readout_mapping import joint_step_deg
 from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
 from planner3d.geometry.markers import MarkerSet
 from planner3d.paths import assets_dir
@@ -185,7 +185,7 @@ def draw_session(
     )
     roll = rng.normal(s.roll_deg, s.roll_sd_deg)
     principal = tuple(rng.normal(0.0, s.principal_sd_px, 2))
-    readout_zero = rng.uniform(0.0, 1.0, 5) * np.array(joint_step_deg(s.adc_bits))
+    readout_zero = rng.uniform(0.0, 1.0, N_JOINTS) * np.array(joint_step_deg(s.adc_bits))
     # The corner spheres image near the field's edge at 20°: ask first for a comfortable margin with
     # the C where the scales put it; failing that, the radiographer moves the C over the object as
     # it was placed (its offset on the bed added to the C's shift) and every sphere must be wholly
@@ -374,7 +374,7 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
             raise PlannerError(f"{scene.kind}: the entry or target images outside the {name} field (move the phantom inwards)")
     lo, hi = session.arm.joint_limits_deg.T
     for _ in range(200):
-        theta = np.clip(theta_plan + rng.normal(0.0, session.settings.arm_set_sd_deg, 5), lo, hi)
+        theta = np.clip(theta_plan + rng.normal(0.0, session.settings.arm_set_sd_deg, N_JOINTS), lo, hi)
         T_world_wrist = T_world_base @ forward_kinematics(session.arm, theta)
         markers_world = transform_points(T_world_wrist, session.markers.centres_mm)
         above = T_world_wrist[2, 3] > entry[2] + 10.0

@@ -25,6 +25,7 @@ import scipy.optimize
 
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import from_homogeneous, to_homogeneous
+from planner3d.geometry.stereo import PICK_SIGMA_PX
 from planner3d.geometry.transforms import matrix_from_rotvec, rigid_fit, rotvec_from_matrix
 
 Array = npt.NDArray[np.float64]
@@ -32,9 +33,8 @@ Array = npt.NDArray[np.float64]
 #: Prior on the relative re-positioning error of the two views (1 sigma): rotation, translation.
 REPOSITION_SIGMA_DEG = 0.7
 REPOSITION_SIGMA_MM = 1.5
-#: Measurement noise assumed for detected marker centres and for clicked points, px.
+#: Measurement noise assumed for detected marker centres, px (clicked points: ``PICK_SIGMA_PX``).
 MARKER_SIGMA_PX = 0.3
-POINT_SIGMA_PX = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,8 +101,8 @@ def refine_target_views(
         return np.concatenate([
             ((_project(view1, markers_world) - m1) / MARKER_SIGMA_PX).ravel(),
             ((_project(view2, in_view2(markers_world)) - m2) / MARKER_SIGMA_PX).ravel(),
-            ((_project(view1, points_world) - p1) / POINT_SIGMA_PX).ravel(),
-            ((_project(view2, in_view2(points_world)) - p2) / POINT_SIGMA_PX).ravel(),
+            ((_project(view1, points_world) - p1) / PICK_SIGMA_PX).ravel(),
+            ((_project(view2, in_view2(points_world)) - p2) / PICK_SIGMA_PX).ravel(),
             x[:3] / sigma_rotation,
             x[3:6] / REPOSITION_SIGMA_MM,
         ])

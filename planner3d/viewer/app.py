@@ -30,10 +30,11 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
-from planner3d.arm.description import load_arm
+from planner3d.arm.description import N_JOINTS, load_arm
 from planner3d.detection.snap import snap_pick
 from planner3d.detection.wrist_markers import label_wrist_markers, snap_to_candidate
 from planner3d.errors import PlannerError
+from planner3d.geometry.stereo import PICK_SIGMA_PX
 from planner3d.io.case import RecordedCase, load_case
 from planner3d.workflow.plots import calibration_plot
 from planner3d.io.images import read_image_bytes
@@ -61,8 +62,6 @@ TRUTH_COLOUR = (255, 0, 255)
 SUGGESTION_COLOUR = (0, 230, 230)
 #: Depth ticks along the planned needle, every this many mm.
 TICK_MM = 10.0
-#: Pick noise used for the drawn uncertainty ellipsoids (3 sigma), px.
-PICK_SIGMA_PX = 0.5
 
 
 def feature_snapper_for(images: dict[str, np.ndarray], candidates: dict[str, Array]):
@@ -100,7 +99,7 @@ class PlannerViewer:
         self.session: PickSession | None = None
         self.plan: Plan | None = None
         self.plan_error = ""
-        self.theta_imaging = np.array(case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(5), dtype=np.float64)
+        self.theta_imaging = np.array(case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(N_JOINTS), dtype=np.float64)
         # A trainee's copy (ground truth, no picks) opens in rehearsal mode.
         self.rehearsal = case.ground_truth is not None and (rehearsal or not case.selections)
         self.expert_selections = expert_selections(case)

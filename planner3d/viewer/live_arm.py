@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.arm.description import N_JOINTS
 from planner3d.readout.reader import JointReader, Reading
 
 #: How often the viewer follows the arm, Hz (issue 7: at least 20).
@@ -37,7 +38,7 @@ def joint_table_html(target_deg: npt.ArrayLike | None, current_deg: npt.ArrayLik
         status: the link status line shown above the table.
     """
     rows = []
-    for i in range(5):
+    for i in range(N_JOINTS):
         target = None if target_deg is None else float(np.asarray(target_deg)[i])
         current = None if current_deg is None else float(np.asarray(current_deg)[i])
         colour = "inherit"

@@ -33,7 +33,7 @@ from planner3d.detection.wrist_markers import marker_candidates, snap_to_candida
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
-from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
+from planner3d.geometry.stereo import PICK_SIGMA_PX, triangulate_raw, triangulation_covariance_raw
 from planner3d.io.case import RecordedCase, ViewSelection
 from planner3d.geometry.markers import MarkerSet, MARKER_IDS, wrist_marker_centres
 from planner3d.arm.readout_mapping import nearest_on_grid
@@ -50,8 +50,6 @@ from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 Array = npt.NDArray[np.float64]
 
 REGISTRATIONS = ("refined", "rigid", "thesis")
-#: Pick noise assumed for the uncertainty of triangulated points (1 sigma), px.
-PICK_SIGMA_PX = 0.5
 #: Quality limits: a flag is raised beyond them.
 MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal

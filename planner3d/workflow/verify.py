@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.arm.description import N_JOINTS
 from planner3d.detection.wrist_markers import snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.stereo import triangulate_raw
@@ -64,7 +65,6 @@ from planner3d.workflow.plan import Plan, marker_candidates_of, plan_case
 Array = npt.NDArray[np.float64]
 
 VERIFY_KEY = "verify"
-N_JOINTS = 5
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from planner3d.errors import PlannerError
 from planner3d.arm.readout_mapping import (
     ReadoutMapping,
+    joint_step_deg,
     counts_to_theta,
     lcd_calibration,
     load_readout_mapping,
@@ -142,3 +143,14 @@ def test_nearest_on_grid_keeps_the_grid_of_a_reading():
     np.testing.assert_allclose((shown - reading) / step, np.round((shown - reading) / step), atol=1e-12)
     assert np.all(np.abs(shown - theta) <= step / 2 + 1e-12)
     np.testing.assert_allclose(shown, reading + np.array([0.25, -0.5, 0.0, 0.0, 1.0]))
+
+
+def test_joint_step_is_the_arm_files_travel_over_the_converters_full_scale(tmp_path):
+    """Thesis 7.4.4: 270/1023 and 360/1023 degrees at 10 bits for the prototype; 4095 at 12 bits."""
+    np.testing.assert_allclose(joint_step_deg(10), [270 / 1023] * 3 + [360 / 1023] * 2)
+    np.testing.assert_allclose(joint_step_deg(12), [270 / 4095] * 3 + [360 / 4095] * 2)
+    path = _write(tmp_path, {"adc_bits": 10, "joints": _joints(ranges=(300, 300, 300, 340, 340))})
+    np.testing.assert_allclose(joint_step_deg(10, path), [300 / 1023] * 3 + [340 / 1023] * 2)
+    for bits in (8, 11, True, "10"):
+        with pytest.raises(PlannerError, match="adc_bits must be one of 10, 12"):
+            joint_step_deg(bits)

@@ -19,11 +19,11 @@ from planner3d.io.case import (
     RecordedCase,
     ViewSelection,
     ViewTruth,
-    joint_step_deg,
     load_case,
     trainee_copy,
     write_case,
 )
+from planner3d.arm.readout_mapping import joint_step_deg
 
 W, H = 64, 48
 
@@ -283,3 +283,22 @@ def test_any_corrupted_field_gives_a_case_error_never_a_crash(good_case: Path, t
             load_case(bad, check_images=False)
         except CaseError as exc:
             assert exc.problems and all(str(bad) in p for p in exc.problems), (path, exc.problems)
+
+
+def test_a_case_without_joint_step_takes_one_10_bit_count_of_its_own_arm_file(tmp_path, hardware_dir):
+    """The spec: absent ``joint_step_deg`` means 10-bit; the pots' travel is the arm description's."""
+    from planner3d.arm.description import prototype_arm_path
+    from planner3d.io.case import CASE_FILE
+
+    arm = json.loads(prototype_arm_path().read_text())
+    ranges = [300.0, 300.0, 200.0, 340.0, 350.0]
+    for joint, span in zip(arm["readout"]["joints"], ranges):
+        joint["range_deg"] = span
+    files = _files(hardware_dir) | {"arm.json": json.dumps(arm).encode()}
+    folder = tmp_path / "own-arm"
+    write_case(_case(arm="arm.json"), folder, files)
+    data = json.loads((folder / CASE_FILE).read_text())
+    data.pop("joint_step_deg", None)
+    (folder / CASE_FILE).write_text(json.dumps(data))
+    np.testing.assert_allclose(load_case(folder).joint_step_deg, np.array(ranges) / 1023)
+    np.testing.assert_allclose(DEFAULT_JOINT_STEP_DEG, [270 / 1023] * 3 + [360 / 1023] * 2)

@@ -57,3 +57,4 @@ def test_parse_joint_angles():
     assert parse_joint_angles(None, "joint_angles_deg", p) is None
     assert parse_joint_angles([1, 2, float("nan"), 4, 5], "joint_angles_deg", p) is None
     assert len(p.items) == 2
+

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from planner3d.bench.accuracy import BUDGET, THESIS_TABLES, zero_for_bits
-from planner3d.arm.readout_mapping import nearest_on_grid
+from planner3d.arm.readout_mapping import nearest_on_grid, joint_step_deg
 from planner3d.bench.surgeon import set_arm
-from planner3d.io.case import joint_step_deg
 
 NUMBER = r"[-+]?\d+\.\d+"
 

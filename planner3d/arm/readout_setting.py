@@ -26,7 +26,7 @@ from planner3d.arm.description import ArmDescription
 from planner3d.arm.inverse_kinematics import inverse_kinematics, within_limits
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.errors import PlannerError
-from planner3d.readout.mapping import nearest_on_grid
+from planner3d.arm.readout_mapping import nearest_on_grid
 
 Array = npt.NDArray[np.float64]
 

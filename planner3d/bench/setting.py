@@ -2,7 +2,7 @@
 
 For every bundled phantom-1 case with recorded picks and ground truth, one plan per read-out
 (10-bit: the case's own imaging readings; 12-bit: the true imaging angles read on the 12-bit
-grid), then the simulated surgeon sets the arm by its LCD many times (``simulate.surgeon.set_arm``:
+grid), then the simulated surgeon sets the arm by its LCD many times (``bench.surgeon.set_arm``:
 the true angle anywhere within the count shown) to (a) the planner's read-out-aware readings
 (``arm.readout_setting``) and (b) each IK angle rounded alone. The set needle line is taken from
 the ground truth (true base pose, forward kinematics of the set angles) and its miss measured at
@@ -18,11 +18,11 @@ from dataclasses import replace
 import numpy as np
 
 from planner3d.arm.description import load_arm
+from planner3d.arm.readout_mapping import joint_step_deg, nearest_on_grid
 from planner3d.bench.accuracy import case_truth, zero_for_bits
-from planner3d.io.case import joint_step_deg, load_case
+from planner3d.bench.surgeon import set_arm
+from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
-from planner3d.readout.mapping import nearest_on_grid
-from planner3d.simulate.surgeon import set_arm
 from planner3d.targeting.miss import miss_distance, set_needle_line
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import plan_case

@@ -59,31 +59,22 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.arm.description import N_JOINTS
+from planner3d.arm.readout_mapping import joint_step_deg, load_readout_mapping
 from planner3d.errors import PlannerError
 from planner3d.io.images import read_image, write_bytes_atomic, write_image
-from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
+from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
+from planner3d.geometry.markers import MarkerSet
 
 FORMAT = "planner3d-case"
 VERSION = 1
 CASE_FILE = "case.json"
-N_JOINTS = 5
 IMAGE_KINDS = ("calibration", "target")
 TRAINEE_TITLE = " (trainee copy)"
 
 
-def joint_step_deg(adc_bits: int = 10) -> tuple[float, ...]:
-    """One read-out count per joint (thesis Section 7.4.4): 270° pots on joints 1-3, 360° on 4-5.
-
-    Args:
-        adc_bits: 10 (Arduino, 0…1023) or 12 (0…4095).
-
-    Returns:
-        shape (5,), degrees per count.
-    """
-    counts = (1 << adc_bits) - 1
-    return (270.0 / counts,) * 3 + (360.0 / counts,) * 2
-
-
+#: A case without ``joint_step_deg`` and without its own arm file: one 10-bit count of the bundled
+#: arm description's potentiometers (the spec: absent means 10-bit).
 DEFAULT_JOINT_STEP_DEG = joint_step_deg(10)
 #: The largest ``gyro_offset_range_mm`` accepted: beyond it the gyro-centre could leave the
 #: needle guide's travel before the entry (an assumption of the set-up, mm).
@@ -322,6 +313,11 @@ class _Problems:
         self.items.append(f"{where or self.where}: field {field_name!r}: {reason}")
 
 
+#: The problem collector the public field parsers below report into (``add(field, reason)``,
+#: ``items``): other blocks of ``case.json`` (``workflow.verify``) are parsed with the same rules.
+FieldProblems = _Problems
+
+
 def load_case_json(folder: str | Path) -> dict:
     """The raw ``case.json`` object of a folder (no validation beyond JSON).
 
@@ -409,7 +405,7 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
         wrist_markers=paths["wrist_markers"] or "",
         arm=arm,
         joint_angles_deg=angles,
-        joint_step_deg=steps if steps is not None else DEFAULT_JOINT_STEP_DEG,
+        joint_step_deg=steps if steps is not None else _default_joint_step(folder, arm),
         gyro_offset_mm=float(gyro) if _is_number(gyro) else None,
         gyro_offset_range_mm=None if gyro_range is None else float(gyro_range),
         selections=selections,
@@ -418,6 +414,16 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
         extra={k: v for k, v in data.items() if k not in _KNOWN_KEYS},
         folder=folder,
     )
+
+
+def _default_joint_step(folder: Path, arm: str | None) -> tuple[float, ...]:
+    """One 10-bit count of the case's own arm description (its problems are reported by ``_check_files``)."""
+    if arm is not None and (folder / arm).is_file():
+        try:
+            return joint_step_deg(10, folder / arm)
+        except PlannerError:
+            pass
+    return DEFAULT_JOINT_STEP_DEG
 
 
 def _is_number(value: object) -> bool:
@@ -545,22 +551,68 @@ def _parse_selections(value: object, views: list[CaseView], p: _Problems) -> dic
         if names and view_name not in names:
             p.add(where, f"names no view of the case (views: {', '.join(sorted(names))})")
             continue
-        if not isinstance(sel, dict):
-            p.add(where, f"must be an object, got {sel!r}")
-            continue
-        markers_in = sel.get("wrist_markers", {})
-        markers = {}
-        if not isinstance(markers_in, dict):
-            p.add(f"{where}.wrist_markers", f"must be an object marker id -> [x, y], got {markers_in!r}")
-        else:
-            for marker_id, px in markers_in.items():
-                xy = _pixel(px, f"{where}.wrist_markers.{marker_id}", p)
-                if xy is not None:
-                    markers[marker_id] = xy
-        entry = _pixel(sel["entry"], f"{where}.entry", p) if sel.get("entry") is not None else None
-        target = _pixel(sel["target"], f"{where}.target", p) if sel.get("target") is not None else None
-        out[view_name] = ViewSelection(markers, entry, target)
+        selection = parse_selection(sel, where, p)
+        if selection is not None:
+            out[view_name] = selection
     return out
+
+
+def parse_selection(
+    value: object, where: str, p: _Problems, required_markers: tuple[str, ...] | None = None, paired: bool = False
+) -> ViewSelection | None:
+    """One view's picks, ``{"wrist_markers": {id: [x, y]}, "entry": [x, y], "target": [x, y]}``.
+
+    Args:
+        value: the JSON value.
+        where: its field name for messages (``selections.0deg``).
+        p: collects the problems.
+        required_markers: if given, exactly these marker ids (all of them, no others).
+        paired: entry and target must come together (both or neither).
+
+    Returns:
+        the selection (bad pixels left out), or None if ``value`` is not an object.
+    """
+    if not isinstance(value, dict):
+        p.add(where, f"must be an object with 'wrist_markers' (and optionally 'entry', 'target'), got {value!r}")
+        return None
+    markers_in = value.get("wrist_markers", None if required_markers else {})
+    markers = {}
+    if not isinstance(markers_in, dict):
+        p.add(f"{where}.wrist_markers", f"must be an object marker id -> [x, y], got {markers_in!r}")
+    else:
+        absent = [m for m in required_markers or () if m not in markers_in]
+        if absent:
+            p.add(f"{where}.wrist_markers", f"missing {', '.join(absent)} (all {len(required_markers)} markers are needed)")
+        for marker_id, px in markers_in.items():
+            if required_markers and marker_id not in required_markers:
+                p.add(f"{where}.wrist_markers.{marker_id}", f"unknown marker (expected {', '.join(required_markers)})")
+                continue
+            xy = _pixel(px, f"{where}.wrist_markers.{marker_id}", p)
+            if xy is not None:
+                markers[marker_id] = xy
+    entry = _pixel(value["entry"], f"{where}.entry", p) if value.get("entry") is not None else None
+    target = _pixel(value["target"], f"{where}.target", p) if value.get("target") is not None else None
+    if paired and (value.get("entry") is None) != (value.get("target") is None):
+        p.add(where, "give both 'entry' and 'target' or neither")
+    return ViewSelection(markers, entry, target)
+
+
+def parse_image_path(value: object, name: str, folder: Path, p: _Problems) -> str | None:
+    """An image file inside the case folder (``_relative_path``) that exists.
+
+    Returns:
+        the path as written (relative to ``folder``), or None (the problem recorded in ``p``).
+    """
+    path = _relative_path(value, name, folder, p)
+    if path is not None and not (folder / path).is_file():
+        p.add(name, f"file {value!r} not found in the case folder")
+        return None
+    return path
+
+
+def parse_joint_angles(value: object, name: str, p: _Problems, required: bool = True) -> tuple[float, ...] | None:
+    """θ1…θ5 in degrees: a list of ``N_JOINTS`` finite numbers (None if absent and not required)."""
+    return _vector(value, N_JOINTS, name, p, required=required)
 
 
 def _array(value: object, shape: tuple[int, ...], name: str, p: _Problems) -> np.ndarray | None:
@@ -646,10 +698,13 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
         arm_file = folder / case.arm
         try:
             json.loads(arm_file.read_text(encoding="utf-8"))
+            load_readout_mapping(arm_file)
         except OSError:
             p.add("arm", f"file {case.arm!r} not found or unreadable")
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             p.add("arm", f"{case.arm!r} is not valid JSON ({exc})")
+        except PlannerError as exc:
+            p.add("arm", str(exc))
     sizes: dict[str, tuple[int, int]] = {}
     for i, view in enumerate(case.views):
         for kind in IMAGE_KINDS:

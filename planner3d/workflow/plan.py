@@ -37,27 +37,22 @@ from planner3d.detection.wrist_markers import marker_candidates, snap_to_candida
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
-from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
+from planner3d.geometry.stereo import PICK_SIGMA_PX, triangulate_raw, triangulation_covariance_raw
 from planner3d.io.case import RecordedCase, ViewSelection
-from planner3d.io.marker_files import MarkerSet
+from planner3d.geometry.markers import MarkerSet, MARKER_IDS, wrist_marker_centres
 from planner3d.targeting.registration import (
-    MARKER_IDS,
     T_base_world,
     line_intersection_2d,
     marker_tilt_deg,
-    rigid_fit,
     thesis_wrist_frame,
-    transform_points,
-    wrist_marker_centres,
 )
+from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
 from planner3d.targeting.view_refinement import refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
 Array = npt.NDArray[np.float64]
 
 REGISTRATIONS = ("refined", "rigid", "thesis")
-#: Pick noise assumed for the uncertainty of triangulated points (1 sigma), px.
-PICK_SIGMA_PX = 0.5
 #: Quality limits: a flag is raised beyond them.
 MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal
@@ -319,7 +314,7 @@ def plan_from_picks(
         target_world_mm=target,
         markers_world_mm=dict(zip(MARKER_IDS, markers_world)),
         T_world_wrist=T_world_wrist,
-        T_world_base=np.linalg.inv(T_bw),
+        T_world_base=invert_rigid(T_bw),
         registration_rms_mm=float(rms),
         marker_reprojection_px=float(marker_px),
         epipolar_px=epipolar,

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner3d.readout.mapping import nearest_on_grid
-from planner3d.simulate.surgeon import set_arm, verify_shots, write_verify_case, SET_STREAM
+from planner3d.arm.readout_mapping import nearest_on_grid
+from planner3d.bench.surgeon import set_arm, verify_shots, write_verify_case, SET_STREAM
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, load_case, write_case
 from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene
@@ -105,8 +105,9 @@ def _drop(key):
         (lambda b: b["views"]["0deg"].update(target_image="../outside.png"), "verify.views.0deg.target_image", "leaves the case folder"),
         (lambda b: b["views"]["20deg"].update(target_image="nope.png"), "verify.views.20deg.target_image", "not found"),
         (lambda b: b["views"].pop("20deg"), "verify.views", "no verify image for view '20deg'"),
-        (lambda b: b.update(joint_angles_deg=[1.0, 2.0, 3.0, 4.0]), "verify.joint_angles_deg", "5 finite numbers"),
-        (_drop("joint_angles_deg"), "verify.joint_angles_deg", "5 finite numbers"),
+        (lambda b: b.update(joint_angles_deg=[1.0, 2.0, 3.0, 4.0]), "verify.joint_angles_deg", "must be a list of 5 numbers"),
+        (_drop("joint_angles_deg"), "verify.joint_angles_deg", "missing (expected 5 numbers)"),
+        (lambda b: b["selections"]["0deg"]["wrist_markers"].update(M9=[1.0, 2.0]), "verify.selections.0deg.wrist_markers.M9", "unknown marker"),
         (lambda b: b["selections"]["0deg"]["wrist_markers"].pop("M3"), "verify.selections.0deg.wrist_markers", "missing M3"),
         (lambda b: b["selections"]["20deg"]["wrist_markers"].update(M1=[1.0]), "verify.selections.20deg.wrist_markers.M1", "pixel [x, y]"),
         (lambda b: b["selections"]["0deg"].pop("target"), "verify.selections.0deg", "both 'entry' and 'target' or neither"),

@@ -1,4 +1,4 @@
-"""Shared fixtures: where the outside data and the customer's hardware files are."""
+"""Shared fixtures: where the test data and the customer's hardware files are, a private cache."""
 
 from __future__ import annotations
 
@@ -19,21 +19,21 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile("planner3d", deadline=None)
 settings.load_profile("planner3d")
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+TEST_DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(scope="session")
-def shared_dir() -> Path:
-    """``../shared`` beside the checkout (CI lays a copy there, read-only)."""
-    if not SHARED.is_dir():
-        pytest.fail(f"{SHARED} is missing: the tests need the shared data beside the checkout")
-    return SHARED
+def test_data_dir() -> Path:
+    """``tests/data/``: outside data the tests use as oracles (sources and licences in its README)."""
+    return TEST_DATA
 
 
 @pytest.fixture(scope="session")
-def hardware_dir(shared_dir: Path) -> Path:
-    return shared_dir / "hardware"
+def hardware_dir() -> Path:
+    """The customer's hardware files as bundled with the planner (``assets/hardware``)."""
+    from planner3d.paths import assets_dir
+
+    return assets_dir() / "hardware"
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""Recorded cases: read, validate and write the exchange format (``../shared/spec/recorded-case.md``, version 1).
+"""Recorded cases: read, validate and write the exchange format (``assets/spec/recorded-case.md``, version 1).
 
 A recorded case is one folder (``case.json``, the marker files, optionally ``arm.json``, and the
 calibration and target images of each view). ``load_case`` checks everything and reports *every*

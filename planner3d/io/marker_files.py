@@ -1,4 +1,4 @@
-"""Marker files: the calibration object's CMM file and the wrist-marker file (``../shared/hardware``).
+"""Marker files: the calibration object's CMM file and the wrist-marker file (``assets/hardware``).
 
 Both are CSV with ``#`` comment lines and a header naming at least ``id``, ``x_mm``, ``y_mm``,
 ``z_mm`` and ``diameter_mm``; the calibration object adds ``level``, the wrist markers ``line``.

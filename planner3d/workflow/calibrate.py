@@ -82,7 +82,7 @@ class CaseCalibration:
         return self.report.accepted
 
     def to_dict(self) -> dict:
-        """The JSON object of ``planner3d calibrate --json`` (../shared/spec/recorded-case.md)."""
+        """The JSON object of ``planner3d calibrate --json`` (assets/spec/recorded-case.md)."""
         views = {}
         for name, calibration in self.views.items():
             result = self.results[name]

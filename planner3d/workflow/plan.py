@@ -117,7 +117,7 @@ class Plan:
     ik: IKSolution
 
     def to_dict(self) -> dict:
-        """The JSON object of ``planner3d plan --json`` (../shared/spec/recorded-case.md)."""
+        """The JSON object of ``planner3d plan --json`` (assets/spec/recorded-case.md)."""
         return {
             "joint_angles_deg": self.joint_angles_deg.tolist(),
             "reachable": self.reachable,

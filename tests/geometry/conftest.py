@@ -13,7 +13,7 @@ from planner3d.io.marker_files import read_calibration_object
 
 
 def nominal_carm_projection(orbital_deg: float, lateral_mm: float) -> np.ndarray:
-    """P of the C-arm at a nominal pose (the simulator's model of ../shared/hardware/README.md)."""
+    """P of the C-arm at a nominal pose (the simulator's model of assets/hardware/README.md)."""
     return carm_projection(CArmGeometry(), CArmPose(orbital_deg, lateral_mm))
 
 
@@ -38,9 +38,9 @@ class MertonCollege:
 
 
 @pytest.fixture(scope="session")
-def merton(shared_dir: Path) -> MertonCollege:
+def merton(test_data_dir: Path) -> MertonCollege:
     """Oxford VGG 'Merton College I': three views, published P, corners, matches, 3D points."""
-    root = shared_dir / "data" / "vgg-merton-college-1"
+    root = test_data_dir / "vgg-merton-college-1"
     P = tuple(np.loadtxt(root / "2D" / f"00{i}.P") for i in (1, 2, 3))
     corners = tuple(np.loadtxt(root / "2D" / f"00{i}.corners") for i in (1, 2, 3))
     rows = [line.split() for line in (root / "2D" / "nview-corners").read_text().splitlines() if line.strip()]

@@ -15,13 +15,17 @@ import sys
 import threading
 import time
 from dataclasses import asdict
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from planner3d.errors import PlannerError
-from planner3d.readout.mapping import load_readout_mapping
-from planner3d.readout.reader import JointReader, Reading
-from planner3d.readout.simulator import SimulatedArm
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from planner3d.readout.reader import JointReader, Reading
+    from planner3d.readout.simulator import SimulatedArm
+
+HELP = "monitor the arm's live joint angles (or a simulated arm)"
 
 REFRESH_S = 0.1
 SWEEP_AMPLITUDE_DEG = 10.0
@@ -29,7 +33,7 @@ SWEEP_PERIODS_S = (11.0, 13.0, 7.0, 17.0, 5.0)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("arm", help="monitor the arm's live joint angles (or a simulated arm)")
+    parser = subparsers.add_parser("arm", help=HELP)
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--port", help="serial port or pyserial URL of the arm (e.g. /dev/ttyACM0)")
     source.add_argument("--simulate", action="store_true", help="monitor a simulated arm served on 127.0.0.1")
@@ -61,6 +65,10 @@ def _run(args: argparse.Namespace) -> int:
         raise PlannerError("--theta and --serve only apply with --simulate")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise PlannerError(f"--duration must be a positive number of seconds, not {args.duration}")
+    from planner3d.readout.mapping import load_readout_mapping
+    from planner3d.readout.reader import JointReader
+    from planner3d.readout.simulator import SimulatedArm
+
     mapping = load_readout_mapping(args.arm)
     simulated = None
     port = args.port
@@ -101,6 +109,8 @@ def _serve(simulated: SimulatedArm, url: str, duration: float | None) -> int:
 
 
 def _sweep(t: float) -> np.ndarray:
+    import numpy as np
+
     return SWEEP_AMPLITUDE_DEG * np.sin(2 * np.pi * t / np.array(SWEEP_PERIODS_S))
 
 

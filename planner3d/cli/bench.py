@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHMARKS = ("geometry", "workspace", "calibrate", "simulate", "readout", "accuracy", "viewer", "snap")
+BENCHMARKS = ("geometry", "workspace", "calibrate", "simulate", "readout", "accuracy", "viewer", "snap", "cli")
+HELP = "run a benchmark and print its figures"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("bench", help="run a benchmark and print its figures")
+    parser = subparsers.add_parser("bench", help=HELP, description=__doc__)
     parser.add_argument("name", choices=BENCHMARKS, help="which benchmark")
     parser.add_argument("--quick", action="store_true", help="smaller sizes (for smoke tests)")
     parser.add_argument("--case", help="a recorded case for the benchmarks that run on one (default: a bundled case)")

@@ -6,15 +6,22 @@ import argparse
 import json
 import sys
 
-from planner3d.geometry.calibration import MODELS
-from planner3d.geometry.quality import AcceptanceThresholds
-from planner3d.io.case import load_case
-from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
+from typing import TYPE_CHECKING
+
+from planner3d.paths import resolve_case
+
+if TYPE_CHECKING:
+    from planner3d.workflow.calibrate import CaseCalibration
+
+HELP = "calibrate both views of a recorded case and report the thesis's errors"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("calibrate", help="calibrate both views of a recorded case and report the thesis's errors")
-    parser.add_argument("case", help="the recorded-case folder")
+    from planner3d.geometry.calibration import MODELS
+    from planner3d.geometry.quality import AcceptanceThresholds
+
+    parser = subparsers.add_parser("calibrate", help=HELP)
+    parser.add_argument("case", help="the recorded-case folder, or a bundled case's name (`planner3d cases`)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--plot", metavar="FILE", help="write a PNG of detected vs corrected sphere centres and residuals")
     parser.add_argument("--model", choices=MODELS, default="intensifier", help="distortion model (default: intensifier)")
@@ -26,7 +33,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    case = load_case(args.case)
+    from planner3d.geometry.quality import AcceptanceThresholds
+    from planner3d.io.case import load_case
+    from planner3d.workflow.calibrate import calibrate_case
+
+    case = load_case(resolve_case(args.case))
     thresholds = AcceptanceThresholds(args.max_ground_truth_std_mm, args.max_backprojection_std_px, args.max_triangulation_std_px)
     result = calibrate_case(case, model=args.model, thresholds=thresholds, progress=lambda stage, _: print(f"  {stage}", file=sys.stderr))
     if args.plot:

@@ -6,11 +6,13 @@ import argparse
 import json
 import sys
 
-from planner3d.simulate.library import LIBRARY_SEED, build_library, library_dir, list_cases
+HELP = "list the recorded cases (default: the bundled library)"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("cases", help="list the recorded cases (default: the bundled library)")
+    from planner3d.simulate.library import LIBRARY_SEED
+
+    parser = subparsers.add_parser("cases", help=HELP)
     parser.add_argument("folder", nargs="?", help="a folder of case folders (default: assets/cases)")
     parser.add_argument("--json", action="store_true", help="print a JSON list on stdout")
     parser.add_argument("--check", action="store_true", help="load every case fully (files, images, selections)")
@@ -20,6 +22,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner3d.simulate.library import build_library, library_dir, list_cases
+
     folder = args.folder or library_dir()
     if args.rebuild:
         build_library(folder, seed=args.seed, overwrite=True, progress=lambda line: print(line, file=sys.stderr))

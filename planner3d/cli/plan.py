@@ -10,16 +10,22 @@ import argparse
 import json
 import sys
 
+from typing import TYPE_CHECKING
+
 from planner3d.errors import PlannerError
-from planner3d.io.case import load_case
-from planner3d.workflow.calibrate import calibrate_case
-from planner3d.workflow.plan import REGISTRATIONS, Plan, plan_case
-from planner3d.workflow.verify import parse_verify, verification_table, verify_case
+from planner3d.paths import resolve_case
+
+if TYPE_CHECKING:
+    from planner3d.workflow.plan import Plan
+
+HELP = "plan the needle from a recorded case's picks"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("plan", help="plan the needle from a recorded case's picks")
-    parser.add_argument("case", help="the recorded-case folder (with selections)")
+    from planner3d.workflow.plan import REGISTRATIONS
+
+    parser = subparsers.add_parser("plan", help=HELP)
+    parser.add_argument("case", help="the recorded-case folder (with selections), or a bundled case's name (`planner3d cases`)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
     parser.add_argument("--registration", choices=REGISTRATIONS, default="refined", help="wrist registration (default refined: the marker fit with the target views' re-positioning estimated; rigid: the plain fit; thesis: 5.2.2)")
@@ -27,7 +33,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    case = load_case(args.case)
+    from planner3d.io.case import load_case
+    from planner3d.workflow.calibrate import calibrate_case
+    from planner3d.workflow.plan import plan_case
+    from planner3d.workflow.verify import parse_verify, verification_table, verify_case
+
+    case = load_case(resolve_case(args.case))
     if not case.selections:
         raise PlannerError(f"{case.folder}: the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
     calibration = calibrate_case(case)

@@ -6,13 +6,14 @@ import argparse
 import json
 import sys
 
-from planner3d.simulate.intensifier import VideoChain
-from planner3d.simulate.library import SCENES, simulate_case
-from planner3d.simulate.theatre import TheatreSettings
+HELP = "simulate a C-arm session and write it as a recorded case"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("simulate", help="simulate a C-arm session and write it as a recorded case")
+    from planner3d.simulate.intensifier import VideoChain
+    from planner3d.simulate.library import SCENES
+
+    parser = subparsers.add_parser("simulate", help=HELP)
     parser.add_argument("out", help="the case folder to create")
     parser.add_argument("--scene", choices=SCENES, default="phantom1", help="what is imaged (default: phantom1)")
     parser.add_argument("--seed", type=int, default=0, help="the session's seed (same seed, same case)")
@@ -30,6 +31,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner3d.simulate.intensifier import VideoChain
+    from planner3d.simulate.library import simulate_case
+    from planner3d.simulate.theatre import TheatreSettings
+
     case = simulate_case(
         args.out,
         args.scene,

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from planner3d.arm.description import load_arm
-from planner3d.arm.urdf_model import model_differences, model_files, write_model_files
 from planner3d.paths import repository_root
+
+HELP = "generate the arm's URDF and STL meshes from its description"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("urdf", help="generate the arm's URDF and STL meshes from its description")
+    parser = subparsers.add_parser("urdf", help=HELP)
     parser.add_argument("--arm", default=None, help="arm description JSON (default: the bundled prototype)")
     parser.add_argument("--root", default=None, help="folder that holds urdf/ and meshes/ (default: the repository)")
     parser.add_argument(
@@ -21,6 +21,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from planner3d.arm.description import load_arm
+    from planner3d.arm.urdf_model import model_differences, model_files, write_model_files
+
     arm = load_arm(args.arm)
     root = args.root or repository_root()
     files = model_files(arm)

@@ -14,16 +14,17 @@ import time
 from pathlib import Path
 
 from planner3d.errors import PlannerError
-from planner3d.io.case import load_case
+from planner3d.paths import resolve_case
 
+HELP = "open a case in the planning viewer (browser)"
 DEFAULT_PORT = 8080
 #: The bundled case opened without an argument: the thesis's first full calibrate-and-target run.
 DEFAULT_CASE = "rep1-run1"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("view", help="open a case in the planning viewer (browser)")
-    parser.add_argument("case", nargs="?", default=None, help="case folder (default: a bundled case)")
+    parser = subparsers.add_parser("view", help=HELP)
+    parser.add_argument("case", nargs="?", default=None, help=f"case folder or a bundled case's name (default: {DEFAULT_CASE})")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; the next free one if taken)")
     parser.add_argument("--rehearsal", action="store_true", help="rehearsal mode: expert picks hidden, attempts scored")
@@ -57,11 +58,12 @@ def is_loopback(host: str) -> bool:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from planner3d.io.case import load_case
     from planner3d.viewer.app import PlannerViewer  # viser starts threads: import only when serving
 
     if not 0 < args.port < 65536:
         raise PlannerError(f"--port must be between 1 and 65535, not {args.port}")
-    folder = Path(args.case) if args.case else default_case_folder()
+    folder = resolve_case(args.case) if args.case else default_case_folder()
     case = load_case(folder)
     if not is_loopback(args.host):
         print(

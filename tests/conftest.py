@@ -57,3 +57,14 @@ def simulated_case(tmp_path_factory):
         return made[key]
 
     return make
+
+
+@pytest.fixture(scope="session")
+def _session_cache_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("planner3d-cache")
+
+
+@pytest.fixture(autouse=True)
+def _cache_outside_home(_session_cache_dir: Path, monkeypatch) -> None:
+    """The calibration cache of every test (and of the commands it runs) lives in a temporary folder, never under ~."""
+    monkeypatch.setenv("PLANNER3D_CACHE_DIR", str(_session_cache_dir))

@@ -8,6 +8,7 @@ import sys
 
 from typing import TYPE_CHECKING
 
+from planner3d.cli.output import announce_written, progress_on_stderr
 from planner3d.paths import resolve_case
 
 if TYPE_CHECKING:
@@ -24,26 +25,31 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("case", help="the recorded-case folder, or a bundled case's name (`planner3d cases`)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--plot", metavar="FILE", help="write a PNG of detected vs corrected sphere centres and residuals")
+    parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
     parser.add_argument("--model", choices=MODELS, default="intensifier", help="distortion model (default: intensifier)")
     limits = AcceptanceThresholds()
-    parser.add_argument("--max-ground-truth-std-mm", type=float, default=limits.ground_truth_std_mm)
-    parser.add_argument("--max-backprojection-std-px", type=float, default=limits.backprojection_std_px)
-    parser.add_argument("--max-triangulation-std-px", type=float, default=limits.triangulation_std_px)
+    parser.add_argument("--max-ground-truth-std-mm", type=float, default=limits.ground_truth_std_mm, metavar="MM",
+                        help="acceptance: largest std of the ground-truth error, mm (default %(default)g)")  # fmt: skip
+    parser.add_argument("--max-backprojection-std-px", type=float, default=limits.backprojection_std_px, metavar="PX",
+                        help="acceptance: largest std of the back-projection error in either view, px (default %(default)g)")  # fmt: skip
+    parser.add_argument("--max-triangulation-std-px", type=float, default=limits.triangulation_std_px, metavar="PX",
+                        help="acceptance: largest std of the triangulation error, px (default %(default)g)")  # fmt: skip
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from planner3d.geometry.quality import AcceptanceThresholds
     from planner3d.io.case import load_case
-    from planner3d.workflow.calibrate import calibrate_case
+    from planner3d.workflow.calibration_cache import cached_calibrate_case
 
     case = load_case(resolve_case(args.case))
     thresholds = AcceptanceThresholds(args.max_ground_truth_std_mm, args.max_backprojection_std_px, args.max_triangulation_std_px)
-    result = calibrate_case(case, model=args.model, thresholds=thresholds, progress=lambda stage, _: print(f"  {stage}", file=sys.stderr))
+    result = cached_calibrate_case(case, model=args.model, thresholds=thresholds, progress=progress_on_stderr, use_cache=not args.no_cache)
     if args.plot:
         from planner3d.io.plots import write_calibration_plot
 
         write_calibration_plot(args.plot, case, result)
+        announce_written(args.plot, "calibration plot")
     if args.json:
         print(json.dumps(result.to_dict()))
     else:

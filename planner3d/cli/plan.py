@@ -12,6 +12,7 @@ import sys
 
 from typing import TYPE_CHECKING
 
+from planner3d.cli.output import progress_on_stderr
 from planner3d.errors import PlannerError
 from planner3d.paths import resolve_case
 
@@ -28,24 +29,28 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("case", help="the recorded-case folder (with selections), or a bundled case's name (`planner3d cases`)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
+    parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
     parser.add_argument("--registration", choices=REGISTRATIONS, default="refined", help="wrist registration (default refined: the marker fit with the target views' re-positioning estimated; rigid: the plain fit; thesis: 5.2.2)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from planner3d.io.case import load_case
-    from planner3d.workflow.calibrate import calibrate_case
+    from planner3d.workflow.calibration_cache import cached_calibrate_case
     from planner3d.workflow.plan import plan_case
     from planner3d.workflow.verify import parse_verify, verification_table, verify_case
 
     case = load_case(resolve_case(args.case))
     if not case.selections:
         raise PlannerError(f"{case.folder}: the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
-    calibration = calibrate_case(case)
+    calibration = cached_calibrate_case(case, progress=progress_on_stderr, use_cache=not args.no_cache)
     if not calibration.accepted:
         print("warning: the calibration was rejected: " + "; ".join(calibration.report.reasons), file=sys.stderr)
+    progress_on_stderr("planning: wrist markers, " + ("" if args.no_snap else "entry and target snaps, ") + "registration, joint angles")
     plan = plan_case(case, calibration, snap=not args.no_snap, registration=args.registration)
     block = parse_verify(case)
+    if block is not None:
+        progress_on_stderr("verifying: the arm as set, second round")
     verification = verify_case(case, calibration, plan, snap=not args.no_snap, block=block) if block is not None else None
     if args.json:
         data = plan.to_dict()

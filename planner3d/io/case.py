@@ -60,7 +60,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
-from planner3d.io.images import read_image, write_bytes_atomic, write_image
+from planner3d.io.images import current_umask, read_image, write_bytes_atomic, write_image
 from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
 
 FORMAT = "planner3d-case"
@@ -808,6 +808,7 @@ def write_case(
         raise PlannerError(f"{folder}: a case (or file) already exists there; refusing to overwrite it")
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes 0700: the case folder gets the user's usual mode
     try:
         for name, content in files.items():
             rel = Path(name)

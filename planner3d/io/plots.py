@@ -12,14 +12,16 @@ from planner3d.io.images import write_bytes_atomic
 from planner3d.workflow.calibrate import CaseCalibration
 
 SCALE = 0.5
-RESIDUAL_GAIN = 50.0
+#: The largest residual arrow of a panel is drawn about this long (px of the plot).
+RESIDUAL_ARROW_PX = 30.0
 BLUE, RED, GREEN, GREY = (200, 80, 0), (0, 0, 220), (0, 150, 0), (120, 120, 120)
 
 
 def calibration_plot(case: RecordedCase, result: CaseCalibration) -> np.ndarray:
     """Thesis Figure 6.3 for both views: detected centres (blue circles), their distortion-corrected
     positions (red crosses, joined to the detection), and each sphere's reprojection residual in
-    the raw image magnified x50 (green). Returns a BGR image."""
+    the raw image (green arrows, magnified so the largest is clearly visible: the legend gives the
+    gain). Returns a BGR image."""
     panels = []
     for name, calibration in result.views.items():
         view = result.results[name]
@@ -31,17 +33,29 @@ def calibration_plot(case: RecordedCase, result: CaseCalibration) -> np.ndarray:
         detected = view.centres_raw_px[found]
         corrected = calibration.distortion.to_corrected(detected)
         residuals = calibration.residuals_px
-        for d, k, r in zip(detected * SCALE, corrected * SCALE, residuals * SCALE * RESIDUAL_GAIN):
+        largest = float(np.max(np.linalg.norm(residuals, axis=1), initial=0.0))
+        gain = residual_gain(largest)
+        for d, k in zip(detected * SCALE, corrected * SCALE):
             cv2.line(panel, _pt(d), _pt(k), GREY, 1, cv2.LINE_AA)
             cv2.circle(panel, _pt(d), 4, BLUE, 1, cv2.LINE_AA)
             cv2.drawMarker(panel, _pt(k), RED, cv2.MARKER_CROSS, 8, 1, cv2.LINE_AA)
-            cv2.arrowedLine(panel, _pt(d), _pt(d + r), GREEN, 1, cv2.LINE_AA, tipLength=0.2)
+        for d, r in zip(detected * SCALE, residuals * SCALE * gain):  # on top, so short arrows stay visible
+            cv2.arrowedLine(panel, _pt(d), _pt(d + r), GREEN, 2, cv2.LINE_AA, tipLength=0.3)
         text = f"{name}: {found.sum()} spheres, model {calibration.distortion.name}, RMS {calibration.rms_px:.3f} px"
         cv2.putText(panel, text, (8, panel.shape[0] - 22), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        legend = "blue: detected  red: corrected  green: residual x50"
+        legend = f"blue: detected  red: corrected  green: reprojection residual x{gain:g} (largest {largest:.3f} px)"
         cv2.putText(panel, legend, (8, panel.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
         panels.append(panel)
     return np.hstack(panels)
+
+
+def residual_gain(largest_px: float) -> float:
+    """A round magnification (1, 2 or 5 times a power of ten) that draws ``largest_px`` about ``RESIDUAL_ARROW_PX`` long."""
+    if not largest_px > 0:
+        return 1.0
+    wanted = RESIDUAL_ARROW_PX / (largest_px * SCALE)
+    power = 10.0 ** np.floor(np.log10(wanted))
+    return float(max(step * power for step in (1, 2, 5) if step * power <= wanted))
 
 
 def write_calibration_plot(path: str | Path, case: RecordedCase, result: CaseCalibration) -> None:

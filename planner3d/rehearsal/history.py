@@ -73,7 +73,10 @@ def default_database_path() -> Path:
 
 
 class AttemptHistory:
-    """The attempt database at ``path`` (created on first use, with its parent folder).
+    """The attempt database at ``path``, created (with its parent folder) when the first attempt is stored.
+
+    Opening checks the path at once but writes nothing: a viewer that never scores an attempt
+    leaves no file behind.
 
     Args:
         path: the SQLite file (default ``default_database_path()``).
@@ -81,6 +84,17 @@ class AttemptHistory:
 
     def __init__(self, path: str | Path | None = None) -> None:
         self.path = Path(path) if path is not None else default_database_path()
+        if self.path.exists():
+            self._create()
+            return
+        folder = self.path.parent
+        while not folder.exists():
+            folder = folder.parent
+        if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+            raise PlannerError(f"{self.path}: cannot open the rehearsal database ({folder} is not a writable folder)")
+
+    def _create(self) -> None:
+        """Make the file and its table if they are not there yet."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with self._connect() as db:
@@ -99,6 +113,7 @@ class AttemptHistory:
             s.target_miss_mm, s.entry_miss_mm, s.angle_error_deg, s.time_s, s.picks,
             json.dumps([float(v) for v in attempt.joint_angles_deg]),
         )  # fmt: skip
+        self._create()
         try:
             with self._connect() as db:
                 cursor = db.execute(
@@ -114,6 +129,8 @@ class AttemptHistory:
 
     def attempts(self, trainee: str, case_name: str) -> list[Attempt]:
         """Every attempt of one trainee on one case, oldest first."""
+        if not self.path.exists():
+            return []
         try:
             with self._connect() as db:
                 rows = db.execute(

@@ -63,3 +63,13 @@ def test_readme_links_point_inside_the_repository() -> None:
         if not re.match(r"[a-z]+://", link):
             assert (REPO / link).exists(), link
     assert "../" not in text
+
+
+def test_ci_runs_the_readme_quick_start_verbatim() -> None:
+    quick = (REPO / "README.md").read_text().split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```bash\n(.*?)\n```", quick, re.S)
+    assert len(blocks) == 3 and all("\n" not in b for b in blocks), "venv line, then the two commands, one line each"
+    venv_line, _, test_command = blocks
+    assert "venv" in venv_line and "activate" in venv_line and "apt-get" in quick and "sudo" in quick
+    ci = (REPO / ".ci" / "run").read_text().splitlines()
+    assert test_command in ci and any(line.strip() == venv_line for line in ci)

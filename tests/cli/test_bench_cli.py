@@ -1,0 +1,16 @@
+"""``planner3d bench cli --quick``: every timed command runs and is printed next to its target."""
+
+from __future__ import annotations
+
+import re
+
+from planner3d.cli import main
+
+
+def test_bench_cli_prints_each_command_next_to_its_target(capsys) -> None:
+    assert main(["bench", "cli", "--quick"]) == 0
+    out = capsys.readouterr().out
+    for label, target in (("--help", "0.3 s"), ("calibrate", "0.8 s"), ("plan (cache warm)", "0.5 s")):
+        row = next(line for line in out.splitlines() if line.strip().startswith(label))
+        assert re.search(r"\d+\.\d{3} s", row) and target in row and re.search(r"\((met|over)\)", row)
+    assert "plan (cache cold)" in out and "reference" in out

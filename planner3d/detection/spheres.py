@@ -109,7 +109,7 @@ def weighted_centroid(attenuation: Array, start: Array, radius: float, window: f
     for _ in range(CENTROID_ITERATIONS):
         x0, x1 = int(max(0, np.floor(centre[0] - radius))), int(min(w, np.ceil(centre[0] + radius) + 1))
         y0, y1 = int(max(0, np.floor(centre[1] - radius))), int(min(h, np.ceil(centre[1] + radius) + 1))
-        ys, xs = np.mgrid[y0:y1, x0:x1]
+        ys, xs = np.ogrid[y0:y1, x0:x1]  # a column and a row, broadcast: no full coordinate grids
         weights = attenuation[y0:y1, x0:x1] * ((xs - centre[0]) ** 2 + (ys - centre[1]) ** 2 <= radius**2)
         total = weights.sum()
         if total <= 0:
@@ -134,7 +134,7 @@ def second_moments(attenuation: Array, centre: Array, window: float) -> Array:
     h, w = attenuation.shape
     x0, x1 = int(max(0, centre[0] - window)), int(min(w, centre[0] + window + 1))
     y0, y1 = int(max(0, centre[1] - window)), int(min(h, centre[1] + window + 1))
-    ys, xs = np.mgrid[y0:y1, x0:x1]
+    ys, xs = np.ogrid[y0:y1, x0:x1]
     dx, dy = xs - centre[0], ys - centre[1]
     weights = attenuation[y0:y1, x0:x1] * (dx**2 + dy**2 <= window**2)
     total = max(weights.sum(), 1e-12)
@@ -285,7 +285,7 @@ def measure_blob(
     local = attenuation[y0 : int(min(h, start[1] + half + 1)), x0 : int(min(w, start[0] + half + 1))]
     offset = np.array([x0, y0], dtype=np.float64)
     local = local.copy()
-    gy, gx = np.mgrid[0 : local.shape[0], 0 : local.shape[1]]
+    gy, gx = np.ogrid[0 : local.shape[0], 0 : local.shape[1]]
     for c, r in others:
         c = c - offset
         if np.hypot(*(c - (start - offset))) < r + 3 * radius + 12:

@@ -44,6 +44,21 @@ def fit_circle(points: Array) -> tuple[Array, float]:
     return np.array([cx, cy]), float(np.sqrt(c + cx**2 + cy**2))
 
 
+def bright_level(image: np.ndarray, percent: float) -> float:
+    """``np.percentile(image, percent)`` (linear interpolation), from a histogram for 8/16-bit images.
+
+    Sorting a megapixel image for one order statistic costs more than the whole circle fit; the
+    cumulative histogram of integer grey levels gives the same two neighbouring order statistics.
+    """
+    if image.dtype not in (np.uint8, np.uint16):
+        return float(np.percentile(image.astype(np.float32), percent))
+    cumulative = np.cumsum(np.bincount(image.ravel()))
+    position = percent / 100.0 * (image.size - 1)
+    below = int(np.floor(position))
+    lo, hi = np.searchsorted(cumulative, [below + 1, min(below + 2, image.size)])
+    return float(lo + (position - below) * (hi - lo))
+
+
 def find_viewing_circle(image: np.ndarray, source: str = "image", min_radius_fraction: float = 0.25) -> ViewingCircle:
     """Find the circular field of a C-arm image.
 
@@ -57,12 +72,13 @@ def find_viewing_circle(image: np.ndarray, source: str = "image", min_radius_fra
             field, or a crop of one).
     """
     grey = image.astype(np.float32)
-    level = float(np.percentile(grey, 99.5))
+    level = bright_level(image, 99.5)
     if level <= 0:
         raise PlannerError(f"{source}: the image is black: no circular field")
     # black border against a brighter field: Otsu's level on a smoothed image (noise-proof)
     smooth = cv2.GaussianBlur(grey, (0, 0), 3.0)
-    scaled = np.clip(smooth * (255.0 / level), 0, 255).astype(np.uint8)
+    smooth *= np.float32(255.0 / level)  # in place: the image-sized temporaries cost more than the blur
+    scaled = np.clip(smooth, 0, 255, out=smooth).astype(np.uint8)
     otsu, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     bright = (scaled > min(otsu, 0.35 * 255)).astype(np.uint8)
     bright = cv2.morphologyEx(bright, cv2.MORPH_CLOSE, np.ones((15, 15), np.uint8))

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from planner3d.cli.output import announce_written, progress_on_stderr
+from planner3d.cli.output import announce_written, check_writable_destination, progress_on_stderr
 from planner3d.paths import resolve_case
 
 if TYPE_CHECKING:
@@ -42,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
     from planner3d.io.case import load_case
     from planner3d.workflow.calibration_cache import cached_calibrate_case
 
+    if args.plot:
+        check_writable_destination(Path(args.plot), "the plot")
     case = load_case(resolve_case(args.case))
     thresholds = AcceptanceThresholds(args.max_ground_truth_std_mm, args.max_backprojection_std_px, args.max_triangulation_std_px)
     result = cached_calibrate_case(case, model=args.model, thresholds=thresholds, progress=progress_on_stderr, use_cache=not args.no_cache)

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from planner3d.cli.output import progress_on_stderr
+
 HELP = "list the recorded cases (default: the bundled library)"
 
 
@@ -27,6 +29,8 @@ def run(args: argparse.Namespace) -> int:
     folder = args.folder or library_dir()
     if args.rebuild:
         build_library(folder, seed=args.seed, overwrite=True, progress=lambda line: print(line, file=sys.stderr))
+    if args.check:
+        progress_on_stderr(f"checking every case in {folder} (files, images, selections)")
     cases = list_cases(folder, validate=args.check)
     if args.json:
         print(json.dumps([c.to_json() for c in cases]))

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
-from planner3d.cli.output import announce_written, progress_on_stderr
+from planner3d.cli.output import announce_written, check_writable_destination, progress_on_stderr
 from planner3d.errors import PlannerError
 
 HELP = "simulate a C-arm session and write it as a recorded case"
@@ -34,21 +33,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def check_destination(out: Path, overwrite: bool) -> None:
-    """Refuse, before any work, a destination that exists (without ``overwrite``) or cannot be created."""
-    if out.exists() and not overwrite:
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
         raise PlannerError(f"{out}: already exists; refusing to overwrite it (--overwrite replaces it)")
     if out.exists() and not out.is_dir():
         raise PlannerError(f"{out}: exists and is not a folder; a case is a folder")
-    ancestor = out.absolute().parent
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir() or not os.access(ancestor, os.W_OK | os.X_OK):
-        raise PlannerError(f"{out}: cannot create the case there ({ancestor} is not a writable folder)")
-
-
-def run(args: argparse.Namespace) -> int:
-    check_destination(Path(args.out), args.overwrite)
+    check_writable_destination(out, "the case")
     progress_on_stderr(f"simulating the {args.scene} session (seed {args.seed}): calibration and target images")
     from planner3d.simulate.intensifier import VideoChain
     from planner3d.simulate.library import simulate_case

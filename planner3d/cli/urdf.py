@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from planner3d.cli.output import progress_on_stderr
 from planner3d.paths import repository_root
 
 HELP = "generate the arm's URDF and STL meshes from its description"
@@ -26,6 +27,7 @@ def _run(args: argparse.Namespace) -> int:
 
     arm = load_arm(args.arm)
     root = args.root or repository_root()
+    progress_on_stderr(f"generating the URDF and meshes of {arm.source}")
     files = model_files(arm)
     if args.check:
         problems = model_differences(root, files)

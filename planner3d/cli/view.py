@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from planner3d.cli.output import progress_on_stderr
 from planner3d.errors import PlannerError
 from planner3d.paths import resolve_case
 
@@ -64,6 +65,7 @@ def _run(args: argparse.Namespace) -> int:
     if not 0 < args.port < 65536:
         raise PlannerError(f"--port must be between 1 and 65535, not {args.port}")
     folder = resolve_case(args.case) if args.case else default_case_folder()
+    progress_on_stderr(f"loading {folder} and starting the viewer")
     case = load_case(folder)
     if not is_loopback(args.host):
         print(

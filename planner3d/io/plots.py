@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase
 from planner3d.io.images import write_bytes_atomic
 from planner3d.workflow.calibrate import CaseCalibration
@@ -63,7 +64,11 @@ def write_calibration_plot(path: str | Path, case: RecordedCase, result: CaseCal
     ok, data = cv2.imencode(".png", calibration_plot(case, result))
     if not ok:
         raise RuntimeError("PNG encoding failed")
-    write_bytes_atomic(path, data.tobytes())
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(path, data.tobytes())
+    except OSError as exc:
+        raise PlannerError(f"{path}: cannot write the plot ({exc.strerror or exc})") from None
 
 
 def _pt(p: np.ndarray) -> tuple[int, int]:

@@ -147,3 +147,16 @@ def test_plain_view_writes_nothing_under_the_data_folder(tmp_path: Path, monkeyp
     assert main(["view", "rep1-run1", "--port", str(port), "--duration", "0.2"]) == 0
     assert not (tmp_path / "data").exists()
     assert "planner3d view:" in capsys.readouterr().err
+
+
+def test_a_plot_that_cannot_be_written_is_refused_before_calibrating(tmp_path: Path, monkeypatch, capsys) -> None:
+    import planner3d.workflow.calibration_cache
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("calibrated before checking where the plot goes")
+
+    monkeypatch.setattr(planner3d.workflow.calibration_cache, "cached_calibrate_case", must_not_run)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert main(["calibrate", "rep1-run1", "--plot", str(blocker / "plot.png")]) == 2
+    assert "cannot write the plot there" in capsys.readouterr().err

@@ -18,7 +18,8 @@ PACKAGE = Path(planner3d.__file__).parent
 
 #: Lowest first. One tuple is one layer; mirrors the package docstring.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "paths"),  # foundation: the exception family, where bundled files are
+    ("errors",),  # foundation: the exception family
+    ("paths",),  # foundation: where bundled files are, case names
     ("geometry",),  # core: multiple-view geometry, transforms, marker sets
     ("arm",),  # core: the arm, its kinematics and its joint read-out grid
     ("detection", "targeting"),  # core: image features; registration and the miss

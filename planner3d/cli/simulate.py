@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+from pathlib import Path
 
-from planner3d.simulate.intensifier import VideoChain
-from planner3d.simulate.library import SCENES, simulate_case
-from planner3d.simulate.theatre import TheatreSettings
+from planner3d.cli.output import announce_written, check_writable_destination, progress_on_stderr
+from planner3d.errors import PlannerError
+
+HELP = "simulate a C-arm session and write it as a recorded case"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("simulate", help="simulate a C-arm session and write it as a recorded case")
+    from planner3d.simulate.intensifier import VideoChain
+    from planner3d.simulate.library import SCENES
+
+    parser = subparsers.add_parser("simulate", help=HELP)
     parser.add_argument("out", help="the case folder to create")
     parser.add_argument("--scene", choices=SCENES, default="phantom1", help="what is imaged (default: phantom1)")
     parser.add_argument("--seed", type=int, default=0, help="the session's seed (same seed, same case)")
@@ -30,6 +34,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise PlannerError(f"{out}: already exists; refusing to overwrite it (--overwrite replaces it)")
+    if out.exists() and not out.is_dir():
+        raise PlannerError(f"{out}: exists and is not a folder; a case is a folder")
+    check_writable_destination(out, "the case")
+    progress_on_stderr(f"simulating the {args.scene} session (seed {args.seed}): calibration and target images")
+    from planner3d.simulate.intensifier import VideoChain
+    from planner3d.simulate.library import simulate_case
+    from planner3d.simulate.theatre import TheatreSettings
+
     case = simulate_case(
         args.out,
         args.scene,
@@ -41,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         with_selections=not args.trainee,
         overwrite=args.overwrite,
     )
-    print(f"wrote {case.folder}: {case.title}", file=sys.stderr)
+    announce_written(case.folder, f"recorded case: {case.title}")
     if args.json:
         truth = case.ground_truth
         print(json.dumps({

@@ -1,4 +1,4 @@
-"""Recorded cases: read, validate and write the exchange format (``../shared/spec/recorded-case.md``, version 1).
+"""Recorded cases: read, validate and write the exchange format (``assets/spec/recorded-case.md``, version 1).
 
 A recorded case is one folder (``case.json``, the marker files, optionally ``arm.json``, and the
 calibration and target images of each view). ``load_case`` checks everything and reports *every*
@@ -62,9 +62,9 @@ import numpy.typing as npt
 from planner3d.arm.description import N_JOINTS
 from planner3d.arm.readout_mapping import joint_step_deg, load_readout_mapping
 from planner3d.errors import PlannerError
-from planner3d.io.images import read_image, write_bytes_atomic, write_image
-from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
 from planner3d.geometry.markers import MarkerSet
+from planner3d.io.images import current_umask, read_image, write_bytes_atomic, write_image
+from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
 
 FORMAT = "planner3d-case"
 VERSION = 1
@@ -877,6 +877,7 @@ def write_case(
         raise PlannerError(f"{folder}: a case (or file) already exists there; refusing to overwrite it")
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes 0700: the case folder gets the user's usual mode
     try:
         for name, content in files.items():
             rel = Path(name)

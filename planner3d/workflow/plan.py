@@ -120,7 +120,7 @@ class Plan:
     rounding: ReadoutSetting
 
     def to_dict(self) -> dict:
-        """The JSON object of ``planner3d plan --json`` (the recorded-case spec's contract).
+        """The JSON object of ``planner3d plan --json`` (assets/spec/recorded-case.md).
 
         ``joint_angles_deg``, ``gyro_centre_base_mm``, ``needle_direction_base`` and
         ``insertion_depth_mm`` describe the set-up chosen on the LCD grid exactly (``setting``);

@@ -7,8 +7,8 @@ and the host's read-out code, not by this loader).
 
 from __future__ import annotations
 
-import json
 import math
+import os
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.io.safe_files import read_json
 from planner3d.paths import assets_dir
 
 FORMAT = "planner3d-arm"
@@ -80,12 +81,9 @@ def load_arm(path: str | Path | None = None) -> ArmDescription:
             and the field and says what was expected.
     """
     path = Path(path) if path is not None else prototype_arm_path()
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise PlannerError(f"{path}: cannot read arm description ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise PlannerError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    if not os.path.lexists(path):
+        raise PlannerError(f"{path}: cannot read arm description (file not found)")
+    data = read_json(path, "json")  # a regular file, size-capped, bounded JSON (io.safe_files)
     if not isinstance(data, dict):
         raise PlannerError(f"{path}: expected a JSON object at the top level")
     if data.get("format") != FORMAT:

@@ -62,12 +62,29 @@ import numpy.typing as npt
 from planner3d.errors import PlannerError
 from planner3d.io.images import read_image, write_bytes_atomic, write_image
 from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
+from planner3d.io.safe_files import check_regular_file, read_json
 
 FORMAT = "planner3d-case"
 VERSION = 1
 CASE_FILE = "case.json"
 N_JOINTS = 5
 IMAGE_KINDS = ("calibration", "target")
+#: Sane ranges of the numbers of a case (beyond them a value is a typo or an attack, never data).
+#: Joint angles: two turns either way at most (the arm's own joint limits are checked when planning).
+JOINT_ANGLE_RANGE_DEG = (-720.0, 720.0)
+#: One read-out count: (0, 45] degrees (a 10-bit pot counts 0.26°; the arm's read-out is checked when planning).
+JOINT_STEP_RANGE_DEG = (0.0, 45.0)
+GYRO_OFFSET_RANGE_MM = (0.0, 2000.0)
+SID_RANGE_MM = (0.0, 10000.0)
+PIXEL_SIZE_RANGE_MM = (0.0, 10.0)
+ORBITAL_RANGE_DEG = (-360.0, 360.0)
+LATERAL_RANGE_MM = (-5000.0, 5000.0)
+#: Picks: raw pixels, within a million pixels of the image (then checked against its size).
+PIXEL_RANGE_PX = (-1e6, 1e6)
+#: Any other number of a case (ground truth, P matrices): magnitude at most 1e12.
+MAX_MAGNITUDE = 1e12
+MAX_IMAGE_SIDE_PX = 100_000
+MAX_VIEWS = 16
 TRAINEE_TITLE = " (trainee copy)"
 
 
@@ -263,13 +280,18 @@ class RecordedCase:
             return folder / view.target_image
         if self.calibration_from is None:
             return folder / view.calibration_image  # type: ignore[operator]
-        other = load_case_json(folder.parent / self.calibration_from)
-        for v in other.get("views", []):
+        sibling = folder.parent / self.calibration_from
+        other = load_case_json(sibling)
+        views = other.get("views")
+        for v in views if isinstance(views, list) else []:
             name = v.get("name") if isinstance(v, dict) else None
             image = v.get("calibration_image") if name == view_name else None
-            if isinstance(image, str) and not Path(image).is_absolute() and ".." not in Path(image).parts:
-                return folder.parent / self.calibration_from / image
-        raise PlannerError(f"{folder.parent / self.calibration_from}: no calibration image for view {view_name!r}")
+            if isinstance(image, str):
+                problems = _Problems(str(sibling / CASE_FILE))
+                if _relative_path(image, "calibration_image", sibling, problems) is None:  # same checks as our own
+                    raise PlannerError(problems.items[0])
+                return sibling / image
+        raise PlannerError(f"{sibling / CASE_FILE}: no calibration image for view {view_name!r}")
 
     def load_image(self, view_name: str, kind: str) -> np.ndarray:
         """A view's image, shape (H, W), uint8 or uint16 (``read_image``)."""
@@ -312,7 +334,9 @@ class _Problems:
         self.items: list[str] = []
 
     def add(self, field_name: str, reason: str, where: str | None = None) -> None:
-        self.items.append(f"{where or self.where}: field {field_name!r}: {reason}")
+        if len(reason) > 400:  # a huge value quoted back is no help
+            reason = reason[:400] + "…"
+        self.items.append(f"{where or self.where}: field {field_name[:200]!r}: {reason}")
 
 
 def load_case_json(folder: str | Path) -> dict:
@@ -322,14 +346,9 @@ def load_case_json(folder: str | Path) -> dict:
         PlannerError: missing folder or file, invalid JSON, not an object.
     """
     path = Path(folder) / CASE_FILE
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise PlannerError(f"{path}: not found (a case folder holds a {CASE_FILE})") from None
-    except OSError as exc:
-        raise PlannerError(f"{path}: cannot read ({exc.strerror})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PlannerError(f"{path}: not valid JSON ({exc})") from None
+    if not os.path.lexists(path):
+        raise PlannerError(f"{path}: not found (a case folder holds a {CASE_FILE})")
+    data = read_json(path, "case")  # regular file, size cap, bounded depth and numbers
     if not isinstance(data, dict):
         raise PlannerError(f"{path}: expected a JSON object at the top level, got {type(data).__name__}")
     return data
@@ -381,13 +400,13 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
     calibration_from = _parse_calibration_from(data.get("calibration_from"), folder, p)
     views = _parse_views(data.get("views"), folder, calibration_from is not None, p)
     targeting = any(v.target_image is not None for v in views)
-    angles = _vector(data.get("joint_angles_deg"), N_JOINTS, "joint_angles_deg", p, required=targeting)
-    steps = _vector(data.get("joint_step_deg"), N_JOINTS, "joint_step_deg", p, required=False, positive=True)
+    angles = _vector(data.get("joint_angles_deg"), N_JOINTS, "joint_angles_deg", p, required=targeting, limits=JOINT_ANGLE_RANGE_DEG)
+    steps = _vector(data.get("joint_step_deg"), N_JOINTS, "joint_step_deg", p, required=False, positive=True, limits=JOINT_STEP_RANGE_DEG)
     gyro = data.get("gyro_offset_mm")
     if gyro is None and targeting:
         p.add("gyro_offset_mm", "missing (a case with target images needs it, mm)")
-    elif gyro is not None and not (_is_number(gyro) and gyro >= 0):
-        p.add("gyro_offset_mm", f"must be a number >= 0 (mm), got {gyro!r}")
+    elif gyro is not None and not _is_number(gyro, *GYRO_OFFSET_RANGE_MM):
+        p.add("gyro_offset_mm", f"must be a number in [{GYRO_OFFSET_RANGE_MM[0]:g}, {GYRO_OFFSET_RANGE_MM[1]:g}] (mm), got {gyro!r}")
     selections = _parse_selections(data.get("selections"), views, p)
     truth = _parse_truth(data.get("ground_truth"), views, p)
     return RecordedCase(
@@ -399,7 +418,7 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
         arm=arm,
         joint_angles_deg=angles,
         joint_step_deg=steps if steps is not None else DEFAULT_JOINT_STEP_DEG,
-        gyro_offset_mm=float(gyro) if _is_number(gyro) else None,
+        gyro_offset_mm=float(gyro) if _is_number(gyro, *GYRO_OFFSET_RANGE_MM) else None,
         selections=selections,
         ground_truth=truth,
         calibration_from=calibration_from,
@@ -408,8 +427,15 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
     )
 
 
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+def _is_number(value: object, low: float = -MAX_MAGNITUDE, high: float = MAX_MAGNITUDE) -> bool:
+    """A JSON number (not a bool), finite, within [low, high] (a huge int is out of range, not an error)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        number = float(value)
+    except OverflowError:
+        return False
+    return math.isfinite(number) and low <= number <= high
 
 
 def _relative_path(value: object, name: str, folder: Path, p: _Problems) -> str | None:
@@ -417,9 +443,17 @@ def _relative_path(value: object, name: str, folder: Path, p: _Problems) -> str 
     if not isinstance(value, str) or not value:
         p.add(name, f"must be a file name relative to the case folder, got {value!r}")
         return None
+    if "\0" in value or len(value) > 1024:
+        p.add(name, f"must be a file name relative to the case folder, got {value[:80]!r}")
+        return None
     rel = Path(value)
-    root = folder.resolve()
-    if rel.is_absolute() or ".." in rel.parts or not (root / rel).resolve().is_relative_to(root):
+    try:
+        root = folder.resolve()
+        inside = not rel.is_absolute() and ".." not in rel.parts and (root / rel).resolve().is_relative_to(root)
+    except (OSError, RuntimeError, ValueError) as exc:  # a link loop, a name too long
+        p.add(name, f"path {value!r} cannot be resolved ({getattr(exc, 'strerror', None) or exc})")
+        return None
+    if not inside:
         p.add(name, f"path {value!r} leaves the case folder (paths must stay inside it)")
         return None
     return value
@@ -430,20 +464,23 @@ def _parse_carm(value: object, p: _Problems) -> CArmNominal | None:
         p.add("carm", f"must be an object with sid_mm, sod_mm, pixel_mm, got {value!r}")
         return None
     numbers = {}
-    for key in ("sid_mm", "sod_mm", "pixel_mm"):
+    ranges = {"sid_mm": SID_RANGE_MM, "sod_mm": SID_RANGE_MM, "pixel_mm": PIXEL_SIZE_RANGE_MM}
+    for key, (low, high) in ranges.items():
         v = value.get(key)
-        if not (_is_number(v) and v > 0):
-            p.add(f"carm.{key}", f"must be a number > 0, got {v!r}")
+        if not (_is_number(v, low, high) and v > low):
+            p.add(f"carm.{key}", f"must be a number > 0 and at most {high:g} mm, got {v!r}")
+            v = None
         numbers[key] = v
-    if all(_is_number(v) and v > 0 for v in numbers.values()) and numbers["sod_mm"] >= numbers["sid_mm"]:
+    if all(v is not None for v in numbers.values()) and numbers["sod_mm"] >= numbers["sid_mm"]:
         p.add("carm.sod_mm", f"must be less than sid_mm ({numbers['sid_mm']}), got {numbers['sod_mm']}")
     size = value.get("image_size_px")
     if size is not None and not (
-        isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and s > 0 for s in size)
-    ):
+        isinstance(size, list) and len(size) == 2
+        and all(isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX for s in size)
+    ):  # fmt: skip
         p.add("carm.image_size_px", f"must be [width, height] in whole pixels, got {size!r}")
         size = None
-    if any(not (_is_number(v) and v > 0) for v in numbers.values()):
+    if any(v is None for v in numbers.values()):
         return None
     return CArmNominal(*(float(numbers[k]) for k in ("sid_mm", "sod_mm", "pixel_mm")), tuple(size) if size else None)
 
@@ -454,15 +491,28 @@ def _parse_calibration_from(value: object, folder: Path, p: _Problems) -> str | 
     if not isinstance(value, str) or not value or value in (".", "..") or Path(value).name != value:
         p.add("calibration_from", f"must name a sibling case folder (a plain folder name), got {value!r}")
         return None
-    if not (folder.parent / value / CASE_FILE).is_file():
+    if not os.path.lexists(folder.parent / value / CASE_FILE):
         p.add("calibration_from", f"no case {value!r} beside this one ({folder.parent / value / CASE_FILE} not found)")
+        return None
+    try:
+        check_regular_file(folder.parent / value / CASE_FILE, "case")
+        inside = (folder.parent / value).resolve().parent == folder.parent.resolve()
+    except PlannerError as exc:
+        p.add("calibration_from", str(exc))
+        return None
+    except (OSError, RuntimeError) as exc:
+        p.add("calibration_from", f"{value!r} cannot be resolved ({exc})")
+        return None
+    if not inside:
+        p.add("calibration_from", f"{value!r} is a link out of {folder.parent} (the case must be a real sibling folder)")
         return None
     return value
 
 
 def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Problems) -> list[CaseView]:
-    if not isinstance(value, list) or len(value) < 2:
-        p.add("views", f"must be a list of at least 2 views (a stereo pair), got {value!r}")
+    if not isinstance(value, list) or not 2 <= len(value) <= MAX_VIEWS:
+        got = f"{len(value)} views" if isinstance(value, list) else repr(value)
+        p.add("views", f"must be a list of at least 2 views (a stereo pair; at most {MAX_VIEWS}), got {got}")
         return []
     views, names = [], set()
     for i, v in enumerate(value):
@@ -477,9 +527,10 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
         if name in names:
             p.add(f"{where}.name", f"duplicate view name {name!r}")
         names.add(name)
-        for key in ("orbital_deg", "lateral_mm"):
-            if not _is_number(v.get(key)):
-                p.add(f"{where}.{key}", f"must be a number, got {v.get(key)!r}")
+        ranges = {"orbital_deg": ORBITAL_RANGE_DEG, "lateral_mm": LATERAL_RANGE_MM}
+        for key, (low, high) in ranges.items():
+            if not _is_number(v.get(key), low, high):
+                p.add(f"{where}.{key}", f"must be a number in [{low:g}, {high:g}], got {v.get(key)!r}")
         cal = v.get("calibration_image")
         if shared_calibration and cal is not None:
             p.add(f"{where}.calibration_image", "must be absent: the case takes its calibration from 'calibration_from'")
@@ -493,12 +544,13 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
         source = v.get("source")
         if source is not None and not isinstance(source, dict):
             p.add(f"{where}.source", f"must be an object, got {source!r}")
-        if _is_number(v.get("orbital_deg")) and _is_number(v.get("lateral_mm")):
+        if all(_is_number(v.get(key), *ranges[key]) for key in ranges):
             views.append(CaseView(name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source))
     return views
 
 
-def _vector(value, n: int, name: str, p: _Problems, required: bool, positive: bool = False):
+def _vector(value, n: int, name: str, p: _Problems, required: bool, positive: bool = False,
+            limits: tuple[float, float] = (-MAX_MAGNITUDE, MAX_MAGNITUDE)):  # fmt: skip
     if value is None:
         if required:
             p.add(name, f"missing (expected {n} numbers)")
@@ -507,16 +559,17 @@ def _vector(value, n: int, name: str, p: _Problems, required: bool, positive: bo
         got = f"{len(value)} values" if isinstance(value, list) else repr(value)
         p.add(name, f"must be a list of {n} numbers (θ1…θ5), got {got}")
         return None
-    if not all(_is_number(v) and (v > 0 or not positive) for v in value):
-        p.add(name, f"must hold {n} finite numbers{' > 0' if positive else ''}, got {value!r}")
+    if not all(_is_number(v, *limits) and (v > 0 or not positive) for v in value):
+        bounds = f"in ({limits[0]:g}, {limits[1]:g}]" if positive else f"in [{limits[0]:g}, {limits[1]:g}]"
+        p.add(name, f"must hold {n} finite numbers {bounds} (degrees), got {value!r}")
         return None
     return tuple(float(v) for v in value)
 
 
 def _pixel(value: object, name: str, p: _Problems) -> tuple[float, float] | None:
-    if isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value):
+    if isinstance(value, list) and len(value) == 2 and all(_is_number(v, *PIXEL_RANGE_PX) for v in value):
         return (float(value[0]), float(value[1]))
-    p.add(name, f"must be a pixel [x, y] of two finite numbers, got {value!r}")
+    p.add(name, f"must be a pixel [x, y] of two finite numbers within ±{PIXEL_RANGE_PX[1]:g} px, got {value!r}")
     return None
 
 
@@ -554,13 +607,14 @@ def _parse_selections(value: object, views: list[CaseView], p: _Problems) -> dic
 def _array(value: object, shape: tuple[int, ...], name: str, p: _Problems) -> np.ndarray | None:
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         arr = None
     ok = (
         arr is not None
         and arr.ndim == len(shape)
         and all(s == -1 or s == t for s, t in zip(shape, arr.shape))
         and np.all(np.isfinite(arr))
+        and np.all(np.abs(arr) <= MAX_MAGNITUDE)
     )
     if not ok:
         want = " x ".join("N" if s == -1 else str(s) for s in shape)
@@ -631,13 +685,10 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
         except PlannerError as exc:
             p.add("wrist_markers", str(exc))
     if case.arm is not None:
-        arm_file = folder / case.arm
         try:
-            json.loads(arm_file.read_text(encoding="utf-8"))
-        except OSError:
-            p.add("arm", f"file {case.arm!r} not found or unreadable")
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            p.add("arm", f"{case.arm!r} is not valid JSON ({exc})")
+            read_json(folder / case.arm, "json")
+        except PlannerError as exc:
+            p.add("arm", str(exc))
     sizes: dict[str, tuple[int, int]] = {}
     for i, view in enumerate(case.views):
         for kind in IMAGE_KINDS:
@@ -651,8 +702,13 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
             except PlannerError as exc:
                 p.add(field_name, str(exc))
                 continue
-            if not path.is_file():
+            if not os.path.lexists(path):
                 p.add(field_name, f"file {str(path.relative_to(folder.parent))!r} not found")
+                continue
+            try:
+                check_regular_file(path, "image")  # a FIFO, a device, a dangling link: refused by name
+            except PlannerError as exc:
+                p.add(field_name, str(exc))
                 continue
             if check_images:
                 try:

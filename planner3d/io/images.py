@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.io.safe_files import read_bytes
 
 #: Suffixes read through OpenCV (lower case).
 RASTER_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -57,6 +58,8 @@ DICOM_TECHNICAL_KEYWORDS = (
 )
 
 GreyImage = npt.NDArray[np.uint8] | npt.NDArray[np.uint16]
+#: Most pixels decoded from one image (a small PNG can claim a huge size: refused before decoding).
+MAX_PIXELS = 1 << 26
 
 
 def is_dicom_path(path: str | Path) -> bool:
@@ -67,9 +70,8 @@ def is_dicom_path(path: str | Path) -> bool:
     if path.suffix.lower() in RASTER_SUFFIXES:
         return False
     try:
-        with path.open("rb") as f:
-            head = f.read(132)
-    except OSError:
+        head = read_bytes(path, "image", limit=132)  # a FIFO or device is refused, never waited on
+    except PlannerError:
         return False
     return len(head) == 132 and head[128:] == b"DICM"
 
@@ -87,20 +89,31 @@ def read_image(path: str | Path) -> GreyImage:
         PlannerError: missing or unreadable file, unsupported format or depth, pydicom absent.
     """
     path = Path(path)
-    if not path.is_file():
-        raise PlannerError(f"{path}: image file not found")
-    if is_dicom_path(path):
-        return read_dicom(path)[0]
-    if path.suffix.lower() not in RASTER_SUFFIXES:
+    content = read_bytes(path, "image")  # a regular file within the size cap, read once
+    suffix = path.suffix.lower()
+    if suffix in DICOM_SUFFIXES or (suffix not in RASTER_SUFFIXES and content[128:132] == b"DICM"):
+        return read_dicom(io.BytesIO(content), str(path))[0]
+    if suffix not in RASTER_SUFFIXES:
         raise PlannerError(
             f"{path}: unsupported image type {path.suffix!r} "
             f"(expected one of {', '.join(RASTER_SUFFIXES + DICOM_SUFFIXES)})"
         )
-    data = np.fromfile(path, dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    return _decode_raster(content, str(path), f"not a readable {suffix.lstrip('.').upper()} image")
+
+
+def _decode_raster(content: bytes, name: str, failure: str) -> GreyImage:
+    """OpenCV's decoding of an image file's bytes, grey; PlannerError ``name: failure`` if it cannot."""
+    if content[:8] == b"\x89PNG\r\n\x1a\n" and len(content) >= 24:  # IHDR: width, height (big-endian)
+        width, height = int.from_bytes(content[16:20], "big"), int.from_bytes(content[20:24], "big")
+        if width * height > MAX_PIXELS:
+            raise PlannerError(f"{name}: a {width}x{height} image is larger than the {MAX_PIXELS} pixels accepted")
+    try:
+        image = cv2.imdecode(np.frombuffer(content, np.uint8), cv2.IMREAD_UNCHANGED) if content else None
+    except cv2.error:
+        image = None
     if image is None:
-        raise PlannerError(f"{path}: not a readable {path.suffix.lstrip('.').upper()} image")
-    return to_grey(image, str(path))
+        raise PlannerError(f"{name}: {failure}")
+    return to_grey(image, name)
 
 
 def to_grey(image: np.ndarray, source: str = "image") -> GreyImage:
@@ -186,10 +199,7 @@ def read_image_bytes(content: bytes, name: str) -> tuple[GreyImage, dict]:
     suffix = Path(name).suffix.lower()
     if suffix in DICOM_SUFFIXES or (suffix not in RASTER_SUFFIXES and content[128:132] == b"DICM"):
         return read_dicom(io.BytesIO(content), name)
-    image = cv2.imdecode(np.frombuffer(content, np.uint8), cv2.IMREAD_UNCHANGED) if content else None
-    if image is None:
-        raise PlannerError(f"{name}: not a readable image (PNG, JPEG, BMP, TIFF or DICOM expected)")
-    return to_grey(image, name), {}
+    return _decode_raster(content, name, "not a readable image (PNG, JPEG, BMP, TIFF or DICOM expected)"), {}
 
 
 def read_dicom(source, name: str | None = None) -> tuple[GreyImage, dict]:
@@ -209,11 +219,16 @@ def read_dicom(source, name: str | None = None) -> tuple[GreyImage, dict]:
     """
     pydicom = _pydicom()
     label = name or (str(source) if isinstance(source, (str, Path)) else "DICOM data")
+    if isinstance(source, (str, Path)):
+        source = io.BytesIO(read_bytes(source, "image"))
     try:
         ds = pydicom.dcmread(source)
     except Exception as exc:  # pydicom raises several unrelated types for a bad file
         raise PlannerError(f"{label}: not a readable DICOM file ({exc})") from None
-    sop = str(ds.get("SOPClassUID", ""))
+    try:
+        sop = str(ds.get("SOPClassUID", ""))
+    except Exception as exc:
+        raise PlannerError(f"{label}: unusable DICOM header ({exc})") from None
     if sop not in DICOM_SOP_CLASSES:
         raise PlannerError(
             f"{label}: DICOM SOP class {sop or 'missing'} is not an X-ray angiographic, RF or secondary-capture image"
@@ -222,6 +237,16 @@ def read_dicom(source, name: str | None = None) -> tuple[GreyImage, dict]:
         pixels = ds.pixel_array
     except Exception as exc:
         raise PlannerError(f"{label}: cannot decode the DICOM pixel data ({exc})") from None
+    try:
+        return _dicom_grey(ds, pixels, label, pydicom), dicom_technical_tags(ds)
+    except PlannerError:
+        raise
+    except Exception as exc:  # a malformed header element (frames, bits, photometric...)
+        raise PlannerError(f"{label}: unusable DICOM header ({type(exc).__name__}: {exc})") from None
+
+
+def _dicom_grey(ds, pixels: np.ndarray, label: str, pydicom) -> GreyImage:
+    """The first frame of decoded DICOM pixels as grey MONOCHROME2 (``read_dicom``)."""
     photometric = str(ds.get("PhotometricInterpretation", "MONOCHROME2"))
     frames = int(ds.get("NumberOfFrames", 1) or 1)
     is_colour = photometric in ("RGB", "YBR_FULL", "YBR_FULL_422")
@@ -237,7 +262,7 @@ def read_dicom(source, name: str | None = None) -> tuple[GreyImage, dict]:
     pixels = pixels.astype(np.uint8 if bits <= 8 else np.uint16)
     if photometric == "MONOCHROME1":  # white is zero: invert within the stored bits
         pixels = (np.array((1 << min(bits, 16)) - 1).astype(pixels.dtype) - np.minimum(pixels, (1 << min(bits, 16)) - 1))
-    return to_grey(pixels, label), dicom_technical_tags(ds)
+    return to_grey(pixels, label)
 
 
 def dicom_technical_tags(ds) -> dict:

@@ -7,6 +7,7 @@ Both are CSV with ``#`` comment lines and a header naming at least ``id``, ``x_m
 from __future__ import annotations
 
 import csv
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,8 +15,11 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.io.safe_files import read_text
 
 _REQUIRED = ("id", "x_mm", "y_mm", "z_mm", "diameter_mm")
+#: Largest coordinate or diameter accepted, mm (an object or a wrist is well under a metre).
+MAX_MM = 10_000.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,26 +78,33 @@ def read_marker_file(path: str | Path, group_column: str | None = None) -> Marke
             id, a non-positive diameter, or no rows; the message gives the file, line and field.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlannerError(f"{path}: cannot read marker file ({exc.strerror})") from None
+    text = read_text(path, "csv")  # a regular file, at most 1 MiB, UTF-8 (else the line is named)
     lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise PlannerError(f"{path}: no header and no markers")
     reader = csv.DictReader([ln for _, ln in lines], skipinitialspace=True)
     needed = _REQUIRED + ((group_column,) if group_column else ())
-    missing = [c for c in needed if c not in (reader.fieldnames or [])]
+    try:
+        missing = [c for c in needed if c not in (reader.fieldnames or [])]
+    except csv.Error as exc:
+        raise PlannerError(f"{path}, line {lines[0][0]}: not a CSV header ({exc})") from None
     if missing:
         raise PlannerError(f"{path}: header lacks column(s) {', '.join(missing)} (expected {', '.join(needed)})")
     ids, rows, groups = [], [], []
-    for (line_no, _), row in zip(lines[1:], reader):
+    row_iter = iter(reader)
+    for line_no, _ in lines[1:]:
+        try:
+            row = next(row_iter)
+        except StopIteration:
+            break
+        except csv.Error as exc:  # a NUL byte, a field over the csv module's size limit
+            raise PlannerError(f"{path}, line {line_no}: not a CSV row ({exc})") from None
         ids.append(_field(row, "id", path, line_no))
         rows.append([_number(row, c, path, line_no) for c in ("x_mm", "y_mm", "z_mm", "diameter_mm")])
         groups.append(_field(row, group_column, path, line_no) if group_column else "")
     if not ids:
         raise PlannerError(f"{path}: the file has a header but no markers")
-    duplicates = sorted({i for i in ids if ids.count(i) > 1})
+    duplicates = sorted(i for i, n in Counter(ids).items() if n > 1)
     if duplicates:
         raise PlannerError(f"{path}: duplicate marker id(s) {', '.join(duplicates)}")
     table = np.array(rows, dtype=np.float64)
@@ -104,7 +115,10 @@ def read_marker_file(path: str | Path, group_column: str | None = None) -> Marke
 
 
 def _field(row: dict, column: str, path: Path, line_no: int) -> str:
-    value = (row.get(column) or "").strip()
+    value = row.get(column) or ""
+    if not isinstance(value, str):  # DictReader puts a short row's missing fields as None, extras as a list
+        value = ""
+    value = value.strip()
     if not value:
         raise PlannerError(f"{path}, line {line_no}: field {column!r} is empty")
     return value
@@ -116,8 +130,8 @@ def _number(row: dict, column: str, path: Path, line_no: int) -> float:
         value = float(text)
     except ValueError:
         raise PlannerError(f"{path}, line {line_no}: field {column!r} must be a number, got {text!r}") from None
-    if not np.isfinite(value):
-        raise PlannerError(f"{path}, line {line_no}: field {column!r} must be finite, got {text!r}")
+    if not np.isfinite(value) or abs(value) > MAX_MM:
+        raise PlannerError(f"{path}, line {line_no}: field {column!r} must be a finite number within ±{MAX_MM:g} mm, got {text[:40]!r}")
     return value
 
 

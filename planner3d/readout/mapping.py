@@ -22,7 +22,7 @@ The firmware shows the same mapping on its LCD from the offsets and signs in its
 
 from __future__ import annotations
 
-import json
+import os
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +32,7 @@ import numpy.typing as npt
 
 from planner3d.arm.description import prototype_arm_path
 from planner3d.errors import PlannerError
+from planner3d.io.safe_files import read_json
 
 N_JOINTS = 5
 ADC_BITS = (10, 12)
@@ -152,12 +153,9 @@ def load_readout_mapping(path: str | Path | None = None) -> ReadoutMapping:
             a ``sign`` other than 1 or -1; the message names the file and the field.
     """
     path = Path(path) if path is not None else prototype_arm_path()
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise PlannerError(f"{path}: cannot read the arm description ({exc.strerror})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PlannerError(f"{path}: not valid JSON ({exc})") from None
+    if not os.path.lexists(path):
+        raise PlannerError(f"{path}: cannot read the arm description (file not found)")
+    document = read_json(path, "json")  # a regular file, size-capped, bounded JSON (io.safe_files)
     section = document.get("readout") if isinstance(document, dict) else None
     if not isinstance(section, dict):
         raise PlannerError(f"{path}: field 'readout' is missing (expected an object with 'adc_bits' and 'joints')")

@@ -111,7 +111,7 @@ def test_bad_sections_name_file_and_field(tmp_path, readout, field, expected):
 def test_non_finite_offset_and_unreadable_files(tmp_path):
     path = tmp_path / "nan.json"
     path.write_text('{"readout": {"adc_bits": 10, "joints": [' + ",".join(['{"range_deg": 270, "offset_deg": NaN, "sign": 1}'] * 5) + "]}}")
-    with pytest.raises(PlannerError, match=r"offset_deg' is nan \(expected a finite number"):
+    with pytest.raises(PlannerError, match=r"field 'offset_deg': NaN is not a number JSON allows"):
         load_readout_mapping(path)
     with pytest.raises(PlannerError, match="cannot read the arm description"):
         load_readout_mapping(tmp_path / "missing.json")

@@ -9,7 +9,6 @@ for another program such as the viewer). ``--json`` prints the last reading on s
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import threading
@@ -19,6 +18,7 @@ from dataclasses import asdict
 import numpy as np
 
 from planner3d.errors import PlannerError
+from planner3d.io.json_output import dumps_strict
 from planner3d.readout.mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader, Reading
 from planner3d.readout.simulator import SimulatedArm
@@ -80,7 +80,7 @@ def _run(args: argparse.Namespace) -> int:
         if simulated is not None:
             simulated.close()
     if args.json:
-        print(json.dumps(reading_to_json(reading), indent=2))
+        print(dumps_strict(reading_to_json(reading), indent=2))
     return 0 if reading.is_live else 1
 
 

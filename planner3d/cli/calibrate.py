@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from planner3d.geometry.calibration import MODELS
 from planner3d.geometry.quality import AcceptanceThresholds
 from planner3d.io.case import load_case
+from planner3d.io.json_output import dumps_strict
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
 
 
@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
         write_calibration_plot(args.plot, case, result)
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(dumps_strict(result.to_dict()))
     else:
         print(report_table(result))
     return 0

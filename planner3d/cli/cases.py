@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
+from planner3d.io.json_output import dumps_strict
 from planner3d.simulate.library import LIBRARY_SEED, build_library, library_dir, list_cases
 
 
@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
         build_library(folder, seed=args.seed, overwrite=True, progress=lambda line: print(line, file=sys.stderr))
     cases = list_cases(folder, validate=args.check)
     if args.json:
-        print(json.dumps([c.to_json() for c in cases]))
+        print(dumps_strict([c.to_json() for c in cases]))
         return 0
     width = max((len(c.name) for c in cases), default=4)
     print(f"{'name':<{width}}  {'scene':<11} {'selections':<10}  title")

@@ -7,11 +7,11 @@ and the second round (JSON key ``"verify"``).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
+from planner3d.io.json_output import dumps_strict
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import REGISTRATIONS, Plan, plan_case
 from planner3d.workflow.verify import parse_verify, verification_table, verify_case
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         data["calibration_accepted"] = calibration.accepted
         if verification is not None:
             data["verify"] = verification.to_dict()
-        print(json.dumps(data))
+        print(dumps_strict(data))
     else:
         print(plan_table(plan, case.joint_step_deg))
         if verification is not None:

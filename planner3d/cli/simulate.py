@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
+from planner3d.io.json_output import dumps_strict
 from planner3d.simulate.intensifier import VideoChain
 from planner3d.simulate.library import SCENES, simulate_case
 from planner3d.simulate.theatre import TheatreSettings
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {case.folder}: {case.title}", file=sys.stderr)
     if args.json:
         truth = case.ground_truth
-        print(json.dumps({
+        print(dumps_strict({
             "case": str(case.folder),
             "title": case.title,
             "scene": args.scene,

@@ -60,9 +60,11 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.io.deidentify import copy_without_identifiers
 from planner3d.io.images import read_image, write_bytes_atomic, write_image
 from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
 from planner3d.io.safe_files import check_regular_file, read_json
+from planner3d.io.saves import recover_folder, replace_folder, temp_sibling_prefix
 
 FORMAT = "planner3d-case"
 VERSION = 1
@@ -370,6 +372,8 @@ def load_case(folder: str | Path, *, check_images: bool = True) -> RecordedCase:
             case folder, bad types...), each as "file: field 'name': reason".
     """
     folder = Path(folder)
+    if not folder.is_dir() and not os.path.lexists(folder):
+        recover_folder(folder)  # a save killed between its renames left the case beside (io.saves)
     if not folder.is_dir():
         raise CaseError(folder, [f"{folder}: case folder not found"])
     try:
@@ -845,7 +849,9 @@ def write_case(
     """Write a whole case atomically and return it as read back.
 
     Everything goes into a temporary sibling folder, which is then validated with ``load_case``
-    and renamed into place; on any problem nothing is left behind.
+    and renamed into place (``io.saves.replace_folder``: fsync'ed; killed at any step, the next
+    load or write finds the old case or the new one there); on any problem nothing is left behind.
+    Copied images carry their pixels and geometry, never patient data (``io.deidentify``).
 
     Args:
         case: the case (its ``folder`` is ignored).
@@ -860,10 +866,11 @@ def write_case(
         CaseError: the written case does not load (every problem listed).
     """
     folder = Path(folder)
+    recover_folder(folder)  # finish an earlier save that was killed (io.saves)
     if folder.exists() and not overwrite:
         raise PlannerError(f"{folder}: a case (or file) already exists there; refusing to overwrite it")
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=temp_sibling_prefix(folder), suffix=".tmp", dir=folder.parent))
     try:
         for name, content in files.items():
             rel = Path(name)
@@ -876,8 +883,11 @@ def write_case(
             elif isinstance(content, bytes):
                 write_bytes_atomic(target, content)
             else:
-                shutil.copyfile(content, target)
-        text = json.dumps(case_to_json(case), indent=1) + "\n"
+                copy_without_identifiers(content, target)
+        try:
+            text = json.dumps(case_to_json(case), indent=1, allow_nan=False) + "\n"
+        except ValueError as exc:
+            raise PlannerError(f"{folder}: the case holds a non-finite number, not written ({exc})") from None
         write_bytes_atomic(tmp / CASE_FILE, text.encode("utf-8"))
         load_case(tmp)
         _replace_folder(tmp, folder, overwrite)
@@ -888,15 +898,9 @@ def write_case(
 
 
 def _replace_folder(tmp: Path, folder: Path, overwrite: bool) -> None:
-    if not folder.exists():
-        os.rename(tmp, folder)
-        return
-    if not overwrite:
+    if folder.exists() and not overwrite:
         raise PlannerError(f"{folder}: appeared while writing; refusing to overwrite it")
-    old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".old", dir=folder.parent))
-    os.rename(folder, old / folder.name)
-    os.rename(tmp, folder)
-    shutil.rmtree(old, ignore_errors=True)
+    replace_folder(tmp, folder)  # fsync'ed, and never without a case at ``folder`` after recovery
 
 
 def case_files(case: RecordedCase) -> dict[str, Path]:

@@ -22,8 +22,8 @@ The firmware shows the same mapping on its LCD from the offsets and signs in its
 
 from __future__ import annotations
 
-import os
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 

@@ -47,13 +47,16 @@ def write_case_copy(
     files: dict = case_files(case)
     views = []
     for v in case.views:
-        name = v.calibration_image or f"cal_{v.name}.png"
         if v.name in replaced:
             files.pop(v.calibration_image, None)
             name = f"cal_{v.name}_uploaded.png"
             files[name] = replaced[v.name]
-        elif v.calibration_image is None:
-            files[name] = case.image_path(v.name, "calibration")
+        elif v.calibration_image is None:  # borrowed: copied in its own format (write_case drops identifiers)
+            borrowed = case.image_path(v.name, "calibration")
+            name = f"cal_{v.name}{borrowed.suffix}"
+            files[name] = borrowed
+        else:
+            name = v.calibration_image
         views.append(replace(v, calibration_image=name))
     copy = replace(case, views=tuple(views), calibration_from=None, folder=None, **changes)
     return write_case(copy, folder, files)

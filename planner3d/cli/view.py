@@ -2,17 +2,18 @@
 
 Without CASE a bundled case opens. The printed URL carries the port the server really got (viser
 moves to the next free port when the requested one is taken). Binding to another address than
-the loopback makes the patient images reachable from the network: a warning says so.
+the loopback makes the patient images reachable from the network: it needs ``--allow-remote``
+and a warning says so (``cli.hosts``).
 """
 
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import sys
 import time
 from pathlib import Path
 
+from planner3d.cli.hosts import check_bind_host, is_loopback  # noqa: F401 (is_loopback: this module's API before)
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 
@@ -25,6 +26,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("view", help="open a case in the planning viewer (browser)")
     parser.add_argument("case", nargs="?", default=None, help="case folder (default: a bundled case)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
+    parser.add_argument("--allow-remote", action="store_true", help="allow a --host beyond this machine (serves patient images to the network, no authentication)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; the next free one if taken)")
     parser.add_argument("--rehearsal", action="store_true", help="rehearsal mode: expert picks hidden, attempts scored")
     parser.add_argument("--history", default=None, help="rehearsal database (default: ~/.local/share/planner3d/rehearsal.sqlite)")
@@ -46,28 +48,16 @@ def default_case_folder() -> Path:
     return library_dir() / preferred[0].name
 
 
-def is_loopback(host: str) -> bool:
-    """True for 127.0.0.0/8, ::1 and ``localhost``."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def _run(args: argparse.Namespace) -> int:
     from planner3d.viewer.app import PlannerViewer  # viser starts threads: import only when serving
 
     if not 0 < args.port < 65536:
         raise PlannerError(f"--port must be between 1 and 65535, not {args.port}")
+    warning = check_bind_host(args.host, args.allow_remote)  # refused beyond loopback without --allow-remote
     folder = Path(args.case) if args.case else default_case_folder()
     case = load_case(folder)
-    if not is_loopback(args.host):
-        print(
-            f"planner3d view: WARNING: serving on {args.host}: the case's patient images become reachable from the network",
-            file=sys.stderr,
-        )
+    if warning:
+        print(f"planner3d view: {warning}", file=sys.stderr)
     viewer = PlannerViewer(case, args.host, args.port, history_path=args.history, rehearsal=args.rehearsal)
     if args.arm_port or args.simulate_arm:
         viewer.start_live_arm(port=args.arm_port)

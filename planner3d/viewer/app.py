@@ -31,6 +31,7 @@ import numpy.typing as npt
 import viser
 
 from planner3d.arm.description import load_arm
+from planner3d.cli.hosts import http_url
 from planner3d.detection.snap import snap_pick
 from planner3d.detection.wrist_markers import label_wrist_markers, snap_to_candidate
 from planner3d.errors import PlannerError
@@ -131,9 +132,7 @@ class PlannerViewer:
     @property
     def url(self) -> str:
         """The address the server really got (viser moves to the next port when one is taken)."""
-        host = self.server.get_host()
-        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        return f"http://{shown}:{self.server.get_port()}"
+        return http_url(self.server.get_host(), self.server.get_port())  # IPv6 bracketed
 
     def stop(self) -> None:
         """Stop the live arm (and its simulator) and the server."""

@@ -7,6 +7,7 @@ Both are CSV with ``#`` comment lines and a header naming at least ``id``, ``x_m
 from __future__ import annotations
 
 import csv
+import re
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from planner3d.io.safe_files import read_text
 _REQUIRED = ("id", "x_mm", "y_mm", "z_mm", "diameter_mm")
 #: Largest coordinate or diameter accepted, mm (an object or a wrist is well under a metre).
 MAX_MM = 10_000.0
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,6 +81,10 @@ def read_marker_file(path: str | Path, group_column: str | None = None) -> Marke
     """
     path = Path(path)
     text = read_text(path, "csv")  # a regular file, at most 1 MiB, UTF-8 (else the line is named)
+    control = _CONTROL.search(text)
+    if control:
+        line = text.count("\n", 0, control.start()) + 1
+        raise PlannerError(f"{path}, line {line}: not CSV text (control character 0x{ord(control.group()):02x})")
     lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise PlannerError(f"{path}: no header and no markers")

@@ -153,22 +153,35 @@ def _parse_constant(text: str) -> float:
 _TOKENS = re.compile(r'"[^"\\]*(?:\\[\s\S][^"\\]*)*(?:"|\\?\Z)|[\[\]{}]')
 
 
-def json_depth(text: str) -> int:
-    """The deepest ``[``/``{`` nesting of a JSON text (brackets inside strings ignored), linear time."""
+def json_depth(text: str, limit: int = MAX_JSON_DEPTH) -> tuple[int, int | None]:
+    """The deepest ``[``/``{`` nesting of a JSON text (brackets in strings ignored), in linear time.
+
+    Returns:
+        (depth, position): the deepest nesting and where it first went beyond ``limit`` (or None).
+    """
     depth = deepest = 0
+    beyond = None
     for match in _TOKENS.finditer(text):
         token = match.group()
         if token in "[{":
             depth += 1
             deepest = max(deepest, depth)
+            if depth > limit and beyond is None:
+                beyond = match.start()
         elif token in "]}":
             depth -= 1
-    return deepest
+    return deepest, beyond
 
 
 def _field_before(text: str, position: int) -> str | None:
     keys = re.findall(r'"((?:[^"\\]|\\.){1,80})"\s*:', text[max(0, position - 4000) : position])
     return keys[-1] if keys else None
+
+
+def _where(text: str, position: int) -> str:
+    """``line N: field 'key':`` of a position in a JSON text (the nearest key before it)."""
+    key = _field_before(text, position)
+    return f"line {text.count(chr(10), 0, position) + 1}:" + (f" field {key!r}:" if key else "")
 
 
 def parse_json(text: str, source: str | Path) -> object:
@@ -182,18 +195,14 @@ def parse_json(text: str, source: str | Path) -> object:
         PlannerError: invalid JSON, nested deeper than ``MAX_JSON_DEPTH``, an absurd number (the
             message gives the line and the field).
     """
-    depth = json_depth(text)
-    if depth > MAX_JSON_DEPTH:
-        raise PlannerError(f"{source}: JSON nested {depth} deep (at most {MAX_JSON_DEPTH} levels accepted)")
+    depth, beyond = json_depth(text)
+    if beyond is not None:
+        raise PlannerError(f"{source}, {_where(text, beyond)} JSON nested {depth} deep (at most {MAX_JSON_DEPTH} levels accepted)")
     try:
         return json.loads(text, parse_int=_parse_int, parse_float=_parse_float, parse_constant=_parse_constant)
     except _BadNumber as exc:
-        where = re.search(r"(?<![\w.])" + re.escape(exc.literal) + r"(?![\w.])", text)
-        position = where.start() if where else 0
-        line = text.count("\n", 0, position) + 1
-        key = _field_before(text, position)
-        field = f" field {key!r}:" if key else ""
-        raise PlannerError(f"{source}, line {line}:{field} {exc.reason}") from None
+        found = re.search(r"(?<![\w.])" + re.escape(exc.literal) + r"(?![\w.])", text)
+        raise PlannerError(f"{source}, {_where(text, found.start() if found else 0)} {exc.reason}") from None
     except json.JSONDecodeError as exc:
         raise PlannerError(f"{source}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
     except (RecursionError, ValueError) as exc:  # defence in depth: the scan above bounds both

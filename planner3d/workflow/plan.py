@@ -34,7 +34,7 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
 from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
-from planner3d.io.case import RecordedCase, ViewSelection
+from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
 from planner3d.io.marker_files import MarkerSet
 from planner3d.readout.mapping import nearest_on_grid
 from planner3d.targeting.registration import (
@@ -213,16 +213,22 @@ def plan_case(
         raise PlannerError(f"unknown registration {registration!r} (expected one of {', '.join(REGISTRATIONS)})")
     selections = selections if selections is not None else (case.selections or {})
     names = list(calibration.views)
+    where = str(case.folder / CASE_FILE) if case.folder is not None else f"case {case.title!r}"
     absent = [n for n in names if n not in selections]
     if absent:
-        raise PlannerError(f"{case.name or case.title}: no picks for view(s) {', '.join(absent)}")
+        raise PlannerError(f"{where}: field 'selections': no picks for view(s) {', '.join(absent)}")
     theta = joint_angles_deg if joint_angles_deg is not None else case.joint_angles_deg
     if theta is None or np.shape(theta) != (5,):
-        raise PlannerError(f"{case.name or case.title}: the joint angles read at imaging (joint_angles_deg, 5 values) are needed")
+        raise PlannerError(f"{where}: field 'joint_angles_deg': the joint angles read at imaging (5 values) are needed")
     if case.gyro_offset_mm is None:
-        raise PlannerError(f"{case.name or case.title}: gyro_offset_mm is needed to place the gyro-centre before the entry")
+        raise PlannerError(f"{where}: field 'gyro_offset_mm' is needed to place the gyro-centre before the entry")
     arm = arm or load_arm(case.arm_path())
     markers = case.load_wrist_markers()
+    for n in names:
+        lacking = [m for m in markers.ids if m not in selections[n].wrist_markers]
+        lacking += [k for k in ("entry", "target") if getattr(selections[n], k) is None]
+        if lacking:
+            raise PlannerError(f"{where}: field 'selections.{n}': picks missing: {', '.join(lacking)}")
     images = images or {n: case.load_image(n, "target") for n in names}
     picks = {n: refine_picks(images[n], selections[n], markers, marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))), snap) for n in names}
     views = calibration.views

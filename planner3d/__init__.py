@@ -7,7 +7,8 @@ registered from four markers on its wrist, and the five joint angles to set by h
 Layers, lowest first; a package imports only packages below it (``tests/test_layering.py`` checks
 this from the imports, function-level ones included, and that no cycle exists):
 
-1. ``errors``, ``paths``: the exception family and where bundled files are.
+1. ``errors``, then ``paths`` and ``safe_files``: the exception family; where bundled files are
+   (and bundled case names); reading only regular files, with size caps and bounded JSON.
 2. the pure core (numpy, scipy, OpenCV; no GUI): ``geometry`` (multiple-view geometry,
    ``transforms``, marker sets) < ``arm`` (description, kinematics, the joint read-out grid) <
    ``detection`` and ``targeting`` (side by side: neither imports the other).

@@ -19,7 +19,7 @@ PACKAGE = Path(planner3d.__file__).parent
 #: Lowest first. One tuple is one layer; mirrors the package docstring.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),  # foundation: the exception family
-    ("paths",),  # foundation: where bundled files are, case names
+    ("paths", "safe_files"),  # foundation: where bundled files are, case names; reading only regular files, bounded
     ("geometry",),  # core: multiple-view geometry, transforms, marker sets
     ("arm",),  # core: the arm, its kinematics and its joint read-out grid
     ("detection", "targeting"),  # core: image features; registration and the miss

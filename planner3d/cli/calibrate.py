@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,6 +38,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from planner3d.geometry.quality import AcceptanceThresholds
     from planner3d.io.case import load_case
+    from planner3d.io.json_output import dumps_strict
     from planner3d.workflow.calibration_cache import cached_calibrate_case
 
     if args.plot:
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         write_calibration_plot(args.plot, case, result)
         announce_written(args.plot, "calibration plot")
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(dumps_strict(result.to_dict()))
     else:
         print(report_table(result))
     return 0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from planner3d.cli.output import progress_on_stderr
@@ -24,6 +23,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner3d.io.json_output import dumps_strict
     from planner3d.simulate.library import build_library, library_dir, list_cases
 
     folder = args.folder or library_dir()
@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
         progress_on_stderr(f"checking every case in {folder} (files, images, selections)")
     cases = list_cases(folder, validate=args.check)
     if args.json:
-        print(json.dumps([c.to_json() for c in cases]))
+        print(dumps_strict([c.to_json() for c in cases]))
         return 0
     width = max((len(c.name) for c in cases), default=4)
     print(f"{'name':<{width}}  {'scene':<11} {'selections':<10}  title")

@@ -7,7 +7,6 @@ and the second round (JSON key ``"verify"``).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from typing import TYPE_CHECKING
@@ -36,6 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from planner3d.io.case import load_case
+    from planner3d.io.json_output import dumps_strict
     from planner3d.workflow.calibration_cache import cached_calibrate_case
     from planner3d.workflow.plan import plan_case
     from planner3d.workflow.verify import parse_verify, verification_table, verify_case
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         data["calibration_accepted"] = calibration.accepted
         if verification is not None:
             data["verify"] = verification.to_dict()
-        print(json.dumps(data))
+        print(dumps_strict(data))
     else:
         print(plan_table(plan, case.joint_step_deg))
         if verification is not None:

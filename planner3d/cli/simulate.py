@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from planner3d.cli.output import announce_written, check_writable_destination, progress_on_stderr
@@ -41,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         raise PlannerError(f"{out}: exists and is not a folder; a case is a folder")
     check_writable_destination(out, "the case")
     progress_on_stderr(f"simulating the {args.scene} session (seed {args.seed}): calibration and target images")
+    from planner3d.io.json_output import dumps_strict
     from planner3d.simulate.intensifier import VideoChain
     from planner3d.simulate.library import simulate_case
     from planner3d.simulate.theatre import TheatreSettings
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     announce_written(case.folder, f"recorded case: {case.title}")
     if args.json:
         truth = case.ground_truth
-        print(json.dumps({
+        print(dumps_strict({
             "case": str(case.folder),
             "title": case.title,
             "scene": args.scene,

@@ -7,14 +7,20 @@ Both are CSV with ``#`` comment lines and a header naming at least ``id``, ``x_m
 from __future__ import annotations
 
 import csv
+import re
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from planner3d.errors import PlannerError
 from planner3d.geometry.markers import MarkerSet
+from planner3d.safe_files import read_text
 
 _REQUIRED = ("id", "x_mm", "y_mm", "z_mm", "diameter_mm")
+#: Largest coordinate or diameter accepted, mm (an object or a wrist is well under a metre).
+MAX_MM = 10_000.0
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 
 
 def read_marker_file(path: str | Path, group_column: str | None = None) -> MarkerSet:
@@ -30,26 +36,37 @@ def read_marker_file(path: str | Path, group_column: str | None = None) -> Marke
             id, a non-positive diameter, or no rows; the message gives the file, line and field.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlannerError(f"{path}: cannot read marker file ({exc.strerror})") from None
+    text = read_text(path, "csv")  # a regular file, at most 1 MiB, UTF-8 (else the line is named)
+    control = _CONTROL.search(text)
+    if control:
+        line = text.count("\n", 0, control.start()) + 1
+        raise PlannerError(f"{path}, line {line}: not CSV text (control character 0x{ord(control.group()):02x})")
     lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise PlannerError(f"{path}: no header and no markers")
     reader = csv.DictReader([ln for _, ln in lines], skipinitialspace=True)
     needed = _REQUIRED + ((group_column,) if group_column else ())
-    missing = [c for c in needed if c not in (reader.fieldnames or [])]
+    try:
+        missing = [c for c in needed if c not in (reader.fieldnames or [])]
+    except csv.Error as exc:
+        raise PlannerError(f"{path}, line {lines[0][0]}: not a CSV header ({exc})") from None
     if missing:
         raise PlannerError(f"{path}: header lacks column(s) {', '.join(missing)} (expected {', '.join(needed)})")
     ids, rows, groups = [], [], []
-    for (line_no, _), row in zip(lines[1:], reader):
+    row_iter = iter(reader)
+    for line_no, _ in lines[1:]:
+        try:
+            row = next(row_iter)
+        except StopIteration:
+            break
+        except csv.Error as exc:  # a NUL byte, a field over the csv module's size limit
+            raise PlannerError(f"{path}, line {line_no}: not a CSV row ({exc})") from None
         ids.append(_field(row, "id", path, line_no))
         rows.append([_number(row, c, path, line_no) for c in ("x_mm", "y_mm", "z_mm", "diameter_mm")])
         groups.append(_field(row, group_column, path, line_no) if group_column else "")
     if not ids:
         raise PlannerError(f"{path}: the file has a header but no markers")
-    duplicates = sorted({i for i in ids if ids.count(i) > 1})
+    duplicates = sorted(i for i, n in Counter(ids).items() if n > 1)
     if duplicates:
         raise PlannerError(f"{path}: duplicate marker id(s) {', '.join(duplicates)}")
     table = np.array(rows, dtype=np.float64)
@@ -60,7 +77,10 @@ def read_marker_file(path: str | Path, group_column: str | None = None) -> Marke
 
 
 def _field(row: dict, column: str, path: Path, line_no: int) -> str:
-    value = (row.get(column) or "").strip()
+    value = row.get(column) or ""
+    if not isinstance(value, str):  # DictReader puts a short row's missing fields as None, extras as a list
+        value = ""
+    value = value.strip()
     if not value:
         raise PlannerError(f"{path}, line {line_no}: field {column!r} is empty")
     return value
@@ -72,8 +92,8 @@ def _number(row: dict, column: str, path: Path, line_no: int) -> float:
         value = float(text)
     except ValueError:
         raise PlannerError(f"{path}, line {line_no}: field {column!r} must be a number, got {text!r}") from None
-    if not np.isfinite(value):
-        raise PlannerError(f"{path}, line {line_no}: field {column!r} must be finite, got {text!r}")
+    if not np.isfinite(value) or abs(value) > MAX_MM:
+        raise PlannerError(f"{path}, line {line_no}: field {column!r} must be a finite number within ±{MAX_MM:g} mm, got {text[:40]!r}")
     return value
 
 

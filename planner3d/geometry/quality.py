@@ -6,6 +6,11 @@ from both views against the object file ("StereoCalError" 1); back-projection er
 triangulation errors (px): the triangulated points back-projected into each view, and both views
 pooled ("TriangulationError"). Each as min / mean / max / std. Rejected when the ground-truth std
 exceeds 2.5 mm, or any back-projection or triangulation std exceeds 2 px (thresholds configurable).
+
+Beyond the thesis: given each sphere's error measured while it was held out of the fit
+(``geometry.plausibility.held_out_errors_mm``), the ground-truth error reported and judged is that
+one (an over-fitted camera reproduces its own fitted spheres perfectly); the in-fit error is kept
+beside it.
 """
 
 from __future__ import annotations
@@ -58,6 +63,9 @@ class QualityReport:
         accepted: the acceptance rule's verdict.  reasons: every limit exceeded, spelled out.
         ground_truth_errors_mm: shape (N,), per sphere (for colouring in the viewer).
         triangulated_mm: shape (N, 3), the spheres triangulated from both views, world mm.
+        ground_truth_in_fit_mm: the thesis's ground-truth error on the fitted spheres, when
+            ``ground_truth_mm`` is the held-out one (else None).
+        ground_truth_method: how ``ground_truth_mm`` was measured.
     """
 
     ground_truth_mm: Stats
@@ -67,13 +75,18 @@ class QualityReport:
     reasons: tuple[str, ...]
     ground_truth_errors_mm: Array = field(repr=False, compare=False)
     triangulated_mm: Array = field(repr=False, compare=False, default=None)
+    ground_truth_in_fit_mm: Stats | None = None
+    ground_truth_method: str = "in fit"
 
     def to_dict(self) -> dict:
         """The JSON form of ``planner3d calibrate --json`` (the spec's field names)."""
+        in_fit = {} if self.ground_truth_in_fit_mm is None else {"ground_truth_in_fit_mm": asdict(self.ground_truth_in_fit_mm)}
         return {
             "accepted": self.accepted,
             "reasons": list(self.reasons),
             "ground_truth_mm": asdict(self.ground_truth_mm),
+            "ground_truth_method": self.ground_truth_method,
+            **in_fit,
             "backprojection_px": {k: asdict(v) for k, v in self.backprojection_px.items()},
             "triangulation_px": {k: asdict(v) for k, v in self.triangulation_px.items()},
         }
@@ -85,6 +98,7 @@ def quality_report(
     views: dict[str, ViewCalibration],
     thresholds: AcceptanceThresholds = AcceptanceThresholds(),
     method: str = "optimal",
+    held_out_errors_mm: npt.ArrayLike | None = None,
 ) -> QualityReport:
     """The thesis's report for two calibrated views (Section 6.1.4).
 
@@ -94,6 +108,9 @@ def quality_report(
         views: view name -> its calibration (exactly two views, same names, in order).
         thresholds: the acceptance limits.
         method: ``"optimal"`` (ours) or ``"dlt"`` (the thesis's TriangulateDLT).
+        held_out_errors_mm: shape (N,), each sphere's ground-truth error while held out of the
+            fit (``plausibility.held_out_errors_mm``): then reported and judged in place of the
+            in-fit one.
     """
     X_world = check_points(X_world, 3, "X_world")
     names = list(views)
@@ -109,8 +126,13 @@ def quality_report(
     back = {name: Stats.of(np.linalg.norm(project(views[name].P, X_world) - corrected[name], axis=1)) for name in names}
     e1, e2 = reprojection_errors(P1, P2, corrected[n1], corrected[n2], X_tri)
     tri = {n1: Stats.of(e1), n2: Stats.of(e2), "combined": Stats.of(np.concatenate([e1, e2]))}
+    in_fit, label = None, "in fit"
+    if held_out_errors_mm is not None:
+        in_fit, label = Stats.of(ground_truth), "held out"
+        ground_truth = np.asarray(held_out_errors_mm, dtype=np.float64).reshape(-1)
+        check_same_count(X_world, ground_truth, "X_world", "held_out_errors_mm")
     reasons = acceptance_reasons(Stats.of(ground_truth), back, tri, thresholds)
-    return QualityReport(Stats.of(ground_truth), back, tri, not reasons, reasons, ground_truth, X_tri)
+    return QualityReport(Stats.of(ground_truth), back, tri, not reasons, reasons, ground_truth, X_tri, in_fit, label)
 
 
 def acceptance_reasons(ground_truth: Stats, back: dict[str, Stats], tri: dict[str, Stats], limits: AcceptanceThresholds) -> tuple[str, ...]:

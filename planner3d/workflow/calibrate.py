@@ -4,13 +4,16 @@
 runs. For each view: the viewing circle, the sphere blobs and their sub-pixel centres, their
 assignment to the object file (the nominal C-arm pose as a hint), and the view's calibration
 (thesis loop, then joint refinement). Then the thesis's quality report on the spheres found in
-both views, and its acceptance rule.
+both views, and its acceptance rule, with the ground-truth error measured on spheres held out of
+the fit, and the plausibility checks of ``geometry.plausibility`` (every level matched, spread over
+the field, the C-arm's nominal SID and poses); when they fail, the views are tried with their
+nominal poses exchanged, and a calibration that only fits that way is refused as swapped hints.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -19,9 +22,10 @@ from planner3d.detection.correspondence import SphereMatch, match_spheres
 from planner3d.detection.spheres import SphereDetections, detect_spheres
 from planner3d.detection.viewing_circle import ViewingCircle, find_viewing_circle
 from planner3d.errors import PlannerError
-from planner3d.geometry.calibration import ViewCalibration, calibrate_view
+from planner3d.geometry.calibration import ViewCalibration, calibrate_view, refine_view
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.distortion import IntensifierDistortion
+from planner3d.geometry.plausibility import GeometryTolerances, coverage_reasons, held_out_errors_mm, nominal_geometry_reasons, object_levels
 from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, quality_report
 from planner3d.io.case import RecordedCase
 from planner3d.io.marker_files import MarkerSet
@@ -135,8 +139,12 @@ def calibrate_view_image(
     found = match.found
     centres = np.full((len(objects), 2), np.nan)
     centres[found] = detections.centres_px[match.detection_of_sphere[found]]
-    calibration = calibrate_view(objects.centres_mm[found], centres[found], circle.centre_px, model=model, radius_px=circle.radius_px)
-    return ViewResult(circle, detections, match, calibration, centres)
+    return ViewResult(circle, detections, match, fit_view(objects.centres_mm[found], centres[found], circle, model), centres)
+
+
+def fit_view(X_world: Array, x_raw: Array, circle: ViewingCircle, model: str) -> ViewCalibration:
+    """A view's calibration from matched spheres (N, 3) mm and their raw centres (N, 2) px."""
+    return calibrate_view(X_world, x_raw, circle.centre_px, model=model, radius_px=circle.radius_px)
 
 
 def calibrate_case(
@@ -144,6 +152,7 @@ def calibrate_case(
     model: str = "intensifier",
     thresholds: AcceptanceThresholds = AcceptanceThresholds(),
     progress: Progress | None = None,
+    tolerances: GeometryTolerances = GeometryTolerances(),
 ) -> CaseCalibration:
     """Calibrate both views of a case and report on them (thesis Section 6.1).
 
@@ -151,6 +160,7 @@ def calibrate_case(
         case: a loaded case with two views and their calibration images.
         model: the distortion model (``"intensifier"`` or ``"thesis_radial"``).
         thresholds: the acceptance rule's limits.
+        tolerances: the plausibility checks' limits (``geometry.plausibility``).
         progress: called with (stage, fraction done) as the work goes on.
 
     Raises:
@@ -176,17 +186,90 @@ def calibrate_case(
             raise_if_swapped(images[name], objects, nominal_projection(case, other, images[name].shape), radius_range, source, name, other)
             raise own_failure
     check_not_swapped(case, names, results, images[names[0]].shape)
-    report_progress("quality report", 0.95)
+    report_progress("quality report", 0.8)
     both = results[names[0]].match.found & results[names[1]].match.found
     if both.sum() < 6:
         missing = ", ".join(np.array(objects.ids)[~both])
         raise PlannerError(f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed")
     detections = {name: results[name].centres_raw_px[both] for name in names}
     views = {name: results[name].calibration for name in names}
-    report = quality_report(objects.centres_mm[both], detections, views, thresholds)
+    implausible = plausibility_reasons(case, objects, results, dict(zip(names, names)), images[names[0]].shape, tolerances)
+    held_out, method = None, "in fit (not held out: the calibration failed the checks below)"
+    if not implausible:
+        held_out, method, implausible = held_out_ground_truth(objects, results, names, both, tolerances.folds)
+    report = replace(quality_report(objects.centres_mm[both], detections, views, thresholds, held_out_errors_mm=held_out), ground_truth_method=method)
+    if implausible:
+        report_progress("trying the views with their nominal poses exchanged", 0.9)
+        implausible += swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances)
+    if implausible:
+        report = replace(report, accepted=False, reasons=report.reasons + tuple(implausible))
     missing = {name: tuple(np.array(objects.ids)[~results[name].match.found]) for name in names}
     report_progress("done", 1.0)
     return CaseCalibration(views, results, tuple(np.array(objects.ids)[both]), detections, missing, report, objects)
+
+
+def held_out_ground_truth(
+    objects: MarkerSet, results: dict[str, ViewResult], names: list[str], both: npt.NDArray[np.bool_], folds: int
+) -> tuple[Array | None, str, list[str]]:
+    """Each sphere's ground-truth error with both views refitted without it (k-fold), the
+    method's name, and a reason if it could not be measured. Each refit is the joint refinement
+    started from the view's full fit (the same minimum without the held-out spheres, 10x faster
+    than from scratch)."""
+    rows = np.flatnonzero(both)
+
+    def refit(name: str, out: npt.NDArray[np.bool_]) -> ViewCalibration:
+        keep = results[name].match.found.copy()
+        keep[rows[out]] = False
+        if keep.sum() < 6:
+            raise PlannerError(f"view {name} keeps {keep.sum()} spheres, 6 are needed")
+        return refine_view(objects.centres_mm[keep], results[name].centres_raw_px[keep], results[name].calibration)
+
+    detections = {name: results[name].centres_raw_px[both] for name in names}
+    try:
+        return held_out_errors_mm(objects.centres_mm[both], detections, refit, folds), f"held out ({folds}-fold refits of both views)", []
+    except PlannerError as exc:
+        return None, "in fit", [f"the ground-truth error could not be measured on spheres held out of the fit ({exc}): too few spheres"]
+
+
+def plausibility_reasons(
+    case: RecordedCase, objects: MarkerSet, results: dict[str, ViewResult], hints: dict[str, str], shape: tuple[int, int], tolerances: GeometryTolerances
+) -> list[str]:
+    """``geometry.plausibility``'s reasons for a calibrated pair; ``hints``: view name -> the view
+    whose nominal pose it was matched with."""
+    levels = object_levels(objects.groups, objects.centres_mm)
+    reasons = []
+    for name, result in results.items():
+        reasons += coverage_reasons(name, result.match.found, objects.centres_mm, levels, result.calibration.P, tolerances)
+    geometry = nominal_geometry(case, shape)
+    beams = {name: beam_direction(geometry, CArmPose(case.view(hint).orbital_deg, case.view(hint).lateral_mm)) for name, hint in hints.items()}
+    views = {name: result.calibration for name, result in results.items()}
+    return reasons + nominal_geometry_reasons(views, beams, case.carm.sid_mm, case.carm.pixel_mm, tolerances)
+
+
+def swapped_hint_reasons(
+    case: RecordedCase, objects: MarkerSet, images: dict[str, np.ndarray], names: list[str], radius_range, model: str, tolerances: GeometryTolerances
+) -> list[str]:
+    """After a pair failed the plausibility checks: a reason if each image calibrates plausibly
+    with the other view's nominal pose (the views' orbital/lateral hints, or the images, swapped)."""
+    exchanged = dict(zip(names, names[::-1]))
+    if case.view(names[0]).orbital_deg == case.view(names[1]).orbital_deg and case.view(names[0]).lateral_mm == case.view(names[1]).lateral_mm:
+        return []
+    try:
+        results = {
+            name: calibrate_view_image(images[name], objects, nominal_projection(case, hint, images[name].shape), radius_range, model, name)
+            for name, hint in exchanged.items()
+        }
+    except PlannerError:
+        return []
+    if plausibility_reasons(case, objects, results, exchanged, images[names[0]].shape, tolerances):
+        return []
+    a, b = names
+    found = {name: int(result.match.found.sum()) for name, result in results.items()}
+    return [
+        f"the orbital hints of views {a} and {b} look swapped (orbital_deg {case.view(a).orbital_deg:g} and {case.view(b).orbital_deg:g}): "
+        f"with the two views' nominal poses exchanged every check passes ({found[a]} and {found[b]} spheres matched): "
+        "correct orbital_deg / lateral_mm in case.json (or the calibration images are in the wrong views)"
+    ]
 
 
 def raise_if_swapped(image, objects, P_other, radius_range, source: str, name: str, other: str) -> None:

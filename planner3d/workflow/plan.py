@@ -19,7 +19,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +27,7 @@ import numpy.typing as npt
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
+from planner3d.detection.pick_consistency import pick_image_problems
 from planner3d.detection.snap import SnapResult, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.detection.wrist_markers import marker_candidates, snap_to_candidate
@@ -36,7 +37,8 @@ from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_project
 from planner3d.geometry.stereo import triangulate_raw, triangulation_covariance_raw
 from planner3d.io.case import RecordedCase, ViewSelection
 from planner3d.io.marker_files import MarkerSet
-from planner3d.readout.mapping import nearest_on_grid
+from planner3d.readout.mapping import load_readout_mapping, nearest_on_grid
+from planner3d.targeting.plausibility import base_pose_problems, imaging_readout_problems, resolve_labelling, unread_angle_problems
 from planner3d.targeting.registration import (
     MARKER_IDS,
     T_base_world,
@@ -224,9 +226,13 @@ def plan_case(
     arm = arm or load_arm(case.arm_path())
     markers = case.load_wrist_markers()
     images = images or {n: case.load_image(n, "target") for n in names}
-    picks = {n: refine_picks(images[n], selections[n], markers, marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))), snap) for n in names}
+    candidates = {n: marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))) for n in names}
+    picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap) for n in names}
     views = calibration.views
-    return plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm, np.asarray(case.joint_step_deg), arm, registration)
+    plan = plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm, np.asarray(case.joint_step_deg), arm, registration)
+    rejected = [] if calibration.accepted else ["the calibration was rejected: " + "; ".join(calibration.report.reasons)]
+    clicks = {n: selections[n].wrist_markers for n in names}
+    return flagged(plan, rejected + pick_image_problems(clicks, candidates, {n: picks[n].snaps for n in names}, views, markers))
 
 
 def plan_from_picks(
@@ -239,12 +245,18 @@ def plan_from_picks(
     arm: ArmDescription,
     registration: str = "refined",
 ) -> Plan:
-    """Steps 2-5 of the module docstring on already refined picks."""
+    """Steps 2-5 of the module docstring on already refined picks, with the arm's plausibility
+    checks (``targeting.plausibility``: read-out refused, marker labels resolved, base checked)."""
+    refused = imaging_readout_problems(theta_imaging_deg, joint_step_deg, arm, readout_range_deg(arm))
+    if refused:
+        raise PlannerError("; ".join(refused))
     (n1, v1), (n2, v2) = views.items()
     labels = list(MARKER_IDS) + ["entry", "target"]
     x1 = np.array([picks[n1].wrist_markers[m] for m in MARKER_IDS] + [picks[n1].entry, picks[n1].target])
     x2 = np.array([picks[n2].wrist_markers[m] for m in MARKER_IDS] + [picks[n2].entry, picks[n2].target])
     X = triangulate_raw(v1, v2, x1, x2)
+    order, label_notes, label_problems = resolve_labelling(wrist_marker_centres(markers), X[:4], theta_imaging_deg, arm, MARKER_IDS)
+    x1[:4], x2[:4], X[:4] = x1[:4][list(order)], x2[:4][list(order)], X[:4][list(order)]
     markers_world = X[:4]
     entry, target = X[4], X[5]
     F = fundamental_from_projections(v1.P, v2.P)
@@ -276,7 +288,8 @@ def plan_from_picks(
     display = nearest_on_grid(ik.theta_deg, theta_imaging_deg, joint_step_deg)
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
-    return Plan(
+    problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(np.linalg.inv(T_bw), target, arm) + label_problems
+    return flagged(Plan(
         joint_angles_deg=ik.theta_deg,
         joint_angles_display=display,
         reachable=ik.reachable,
@@ -296,7 +309,25 @@ def plan_from_picks(
         flags=flags,
         picks=picks,
         ik=ik,
-    )
+    ), problems, label_notes)
+
+
+def flagged(plan: Plan, problems: list[str], notes: list[str] = ()) -> Plan:
+    """The plan with plausibility problems (not reachable, each a reason and a flag) and notes of
+    corrections made (a reason and a flag each, the verdict unchanged)."""
+    extra = tuple(problems) + tuple(notes)
+    if not extra:
+        return plan
+    return replace(plan, reachable=plan.reachable and not problems, reasons=plan.reasons + extra, flags=plan.flags + extra)
+
+
+def readout_range_deg(arm: ArmDescription) -> Array | None:
+    """(5,) the electrical travel of the arm's potentiometers, from its description's ``readout``
+    section; None when it has none."""
+    try:
+        return load_readout_mapping(arm.source).range_deg if arm.source else None
+    except PlannerError:
+        return None
 
 
 def thesis_registration(v1: ViewCalibration, v2: ViewCalibration, m1: Array, m2: Array, markers_world: Array, markers: MarkerSet) -> Array:

@@ -288,7 +288,7 @@ def plan_from_picks(
     display = nearest_on_grid(ik.theta_deg, theta_imaging_deg, joint_step_deg)
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
-    problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(np.linalg.inv(T_bw), target, arm) + label_problems
+    problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(np.linalg.inv(T_bw), target, arm) + label_problems + entry_target_problems(length)
     return flagged(Plan(
         joint_angles_deg=ik.theta_deg,
         joint_angles_display=display,
@@ -318,7 +318,7 @@ def flagged(plan: Plan, problems: list[str], notes: list[str] = ()) -> Plan:
     extra = tuple(problems) + tuple(notes)
     if not extra:
         return plan
-    return replace(plan, reachable=plan.reachable and not problems, reasons=plan.reasons + extra, flags=plan.flags + extra)
+    return replace(plan, reachable=plan.reachable and not problems, reasons=plan.reasons + extra, flags=plan.flags + tuple(e for e in extra if e not in plan.flags))
 
 
 def readout_range_deg(arm: ArmDescription) -> Array | None:
@@ -358,6 +358,11 @@ def quality_flags(marker_reprojection_px: float, epipolar_px: dict[str, float], 
     for name, distance in epipolar_px.items():
         if distance > EPIPOLAR_LIMIT_PX:
             flags.append(f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same point")
+    return tuple(flags + entry_target_problems(entry_target_mm))
+
+
+def entry_target_problems(entry_target_mm: float) -> list[str]:
+    """Entry and target too close to give the needle a direction (a flag, and the plan not reachable)."""
     if entry_target_mm < MIN_ENTRY_TARGET_MM:
-        flags.append(f"entry and target are only {entry_target_mm:.1f} mm apart: the needle direction is poorly determined")
-    return tuple(flags)
+        return [f"entry and target are only {entry_target_mm:.1f} mm apart: the needle direction is poorly determined"]
+    return []

@@ -9,3 +9,7 @@ class PlannerError(ValueError):
 
 class DegenerateConfigurationError(PlannerError):
     """The data cannot determine the quantity asked for (too few points, coplanar, collinear...)."""
+
+
+class ConvergenceError(PlannerError):
+    """An optimiser did not converge; the message names the fit and the solver's own reason."""

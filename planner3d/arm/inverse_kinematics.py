@@ -28,7 +28,8 @@ from scipy.optimize import least_squares
 
 from planner3d.arm.description import ArmDescription
 from planner3d.arm.kinematics import forward_kinematics, frame_poses, gyro_centre, needle_direction
-from planner3d.errors import PlannerError
+from planner3d.errors import ConvergenceError, PlannerError
+from planner3d.geometry.optimise import converged, require_converged
 
 _STRUCTURE_ALPHA = (90.0, 0.0, 90.0, -90.0, 0.0)
 _D_TOLERANCE = 1e-12  # |cos(elbow)| beyond 1 by rounding only
@@ -318,8 +319,10 @@ def _closest_position(arm: ArmDescription, target: np.ndarray, theta123: np.ndar
     starts = [guess, np.clip(np.nan_to_num(relaxed), lo, hi)]
     starts += [lo + f * (hi - lo) for f in (np.array([0.5, 0.25, 0.25]), np.array([0.5, 0.75, 0.75]), np.full(3, 0.5))]
     starts = [np.clip(s, lo + 1e-9, hi - 1e-9) for s in starts]
-    best = min((least_squares(residual, s, bounds=(lo, hi), xtol=1e-12, ftol=1e-12) for s in starts), key=lambda r: r.cost)
-    return best.x
+    fits = [fit for fit in (least_squares(residual, s, bounds=(lo, hi), xtol=1e-12, ftol=1e-12) for s in starts) if converged(fit)]
+    if not fits:
+        raise ConvergenceError(f"the closest reachable gyro-centre to {np.round(target, 1).tolist()} mm: no start of the bounded fit converged")
+    return min(fits, key=lambda r: r.cost).x
 
 
 def _on_sphere(arm: ArmDescription, target: np.ndarray, D: float) -> np.ndarray:
@@ -340,4 +343,4 @@ def _closest_direction(arm: ArmDescription, theta123: np.ndarray, direction: np.
         return needle_direction(forward_kinematics(arm, np.concatenate([theta123, t]))) - direction
 
     start = np.clip(theta45, lo + 1e-9, hi - 1e-9)
-    return least_squares(residual, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12).x
+    return require_converged(least_squares(residual, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12), "the closest reachable needle direction (θ4, θ5)").x

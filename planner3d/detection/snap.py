@@ -50,6 +50,7 @@ import scipy.special
 
 from planner3d.detection.spheres import attenuation_image, measure_blob, noise_level
 from planner3d.errors import PlannerError
+from planner3d.geometry.optimise import converged
 
 Array = npt.NDArray[np.float64]
 
@@ -373,7 +374,7 @@ def symmetry_centre(attenuation: Array, fit: RingFit) -> tuple[Array, float]:
         lambda c: point_asymmetry(J, c, offsets), fit.centre_px, method="Nelder-Mead",
         options={"xatol": 0.01, "fatol": 1e-7, "initial_simplex": simplex},
     )  # fmt: skip
-    return best.x, float(best.fun)
+    return best.x, float(best.fun) if converged(best) else np.inf  # not converged: no agreement to claim
 
 
 def disc_offsets(radius: float) -> Array:
@@ -615,7 +616,7 @@ def fit_rings(
         )  # fmt: skip
     except (ValueError, np.linalg.LinAlgError):
         return None
-    if fit.status < 0:
+    if fit.status < 0 or not np.isfinite(fit.cost):
         return None  # (status 0, out of evaluations, is judged by the quality checks like any other)
     p = fit.x
     q, angle, ratio, blur = (float(v) for v in p[:4])

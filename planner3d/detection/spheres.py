@@ -26,6 +26,8 @@ import numpy.typing as npt
 import scipy.optimize
 
 from planner3d.detection.viewing_circle import ViewingCircle
+from planner3d.errors import ConvergenceError
+from planner3d.geometry.optimise import require_converged
 
 Array = npt.NDArray[np.float64]
 
@@ -173,7 +175,7 @@ def split_merged(attenuation: Array, centres: list[Array], radii: list[float], b
     patch = patch - background
     peak = float(patch.max())
     start = np.concatenate([[c[0], c[1], r, peak / max(r, 1.0)] for c, r in zip(centres, radii)])
-    fit = scipy.optimize.least_squares(lambda p: (sphere_profiles(p, gx, gy) - patch).ravel(), start, method="lm")
+    fit = require_converged(scipy.optimize.least_squares(lambda p: (sphere_profiles(p, gx, gy) - patch).ravel(), start, method="lm"), f"the joint fit of touching spheres near {np.round(middle, 1).tolist()} px")
     rows = fit.x.reshape(-1, 4)
     centres_fit = [row[:2] for row in rows]
     return (centres_fit, [abs(float(row[2])) for row in rows]) if with_radii else centres_fit
@@ -198,7 +200,10 @@ def measure_pair(attenuation: Array, start: Array, radius: float, r_max: float) 
     centres = [np.average(points[mask], axis=0, weights=weights[mask]) for mask in (side, ~side) if mask.any()]
     if len(centres) < 2:
         return []
-    fitted, radii = split_merged(attenuation, centres, [radius, radius], background, with_radii=True)
+    try:
+        fitted, radii = split_merged(attenuation, centres, [radius, radius], background, with_radii=True)
+    except ConvergenceError:
+        return []  # the two-sphere model does not fit: the caller measures it as one blob
     if np.linalg.norm(fitted[0] - fitted[1]) < 0.5 * (radii[0] + radii[1]):
         return []
     return [(c, r, background) for c, r in zip(fitted, radii)]

@@ -24,6 +24,7 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.camera import decompose_projection, dlt_camera, from_homogeneous, normalise_projection, project, to_homogeneous
 from planner3d.geometry.checks import check_points, check_same_count
 from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
+from planner3d.geometry.optimise import require_converged
 from planner3d.geometry.transforms import matrix_from_rotvec, rotvec_from_matrix
 
 Array = npt.NDArray[np.float64]
@@ -116,7 +117,7 @@ def calibrate_thesis_loop(X_world: Array, x_raw: Array, centre_px: npt.ArrayLike
         corrected = model.to_corrected(x_raw)
         return (project(dlt_camera(X_world, corrected), X_world) - corrected).ravel()
 
-    fit = scipy.optimize.least_squares(backprojection_residuals, np.zeros(2), method="lm")
+    fit = require_converged(scipy.optimize.least_squares(backprojection_residuals, np.zeros(2), method="lm"), "the thesis loop's distortion fit (k1, k2)")
     model = base.with_parameters(fit.x * scales)
     P = dlt_camera(X_world, model.to_corrected(x_raw))
     return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "thesis_loop")
@@ -171,9 +172,9 @@ def refine_view(
             r = np.concatenate([r, (params[11:13] - centre0) * prior_weight])
         return r
 
-    fit = scipy.optimize.least_squares(
+    fit = require_converged(scipy.optimize.least_squares(
         residuals, np.concatenate([camera0, distortion0]), loss=loss, f_scale=loss_scale_px, x_scale="jac", method="trf"
-    )
+    ), "the joint refinement of the camera and distortion")
     P = normalise_projection(camera(fit.x))
     model = start.distortion.with_parameters(fit.x[11:])
     return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "joint_refinement")

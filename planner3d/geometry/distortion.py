@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.errors import PlannerError
+from planner3d.errors import ConvergenceError, PlannerError
 from planner3d.geometry.checks import check_points
 
 Array = npt.NDArray[np.float64]
@@ -97,6 +97,8 @@ class ThesisRadial:
             r -= step
             if np.all(np.abs(step) < NEWTON_TOLERANCE_PX):
                 break
+        else:
+            raise ConvergenceError(f"radial distortion inversion did not converge (k1 = {k1:.3g}/px, k2 = {k2:.3g}/px²): the model folds the image over")
         scale = np.divide(r, rc, out=np.ones_like(rc), where=rc > 0)
         return c + scale[:, np.newaxis] * d
 
@@ -216,7 +218,7 @@ def invert_map(forward, target: Array) -> Array:
         x = x - np.stack([dx, dy], axis=1)
     if np.max(np.abs(forward(x) - target), initial=0.0) < 1e-6:
         return x
-    raise PlannerError("distortion inversion did not converge: the distortion parameters fold the image over")
+    raise ConvergenceError("distortion inversion did not converge: the distortion parameters fold the image over")
 
 
 def model_from_dict(data: dict) -> DistortionModel:

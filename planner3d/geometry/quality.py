@@ -18,7 +18,7 @@ import numpy.typing as npt
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import project
 from planner3d.geometry.checks import check_points, check_same_count
-from planner3d.geometry.triangulation import reprojection_errors, triangulate_dlt, triangulate_optimal
+from planner3d.geometry.triangulation import reprojection_errors, triangulator
 
 Array = npt.NDArray[np.float64]
 
@@ -103,7 +103,7 @@ def quality_report(
         check_same_count(X_world, raw, "X_world", f"detections of view {name}")
         corrected[name] = views[name].distortion.to_corrected(raw)
     (n1, n2), (P1, P2) = names, (views[names[0]].P, views[names[1]].P)
-    solve = triangulate_optimal if method == "optimal" else triangulate_dlt
+    solve = triangulator(method)
     X_tri = solve(P1, P2, corrected[n1], corrected[n2])
     ground_truth = np.linalg.norm(X_tri - X_world, axis=1)
     back = {name: Stats.of(np.linalg.norm(project(views[name].P, X_world) - corrected[name], axis=1)) for name in names}

@@ -9,15 +9,13 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.checks import check_points
 from planner3d.geometry.epipolar import epipolar_curve, epipolar_lines, fundamental_from_projections, point_line_distance
-from planner3d.geometry.triangulation import triangulate_dlt, triangulate_optimal, triangulation_covariance
+from planner3d.geometry.triangulation import triangulation_covariance, triangulator
 
 Array = npt.NDArray[np.float64]
 
-TRIANGULATION_METHODS = ("optimal", "dlt")
 #: The planner's model of a clicked point's noise (entry, target, a marker before its snap): 1 sigma
 #: per image coordinate, px. Integer clicks alone give 1/sqrt(12) = 0.29 px; a point placed by eye
 #: on a feature a few px across, in an intensifier image blurred by about a pixel, repeats to about
@@ -28,11 +26,9 @@ PICK_SIGMA_PX = 1.0
 
 def triangulate_raw(view1: ViewCalibration, view2: ViewCalibration, x1_raw: npt.ArrayLike, x2_raw: npt.ArrayLike, method: str = "optimal") -> Array:
     """World points (N, 3) mm from raw pixel pairs (N, 2) in two calibrated views."""
-    if method not in TRIANGULATION_METHODS:
-        raise PlannerError(f"unknown triangulation method {method!r} (expected one of {', '.join(TRIANGULATION_METHODS)})")
     x1 = view1.distortion.to_corrected(check_points(x1_raw, 2, "x1_raw"))
     x2 = view2.distortion.to_corrected(check_points(x2_raw, 2, "x2_raw"))
-    solve = triangulate_optimal if method == "optimal" else triangulate_dlt
+    solve = triangulator(method)
     return solve(view1.P, view2.P, x1, x2)
 
 

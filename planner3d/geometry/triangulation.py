@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.errors import ConvergenceError, PlannerError
 from planner3d.geometry.camera import decompose_projection, to_homogeneous
 from planner3d.geometry.checks import check_matrix, check_points, check_same_count
 
@@ -22,6 +23,9 @@ Array = npt.NDArray[np.float64]
 
 GAUSS_NEWTON_ITERATIONS = 10
 GAUSS_NEWTON_TOLERANCE_MM = 1e-10
+#: After the last iteration the update must be below this, or the points did not converge, mm.
+GAUSS_NEWTON_ACCEPT_MM = 1e-6
+TRIANGULATION_METHODS = ("optimal", "dlt")
 
 
 def _check_pairs(P1, P2, x1, x2) -> tuple[Array, Array, Array, Array]:
@@ -189,7 +193,21 @@ def triangulate_optimal(
         X -= step
         if np.max(np.abs(step), initial=0.0) < GAUSS_NEWTON_TOLERANCE_MM:
             break
+    else:
+        if not np.max(np.abs(step), initial=0.0) < GAUSS_NEWTON_ACCEPT_MM:  # also catches NaN
+            raise ConvergenceError(
+                f"optimal triangulation did not converge in {GAUSS_NEWTON_ITERATIONS} Gauss-Newton steps "
+                f"(last update {np.max(np.abs(step)):.3g} mm): the rays are (nearly) parallel"
+            )
     return X
+
+
+def triangulator(method: str):
+    """The two-view triangulation named ``method``: ``"optimal"`` (``triangulate_optimal``) or
+    ``"dlt"`` (``triangulate_dlt``, the thesis's TriangulateDLT); PlannerError for any other name."""
+    if method not in TRIANGULATION_METHODS:
+        raise PlannerError(f"unknown triangulation method {method!r} (expected one of {', '.join(TRIANGULATION_METHODS)})")
+    return triangulate_optimal if method == "optimal" else triangulate_dlt
 
 
 def reprojection_errors(P1: npt.ArrayLike, P2: npt.ArrayLike, x1: npt.ArrayLike, x2: npt.ArrayLike, X: npt.ArrayLike) -> tuple[Array, Array]:

@@ -38,6 +38,7 @@ from planner3d.io.marker_files import read_calibration_object, read_wrist_marker
 from planner3d.geometry.markers import MarkerSet
 from planner3d.paths import assets_dir
 from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection
+from planner3d.geometry.optimise import converged
 from planner3d.geometry.transforms import invert_rigid, rotation_z, transform_from, transform_points
 from planner3d.simulate.conics import raw_blob_centroid
 from planner3d.simulate.intensifier import IntensifierBuild, VideoChain, field_for_pose
@@ -249,7 +250,7 @@ def pointing_pose(arm: ArmDescription, gyro_base_mm: Array, needle_base: Array) 
     for t4 in (0.0, 90.0, -90.0, 170.0):
         start = np.clip([heading, 40.0, -80.0, t4, 0.0], lo + 1e-6, hi - 1e-6)
         fit = least_squares(residual, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12, gtol=1e-12)
-        if np.max(np.abs(fit.fun)) < 1e-5 and _elbow_up(arm, fit.x) and (best is None or fit.cost < best.cost):
+        if converged(fit) and np.max(np.abs(fit.fun)) < 1e-5 and _elbow_up(arm, fit.x) and (best is None or fit.cost < best.cost):
             best = fit
     return None if best is None else best.x
 

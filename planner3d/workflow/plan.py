@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.arm.description import ArmDescription, load_arm
+from planner3d.arm.description import N_JOINTS, ArmDescription, load_arm
 from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.detection.snap import SnapResult, snap_pick
@@ -204,16 +204,15 @@ def plan_case(
     Raises:
         PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
     """
-    if registration not in REGISTRATIONS:
-        raise PlannerError(f"unknown registration {registration!r} (expected one of {', '.join(REGISTRATIONS)})")
+    check_registration(registration)
     selections = selections if selections is not None else (case.selections or {})
     names = list(calibration.views)
     absent = [n for n in names if n not in selections]
     if absent:
         raise PlannerError(f"{case.name or case.title}: no picks for view(s) {', '.join(absent)}")
     theta = joint_angles_deg if joint_angles_deg is not None else case.joint_angles_deg
-    if theta is None or np.shape(theta) != (5,):
-        raise PlannerError(f"{case.name or case.title}: the joint angles read at imaging (joint_angles_deg, 5 values) are needed")
+    if theta is None or np.shape(theta) != (N_JOINTS,):
+        raise PlannerError(f"{case.name or case.title}: the joint angles read at imaging (joint_angles_deg, {N_JOINTS} values) are needed")
     if case.gyro_offset_mm is None:
         raise PlannerError(f"{case.name or case.title}: gyro_offset_mm is needed to place the gyro-centre before the entry")
     arm = arm or load_arm(case.arm_path())
@@ -222,6 +221,12 @@ def plan_case(
     picks = {n: refine_picks(images[n], selections[n], markers, marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))), snap) for n in names}
     views = calibration.views
     return plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm, np.asarray(case.joint_step_deg), arm, registration)
+
+
+def check_registration(registration: str) -> None:
+    """PlannerError unless ``registration`` is one of ``REGISTRATIONS``."""
+    if registration not in REGISTRATIONS:
+        raise PlannerError(f"unknown registration {registration!r} (expected one of {', '.join(REGISTRATIONS)})")
 
 
 def plan_from_picks(
@@ -234,7 +239,13 @@ def plan_from_picks(
     arm: ArmDescription,
     registration: str = "refined",
 ) -> Plan:
-    """Steps 2-5 of the module docstring on already refined picks."""
+    """Steps 2-5 of the module docstring on already refined picks.
+
+    Raises:
+        PlannerError: an unknown ``registration`` (``REGISTRATIONS``).
+        ConvergenceError: the refined registration's fit did not converge.
+    """
+    check_registration(registration)
     (n1, v1), (n2, v2) = views.items()
     labels = list(MARKER_IDS) + ["entry", "target"]
     x1 = np.array([picks[n1].wrist_markers[m] for m in MARKER_IDS] + [picks[n1].entry, picks[n1].target])
@@ -251,7 +262,7 @@ def plan_from_picks(
         refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world)
         T_world_wrist, (entry, target) = refined.T_world_wrist, refined.points_world_mm
         marker_px = refined.marker_rms_px
-    else:
+    else:  # "rigid" keeps the plain fit
         if registration == "thesis":
             T_world_wrist = thesis_registration(v1, v2, x1[:4], x2[:4], markers_world, markers)
         marker_px = marker_reprojection_rms(v1, v2, transform_points(T_world_wrist, model), x1[:4], x2[:4])

@@ -529,19 +529,43 @@ def _pixel(value: object, name: str, p: _Problems) -> tuple[float, float] | None
 def _parse_selections(value: object, views: list[CaseView], p: _Problems) -> dict[str, ViewSelection] | None:
     if value is None:
         return None
-    if not isinstance(value, dict):
-        p.add("selections", f"must be an object keyed by view name, got {value!r}")
+    per_view = parse_per_view(value, "selections", [v.name for v in views], p)
+    if per_view is None:
         return None
-    names = {v.name for v in views}
     out = {}
-    for view_name, sel in value.items():
-        where = f"selections.{view_name}"
-        if names and view_name not in names:
-            p.add(where, f"names no view of the case (views: {', '.join(sorted(names))})")
-            continue
-        selection = parse_selection(sel, where, p)
+    for view_name, sel in per_view.items():
+        selection = parse_selection(sel, f"selections.{view_name}", p)
         if selection is not None:
             out[view_name] = selection
+    return out
+
+
+def parse_per_view(value: object, where: str, view_names: list[str], p: _Problems, required: str | None = None) -> dict | None:
+    """A JSON object keyed by view name: its entries that name a view of the case.
+
+    Args:
+        value: the JSON value.
+        where: its field name for messages (``selections``).
+        view_names: the case's views (none known: every name is taken).
+        p: collects the problems (not an object; a name that is no view; a view left out).
+        required: what every view must have (``"verify image"``), or None if views may be left out.
+
+    Returns:
+        view name -> the raw entry, or None if ``value`` is not an object.
+    """
+    if not isinstance(value, dict):
+        p.add(where, f"must be an object keyed by view name, got {value!r}")
+        return None
+    listed = ", ".join(sorted(view_names))
+    for name in view_names if required else ():
+        if name not in value:
+            p.add(where, f"no {required} for view {name!r} (views: {listed})")
+    out = {}
+    for name, entry in value.items():
+        if view_names and name not in view_names:
+            p.add(f"{where}.{name}", f"names no view of the case (views: {listed})")
+            continue
+        out[name] = entry
     return out
 
 

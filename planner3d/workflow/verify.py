@@ -54,7 +54,16 @@ from planner3d.arm.description import N_JOINTS
 from planner3d.detection.wrist_markers import snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.stereo import triangulate_raw
-from planner3d.io.case import CASE_FILE, FieldProblems, RecordedCase, ViewSelection, parse_image_path, parse_joint_angles, parse_selection
+from planner3d.io.case import (
+    CASE_FILE,
+    FieldProblems,
+    RecordedCase,
+    ViewSelection,
+    parse_image_path,
+    parse_joint_angles,
+    parse_per_view,
+    parse_selection,
+)
 from planner3d.io.images import read_image
 from planner3d.targeting.miss import NeedleLine, miss_distance, needle_line_from_wrist
 from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
@@ -123,17 +132,10 @@ def parse_verify(case: RecordedCase) -> VerifyBlock | None:
         p.add("verify", f"unknown key(s) {', '.join(unknown)}")
     names = [v.name for v in case.views]
     images: dict[str, str] = {}
-    views = data.get("views")
-    if not isinstance(views, dict):
-        p.add("verify.views", f"must be an object view name -> {{'target_image': file}}, got {views!r}")
-    else:
-        for name in names:
-            if name not in views:
-                p.add("verify.views", f"no verify image for view {name!r} (views: {', '.join(names)})")
+    views = parse_per_view(data.get("views"), "verify.views", names, p, required="verify image")
+    if views is not None:
         for name, view in views.items():
-            if name not in names:
-                p.add(f"verify.views.{name}", f"names no view of the case (views: {', '.join(names)})")
-            elif not isinstance(view, dict):
+            if not isinstance(view, dict):
                 p.add(f"verify.views.{name}", f"must be an object {{'target_image': file}}, got {view!r}")
             elif case.folder is None:
                 p.add(f"verify.views.{name}.target_image", "the case has no folder to read the verify image from")
@@ -143,17 +145,9 @@ def parse_verify(case: RecordedCase) -> VerifyBlock | None:
                     images[name] = path
     angles = parse_joint_angles(data.get("joint_angles_deg"), "verify.joint_angles_deg", p)
     selections: dict[str, ViewSelection] = {}
-    sel = data.get("selections")
-    if not isinstance(sel, dict):
-        p.add("verify.selections", f"must be an object keyed by view name, got {sel!r}")
-    else:
-        for name in names:
-            if name not in sel:
-                p.add("verify.selections", f"no wrist-marker picks for view {name!r}")
+    sel = parse_per_view(data.get("selections"), "verify.selections", names, p, required="wrist-marker picks")
+    if sel is not None:
         for name, value in sel.items():
-            if name not in names:
-                p.add(f"verify.selections.{name}", f"names no view of the case (views: {', '.join(names)})")
-                continue
             parsed = parse_selection(value, f"verify.selections.{name}", p, required_markers=MARKER_IDS, paired=True)
             if parsed is not None:
                 selections[name] = parsed

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from planner3d.geometry.markers import MARKER_IDS
-from planner3d.io.case import FieldProblems, parse_image_path, parse_joint_angles, parse_selection
+from planner3d.io.case import FieldProblems, parse_image_path, parse_joint_angles, parse_per_view, parse_selection
 
 PICKS = {m: [10.0 + i, 20.0] for i, m in enumerate(MARKER_IDS)}
 
@@ -58,3 +58,15 @@ def test_parse_joint_angles():
     assert parse_joint_angles([1, 2, float("nan"), 4, 5], "joint_angles_deg", p) is None
     assert len(p.items) == 2
 
+
+
+def test_parse_per_view_keeps_the_views_and_reports_unknown_and_missing_ones():
+    p = FieldProblems("case.json")
+    out = parse_per_view({"0deg": 1, "side": 2}, "verify.views", ["0deg", "20deg"], p, required="verify image")
+    assert out == {"0deg": 1}
+    assert [i.split(": ", 1)[1] for i in p.items] == [
+        "field 'verify.views': no verify image for view '20deg' (views: 0deg, 20deg)",
+        "field 'verify.views.side': names no view of the case (views: 0deg, 20deg)",
+    ]
+    assert parse_per_view({"0deg": 1}, "selections", ["0deg", "20deg"], FieldProblems("c")) == {"0deg": 1}  # may leave views out
+    assert parse_per_view([1], "selections", ["0deg"], p) is None and "must be an object keyed by view name" in p.items[-1]

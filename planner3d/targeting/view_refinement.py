@@ -27,7 +27,7 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import from_homogeneous, to_homogeneous
 from planner3d.geometry.optimise import require_converged
 from planner3d.geometry.stereo import PICK_SIGMA_PX
-from planner3d.geometry.transforms import matrix_from_rotvec, rigid_fit, rotvec_from_matrix
+from planner3d.geometry.transforms import matrix_from_rotvec, rigid_fit, rotvec_from_matrix, transform_from
 
 Array = npt.NDArray[np.float64]
 
@@ -110,8 +110,6 @@ def refine_target_views(
 
     start = np.concatenate([np.zeros(6), wrist0, np.asarray(start_points_world_mm, dtype=np.float64).ravel()])
     fit = require_converged(scipy.optimize.least_squares(residuals, start, method="lm"), "the targeting refinement (the views' re-positioning and the wrist)")
-    Rw, tw = _rigid(fit.x[6:12])
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = Rw, tw
+    T = transform_from(*_rigid(fit.x[6:12]))
     r = fit.fun[:16].reshape(-1, 2) * MARKER_SIGMA_PX
     return RefinedTargeting(T, fit.x[12:].reshape(k, 3), fit.x[:6], float(np.sqrt(np.mean(np.sum(r**2, axis=1)))))

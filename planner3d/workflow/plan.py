@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.arm.description import ArmDescription, load_arm
+from planner3d.arm.description import N_JOINTS, ArmDescription, load_arm
 from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.arm.readout_mapping import load_readout_mapping
@@ -231,8 +231,7 @@ def plan_case(
     Raises:
         PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
     """
-    if registration not in REGISTRATIONS:
-        raise PlannerError(f"unknown registration {registration!r} (expected one of {', '.join(REGISTRATIONS)})")
+    check_registration(registration)
     selections = selections if selections is not None else (case.selections or {})
     names = list(calibration.views)
     where = str(case.folder / CASE_FILE) if case.folder is not None else f"case {case.title!r}"
@@ -240,8 +239,8 @@ def plan_case(
     if absent:
         raise PlannerError(f"{where}: field 'selections': no picks for view(s) {', '.join(absent)}")
     theta = joint_angles_deg if joint_angles_deg is not None else case.joint_angles_deg
-    if theta is None or np.shape(theta) != (5,):
-        raise PlannerError(f"{where}: field 'joint_angles_deg': the joint angles read at imaging (5 values) are needed")
+    if theta is None or np.shape(theta) != (N_JOINTS,):
+        raise PlannerError(f"{where}: field 'joint_angles_deg': the joint angles read at imaging ({N_JOINTS} values) are needed")
     if case.gyro_offset_mm is None:
         raise PlannerError(f"{where}: field 'gyro_offset_mm' is needed to place the gyro-centre before the entry")
     arm = arm or load_arm(case.arm_path())
@@ -263,6 +262,12 @@ def plan_case(
     return flagged(plan, rejected + pick_image_problems(clicks, candidates, {n: picks[n].snaps for n in names}, views, markers))
 
 
+def check_registration(registration: str) -> None:
+    """PlannerError unless ``registration`` is one of ``REGISTRATIONS``."""
+    if registration not in REGISTRATIONS:
+        raise PlannerError(f"unknown registration {registration!r} (expected one of {', '.join(REGISTRATIONS)})")
+
+
 def plan_from_picks(
     views: dict[str, ViewCalibration],
     picks: dict[str, Picks],
@@ -275,7 +280,14 @@ def plan_from_picks(
     gyro_offset_range_mm: float = GYRO_OFFSET_RANGE_MM,
 ) -> Plan:
     """Steps 2-6 of the module docstring on already refined picks, with the arm's plausibility
-    checks (``targeting.plausibility``: read-out refused, marker labels resolved, base checked)."""
+    checks (``targeting.plausibility``: read-out refused, marker labels resolved, base checked).
+
+    Raises:
+        PlannerError: an unknown ``registration`` (``REGISTRATIONS``); imaging angles or read-out
+            steps the arm cannot have.
+        ConvergenceError: the refined registration's fit did not converge.
+    """
+    check_registration(registration)
     refused = imaging_readout_problems(theta_imaging_deg, joint_step_deg, arm, readout_range_deg(arm))
     if refused:
         raise PlannerError("; ".join(refused))
@@ -297,7 +309,7 @@ def plan_from_picks(
         refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world)
         T_world_wrist, (entry, target) = refined.T_world_wrist, refined.points_world_mm
         marker_px = refined.marker_rms_px
-    else:
+    else:  # "rigid" keeps the plain fit
         if registration == "thesis":
             T_world_wrist = thesis_registration(v1, v2, x1[:4], x2[:4], markers_world, markers)
         marker_px = marker_reprojection_rms(v1, v2, transform_points(T_world_wrist, model), x1[:4], x2[:4])

@@ -10,6 +10,12 @@ Optional fields this module adds to the format (all may be absent):
 
 - ``carm.image_size_px``: [width, height] of every image of the case, px.
 - ``views[i].source``: free JSON object (e.g. the technical DICOM tags of an imported image).
+- ``views[i].calibration`` / ``views[i].distortion`` (the spec's pre-calibrated views): another
+  tool's calibration file (``planner3d.io.calibration_files``) instead of a calibration image,
+  and optionally the raw -> corrected map in the form ``calibrate --json`` prints. All views of
+  a case are pre-calibrated or none; such a case needs no ``carm`` and no calibration object,
+  and without an arm (``joint_angles_deg``, ``wrist_markers``) it is a picking-and-triangulation
+  case (``RecordedCase.has_arm`` False). A view's ``orbital_deg``/``lateral_mm`` are optional there.
 - ``ground_truth`` (simulated or measured truth, for rehearsal scoring and tests; a planner never
   plans from it). Besides the contract's ``entry_world_mm`` / ``target_world_mm`` (shape (3,), mm):
 
@@ -60,6 +66,10 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.geometry.distortion import model_from_dict
+from planner3d.geometry.frusta import check_common_field
+from planner3d.io.calibration_files import FORMATS as CALIBRATION_FORMATS
+from planner3d.io.calibration_files import read_calibration_file
 from planner3d.io.images import read_image, write_bytes_atomic, write_image
 from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
 
@@ -123,7 +133,10 @@ class CaseView:
     """One C-arm pose of the case and its images (paths relative to the case folder).
 
     ``calibration_image`` is None when the case takes its calibration from another case
-    (``RecordedCase.calibration_from``); ``target_image`` is None in a calibration-only case.
+    (``RecordedCase.calibration_from``) or when the view is pre-calibrated: then ``calibration``
+    is ``{"format": "mayacam2" | "dlt11", "file": name}`` and ``distortion`` the optional
+    raw <-> corrected map (``geometry.distortion.model_from_dict`` form). ``target_image`` is None
+    in a calibration-only case.
     """
 
     name: str
@@ -132,6 +145,8 @@ class CaseView:
     calibration_image: str | None
     target_image: str | None
     source: Mapping[str, object] | None = None
+    calibration: Mapping[str, str] | None = None
+    distortion: Mapping[str, object] | None = None
 
 
 @dataclass(frozen=True)
@@ -209,7 +224,7 @@ class RecordedCase:
 
     Attributes:
         title: human title.
-        carm: the nominal C-arm values.
+        carm: the nominal C-arm values (None in a pre-calibrated case that states none).
         views: the poses (normally "0deg" and "20deg"), in file order.
         calibration_object: path of the calibration-object CMM file, relative to the folder.
         wrist_markers: path of the wrist-marker file, relative to the folder.
@@ -225,7 +240,7 @@ class RecordedCase:
     """
 
     title: str
-    carm: CArmNominal
+    carm: CArmNominal | None
     views: tuple[CaseView, ...]
     calibration_object: str = "calibration_object.csv"
     wrist_markers: str = "wrist_markers.csv"
@@ -238,6 +253,23 @@ class RecordedCase:
     calibration_from: str | None = None
     extra: Mapping[str, object] = field(default_factory=dict)
     folder: Path | None = field(default=None, compare=False)
+
+    @property
+    def precalibrated(self) -> bool:
+        """True when every view carries another tool's calibration (no calibration images)."""
+        return bool(self.views) and all(v.calibration is not None for v in self.views)
+
+    @property
+    def has_arm(self) -> bool:
+        """True when the case describes the arm (joint angles and wrist markers): it can be planned."""
+        return self.joint_angles_deg is not None and bool(self.wrist_markers)
+
+    def calibration_path(self, view_name: str) -> Path:
+        """The calibration file of a pre-calibrated view."""
+        view = self.view(view_name)
+        if view.calibration is None:
+            raise PlannerError(f"{self._where()}: view {view_name!r} is not pre-calibrated (it has no 'calibration' file)")
+        return self._require_folder() / view.calibration["file"]
 
     @property
     def name(self) -> str:
@@ -374,13 +406,17 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
     title = data.get("title", "")
     if not isinstance(title, str):
         p.add("title", f"must be a string, got {title!r}")
-    paths = {key: _relative_path(data.get(key, default), key, folder, p)
-             for key, default in (("calibration_object", None), ("wrist_markers", None))}  # fmt: skip
-    arm = _relative_path(data["arm"], "arm", folder, p) if data.get("arm") is not None else None
-    carm = _parse_carm(data.get("carm"), p)
     calibration_from = _parse_calibration_from(data.get("calibration_from"), folder, p)
     views = _parse_views(data.get("views"), folder, calibration_from is not None, p)
-    targeting = any(v.target_image is not None for v in views)
+    precalibrated = bool(views) and all(v.calibration is not None for v in views)
+    if precalibrated and calibration_from is not None:
+        p.add("calibration_from", "must be absent: every view carries its own calibration file")
+    # a pre-calibrated case needs no calibration object, and no arm (a picking-and-triangulation case)
+    paths = {key: _relative_path(data.get(key), key, folder, p) if data.get(key) is not None or not precalibrated else None
+             for key in ("calibration_object", "wrist_markers")}  # fmt: skip
+    arm = _relative_path(data["arm"], "arm", folder, p) if data.get("arm") is not None else None
+    carm = _parse_carm(data.get("carm"), p) if data.get("carm") is not None or not precalibrated else None
+    targeting = any(v.target_image is not None for v in views) and not (precalibrated and paths["wrist_markers"] is None)
     angles = _vector(data.get("joint_angles_deg"), N_JOINTS, "joint_angles_deg", p, required=targeting)
     steps = _vector(data.get("joint_step_deg"), N_JOINTS, "joint_step_deg", p, required=False, positive=True)
     gyro = data.get("gyro_offset_mm")
@@ -392,7 +428,7 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
     truth = _parse_truth(data.get("ground_truth"), views, p)
     return RecordedCase(
         title=title if isinstance(title, str) else "",
-        carm=carm or CArmNominal(1.0, 0.5, 1.0),  # placeholder: carm's problems are recorded
+        carm=carm or (None if precalibrated else CArmNominal(1.0, 0.5, 1.0)),  # placeholder: carm's problems are recorded
         views=tuple(views),
         calibration_object=paths["calibration_object"] or "",
         wrist_markers=paths["wrist_markers"] or "",
@@ -477,11 +513,20 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
         if name in names:
             p.add(f"{where}.name", f"duplicate view name {name!r}")
         names.add(name)
+        calibration, distortion = _parse_precalibration(v, where, folder, p)
         for key in ("orbital_deg", "lateral_mm"):
+            if calibration is not None and v.get(key) is None:
+                v = {**v, key: 0.0}  # nominal pose hints: optional beside another tool's calibration
             if not _is_number(v.get(key)):
                 p.add(f"{where}.{key}", f"must be a number, got {v.get(key)!r}")
         cal = v.get("calibration_image")
-        if shared_calibration and cal is not None:
+        if calibration is not None:
+            if cal is not None:
+                p.add(f"{where}.calibration_image", "must be absent: the view carries its calibration in 'calibration'")
+            cal = None
+            if v.get("target_image") is None:
+                p.add(f"{where}.target_image", "missing: a pre-calibrated view needs its target image")
+        elif shared_calibration and cal is not None:
             p.add(f"{where}.calibration_image", "must be absent: the case takes its calibration from 'calibration_from'")
         elif not shared_calibration:
             cal = _relative_path(cal, f"{where}.calibration_image", folder, p)
@@ -494,8 +539,38 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
         if source is not None and not isinstance(source, dict):
             p.add(f"{where}.source", f"must be an object, got {source!r}")
         if _is_number(v.get("orbital_deg")) and _is_number(v.get("lateral_mm")):
-            views.append(CaseView(name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source))
+            views.append(CaseView(name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source, calibration, distortion))
+    if views and any(v.calibration is not None for v in views) and not all(v.calibration is not None for v in views):
+        p.add("views", "either every view carries a 'calibration' file (pre-calibrated) or none does")
     return views
+
+
+def _parse_precalibration(v: dict, where: str, folder: Path, p: _Problems) -> tuple[dict | None, dict | None]:
+    """A view's ``calibration`` {"format", "file"} and ``distortion`` blocks (spec: pre-calibrated views)."""
+    block, distortion = v.get("calibration"), v.get("distortion")
+    calibration = None
+    if block is not None:
+        if not isinstance(block, dict):
+            p.add(f"{where}.calibration", f'must be an object {{"format": ..., "file": ...}}, got {block!r}')
+        elif block.get("format") not in CALIBRATION_FORMATS:
+            p.add(f"{where}.calibration.format", f"must be one of {', '.join(map(repr, CALIBRATION_FORMATS))}, got {block.get('format')!r}")
+        else:
+            name = _relative_path(block.get("file"), f"{where}.calibration.file", folder, p)
+            calibration = {"format": block["format"], "file": name} if name is not None else None
+    if distortion is None:
+        return calibration, None
+    if block is None:
+        p.add(f"{where}.distortion", "only a pre-calibrated view (with 'calibration') carries a distortion block")
+        return calibration, None
+    if not isinstance(distortion, dict):
+        p.add(f"{where}.distortion", f"must be an object in the form `calibrate --json` prints, got {distortion!r}")
+        return calibration, None
+    try:
+        model_from_dict(distortion)
+    except PlannerError as exc:
+        p.add(f"{where}.distortion", str(exc))
+        return calibration, None
+    return calibration, distortion
 
 
 def _vector(value, n: int, name: str, p: _Problems, required: bool, positive: bool = False):
@@ -661,15 +736,44 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
                     p.add(field_name, f"unreadable image ({exc})")
                     continue
                 sizes[f"{view.name} {kind}"] = (image.shape[1], image.shape[0])
-    expected = case.carm.image_size_px or (next(iter(sizes.values())) if sizes else None)
+    stated = case.carm.image_size_px if case.carm is not None else None
+    expected = stated or (next(iter(sizes.values())) if sizes else None)
     for label, size in sizes.items():
         if size != expected:
             p.add(
                 "views",
                 f"{label} image is {size[0]}x{size[1]} px, expected {expected[0]}x{expected[1]} px "
-                f"({'carm.image_size_px' if case.carm.image_size_px else 'the size of the first image'})",
+                f"({'carm.image_size_px' if stated else 'the size of the first image'})",
             )
+    _check_calibration_files(case, folder, sizes, p)
     _check_selections(case, markers, expected, p)
+
+
+def _check_calibration_files(case: RecordedCase, folder: Path, sizes: dict[str, tuple[int, int]], p: _Problems) -> None:
+    """Pre-calibrated views: each file parses, fits its image's size, and the views share a field."""
+    cameras = {}
+    for i, view in enumerate(case.views):
+        if view.calibration is None:
+            continue
+        size = sizes.get(f"{view.name} target") or (case.carm.image_size_px if case.carm is not None else None)
+        try:
+            P, file_size = read_calibration_file(folder / view.calibration["file"], view.calibration["format"], size)
+        except PlannerError as exc:
+            p.add(f"views[{i}].calibration.file", str(exc))
+            continue
+        if file_size is not None and size is not None and tuple(file_size) != tuple(size):
+            p.add(f"views[{i}].calibration.file",
+                  f"{view.calibration['file']} is for {file_size[0]}x{file_size[1]} px images, "
+                  f"but the target image {view.target_image} is {size[0]}x{size[1]} px")  # fmt: skip
+            continue
+        if file_size or size:
+            cameras[view.name] = (P, tuple(file_size or size))
+    names = list(cameras)
+    for a, b in zip(names, names[1:]):
+        try:
+            check_common_field(cameras[a][0], cameras[a][1], cameras[b][0], cameras[b][1], (a, b))
+        except PlannerError as exc:
+            p.add("views", str(exc))
 
 
 def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _Problems) -> None:
@@ -735,16 +839,19 @@ def _truth_json(truth: GroundTruth) -> dict:
 
 def case_to_json(case: RecordedCase) -> dict:
     """The ``case.json`` object of a case (contract fields first, then the optional ones)."""
-    carm: dict = {"sid_mm": case.carm.sid_mm, "sod_mm": case.carm.sod_mm, "pixel_mm": case.carm.pixel_mm}
-    if case.carm.image_size_px is not None:
-        carm["image_size_px"] = list(case.carm.image_size_px)
-    out: dict = {"format": FORMAT, "version": VERSION, "title": case.title,
-                 "calibration_object": case.calibration_object, "wrist_markers": case.wrist_markers}  # fmt: skip
+    out: dict = {"format": FORMAT, "version": VERSION, "title": case.title}
+    for key in ("calibration_object", "wrist_markers"):
+        if getattr(case, key) or not case.precalibrated:
+            out[key] = getattr(case, key)
     if case.arm is not None:
         out["arm"] = case.arm
     if case.calibration_from is not None:
         out["calibration_from"] = case.calibration_from
-    out["carm"] = carm
+    if case.carm is not None:
+        carm: dict = {"sid_mm": case.carm.sid_mm, "sod_mm": case.carm.sod_mm, "pixel_mm": case.carm.pixel_mm}
+        if case.carm.image_size_px is not None:
+            carm["image_size_px"] = list(case.carm.image_size_px)
+        out["carm"] = carm
     views = []
     for v in case.views:
         view: dict = {"name": v.name, "orbital_deg": v.orbital_deg, "lateral_mm": v.lateral_mm}
@@ -754,11 +861,16 @@ def case_to_json(case: RecordedCase) -> dict:
             view["target_image"] = v.target_image
         if v.source is not None:
             view["source"] = dict(v.source)
+        if v.calibration is not None:
+            view["calibration"] = dict(v.calibration)
+        if v.distortion is not None:
+            view["distortion"] = dict(v.distortion)
         views.append(view)
     out["views"] = views
     if case.joint_angles_deg is not None:
         out["joint_angles_deg"] = list(case.joint_angles_deg)
-    out["joint_step_deg"] = list(case.joint_step_deg)
+    if case.has_arm or not case.precalibrated:
+        out["joint_step_deg"] = list(case.joint_step_deg)
     if case.gyro_offset_mm is not None:
         out["gyro_offset_mm"] = case.gyro_offset_mm
     if case.selections is not None:
@@ -846,9 +958,10 @@ def _replace_folder(tmp: Path, folder: Path, overwrite: bool) -> None:
 def case_files(case: RecordedCase) -> dict[str, Path]:
     """The files of a loaded case that live in its own folder (relative name -> path), for copying."""
     folder = case._require_folder()
-    names = [case.calibration_object, case.wrist_markers] + ([case.arm] if case.arm else [])
+    names = [n for n in (case.calibration_object, case.wrist_markers) if n] + ([case.arm] if case.arm else [])
     for v in case.views:
         names += [n for n in (v.calibration_image, v.target_image) if n is not None]
+        names += [v.calibration["file"]] if v.calibration is not None else []
     return {n: folder / n for n in names}
 
 

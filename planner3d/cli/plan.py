@@ -28,6 +28,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     case = load_case(args.case)
+    if not case.has_arm:
+        raise PlannerError(f"{case.folder}: a picking-and-triangulation case (no arm: no joint_angles_deg and wrist_markers): "
+                           "nothing to plan; use `planner3d markers` or `planner3d view`")  # fmt: skip
     if not case.selections:
         raise PlannerError(f"{case.folder}: the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
     calibration = calibrate_case(case)

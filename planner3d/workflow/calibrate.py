@@ -157,6 +157,8 @@ def calibrate_case(
         PlannerError: an image without a circular field, too few spheres found (which ones),
             two views swapped or identical, an object file that does not match the images.
     """
+    if case.precalibrated:
+        raise PlannerError(f"{case.folder}: the views are pre-calibrated (calibration files, no calibration images): nothing to calibrate")
     report_progress = progress or (lambda stage, fraction: None)
     if len(case.views) != 2:
         raise PlannerError(f"{case.name or case.title}: calibration needs exactly two views, the case has {len(case.views)}")

@@ -1,0 +1,61 @@
+"""``planner3d markers CASE [--json]``: find, match and triangulate the small round markers of a case."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from planner3d.io.case import load_case
+from planner3d.workflow.markers import DEFAULT_DIAMETER_MM, DEFAULT_EPIPOLAR_GATE_PX, MarkerResult, find_markers
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("markers", help="find the small metal markers (beads) in both target images and triangulate them")
+    parser.add_argument("case", help="the recorded-case folder (pre-calibrated views)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
+    size = parser.add_mutually_exclusive_group()
+    size.add_argument("--diameter-mm", type=float, default=DEFAULT_DIAMETER_MM,
+                      help=f"the markers' diameter, mm (default {DEFAULT_DIAMETER_MM}: implanted tantalum beads); "
+                           "the expected size in pixels follows from the calibration's magnification")  # fmt: skip
+    size.add_argument("--diameter-px", type=float, default=None, help="the markers' imaged diameter, px (instead of --diameter-mm)")
+    parser.add_argument("--epipolar-gate-px", type=float, default=DEFAULT_EPIPOLAR_GATE_PX,
+                        help=f"largest distance of a match from its epipolar line, px (default {DEFAULT_EPIPOLAR_GATE_PX})")  # fmt: skip
+    parser.set_defaults(func=run)
+
+
+def case_folder(text: str) -> Path:
+    """A case folder, or a bundled case's name when ``planner3d.paths.resolve_case`` exists."""
+    try:
+        from planner3d.paths import resolve_case  # the `pkg` stream's case names
+    except ImportError:
+        return Path(text)
+    return resolve_case(text)
+
+
+def run(args: argparse.Namespace) -> int:
+    case = load_case(case_folder(args.case))
+    result = find_markers(case, diameter_mm=args.diameter_mm, diameter_px=args.diameter_px, gate_px=args.epipolar_gate_px)
+    if args.json:
+        print(json.dumps(result.to_dict()))
+    else:
+        print(report(result))
+    if not result.matched:
+        print("planner3d markers: no marker was matched between the two views", file=sys.stderr)
+    return 0
+
+
+def report(result: MarkerResult) -> str:
+    """The markers as a table: pixels in each view, world position, residuals."""
+    names = list(result.detections)
+    lines = [f"{n}: {len(d)} markers ({int(d.clipped.sum())} on a clipped background), expected {result.diameter_px[n]:.1f} px across"
+             for n, d in result.detections.items()]  # fmt: skip
+    lines.append(f"{len(result.matched)} matched, {len({(v, i) for v, i, _ in result.ambiguous})} ambiguous (refused), "
+                 f"epipolar gate {result.epipolar_gate_px} px")  # fmt: skip
+    lines.append(f"  {'#':>3} " + "".join(f"{n + ' (px)':>20}" for n in names) + f"{'world (mm)':>28}{'epipolar':>10}{'reproj.':>9}")
+    for k, m in enumerate(result.matched, 1):
+        pixels = "".join(f"{m.px[n][0]:10.1f}{m.px[n][1]:10.1f}" for n in names)
+        world = "".join(f"{v:9.2f}" for v in m.world_mm)
+        lines.append(f"  {k:>3} {pixels}{world} {m.epipolar_px:9.2f}{m.reprojection_px:9.2f}{'  clipped' if m.clipped else ''}")
+    return "\n".join(lines)

@@ -1,0 +1,225 @@
+"""``planner3d markers``: find small round markers in both target images, match them, triangulate.
+
+For each view: the markers of the expected size (``detection.beads``). Between the two views: a
+marker of view A and one of view B are the same marker when each lies within the epipolar gate
+of the other's epipolar line (thesis Section 3.3.2, corrected pixels) and neither has another
+candidate within twice the gate: two candidates near the same line are *ambiguous* and refused
+(reported, not guessed). Each match is triangulated by the optimal method
+(``geometry.triangulation.triangulate_optimal``, through ``geometry.stereo.triangulate_raw``)
+and carries its epipolar residual and its reprojection residual.
+
+The expected marker size comes from the geometry: the marker's diameter in mm times the
+view's magnification (focal length in px over the distance from the source to where the two
+optical axes pass closest, the middle of the common field), unless given in pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from planner3d.detection.beads import BeadDetections, detect_beads
+from planner3d.errors import PlannerError
+from planner3d.geometry.calibration import ViewCalibration
+from planner3d.geometry.camera import decompose_projection, to_homogeneous
+from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
+from planner3d.geometry.stereo import triangulate_raw
+from planner3d.geometry.triangulation import closest_point_of_rays, reprojection_errors
+from planner3d.io.case import RecordedCase
+from planner3d.workflow.precalibrated import precalibrated_views
+
+Array = npt.NDArray[np.float64]
+
+#: Implanted tantalum beads of radiostereometric and XROMM studies are 0.8 or 1.0 mm; 0.8 mm.
+DEFAULT_DIAMETER_MM = 0.8
+#: A pair of markers farther than this from each other's epipolar line is not one marker, px.
+#: The real biplane data's calibration leaves matched beads up to ~1.2 px off (data README).
+DEFAULT_EPIPOLAR_GATE_PX = 1.5
+#: A second candidate within this many gates of the line makes a match ambiguous (refused).
+AMBIGUITY_FACTOR = 2.0
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerMatch:
+    """One marker seen in both views.
+
+    Attributes:
+        px: view name -> (2,) raw pixel of its centre.
+        world_mm: shape (3,), triangulated (optimal method), world mm.
+        epipolar_px: mean distance of each centre from the other's epipolar line, corrected px.
+        reprojection_px: RMS over the two views of the distance between the centre and the
+            projection of ``world_mm``, corrected px.
+        clipped: the image is clipped around it in at least one view (``BeadDetections.clipped``).
+    """
+
+    px: dict[str, Array]
+    world_mm: Array
+    epipolar_px: float
+    reprojection_px: float
+    clipped: bool
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerResult:
+    """What ``planner3d markers`` prints.
+
+    Attributes:
+        detections: view name -> the markers found in its target image.
+        diameter_px: view name -> the expected diameter the detector looked for, px.
+        matched: the unambiguous matches.
+        ambiguous: (view name, index in that view's detections, indices of its candidates in the
+            other view) for each marker with two or more candidates near its epipolar line.
+        epipolar_gate_px: the gate used.
+    """
+
+    detections: dict[str, BeadDetections]
+    diameter_px: dict[str, float]
+    matched: tuple[MarkerMatch, ...]
+    ambiguous: tuple[tuple[str, int, tuple[int, ...]], ...]
+    epipolar_gate_px: float
+
+    def to_dict(self) -> dict:
+        """The command-line contract's JSON object (spec: ``planner3d markers``), plus details."""
+        names = list(self.detections)
+        epipolar = np.array([m.epipolar_px for m in self.matched])
+        views = {
+            n: {"markers_px": d.centres_px.tolist(), "clipped_background_px": d.centres_px[d.clipped].tolist(),
+                "diameter_px": self.diameter_px[n]}  # fmt: skip
+            for n, d in self.detections.items()
+        }
+        return {
+            "views": views,
+            "matched": [
+                {"px": {n: m.px[n].tolist() for n in names}, "world_mm": m.world_mm.tolist(), "epipolar_px": m.epipolar_px,
+                 "reprojection_px": m.reprojection_px, "clipped_background": m.clipped}  # fmt: skip
+                for m in self.matched
+            ],
+            "ambiguous": [
+                {"view": view, "px": self.detections[view].centres_px[i].tolist(),
+                 "candidates_px": self.detections[other(names, view)].centres_px[list(js)].tolist()}  # fmt: skip
+                for view, i, js in self.ambiguous
+            ],
+            "epipolar_gate_px": self.epipolar_gate_px,
+            "epipolar_px": {"median": float(np.median(epipolar)), "max": float(epipolar.max())} if len(epipolar) else None,
+        }
+
+
+def other(names: list[str], name: str) -> str:
+    """The other view's name of a pair."""
+    return names[1] if name == names[0] else names[0]
+
+
+def expected_diameter_px(view: ViewCalibration, other_view: ViewCalibration, diameter_mm: float) -> float:
+    """A marker's imaged diameter in ``view``, px, at the middle of the two views' common field.
+
+    Magnification = focal length (px) / depth of the point where the two optical axes pass
+    closest (``triangulation.closest_point_of_rays``).
+    """
+    K, R, C = decompose_projection(view.P)
+    _, R2, C2 = decompose_projection(other_view.P)
+    middle = closest_point_of_rays(C, R[2], C2, R2[2])
+    depth = float(R[2] @ (middle - C))
+    if depth <= 0:
+        raise PlannerError("the views' optical axes meet behind a source: give the marker size in pixels")
+    return diameter_mm * 0.5 * (K[0, 0] + K[1, 1]) / depth
+
+
+def epipolar_distances(a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration) -> tuple[Array, Array]:
+    """Distances (Na, Nb), corrected px: of a_i from the epipolar line of b_j, and of b_j from that of a_i."""
+    F = fundamental_from_projections(view_a.P, view_b.P)
+    a = view_a.distortion.to_corrected(a_raw.reshape(-1, 2))
+    b = view_b.distortion.to_corrected(b_raw.reshape(-1, 2))
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b))), np.zeros((len(a), len(b)))
+    to_b = np.abs(to_homogeneous(b) @ epipolar_lines(F, a).T).T
+    to_a = np.abs(to_homogeneous(a) @ epipolar_lines(F.T, b).T)
+    return to_a, to_b
+
+
+def candidate_pairs(a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration,
+                    gate_px: float = DEFAULT_EPIPOLAR_GATE_PX) -> npt.NDArray[np.int64]:  # fmt: skip
+    """Every index pair (M, 2) within the epipolar gate both ways, ambiguous ones included."""
+    to_a, to_b = epipolar_distances(a_raw, b_raw, view_a, view_b)
+    return np.argwhere((to_a <= gate_px) & (to_b <= gate_px))
+
+
+def match_markers(
+    a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration, gate_px: float = DEFAULT_EPIPOLAR_GATE_PX
+) -> tuple[npt.NDArray[np.int64], list[tuple[int, int, tuple[int, ...]]]]:
+    """Unambiguous epipolar matches between two views' markers.
+
+    Args:
+        a_raw: shape (Na, 2), raw pixels in view A.  b_raw: shape (Nb, 2), in view B.
+        view_a, view_b: the views' calibrations.
+        gate_px: the largest distance from the epipolar line, corrected px (in both directions).
+
+    Returns:
+        pairs: shape (M, 2), index pairs (i in A, j in B): each the other's only candidate.
+        ambiguous: (side 0 for A / 1 for B, index, candidate indices in the other view) of every
+            marker with a candidate within the gate and another within ``AMBIGUITY_FACTOR`` gates.
+    """
+    to_a, to_b = epipolar_distances(a_raw, b_raw, view_a, view_b)
+    close = (to_b <= gate_px) & (to_a <= gate_px)
+    near = (to_b <= AMBIGUITY_FACTOR * gate_px) & (to_a <= AMBIGUITY_FACTOR * gate_px)
+    ambiguous = [(0, i, tuple(np.flatnonzero(row))) for i, row in enumerate(near) if row.sum() > 1 and close[i].any()]
+    ambiguous += [(1, j, tuple(np.flatnonzero(col))) for j, col in enumerate(near.T) if col.sum() > 1 and close[:, j].any()]
+    unique = close & (near.sum(axis=1, keepdims=True) == 1) & (near.sum(axis=0, keepdims=True) == 1)
+    return np.argwhere(unique), ambiguous
+
+
+def find_markers(
+    case: RecordedCase,
+    views: dict[str, ViewCalibration] | None = None,
+    *,
+    diameter_mm: float = DEFAULT_DIAMETER_MM,
+    diameter_px: float | None = None,
+    gate_px: float = DEFAULT_EPIPOLAR_GATE_PX,
+) -> MarkerResult:
+    """Markers of both target images, matched and triangulated (what ``planner3d markers`` prints).
+
+    Args:
+        case: a loaded case with two target images.
+        views: the two views' calibrations (default: the case's pre-calibrated views).
+        diameter_mm: the markers' diameter, mm (sets the expected size through the magnification).
+        diameter_px: the expected imaged diameter, px (overrides ``diameter_mm``).
+        gate_px: the epipolar gate, corrected px.
+
+    Raises:
+        PlannerError: not two views, a view without a target image, a size that is not > 0.
+    """
+    views = precalibrated_views(case) if views is None else views
+    if len(views) != 2:
+        raise PlannerError(f"{case.folder}: markers are matched between exactly two views, the case has {len(views)}")
+    names = list(views)
+    if diameter_px is not None and not diameter_px > 0 or not diameter_mm > 0 or not gate_px > 0:
+        raise PlannerError("the marker diameter and the epipolar gate must be > 0")
+    sizes = {n: diameter_px if diameter_px is not None else expected_diameter_px(views[n], views[other(names, n)], diameter_mm) for n in names}
+    detections = {n: detect_beads(case.load_image(n, "target"), sizes[n]) for n in names}
+    a, b = (detections[n] for n in names)
+    pairs, ambiguous = match_markers(a.centres_px, b.centres_px, views[names[0]], views[names[1]], gate_px)
+    matched = triangulate_matches(names, views, a, b, pairs)
+    return MarkerResult(detections, sizes, matched, tuple((names[side], i, js) for side, i, js in ambiguous), gate_px)
+
+
+def triangulate_matches(names: list[str], views: dict[str, ViewCalibration], a: BeadDetections, b: BeadDetections,
+                        pairs: npt.NDArray[np.int64]) -> tuple[MarkerMatch, ...]:  # fmt: skip
+    """Each index pair triangulated (optimal method) with its residuals; matches behind a source are dropped."""
+    if len(pairs) == 0:
+        return ()
+    va, vb = views[names[0]], views[names[1]]
+    xa, xb = a.centres_px[pairs[:, 0]], b.centres_px[pairs[:, 1]]
+    X = triangulate_raw(va, vb, xa, xb)
+    ca, cb = va.distortion.to_corrected(xa), vb.distortion.to_corrected(xb)
+    F = fundamental_from_projections(va.P, vb.P)
+    epipolar = 0.5 * (np.abs(point_line_distance(epipolar_lines(F, ca), cb)) + np.abs(point_line_distance(epipolar_lines(F.T, cb), ca)))
+    ea, eb = reprojection_errors(va.P, vb.P, ca, cb, X)
+    depth_a, depth_b = (to_homogeneous(X) @ v.P[2] for v in (va, vb))
+    out = []
+    for k, (i, j) in enumerate(pairs):
+        if depth_a[k] <= 0 or depth_b[k] <= 0:
+            continue
+        out.append(MarkerMatch({names[0]: xa[k], names[1]: xb[k]}, X[k], float(epipolar[k]), float(np.sqrt(0.5 * (ea[k] ** 2 + eb[k] ** 2))),
+                               bool(a.clipped[i] or b.clipped[j])))  # fmt: skip
+    return tuple(out)

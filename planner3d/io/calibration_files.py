@@ -250,7 +250,7 @@ def read_dlt11(path: str | Path, image_height_px: int) -> Array:
     if len(values) != 11:
         raise CalibrationFileError(f"{path}: expected the 11 DLT coefficients L1..L11, one per line (L12 = 1), got {len(values)}")
     P = projection_from_dlt11(values, image_height_px)
-    if abs(np.linalg.det(P[:, :3])) < 1e-9:
+    if abs(np.linalg.det(P[:, :3])) <= 1e-9 * np.linalg.norm(P[:, :3]) ** 3:
         raise CalibrationFileError(f"{path}: the 11 DLT coefficients describe no finite camera (singular left 3x3)")
     return P
 

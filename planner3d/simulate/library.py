@@ -225,6 +225,14 @@ def list_cases(folder: str | Path | None = None, validate: bool = False) -> list
         data = load_case_json(sub)
         truth = data.get("ground_truth") or {}
         scene = (truth.get("scene") or {}).get("kind", "unknown") if isinstance(truth, dict) else "unknown"
+        if not truth and _precalibrated(data):
+            scene = "real" if (data.get("source") or {}).get("kind") == "real" else "pre-calibrated"
         out.append(CaseSummary(sub.name, str(data.get("title", "")), scene, bool(data.get("selections")),
                                bool(truth), data.get("calibration_from")))  # fmt: skip
     return out
+
+
+def _precalibrated(data: dict) -> bool:
+    """True for a case.json whose views all carry another tool's calibration file (spec: pre-calibrated views)."""
+    views = data.get("views")
+    return isinstance(views, list) and bool(views) and all(isinstance(v, dict) and v.get("calibration") for v in views)

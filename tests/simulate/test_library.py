@@ -26,7 +26,7 @@ PLAN = {p.name: p for p in library_plan()}
 
 @pytest.fixture(scope="module")
 def summaries():
-    return {c.name: c for c in list_cases(LIBRARY, validate=True)}
+    return {c.name: c for c in list_cases(LIBRARY, validate=True) if c.scene != "real"}  # real-wrist-*: tests/io/test_real_cases.py
 
 
 def test_library_holds_the_thesis_campaign_and_trainee_copies(summaries) -> None:
@@ -44,9 +44,10 @@ def test_library_holds_the_thesis_campaign_and_trainee_copies(summaries) -> None
 
 
 def test_library_fits_its_size_budget() -> None:
-    total = sum(p.stat().st_size for p in LIBRARY.rglob("*") if p.is_file())
+    files = [p for p in LIBRARY.rglob("*") if p.is_file() and not p.relative_to(LIBRARY).parts[0].startswith("real-")]
+    total = sum(p.stat().st_size for p in files)
     assert total < 20e6, f"{total / 1e6:.1f} MB"
-    assert all(p.suffix in (".png", ".json", ".csv", ".md") for p in LIBRARY.rglob("*") if p.is_file())
+    assert all(p.suffix in (".png", ".json", ".csv", ".md") for p in files)
 
 
 def test_scene_records_match_the_plan() -> None:

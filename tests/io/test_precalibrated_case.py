@@ -1,0 +1,128 @@
+"""Pre-calibrated views in the case format (spec): loading, refusals, and what the case is for."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner3d.cli import main
+from planner3d.errors import PlannerError
+from planner3d.geometry.distortion import IntensifierDistortion
+from planner3d.io.calibration_files import read_mayacam, write_dlt11, write_mayacam, MayaCam
+from planner3d.io.case import CaseError, load_case
+from planner3d.paths import assets_dir
+from planner3d.workflow.precalibrated import precalibrated_views
+
+REAL = assets_dir() / "cases" / "real-wrist-0002"
+
+
+def copy_case(tmp_path: Path, edit=None) -> Path:
+    """The real case copied into tmp_path, its case.json passed through ``edit``."""
+    folder = tmp_path / "case"
+    shutil.copytree(REAL, folder)
+    if edit is not None:
+        data = json.loads((folder / "case.json").read_text())
+        edit(data)
+        (folder / "case.json").write_text(json.dumps(data))
+    return folder
+
+
+def test_the_real_cases_load_as_pre_calibrated_picking_cases() -> None:
+    for name in ("real-wrist-0002", "real-wrist-0099"):
+        case = load_case(assets_dir() / "cases" / name)
+        assert case.precalibrated and not case.has_arm
+        assert case.carm is None and case.calibration_object == "" and case.wrist_markers == ""
+        assert (assets_dir() / "cases" / name / "LICENSE").read_text().startswith("Copyright (c) 2011, Brown University")
+
+
+def test_plan_refuses_a_picking_and_triangulation_case(capsys) -> None:
+    assert main(["plan", str(REAL)]) == 2
+    assert "picking-and-triangulation case" in capsys.readouterr().err
+
+
+def test_calibrate_refuses_pre_calibrated_views(capsys) -> None:
+    assert main(["calibrate", str(REAL)]) == 2
+    assert "pre-calibrated" in capsys.readouterr().err
+
+
+def test_case_json_round_trips(tmp_path: Path) -> None:
+    case = load_case(REAL)
+    data = case.to_json()
+    assert "carm" not in data and "calibration_object" not in data and "joint_step_deg" not in data
+    assert data["views"][0]["calibration"] == {"format": "mayacam2", "file": "xr_calib_wrist_cam01.txt"}
+    folder = copy_case(tmp_path, lambda d: d.update(case.to_json()))
+    assert load_case(folder) == case
+
+
+def test_image_size_must_match_the_calibration(tmp_path: Path) -> None:
+    folder = copy_case(tmp_path)
+    path = folder / "xr_calib_wrist_cam02.txt"
+    path.write_text(path.read_text().replace("1760,1760", "1024,1024"))
+    with pytest.raises(CaseError, match=r"xr_calib_wrist_cam02.txt is for 1024x1024 px images, but the target image cam02.tif is 1760x1760"):
+        load_case(folder)
+
+
+def test_malformed_calibration_file_is_refused_with_its_line(tmp_path: Path) -> None:
+    folder = copy_case(tmp_path)
+    path = folder / "xr_calib_wrist_cam01.txt"
+    path.write_text(path.read_text().replace("0,6165.63244754,865.698104164", "0;6165.6;865.7"))
+    with pytest.raises(CaseError, match=r"views\[0\].calibration.file.*line 6: expected camera-matrix row 2"):
+        load_case(folder)
+
+
+def test_views_that_see_nothing_in_common_are_refused(tmp_path: Path) -> None:
+    folder = copy_case(tmp_path)
+    cam = read_mayacam(folder / "xr_calib_wrist_cam02.txt")
+    flip = np.diag([-1.0, 1.0, -1.0])  # turned about its y axis: looks the other way from its source
+    write_mayacam(folder / "xr_calib_wrist_cam02.txt", MayaCam(cam.image_size_px, cam.K, flip @ cam.R, flip @ cam.t))
+    with pytest.raises(CaseError, match="look at nothing in common"):
+        load_case(folder)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda d: d["views"][0]["calibration"].update(format="xmalab"), r"calibration.format.*'mayacam2', 'dlt11'"),
+        (lambda d: d["views"][0]["calibration"].update(file="../x.txt"), r"leaves the case folder"),
+        (lambda d: d["views"][0]["calibration"].update(file="none.txt"), r"calibration file not found"),
+        (lambda d: d["views"][0].update(distortion={"model": "fisheye"}), r"unknown distortion model"),
+        (lambda d: d["views"][0].update(calibration_image="cam01.tif"), r"calibration_image.*must be absent"),
+        (lambda d: d["views"][1].pop("calibration") and d["views"][1].update(orbital_deg=0, lateral_mm=0, calibration_image="cam02.tif"),
+         r"either every view carries a 'calibration' file"),
+        (lambda d: d["views"][0].pop("target_image"), r"a pre-calibrated view needs its target image"),
+    ],
+)
+def test_bad_pre_calibration_fields_are_refused(tmp_path: Path, edit, message: str) -> None:
+    with pytest.raises(CaseError, match=message):
+        load_case(copy_case(tmp_path, edit))
+
+
+def test_a_dlt11_case_gives_the_same_cameras(tmp_path: Path) -> None:
+    folder = copy_case(tmp_path)
+    for n in ("cam01", "cam02"):
+        write_dlt11(folder / f"{n}.dlt", read_mayacam(folder / f"xr_calib_wrist_{n}.txt").P, 1760)
+    data = json.loads((folder / "case.json").read_text())
+    for view in data["views"]:
+        view["calibration"] = {"format": "dlt11", "file": f"{view['name']}.dlt"}
+    (folder / "case.json").write_text(json.dumps(data))
+    ours, theirs = precalibrated_views(load_case(folder)), precalibrated_views(load_case(REAL))
+    for n in ours:
+        np.testing.assert_allclose(ours[n].P, theirs[n].P, atol=1e-12)
+
+
+def test_a_distortion_block_is_applied(tmp_path: Path) -> None:
+    model = IntensifierDistortion((880.0, 880.0), 800.0, (0.02, 0.0, 0.0))
+    folder = copy_case(tmp_path, lambda d: d["views"][0].update(distortion=model.to_dict()))
+    views = precalibrated_views(load_case(folder))
+    raw = np.array([[100.0, 200.0]])
+    np.testing.assert_allclose(views["cam01"].distortion.to_corrected(raw), model.to_corrected(raw))
+    np.testing.assert_allclose(views["cam02"].distortion.to_corrected(raw), raw)  # no block: already corrected
+
+
+def test_precalibrated_views_refuses_a_case_with_calibration_images() -> None:
+    with pytest.raises(PlannerError, match="run `planner3d calibrate`"):
+        precalibrated_views(load_case(assets_dir() / "cases" / "rep1-run1", check_images=False))

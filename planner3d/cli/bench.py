@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHMARKS = ("geometry", "workspace", "calibrate", "simulate", "readout", "accuracy", "viewer", "snap")
+BENCHMARKS = ("geometry", "workspace", "calibrate", "simulate", "readout", "accuracy", "viewer", "snap", "real")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

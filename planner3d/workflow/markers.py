@@ -15,7 +15,7 @@ optical axes pass closest, the middle of the common field), unless given in pixe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -28,6 +28,7 @@ from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_project
 from planner3d.geometry.stereo import triangulate_raw
 from planner3d.geometry.triangulation import closest_point_of_rays, reprojection_errors
 from planner3d.io.case import RecordedCase
+from planner3d.targeting.rigid_bodies import DEFAULT_TOLERANCE_MM, RigidBody, group_rigid_bodies
 from planner3d.workflow.precalibrated import precalibrated_views
 
 Array = npt.NDArray[np.float64]
@@ -223,3 +224,76 @@ def triangulate_matches(names: list[str], views: dict[str, ViewCalibration], a: 
         out.append(MarkerMatch({names[0]: xa[k], names[1]: xb[k]}, X[k], float(epipolar[k]), float(np.sqrt(0.5 * (ea[k] ** 2 + eb[k] ** 2))),
                                bool(a.clipped[i] or b.clipped[j])))  # fmt: skip
     return tuple(out)
+
+
+@dataclass(frozen=True, eq=False)
+class FramePair:
+    """Two frames of one recording, their markers grouped into rigid bodies (``targeting.rigid_bodies``).
+
+    Attributes:
+        results: per frame, what ``find_markers`` gives (the unambiguous matches).
+        candidates: per frame, every pairing within the epipolar gate (ambiguous ones too), triangulated.
+        pairs: per frame, shape (M, 2), the detection indices of each candidate.
+        bodies: the rigid bodies found across the frames (indices into ``candidates``).
+        confirmed: per frame, how many unambiguous matches a body holds with the same pairing.
+        contradicted: per frame, how many unambiguous matches a body pairs differently.
+    """
+
+    results: tuple[MarkerResult, MarkerResult]
+    candidates: tuple[tuple[MarkerMatch, ...], tuple[MarkerMatch, ...]]
+    pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]
+    bodies: list[RigidBody]
+    confirmed: tuple[int, int]
+    contradicted: tuple[int, int]
+
+    def check_unique(self, frame: int) -> tuple[int, int]:
+        """(confirmed, contradicted) of one frame's unambiguous matches by the bodies' pairings."""
+        placed = {pixel_key(m) for m in self.body_matches(frame)}
+        used = {(n, tuple(m.px[n])) for m in self.body_matches(frame) for n in m.px}
+        unique = self.results[frame].matched
+        confirmed = sum(pixel_key(m) in placed for m in unique)
+        contradicted = sum(pixel_key(m) not in placed and any((n, tuple(m.px[n])) in used for n in m.px) for m in unique)
+        return confirmed, contradicted
+
+    def body_matches(self, frame: int) -> list[MarkerMatch]:
+        """The candidates of one frame that belong to a body (pairings settled by rigidity)."""
+        index = [b.index_a if frame == 0 else b.index_b for b in self.bodies]
+        return [self.candidates[frame][k] for ks in index for k in ks]
+
+
+def rigid_frame_pair(case_a: RecordedCase, case_b: RecordedCase, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM, **options) -> FramePair:
+    """Markers of two frames (same cameras), paired between views by epipolar geometry *and* rigidity.
+
+    Within one frame, two markers near the same epipolar line cannot be told apart; across two
+    frames, only the right pairings move rigidly with their bone. Every pairing within the gate
+    is triangulated in each frame and ``group_rigid_bodies`` keeps the ones that form rigid
+    bodies (no detection used twice).
+
+    Args:
+        case_a, case_b: the two frames' cases (pre-calibrated, same views).
+        tolerance_mm: the rigid-body tolerance.
+        **options: ``find_markers``'s keyword options (diameter, gate).
+    """
+    results, candidates, pairs = [], [], []
+    for case in (case_a, case_b):
+        views = precalibrated_views(case)
+        result = find_markers(case, views, **options)
+        names = list(views)
+        a, b = (result.detections[n] for n in names)
+        found = candidate_pairs(a.centres_px, b.centres_px, views[names[0]], views[names[1]], result.epipolar_gate_px)
+        matches = triangulate_matches(names, views, a, b, found)
+        kept = {tuple(m.px[names[0]]) for m in matches}
+        found = np.array([p for p in found if tuple(a.centres_px[p[0]]) in kept], dtype=np.int64).reshape(-1, 2)
+        results.append(result)
+        candidates.append(matches)
+        pairs.append(found)
+    X = [np.array([m.world_mm for m in c]).reshape(-1, 3) for c in candidates]
+    bodies = group_rigid_bodies(X[0], X[1], tolerance_mm, 3, pairs[0], pairs[1])
+    pair = FramePair(tuple(results), tuple(candidates), tuple(pairs), bodies, (0, 0), (0, 0))
+    checks = [pair.check_unique(frame) for frame in (0, 1)]
+    return replace(pair, confirmed=tuple(c[0] for c in checks), contradicted=tuple(c[1] for c in checks))
+
+
+def pixel_key(match: MarkerMatch) -> tuple[float, ...]:
+    """A match's pixels in all views, as a hashable key."""
+    return tuple(float(v) for n in sorted(match.px) for v in match.px[n])

@@ -45,6 +45,9 @@ THRESHOLD_SIGMAS = 15.0
 MAX_ELONGATION = 1.6
 #: Fraction of the excess attenuation within 2 radii that lies within 1.5 radii.
 MIN_COMPACTNESS = 0.6
+#: Levels (fractions of the peak) at which a blob's region must be round and of the size asked for;
+#: the first is the half maximum, the higher ones separate two touching beads.
+REGION_LEVELS = (0.5, 0.65, 0.8)
 #: Fraction of the background annulus allowed to be as dark as half the blob's peak.
 MAX_DARK_SURROUND = 0.15
 #: Fraction of saturated (or black) pixels allowed in the background annulus.
@@ -172,15 +175,18 @@ def measure_bead(attenuation: Array, start: Array, radius: float, others: list[A
     level = np.nan_to_num(local, nan=0.0)
     if half_maximum_region(level > 0.5 * level[row, col], row, col) is None:
         return None  # against the wide background, a larger dark structure (a lead letter's stroke)
-    region = half_maximum_region(excess > 0.5 * peak, row, col)
-    if region is None:
-        return None  # runs out of the window: a stroke, an edge, a large disc
-    equivalent = float(np.sqrt(region.sum() / np.pi))
-    if not (RADIUS_RANGE[0] * radius <= equivalent <= RADIUS_RANGE[1] * radius):
-        return None
-    points = np.column_stack([gx[region], gy[region]]).astype(np.float64)
-    eigenvalues = np.linalg.eigvalsh(np.cov(points.T) + 1e-9 * np.eye(2)) if len(points) > 2 else np.array([0.0, 1.0])
-    if eigenvalues[1] > MAX_ELONGATION * max(eigenvalues[0], 1e-9):
+    for fraction in REGION_LEVELS:  # two touching beads separate at a higher level than one's half maximum
+        region = half_maximum_region(excess > fraction * peak, row, col)
+        if region is None:
+            return None  # runs out of the window: a stroke, an edge, a large disc
+        equivalent = float(np.sqrt(region.sum() / np.pi)) * np.sqrt(np.log(2.0) / np.log(1.0 / fraction))
+        if equivalent < RADIUS_RANGE[0] * radius:
+            return None
+        points = np.column_stack([gx[region], gy[region]]).astype(np.float64)
+        eigenvalues = np.linalg.eigvalsh(np.cov(points.T) + 1e-9 * np.eye(2)) if len(points) > 2 else np.array([0.0, 1.0])
+        if equivalent <= RADIUS_RANGE[1] * radius and eigenvalues[1] <= MAX_ELONGATION * max(eigenvalues[0], 1e-9):
+            break
+    else:
         return None
     d2 = (gx - centre[0]) ** 2 + (gy - centre[1]) ** 2
     ring = (d2 >= (radius + 2.0) ** 2) & (d2 < (radius + 5.0) ** 2) & np.isfinite(local)

@@ -129,11 +129,10 @@ def expected_diameter_px(view: ViewCalibration, other_view: ViewCalibration, dia
 
 def epipolar_distances(a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration) -> tuple[Array, Array]:
     """Distances (Na, Nb), corrected px: of a_i from the epipolar line of b_j, and of b_j from that of a_i."""
+    if len(a_raw) == 0 or len(b_raw) == 0:
+        return np.zeros((len(a_raw), len(b_raw))), np.zeros((len(a_raw), len(b_raw)))
     F = fundamental_from_projections(view_a.P, view_b.P)
-    a = view_a.distortion.to_corrected(a_raw.reshape(-1, 2))
-    b = view_b.distortion.to_corrected(b_raw.reshape(-1, 2))
-    if len(a) == 0 or len(b) == 0:
-        return np.zeros((len(a), len(b))), np.zeros((len(a), len(b)))
+    a, b = view_a.distortion.to_corrected(a_raw), view_b.distortion.to_corrected(b_raw)
     to_b = np.abs(to_homogeneous(b) @ epipolar_lines(F, a).T).T
     to_a = np.abs(to_homogeneous(a) @ epipolar_lines(F.T, b).T)
     return to_a, to_b

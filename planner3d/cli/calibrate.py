@@ -8,6 +8,7 @@ import sys
 
 from planner3d.geometry.calibration import MODELS
 from planner3d.geometry.quality import AcceptanceThresholds
+from planner3d.io.calibration_files import export_calibrations
 from planner3d.io.case import load_case
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
 
@@ -22,6 +23,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--max-ground-truth-std-mm", type=float, default=limits.ground_truth_std_mm)
     parser.add_argument("--max-backprojection-std-px", type=float, default=limits.backprojection_std_px)
     parser.add_argument("--max-triangulation-std-px", type=float, default=limits.triangulation_std_px)
+    parser.add_argument("--export-mayacam", metavar="DIR", help="also write each view's calibration as MayaCam 2.0 (XMALab), with its distortion block")
+    parser.add_argument("--export-dlt11", metavar="DIR", help="also write each view's calibration as 11 DLT coefficients (XMALab), with its distortion block")
     parser.set_defaults(func=run)
 
 
@@ -33,6 +36,12 @@ def run(args: argparse.Namespace) -> int:
         from planner3d.io.plots import write_calibration_plot
 
         write_calibration_plot(args.plot, case, result)
+    for fmt, folder in (("mayacam2", args.export_mayacam), ("dlt11", args.export_dlt11)):
+        if folder:
+            image = case.load_image(case.views[0].name, "calibration")
+            export_calibrations(folder, result.views, (image.shape[1], image.shape[0]), (fmt,))
+            print(f"  wrote {fmt} files to {folder}: P maps to distortion-corrected pixels; undistort the raw images "
+                  "with each view's *_distortion.json first", file=sys.stderr)  # fmt: skip
     if args.json:
         print(json.dumps(result.to_dict()))
     else:

@@ -49,6 +49,8 @@ is refused with a message naming the column count.
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,6 +58,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection, normalise_projection
 from planner3d.io.images import write_bytes_atomic
 
@@ -283,3 +286,48 @@ def read_calibration_file(path: str | Path, fmt: str, image_size_px: tuple[int, 
             raise CalibrationFileError(f"{path}: a DLT11 calibration needs the view's image (its height sets the DLT's y axis)")
         return read_dlt11(path, image_size_px[1]), None
     raise CalibrationFileError(f"{path}: unknown calibration format {fmt!r} (expected one of {', '.join(FORMATS)})")
+
+
+def export_calibrations(folder: str | Path, views: Mapping[str, ViewCalibration], image_size_px: tuple[int, int],
+                        formats: tuple[str, ...] = FORMATS) -> list[Path]:  # fmt: skip
+    """Write each view's calibration for other tools (XMALab): MayaCam 2.0 and/or DLT11 files.
+
+    P maps world points to *distortion-corrected* pixels, so beside each view's file goes its
+    distortion block (``NAME_distortion.json``, the form ``calibrate --json`` prints, raw <->
+    corrected): another tool must undistort the raw images with it first. ``views.json`` holds
+    the ``views`` entries of a pre-calibrated case that uses the files (add ``target_image``).
+
+    Args:
+        folder: the folder to write into (created).
+        views: view name -> calibration.
+        image_size_px: (width, height) of the images.
+        formats: ``"mayacam2"``, ``"dlt11"`` or both.
+
+    Returns:
+        the files written.
+    """
+    folder = Path(folder)
+    unknown = [f for f in formats if f not in FORMATS]
+    if unknown:
+        raise PlannerError(f"unknown calibration format(s) {unknown} (expected {', '.join(FORMATS)})")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlannerError(f"{folder}: cannot create the export folder ({exc.strerror})") from None
+    written, entries = [], []
+    for name, view in views.items():
+        distortion = folder / f"{name}_distortion.json"
+        write_bytes_atomic(distortion, (json.dumps(view.distortion.to_dict(), indent=1) + "\n").encode("utf-8"))
+        written.append(distortion)
+        for fmt in formats:
+            path = folder / f"{name}_{fmt}.txt"
+            if fmt == "mayacam2":
+                write_mayacam(path, mayacam_from_projection(view.P, image_size_px))
+            else:
+                write_dlt11(path, view.P, image_size_px[1])
+            written.append(path)
+        entries.append({"name": name, "calibration": {"format": formats[0], "file": f"{name}_{formats[0]}.txt"},
+                        "distortion": view.distortion.to_dict()})  # fmt: skip
+    index = folder / "views.json"
+    write_bytes_atomic(index, (json.dumps({"views": entries}, indent=1) + "\n").encode("utf-8"))
+    return written + [index]

@@ -63,6 +63,8 @@ def _run(args: argparse.Namespace) -> int:
         raise PlannerError(f"--port must be between 1 and 65535, not {args.port}")
     folder = Path(args.case) if args.case else default_case_folder()
     case = load_case(folder)
+    if case.precalibrated:  # issue 14 item 3: workflow.precalibrated.precalibrated_views gives the viewer its two views
+        raise PlannerError(f"{folder}: the viewer does not open pre-calibrated cases yet; `planner3d markers {folder}` finds and triangulates its markers")
     if not is_loopback(args.host):
         print(
             f"planner3d view: WARNING: serving on {args.host}: the case's patient images become reachable from the network",

@@ -756,6 +756,12 @@ def _check_calibration_files(case: RecordedCase, folder: Path, sizes: dict[str, 
         if view.calibration is None:
             continue
         size = sizes.get(f"{view.name} target") or (case.carm.image_size_px if case.carm is not None else None)
+        if size is None and view.calibration["format"] == "dlt11":
+            try:  # images not read: check the file's form only (a DLT's y axis needs the image height)
+                read_calibration_file(folder / view.calibration["file"], "dlt11", (1, 1))
+            except PlannerError as exc:
+                p.add(f"views[{i}].calibration.file", str(exc))
+            continue
         try:
             P, file_size = read_calibration_file(folder / view.calibration["file"], view.calibration["format"], size)
         except PlannerError as exc:

@@ -126,3 +126,16 @@ def test_a_distortion_block_is_applied(tmp_path: Path) -> None:
 def test_precalibrated_views_refuses_a_case_with_calibration_images() -> None:
     with pytest.raises(PlannerError, match="run `planner3d calibrate`"):
         precalibrated_views(load_case(assets_dir() / "cases" / "rep1-run1", check_images=False))
+
+
+def test_a_dlt11_case_loads_without_reading_its_images(tmp_path: Path) -> None:
+    folder = copy_case(tmp_path)
+    write_dlt11(folder / "cam01.dlt", read_mayacam(folder / "xr_calib_wrist_cam01.txt").P, 1760)
+    (folder / "cam02.dlt").write_text("1\n" * 10)
+    data = json.loads((folder / "case.json").read_text())
+    for view in data["views"]:
+        view["calibration"] = {"format": "dlt11", "file": f"{view['name']}.dlt"}
+    (folder / "case.json").write_text(json.dumps(data))
+    with pytest.raises(CaseError, match=r"views\[1\].calibration.file.*got 10") as refused:
+        load_case(folder, check_images=False)
+    assert len(refused.value.problems) == 1

@@ -12,9 +12,10 @@ on real images, where most local maxima are *not* markers, a candidate is kept o
 - it is the size asked for: the second-moment radius within ``RADIUS_RANGE`` of the expected
   one (faint large discs, lead letters' strokes and bone edges are larger or not round);
 - it is round: principal-moment ratio below ``MAX_ELONGATION`` (bone edges, wires, letters);
-- it is compact: most of its excess attenuation lies inside its own disc, not in a wider dark
-  structure it is the brightest part of (``MIN_COMPACTNESS``), and little of its background
-  annulus is as dark as the blob (``MAX_DARK_SURROUND``: a lead letter's stroke crosses it);
+- it is on its own: against the wide background its half-maximum region closes inside the
+  measuring window (a lead letter's stroke, a wider dark structure it is the darkest part of,
+  run out of it), and little of its background annulus is as dark as the blob
+  (``MAX_DARK_SURROUND``);
 A marker whose background is clipped (the image saturated in the annulus around it, where the
 background and so the centroid cannot be measured properly, ``MAX_CLIPPED_FRACTION``) is kept
 but flagged ``clipped``: callers may leave it out.
@@ -43,8 +44,9 @@ MIN_CONTRAST_SIGMAS = 20.0
 THRESHOLD_SIGMAS = 15.0
 #: Principal second-moment ratio of a round blob.
 MAX_ELONGATION = 1.6
-#: Fraction of the excess attenuation within 2 radii that lies within 1.5 radii.
-MIN_COMPACTNESS = 0.6
+#: Against the wide background a marker's region at this fraction of its peak closes around it;
+#: a lead letter's flat stroke stays connected (a marker on a washer's ring or a bone does not).
+WIDE_LEVEL = 0.8
 #: Levels (fractions of the peak) at which a blob's region must be round and of the size asked for;
 #: the first is the half maximum, the higher ones separate two touching beads.
 REGION_LEVELS = (0.5, 0.65, 0.8)
@@ -147,8 +149,8 @@ def measure_bead(attenuation: Array, start: Array, radius: float, others: list[A
     crossing it); the excess attenuation's weighted centroid in a fixed disc of r + 1.5,
     re-centred until it stops moving; then the half-maximum region connected to the centre:
     its equivalent radius must lie in ``RADIUS_RANGE`` times r, it must be round
-    (``MAX_ELONGATION``), stay clear of the window's edge (a stroke, an edge, a large disc run
-    out of it) and hold most of the excess near the blob (``MIN_COMPACTNESS``).
+    (``MAX_ELONGATION``) and stay clear of the window's edge (a stroke, an edge, a large disc run
+    out of it), and its background annulus must not be as dark as the blob (``MAX_DARK_SURROUND``).
     """
     half = int(np.ceil(2.5 * radius + 7))
     h, w = attenuation.shape
@@ -173,7 +175,7 @@ def measure_bead(attenuation: Array, start: Array, radius: float, others: list[A
         return None
     row, col = int(round(centre[1])), int(round(centre[0]))
     level = np.nan_to_num(local, nan=0.0)
-    if half_maximum_region(level > 0.5 * level[row, col], row, col) is None:
+    if half_maximum_region(level > WIDE_LEVEL * level[row, col], row, col) is None:
         return None  # against the wide background, a larger dark structure (a lead letter's stroke)
     for fraction in REGION_LEVELS:  # two touching beads separate at a higher level than one's half maximum
         region = half_maximum_region(excess > fraction * peak, row, col)
@@ -192,10 +194,6 @@ def measure_bead(attenuation: Array, start: Array, radius: float, others: list[A
     ring = (d2 >= (radius + 2.0) ** 2) & (d2 < (radius + 5.0) ** 2) & np.isfinite(local)
     if np.mean(excess[ring] > 0.5 * peak) > MAX_DARK_SURROUND:
         return None  # the blob's surroundings are as dark as it is: part of a letter or a wider structure
-    positive = np.maximum(excess, 0.0)
-    near = positive[d2 <= (2.5 * radius + 2.0) ** 2].sum()
-    if near <= 0 or positive[d2 <= (equivalent + 1.5) ** 2].sum() < MIN_COMPACTNESS * near:
-        return None
     return centre + offset, equivalent, peak
 
 

@@ -29,6 +29,7 @@ from planner3d.geometry.stereo import triangulate_raw
 from planner3d.geometry.triangulation import closest_point_of_rays, reprojection_errors
 from planner3d.io.case import RecordedCase
 from planner3d.targeting.rigid_bodies import DEFAULT_TOLERANCE_MM, RigidBody, group_rigid_bodies
+from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.precalibrated import precalibrated_views
 
 Array = npt.NDArray[np.float64]
@@ -181,7 +182,8 @@ def find_markers(
 
     Args:
         case: a loaded case with two target images.
-        views: the two views' calibrations (default: the case's pre-calibrated views).
+        views: the two views' calibrations (default: the case's pre-calibrated views, or its
+            calibration images calibrated by ``calibrate_case``).
         diameter_mm: the markers' diameter, mm (sets the expected size through the magnification).
         diameter_px: the expected imaged diameter, px (overrides ``diameter_mm``).
         gate_px: the epipolar gate, corrected px.
@@ -189,7 +191,8 @@ def find_markers(
     Raises:
         PlannerError: not two views, a view without a target image, a size that is not > 0.
     """
-    views = precalibrated_views(case) if views is None else views
+    if views is None:
+        views = precalibrated_views(case) if case.precalibrated else calibrate_case(case).views
     if len(views) != 2:
         raise PlannerError(f"{case.folder}: markers are matched between exactly two views, the case has {len(views)}")
     names = list(views)

@@ -109,6 +109,8 @@ def detect_beads(image: np.ndarray, diameter_px: float, mask: npt.NDArray[np.boo
     r = 0.5 * float(diameter_px)
     a = attenuation_image(image, 2.0 * r)
     inside = field_mask(image, 3 * r + 12) if mask is None else mask
+    if not inside.any():
+        return BeadDetections(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool))
     a32 = a.astype(np.float32)
     response = cv2.GaussianBlur(a32, (0, 0), max(0.5 * r, 0.7)) - smooth_wide(a32, 1.5 * r + 1.0)
     size = 2 * max(1, int(np.floor(r))) + 1

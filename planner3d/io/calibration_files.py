@@ -3,7 +3,7 @@
 Both formats hold one pinhole camera; here each becomes (or is made from) our P, which maps
 world mm to pixels in *our* frame: x right, y down, the centre of the top-left pixel at (0, 0).
 
-Pixel frames, established from XMALab's source (github.com/xromm/XMALab, read at commit
+Pixel frames, established from XMALab's source (github.com/XROMMPackages/xmalab, read at commit
 ce5f06ec, file ``src/core/Camera.cpp``; ``src/processing/MarkerDetection.cpp`` for the frame its
 points are measured in):
 
@@ -11,7 +11,10 @@ points are measured in):
   key points) in pixel-index coordinates, so its internal frame is OpenCV's: x right, y down,
   top-left pixel *centre* at (0, 0) -- ours. ``Camera::saveMayaCamVersion2`` writes its camera
   matrix, rotation and translation as they are (``K [R | t]``, K = ``cameramatrix``, R from the
-  calibration image's Rodrigues vector), so a **MayaCam 2.0** file needs no conversion.
+  calibration image's Rodrigues vector), so a **MayaCam 2.0** file needs no conversion. The
+  same file's other exporters confirm the pixel-centre origin: they flip y as ``(height - 1) - y``
+  (a corner origin would flip as ``height - y``) and add 1 "for coordinates from 1" (MATLAB's
+  1-based pixel centres).
 - ``Camera::getDLT`` (what XMALab's "Export DLT" writes) first flips y with
   ``c_y' = (height - 1) - c_y`` and negates R's rows 0 and 2 and t's x and z ("adjust y -
   inversion"), then adds the third row to rows one and two ("+1 for x coordinates from 1") and

@@ -56,18 +56,22 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
-from planner3d.geometry.calibration import ViewCalibration
+from planner3d.io.case import CALIBRATION_FORMATS
 from planner3d.geometry.camera import decompose_projection, normalise_projection
 from planner3d.io.images import write_bytes_atomic
 
+if TYPE_CHECKING:
+    from planner3d.geometry.calibration import ViewCalibration
+
 Array = npt.NDArray[np.float64]
 
-FORMATS = ("mayacam2", "dlt11")
+FORMATS = CALIBRATION_FORMATS
 #: A MayaCam rotation must be orthonormal to this (the files hold 12 significant digits).
 ROTATION_TOLERANCE = 1e-6
 #: Significant digits written (XMALab writes 12).

@@ -67,9 +67,6 @@ import numpy.typing as npt
 
 from planner3d.errors import PlannerError
 from planner3d.geometry.distortion import model_from_dict
-from planner3d.geometry.frusta import check_common_field
-from planner3d.io.calibration_files import FORMATS as CALIBRATION_FORMATS
-from planner3d.io.calibration_files import read_calibration_file
 from planner3d.io.images import read_image, write_bytes_atomic, write_image
 from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_wrist_markers
 
@@ -95,6 +92,9 @@ def joint_step_deg(adc_bits: int = 10) -> tuple[float, ...]:
 
 
 DEFAULT_JOINT_STEP_DEG = joint_step_deg(10)
+
+#: ``views[i].calibration.format`` values (``planner3d.io.calibration_files``).
+CALIBRATION_FORMATS = ("mayacam2", "dlt11")
 
 _KNOWN_KEYS = {
     "format", "version", "title", "calibration_object", "wrist_markers", "arm", "carm", "views",
@@ -751,6 +751,9 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
 
 def _check_calibration_files(case: RecordedCase, folder: Path, sizes: dict[str, tuple[int, int]], p: _Problems) -> None:
     """Pre-calibrated views: each file parses, fits its image's size, and the views share a field."""
+    from planner3d.geometry.frusta import check_common_field  # scipy: only for cases that need it
+    from planner3d.io.calibration_files import read_calibration_file
+
     cameras = {}
     for i, view in enumerate(case.views):
         if view.calibration is None:

@@ -83,7 +83,7 @@ def load_arm(path: str | Path | None = None) -> ArmDescription:
     path = Path(path) if path is not None else prototype_arm_path()
     if not os.path.lexists(path):
         raise PlannerError(f"{path}: cannot read arm description (file not found)")
-    data = read_json(path, "json")  # a regular file, size-capped, bounded JSON (io.safe_files)
+    data = read_json(path, "json")  # a regular file, size-capped, bounded JSON (safe_files)
     if not isinstance(data, dict):
         raise PlannerError(f"{path}: expected a JSON object at the top level")
     if data.get("format") != FORMAT:

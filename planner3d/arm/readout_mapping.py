@@ -176,7 +176,7 @@ def load_readout_mapping(path: str | Path | None = None) -> ReadoutMapping:
     path = Path(path) if path is not None else prototype_arm_path()
     if not os.path.lexists(path):
         raise PlannerError(f"{path}: cannot read the arm description (file not found)")
-    document = read_json(path, "json")  # a regular file, size-capped, bounded JSON (io.safe_files)
+    document = read_json(path, "json")  # a regular file, size-capped, bounded JSON (safe_files)
     section = document.get("readout") if isinstance(document, dict) else None
     if not isinstance(section, dict):
         raise PlannerError(f"{path}: field 'readout' is missing (expected an object with 'adc_bits' and 'joints')")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHMARKS = ("geometry", "workspace", "calibrate", "simulate", "readout", "accuracy", "viewer", "snap", "cli", "setting", "malformed", "degenerate")
+BENCHMARKS = ("geometry", "workspace", "calibrate", "simulate", "readout", "accuracy", "viewer", "snap", "cli", "setting", "malformed", "degenerate", "real")
 HELP = "run a benchmark and print its figures"
 
 

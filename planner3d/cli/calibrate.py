@@ -32,6 +32,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="acceptance: largest std of the back-projection error in either view, px (default %(default)g)")  # fmt: skip
     parser.add_argument("--max-triangulation-std-px", type=float, default=limits.triangulation_std_px, metavar="PX",
                         help="acceptance: largest std of the triangulation error, px (default %(default)g)")  # fmt: skip
+    parser.add_argument("--export-mayacam", metavar="DIR", help="also write each view's calibration as MayaCam 2.0 (XMALab), with its distortion block")
+    parser.add_argument("--export-dlt11", metavar="DIR", help="also write each view's calibration as 11 DLT coefficients (XMALab), with its distortion block")
     parser.set_defaults(func=run)
 
 
@@ -51,6 +53,14 @@ def run(args: argparse.Namespace) -> int:
 
         write_calibration_plot(args.plot, case, result)
         announce_written(args.plot, "calibration plot")
+    for fmt, folder in (("mayacam2", args.export_mayacam), ("dlt11", args.export_dlt11)):
+        if folder:
+            from planner3d.io.calibration_files import export_calibrations
+
+            image = case.load_image(case.views[0].name, "calibration")
+            for path in export_calibrations(folder, result.views, (image.shape[1], image.shape[0]), (fmt,)):
+                announce_written(path, f"{fmt} calibration")
+            progress_on_stderr(f"{fmt}: P maps to distortion-corrected pixels; undistort the raw images with each view's *_distortion.json first")
     if args.json:
         print(dumps_strict(result.to_dict()))
     else:

@@ -41,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
     from planner3d.workflow.verify import parse_verify, verification_table, verify_case
 
     case = load_case(resolve_case(args.case))
+    if not case.has_arm:
+        raise PlannerError(f"{case.folder}: a picking-and-triangulation case (no arm: no joint_angles_deg and wrist_markers): "
+                           "nothing to plan; use `planner3d markers` or `planner3d view`")  # fmt: skip
     if not case.selections:
         raise PlannerError(f"{case.folder}: the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
     calibration = cached_calibrate_case(case, progress=progress_on_stderr, use_cache=not args.no_cache)

@@ -147,6 +147,12 @@ def fit_view(X_world: Array, x_raw: Array, circle: ViewingCircle, model: str) ->
     return calibrate_view(X_world, x_raw, circle.centre_px, model=model, radius_px=circle.radius_px)
 
 
+def require_calibration_images(case: RecordedCase) -> None:
+    """PlannerError for a case whose views are pre-calibrated (nothing to calibrate)."""
+    if case.precalibrated:
+        raise PlannerError(f"{case.folder}: the views are pre-calibrated (calibration files, no calibration images): nothing to calibrate")
+
+
 def calibrate_case(
     case: RecordedCase,
     model: str = "intensifier",
@@ -167,6 +173,7 @@ def calibrate_case(
         PlannerError: an image without a circular field, too few spheres found (which ones),
             two views swapped or identical, an object file that does not match the images.
     """
+    require_calibration_images(case)
     report_progress = progress or (lambda stage, fraction: None)
     if len(case.views) != 2:
         raise PlannerError(f"{case.name or case.title}: calibration needs exactly two views, the case has {len(case.views)}")

@@ -28,7 +28,7 @@ import numpy as np
 
 from planner3d.geometry.quality import AcceptanceThresholds
 from planner3d.io.case import RecordedCase
-from planner3d.workflow.calibrate import CaseCalibration, Progress, calibrate_case
+from planner3d.workflow.calibrate import CaseCalibration, Progress, calibrate_case, require_calibration_images
 
 #: Changes whenever the entry layout changes (old entries are then ignored).
 FORMAT = b"planner3d-calibration-cache 1\n"
@@ -82,6 +82,7 @@ def cached_calibrate_case(
     (read-only home, full disk) is reported through ``progress`` and the result returned anyway.
     """
     report = progress or (lambda stage, fraction: None)
+    require_calibration_images(case)  # before hashing files a pre-calibrated case does not have
     if not use_cache:
         return calibrate_case(case, model=model, thresholds=thresholds, progress=progress)
     key = calibration_key(case, model, thresholds)

@@ -6,8 +6,9 @@ pick goes through the same steps, each shown and switchable in the viewer:
 1. the click, in raw pixels;
 2. the feature snap: the image feature under the click (marker blob, washer ring centre, calyx
    blob), found by the feature snapper (``planner3d.detection.snap``);
-3. the curve snap: when the same kind is already picked in the other view, the point is moved
-   onto that pick's epipolar curve (``snap_to_epipolar_line``).
+3. the curve snap: when the same kind is already picked in the other view and the feature snap
+   found nothing, the point is moved onto that pick's epipolar curve (``snap_to_epipolar_line``);
+   a feature found in the image is kept where it is, as ``planner3d plan`` keeps it.
 
 From the picks come the epipolar curves drawn on the other image, the patch-match suggestion along
 them (``planner3d.detection.epipolar_match``), and the triangulated points with their covariance.
@@ -180,6 +181,10 @@ class PickSession:
             self._push()
             self._picks.clear()
 
+    def can_undo(self) -> bool:
+        """Whether there is a step to undo."""
+        return bool(self._undo)
+
     def undo(self) -> bool:
         """Go back one step; False if there is nothing to undo."""
         if not self._undo:
@@ -259,7 +264,8 @@ class PickSession:
 
     def _curve_snapped(self, pick: Pick) -> Pick:
         other = self._picks.get((self.other(pick.view), pick.kind))
-        if not self.snap_to_curve or other is None:
+        on_feature = pick.use_feature and pick.feature_px is not None  # image evidence: kept, as ``planner3d plan`` keeps it
+        if not self.snap_to_curve or other is None or on_feature:
             return replace(pick, curve_px=None, curve_distance_px=0.0)
         snapped, distance = snap_to_epipolar_line(self.views[other.view], self.views[pick.view], other.point_px, pick.before_curve_px)
         return replace(pick, curve_px=(float(snapped[0]), float(snapped[1])), curve_distance_px=distance)

@@ -164,22 +164,30 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
         raise PlannerError(f"picks missing: {', '.join(absent)}")
     snaps, wrist = {}, {}
     for marker_id in markers.ids:
-        click = np.asarray(selection.wrist_markers[marker_id], dtype=np.float64)
-        centre = snap_to_candidate(candidates, click)
-        point = click if centre is None else centre
-        feature = "none" if centre is None else "marker"
-        snaps[marker_id] = SnapResult(tuple(point), tuple(click), feature, float(np.linalg.norm(point - click)))
-        wrist[marker_id] = point
+        snaps[marker_id] = feature_snap(image, candidates, marker_id, selection.wrist_markers[marker_id])
+        wrist[marker_id] = np.array(snaps[marker_id].point_px)
     points = {}
     for name in ("entry", "target"):
         click = np.asarray(getattr(selection, name), dtype=np.float64)
         if snap:
-            result = snap_pick(image, click, "auto")
-            snaps[name] = result
-            points[name] = np.array(result.point_px)
+            snaps[name] = feature_snap(image, candidates, name, click)
+            points[name] = np.array(snaps[name].point_px)
         else:
             points[name] = click
     return Picks(wrist, points["entry"], points["target"], snaps)
+
+
+def feature_snap(image: np.ndarray, candidates: Array, kind: str, click_px: npt.ArrayLike) -> SnapResult:
+    """The feature snap of one pick, the planner's policy (thesis 6.2, improved): a wrist-marker
+    click takes the marker candidate within 5 px (``candidates`` (K, 2)), an entry or target click
+    the washer ring or calyx blob under it (``snap_pick``). ``feature == "none"``: nothing found,
+    the click stands. The viewer's feature snap is this function."""
+    click = np.asarray(click_px, dtype=np.float64).reshape(2)
+    if kind in ("entry", "target"):
+        return snap_pick(image, click, "auto")
+    centre = snap_to_candidate(candidates, click)
+    point = click if centre is None else centre
+    return SnapResult(tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click)))
 
 
 def plan_case(

@@ -1,0 +1,170 @@
+"""The planning session (the viewer's controller) without a browser: calibrate, pick, plan, rehearse.
+
+Oracles: the simulator's ground truth (pixels, world points, the arm's true base pose), the
+command line's ``plan_case`` and the arm's forward kinematics, not the session's own numbers.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
+from planner3d.errors import PlannerError
+from planner3d.io.case import load_case
+from planner3d.viewer.session import ACTIONS, PlanningSession, dial_angles_deg, parse_joint_angles
+from planner3d.workflow.plan import plan_case
+
+
+@pytest.fixture(scope="module")
+def session(case_folder, tmp_path_factory):
+    s = PlanningSession(load_case(case_folder), history_path=tmp_path_factory.mktemp("db") / "r.sqlite")
+    s.calibrate()
+    s.proceed()
+    return s
+
+
+def point_line_distance(point, origin, direction):
+    d = direction / np.linalg.norm(direction)
+    offset = point - origin
+    return float(np.linalg.norm(offset - (offset @ d) * d))
+
+
+def test_before_calibrating_every_action_is_refused_with_a_reason_and_nothing_raises(case_folder, tmp_path):
+    s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite")
+    refused = {a: s.why_not(a, "entry") for a in ACTIONS}
+    assert refused["calibrate"] is None
+    assert all(refused[a] for a in ACTIONS if a != "calibrate"), refused
+    # The buttons of the old viewer that raised AttributeError before Proceed: now a message.
+    for action, call in (("accept_suggestion", lambda: s.accept_suggestion("entry")), ("remove", lambda: s.remove("entry")),
+                         ("undo", s.undo), ("pick", lambda: s.pick("0deg", "entry", (10, 10))), ("score", s.score)):  # fmt: skip
+        assert s.run(action, call) is None
+        assert s.errors[action]
+    assert s.step() == 0 and "Calibrate" in s.next_instruction()
+
+
+def test_recorded_picks_give_the_command_lines_plan(session):
+    expected = plan_case(session.case, session.calibration)
+    np.testing.assert_allclose(session.plan.joint_angles_deg, expected.joint_angles_deg, atol=1e-6)
+    assert session.plan.insertion_depth_mm == pytest.approx(expected.insertion_depth_mm, abs=1e-6)
+    np.testing.assert_allclose(dial_angles_deg(session.plan), expected.joint_angles_display)
+    assert session.verdict().status == "reachable" and session.step() == 3
+    assert "Set the arm" in session.next_instruction("entry")
+
+
+def test_picks_at_true_pixels_plan_a_needle_through_the_true_points(case_folder, tmp_path):
+    s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite", rehearsal=True)
+    s.calibrate()
+    s.proceed()
+    assert s.picks.picks() == () and s.plan is None
+    truth = s.case.ground_truth
+    s.set_snaps(curve=False, feature=False)
+    s.set_joint_angles(truth.joint_angles_deg)
+    for n in s.names:
+        vt = truth.views[n]
+        for marker_id, px in zip(s.markers.ids, vt.marker_centres_px):
+            s.pick(n, marker_id, px)
+        s.pick(n, "entry", vt.entry_px)
+        s.pick(n, "target", vt.target_px)
+    T_world_wrist = truth.T_world_base @ forward_kinematics(s.arm, s.plan.joint_angles_deg)
+    origin, direction = gyro_centre(T_world_wrist), needle_direction(T_world_wrist)
+    assert point_line_distance(truth.target_world_mm, origin, direction) < 1.5
+    assert point_line_distance(truth.entry_world_mm, origin, direction) < 1.5
+
+
+def test_a_pick_moved_far_by_the_curve_snap_asks_for_confirmation_and_the_plan_says_check_picks(session):
+    truth = session.case.ground_truth
+    view = session.names[1]
+    session.set_snaps(curve=True, feature=True)
+    session.pick(view, "entry", np.asarray(truth.views[view].entry_px) + [0.0, 40.0])
+    assert (view, "entry") in session.unconfirmed
+    why = session.unconfirmed[(view, "entry")]
+    assert "moved" in why and "px" in why
+    verdict = session.verdict()
+    assert verdict.status == "check picks" and any("entry" in r for r in verdict.reasons)
+    assert session.step() == 2 and "Check" in session.next_instruction("entry")
+    session.keep_as_clicked(view, "entry")
+    assert (view, "entry") not in session.unconfirmed
+    np.testing.assert_allclose(session.picks.get(view, "entry").point_px, np.asarray(truth.views[view].entry_px) + [0.0, 40.0])
+    # Far off the other pick's epipolar line: the planner's own flag keeps it at "check picks".
+    assert session.verdict().status == "check picks" and any("epipolar" in r for r in session.verdict().reasons)
+    session.undo()
+    session.undo()
+    assert session.verdict().status == "reachable", session.verdict()
+
+
+def test_joint_angles_refuse_non_numbers_and_values_outside_the_arms_limits(session):
+    before = session.theta_imaging.copy()
+    limits = session.arm.joint_limits_deg
+    with pytest.raises(PlannerError, match=r"θ5 = 400° is outside the arm's range"):
+        session.set_joint_angles([*before[:4], "400"])
+    with pytest.raises(PlannerError, match=r"θ2: 'abc' is not a number"):
+        session.set_joint_angles([before[0], "abc", *before[2:]])
+    np.testing.assert_array_equal(session.theta_imaging, before)
+    np.testing.assert_allclose(parse_joint_angles(["1.5", " -2 ", 3, "4°", 0], limits), [1.5, -2, 3, 4, 0])
+    with pytest.raises(PlannerError, match="not a finite number"):
+        parse_joint_angles(["nan", 0, 0, 0, 0], limits)
+
+
+def test_correcting_one_marker_label_by_clicking_swaps_the_two_labels(session):
+    view = session.names[0]
+    m1, m2 = session.picks.get(view, "M1").point_px, session.picks.get(view, "M2").point_px
+    session.pick(view, "M1", m2 + [0.7, -0.5])  # a click on M2's dot, with M1 selected
+    np.testing.assert_allclose(session.picks.get(view, "M1").point_px, m2, atol=1e-9)
+    np.testing.assert_allclose(session.picks.get(view, "M2").point_px, m1, atol=1e-9)
+    session.pick(view, "M2", m2)  # and back
+    np.testing.assert_allclose(session.picks.get(view, "M1").point_px, m1, atol=1e-9)
+
+
+def test_concurrent_clicks_from_two_tabs_are_all_kept(session):
+    truth = session.case.ground_truth
+    session.set_snaps(curve=False, feature=False)
+    count = session.picks.pick_count
+    clicks = [(n, k) for n in session.names for k in ("entry", "target")]
+
+    def click(n, k):
+        session.pick(n, k, getattr(truth.views[n], f"{k}_px"))
+
+    threads = [threading.Thread(target=click, args=c) for c in clicks]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert session.picks.pick_count == count + len(clicks)
+    for n, k in clicks:
+        np.testing.assert_allclose(session.picks.get(n, k).point_px, getattr(truth.views[n], f"{k}_px"))
+    session.set_snaps(curve=True, feature=True)
+
+
+def test_rehearsal_scores_hides_the_truth_on_the_next_attempt(session):
+    truth = session.case.ground_truth
+    session.start_attempt("Dr Test")
+    assert session.picks.picks() == () and not session.revealed
+    assert session.why_not("score") is not None
+    for n in session.names:
+        session.pick(n, "entry", np.asarray(truth.views[n].entry_px) + [1.0, 0.0])
+        session.pick(n, "target", truth.views[n].target_px)
+    attempt = session.score()
+    expected = np.linalg.norm(session.picks.triangulated("target") - truth.target_world_mm)
+    assert attempt.score.target_miss_mm == pytest.approx(expected)
+    assert session.revealed and attempt.trainee == "Dr Test" and len(session.attempts()) == 1
+    session.start_attempt()
+    assert not session.revealed and session.picks.picks() == ()
+
+
+def test_a_trainee_copy_opens_in_rehearsal_and_knows_the_experts_picks(case_folder, tmp_path):
+    trainee = load_case(case_folder.parent / f"{case_folder.name}-trainee")
+    s = PlanningSession(trainee, history_path=tmp_path / "r.sqlite")
+    assert s.rehearsal and s.expert_selections == load_case(case_folder).selections
+
+
+def test_listeners_hear_every_change_and_errors_stay_with_their_control(session):
+    heard = []
+    session.subscribe(heard.append)
+    session.run("angles", lambda: session.set_joint_angles(["x", 0, 0, 0, 0]))
+    assert "θ1" in session.errors["angles"] and any("errors" in h for h in heard)
+    session.run("angles", lambda: session.set_joint_angles(session.theta_imaging))
+    assert "angles" not in session.errors and any("plan" in h for h in heard)
+    session._listeners.remove(heard.append)

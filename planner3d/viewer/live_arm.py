@@ -27,15 +27,19 @@ def within_one_count(target_deg: npt.ArrayLike, current_deg: npt.ArrayLike, step
     return difference <= np.asarray(step_deg, dtype=np.float64) * (1.0 + 1e-9)
 
 
-def joint_table_html(target_deg: npt.ArrayLike | None, current_deg: npt.ArrayLike | None, step_deg: npt.ArrayLike, status: str) -> str:
+def joint_table_html(
+    target_deg: npt.ArrayLike | None, current_deg: npt.ArrayLike | None, step_deg: npt.ArrayLike, status: str, digits: list[int] | None = None
+) -> str:
     """An HTML table: joint, target, current, difference; a row turns green within one count.
 
     Args:
-        target_deg: shape (5,), the plan's angles, or None before a plan.
+        target_deg: shape (5,), the angles to dial (the LCD reading of the plan), or None before a plan.
         current_deg: shape (5,), the live angles, or None while the link is not live.
         step_deg: shape (5,), one read-out count per joint, degrees.
         status: the link status line shown above the table.
+        digits: decimals per joint, as the LCD shows them (default 2).
     """
+    digits = digits or [2] * 5
     rows = []
     for i in range(5):
         target = None if target_deg is None else float(np.asarray(target_deg)[i])
@@ -43,10 +47,11 @@ def joint_table_html(target_deg: npt.ArrayLike | None, current_deg: npt.ArrayLik
         colour = "inherit"
         difference = "–"
         if target is not None and current is not None:
-            difference = f"{current - target:+.2f}"
+            difference = f"{current - target:+.{digits[i]}f}"
             close = within_one_count([target], [current], [np.asarray(step_deg)[i]])[0]
             colour = "#1a9e3a" if close else "#c0392b"
-        cells = [f"θ{i + 1}", "–" if target is None else f"{target:.2f}", "–" if current is None else f"{current:.2f}", difference]
+        d = digits[i]
+        cells = [f"θ{i + 1}", "–" if target is None else f"{target:.{d}f}", "–" if current is None else f"{current:.{d}f}", difference]
         rows.append(f'<tr style="color:{colour}">' + "".join(f"<td style='padding:0 8px'>{c}</td>" for c in cells) + "</tr>")
     header = "<tr>" + "".join(f"<th style='padding:0 8px'>{h}</th>" for h in ("joint", "target °", "current °", "diff °")) + "</tr>"
     return f"<div style='font-size:0.85em'><p>{status}</p><table>{header}{''.join(rows)}</table></div>"

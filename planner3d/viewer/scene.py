@@ -11,6 +11,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 import viser
@@ -44,14 +45,20 @@ def display_rgb(image: np.ndarray, low_percentile: float = 0.5, high_percentile:
     return np.repeat(grey[:, :, np.newaxis], 3, axis=2)
 
 
-def add_detector_image(server: viser.ViserServer, name: str, image: np.ndarray, placement: DetectorImage) -> viser.ImageHandle:
-    """The image node on its detector plane (clickable by the caller's ``on_click``)."""
+def add_detector_image(server: viser.ViserServer, name: str, image: np.ndarray, placement: DetectorImage, max_width_px: int = 512) -> viser.ImageHandle:
+    """The image node on its detector plane, downscaled to ``max_width_px`` and sent as JPEG (the 3D
+    layout shows where the images are; picking happens on the full-resolution 2D layout)."""
+    rgb = display_rgb(image)
+    if rgb.shape[1] > max_width_px:
+        scale = max_width_px / rgb.shape[1]
+        rgb = cv2.resize(rgb, (max_width_px, int(round(rgb.shape[0] * scale))), interpolation=cv2.INTER_AREA)
     return server.scene.add_image(
         name,
-        display_rgb(image),
+        rgb,
         placement.render_width_mm,
         placement.render_height_mm,
-        format="png",
+        format="jpeg",
+        jpeg_quality=85,
         wxyz=placement.wxyz,
         position=placement.centre_mm,
         cast_shadow=False,

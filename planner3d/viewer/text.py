@@ -1,11 +1,15 @@
-"""What the viewer's panel says: the thesis's report, the plan, a rehearsal score, error colours."""
+"""What the viewer's panel says and shows: the thesis's report and residual plot, the plan and its verdict, a rehearsal score, error colours."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.io.case import RecordedCase
+from planner3d.io.plots import calibration_plot
 from planner3d.rehearsal.scoring import RehearsalScore
+from planner3d.viewer.session import Verdict, dial_angles_deg
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan
 
@@ -31,16 +35,31 @@ def report_markdown(calibration: CaseCalibration) -> str:
     )  # fmt: skip
 
 
-def plan_markdown(plan: Plan | None, error: str, step_deg: tuple[float, ...]) -> str:
-    """The five angles as the LCD shows them, depth, reachability and flags."""
+def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str:
+    """The five angles to dial (the LCD's reading, ``dial_angles_deg``), depth, and the verdict with its reasons.
+
+    The verdict is never "reachable" while a pick waits for confirmation or a plausibility check
+    (``Plan.flags``) fails: it is "check picks" with the reasons.
+    """
     if plan is None:
-        return error or "No plan yet."
-    digits = [max(0, int(np.ceil(-np.log10(s)))) for s in step_deg]
-    cells = " | ".join(f"{v:.{d}f}" for v, d in zip(plan.joint_angles_display, digits))
-    text = f"| θ1 | θ2 | θ3 | θ4 | θ5 |\n|---|---|---|---|---|\n| {cells} |\n\n**Insertion depth {plan.insertion_depth_mm:.1f} mm**"
-    text += "\n\nreachable" if plan.reachable else "\n\n**NOT reachable:** " + "; ".join(plan.reasons)
-    text += f" · wrist markers {plan.marker_reprojection_px:.2f} px from their picks (rms)"
-    return text + "".join(f"\n- ⚠ {flag}" for flag in plan.flags)
+        return "No plan yet." + "".join(f"\n\n{r}" for r in verdict.reasons)
+    cells = " | ".join(f"{v:.{d}f}" for v, d in zip(dial_angles_deg(plan), digits))
+    text = f"| θ1 | θ2 | θ3 | θ4 | θ5 |\n|---|---|---|---|---|\n| {cells} |\n\n"
+    if verdict.status == "check picks":
+        text += "**CHECK PICKS** before setting the arm:\n" + "".join(f"\n- ⚠ {r}" for r in verdict.reasons)
+    elif verdict.status == "not reachable":
+        text += "**NOT reachable:** " + "; ".join(verdict.reasons)
+    else:
+        text += "**reachable**"
+    text += f"\n\nInsertion depth **{plan.insertion_depth_mm:.1f} mm** · wrist markers {plan.marker_reprojection_px:.2f} px from their picks (rms)"
+    return text
+
+
+def residual_picture(case: RecordedCase, calibration: CaseCalibration, width_px: int = 480) -> npt.NDArray[np.uint8]:
+    """The command line's ``--plot`` picture (thesis Figure 6.3), RGB, ``width_px`` wide."""
+    picture = calibration_plot(case, calibration)[:, :, ::-1]
+    height = int(round(picture.shape[0] * width_px / picture.shape[1]))
+    return np.ascontiguousarray(cv2.resize(picture, (width_px, height), interpolation=cv2.INTER_AREA))
 
 
 def score_markdown(score: RehearsalScore) -> str:

@@ -1,0 +1,586 @@
+"""One browser tab: its own panel, layout, camera, pick selector and image zoom (viser's per-client handles).
+
+**2D picking layout** (the default): both images side by side, en face, large, each on a flat
+plane the tab's camera looks straight at (the planes sit far from the 3D world, so nothing else
+is in view). Each image zooms and pans on its own: the server cuts the shown part from the
+full-resolution image (``viewport``); viser forwards no mouse wheel to the server, so zoom is
+shift+click (in, about the point) and alt+click (out) on the image, or the −/fit/+ buttons; a
+drag on an image pans it. A click picks the selected kind there. Drawn on the images: every pick
+with its label in its kind's colour (legend in the panel), the active kind's epipolar curve in
+the other image (finished picks' curves faintly), a pick the snaps moved (line to the click, the
+distance), the patch-match suggestion, the planned needle, and after a rehearsal score the truth.
+viser reports no pointer motion, so there is no crosshair at the cursor: a loupe in the panel
+shows the active pick magnified in both images instead.
+
+**3D layout**: the shared world (``world``), one click away; camera presets overview and needle.
+
+The panel follows the workflow (``session.STEPS``): a step strip with what to do next, each
+step's controls enabled only when ``session.why_not`` allows them (the reason as the hint), each
+control's error written under it.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import numpy.typing as npt
+import viser
+import viser.uplot
+
+from planner3d.viewer import scene
+from planner3d.viewer.live_arm import joint_table_html
+from planner3d.viewer.placement import look_from
+from planner3d.viewer.session import STEPS, PlanningSession, dial_angles_deg
+from planner3d.viewer.text import plan_markdown, report_markdown, residual_picture, score_markdown
+from planner3d.viewer.viewport import Viewport, fitted_viewport
+from planner3d.viewer.world import NEEDLE_COLOUR, TRUTH_COLOUR, World, kind_colour, needle_world
+
+Array = npt.NDArray[np.float64]
+
+#: Where the picking planes sit, far from the world (mm), and their size (scene units).
+PICKING_ORIGIN = np.array([0.0, 0.0, 80000.0])
+PLANE_WIDTH = 1000.0
+PLANE_GAP = 24.0
+TEXTURE_WIDTH = 1024
+PREVIEW_WIDTH = 256
+PICKING_FOV_RAD = np.radians(30.0)
+#: A pick's ring on the picking planes, in screen-ish units (plane units at zoom 1).
+RING_RADIUS = 13.0
+#: Where each kind's label sits next to its ring (entry and target are often close together).
+LABEL_ANCHORS = {"entry": (-1.0, -1.0, "bottom-right"), "target": (1.0, 1.0, "top-left")}
+LOUPE_HALF_PX = 24
+LOUPE_SCALE = 4
+
+
+def plane_centre(index: int, plane_size: tuple[float, float]) -> Array:
+    """World centre (3,) of the picking plane of view ``index`` (0 left, 1 right)."""
+    side = -1.0 if index == 0 else 1.0
+    return PICKING_ORIGIN + [side * (plane_size[0] + PLANE_GAP) / 2.0, 0.0, 0.0]
+
+
+def circle(centre: Array, radius: float, n: int = 24) -> Array:
+    """Segments (n, 2, 2) of a circle in the plane."""
+    a = np.linspace(0.0, 2 * np.pi, n + 1)
+    pts = centre + radius * np.column_stack([np.cos(a), np.sin(a)])
+    return np.stack([pts[:-1], pts[1:]], axis=1)
+
+
+def faint(colour: tuple[int, int, int]) -> tuple[int, int, int]:
+    return tuple(int(0.45 * c + 0.55 * 90) for c in colour)
+
+
+def legend_html(kinds: tuple[str, ...]) -> str:
+    """The colours of the picks and marks, one swatch each."""
+    items = [(k, kind_colour(k)) for k in kinds] + [("needle", NEEDLE_COLOUR), ("suggestion", (255, 255, 255)), ("truth", TRUTH_COLOUR)]
+    cells = "".join(
+        f"<span style='margin-right:9px;white-space:nowrap'><span style='display:inline-block;width:10px;height:10px;border-radius:5px;"
+        f"background:rgb{c};margin-right:3px'></span>{k}</span>"
+        for k, c in items
+    )
+    return f"<div style='font-size:0.8em;line-height:1.6'>{cells}</div>"
+
+
+def steps_html(current: int) -> str:
+    """The step strip: done steps ticked, the current one highlighted."""
+    cells = []
+    for i, name in enumerate(STEPS):
+        style = "background:#1c7ed6;color:white" if i == current else ("color:#2b8a3e" if i < current else "color:#868e96")
+        mark = "✓ " if i < current else f"{i + 1} "
+        cells.append(f"<span style='padding:1px 5px;border-radius:4px;{style}'>{mark}{name}</span>")
+    return "<div style='font-size:0.82em;line-height:1.8'>" + " → ".join(cells) + "</div>"
+
+
+class Tab:
+    """One client's view of the shared session (module docstring)."""
+
+    def __init__(self, client: viser.ClientHandle, session: PlanningSession, world: World) -> None:
+        self.client = client
+        self.session = session
+        self.world = world
+        self.layout = "2D picking"
+        self.kind = session.kinds[0]
+        self.lock = threading.RLock()
+        self._shown: dict[tuple[int, str], object] = {}
+        self._stage = None
+        self._drag_start: dict[str, Viewport] = {}
+        s = session
+        self.images = self._stage_images()
+        self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
+        client.camera.near, client.camera.far = 5.0, 200000.0
+        self._build_planes(preview=True)
+        self._build_panel()
+        self.set_layout("2D picking")
+        self._build_planes(preview=False)
+        self.refresh(frozenset({"all"}))
+        client.camera.on_update(self._on_camera)
+        self._aspect = None
+
+    # ---- the picking planes ------------------------------------------------------------------
+    def _stage_images(self) -> dict[str, np.ndarray]:
+        s = self.session
+        self._stage = "target" if s.picks is not None else "calibration"
+        return s.target_images if self._stage == "target" else s.calibration_images
+
+    def _size(self, n: str) -> tuple[int, int]:
+        h, w = self.images[n].shape[:2]
+        return int(w), int(h)
+
+    def _build_planes(self, preview: bool) -> None:
+        """The two picking planes; ``preview``: a small texture first, so the X-rays show at once."""
+        self.planes: dict[str, viser.ImageHandle] = getattr(self, "planes", {})
+        for i, n in enumerate(self.session.names):
+            v = self.viewports[n]
+            texture = v.texture(self.images[n]) if not preview else fitted_viewport(self._size(n), PLANE_WIDTH, PREVIEW_WIDTH).texture(self.images[n])
+            if n in self.planes:
+                self.planes[n].image = texture
+                continue
+            handle = self.client.scene.add_image(
+                f"/picking/{n}", texture, v.plane_size[0], v.plane_size[1], format="jpeg", jpeg_quality=88,
+                position=plane_centre(i, v.plane_size), cast_shadow=False, receive_shadow=False,
+            )  # fmt: skip
+            handle.on_click(lambda event, n=n: self._on_plane_click(n, event, None))
+            handle.on_click(modifier="shift")(lambda event, n=n: self._on_plane_click(n, event, 2.0))
+            handle.on_click(modifier="alt")(lambda event, n=n: self._on_plane_click(n, event, 0.5))
+            handle.on_drag("left")(lambda event, n=n: self._on_drag(n, event))
+            self.planes[n] = handle
+
+    def _pixel_of(self, n: str, origin, direction) -> Array | None:
+        i = self.session.names.index(n)
+        v = self.viewports[n]
+        o, d = np.asarray(origin, dtype=np.float64), np.asarray(direction, dtype=np.float64)
+        if abs(d[2]) < 1e-12:
+            return None
+        t = (PICKING_ORIGIN[2] - o[2]) / d[2]
+        local = (o + t * d)[:2] - plane_centre(i, v.plane_size)[:2]
+        return v.pixel_from_local(local[np.newaxis])[0]
+
+    def _on_plane_click(self, n: str, event, zoom: float | None) -> None:
+        px = self._pixel_of(n, event.ray_origin, event.ray_direction)
+        if px is None:
+            return
+        if zoom is not None:
+            with self.lock:
+                self.viewports[n] = self.viewports[n].zoomed(zoom, px)
+                self._draw_plane(n)
+            return
+        self.click(n, px)
+
+    def click(self, n: str, px: npt.ArrayLike) -> None:
+        """A pick at raw pixel ``px`` of view ``n`` with this tab's selected kind; then the next kind."""
+        s = self.session
+        kind = self.kind
+        s.run("pick", lambda: s.pick(n, kind, px))
+        with s.lock:
+            if s.picks is not None and all(s.picks.get(m, kind) is not None for m in s.names):
+                missing = [k for k in s.kinds if any(s.picks.get(m, k) is None for m in s.names)]
+                if missing:
+                    self.set_kind(missing[0])
+            self.refresh(frozenset({"kind"}))
+
+    def _on_drag(self, n: str, event) -> None:
+        with self.lock:
+            if event.phase == "start" or n not in self._drag_start:
+                self._drag_start[n] = self.viewports[n]
+            shift = np.asarray(event.end_position[:2]) - np.asarray(event.start_position[:2])
+            self.viewports[n] = self.viewports[n].panned(shift, start=self._drag_start[n])
+            if event.phase == "end":
+                self._drag_start.pop(n, None)
+            self._draw_plane(n)
+
+    def zoom(self, n: str, action: str) -> None:
+        """The −/fit/+ buttons of one image."""
+        with self.lock:
+            v = self.viewports[n]
+            self.viewports[n] = v.fit() if action == "fit" else v.zoomed(2.0 if action == "+" else 0.5)
+            self._draw_plane(n)
+            if action == "fit":
+                self.fit_camera()
+
+    def _draw_plane(self, n: str) -> None:
+        with self.client.atomic():
+            self.planes[n].image = self.viewports[n].texture(self.images[n])
+            self._draw_marks(n)
+
+    # ---- layout and camera -------------------------------------------------------------------
+    def set_layout(self, layout: str) -> None:
+        self.layout = layout
+        for handle in self._layout_only["2D picking"]:
+            handle.visible = layout == "2D picking"
+        for handle in self._layout_only["3D"]:
+            handle.visible = layout == "3D"
+        if layout == "2D picking":
+            self.fit_camera()
+        else:
+            self.camera_preset("overview")
+
+    def fit_camera(self) -> None:
+        """The tab's camera straight at the two planes, both filling the canvas."""
+        camera = self.client.camera
+        try:
+            aspect = camera.aspect
+        except (AssertionError, ZeroDivisionError):
+            aspect = 1.5
+        v = next(iter(self.viewports.values()))
+        width, height = 2 * v.plane_size[0] + PLANE_GAP, v.plane_size[1]
+        t = np.tan(PICKING_FOV_RAD / 2.0)
+        distance = max(1.03 * height / (2 * t), 1.02 * width / (2 * t * aspect))
+        self._aspect = aspect
+        with self.client.atomic():
+            camera.max_orbit_distance = 1e6
+            camera.min_orbit_distance = 0.01
+            camera.fov = PICKING_FOV_RAD
+            camera.up_direction = (0.0, -1.0, 0.0)
+            camera.position = PICKING_ORIGIN - [0.0, 0.0, distance]
+            camera.look_at = PICKING_ORIGIN
+            # The wheel would zoom both images at once: the planes' own zoom replaces it.
+            camera.min_orbit_distance = distance * 0.999
+            camera.max_orbit_distance = distance * 1.001
+
+    def _on_camera(self, camera) -> None:
+        if self.layout != "2D picking":
+            return
+        try:
+            aspect = camera.aspect
+        except (AssertionError, ZeroDivisionError):
+            return
+        if self._aspect is None or abs(aspect - self._aspect) > 0.02 * self._aspect:
+            self.fit_camera()  # the window was resized
+
+    def camera_preset(self, preset: str) -> None:
+        """The 3D layout's camera: ``overview`` or ``needle`` (down the planned needle)."""
+        camera = self.client.camera
+        world = self.world
+        centre = world.centre()
+        needle = needle_world(self.session)
+        if preset == "needle" and needle is not None:
+            entry, target = self.session.plan.entry_world_mm, self.session.plan.target_world_mm
+            axis = (target - entry) / np.linalg.norm(target - entry)
+            position, look, fov = entry - 250.0 * axis, target, np.radians(40.0)
+            up = -np.cross(axis, [1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else -np.cross(axis, [0.0, 1.0, 0.0])
+        else:
+            sources = np.array([p.source_mm for p in world.placements.values()])
+            detectors = np.array([p.centre_mm for p in world.placements.values()])
+            beam = detectors.mean(0) - sources.mean(0)
+            side = np.cross(beam, [0.0, 1.0, 0.0])
+            position = centre + 1300.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -700.0, 0.0]
+            look, fov = centre, np.radians(50.0)
+            _, wxyz = look_from(position, centre, beam)
+            up = beam / np.linalg.norm(beam) * -1.0
+        with self.client.atomic():
+            camera.min_orbit_distance = 0.01
+            camera.max_orbit_distance = 1e5
+            camera.fov = fov
+            camera.up_direction = up
+            camera.position = position
+            camera.look_at = look
+
+    def set_kind(self, kind: str) -> None:
+        self.kind = kind
+        if self.gui_kind.value != kind:
+            self.gui_kind.value = kind
+
+    # ---- the panel ---------------------------------------------------------------------------
+    def _button(self, label: str, action: str, callback, **kwargs) -> viser.GuiButtonHandle:
+        """A button for a session action, with its error line under it."""
+        gui = self.client.gui
+        button = gui.add_button(label, **kwargs)
+        self._errors[action] = gui.add_markdown("")
+        self._actions[action] = button
+        button.on_click(lambda _: callback())
+        return button
+
+    def _build_panel(self) -> None:
+        s, gui = self.session, self.client.gui
+        self._errors: dict[str, viser.GuiMarkdownHandle] = {}
+        self._actions: dict[str, viser.GuiButtonHandle] = {}
+        case = s.case
+        gui.add_markdown(f"**planner3d** · {case.title or case.name}")
+        self.gui_steps = gui.add_html(steps_html(0))
+        self.gui_next = gui.add_markdown("")
+        layout = gui.add_button_group("Layout", ("2D picking", "3D"))
+        layout.on_click(lambda _: self._guard(lambda: self.set_layout(layout.value)))
+        self._layout_only = {"2D picking": [], "3D": []}
+        for n in s.names:
+            zoom = gui.add_button_group(f"{n} zoom", ("−", "fit", "+"), hint="shift+click zooms in, alt+click out, drag pans")
+            zoom.on_click(lambda _, n=n, z=zoom: self._guard(lambda: self.zoom(n, z.value)))
+            self._layout_only["2D picking"].append(zoom)
+        presets = gui.add_button_group("Camera", ("overview", "needle"))
+        presets.on_click(lambda _: self._guard(lambda: self.camera_preset(presets.value)))
+        layers = [gui.add_checkbox(label, True) for label in ("Show the arm", "Show the calibration volume", "Show rays")]
+        for box in layers:
+            box.on_update(lambda _: self._guard(lambda: self.world.set_layers(*(b.value for b in layers))))
+        self._layout_only["3D"] += [presets, *layers]
+        self.gui_legend = gui.add_html(legend_html(s.kinds))
+
+        with gui.add_folder("1 · Calibrate", expand_by_default=True) as self.folder_calibrate:
+            gui.add_markdown("Calibration images: " + ", ".join(f"`{case.image_path(n, 'calibration').name}`" for n in s.names))
+            for n in s.names:
+                upload = gui.add_upload_button(f"Upload {n} calibration image", hint="a raster image or DICOM file; written as a new case")
+                upload.on_upload(lambda _, n=n, b=upload: self._upload(n, b))
+            self._errors["upload"] = gui.add_markdown("")
+            self._button("Calibrate", "calibrate", lambda: s.run("calibrate", s.calibrate), icon=viser.Icon.TARGET)
+            self.gui_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+            self.gui_report = gui.add_markdown("")
+            self.gui_residuals = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="residuals (x50)", visible=False)
+            self._button("Proceed to targeting", "proceed", lambda: s.run("proceed", s.proceed), icon=viser.Icon.ARROW_RIGHT)
+        with gui.add_folder("2 · Pick", expand_by_default=True):
+            self.gui_kind = gui.add_dropdown("Pick", s.kinds, initial_value=self.kind)
+            self.gui_kind.on_update(lambda _: self._guard(lambda: self._kind_chosen()))
+            self._errors["pick"] = gui.add_markdown("")
+            self.gui_snap_curve = gui.add_checkbox("Snap to the epipolar curve", s.snap_curve, hint="when no image feature is found under the click")
+            self.gui_snap_feature = gui.add_checkbox("Snap to the image feature", s.snap_feature, hint="marker blob, washer ring, calyx")
+            for box in (self.gui_snap_curve, self.gui_snap_feature):
+                box.on_update(lambda _: s.run("pick", lambda: s.set_snaps(self.gui_snap_curve.value, self.gui_snap_feature.value)))
+            self._button("Auto-label wrist markers", "auto_label", lambda: s.run("auto_label", s.label_markers))
+            self._button("Accept suggestion", "accept_suggestion", lambda: s.run("accept_suggestion", lambda: s.accept_suggestion(self.kind)))
+            self._button("Confirm moved picks", "confirm", lambda: s.run("confirm", s.confirm), hint="the snaps moved a pick far from the click")
+            self._button("Undo", "undo", lambda: s.run("undo", s.undo), icon=viser.Icon.ARROW_BACK_UP)
+            self._button("Remove selected pick", "remove", lambda: s.run("remove", lambda: s.remove(self.kind)))
+            self.gui_loupe = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="loupe: the selected pick in both images (x4)", visible=False)
+            self.gui_picks = gui.add_markdown("")
+            gui.add_markdown("Joint angles at imaging, as the LCD read them (°)")
+            self.gui_theta = [gui.add_text(f"θ{i + 1}", f"{v:g}") for i, v in enumerate(s.theta_imaging)]
+            self._button("Submit angles", "angles", lambda: s.run("angles", lambda: s.set_joint_angles([h.value for h in self.gui_theta])))
+            self._button("Take angles from the live arm", "capture", lambda: s.run("capture", s.capture_imaging_angles))
+            self._button("Save picks and angles as a new case", "save", lambda: s.run("save", s.save_case))
+            self.gui_saved = gui.add_markdown("")
+        with gui.add_folder("3 · Plan", expand_by_default=True):
+            self.gui_plan = gui.add_markdown("No plan yet.")
+        with gui.add_folder("4 · Set the arm", expand_by_default=False):
+            self.gui_dial = gui.add_html("")
+        with gui.add_folder("5 · Verify", expand_by_default=False):
+            self._button("Verify (verify images)", "verify", lambda: s.run("verify", s.verify))
+            self.gui_verify = gui.add_markdown("")
+        with gui.add_folder("Rehearsal", expand_by_default=s.rehearsal):
+            self.gui_trainee = gui.add_text("Trainee", s.trainee)
+            self._button("Start attempt", "start_attempt", lambda: s.run("start_attempt", lambda: s.start_attempt(self.gui_trainee.value)))
+            self._button("Score attempt", "score", lambda: s.run("score", lambda: s.score(self.gui_trainee.value)))
+            self.gui_score = gui.add_markdown("" if s.history is not None else "This case has no ground truth: no rehearsal.")
+            self.gui_history = gui.add_uplot(
+                (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
+                (viser.uplot.Series(label="attempt"), viser.uplot.Series(label="target miss mm", stroke="red", width=2),
+                 viser.uplot.Series(label="entry miss mm", stroke="green", width=2)),
+                title="attempts (mm)", aspect=1.6, visible=False,
+            )  # fmt: skip
+
+    def _guard(self, action) -> None:
+        """A tab-only action (layout, zoom, camera): a failure is written under the pick selector, never raised."""
+        try:
+            action()
+        except Exception as exc:  # noqa: BLE001 - a drawing failure must not kill the callback thread silently
+            self.session.errors["pick"] = f"{type(exc).__name__}: {exc}"
+            self.refresh(frozenset({"errors"}))
+
+    def _kind_chosen(self) -> None:
+        self.kind = self.gui_kind.value
+        self.refresh(frozenset({"kind"}))
+
+    def _upload(self, n: str, button) -> None:
+        from planner3d.io.images import read_image_bytes
+
+        s = self.session
+        s.run("upload", lambda: s.upload_calibration_image(n, read_image_bytes(button.value.content, button.value.name)[0]))
+
+    def _set(self, handle, attribute: str, value) -> None:
+        """Set a GUI property only when it changes (every set is a websocket message)."""
+        key = (id(handle), attribute)
+        if self._shown.get(key, object()) != value:
+            self._shown[key] = value
+            setattr(handle, attribute, value)
+
+    # ---- redraw ------------------------------------------------------------------------------
+    def refresh(self, changed: frozenset[str]) -> None:
+        """Draw the session's state in this tab (panel always; images when they changed)."""
+        s = self.session
+        with s.lock, self.lock, self.client.atomic():
+            if self._stage != ("target" if s.picks is not None else "calibration"):
+                self.images = self._stage_images()
+                self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
+                self._build_planes(preview=False)
+            self._refresh_panel()
+            if changed & {"all", "picks", "plan", "kind", "rehearsal", "images", "calibration"}:
+                for n in s.names:
+                    self._draw_marks(n)
+                self._draw_loupe()
+
+    def _refresh_panel(self) -> None:
+        s = self.session
+        self._set(self.gui_steps, "content", steps_html(s.step()))
+        self._set(self.gui_next, "content", "**Next:** " + s.next_instruction(self.kind))
+        for action, button in self._actions.items():
+            reason = s.why_not(action, self.kind)
+            self._set(button, "disabled", reason is not None)
+            self._set(button, "hint", reason)
+        for action, line in self._errors.items():
+            error = s.errors.get(action, "")
+            self._set(line, "content", f"<span style='color:#e03131'>⚠ {error}</span>" if error else "")
+        progress = s.progress
+        self._set(self.gui_progress, "visible", progress is not None)
+        if progress is not None:
+            self._set(self.gui_progress, "value", round(100.0 * progress[1], 1))
+        c = s.calibration
+        self._set(self.gui_report, "content", report_markdown(c) if c is not None else "")
+        if c is not None and not self.gui_residuals.visible:
+            self.gui_residuals.image = residual_picture(s.case, c)
+            self.gui_residuals.visible = True
+        self._set(self.gui_snap_curve, "value", s.snap_curve)
+        self._set(self.gui_snap_feature, "value", s.snap_feature)
+        for handle, value in zip(self.gui_theta, s.theta_imaging):
+            if "angles" not in s.errors:
+                self._set(handle, "value", f"{value:g}")
+        self._set(self.gui_picks, "content", self._picks_markdown())
+        verdict = s.verdict()
+        self._set(self.gui_plan, "content", plan_markdown(s.plan, verdict, s.digits()))
+        self._set(self.gui_dial, "content", self._dial_html())
+        self._set(self.gui_saved, "content", s.messages.get("save", ""))
+        v = s.verification
+        from planner3d.workflow.verify import verification_table
+
+        self._set(self.gui_verify, "content", "" if v is None else "```\n" + verification_table(v, s.case.joint_step_deg) + "\n```")
+        self._refresh_rehearsal()
+
+    def _picks_markdown(self) -> str:
+        s = self.session
+        if s.picks is None:
+            return ""
+        lines = []
+        for p in s.picks.picks():
+            moved = float(np.linalg.norm(p.point_px - np.array(p.clicked_px)))
+            snaps = ([p.feature] if p.feature and p.use_feature else []) + ([f"curve {p.curve_distance_px:.1f} px"] if p.curve_px is not None else [])
+            warn = " **⚠ " + s.unconfirmed[(p.view, p.kind)] + "**" if (p.view, p.kind) in s.unconfirmed else (f" · moved {moved:.1f} px" if moved > 0.05 else "")
+            lines.append(f"- {p.view} **{p.kind}** ({p.point_px[0]:.1f}, {p.point_px[1]:.1f}) {' · '.join(snaps)}{warn}")
+        return "\n".join(lines)
+
+    def _dial_html(self) -> str:
+        s = self.session
+        plan = s.plan
+        target = None if plan is None else dial_angles_deg(plan)
+        reading = s.live_reading
+        current = reading.theta_deg if reading is not None and reading.is_live else None
+        if reading is None:
+            status = "Dial each joint until the LCD shows its number (no live arm connected)."
+        else:
+            status = f"live · {reading.port}" if reading.is_live else f"{reading.status.value}: {reading.message}"
+        step = s.live_step_deg if s.live_step_deg is not None else np.asarray(s.case.joint_step_deg)
+        return joint_table_html(target, current, step, status, s.digits())
+
+    def _refresh_rehearsal(self) -> None:
+        s = self.session
+        attempt = s.last_attempt
+        if s.history is None:
+            return
+        self._set(self.gui_score, "content", score_markdown(attempt.score) if attempt is not None else ("Attempt running: pick, then **Score attempt**." if s.rehearsal else ""))
+        attempts = s.attempts()
+        if len(attempts) >= 1:
+            x = np.arange(1, len(attempts) + 1, dtype=np.float64)
+            data = (x, np.array([a.score.target_miss_mm for a in attempts]), np.array([a.score.entry_miss_mm for a in attempts]))
+            key = tuple(a.id for a in attempts)
+            if self._shown.get((id(self.gui_history), "data")) != key:
+                self._shown[(id(self.gui_history), "data")] = key
+                self.gui_history.data = data
+            self._set(self.gui_history, "visible", True)
+
+    # ---- marks on the picking planes ---------------------------------------------------------
+    def _draw_marks(self, n: str) -> None:
+        """Everything drawn on view ``n``'s picking plane (module docstring), in its viewport."""
+        s = self.session
+        root = f"/picking/{n}/marks"
+        self.client.scene.remove_by_name(root)
+        picks = s.picks
+        if picks is None:
+            return
+        v = self.viewports[n]
+        sc = self.client.scene
+        other = picks.other(n)
+        rings, ring_colours = [], []
+        for p in (p for p in picks.picks() if p.view == n):
+            if not v.inside(p.point_px[np.newaxis])[0]:
+                continue
+            at = v.local_from_pixel(p.point_px[np.newaxis])[0]
+            colour = kind_colour(p.kind)
+            rings.append(circle(at, RING_RADIUS))
+            ring_colours += [colour] * len(rings[-1])
+            text = p.kind
+            if (n, p.kind) in s.unconfirmed:
+                clicked = v.local_from_pixel(np.array([p.clicked_px]))[0]
+                self._segments(f"{root}/moved_{p.kind}", np.array([[at, clicked]]), (255, 255, 255), 1.5)
+                text += f" · moved {np.linalg.norm(p.point_px - np.array(p.clicked_px)):.0f} px?"
+            sx, sy, anchor = LABEL_ANCHORS.get(p.kind, (1.0, -1.0, "bottom-left"))
+            label_at = (*(at + 0.8 * RING_RADIUS * np.array([sx, sy])), -1.0)
+            sc.add_label(f"{root}/label_{p.kind}", text, position=label_at, anchor=anchor, font_screen_scale=0.85)
+        if rings:
+            segments = np.concatenate(rings)
+            self._segments(f"{root}/rings", segments, np.repeat(np.array(ring_colours, dtype=np.uint8)[:, np.newaxis], 2, axis=1), 2.5)
+        for kind in s.kinds:
+            if picks.get(other, kind) is None:
+                continue
+            active = kind == self.kind
+            if not active and picks.get(n, kind) is None:
+                continue
+            curve = picks.curve(n, kind)
+            if curve is not None and len(curve) > 1:
+                colour = kind_colour(kind) if active else faint(kind_colour(kind))
+                self._polyline(f"{root}/curve_{kind}", v, curve, colour, 2.5 if active else 1.0)
+        suggestion = s.suggestion_for(self.kind)
+        if suggestion is not None and suggestion[0] == n and v.inside(np.array([suggestion[1].point_px]))[0]:
+            at = v.local_from_pixel(np.array([suggestion[1].point_px]))[0]
+            r = RING_RADIUS
+            self._segments(f"{root}/suggestion", np.array([[at - [r, 0], at + [r, 0]], [at - [0, r], at + [0, r]]]), (255, 255, 255), 1.5)
+        needle = needle_world(s)
+        if needle is not None:
+            line = np.linspace(needle[0], needle[1], 40)
+            self._polyline(f"{root}/needle", v, s.calibration.views[n].project_raw(line), NEEDLE_COLOUR, 2.0)
+        truth = s.case.ground_truth
+        if s.revealed and truth is not None and n in truth.views:
+            vt = truth.views[n]
+            for k in ("entry", "target"):
+                px = np.asarray(getattr(vt, f"{k}_px"), dtype=np.float64)
+                if v.inside(px[np.newaxis])[0]:
+                    at = v.local_from_pixel(px[np.newaxis])[0]
+                    r = RING_RADIUS * 1.4
+                    self._segments(f"{root}/truth_{k}", np.array([[at - [r, r], at + [r, r]], [at - [r, -r], at + [r, -r]]]), TRUTH_COLOUR, 2.0)
+                    label_at = (*(at + [r, -r]), -1.0)
+                    sc.add_label(f"{root}/truth_label_{k}", f"true {k}", position=label_at, anchor="bottom-left", font_screen_scale=0.8)
+
+    def _segments(self, name: str, segments_local: Array, colours, thickness: float) -> None:
+        """Segments (N, 2, 2) in plane-local units, drawn just in front of their plane (``name`` is under the plane's node)."""
+        lift = np.full(segments_local.shape[:2] + (1,), -0.5)
+        self.client.scene.add_line_segments(name, np.concatenate([segments_local, lift], axis=2), colours, thickness=thickness, thickness_units="screen")
+
+    def _polyline(self, name: str, v: Viewport, pixels: Array, colour, thickness: float) -> None:
+        """A polyline (M, 2) in raw px, its segments on the plane only."""
+        keep = v.inside(pixels, margin=0.0)
+        local = v.local_from_pixel(pixels)
+        segments = np.stack([local[:-1], local[1:]], axis=1)[keep[:-1] & keep[1:]]
+        if len(segments):
+            self._segments(name, segments, colour, thickness)
+
+    def _draw_loupe(self) -> None:
+        """The selected kind's picks magnified (x4) with a crosshair, both views side by side."""
+        s = self.session
+        if s.picks is None:
+            self._set(self.gui_loupe, "visible", False)
+            return
+        tiles = []
+        for n in s.names:
+            pick = s.picks.get(n, self.kind)
+            h = LOUPE_HALF_PX
+            tile = np.zeros((2 * h * LOUPE_SCALE, 2 * h * LOUPE_SCALE, 3), np.uint8)
+            if pick is not None:
+                centre = pick.point_px
+                cut = Viewport(self._size(n), (2.0 * h, 2.0 * h), 2 * h * LOUPE_SCALE, (float(centre[0]), float(centre[1])))
+                cut = Viewport(cut.image_size, cut.plane_size, cut.texture_width, cut.centre_px, zoom=max(cut.image_size) / (2.0 * h))
+                tile = cut.texture(self.images[n]).copy()
+                mid = h * LOUPE_SCALE
+                colour = np.array(kind_colour(self.kind), np.uint8)
+                tile[mid, :][::2] = colour
+                tile[:, mid][::2] = colour
+                clicked = (np.array(pick.clicked_px) - centre) * LOUPE_SCALE + mid
+                cx, cy = np.round(clicked).astype(int)
+                if 0 <= cx < tile.shape[1] and 0 <= cy < tile.shape[0]:
+                    tile[max(cy - 2, 0) : cy + 3, max(cx - 2, 0) : cx + 3] = 255
+            tiles.append(tile)
+            tiles.append(np.full((tile.shape[0], 4, 3), 60, np.uint8))
+        self.gui_loupe.image = np.concatenate(tiles[:-1], axis=1)
+        self._set(self.gui_loupe, "visible", True)

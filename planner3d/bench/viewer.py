@@ -55,7 +55,7 @@ def run(quick: bool = False) -> int:
                 figures["pick -> curve"], figures["whole pick (snap, plan, draw)"] = measure_picks(viewer, 10 if quick else 40)
         finally:
             viewer.stop()
-    print(f"planner3d bench viewer: {case.name} ({case.title}); tabs open: {len(viewer.tabs)}")
+    print(f"planner3d bench viewer: {case.name} ({case.title}), server side unless said")
     for name, times in figures.items():
         print(_line(name, times) if times else f"  {name:<28} not measured (no {CHROMIUM})")
     return 0
@@ -113,7 +113,7 @@ def measure_picks(viewer, repeats: int) -> tuple[list[float], list[float]]:
     marks: dict[str, float] = {}
 
     def listener(changed: frozenset[str]) -> None:
-        if "picks" in changed and "first" not in marks:
+        if any(c.startswith("kind:") for c in changed) and "first" not in marks:
             marks["first"] = time.perf_counter()
 
     session.subscribe(listener)

@@ -112,6 +112,7 @@ class PickSession:
         self._picks: dict[tuple[str, str], Pick] = {}
         self._undo: list[dict[tuple[str, str], Pick]] = []
         self._points_cache: tuple[dict, dict[str, Array]] | None = None
+        self._curves: dict[tuple, Array] = {}
 
     # ---- picks -------------------------------------------------------------------------------
     def other(self, view: str) -> str:
@@ -205,7 +206,12 @@ class PickSession:
         source = self._picks.get((self.other(view_to), kind))
         if source is None:
             return None
-        return epipolar_curve_of_pick(self.views[source.view], self.views[view_to], source.point_px, self.image_size(view_to), samples)
+        key = (view_to, kind, samples, tuple(source.point_px))
+        if key not in self._curves:  # a curve changes only with its source pick
+            if len(self._curves) > 256:
+                self._curves.clear()
+            self._curves[key] = epipolar_curve_of_pick(self.views[source.view], self.views[view_to], source.point_px, self.image_size(view_to), samples)
+        return self._curves[key]
 
     def suggestion(self, view_to: str, kind: str) -> CurveMatch | None:
         """The patch-match suggestion for ``kind`` along its curve in ``view_to`` (None: no curve or no match)."""

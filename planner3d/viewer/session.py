@@ -155,6 +155,13 @@ class PlanningSession:
         self.live_reading: Reading | None = None
         self.live_step_deg: Array | None = None
         self._listeners: list[Listener] = []
+        self.version = 0
+        self._suggestions: dict[str, tuple[int, object]] = {}
+        # What Proceed needs and calibration does not (marker candidates, the recorded picks'
+        # feature snaps) starts at once in the background: Proceed then only assembles it.
+        self._snap_cache: dict[tuple, object] = {}
+        self._prepared = threading.Thread(target=self._prepare_targeting, name="prepare-targeting", daemon=True)
+        self._prepared.start()
 
     # ---- listeners ---------------------------------------------------------------------------
     def subscribe(self, listener: Listener) -> None:
@@ -162,6 +169,7 @@ class PlanningSession:
         self._listeners.append(listener)
 
     def _changed(self, *parts: str) -> None:
+        self.version += 1
         for listener in list(self._listeners):
             listener(frozenset(parts))
 
@@ -331,6 +339,30 @@ class PlanningSession:
             self.plan = None
             self._changed("calibration", "images", "picks", "plan", "steps")
 
+    def _prepare_targeting(self) -> None:
+        """Marker candidates of both target images and the feature snaps of the recorded picks (background thread)."""
+        if len(self.target_images) != 2:
+            return
+        try:
+            candidates = {
+                n: marker_candidates_of(self.case, self.target_images[n], self.markers, str(self.case.image_path(n, "target"))) for n in self.names
+            }
+        except PlannerError as exc:
+            self._prepare_error = exc
+            return
+        self.marker_candidates = candidates
+        for n, selection in (self.case.selections or {}).items():
+            clicks = {**selection.wrist_markers, **{k: getattr(selection, k) for k in ("entry", "target") if getattr(selection, k) is not None}}
+            for kind, click in clicks.items():
+                self._snap(n, kind, np.asarray(click, dtype=np.float64))
+
+    def _snap(self, view: str, kind: str, click: Array):
+        """``feature_snap`` of one click, remembered (the same click snaps the same way)."""
+        key = (view, kind, float(click[0]), float(click[1]))
+        if key not in self._snap_cache:
+            self._snap_cache[key] = feature_snap(self.target_images[view], self.marker_candidates[view], kind, click)
+        return self._snap_cache[key]
+
     def proceed(self) -> PickSession:
         """To targeting: marker candidates, the pick session (with the case's picks unless rehearsing), the plan."""
         with self.lock:
@@ -340,9 +372,9 @@ class PlanningSession:
             self.progress = ("finding the wrist-marker candidates", 0.1)
             self._changed("progress")
             try:
-                self.marker_candidates = {
-                    n: marker_candidates_of(self.case, self.target_images[n], self.markers, str(self.case.image_path(n, "target"))) for n in self.names
-                }
+                self._prepared.join()
+                if getattr(self, "_prepare_error", None) is not None:
+                    raise self._prepare_error
                 self.progress = ("loading the picks", 0.5)
                 self._changed("progress")
                 self.picks = PickSession(self.calibration.views, self.target_images, tuple(self.markers.ids), self._feature_snapper(), self.snap_curve)
@@ -359,10 +391,9 @@ class PlanningSession:
 
     def _feature_snapper(self):
         """The planner's feature snap (``workflow.plan.feature_snap``) as the pick session's snapper."""
-        images, candidates = self.target_images, self.marker_candidates
 
         def snapper(view: str, click: Array, kind: str) -> tuple[Array, str] | None:
-            result = feature_snap(images[view], candidates[view], kind, click)
+            result = self._snap(view, kind, click)
             return None if result.feature == "none" else (np.array(result.point_px), result.feature)
 
         return snapper if self.snap_feature else None
@@ -395,7 +426,7 @@ class PlanningSession:
                 raise PlannerError(f"the click at {px} is not on the image")
             before = self.picks.get(view, kind)
             self.picks.pick(view, kind, px, snap_feature=False)
-            self._changed("picks")
+            self._changed(f"kind:{kind}")  # the pick and its curve drawn at once
             pick = self.picks.refine_feature(view, kind)
             swapped = self._swap_marker_labels(view, kind, before)
             self._check_moved(view, kind)
@@ -464,11 +495,17 @@ class PlanningSession:
         """The patch-match suggestion (view, CurveMatch) for ``kind`` where it is picked in one view only, or None."""
         if self.picks is None:
             return None
+        cached = self._suggestions.get(kind)
+        if cached is not None and cached[0] == self.version:
+            return cached[1]
+        found = None
         for n in self.names:
             if self.picks.get(n, kind) is None and self.picks.get(self.picks.other(n), kind) is not None:
                 match = self.picks.suggestion(n, kind)
-                return None if match is None else (n, match)
-        return None
+                found = None if match is None else (n, match)
+                break
+        self._suggestions[kind] = (self.version, found)
+        return found
 
     def accept_suggestion(self, kind: str) -> None:
         """Take the patch-match suggestion as a click in the view that lacks ``kind`` (then snapped as a click)."""

@@ -67,7 +67,7 @@ def circle(centre: Array, radius: float, n: int = 24) -> Array:
 
 
 def faint(colour: tuple[int, int, int]) -> tuple[int, int, int]:
-    return tuple(int(0.45 * c + 0.55 * 90) for c in colour)
+    return tuple(int(0.35 * c + 0.65 * 70) for c in colour)
 
 
 def legend_html(kinds: tuple[str, ...]) -> str:
@@ -398,6 +398,11 @@ class Tab:
                 self.images = self._stage_images()
                 self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
                 self._build_planes(preview=False)
+            first_draw = tuple(c.split(":", 1)[1] for c in changed if c.startswith("kind:"))
+            if first_draw:  # a pick's curve, at once; the rest follows with the pick's next announcement
+                for n in s.names:
+                    self._draw_marks(n, first_draw)
+                return
             self._refresh_panel()
             if changed & {"all", "picks", "plan", "kind", "rehearsal", "images", "calibration"}:
                 for n in s.names:
@@ -482,46 +487,43 @@ class Tab:
             self._set(self.gui_history, "visible", True)
 
     # ---- marks on the picking planes ---------------------------------------------------------
-    def _draw_marks(self, n: str) -> None:
-        """Everything drawn on view ``n``'s picking plane (module docstring), in its viewport."""
+    def _draw_marks(self, n: str, kinds: tuple[str, ...] | None = None) -> None:
+        """What is drawn on view ``n``'s picking plane (module docstring), in its viewport: the
+        marks of ``kinds`` only (a pick's first redraw), or everything (None)."""
         s = self.session
         root = f"/picking/{n}/marks"
-        self.client.scene.remove_by_name(root)
+        sc = self.client.scene
         picks = s.picks
+        if kinds is None:
+            sc.remove_by_name(root)
         if picks is None:
             return
         v = self.viewports[n]
-        sc = self.client.scene
         other = picks.other(n)
-        rings, ring_colours = [], []
-        for p in (p for p in picks.picks() if p.view == n):
-            if not v.inside(p.point_px[np.newaxis])[0]:
-                continue
-            at = v.local_from_pixel(p.point_px[np.newaxis])[0]
-            colour = kind_colour(p.kind)
-            rings.append(circle(at, RING_RADIUS))
-            ring_colours += [colour] * len(rings[-1])
-            text = p.kind
-            if (n, p.kind) in s.unconfirmed:
-                clicked = v.local_from_pixel(np.array([p.clicked_px]))[0]
-                self._segments(f"{root}/moved_{p.kind}", np.array([[at, clicked]]), (255, 255, 255), 1.5)
-                text += f" · moved {np.linalg.norm(p.point_px - np.array(p.clicked_px)):.0f} px?"
-            sx, sy, anchor = LABEL_ANCHORS.get(p.kind, (1.0, -1.0, "bottom-left"))
-            label_at = (*(at + 0.8 * RING_RADIUS * np.array([sx, sy])), -1.0)
-            sc.add_label(f"{root}/label_{p.kind}", text, position=label_at, anchor=anchor, font_screen_scale=0.85)
-        if rings:
-            segments = np.concatenate(rings)
-            self._segments(f"{root}/rings", segments, np.repeat(np.array(ring_colours, dtype=np.uint8)[:, np.newaxis], 2, axis=1), 2.5)
-        for kind in s.kinds:
-            if picks.get(other, kind) is None:
-                continue
+        for kind in kinds or s.kinds:
+            base = f"{root}/{kind}"
+            if kinds is not None:
+                sc.remove_by_name(base)
+            p = picks.get(n, kind)
+            if p is not None and v.inside(p.point_px[np.newaxis])[0]:
+                at = v.local_from_pixel(p.point_px[np.newaxis])[0]
+                self._segments(f"{base}/ring", circle(at, RING_RADIUS), kind_colour(kind), 2.5)
+                text = kind
+                if (n, kind) in s.unconfirmed:
+                    clicked = v.local_from_pixel(np.array([p.clicked_px]))[0]
+                    self._segments(f"{base}/moved", np.array([[at, clicked]]), (255, 255, 255), 1.5)
+                    text += f" · moved {np.linalg.norm(p.point_px - np.array(p.clicked_px)):.0f} px?"
+                sx, sy, anchor = LABEL_ANCHORS.get(kind, (1.0, -1.0, "bottom-left"))
+                label_at = (*(at + 0.8 * RING_RADIUS * np.array([sx, sy])), -1.0)
+                sc.add_label(f"{base}/label", text, position=label_at, anchor=anchor, font_screen_scale=0.85)
             active = kind == self.kind
-            if not active and picks.get(n, kind) is None:
-                continue
-            curve = picks.curve(n, kind)
-            if curve is not None and len(curve) > 1:
-                colour = kind_colour(kind) if active else faint(kind_colour(kind))
-                self._polyline(f"{root}/curve_{kind}", v, curve, colour, 2.5 if active else 1.0)
+            if picks.get(other, kind) is not None and (active or p is not None):
+                curve = picks.curve(n, kind)
+                if curve is not None and len(curve) > 1:
+                    colour = kind_colour(kind) if active else faint(kind_colour(kind))
+                    self._polyline(f"{base}/curve", v, curve, colour, 2.5 if active else 1.0)
+        if kinds is not None:
+            return
         suggestion = s.suggestion_for(self.kind)
         if suggestion is not None and suggestion[0] == n and v.inside(np.array([suggestion[1].point_px]))[0]:
             at = v.local_from_pixel(np.array([suggestion[1].point_px]))[0]

@@ -76,7 +76,9 @@ class World:
         return 0.5 * (sources.mean(0) + detectors.mean(0))
 
     def draw(self, changed: frozenset[str]) -> None:
-        """Redraw the parts a session change touched."""
+        """Redraw the parts a session change touched (a pick's first announcement is the picking layout's alone)."""
+        if all(c.startswith("kind:") for c in changed):
+            return
         with self.server.atomic():
             if changed & {"calibration", "images"}:
                 self._place_views()

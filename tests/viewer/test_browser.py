@@ -1,0 +1,240 @@
+"""End to end in a real browser: Debian's chromium driven by Playwright, against a live viewer.
+
+Everything by clicks: the panel's buttons by their labels, the images by computing where a pixel
+appears on the canvas from the tab's own camera (``client.camera``) and the picking plane's
+placement. The oracle for the clicks is the simulator's ground truth (true pixels); the server's
+log (its stderr) must stay free of tracebacks. Screenshots of each step go to tests/artifacts/.
+"""
+
+from __future__ import annotations
+
+import io
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from playwright import sync_api
+
+from planner3d.io.case import load_case
+from planner3d.viewer.app import PlannerViewer
+from planner3d.viewer.placement import screen_from_world
+from planner3d.viewer.tab import plane_centre
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+    "--disable-sync", "--no-first-run", "--enable-unsafe-swiftshader",
+]  # fmt: skip
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+
+
+class Tee(io.TextIOBase):
+    """stderr kept as well as shown: the server's log."""
+
+    def __init__(self, stream) -> None:
+        self.stream, self.text = stream, io.StringIO()
+
+    def write(self, s: str) -> int:
+        self.text.write(s)
+        return self.stream.write(s)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+def wait_until(condition, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def log():
+    tee = Tee(sys.stderr)
+    sys.stderr = tee
+    yield tee
+    sys.stderr = tee.stream
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: .ci/install installs Debian's chromium for this test")
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_api.sync_playwright() as playwright:
+        b = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def viewer(case_folder, tmp_path_factory, log):
+    """A trainee's copy (ground truth, no picks) of rep1-run2, whose eight marker blobs are all detected."""
+    v = PlannerViewer(load_case(case_folder.parent / "rep1-run2-trainee"), port=8660, history_path=tmp_path_factory.mktemp("db") / "r.sqlite")
+    yield v
+    v.stop()
+
+
+def open_tab(browser, viewer, known: set[int]):
+    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+    page.goto(viewer.url)
+    tab = wait_until(lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 30.0, "the tab's websocket connection")
+    known.add(tab.client.client_id)
+    page.get_by_text("1 · Calibrate").first.wait_for(timeout=30000)
+    return page, tab
+
+
+def press(page, label: str) -> None:
+    page.get_by_role("button", name=label, exact=True).first.click(timeout=20000)
+
+
+def shot(page, name: str) -> None:
+    time.sleep(0.6)
+    page.screenshot(path=str(ARTIFACTS / f"viewer_{name}.png"))
+
+
+def click_pixel(page, tab, view: str, pixel) -> None:
+    """Click where raw pixel ``pixel`` of ``view`` shows on this tab's canvas."""
+    camera = tab.client.camera
+    i = tab.session.names.index(view)
+    v = tab.viewports[view]
+    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
+    X = plane_centre(i, v.plane_size) + [local[0], local[1], 0.0]
+    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
+    box = page.locator("canvas").first.bounding_box()
+    assert 0.0 < sx < 1.0 and 0.0 < sy < 1.0, (sx, sy)
+    page.mouse.click(box["x"] + sx * box["width"], box["y"] + sy * box["height"])
+
+
+def camera_settled(tab) -> bool:
+    """The tab's echoed camera looks at the picking planes (the layout reached the browser)."""
+    from planner3d.viewer.tab import PICKING_ORIGIN
+
+    try:
+        return np.linalg.norm(tab.client.camera.look_at - PICKING_ORIGIN) < 1.0 and abs(tab.client.camera.position[2] - PICKING_ORIGIN[2]) > 100
+    except AssertionError:
+        return False
+
+
+def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser, viewer, log):
+    known: set[int] = set()
+    page, tab = open_tab(browser, viewer, known)
+    s = viewer.session
+    truth = s.case.ground_truth
+    shot(page, "1_opened")
+    press(page, "Calibrate")
+    wait_until(lambda: s.calibration is not None, 120.0, "the calibration")
+    page.get_by_text("PASS").first.wait_for(timeout=30000)
+    shot(page, "2_calibrated")
+    press(page, "Proceed to targeting")
+    wait_until(lambda: s.picks is not None, 60.0, "targeting")
+    press(page, "Auto-label wrist markers")
+    wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 30.0, "the wrist markers labelled")
+    shot(page, "3_auto_labelled")
+    wait_until(lambda: camera_settled(tab), 15.0, "the picking camera")
+    for kind in ("entry", "target"):
+        for n in s.names:
+            tab.set_kind(kind)
+            count = s.picks.pick_count
+            click_pixel(page, tab, n, getattr(truth.views[n], f"{kind}_px"))
+            wait_until(lambda: s.picks.pick_count > count, 20.0, f"the {kind} click in {n}")
+            got = s.picks.get(n, kind).clicked_px
+            assert np.linalg.norm(np.array(got) - getattr(truth.views[n], f"{kind}_px")) < 2.0, (kind, n, got)
+            if kind == "entry" and n == s.names[0]:
+                shot(page, "4_entry_in_one_view_curve_in_the_other")
+    if s.unconfirmed:
+        press(page, "Confirm moved picks")
+    page.get_by_text("Insertion depth").first.wait_for(timeout=30000)
+    wait_until(lambda: s.plan is not None, 10.0, "the plan")
+    shot(page, "5_plan_shown")
+    # Rehearsal: score, the truth shown; the next attempt hides it again.
+    page.get_by_role("textbox").first.wait_for()
+    press(page, "Score attempt")
+    wait_until(lambda: s.revealed, 20.0, "the score")
+    page.get_by_text("target miss").first.wait_for(timeout=20000)
+    wait_until(lambda: tab.client.scene.get_handle_by_name(f"/picking/{s.names[0]}/marks/truth_target") is not None, 10.0, "the truth drawn")
+    shot(page, "6_scored_truth_shown")
+    press(page, "Start attempt")
+    wait_until(lambda: not s.revealed, 20.0, "the next attempt")
+    time.sleep(0.5)
+    assert tab.client.scene.get_handle_by_name(f"/picking/{s.names[0]}/marks/truth_target") is None
+    assert viewer.server.scene.get_handle_by_name("/truth/target") is None
+    shot(page, "7_next_attempt_truth_hidden")
+    assert "Traceback" not in log.text.getvalue()
+    page.close()
+
+
+def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, viewer, log):
+    s = viewer.session
+    wait_until(lambda: s.picks is not None, 5.0, "targeting (the previous test)")
+    truth = s.case.ground_truth
+    known = set(viewer.tabs)
+    page1, tab1 = open_tab(browser, viewer, known)
+    page2, tab2 = open_tab(browser, viewer, known)
+    press(page2, "3D")
+    wait_until(lambda: not camera_settled(tab2), 15.0, "tab 2's 3D camera")
+    wait_until(lambda: camera_settled(tab1), 15.0, "tab 1's picking camera")
+    shot(page2, "8_tab2_in_3D")
+    assert tab1.layout == "2D picking" and tab2.layout == "3D"
+    press(page2, "2D picking")
+    wait_until(lambda: camera_settled(tab2), 15.0, "tab 2's picking camera")
+    page2.get_by_role("button", name="+", exact=True).first.click()  # tab 2 zooms its left image; tab 1's stays fit
+    wait_until(lambda: tab2.viewports[s.names[0]].zoom == 2.0, 10.0, "tab 2's zoom")
+    assert tab1.viewports[s.names[0]].zoom == 1.0
+    tab1.set_kind("entry")
+    tab2.set_kind("target")
+    count = s.picks.pick_count
+    view = s.names[1]
+    click_pixel(page1, tab1, view, truth.views[view].entry_px)
+    click_pixel(page2, tab2, view, truth.views[view].target_px)
+    wait_until(lambda: s.picks.pick_count >= count + 2, 20.0, "both clicks")
+    assert np.linalg.norm(np.array(s.picks.get(view, "entry").clicked_px) - truth.views[view].entry_px) < 2.0
+    assert np.linalg.norm(np.array(s.picks.get(view, "target").clicked_px) - truth.views[view].target_px) < 2.0
+    shot(page1, "9_tab1_after_both_clicks")
+    shot(page2, "10_tab2_zoomed_after_both_clicks")
+    page2.close()
+    # θ5 = 400 and "abc" are refused with a message; the angles are unchanged.
+    before = s.theta_imaging.copy()
+    for value, message in (("400", "outside the arm's range"), ("abc", "is not a number")):
+        field = page1.get_by_role("textbox").nth(4 if value == "400" else 1)  # θ1…θ5 are the panel's first text fields
+        field.fill(value)
+        field.press("Enter")
+        press(page1, "Submit angles")
+        page1.get_by_text(message).first.wait_for(timeout=15000)
+        shot(page1, f"11_angles_{value}_refused")
+        np.testing.assert_array_equal(s.theta_imaging, before)
+        field.fill(f"{before[4] if value == '400' else before[1]:g}")
+        field.press("Enter")
+    assert "Traceback" not in log.text.getvalue()
+    page1.close()
+
+
+def test_every_button_before_calibrating_raises_nothing_on_the_server(browser, case_folder, tmp_path, log):
+    v = PlannerViewer(load_case(case_folder), port=8670, history_path=tmp_path / "r.sqlite")
+    try:
+        page, tab = open_tab(browser, v, set())
+        wait_until(lambda: camera_settled(tab), 15.0, "the picking camera")
+        click_pixel(page, tab, v.session.names[0], (600.0, 500.0))  # a click on an image before calibrating
+        page.get_by_text("calibrate and proceed to targeting").first.wait_for(timeout=15000)
+        buttons = page.get_by_role("button")
+        pressed = 0
+        for i in range(buttons.count()):
+            button = buttons.nth(i)
+            label = button.inner_text().strip()
+            if not label or label in ("Calibrate", "3D") or label.startswith("Upload") or not button.is_visible():
+                continue
+            button.click(force=True, timeout=5000)  # disabled ones too: nothing may happen, and nothing may raise
+            pressed += 1
+        assert pressed >= 15
+        time.sleep(1.0)
+        shot(page, "12_every_button_before_calibrating")
+        assert "Traceback" not in log.text.getvalue() and "exception" not in log.text.getvalue().lower()
+        assert v.session.calibration is None and v.session.picks is None
+    finally:
+        v.stop()

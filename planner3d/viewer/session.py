@@ -158,10 +158,10 @@ class PlanningSession:
         self.version = 0
         self._suggestions: dict[str, tuple[int, object]] = {}
         # What Proceed needs and calibration does not (marker candidates, the recorded picks'
-        # feature snaps) starts at once in the background: Proceed then only assembles it.
+        # feature snaps) is prepared in the background while the calibration runs (not before:
+        # the first page load comes first): Proceed then only assembles it.
         self._snap_cache: dict[tuple, object] = {}
         self._prepared = threading.Thread(target=self._prepare_targeting, name="prepare-targeting", daemon=True)
-        self._prepared.start()
 
     # ---- listeners ---------------------------------------------------------------------------
     def subscribe(self, listener: Listener) -> None:
@@ -311,6 +311,7 @@ class PlanningSession:
             if self.progress is not None:
                 raise PlannerError("calibration is already running")
             self.progress = ("detecting spheres", 0.0)
+            self._start_preparing()
         self._changed("progress")
 
         def progress(stage: str, fraction: float) -> None:
@@ -356,6 +357,10 @@ class PlanningSession:
             for kind, click in clicks.items():
                 self._snap(n, kind, np.asarray(click, dtype=np.float64))
 
+    def _start_preparing(self) -> None:
+        if self._prepared.ident is None:
+            self._prepared.start()
+
     def _snap(self, view: str, kind: str, click: Array):
         """``feature_snap`` of one click, remembered (the same click snaps the same way)."""
         key = (view, kind, float(click[0]), float(click[1]))
@@ -372,6 +377,7 @@ class PlanningSession:
             self.progress = ("finding the wrist-marker candidates", 0.1)
             self._changed("progress")
             try:
+                self._start_preparing()
                 self._prepared.join()
                 if getattr(self, "_prepare_error", None) is not None:
                     raise self._prepare_error

@@ -30,7 +30,6 @@ import viser.uplot
 
 from planner3d.viewer import scene
 from planner3d.viewer.live_arm import joint_table_html
-from planner3d.viewer.placement import look_from
 from planner3d.viewer.session import STEPS, PlanningSession, dial_angles_deg
 from planner3d.viewer.text import plan_markdown, report_markdown, residual_picture, score_markdown
 from planner3d.viewer.viewport import Viewport, fitted_viewport
@@ -263,9 +262,8 @@ class Tab:
             detectors = np.array([p.centre_mm for p in world.placements.values()])
             beam = detectors.mean(0) - sources.mean(0)
             side = np.cross(beam, [0.0, 1.0, 0.0])
-            position = centre + 1300.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -700.0, 0.0]
+            position = centre + 2200.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -900.0, 0.0]
             look, fov = centre, np.radians(50.0)
-            _, wxyz = look_from(position, centre, beam)
             up = beam / np.linalg.norm(beam) * -1.0
         with self.client.atomic():
             camera.min_orbit_distance = 0.01
@@ -532,7 +530,7 @@ class Tab:
         needle = needle_world(s)
         if needle is not None:
             line = np.linspace(needle[0], needle[1], 40)
-            self._polyline(f"{root}/needle", v, s.calibration.views[n].project_raw(line), NEEDLE_COLOUR, 2.0)
+            self._polyline(f"{root}/needle", v, s.calibration.views[n].project_raw(line), NEEDLE_COLOUR, 3.0)
         truth = s.case.ground_truth
         if s.revealed and truth is not None and n in truth.views:
             vt = truth.views[n]

@@ -211,6 +211,13 @@ def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, view
         np.testing.assert_array_equal(s.theta_imaging, before)
         field.fill(f"{before[4] if value == '400' else before[1]:g}")
         field.press("Enter")
+    # A reload is a new tab built from the same session: the picks are still there and drawn.
+    known = set(viewer.tabs)
+    page1.reload()
+    tab3 = wait_until(lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 30.0, "the reloaded tab")
+    wait_until(lambda: tab3.client.scene.get_handle_by_name(f"/picking/{view}/marks/entry/ring") is not None, 20.0, "the picks drawn again")
+    assert s.picks.get(view, "entry") is not None and s.picks.get(view, "target") is not None
+    shot(page1, "13_reloaded_picks_kept")
     assert "Traceback" not in log.text.getvalue()
     page1.close()
 

@@ -43,10 +43,10 @@ def run(quick: bool = False) -> int:
         viewer = PlannerViewer(case, port=8790, history_path=Path(tmp) / "bench.sqlite")
         try:
             session = viewer.session
-            session.calibrate()
             with _browser(viewer) as page:
-                if page is not None:
+                if page is not None:  # the case just opened, as a surgeon loads the page
                     figures["first X-ray visible"] = [first_xray_s(viewer, page) for _ in range(1 if quick else 3)]
+                session.calibrate()  # Proceed then waits for what is still being prepared, if anything
                 for _ in range(1 if quick else 3):
                     session.picks = None
                     start = time.perf_counter()

@@ -359,7 +359,7 @@ class Tab:
                 (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
                 (viser.uplot.Series(label="attempt"), viser.uplot.Series(label="target miss mm", stroke="red", width=2),
                  viser.uplot.Series(label="entry miss mm", stroke="green", width=2)),
-                title="attempts (mm)", aspect=1.6, visible=False,
+                title="attempts (mm)", aspect=1.6, visible=False, scales={"x": {"time": False}},
             )  # fmt: skip
 
     def _guard(self, action) -> None:
@@ -559,14 +559,14 @@ class Tab:
     def _draw_loupe(self) -> None:
         """The selected kind's picks magnified (x4) with a crosshair, both views side by side."""
         s = self.session
-        if s.picks is None:
+        if s.picks is None or all(s.picks.get(n, self.kind) is None for n in s.names):
             self._set(self.gui_loupe, "visible", False)
             return
         tiles = []
         for n in s.names:
             pick = s.picks.get(n, self.kind)
             h = LOUPE_HALF_PX
-            tile = np.zeros((2 * h * LOUPE_SCALE, 2 * h * LOUPE_SCALE, 3), np.uint8)
+            tile = np.full((2 * h * LOUPE_SCALE, 2 * h * LOUPE_SCALE, 3), 40, np.uint8)  # not picked in this view yet
             if pick is not None:
                 centre = pick.point_px
                 cut = Viewport(self._size(n), (2.0 * h, 2.0 * h), 2 * h * LOUPE_SCALE, (float(centre[0]), float(centre[1])))

@@ -95,7 +95,7 @@ def press(page, label: str) -> None:
 
 
 def shot(page, name: str) -> None:
-    time.sleep(0.6)
+    time.sleep(1.5)  # the labels and textures reach the canvas a moment after the server sent them
     page.screenshot(path=str(ARTIFACTS / f"viewer_{name}.png"))
 
 

@@ -98,6 +98,17 @@ def parse_joint_angles(values: Sequence[object], limits_deg: Array) -> Array:
     return out
 
 
+def depth_checks(depth_mm: float, needle_length_mm: float | None, gyro_offset_mm: float | None) -> tuple[str, ...]:
+    """Why an implied insertion depth (gyro-centre to target, mm) is implausible: longer than the
+    needle, or shorter than the gyro-centre's offset before the entry (the target in front of the skin)."""
+    out = []
+    if needle_length_mm is not None and depth_mm > needle_length_mm:
+        out.append(f"the implied insertion depth {depth_mm:.1f} mm is longer than the {needle_length_mm:.0f} mm needle: a pick is probably wrong")
+    if gyro_offset_mm is not None and depth_mm < gyro_offset_mm:
+        out.append(f"the implied insertion depth {depth_mm:.1f} mm puts the target in front of the entry ({gyro_offset_mm:.0f} mm gyro-centre offset)")
+    return tuple(out)
+
+
 def expert_selections(case: RecordedCase):
     """The expert's picks to reveal after a rehearsal: the case's own, else those of the expert's
     case a trainee copy was made from (the sibling folder without ``-trainee``), else None."""
@@ -294,6 +305,7 @@ class PlanningSession:
         if self.plan is None:
             return Verdict("no plan", (self.plan_error,) if self.plan_error else ())
         checks = tuple(f"{k} in {v}: {why}" for (v, k), why in self.unconfirmed.items()) + tuple(self.plan.flags)
+        checks += depth_checks(self.plan.insertion_depth_mm, self.arm.links.get("needle_length_mm"), self.case.gyro_offset_mm)
         if checks:
             return Verdict("check picks", checks)
         if not self.plan.reachable:

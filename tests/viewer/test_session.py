@@ -14,7 +14,7 @@ import pytest
 from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
-from planner3d.viewer.session import ACTIONS, PlanningSession, dial_angles_deg, parse_joint_angles
+from planner3d.viewer.session import ACTIONS, PlanningSession, depth_checks, dial_angles_deg, parse_joint_angles
 from planner3d.workflow.plan import plan_case
 
 
@@ -54,10 +54,9 @@ def test_recorded_picks_give_the_command_lines_plan(session):
     assert "Set the arm" in session.next_instruction("entry")
 
 
-def test_picks_at_true_pixels_plan_a_needle_through_the_true_points(case_folder, tmp_path):
-    s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite", rehearsal=True)
-    s.calibrate()
-    s.proceed()
+def test_picks_at_true_pixels_plan_a_needle_through_the_true_points(session):
+    s = session
+    s.start_attempt()  # every pick cleared
     assert s.picks.picks() == () and s.plan is None
     truth = s.case.ground_truth
     s.set_snaps(curve=False, feature=False)
@@ -72,6 +71,7 @@ def test_picks_at_true_pixels_plan_a_needle_through_the_true_points(case_folder,
     origin, direction = gyro_centre(T_world_wrist), needle_direction(T_world_wrist)
     assert point_line_distance(truth.target_world_mm, origin, direction) < 1.5
     assert point_line_distance(truth.entry_world_mm, origin, direction) < 1.5
+    s.set_snaps(curve=True, feature=True)
 
 
 def test_a_pick_moved_far_by_the_curve_snap_asks_for_confirmation_and_the_plan_says_check_picks(session):
@@ -106,6 +106,14 @@ def test_joint_angles_refuse_non_numbers_and_values_outside_the_arms_limits(sess
     np.testing.assert_allclose(parse_joint_angles(["1.5", " -2 ", 3, "4°", 0], limits), [1.5, -2, 3, 4, 0])
     with pytest.raises(PlannerError, match="not a finite number"):
         parse_joint_angles(["nan", 0, 0, 0, 0], limits)
+
+
+def test_implausible_implied_depths_are_named():
+    assert depth_checks(80.0, 150.0, 40.0) == ()
+    (long,) = depth_checks(266.9, 150.0, 40.0)
+    assert "266.9 mm is longer than the 150 mm needle" in long
+    (short,) = depth_checks(12.0, 150.0, 40.0)
+    assert "in front of the entry" in short
 
 
 def test_correcting_one_marker_label_by_clicking_swaps_the_two_labels(session):

@@ -217,6 +217,7 @@ def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, view
     tab3 = wait_until(lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 30.0, "the reloaded tab")
     wait_until(lambda: tab3.client.scene.get_handle_by_name(f"/picking/{view}/marks/entry/ring") is not None, 20.0, "the picks drawn again")
     assert s.picks.get(view, "entry") is not None and s.picks.get(view, "target") is not None
+    time.sleep(3.0)  # a reloaded page fades the scene in
     shot(page1, "13_reloaded_picks_kept")
     assert "Traceback" not in log.text.getvalue()
     page1.close()

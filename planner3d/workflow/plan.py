@@ -81,8 +81,9 @@ class Plan:
         joint_angles_deg: shape (5,), θ1…θ5 from IK (the closest alternative if unreachable), exact.
         joint_angles_display: shape (5,), the LCD readings to set: ``setting.theta_deg``.
         reachable, reasons: IK's verdict and why not.
-        gyro_centre_base_mm, needle_direction_base: the requested gyro-centre and direction, base frame.
-        insertion_depth_mm: requested gyro-centre to target along the needle, mm.
+        requested_gyro_centre_base_mm, requested_needle_direction_base: the gyro-centre
+            ``gyro_offset_mm`` before the entry and the entry -> target direction, base frame.
+        requested_insertion_depth_mm: that gyro-centre to the target, mm.
         setting: the arm as set by its LCD (``arm.readout_setting``): the read-out-aware choice of
             readings and gyro-centre offset, with the needle line it gives and its predicted miss.
         rounding: the same for each IK angle rounded to its nearest reading (for comparison).
@@ -104,9 +105,9 @@ class Plan:
     joint_angles_display: Array
     reachable: bool
     reasons: tuple[str, ...]
-    gyro_centre_base_mm: Array
-    needle_direction_base: Array
-    insertion_depth_mm: float
+    requested_gyro_centre_base_mm: Array
+    requested_needle_direction_base: Array
+    requested_insertion_depth_mm: float
     entry_world_mm: Array
     target_world_mm: Array
     markers_world_mm: dict[str, Array]
@@ -122,6 +123,21 @@ class Plan:
     setting: ReadoutSetting
     rounding: ReadoutSetting
 
+    @property
+    def gyro_centre_base_mm(self) -> Array:
+        """(3,) the gyro-centre of the arm set to the readings (``setting``), base frame, mm."""
+        return self.setting.gyro_centre_mm
+
+    @property
+    def needle_direction_base(self) -> Array:
+        """(3,) the unit direction the tip advances along, as set (``setting``), base frame."""
+        return self.setting.needle_direction
+
+    @property
+    def insertion_depth_mm(self) -> float:
+        """Gyro-centre to the target along the needle as set (``setting``), mm."""
+        return self.setting.insertion_depth_mm
+
     def to_dict(self) -> dict:
         """The JSON object of ``planner3d plan --json`` (assets/spec/recorded-case.md).
 
@@ -133,15 +149,15 @@ class Plan:
             "joint_angles_deg": self.setting.theta_deg.tolist(),
             "reachable": self.reachable,
             "reasons": list(self.reasons),
-            "gyro_centre_base_mm": self.setting.gyro_centre_mm.tolist(),
-            "needle_direction_base": self.setting.needle_direction.tolist(),
-            "insertion_depth_mm": self.setting.insertion_depth_mm,
+            "gyro_centre_base_mm": self.gyro_centre_base_mm.tolist(),
+            "needle_direction_base": self.needle_direction_base.tolist(),
+            "insertion_depth_mm": self.insertion_depth_mm,
             "joint_angles_display_deg": self.joint_angles_display.tolist(),
             "joint_angles_ik_deg": self.joint_angles_deg.tolist(),
             "requested": {
-                "gyro_centre_base_mm": self.gyro_centre_base_mm.tolist(),
-                "needle_direction_base": self.needle_direction_base.tolist(),
-                "insertion_depth_mm": self.insertion_depth_mm,
+                "gyro_centre_base_mm": self.requested_gyro_centre_base_mm.tolist(),
+                "needle_direction_base": self.requested_needle_direction_base.tolist(),
+                "insertion_depth_mm": self.requested_insertion_depth_mm,
             },
             "readout_setting": {
                 "gyro_offset_mm": self.setting.gyro_offset_mm,
@@ -186,22 +202,30 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
         raise PlannerError(f"picks missing: {', '.join(absent)}")
     snaps, wrist = {}, {}
     for marker_id in markers.ids:
-        click = np.asarray(selection.wrist_markers[marker_id], dtype=np.float64)
-        centre = snap_to_candidate(candidates, click)
-        point = click if centre is None else centre
-        feature = "none" if centre is None else "marker"
-        snaps[marker_id] = SnapResult(tuple(point), tuple(click), feature, float(np.linalg.norm(point - click)))
-        wrist[marker_id] = point
+        snaps[marker_id] = feature_snap(image, candidates, marker_id, selection.wrist_markers[marker_id])
+        wrist[marker_id] = np.array(snaps[marker_id].point_px)
     points = {}
     for name in ("entry", "target"):
         click = np.asarray(getattr(selection, name), dtype=np.float64)
         if snap:
-            result = snap_pick(image, click, "auto")
-            snaps[name] = result
-            points[name] = np.array(result.point_px)
+            snaps[name] = feature_snap(image, candidates, name, click)
+            points[name] = np.array(snaps[name].point_px)
         else:
             points[name] = click
     return Picks(wrist, points["entry"], points["target"], snaps)
+
+
+def feature_snap(image: np.ndarray, candidates: Array, kind: str, click_px: npt.ArrayLike) -> SnapResult:
+    """The feature snap of one pick, the planner's policy (thesis 6.2, improved): a wrist-marker
+    click takes the marker candidate within 5 px (``candidates`` (K, 2)), an entry or target click
+    the washer ring or calyx blob under it (``snap_pick``). ``feature == "none"``: nothing found,
+    the click stands. The viewer's feature snap is this function."""
+    click = np.asarray(click_px, dtype=np.float64).reshape(2)
+    if kind in ("entry", "target"):
+        return snap_pick(image, click, "auto")
+    centre = snap_to_candidate(candidates, click)
+    point = click if centre is None else centre
+    return SnapResult(tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click)))
 
 
 def plan_case(
@@ -253,13 +277,38 @@ def plan_case(
     images = images or {n: case.load_image(n, "target") for n in names}
     candidates = {n: marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))) for n in names}
     picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap) for n in names}
-    views = calibration.views
+    clicks = {n: selections[n].wrist_markers for n in names}
+    return checked_plan(case, calibration, picks, clicks, candidates, np.asarray(theta, dtype=np.float64), arm, markers, registration)
+
+
+def checked_plan(
+    case: RecordedCase,
+    calibration: CaseCalibration,
+    picks: dict[str, Picks],
+    marker_clicks: dict[str, dict[str, npt.ArrayLike]],
+    candidates: dict[str, Array],
+    theta_imaging_deg: Array,
+    arm: ArmDescription,
+    markers: MarkerSet,
+    registration: str = "refined",
+) -> Plan:
+    """``plan_from_picks`` with the case's read-out set-up, flagged by the checks that need the case:
+    the calibration's verdict and whether the picks belong to these images
+    (``detection.pick_consistency``). ``planner3d plan`` and the viewer both plan through it.
+
+    Args:
+        picks: view name -> the refined picks (their ``snaps``, where known, feed the checks).
+        marker_clicks: view name -> marker id -> (2,) the marker clicks as made, raw px.
+        candidates: view name -> (K, 2) the marker blobs of that view's target image.
+        theta_imaging_deg: (5,) the joint angles read at imaging.
+    """
     offset_range = GYRO_OFFSET_RANGE_MM if case.gyro_offset_range_mm is None else case.gyro_offset_range_mm
-    plan = plan_from_picks(views, picks, markers, np.asarray(theta, dtype=np.float64), case.gyro_offset_mm,
+    views = calibration.views
+    plan = plan_from_picks(views, picks, markers, theta_imaging_deg, case.gyro_offset_mm,
                            np.asarray(case.joint_step_deg), arm, registration, offset_range)  # fmt: skip
     rejected = [] if calibration.accepted else ["the calibration was rejected: " + "; ".join(calibration.report.reasons)]
-    clicks = {n: selections[n].wrist_markers for n in names}
-    return flagged(plan, rejected + pick_image_problems(clicks, candidates, {n: picks[n].snaps for n in names}, views, markers))
+    snaps = {n: picks[n].snaps for n in picks if picks[n].snaps}
+    return flagged(plan, rejected + pick_image_problems(marker_clicks, candidates, snaps, views, markers))
 
 
 def check_registration(registration: str) -> None:
@@ -339,9 +388,9 @@ def plan_from_picks(
         joint_angles_display=setting.theta_deg,
         reachable=ik.reachable,
         reasons=ik.reasons,
-        gyro_centre_base_mm=gyro,
-        needle_direction_base=direction,
-        insertion_depth_mm=float(np.linalg.norm(target_base - gyro)),
+        requested_gyro_centre_base_mm=gyro,
+        requested_needle_direction_base=direction,
+        requested_insertion_depth_mm=float(np.linalg.norm(target_base - gyro)),
         entry_world_mm=entry,
         target_world_mm=target,
         markers_world_mm=dict(zip(MARKER_IDS, markers_world)),

@@ -74,9 +74,9 @@ def test_thesis_registration_agrees_with_the_rigid_fit(planned):
 def test_the_plan_is_consistent_with_forward_kinematics(planned):
     case, _, plan = planned
     T = forward_kinematics(load_arm(case.arm_path()), plan.joint_angles_deg)
-    np.testing.assert_allclose(T[:3, 3], plan.gyro_centre_base_mm, atol=1e-6)
-    np.testing.assert_allclose(-T[:3, 0], plan.needle_direction_base, atol=1e-9)
-    assert plan.insertion_depth_mm == pytest.approx(case.gyro_offset_mm + np.linalg.norm(plan.target_world_mm - plan.entry_world_mm), rel=1e-6)
+    np.testing.assert_allclose(T[:3, 3], plan.requested_gyro_centre_base_mm, atol=1e-6)
+    np.testing.assert_allclose(-T[:3, 0], plan.requested_needle_direction_base, atol=1e-9)
+    assert plan.requested_insertion_depth_mm == pytest.approx(case.gyro_offset_mm + np.linalg.norm(plan.target_world_mm - plan.entry_world_mm), rel=1e-6)
 
 
 def test_the_lcd_setting_is_on_the_grid_near_ik_and_described_exactly(planned):

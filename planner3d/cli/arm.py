@@ -65,6 +65,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise PlannerError(f"--duration must be a positive number of seconds, not {args.duration}")
     from planner3d.arm.readout_mapping import load_readout_mapping
+    from planner3d.io.json_output import dumps_strict
     from planner3d.readout.reader import JointReader
     from planner3d.readout.simulator import SimulatedArm
 

@@ -15,7 +15,11 @@ physical causes, deliberately not from the polynomial models a planner fits
    ``deflection_px`` * (r / r_e)^2 (a vector, perpendicular to that component); gravity sags the
    tube, moving the distortion centre.
 
-Items 2 and 3 depend on the C's orientation (``field_for_pose``): the field differs between
+4. A smooth local residual of a few tenths of a pixel (``field_distortion``: screen shape,
+   non-uniform electron optics, the field's non-uniformity), added to the ideal pixel before the
+   global terms; part of it follows the magnetic field.
+
+Items 2-4 depend on the C's orientation (``field_for_pose``): the field differs between
 poses and, slightly, after re-positioning. The video chain (``video_chain``) adds quantum noise
 (Poisson statistics in their Gaussian limit), blur, output-brightness vignetting, automatic
 brightness control, an 8-bit display curve (metal dark, background light), black outside the
@@ -30,6 +34,8 @@ from functools import cached_property
 import cv2
 import numpy as np
 import numpy.typing as npt
+
+from planner3d.simulate.field_distortion import LocalField, LocalFieldBuild
 
 Array = npt.NDArray[np.float64]
 
@@ -51,6 +57,7 @@ class IntensifierField:
         s_length_px: path-length scale l of the S-distortion, px.
         deflection_px: (dx, dy) transverse deflection at ``edge_radius_px``, px.
         edge_radius_px: radius of the field edge, px.
+        local: the smooth local residual (item 4), or None.
     """
 
     centre_px: tuple[float, float]
@@ -60,6 +67,7 @@ class IntensifierField:
     s_length_px: float
     deflection_px: tuple[float, float]
     edge_radius_px: float = 500.0
+    local: LocalField | None = None
 
     def screen_radius_raw(self, r: Array) -> Array:
         """Raw radius r_raw = rho * b of an ideal radius r (pincushion only), px; shape as r."""
@@ -99,6 +107,8 @@ class IntensifierField:
             shape (..., 2), px.
         """
         ideal = np.asarray(ideal_px, dtype=np.float64)
+        if self.local is not None:
+            ideal = ideal + self.local.displacement(ideal)
         c = np.asarray(self.centre_px)
         dx, dy = ideal[..., 0] - c[0], ideal[..., 1] - c[1]
         r = np.hypot(dx, dy)
@@ -145,11 +155,13 @@ class IntensifierField:
         """The field as a JSON object (stored in a case's ground truth)."""
         out = {"model": MODEL_NAME, "direction": "ideal_to_raw"}
         for key, value in asdict(self).items():
-            out[key] = list(value) if isinstance(value, tuple) else value
+            if key != "local":
+                out[key] = list(value) if isinstance(value, tuple) else value
+        out["local"] = None if self.local is None else self.local.to_json()
         out["equation"] = (
-            "raw = c + (rho*b(r)/r) Rot(phi(r)) (ideal - c) + (r/r_e)^2 deflection; b: polar angle where the ray "
-            "at atan(r/f) meets a sphere of radius rho tangent to the detector plane; phi(r) = s_edge*(sqrt(1+(r/l)^2)-1)"
-            "/(sqrt(1+(r_e/l)^2)-1)"
+            "raw = c + (rho*b(r)/r) Rot(phi(r)) (x - c) + (r/r_e)^2 deflection, x = ideal + d(ideal) (local), "
+            "r = |x - c|; b: polar angle where the ray at atan(r/f) meets a sphere of radius rho tangent to the "
+            "detector plane; phi(r) = s_edge*(sqrt(1+(r/l)^2)-1)/(sqrt(1+(r_e/l)^2)-1)"
         )
         return out
 
@@ -164,6 +176,7 @@ class IntensifierField:
             s_length_px=float(data["s_length_px"]),
             deflection_px=tuple(data["deflection_px"]),
             edge_radius_px=float(data["edge_radius_px"]),
+            local=LocalField.from_json(data["local"]) if data.get("local") else None,
         )
 
 
@@ -180,6 +193,7 @@ class IntensifierBuild:
         deflection_per_ut_px: transverse deflection at the edge per microtesla across the tube, px.
         centre_offset_px: (2,) the tube's axis minus the image centre at no sag, px.
         sag_px: shift of the axis per unit of gravity across the tube, px.
+        local: the tube's local distortion (``field_distortion``), or None.
     """
 
     screen_radius_mm: float = 500.0
@@ -190,6 +204,7 @@ class IntensifierBuild:
     deflection_per_ut_px: float = 0.12
     centre_offset_px: tuple[float, float] = (3.0, -2.0)
     sag_px: float = 4.0
+    local: LocalFieldBuild | None = None
 
 
 def field_for_pose(
@@ -226,6 +241,7 @@ def field_for_pose(
             float(build.deflection_per_ut_px * b_img[0]),
         ),
         edge_radius_px=edge_radius_px,
+        local=None if build.local is None else build.local.for_field(image_centre_px, b_img),
     )
 
 

@@ -3,7 +3,7 @@
 A *session* fixes what stays put between one calibration and its targetings: the C-arm's true
 calibration poses (differing from the scale readings by a degree and some millimetres), the
 calibration object's place on the bed (which defines the world frame), the arm's clamp on the
-bed rail, the tube's magnetic surroundings and the potentiometers' zero offsets. Each
+bed rail, the tube (its magnetic surroundings and local distortion) and the potentiometers' zero offsets. Each
 *targeting* then moves the C back to each pose (re-positioning error, thesis 7.4.1), sets the arm
 roughly above the target (a few degrees off the pose that would point the needle at it), reads
 the joints through the ADC (thesis 7.4.4) and records an expert's clicks (about 1 px of noise,
@@ -38,6 +38,7 @@ from planner3d.io.marker_files import MarkerSet, read_calibration_object, read_w
 from planner3d.paths import assets_dir
 from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection, rotation_z
 from planner3d.simulate.conics import raw_blob_centroid
+from planner3d.simulate.field_distortion import draw_local_build
 from planner3d.simulate.intensifier import IntensifierBuild, VideoChain, field_for_pose
 from planner3d.simulate.render import Exposure, render_image
 from planner3d.simulate.scene import (
@@ -182,6 +183,7 @@ def draw_session(
         s_intrinsic_rad=float(rng.normal(0.003, 0.001)),
         deflection_per_ut_px=0.15,
         centre_offset_px=tuple(rng.normal(0.0, 3.0, 2)),
+        local=draw_local_build(stream(seed, 6)),  # its own stream: the rest of the session is as it was
     )
     roll = rng.normal(s.roll_deg, s.roll_sd_deg)
     principal = tuple(rng.normal(0.0, s.principal_sd_px, 2))

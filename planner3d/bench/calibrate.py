@@ -3,6 +3,11 @@
 Per stage and view, the median wall time (ms) of our pipeline next to the thesis's Canny +
 minEnclosingCircle detector, and, where the case carries ground truth, each detector's centre
 error against the true blob centres (RMS px). Target: under 1 s for the pair in all.
+
+Then the leave-one-out back-projection error at held-out spheres (issue 12.2): each sphere in
+turn is left out, the view calibrated on the others, and the left-out sphere predicted in the raw
+image; parametric model alone vs parametric + local residual spline, side by side, measured
+against the detected centre and (where the case has ground truth) the true blob centre.
 """
 
 from __future__ import annotations
@@ -86,4 +91,34 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     report = quality_report(objects.centres_mm[both], rows, views)
     print(f"  pair total (ours: circle + detection + correspondence + calibration): {total:.0f} ms (target < 1000 ms)")
     print(f"  ground-truth error {report.ground_truth_mm.mean:.3f} mm mean, back-projection {report.backprojection_px[n1].mean:.3f} / {report.backprojection_px[n2].mean:.3f} px mean")
+    print_leave_one_out(case, objects.centres_mm, centres, views, stride=5 if quick else 1)
     return 0
+
+
+def leave_one_out_px(X_world: np.ndarray, x_raw: np.ndarray, centre_px, radius_px: float, local: bool, stride: int = 1) -> np.ndarray:
+    """(M, 2) predicted - measured raw position of each held-out sphere (every ``stride``-th), px."""
+    out = []
+    for i in range(0, len(X_world), stride):
+        keep = np.arange(len(X_world)) != i
+        view = calibrate_view(X_world[keep], x_raw[keep], centre_px, radius_px=radius_px, local_residual=local)
+        out.append(view.project_raw(X_world[i : i + 1])[0] - x_raw[i])
+    return np.array(out)
+
+
+def print_leave_one_out(case, X_all: np.ndarray, centres: dict, views: dict, stride: int = 1) -> None:
+    """The leave-one-out back-projection table (module docstring)."""
+    print(f"  leave-one-out back-projection at held-out spheres (every {stride}{'st' if stride == 1 else 'th'}), RMS / max px:")
+    print(f"  {'view':8s}{'against':>16s}{'parametric':>18s}{'param + local':>18s}   local model (smoothing, in-sample LOO px)")
+    rms = lambda e: f"{np.sqrt(np.mean(np.sum(e**2, axis=1))):8.3f} /{np.max(np.linalg.norm(e, axis=1)):6.3f}  "
+    for name, (found, x) in centres.items():
+        result = views[name]
+        circle = find_viewing_circle(case.load_image(name, "calibration"))
+        X = X_all[found]
+        errors = {local: leave_one_out_px(X, x, circle.centre_px, circle.radius_px, local, stride) for local in (False, True)}
+        d = result.distortion
+        about = f"{d.smoothing:.1e}, {d.loo_rms_base_px:.3f} -> {d.loo_rms_px:.3f}" if hasattr(d, "smoothing") else "none (LOO chose no local term)"
+        print(f"  {name:8s}{'detected':>16s}  {rms(errors[False])}  {rms(errors[True])}  {about}")
+        if case.ground_truth is not None and name in case.ground_truth.views:
+            truth = np.asarray(case.ground_truth.views[name].sphere_blob_centres_px)[found][::stride]
+            shift = x[::stride] - truth  # detected - true: the prediction error against the truth
+            print(f"  {'':8s}{'true blob centre':>16s}  {rms(errors[False] + shift)}  {rms(errors[True] + shift)}")

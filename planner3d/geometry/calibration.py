@@ -8,6 +8,9 @@ Two stages:
 2. ``refine_view``: a joint non-linear refinement of P (as K, R, C) and the distortion
    parameters together, minimising the reprojection error in the *raw* image (where the
    measurement noise lives) with a robust loss, started from stage 1.
+3. ``local_distortion.fit_local_residual``: a smoothing thin-plate spline over the spheres'
+   remaining residuals (the intensifier's local distortion), its smoothing chosen by
+   leave-one-out cross-validation.
 
 ``calibrate_view`` runs both and is what the planner uses.
 """
@@ -25,6 +28,7 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.camera import decompose_projection, dlt_camera, from_homogeneous, normalise_projection, project, to_homogeneous
 from planner3d.geometry.checks import check_points, check_same_count
 from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
+from planner3d.geometry.local_distortion import fit_local_residual
 
 Array = npt.NDArray[np.float64]
 
@@ -69,8 +73,10 @@ def calibrate_view(
     radius_px: float = 500.0,
     loss: str = "soft_l1",
     loss_scale_px: float = 1.0,
+    local_residual: bool | None = None,
 ) -> ViewCalibration:
-    """Calibrate one view: the thesis loop, then the joint refinement with the chosen model.
+    """Calibrate one view: the thesis loop, the joint refinement with the chosen model, then the
+    local residual spline (``local_distortion``).
 
     Args:
         X_world: shape (N, 3), N >= 6, sphere centres from the object file, mm.
@@ -80,6 +86,8 @@ def calibrate_view(
         radius_px: the viewing circle's radius, px (normalises the intensifier model's radius).
         loss: a ``scipy.optimize.least_squares`` loss (``"linear"``, ``"soft_l1"``, ``"huber"``...).
         loss_scale_px: the robust loss's inlier scale, px.
+        local_residual: add the local residual spline (default: for the intensifier model; the
+            thesis's radial model stays as the thesis has it).
     """
     if model not in MODELS:
         raise PlannerError(f"unknown distortion model {model!r} (expected one of {', '.join(MODELS)})")
@@ -89,7 +97,12 @@ def calibrate_view(
     start = calibrate_thesis_loop(X_world, x_raw, centre_px, radius_px)
     if model == IntensifierDistortion.name:
         start = ViewCalibration(start.P, intensifier_from_thesis(start.distortion, radius_px), start.residuals_px, start.method)
-    return refine_view(X_world, x_raw, start, loss=loss, loss_scale_px=loss_scale_px)
+    refined = refine_view(X_world, x_raw, start, loss=loss, loss_scale_px=loss_scale_px)
+    if not (model == IntensifierDistortion.name if local_residual is None else local_residual):
+        return refined
+    corrected = project(refined.P, X_world)
+    distortion = fit_local_residual(refined.distortion, corrected, refined.residuals_px, radius_px)
+    return ViewCalibration(refined.P, distortion, distortion.to_raw(corrected) - x_raw, refined.method)
 
 
 def calibrate_thesis_loop(X_world: Array, x_raw: Array, centre_px: npt.ArrayLike, radius_px: float = 500.0) -> ViewCalibration:

@@ -222,6 +222,10 @@ def invert_map(forward, target: Array) -> Array:
 def model_from_dict(data: dict) -> DistortionModel:
     """Rebuild a model from its ``to_dict`` form (as written in JSON)."""
     try:
+        if data["model"] == "local_spline":
+            from planner3d.geometry.local_distortion import LocalResidualSpline  # it builds on this module
+
+            return LocalResidualSpline.from_dict(data, model_from_dict(data["base"]))
         if data["model"] == ThesisRadial.name:
             return ThesisRadial(tuple(data["centre_px"]), float(data["k1_per_px"]), float(data["k2_per_px2"]))
         if data["model"] == IntensifierDistortion.name:
@@ -234,7 +238,9 @@ def model_from_dict(data: dict) -> DistortionModel:
             )
     except (KeyError, TypeError, ValueError) as exc:
         raise PlannerError(f"distortion description is incomplete or malformed: {exc!r}") from None
-    raise PlannerError(f"unknown distortion model {data.get('model')!r} (expected {ThesisRadial.name} or {IntensifierDistortion.name})")
+    raise PlannerError(
+        f"unknown distortion model {data.get('model')!r} (expected {ThesisRadial.name}, {IntensifierDistortion.name} or local_spline)"
+    )
 
 
 def undistortion_maps(model: DistortionModel, shape: tuple[int, int]) -> tuple[Array, Array]:

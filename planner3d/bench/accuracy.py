@@ -43,6 +43,7 @@ import time
 import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, fields, replace
+from typing import ClassVar
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -58,6 +59,8 @@ from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.quality import QualityReport
 from planner3d.io.case import RecordedCase, joint_step_deg, load_case, write_case
 from planner3d.io.marker_files import MarkerSet
+from planner3d.geometry.camera import normalise_projection
+from planner3d.simulate.intensifier import IntensifierField
 from planner3d.simulate.library import GYRO_OFFSET_MM, LIBRARY_SEED, library_dir, library_plan, make_scene
 from planner3d.simulate.scene import Phantom1, transform
 from planner3d.simulate.theatre import (
@@ -72,7 +75,7 @@ from planner3d.simulate.theatre import (
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
 from planner3d.targeting.registration import MARKER_IDS
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
-from planner3d.workflow.plan import Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
+from planner3d.workflow.plan import REGISTRATIONS, Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
 from planner3d.workflow.verify import parse_verify, verify_case
 
 Array = npt.NDArray[np.float64]
@@ -104,12 +107,15 @@ TABLE_CASES = {
 }
 QUICK_TABLE_CASES = ("rep1-run1",)
 WASHERS_MM = (7.0, 5.0, 4.0, 3.0)
+#: The wrist registrations compared in the batch (snap off).
+REGISTRATION_VARIANTS = REGISTRATIONS
 BATCH_SEEDS = 16
 QUICK_BATCH_SEEDS = 1
 BATCH_SEED0 = 5000
 #: The switches of the error budget (module docstring), in print order.
 BUDGET = (
     ("all sources on", "base"),
+    ("calibration off (true P and true field at calibration)", "true_calibration"),
     ("click noise off (true pixels as picks)", "clicks"),
     ("detection off (true blob centroids)", "detection"),
     ("  of which: calibration spheres only", "detection_spheres"),
@@ -396,6 +402,31 @@ def truth_calibration(case: RecordedCase, calibration: CaseCalibration) -> dict[
     return views
 
 
+@dataclass(frozen=True)
+class TrueField:
+    """The simulator's true field of a calibration image as a ``DistortionModel`` (an oracle for the budget)."""
+
+    field: IntensifierField
+
+    name: ClassVar[str] = "simulator_truth"
+    direction: ClassVar[str] = "corrected_to_raw"
+
+    def to_raw(self, corrected_px) -> Array:
+        return self.field.distort(np.asarray(corrected_px, dtype=np.float64))
+
+    def to_corrected(self, raw_px) -> Array:
+        return self.field.undistort(np.asarray(raw_px, dtype=np.float64))
+
+
+def exact_calibration(case: RecordedCase) -> dict[str, ViewCalibration]:
+    """The views as the simulator made their calibration images: true P, true field (no calibration error)."""
+    views = {}
+    for name, truth in case.ground_truth.views.items():
+        field = IntensifierField.from_json(dict(truth.calibration_distortion))
+        views[name] = ViewCalibration(normalise_projection(np.asarray(truth.calibration_P)), TrueField(field), np.zeros((1, 2)), "truth")
+    return views
+
+
 def true_marker_picks(target: Targeting, markers: MarkerSet, arm: ArmDescription, entry_target: dict) -> dict[str, Picks]:
     """Picks with the markers at their true blob centroids and entry/target as given (view -> (2, 2))."""
     T_world_wrist = target.T_world_base @ forward_kinematics(arm, target.theta_true_deg)
@@ -437,6 +468,8 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
 
     picks = {snap: recorded_picks(case, loaded.images, loaded.candidates, markers, snap) for snap in (False, True)}
     for bits in (10, 12):
+        for registration in REGISTRATION_VARIANTS:
+            run(f"registration {registration}", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, registration=registration)
         for snap in (False, True):
             run(f"snap {'on' if snap else 'off'}", lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)), bits)
             run(f"rigid snap {'on' if snap else 'off'}", lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)), bits,
@@ -448,6 +481,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
     true_selection = {n: replace(case.selections[n], entry=tuple(true_points[n][0]), target=tuple(true_points[n][1])) for n in loaded.images}
     picks_true_px = recorded_picks(case, loaded.images, loaded.candidates, markers, False, true_selection)
     views_truth = truth_calibration(case, calibration)
+    views_exact = exact_calibration(case)
     picks_true_blobs = true_marker_picks(target, markers, arm, clicked)
     thesis = calibrate_case(case, model="thesis_radial")
     for bits in (10, 12):
@@ -456,6 +490,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
         run("detection", lambda b: Inputs(views_truth, picks_true_blobs, reading(b)), bits)
         run("detection_spheres", lambda b: Inputs(views_truth, picks[False], reading(b)), bits)
         run("detection_markers", lambda b: Inputs(calibration.views, picks_true_blobs, reading(b)), bits)
+        run("true_calibration", lambda b: Inputs(views_exact, picks[False], reading(b)), bits)
         run("quantisation_read", lambda b: Inputs(calibration.views, picks[False], theta_true), bits)
         run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
         run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)
@@ -558,6 +593,21 @@ def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
                   + (f"   (IK flagged {flagged} unreachable)" if flagged else ""))  # fmt: skip
 
 
+def print_registrations(outcomes: list[Outcome], n_seeds: int) -> None:
+    print(f"\nWrist registration variants, snap off, {n_seeds} session(s): target miss (mm)   (default {default_registration()!r})")
+    print(f"  {'registration':16s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   10-bit success by washer")
+    for registration in REGISTRATION_VARIANTS:
+        cells, by = [], ""
+        for bits in (10, 12):
+            rows = [o for o in outcomes if o.variant == f"registration {registration} {bits}"]
+            t = [o.miss_target_mm for o in rows]
+            cells.append(f"{_pct(t, 50):11.3f}{_pct(t, 95):7.3f}")
+            if bits == 10:
+                by = "  ".join(f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
+                               for w in WASHERS_MM if any(o.washer_mm == w for o in rows))  # fmt: skip
+        print(f"  {registration:16s}{cells[0]} {cells[1]}   {by}")
+
+
 def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
     print(f"\nError budget: target miss (mm) with one source off at a time, snap off, {n_seeds} session(s)")
     print(f"  {'':50s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   {'gain 10/12 (median of per-case drop)':s}")
@@ -610,14 +660,15 @@ def _workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def run(quick: bool = False, case_path: str | None = None) -> int:
-    """Print the tables (module docstring). ``case_path``: a folder of library cases (default: bundled)."""
+def run(quick: bool = False, case_path: str | None = None, sessions: int | None = None) -> int:
+    """Print the tables (module docstring). ``case_path``: a folder of library cases (default: bundled);
+    ``sessions``: how many fresh sessions in the batch (default 16, 1 with ``quick``)."""
     start = time.perf_counter()
     folder = Path(case_path) if case_path else library_dir()
     table_keys = [k for k in TABLE_CASES if not quick or TABLE_CASES[k][1][0] in QUICK_TABLE_CASES]
     groups = [TABLE_CASES[k][1] for k in table_keys]
     bundled = all((folder / n / "case.json").is_file() for g in groups for n in g)
-    n_seeds = QUICK_BATCH_SEEDS if quick else BATCH_SEEDS
+    n_seeds = sessions or (QUICK_BATCH_SEEDS if quick else BATCH_SEEDS)
     seeds = [(BATCH_SEED0 + k, WASHERS_MM[k % len(WASHERS_MM)]) for k in range(n_seeds)]
     with tempfile.TemporaryDirectory(prefix="planner3d-accuracy-") as work:
         with ProcessPoolExecutor(_workers(), mp_context=get_context("spawn")) as pool:
@@ -633,6 +684,7 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         print_table(key, title, tables.get(key))
     outcomes = [o for g in batch for o in g.outcomes]
     print_batch(outcomes, len(batch))
+    print_registrations(outcomes, len(batch))
     print_budget(outcomes, len(batch))
     print_verify([v for g in batch for v in g.verifications])
     print(f"\n({time.perf_counter() - start:.0f} s wall, {_workers()} worker(s); per session {np.median([g.seconds for g in batch]):.0f} s)")

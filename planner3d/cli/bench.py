@@ -13,9 +13,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("name", choices=BENCHMARKS, help="which benchmark")
     parser.add_argument("--quick", action="store_true", help="smaller sizes (for smoke tests)")
     parser.add_argument("--case", help="a recorded case for the benchmarks that run on one (default: a bundled case)")
+    parser.add_argument("--sessions", type=int, help="fresh simulated sessions for the benchmarks that run a batch (accuracy)")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     options = {"case_path": args.case} if args.case else {}
+    if args.sessions:
+        options["sessions"] = args.sessions
     return importlib.import_module(f"planner3d.bench.{args.name}").run(quick=args.quick, **options)

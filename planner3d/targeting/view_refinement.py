@@ -13,6 +13,13 @@ of the entry and of the target in both views, with a prior on the correction's s
 view stays as calibrated (the world frame is the calibration's).
 
 Model, for world points X: view 1 projects X; view 2 projects R(w) X + t (a rigid correction).
+
+Weighting (``WEIGHTINGS``): with four markers per view the correction is nearly determined by
+the markers of view 2, so whatever the calibration gets wrong at the markers' pixels (its local
+misfit, correlated between neighbouring pixels) is read as re-positioning. The residuals are
+therefore weighted by the *total* predicted error at each pick, the detection's and the
+calibration's (``calibration_sigma_px``: its leave-one-out error at held-out spheres), so the
+correction moves a view only as far as the calibration can vouch for.
 """
 
 from __future__ import annotations
@@ -36,6 +43,48 @@ REPOSITION_SIGMA_MM = 1.5
 #: Measurement noise assumed for detected marker centres and for clicked points, px.
 MARKER_SIGMA_PX = 0.3
 POINT_SIGMA_PX = 1.0
+#: Detection noise of a snapped marker centre alone (the calibration's part is added per view), px.
+MARKER_DETECTION_SIGMA_PX = 0.1
+#: Parameters of a calibration: P (11) and, by default, the intensifier model (9).
+CALIBRATION_PARAMETERS = 20
+
+
+@dataclass(frozen=True)
+class Weighting:
+    """How the refinement weighs its terms (module docstring).
+
+    Attributes:
+        marker_sigma_px: marker noise, px; None: detection plus the calibration's predicted error.
+        point_sigma_px: clicked-point noise, px (the calibration's error is added when
+            ``marker_sigma_px`` is None).
+        rotation_sigma_deg, translation_sigma_mm: the prior on the correction (1 sigma).
+    """
+
+    marker_sigma_px: float | None
+    point_sigma_px: float = POINT_SIGMA_PX
+    rotation_sigma_deg: float = REPOSITION_SIGMA_DEG
+    translation_sigma_mm: float = REPOSITION_SIGMA_MM
+
+
+#: The refined registrations by name (``workflow.plan.REGISTRATIONS``): the first is the default.
+WEIGHTINGS = {
+    "refined": Weighting(None),
+    "refined-fixed": Weighting(MARKER_SIGMA_PX),
+    "refined-tight": Weighting(None, rotation_sigma_deg=0.25, translation_sigma_mm=0.8),
+}
+
+
+def calibration_sigma_px(view: ViewCalibration) -> float:
+    """The calibration's predicted error of one image coordinate away from its spheres, px (1 sigma).
+
+    The local residual spline's leave-one-out RMS at held-out spheres where there is one; else
+    the reprojection RMS corrected for the parameters fitted (N / (N - p)).
+    """
+    loo = getattr(view.distortion, "loo_rms_px", None)
+    if loo is not None:
+        return float(loo) / np.sqrt(2.0)
+    n = 2 * len(view.residuals_px)
+    return view.rms_px * float(np.sqrt(n / max(n - CALIBRATION_PARAMETERS, 1))) / np.sqrt(2.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +122,7 @@ def refine_target_views(
     points2_raw: Array,
     start_points_world_mm: Array,
     start_markers_world_mm: Array,
+    weighting: str = "refined",
 ) -> RefinedTargeting:
     """Jointly estimate view 2's correction, the wrist pose and the picked points.
 
@@ -83,7 +133,15 @@ def refine_target_views(
         points1_raw, points2_raw: (K, 2) picked points (entry, target) in the two images.
         start_points_world_mm: (K, 3) their plain triangulation (a start).
         start_markers_world_mm: (4, 3) the markers' plain triangulation (a start).
+        weighting: a name of ``WEIGHTINGS``.
     """
+    w = WEIGHTINGS[weighting]
+    if w.marker_sigma_px is None:
+        cal = [calibration_sigma_px(v) for v in (view1, view2)]
+        sm = [float(np.hypot(MARKER_DETECTION_SIGMA_PX, c)) for c in cal]
+        sp = [float(np.hypot(w.point_sigma_px, c)) for c in cal]
+    else:
+        sm, sp = [w.marker_sigma_px] * 2, [w.point_sigma_px] * 2
     m1 = view1.distortion.to_corrected(markers1_raw)
     m2 = view2.distortion.to_corrected(markers2_raw)
     p1 = view1.distortion.to_corrected(points1_raw)
@@ -91,7 +149,7 @@ def refine_target_views(
     T0, _ = rigid_fit(markers_wrist_mm, start_markers_world_mm)
     wrist0 = np.concatenate([cv2.Rodrigues(T0[:3, :3])[0][:, 0], T0[:3, 3]])
     k = len(p1)
-    sigma_rotation = np.radians(REPOSITION_SIGMA_DEG)
+    sigma_rotation = np.radians(w.rotation_sigma_deg)
 
     def residuals(x: Array) -> Array:
         R2, t2 = _rigid(x[:6])
@@ -100,12 +158,12 @@ def refine_target_views(
         points_world = x[12:].reshape(k, 3)
         in_view2 = lambda X: X @ R2.T + t2
         return np.concatenate([
-            ((_project(view1, markers_world) - m1) / MARKER_SIGMA_PX).ravel(),
-            ((_project(view2, in_view2(markers_world)) - m2) / MARKER_SIGMA_PX).ravel(),
-            ((_project(view1, points_world) - p1) / POINT_SIGMA_PX).ravel(),
-            ((_project(view2, in_view2(points_world)) - p2) / POINT_SIGMA_PX).ravel(),
+            ((_project(view1, markers_world) - m1) / sm[0]).ravel(),
+            ((_project(view2, in_view2(markers_world)) - m2) / sm[1]).ravel(),
+            ((_project(view1, points_world) - p1) / sp[0]).ravel(),
+            ((_project(view2, in_view2(points_world)) - p2) / sp[1]).ravel(),
             x[:3] / sigma_rotation,
-            x[3:6] / REPOSITION_SIGMA_MM,
+            x[3:6] / w.translation_sigma_mm,
         ])
 
     start = np.concatenate([np.zeros(6), wrist0, np.asarray(start_points_world_mm, dtype=np.float64).ravel()])
@@ -113,5 +171,5 @@ def refine_target_views(
     Rw, tw = _rigid(fit.x[6:12])
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = Rw, tw
-    r = fit.fun[:16].reshape(-1, 2) * MARKER_SIGMA_PX
+    r = fit.fun[:16].reshape(-1, 2) * np.repeat(sm, 4)[:, None]
     return RefinedTargeting(T, fit.x[12:].reshape(k, 3), fit.x[:6], float(np.sqrt(np.mean(np.sum(r**2, axis=1)))))

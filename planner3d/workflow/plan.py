@@ -47,12 +47,12 @@ from planner3d.targeting.registration import (
     transform_points,
     wrist_marker_centres,
 )
-from planner3d.targeting.view_refinement import refine_target_views
+from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
 Array = npt.NDArray[np.float64]
 
-REGISTRATIONS = ("refined", "rigid", "thesis")
+REGISTRATIONS = (*WEIGHTINGS, "rigid", "thesis")
 #: Pick noise assumed for the uncertainty of triangulated points (1 sigma), px.
 PICK_SIGMA_PX = 0.5
 #: Quality limits: a flag is raised beyond them.
@@ -252,8 +252,8 @@ def plan_from_picks(
     epipolar = dict(zip(labels, np.abs(point_line_distance(lines, v2.distortion.to_corrected(x2))).tolist()))
     model = wrist_marker_centres(markers)
     T_world_wrist, rms = rigid_fit(model, markers_world)  # its residual is the quality check of the marker picks
-    if registration == "refined":
-        refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world)
+    if registration in WEIGHTINGS:
+        refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world, registration)
         T_world_wrist, (entry, target) = refined.T_world_wrist, refined.points_world_mm
         marker_px = refined.marker_rms_px
     else:

@@ -84,6 +84,8 @@ def calibration_sigma_px(view: ViewCalibration) -> float:
     if loo is not None:
         return float(loo) / np.sqrt(2.0)
     n = 2 * len(view.residuals_px)
+    if n == 0:
+        return 0.0  # a view given without its calibration residuals: nothing to add
     return view.rms_px * float(np.sqrt(n / max(n - CALIBRATION_PARAMETERS, 1))) / np.sqrt(2.0)
 
 

@@ -64,9 +64,12 @@ def test_the_target_in_the_wrist_frame_matches_the_truth(planned):
 
 
 def test_thesis_registration_agrees_with_the_rigid_fit(planned):
-    case, calibration, plan = planned
+    """Both register the same triangulated markers (the default refined registration also moves
+    view 2, and so the points, by up to a few mm in depth: it is compared with the truth above)."""
+    case, calibration, _ = planned
     thesis = plan_case(case, calibration, snap=False, registration="thesis")
-    ours = transform_points(invert_rigid(plan.T_world_wrist), plan.target_world_mm)
+    rigid = plan_case(case, calibration, snap=False, registration="rigid")
+    ours = transform_points(invert_rigid(rigid.T_world_wrist), rigid.target_world_mm)
     theirs = transform_points(invert_rigid(thesis.T_world_wrist), thesis.target_world_mm)
     assert np.linalg.norm(ours - theirs) < 3.0
 

@@ -24,7 +24,8 @@ Printed:
    readings (of the 3^5 around the IK angles) whose line passes closest to the planned points,
    and setting each joint where its LCD flips between two counts (a sharp, findable angle,
    assumed to within a tenth of a count) at the best of the 4^5 nearest count edges.
-4. The error budget: the same batch with one source switched off at a time (click noise: true
+4. The error budget: the same batch with one source switched off at a time (calibration: the
+   true P and field of the calibration images; the local residual spline; click noise: true
    pixels as picks; detection: true blob centroids for spheres and markers; the distortion
    model: the thesis's radial model instead of ours; C-arm re-positioning: the target images
    re-rendered without it; joint quantisation: true read-out at imaging, joints set exactly),
@@ -121,6 +122,8 @@ BUDGET = (
     ("  of which: calibration spheres only", "detection_spheres"),
     ("  of which: wrist markers only", "detection_markers"),
     ("distortion: thesis radial model, not ours", "thesis_model"),
+    ("local residual spline off (parametric model only)", "parametric"),
+    ("  and the former fixed-weight registration", "before"),
     ("C-arm re-positioning off", "reposition"),
     ("joint quantisation off (read and set exactly)", "quantisation"),
     ("  of which: read exactly at imaging only", "quantisation_read"),
@@ -392,6 +395,17 @@ def library_group(names: tuple[str, ...], folder: str | None, work: str) -> Grou
     return GroupResult(names, calibration.report, tuple(outcomes), time.perf_counter() - start)
 
 
+def parametric_calibration(calibration: CaseCalibration) -> dict[str, ViewCalibration]:
+    """The views calibrated from the same detections with the parametric model alone (no local spline)."""
+    objects = calibration.object
+    views = {}
+    for name, result in calibration.results.items():
+        found = result.match.found
+        views[name] = calibrate_view(objects.centres_mm[found], result.centres_raw_px[found], result.circle.centre_px,
+                                     radius_px=result.circle.radius_px, local_residual=False)  # fmt: skip
+    return views
+
+
 def truth_calibration(case: RecordedCase, calibration: CaseCalibration) -> dict[str, ViewCalibration]:
     """The views calibrated from the true sphere blob centroids instead of the detections."""
     objects = calibration.object
@@ -482,6 +496,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
     picks_true_px = recorded_picks(case, loaded.images, loaded.candidates, markers, False, true_selection)
     views_truth = truth_calibration(case, calibration)
     views_exact = exact_calibration(case)
+    views_parametric = parametric_calibration(calibration)
     picks_true_blobs = true_marker_picks(target, markers, arm, clicked)
     thesis = calibrate_case(case, model="thesis_radial")
     for bits in (10, 12):
@@ -491,6 +506,8 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
         run("detection_spheres", lambda b: Inputs(views_truth, picks[False], reading(b)), bits)
         run("detection_markers", lambda b: Inputs(calibration.views, picks_true_blobs, reading(b)), bits)
         run("true_calibration", lambda b: Inputs(views_exact, picks[False], reading(b)), bits)
+        run("parametric", lambda b: Inputs(views_parametric, picks[False], reading(b)), bits)
+        run("before", lambda b: Inputs(views_parametric, picks[False], reading(b)), bits, registration="refined-fixed")
         run("quantisation_read", lambda b: Inputs(calibration.views, picks[False], theta_true), bits)
         run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
         run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)

@@ -54,24 +54,52 @@ class Weighting:
     """How the refinement weighs its terms (module docstring).
 
     Attributes:
-        marker_sigma_px: marker noise, px; None: detection plus the calibration's predicted error.
-        point_sigma_px: clicked-point noise, px (the calibration's error is added when
-            ``marker_sigma_px`` is None).
+        marker_sigma_px: marker detection noise, px.
+        point_sigma_px: clicked-point noise, px.
+        calibration: add the calibration's predicted error (``calibration_sigma_px``) to every pick.
+        correlation_px: its correlation length across the image, px (a smooth misfit moves
+            neighbouring picks together); None: independent per pick.
         rotation_sigma_deg, translation_sigma_mm: the prior on the correction (1 sigma).
     """
 
-    marker_sigma_px: float | None
+    marker_sigma_px: float = MARKER_DETECTION_SIGMA_PX
     point_sigma_px: float = POINT_SIGMA_PX
+    calibration: bool = True
+    correlation_px: float | None = None
     rotation_sigma_deg: float = REPOSITION_SIGMA_DEG
     translation_sigma_mm: float = REPOSITION_SIGMA_MM
 
 
+#: Correlation length of the calibration's misfit after the local spline (about the spheres' spacing), px.
+CALIBRATION_CORRELATION_PX = 120.0
+
 #: The refined registrations by name (``workflow.plan.REGISTRATIONS``): the first is the default.
 WEIGHTINGS = {
-    "refined": Weighting(None),
-    "refined-fixed": Weighting(MARKER_SIGMA_PX),
-    "refined-tight": Weighting(None, rotation_sigma_deg=0.25, translation_sigma_mm=0.8),
+    "refined": Weighting(correlation_px=CALIBRATION_CORRELATION_PX),
+    "refined-independent": Weighting(),
+    "refined-tight": Weighting(correlation_px=CALIBRATION_CORRELATION_PX, rotation_sigma_deg=0.25, translation_sigma_mm=0.8),
+    "refined-fixed": Weighting(MARKER_SIGMA_PX, calibration=False),
 }
+
+
+def whitening(weighting: Weighting, view: ViewCalibration, picks_corrected_px: Array, n_markers: int) -> Array:
+    """W (M, M) with W^T W the inverse covariance of the picks' image errors (each coordinate), for
+    picks (M, 2): markers first (``n_markers``), then clicked points.
+
+    Covariance: detection or click noise on the diagonal, plus the calibration's predicted error
+    sigma_c^2 exp(-d^2 / (2 l^2)) between picks d apart (l = ``correlation_px``; none: diagonal).
+    """
+    m = len(picks_corrected_px)
+    noise = np.where(np.arange(m) < n_markers, weighting.marker_sigma_px, weighting.point_sigma_px) ** 2
+    C = np.diag(noise)
+    if weighting.calibration:
+        sigma = calibration_sigma_px(view)
+        if weighting.correlation_px is None:
+            C += sigma**2 * np.eye(m)
+        else:
+            d2 = np.sum((picks_corrected_px[:, None] - picks_corrected_px[None]) ** 2, axis=-1)
+            C += sigma**2 * np.exp(-0.5 * d2 / weighting.correlation_px**2)
+    return np.linalg.inv(np.linalg.cholesky(C))
 
 
 def calibration_sigma_px(view: ViewCalibration) -> float:
@@ -138,32 +166,29 @@ def refine_target_views(
         weighting: a name of ``WEIGHTINGS``.
     """
     w = WEIGHTINGS[weighting]
-    if w.marker_sigma_px is None:
-        cal = [calibration_sigma_px(v) for v in (view1, view2)]
-        sm = [float(np.hypot(MARKER_DETECTION_SIGMA_PX, c)) for c in cal]
-        sp = [float(np.hypot(w.point_sigma_px, c)) for c in cal]
-    else:
-        sm, sp = [w.marker_sigma_px] * 2, [w.point_sigma_px] * 2
     m1 = view1.distortion.to_corrected(markers1_raw)
     m2 = view2.distortion.to_corrected(markers2_raw)
     p1 = view1.distortion.to_corrected(points1_raw)
     p2 = view2.distortion.to_corrected(points2_raw)
+    observed1, observed2 = np.vstack([m1, p1]), np.vstack([m2, p2])
+    n = len(m1)
+    W1, W2 = whitening(w, view1, observed1, n), whitening(w, view2, observed2, n)
     T0, _ = rigid_fit(markers_wrist_mm, start_markers_world_mm)
     wrist0 = np.concatenate([cv2.Rodrigues(T0[:3, :3])[0][:, 0], T0[:3, 3]])
     k = len(p1)
     sigma_rotation = np.radians(w.rotation_sigma_deg)
 
-    def residuals(x: Array) -> Array:
+    def predicted(x: Array) -> tuple[Array, Array]:
         R2, t2 = _rigid(x[:6])
         Rw, tw = _rigid(x[6:12])
-        markers_world = markers_wrist_mm @ Rw.T + tw
-        points_world = x[12:].reshape(k, 3)
-        in_view2 = lambda X: X @ R2.T + t2
+        world = np.vstack([markers_wrist_mm @ Rw.T + tw, x[12:].reshape(k, 3)])
+        return _project(view1, world), _project(view2, world @ R2.T + t2)
+
+    def residuals(x: Array) -> Array:
+        q1, q2 = predicted(x)
         return np.concatenate([
-            ((_project(view1, markers_world) - m1) / sm[0]).ravel(),
-            ((_project(view2, in_view2(markers_world)) - m2) / sm[1]).ravel(),
-            ((_project(view1, points_world) - p1) / sp[0]).ravel(),
-            ((_project(view2, in_view2(points_world)) - p2) / sp[1]).ravel(),
+            (W1 @ (q1 - observed1)).ravel(),
+            (W2 @ (q2 - observed2)).ravel(),
             x[:3] / sigma_rotation,
             x[3:6] / w.translation_sigma_mm,
         ])
@@ -173,5 +198,6 @@ def refine_target_views(
     Rw, tw = _rigid(fit.x[6:12])
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = Rw, tw
-    r = fit.fun[:16].reshape(-1, 2) * np.repeat(sm, 4)[:, None]
+    q1, q2 = predicted(fit.x)
+    r = np.vstack([(q1 - observed1)[:n], (q2 - observed2)[:n]])
     return RefinedTargeting(T, fit.x[12:].reshape(k, 3), fit.x[:6], float(np.sqrt(np.mean(np.sum(r**2, axis=1)))))

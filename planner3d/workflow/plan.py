@@ -201,7 +201,8 @@ def plan_case(
         joint_angles_deg: (5,) θ1…θ5 at imaging; None = the case's.
         snap: refine entry and target to the image feature under them.
         registration: ``"refined"`` (default: the marker file fitted while the second target
-            view's re-positioning is estimated, ``targeting.view_refinement``), ``"rigid"`` (the
+            view's re-positioning is estimated, ``targeting.view_refinement``; its other
+            weightings ``WEIGHTINGS`` are selectable by name), ``"rigid"`` (the
             rigid fit of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
         images: view name -> target image (already loaded), else read from the case.
         arm: the arm description; None = the case's (or the bundled prototype).

@@ -7,6 +7,8 @@ shared with the planner.
 
 - ``intensifier``: the true image-intensifier distortion field and the video chain (vignetting,
   blur, quantum noise, 8-bit display, circular field, burned-in text).
+- ``field_distortion``: the intensifier's smooth local distortion (a few tenths of a pixel,
+  partly following the magnetic field).
 - ``raycast``: exact line integrals (chord lengths) of rays through convex solids and shells.
 - ``conics``: analytic images of spheres and circles (test oracles, blob-centre truth).
 - ``scene``: what is in the beam: calibration object, phantoms, the arm at its joint angles.

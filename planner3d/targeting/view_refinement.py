@@ -37,14 +37,20 @@ from planner3d.targeting.registration import rigid_fit
 
 Array = npt.NDArray[np.float64]
 
-#: Prior on the relative re-positioning error of the two views (1 sigma): rotation, translation.
+#: Prior on the relative re-positioning error of the two views (1 sigma): rotation, translation
+#: (the former wide prior, and the one a C moved back to a scale mark within a fraction of a
+#: division allows: a quarter degree, under a millimetre).
 REPOSITION_SIGMA_DEG = 0.7
 REPOSITION_SIGMA_MM = 1.5
-#: Measurement noise assumed for detected marker centres and for clicked points, px.
+REPOSITION_TIGHT_SIGMA_DEG = 0.25
+REPOSITION_TIGHT_SIGMA_MM = 0.8
+#: Correlation length of the calibration's misfit after the local spline (about the spheres' spacing), px.
+CALIBRATION_CORRELATION_PX = 120.0
+#: Detection noise of snapped marker centres and of clicked points, px (the calibration's part is
+#: added per view): sub-pixel blob centres are good to a few hundredths of a pixel when a marker
+#: stands clear, but one imaged over a washer ring or a link is pulled by it (up to a few px).
 MARKER_SIGMA_PX = 0.3
 POINT_SIGMA_PX = 1.0
-#: Detection noise of a snapped marker centre alone (the calibration's part is added per view), px.
-MARKER_DETECTION_SIGMA_PX = 0.1
 #: Parameters of a calibration: P (11) and, by default, the intensifier model (9).
 CALIBRATION_PARAMETERS = 20
 
@@ -60,25 +66,27 @@ class Weighting:
         correlation_px: its correlation length across the image, px (a smooth misfit moves
             neighbouring picks together); None: independent per pick.
         rotation_sigma_deg, translation_sigma_mm: the prior on the correction (1 sigma).
+        robust: a soft-l1 loss on the whitened pick residuals (a marker pulled by what it
+            overlaps counts less).
     """
 
-    marker_sigma_px: float = MARKER_DETECTION_SIGMA_PX
+    marker_sigma_px: float = MARKER_SIGMA_PX
     point_sigma_px: float = POINT_SIGMA_PX
     calibration: bool = True
-    correlation_px: float | None = None
-    rotation_sigma_deg: float = REPOSITION_SIGMA_DEG
-    translation_sigma_mm: float = REPOSITION_SIGMA_MM
+    correlation_px: float | None = CALIBRATION_CORRELATION_PX
+    rotation_sigma_deg: float = REPOSITION_TIGHT_SIGMA_DEG
+    translation_sigma_mm: float = REPOSITION_TIGHT_SIGMA_MM
+    robust: bool = False
 
-
-#: Correlation length of the calibration's misfit after the local spline (about the spheres' spacing), px.
-CALIBRATION_CORRELATION_PX = 120.0
 
 #: The refined registrations by name (``workflow.plan.REGISTRATIONS``): the first is the default.
 WEIGHTINGS = {
-    "refined": Weighting(correlation_px=CALIBRATION_CORRELATION_PX),
-    "refined-independent": Weighting(),
-    "refined-tight": Weighting(correlation_px=CALIBRATION_CORRELATION_PX, rotation_sigma_deg=0.25, translation_sigma_mm=0.8),
-    "refined-fixed": Weighting(MARKER_SIGMA_PX, calibration=False),
+    "refined": Weighting(),
+    "refined-robust": Weighting(robust=True),
+    "refined-independent": Weighting(correlation_px=None),
+    "refined-loose": Weighting(rotation_sigma_deg=REPOSITION_SIGMA_DEG, translation_sigma_mm=REPOSITION_SIGMA_MM),
+    "refined-fixed": Weighting(calibration=False, correlation_px=None, rotation_sigma_deg=REPOSITION_SIGMA_DEG,
+                               translation_sigma_mm=REPOSITION_SIGMA_MM),
 }
 
 
@@ -194,7 +202,16 @@ def refine_target_views(
         ])
 
     start = np.concatenate([np.zeros(6), wrist0, np.asarray(start_points_world_mm, dtype=np.float64).ravel()])
-    fit = scipy.optimize.least_squares(residuals, start, method="lm")
+    n_picks = 2 * (len(observed1) + len(observed2))
+    if w.robust:  # soft-l1 on the picks only: the prior stays quadratic
+        def robust_residuals(x: Array) -> Array:
+            r = residuals(x)
+            picks = r[:n_picks]
+            return np.concatenate([np.sign(picks) * np.sqrt(2.0 * (np.sqrt(1.0 + picks**2) - 1.0)), r[n_picks:]])
+
+        fit = scipy.optimize.least_squares(robust_residuals, start, method="lm")
+    else:
+        fit = scipy.optimize.least_squares(residuals, start, method="lm")
     Rw, tw = _rigid(fit.x[6:12])
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = Rw, tw

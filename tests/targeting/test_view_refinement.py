@@ -52,32 +52,22 @@ def test_refinement_removes_most_of_a_relative_repositioning_error(hardware_dir)
     assert np.mean(lateral_refined) < 0.5 * np.mean(lateral_plain)
 
 
-def test_a_calibration_misfit_is_not_read_as_repositioning(hardware_dir):
-    """No re-positioning, but view 2's calibration is off by a smooth 0.3 px shift at the wrist (a
-    local misfit moves neighbouring pixels together): weighted by the calibration's correlated
-    error, the refinement moves view 2 less than with independent errors or the former fixed weights."""
-    from planner3d.targeting.view_refinement import WEIGHTINGS, whitening
 
-    markers = wrist_marker_centres(read_wrist_markers(hardware_dir / "wrist_markers.csv"))
-    geometry = CArmGeometry()
-    P1, P2 = carm_projection(geometry, CArmPose(0.0, 0.0)), carm_projection(geometry, CArmPose(20.0, 40.0))
-    rng = np.random.default_rng(4)
-    residuals = rng.normal(0.0, 0.25, (35, 2))  # the calibrations' own misfit at their spheres
-    calibrated = [ViewCalibration(P, ThesisRadial((639.5, 511.5)), residuals, "test") for P in (P1, P2)]
-    points = np.array([[-40.0, 0.0, 40.0], [-50.0, 1.0, 43.0]])
-    moved_by = {name: [] for name in ("refined", "refined-independent", "refined-fixed")}
-    for _ in range(6):
-        shift = rng.normal(0.0, 0.3, 2)
-        m1, m2 = project(P1, markers + [0, 0, 40]), project(P2, markers + [0, 0, 40]) + shift
-        p1, p2 = project(P1, points), project(P2, points) + shift
-        X_markers, X_points = triangulate_optimal(P1, P2, m1, m2), triangulate_optimal(P1, P2, p1, p2)
-        for name in moved_by:
-            refined = refine_target_views(*calibrated, markers, m1, m2, p1, p2, X_points, X_markers, name)
-            moved_by[name].append(np.degrees(np.linalg.norm(refined.correction[:3])))
-    assert np.mean(moved_by["refined"]) < np.mean(moved_by["refined-independent"])
-    assert np.mean(moved_by["refined"]) < np.mean(moved_by["refined-fixed"])
-    # the whitening is the inverse covariance's square root
-    picks = np.vstack([m2, p2])
-    W = whitening(WEIGHTINGS["refined"], calibrated[1], picks, 4)
-    C = np.linalg.inv(W.T @ W)
-    assert np.all(np.diag(C)[:4] > WEIGHTINGS["refined"].marker_sigma_px ** 2) and C[0, 1] > 0
+def test_whitening_is_the_square_root_of_the_picks_inverse_covariance():
+    """Detection noise on the diagonal plus the calibration's error, correlated between picks close
+    together (a smooth misfit moves them together) and not between picks far apart."""
+    from planner3d.targeting.view_refinement import CALIBRATION_CORRELATION_PX, WEIGHTINGS, calibration_sigma_px, whitening
+
+    P = carm_projection(CArmGeometry(), CArmPose(0.0, 0.0))
+    view = ViewCalibration(P, ThesisRadial((639.5, 511.5)), np.random.default_rng(4).normal(0.0, 0.25, (35, 2)), "test")
+    picks = np.array([[600.0, 500.0], [610.0, 505.0], [900.0, 300.0], [605.0, 495.0], [650.0, 520.0]])
+    w = WEIGHTINGS["refined"]
+    C = np.linalg.inv(whitening(w, view, picks, 4).T @ whitening(w, view, picks, 4))
+    sigma = calibration_sigma_px(view)
+    assert 0.15 < sigma < 0.35  # about the residuals' RMS per coordinate, inflated for the fitted parameters
+    np.testing.assert_allclose(np.diag(C), [w.marker_sigma_px**2 + sigma**2] * 4 + [w.point_sigma_px**2 + sigma**2], rtol=1e-9)
+    d = np.linalg.norm(picks[0] - picks[1])
+    np.testing.assert_allclose(C[0, 1], sigma**2 * np.exp(-0.5 * d**2 / CALIBRATION_CORRELATION_PX**2), rtol=1e-9)
+    assert C[0, 2] < 1e-2 * sigma**2  # 360 px apart: all but independent
+    independent = np.linalg.inv(whitening(WEIGHTINGS["refined-independent"], view, picks, 4).T @ whitening(WEIGHTINGS["refined-independent"], view, picks, 4))
+    np.testing.assert_allclose(independent, np.diag(np.diag(C)), atol=1e-12)

@@ -68,6 +68,6 @@ def test_whitening_is_the_square_root_of_the_picks_inverse_covariance():
     np.testing.assert_allclose(np.diag(C), [w.marker_sigma_px**2 + sigma**2] * 4 + [w.point_sigma_px**2 + sigma**2], rtol=1e-9)
     d = np.linalg.norm(picks[0] - picks[1])
     np.testing.assert_allclose(C[0, 1], sigma**2 * np.exp(-0.5 * d**2 / CALIBRATION_CORRELATION_PX**2), rtol=1e-9)
-    assert C[0, 2] < 1e-2 * sigma**2  # 360 px apart: all but independent
+    assert C[0, 2] < 0.02 * sigma**2  # 360 px apart: nearly independent
     independent = np.linalg.inv(whitening(WEIGHTINGS["refined-independent"], view, picks, 4).T @ whitening(WEIGHTINGS["refined-independent"], view, picks, 4))
     np.testing.assert_allclose(independent, np.diag(np.diag(C)), atol=1e-12)

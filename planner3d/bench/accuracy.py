@@ -116,7 +116,7 @@ BATCH_SEED0 = 5000
 #: The switches of the error budget (module docstring), in print order.
 BUDGET = (
     ("all sources on", "base"),
-    ("calibration off (true P and true field at calibration)", "true_calibration"),
+    ("calibration off (true P and field at calibration)", "true_calibration"),
     ("click noise off (true pixels as picks)", "clicks"),
     ("detection off (true blob centroids)", "detection"),
     ("  of which: calibration spheres only", "detection_spheres"),

@@ -13,6 +13,13 @@ of the entry and of the target in both views, with a prior on the correction's s
 view stays as calibrated (the world frame is the calibration's).
 
 Model, for world points X: view 1 projects X; view 2 projects R(w) X + t (a rigid correction).
+
+Weighting (``WEIGHTINGS``): with four markers per view the correction is nearly determined by
+the markers of view 2, so whatever the calibration gets wrong at the markers' pixels (its local
+misfit, correlated between neighbouring pixels) is read as re-positioning. The residuals are
+therefore weighted by the *total* predicted error at each pick, the detection's and the
+calibration's (``calibration_sigma_px``: its leave-one-out error at held-out spheres), so the
+correction moves a view only as far as the calibration can vouch for.
 """
 
 from __future__ import annotations
@@ -31,11 +38,92 @@ from planner3d.geometry.transforms import matrix_from_rotvec, rigid_fit, rotvec_
 
 Array = npt.NDArray[np.float64]
 
-#: Prior on the relative re-positioning error of the two views (1 sigma): rotation, translation.
+#: Prior on the relative re-positioning error of the two views (1 sigma): rotation, translation
+#: (the former wide prior, and the one a C moved back to a scale mark within a fraction of a
+#: division allows: a quarter degree, under a millimetre).
 REPOSITION_SIGMA_DEG = 0.7
 REPOSITION_SIGMA_MM = 1.5
-#: Measurement noise assumed for detected marker centres, px (clicked points: ``PICK_SIGMA_PX``).
+REPOSITION_TIGHT_SIGMA_DEG = 0.25
+REPOSITION_TIGHT_SIGMA_MM = 0.8
+#: Correlation length of the calibration's misfit after the local spline (about the spheres' spacing), px.
+CALIBRATION_CORRELATION_PX = 120.0
+#: Detection noise of snapped marker centres, px (clicked points: ``geometry.stereo.PICK_SIGMA_PX``;
+#: the calibration's part is added per view): sub-pixel blob centres are good to a few hundredths
+#: of a pixel when a marker stands clear, but one imaged over a washer ring or a link is pulled by
+#: it (up to a few px).
 MARKER_SIGMA_PX = 0.3
+#: Parameters of a calibration: P (11) and, by default, the intensifier model (9).
+CALIBRATION_PARAMETERS = 20
+
+
+@dataclass(frozen=True)
+class Weighting:
+    """How the refinement weighs its terms (module docstring).
+
+    Attributes:
+        marker_sigma_px: marker detection noise, px.
+        point_sigma_px: clicked-point noise, px.
+        calibration: add the calibration's predicted error (``calibration_sigma_px``) to every pick.
+        correlation_px: its correlation length across the image, px (a smooth misfit moves
+            neighbouring picks together); None: independent per pick.
+        rotation_sigma_deg, translation_sigma_mm: the prior on the correction (1 sigma).
+        robust: a soft-l1 loss on the whitened pick residuals (a marker pulled by what it
+            overlaps counts less).
+    """
+
+    marker_sigma_px: float = MARKER_SIGMA_PX
+    point_sigma_px: float = PICK_SIGMA_PX
+    calibration: bool = True
+    correlation_px: float | None = CALIBRATION_CORRELATION_PX
+    rotation_sigma_deg: float = REPOSITION_TIGHT_SIGMA_DEG
+    translation_sigma_mm: float = REPOSITION_TIGHT_SIGMA_MM
+    robust: bool = False
+
+
+#: The refined registrations by name (``workflow.plan.REGISTRATIONS``): the first is the default.
+WEIGHTINGS = {
+    "refined": Weighting(),
+    "refined-robust": Weighting(robust=True),
+    "refined-independent": Weighting(correlation_px=None),
+    "refined-loose": Weighting(rotation_sigma_deg=REPOSITION_SIGMA_DEG, translation_sigma_mm=REPOSITION_SIGMA_MM),
+    "refined-fixed": Weighting(calibration=False, correlation_px=None, rotation_sigma_deg=REPOSITION_SIGMA_DEG,
+                               translation_sigma_mm=REPOSITION_SIGMA_MM),
+}
+
+
+def whitening(weighting: Weighting, view: ViewCalibration, picks_corrected_px: Array, n_markers: int) -> Array:
+    """W (M, M) with W^T W the inverse covariance of the picks' image errors (each coordinate), for
+    picks (M, 2): markers first (``n_markers``), then clicked points.
+
+    Covariance: detection or click noise on the diagonal, plus the calibration's predicted error
+    sigma_c^2 exp(-d^2 / (2 l^2)) between picks d apart (l = ``correlation_px``; none: diagonal).
+    """
+    m = len(picks_corrected_px)
+    noise = np.where(np.arange(m) < n_markers, weighting.marker_sigma_px, weighting.point_sigma_px) ** 2
+    C = np.diag(noise)
+    if weighting.calibration:
+        sigma = calibration_sigma_px(view)
+        if weighting.correlation_px is None:
+            C += sigma**2 * np.eye(m)
+        else:
+            d2 = np.sum((picks_corrected_px[:, None] - picks_corrected_px[None]) ** 2, axis=-1)
+            C += sigma**2 * np.exp(-0.5 * d2 / weighting.correlation_px**2)
+    return np.linalg.inv(np.linalg.cholesky(C))
+
+
+def calibration_sigma_px(view: ViewCalibration) -> float:
+    """The calibration's predicted error of one image coordinate away from its spheres, px (1 sigma).
+
+    The local residual spline's leave-one-out RMS at held-out spheres where there is one; else
+    the reprojection RMS corrected for the parameters fitted (N / (N - p)).
+    """
+    loo = getattr(view.distortion, "loo_rms_px", None)
+    if loo is not None:
+        return float(loo) / np.sqrt(2.0)
+    n = 2 * len(view.residuals_px)
+    if n == 0:
+        return 0.0  # a view given without its calibration residuals: nothing to add
+    return view.rms_px * float(np.sqrt(n / max(n - CALIBRATION_PARAMETERS, 1))) / np.sqrt(2.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +161,7 @@ def refine_target_views(
     points2_raw: Array,
     start_points_world_mm: Array,
     start_markers_world_mm: Array,
+    weighting: str = "refined",
 ) -> RefinedTargeting:
     """Jointly estimate view 2's correction, the wrist pose and the picked points.
 
@@ -83,33 +172,49 @@ def refine_target_views(
         points1_raw, points2_raw: (K, 2) picked points (entry, target) in the two images.
         start_points_world_mm: (K, 3) their plain triangulation (a start).
         start_markers_world_mm: (4, 3) the markers' plain triangulation (a start).
+        weighting: a name of ``WEIGHTINGS``.
     """
+    w = WEIGHTINGS[weighting]
     m1 = view1.distortion.to_corrected(markers1_raw)
     m2 = view2.distortion.to_corrected(markers2_raw)
     p1 = view1.distortion.to_corrected(points1_raw)
     p2 = view2.distortion.to_corrected(points2_raw)
+    observed1, observed2 = np.vstack([m1, p1]), np.vstack([m2, p2])
+    n = len(m1)
+    W1, W2 = whitening(w, view1, observed1, n), whitening(w, view2, observed2, n)
     T0, _ = rigid_fit(markers_wrist_mm, start_markers_world_mm)
     wrist0 = np.concatenate([rotvec_from_matrix(T0[:3, :3]), T0[:3, 3]])
     k = len(p1)
-    sigma_rotation = np.radians(REPOSITION_SIGMA_DEG)
+    sigma_rotation = np.radians(w.rotation_sigma_deg)
 
-    def residuals(x: Array) -> Array:
+    def predicted(x: Array) -> tuple[Array, Array]:
         R2, t2 = _rigid(x[:6])
         Rw, tw = _rigid(x[6:12])
-        markers_world = markers_wrist_mm @ Rw.T + tw
-        points_world = x[12:].reshape(k, 3)
-        in_view2 = lambda X: X @ R2.T + t2
+        world = np.vstack([markers_wrist_mm @ Rw.T + tw, x[12:].reshape(k, 3)])
+        return _project(view1, world), _project(view2, world @ R2.T + t2)
+
+    def residuals(x: Array) -> Array:
+        q1, q2 = predicted(x)
         return np.concatenate([
-            ((_project(view1, markers_world) - m1) / MARKER_SIGMA_PX).ravel(),
-            ((_project(view2, in_view2(markers_world)) - m2) / MARKER_SIGMA_PX).ravel(),
-            ((_project(view1, points_world) - p1) / PICK_SIGMA_PX).ravel(),
-            ((_project(view2, in_view2(points_world)) - p2) / PICK_SIGMA_PX).ravel(),
+            (W1 @ (q1 - observed1)).ravel(),
+            (W2 @ (q2 - observed2)).ravel(),
             x[:3] / sigma_rotation,
-            x[3:6] / REPOSITION_SIGMA_MM,
+            x[3:6] / w.translation_sigma_mm,
         ])
 
     start = np.concatenate([np.zeros(6), wrist0, np.asarray(start_points_world_mm, dtype=np.float64).ravel()])
-    fit = require_converged(scipy.optimize.least_squares(residuals, start, method="lm"), "the targeting refinement (the views' re-positioning and the wrist)")
+    n_picks = 2 * (len(observed1) + len(observed2))
+    if w.robust:  # soft-l1 on the picks only: the prior stays quadratic
+        def robust_residuals(x: Array) -> Array:
+            r = residuals(x)
+            picks = r[:n_picks]
+            return np.concatenate([np.sign(picks) * np.sqrt(2.0 * (np.sqrt(1.0 + picks**2) - 1.0)), r[n_picks:]])
+
+        fit = scipy.optimize.least_squares(robust_residuals, start, method="lm")
+    else:
+        fit = scipy.optimize.least_squares(residuals, start, method="lm")
+    require_converged(fit, "the targeting refinement (the views' re-positioning and the wrist)")
     T = transform_from(*_rigid(fit.x[6:12]))
-    r = fit.fun[:16].reshape(-1, 2) * MARKER_SIGMA_PX
+    q1, q2 = predicted(fit.x)
+    r = np.vstack([(q1 - observed1)[:n], (q2 - observed2)[:n]])
     return RefinedTargeting(T, fit.x[12:].reshape(k, 3), fit.x[:6], float(np.sqrt(np.mean(np.sum(r**2, axis=1)))))

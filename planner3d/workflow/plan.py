@@ -50,12 +50,12 @@ from planner3d.targeting.registration import (
     thesis_wrist_frame,
 )
 from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
-from planner3d.targeting.view_refinement import refine_target_views
+from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
 Array = npt.NDArray[np.float64]
 
-REGISTRATIONS = ("refined", "rigid", "thesis")
+REGISTRATIONS = (*WEIGHTINGS, "rigid", "thesis")
 #: Quality limits: a flag is raised beyond them.
 MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal
@@ -247,7 +247,8 @@ def plan_case(
         joint_angles_deg: (5,) θ1…θ5 at imaging; None = the case's.
         snap: refine entry and target to the image feature under them.
         registration: ``"refined"`` (default: the marker file fitted while the second target
-            view's re-positioning is estimated, ``targeting.view_refinement``), ``"rigid"`` (the
+            view's re-positioning is estimated, ``targeting.view_refinement``; its other
+            weightings ``WEIGHTINGS`` are selectable by name), ``"rigid"`` (the
             rigid fit of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
         images: view name -> target image (already loaded), else read from the case.
         arm: the arm description; None = the case's (or the bundled prototype).
@@ -354,8 +355,8 @@ def plan_from_picks(
     epipolar = dict(zip(labels, np.abs(point_line_distance(lines, v2.distortion.to_corrected(x2))).tolist()))
     model = wrist_marker_centres(markers)
     T_world_wrist, rms = rigid_fit(model, markers_world)  # its residual is the quality check of the marker picks
-    if registration == "refined":
-        refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world)
+    if registration in WEIGHTINGS:
+        refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world, registration)
         T_world_wrist, (entry, target) = refined.T_world_wrist, refined.points_world_mm
         marker_px = refined.marker_rms_px
     else:  # "rigid" keeps the plain fit

@@ -51,3 +51,24 @@ def test_refinement_removes_most_of_a_relative_repositioning_error(hardware_dir)
         lateral_refined.append(np.linalg.norm((ours - truth)[:, 1:], axis=1).max())
         assert refined.marker_rms_px < 0.5
     assert np.mean(lateral_refined) < 0.5 * np.mean(lateral_plain)
+
+
+
+def test_whitening_is_the_square_root_of_the_picks_inverse_covariance():
+    """Detection noise on the diagonal plus the calibration's error, correlated between picks close
+    together (a smooth misfit moves them together) and not between picks far apart."""
+    from planner3d.targeting.view_refinement import CALIBRATION_CORRELATION_PX, WEIGHTINGS, calibration_sigma_px, whitening
+
+    P = carm_projection(CArmGeometry(), CArmPose(0.0, 0.0))
+    view = ViewCalibration(P, ThesisRadial((639.5, 511.5)), np.random.default_rng(4).normal(0.0, 0.25, (35, 2)), "test")
+    picks = np.array([[600.0, 500.0], [610.0, 505.0], [900.0, 300.0], [605.0, 495.0], [650.0, 520.0]])
+    w = WEIGHTINGS["refined"]
+    C = np.linalg.inv(whitening(w, view, picks, 4).T @ whitening(w, view, picks, 4))
+    sigma = calibration_sigma_px(view)
+    assert 0.15 < sigma < 0.35  # about the residuals' RMS per coordinate, inflated for the fitted parameters
+    np.testing.assert_allclose(np.diag(C), [w.marker_sigma_px**2 + sigma**2] * 4 + [w.point_sigma_px**2 + sigma**2], rtol=1e-9)
+    d = np.linalg.norm(picks[0] - picks[1])
+    np.testing.assert_allclose(C[0, 1], sigma**2 * np.exp(-0.5 * d**2 / CALIBRATION_CORRELATION_PX**2), rtol=1e-9)
+    assert C[0, 2] < 0.02 * sigma**2  # 360 px apart: nearly independent
+    independent = np.linalg.inv(whitening(WEIGHTINGS["refined-independent"], view, picks, 4).T @ whitening(WEIGHTINGS["refined-independent"], view, picks, 4))
+    np.testing.assert_allclose(independent, np.diag(np.diag(C)), atol=1e-12)

@@ -1,7 +1,9 @@
 """The ``planner3d`` command line: one module per subcommand, each a thin edge over the core.
 
 Each module named in ``SUBCOMMANDS`` defines ``HELP`` (its one-line summary) and
-``add_parser(subparsers)``, which adds its parser and sets ``func(args) -> int`` as the default.
+``add_parser(subparsers)``, which adds its parser (``help=HELP``) and sets ``func(args) -> int``
+as the default. A module without ``HELP`` still works, but its full parser is then built for
+every command line.
 Importing a subcommand module is cheap (numpy, scipy, trimesh, viser are imported inside its
 functions), and only the subcommand being run gets its full parser: ``planner3d --help`` starts in a
 fraction of a second. Human text goes to stderr; ``--json`` output to stdout.
@@ -40,7 +42,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     chosen = _chosen_subcommand(argv) if argv is not None else None
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"planner3d.cli.{name}")
-        if argv is None or name == chosen:
+        if argv is None or name == chosen or not hasattr(module, "HELP"):
             module.add_parser(subparsers)
         else:
             subparsers.add_parser(name, help=module.HELP)

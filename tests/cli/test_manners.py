@@ -160,3 +160,16 @@ def test_a_plot_that_cannot_be_written_is_refused_before_calibrating(tmp_path: P
     blocker.write_text("not a folder")
     assert main(["calibrate", "rep1-run1", "--plot", str(blocker / "plot.png")]) == 2
     assert "cannot write the plot there" in capsys.readouterr().err
+
+
+def test_every_subcommand_module_is_cheap_to_import_and_names_its_summary() -> None:
+    from planner3d.cli import SUBCOMMANDS
+
+    code = ("import importlib, sys\n"
+            f"for name in {SUBCOMMANDS!r}:\n"
+            "    module = importlib.import_module('planner3d.cli.' + name)\n"
+            "    assert isinstance(module.HELP, str) and module.HELP, name\n"
+            "print(sorted(m for m in ('numpy', 'scipy', 'trimesh', 'viser', 'cv2', 'yourdfpy', 'serial') if m in sys.modules))")  # fmt: skip
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]"

@@ -24,7 +24,7 @@ import scipy.optimize
 from scipy.spatial.transform import Rotation
 
 from planner3d.errors import DegenerateConfigurationError, PlannerError
-from planner3d.geometry.calibration import calibrate_view
+from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.camera import dlt_camera, project
 
 Array = npt.NDArray[np.float64]
@@ -53,12 +53,15 @@ class SphereMatch:
         residual_px: RMS distance of the matched detections from the fitted projection, px.
         orientation: the display transform found ("identity", "flip_x", "rot90", ...).
         spurious: indices of detections matched to no sphere.
+        calibration: the view's calibration (intensifier model) on the matched spheres, which the
+            final assignment was made with; None when not computed.
     """
 
     detection_of_sphere: npt.NDArray[np.int64]
     residual_px: float
     orientation: str
     spurious: npt.NDArray[np.int64]
+    calibration: ViewCalibration | None = None
 
     @property
     def found(self) -> npt.NDArray[np.bool_]:
@@ -152,6 +155,7 @@ def match_spheres(
     image_centre_px: npt.ArrayLike,
     min_matches: int = 10,
     ids: tuple[str, ...] | None = None,
+    radius_px: float = 500.0,
 ) -> SphereMatch:
     """Assign detections to the object's spheres (steps 1 and 2 above).
 
@@ -162,6 +166,7 @@ def match_spheres(
         image_centre_px: shape (2,), the viewing circle's centre (the distortion centre).
         min_matches: fewer matched spheres than this is an error.
         ids: the spheres' names, for messages (default: their row numbers).
+        radius_px: the viewing circle's radius (normalises the distortion model, ``calibrate_view``).
 
     Raises:
         PlannerError: too few blobs, or too few spheres could be matched (the object file does
@@ -179,20 +184,23 @@ def match_spheres(
     found = matched >= 0
     if found.sum() < min_matches:
         raise too_few_matched(found, ids, len(detections))
-    calibration = calibrate_view(X_world[found], detections[matched[found]], centre)
+    calibration = calibrate_view(X_world[found], detections[matched[found]], centre, radius_px=radius_px)
+    calibrated_on = matched
     for _ in range(5):  # with the distortion modelled, the last gate can be tight
         previous = matched
         matched = assign(calibration.project_raw(X_world), detections, FINAL_GATE_PX)
         found = matched >= 0
         if found.sum() < min_matches or np.array_equal(previous, matched):
             break
-        calibration = calibrate_view(X_world[found], detections[matched[found]], centre)
+        calibration = calibrate_view(X_world[found], detections[matched[found]], centre, radius_px=radius_px)
+        calibrated_on = matched
     found = matched >= 0
     if found.sum() < min_matches:
         raise too_few_matched(found, ids, len(detections))
     residual = np.linalg.norm(calibration.project_raw(X_world[found]) - detections[matched[found]], axis=1)
     spurious = np.setdiff1d(np.arange(len(detections)), matched[found])
-    return SphereMatch(matched, float(np.sqrt(np.mean(residual**2))), orientation, spurious)
+    final = calibration if np.array_equal(calibrated_on, matched) else None  # the same spheres: the caller need not refit
+    return SphereMatch(matched, float(np.sqrt(np.mean(residual**2))), orientation, spurious, final)
 
 
 def too_few_matched(found: npt.NDArray[np.bool_], ids: tuple[str, ...] | None, blobs: int) -> PlannerError:

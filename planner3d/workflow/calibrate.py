@@ -129,13 +129,14 @@ def calibrate_view_image(
     circle = find_viewing_circle(image, source)
     detections = detect_spheres(image, circle, radius_range_px)
     try:
-        match = match_spheres(objects.centres_mm, detections.centres_px, P_nominal, circle.centre_px, ids=objects.ids)
+        match = match_spheres(objects.centres_mm, detections.centres_px, P_nominal, circle.centre_px, ids=objects.ids, radius_px=circle.radius_px)
     except PlannerError as exc:
         raise PlannerError(f"{source}: {exc}") from None
     found = match.found
     centres = np.full((len(objects), 2), np.nan)
     centres[found] = detections.centres_px[match.detection_of_sphere[found]]
-    calibration = calibrate_view(objects.centres_mm[found], centres[found], circle.centre_px, model=model, radius_px=circle.radius_px)
+    calibration = match.calibration if model == IntensifierDistortion.name and match.calibration is not None else \
+        calibrate_view(objects.centres_mm[found], centres[found], circle.centre_px, model=model, radius_px=circle.radius_px)  # fmt: skip
     return ViewResult(circle, detections, match, calibration, centres)
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner3d.errors import PlannerError
 from planner3d.geometry.quality import AcceptanceThresholds
 from planner3d.io.case import RecordedCase
 from planner3d.workflow.calibrate import CaseCalibration, Progress, calibrate_case
@@ -78,13 +79,17 @@ def cached_calibrate_case(
 ) -> CaseCalibration:
     """``calibrate_case``, read from the cache when this exact calibration was computed before.
 
-    With ``use_cache=False`` the cache is neither read nor written. A cache that cannot be written
+    With ``use_cache=False`` the cache is neither read nor written; a case without calibration
+    image files to key on is calibrated without the cache. A cache that cannot be written
     (read-only home, full disk) is reported through ``progress`` and the result returned anyway.
     """
     report = progress or (lambda stage, fraction: None)
     if not use_cache:
         return calibrate_case(case, model=model, thresholds=thresholds, progress=progress)
-    key = calibration_key(case, model, thresholds)
+    try:
+        key = calibration_key(case, model, thresholds)
+    except (PlannerError, OSError):  # no calibration images to key on (an in-memory or pre-calibrated case)
+        return calibrate_case(case, model=model, thresholds=thresholds, progress=progress)
     path = cache_dir() / (key + SUFFIX)
     cached = read_entry(path, key, case)
     if cached is not None:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import planner3d.workflow.calibration_cache as cache
+from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.io.images import read_image, write_image
 from planner3d.paths import assets_dir
@@ -142,3 +143,13 @@ def test_an_unwritable_cache_still_gives_the_calibration(tmp_path: Path, monkeyp
     said: list[str] = []
     result = cache.cached_calibrate_case(load_case(case_copy), progress=lambda stage, _: said.append(stage))
     assert result.accepted and any(s.startswith("calibration not cached") for s in said)
+
+
+def test_a_case_without_image_files_to_key_on_is_calibrated_without_the_cache(private_cache, case_copy, counted) -> None:
+    case = load_case(case_copy)
+    object.__setattr__(case, "folder", None)  # an in-memory case: nothing on disk to hash
+    with pytest.raises(PlannerError):
+        cache.calibration_key(case, "intensifier", cache.AcceptanceThresholds())
+    with pytest.raises(PlannerError):  # calibrate_case itself needs the files: its own error comes through
+        cache.cached_calibrate_case(case)
+    assert len(counted) == 1 and not private_cache.exists()

@@ -29,7 +29,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; the next free one if taken)")
     parser.add_argument("--rehearsal", action="store_true", help="rehearsal mode: expert picks hidden, attempts scored")
-    parser.add_argument("--history", default=None, help="rehearsal database (default: ~/.local/share/planner3d/rehearsal.sqlite)")
+    parser.add_argument("--history", default=None, help="rehearsal database (default: ~/.local/share/planner3d/rehearsal.sqlite, made at the first scored attempt)")
     arm = parser.add_mutually_exclusive_group()
     arm.add_argument("--arm-port", default=None, help="serial port or pyserial URL of the arm for the live mode")
     arm.add_argument("--simulate-arm", action="store_true", help="live mode with a simulated arm (at the case's imaging angles)")

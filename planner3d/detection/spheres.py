@@ -340,12 +340,21 @@ def annulus_plane(attenuation: Array, centre: Array, inner: float, outer: float)
         return np.array([annulus_median(attenuation, centre, inner, outer), 0.0, 0.0])
     A = np.column_stack([np.ones(use.sum()), xs[use] - centre[0], ys[use] - centre[1]])
     v = patch[use]
-    coefficients = np.linalg.lstsq(A, v, rcond=None)[0]
+    coefficients = _plane_fit(A, v)
     residual = v - A @ coefficients
     keep = np.abs(residual) <= 3 * 1.4826 * np.median(np.abs(residual)) + 1e-12
     if keep.sum() >= 6:
-        coefficients = np.linalg.lstsq(A[keep], v[keep], rcond=None)[0]
+        coefficients = _plane_fit(A[keep], v[keep])
     return coefficients
+
+
+def _plane_fit(A: Array, v: Array) -> Array:
+    """Least squares of (N, 3) ``A`` against (N,) ``v`` by the 3x3 normal equations (an annulus of
+    pixels about its centre is well conditioned; an SVD per call cost more than the rest of the fit)."""
+    try:
+        return np.linalg.solve(A.T @ A, A.T @ v)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, v, rcond=None)[0]
 
 
 def annulus_median(attenuation: Array, centre: Array, inner: float, outer: float) -> float:

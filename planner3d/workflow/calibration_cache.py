@@ -21,7 +21,6 @@ import hashlib
 import io
 import os
 import pickle
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +28,7 @@ import numpy as np
 from planner3d.errors import PlannerError
 from planner3d.geometry.quality import AcceptanceThresholds
 from planner3d.io.case import RecordedCase
+from planner3d.io.images import write_bytes_atomic
 from planner3d.workflow.calibrate import CaseCalibration, Progress, calibrate_case
 
 #: Changes whenever the entry layout changes (old entries are then ignored).
@@ -106,17 +106,10 @@ def cached_calibrate_case(
 
 
 def write_entry(path: Path, key: str, result: CaseCalibration) -> None:
-    """Store ``result`` under ``key`` at ``path`` atomically (a private temporary file, then a rename)."""
+    """Store ``result`` under ``key`` at ``path``, atomically and private to the user (mode 0600)."""
     payload = pickle.dumps((key, result), protocol=pickle.HIGHEST_PROTOCOL)
     path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=SUFFIX)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(FORMAT + hashlib.sha256(payload).digest() + payload)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(path, FORMAT + hashlib.sha256(payload).digest() + payload, mode=0o600)
 
 
 def read_entry(path: Path, key: str, case: RecordedCase) -> CaseCalibration | None:

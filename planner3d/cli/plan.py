@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-
 from typing import TYPE_CHECKING
 
 from planner3d.cli.output import progress_on_stderr

@@ -39,7 +39,8 @@ from planner3d.rehearsal.history import Attempt, AttemptHistory
 from planner3d.rehearsal.scoring import score_attempt
 from planner3d.viewer.picking import Pick, PickSession
 from planner3d.viewer.uploads import default_copy_folder, write_case_copy
-from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
+from planner3d.workflow.calibrate import CaseCalibration
+from planner3d.workflow.calibration_cache import cached_calibrate_case
 from planner3d.workflow.plan import Picks, Plan, checked_plan, feature_snap, marker_candidates_of
 from planner3d.workflow.verify import Verification, parse_verify, verify_case
 
@@ -331,7 +332,7 @@ class PlanningSession:
             self._changed("progress")
 
         try:
-            calibration = calibrate_case(self.case, progress=progress)
+            calibration = cached_calibrate_case(self.case, progress=progress)
         finally:
             self.progress = None
         with self.lock:

@@ -133,13 +133,15 @@ def calibrate_view_image(
     circle = find_viewing_circle(image, source)
     detections = detect_spheres(image, circle, radius_range_px)
     try:
-        match = match_spheres(objects.centres_mm, detections.centres_px, P_nominal, circle.centre_px, ids=objects.ids)
+        match = match_spheres(objects.centres_mm, detections.centres_px, P_nominal, circle.centre_px, ids=objects.ids, radius_px=circle.radius_px)
     except PlannerError as exc:
         raise PlannerError(f"{source}: {exc}") from None
     found = match.found
     centres = np.full((len(objects), 2), np.nan)
     centres[found] = detections.centres_px[match.detection_of_sphere[found]]
-    return ViewResult(circle, detections, match, fit_view(objects.centres_mm[found], centres[found], circle, model), centres)
+    calibration = match.calibration if model == IntensifierDistortion.name and match.calibration is not None else \
+        fit_view(objects.centres_mm[found], centres[found], circle, model)  # fmt: skip
+    return ViewResult(circle, detections, match, calibration, centres)
 
 
 def fit_view(X_world: Array, x_raw: Array, circle: ViewingCircle, model: str) -> ViewCalibration:

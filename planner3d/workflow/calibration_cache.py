@@ -21,13 +21,14 @@ import hashlib
 import io
 import os
 import pickle
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from planner3d.errors import PlannerError
 from planner3d.geometry.quality import AcceptanceThresholds
 from planner3d.io.case import RecordedCase
+from planner3d.io.images import write_bytes_atomic
 from planner3d.workflow.calibrate import CaseCalibration, Progress, calibrate_case, require_calibration_images
 
 #: Changes whenever the entry layout changes (old entries are then ignored).
@@ -78,14 +79,18 @@ def cached_calibrate_case(
 ) -> CaseCalibration:
     """``calibrate_case``, read from the cache when this exact calibration was computed before.
 
-    With ``use_cache=False`` the cache is neither read nor written. A cache that cannot be written
+    With ``use_cache=False`` the cache is neither read nor written; a case without calibration
+    image files to key on is calibrated without the cache. A cache that cannot be written
     (read-only home, full disk) is reported through ``progress`` and the result returned anyway.
     """
     report = progress or (lambda stage, fraction: None)
     require_calibration_images(case)  # before hashing files a pre-calibrated case does not have
     if not use_cache:
         return calibrate_case(case, model=model, thresholds=thresholds, progress=progress)
-    key = calibration_key(case, model, thresholds)
+    try:
+        key = calibration_key(case, model, thresholds)
+    except (PlannerError, OSError):  # no calibration images to key on (an in-memory or pre-calibrated case)
+        return calibrate_case(case, model=model, thresholds=thresholds, progress=progress)
     path = cache_dir() / (key + SUFFIX)
     cached = read_entry(path, key, case)
     if cached is not None:
@@ -102,17 +107,10 @@ def cached_calibrate_case(
 
 
 def write_entry(path: Path, key: str, result: CaseCalibration) -> None:
-    """Store ``result`` under ``key`` at ``path`` atomically (a private temporary file, then a rename)."""
+    """Store ``result`` under ``key`` at ``path``, atomically and private to the user (mode 0600)."""
     payload = pickle.dumps((key, result), protocol=pickle.HIGHEST_PROTOCOL)
     path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=SUFFIX)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(FORMAT + hashlib.sha256(payload).digest() + payload)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(path, FORMAT + hashlib.sha256(payload).digest() + payload, mode=0o600)
 
 
 def read_entry(path: Path, key: str, case: RecordedCase) -> CaseCalibration | None:

@@ -72,6 +72,7 @@ class PlannerViewer:
     def _connect(self, client: viser.ClientHandle) -> None:
         with self.session.lock:
             self.tabs[client.client_id] = Tab(client, self.session, self.world)
+        self.session.prepare_in_background()  # the X-rays are on their way: now the slow part of Proceed
 
     def _draw(self, changed: frozenset[str]) -> None:
         """A session change: the shared scene, then every tab (the session's lock is held)."""

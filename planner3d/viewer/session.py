@@ -169,8 +169,8 @@ class PlanningSession:
         self.version = 0
         self._suggestions: dict[str, tuple[int, object]] = {}
         # What Proceed needs and calibration does not (marker candidates, the recorded picks'
-        # feature snaps) is prepared in the background while the calibration runs (not before:
-        # the first page load comes first): Proceed then only assembles it.
+        # feature snaps) is prepared in the background once the first tab shows the images (or
+        # when the calibration starts): Proceed then only assembles it.
         self._snap_cache: dict[tuple, object] = {}
         self._prepared = threading.Thread(target=self._prepare_targeting, name="prepare-targeting", daemon=True)
 
@@ -323,7 +323,7 @@ class PlanningSession:
             if self.progress is not None:
                 raise PlannerError("calibration is already running")
             self.progress = ("detecting spheres", 0.0)
-            self._start_preparing()
+            self.prepare_in_background()
         self._changed("progress")
 
         def progress(stage: str, fraction: float) -> None:
@@ -369,9 +369,11 @@ class PlanningSession:
             for kind, click in clicks.items():
                 self._snap(n, kind, np.asarray(click, dtype=np.float64))
 
-    def _start_preparing(self) -> None:
-        if self._prepared.ident is None:
-            self._prepared.start()
+    def prepare_in_background(self) -> None:
+        """Start preparing targeting (marker candidates, the recorded picks' feature snaps) if not started yet."""
+        with self.lock:
+            if self._prepared.ident is None:
+                self._prepared.start()
 
     def _snap(self, view: str, kind: str, click: Array):
         """``feature_snap`` of one click, remembered (the same click snaps the same way)."""
@@ -389,7 +391,7 @@ class PlanningSession:
             self.progress = ("finding the wrist-marker candidates", 0.1)
             self._changed("progress")
             try:
-                self._start_preparing()
+                self.prepare_in_background()
                 self._prepared.join()
                 if getattr(self, "_prepare_error", None) is not None:
                     raise self._prepare_error

@@ -109,6 +109,17 @@ def depth_checks(depth_mm: float, needle_length_mm: float | None, gyro_offset_mm
     return tuple(out)
 
 
+def images_of(case: RecordedCase, kind: str) -> dict[str, np.ndarray]:
+    """View name -> its ``"calibration"`` or ``"target"`` image, for the views that have one (a
+    calibration-only case has no target images; a pre-calibrated case no calibration images)."""
+    out = {}
+    for v in case.views:
+        has = v.target_image is not None if kind == "target" else (v.calibration_image is not None or case.calibration_from is not None)
+        if has:
+            out[v.name] = case.load_image(v.name, kind)
+    return out
+
+
 def expert_selections(case: RecordedCase):
     """The expert's picks to reveal after a rehearsal: the case's own, else those of the expert's
     case a trainee copy was made from (the sibling folder without ``-trainee``), else None."""
@@ -139,8 +150,8 @@ class PlanningSession:
         self.markers = case.load_wrist_markers()
         self.names = tuple(v.name for v in case.views)
         self.kinds = ("entry", "target", *self.markers.ids)
-        self.calibration_images = {n: case.load_image(n, "calibration") for n in self.names}
-        self.target_images = {n: case.load_image(n, "target") for n in self.names if case.view(n).target_image is not None}
+        self.calibration_images = images_of(case, "calibration")
+        self.target_images = images_of(case, "target")
         self.calibration: CaseCalibration | None = None
         self.picks: PickSession | None = None
         self.marker_candidates: dict[str, Array] = {}
@@ -346,7 +357,7 @@ class PlanningSession:
         case = case_with_calibration_image(self.case, view, image)
         with self.lock:
             self.case = case
-            self.calibration_images = {n: case.load_image(n, "calibration") for n in self.names}
+            self.calibration_images = images_of(case, "calibration")
             self.calibration = None
             self.picks = None
             self.plan = None

@@ -118,7 +118,8 @@ class Tab:
     # ---- the picking planes ------------------------------------------------------------------
     def _stage_images(self) -> dict[str, np.ndarray]:
         s = self.session
-        self._stage = "target" if s.picks is not None else "calibration"
+        targeting = s.picks is not None or len(s.calibration_images) < len(s.names)  # pre-calibrated: no calibration images
+        self._stage = "target" if targeting else "calibration"
         return s.target_images if self._stage == "target" else s.calibration_images
 
     def _size(self, n: str) -> tuple[int, int]:
@@ -312,7 +313,7 @@ class Tab:
         self.gui_legend = gui.add_html(legend_html(s.kinds))
 
         with gui.add_folder("1 · Calibrate", expand_by_default=True) as self.folder_calibrate:
-            gui.add_markdown("Calibration images: " + ", ".join(f"`{case.image_path(n, 'calibration').name}`" for n in s.names))
+            gui.add_markdown("Calibration images: " + (", ".join(f"`{case.image_path(n, 'calibration').name}`" for n in s.calibration_images) or "none"))
             for n in s.names:
                 upload = gui.add_upload_button(f"Upload {n} calibration image", hint="a raster image or DICOM file; written as a new case")
                 upload.on_upload(lambda _, n=n, b=upload: self._upload(n, b))
@@ -392,10 +393,15 @@ class Tab:
         """Draw the session's state in this tab (panel always; images when they changed)."""
         s = self.session
         with s.lock, self.lock, self.client.atomic():
-            if self._stage != ("target" if s.picks is not None else "calibration"):
+            if self._stage != ("target" if s.picks is not None or len(s.calibration_images) < len(s.names) else "calibration"):
                 self.images = self._stage_images()
                 self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
                 self._build_planes(preview=False)
+            if changed == {"live"}:  # 25 times a second: only the joint table and the capture button
+                self._set(self.gui_dial, "content", self._dial_html())
+                reason = s.why_not("capture")
+                self._set(self._actions["capture"], "disabled", reason is not None)
+                return
             first_draw = tuple(c.split(":", 1)[1] for c in changed if c.startswith("kind:"))
             if first_draw:  # a pick's curve, at once; the rest follows with the pick's next announcement
                 for n in s.names:

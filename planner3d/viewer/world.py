@@ -105,7 +105,7 @@ class World:
     # ---- drawing -----------------------------------------------------------------------------
     def _place_views(self) -> None:
         s = self.session
-        shape = s.calibration_images[s.names[0]].shape
+        shape = next(iter({**s.target_images, **s.calibration_images}.values())).shape
         size = (int(shape[1]), int(shape[0]))
         if s.calibration is not None:
             P = {n: s.calibration.views[n].P for n in s.names}
@@ -119,8 +119,9 @@ class World:
         for i, n in enumerate(s.names):
             placement = self.placements[n]
             scene.add_carm_pose(self.server, f"/views/{n}", placement, VIEW_COLOURS[i % 2])
-            images = s.target_images if targeting and n in s.target_images else s.calibration_images
-            scene.add_detector_image(self.server, f"/views/{n}/image", images[n], placement)
+            images = s.target_images if (targeting or n not in s.calibration_images) else s.calibration_images
+            if n in images:
+                scene.add_detector_image(self.server, f"/views/{n}/image", images[n], placement)
 
     def _draw_calibration_volume(self) -> None:
         scene.remove(self.server, "/calibration")

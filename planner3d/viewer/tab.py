@@ -263,7 +263,7 @@ class Tab:
             detectors = np.array([p.centre_mm for p in world.placements.values()])
             beam = detectors.mean(0) - sources.mean(0)
             side = np.cross(beam, [0.0, 1.0, 0.0])
-            position = centre + 2200.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -900.0, 0.0]
+            position = centre + 1700.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -900.0, 0.0]
             look, fov = centre, np.radians(50.0)
             up = beam / np.linalg.norm(beam) * -1.0
         with self.client.atomic():

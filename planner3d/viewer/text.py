@@ -15,9 +15,10 @@ from planner3d.workflow.plan import Plan
 
 
 def error_colours(errors_mm: npt.ArrayLike, full_scale_mm: float) -> npt.NDArray[np.uint8]:
-    """Green (0 mm) to red (``full_scale_mm`` and beyond), one RGB row per error (N, 3)."""
+    """Dim grey (0 mm) to white (``full_scale_mm`` and beyond), one RGB row per error (N, 3): never
+    the colour of a pick (green is the entry's, red the target's)."""
     t = np.clip(np.asarray(errors_mm, dtype=np.float64) / full_scale_mm, 0.0, 1.0)[:, np.newaxis]
-    return np.round((1 - t) * np.array([40, 200, 60]) + t * np.array([230, 40, 40])).astype(np.uint8)
+    return np.round((1 - t) * np.array([95, 95, 110]) + t * np.array([255, 255, 255])).astype(np.uint8)
 
 
 def report_markdown(calibration: CaseCalibration) -> str:

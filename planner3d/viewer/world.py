@@ -138,7 +138,7 @@ class World:
         )
         lo, hi = objects.centres_mm.min(0), objects.centres_mm.max(0)
         self.server.scene.add_box("/calibration/box", (120, 120, 120), tuple(hi - lo + 20.0), wireframe=True, position=(lo + hi) / 2)
-        self.server.scene.add_label("/calibration/label", f"calibrated volume ({', '.join(c.views)})", position=hi + 10.0)
+        self.server.scene.add_label("/calibration/label", f"calibrated volume ({', '.join(c.views)}): triangulated spheres grey (0 mm) to white (1 mm error)", position=hi + 10.0)
 
     def _draw_picks(self) -> None:
         s = self.session

@@ -153,6 +153,13 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
     page.get_by_text("Insertion depth").first.wait_for(timeout=30000)
     wait_until(lambda: s.plan is not None, 10.0, "the plan")
     shot(page, "5_plan_shown")
+    press(page, "3D")  # one click away: the arm posed by the plan, its ghost at imaging, the target vector
+    wait_until(lambda: not camera_settled(tab), 15.0, "the 3D camera")
+    shot(page, "5b_plan_in_3D")
+    press(page, "needle")
+    shot(page, "5c_down_the_needle")
+    press(page, "2D picking")
+    wait_until(lambda: camera_settled(tab), 15.0, "the picking camera again")
     # Rehearsal: score, the truth shown; the next attempt hides it again.
     page.get_by_role("textbox").first.wait_for()
     press(page, "Score attempt")

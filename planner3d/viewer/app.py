@@ -80,7 +80,7 @@ class PlannerViewer:
         for tab in list(self.tabs.values()):
             try:
                 tab.refresh(changed)
-            except Exception:  # noqa: BLE001 - a tab that just closed must not stop the others
+            except Exception:  # a tab that just closed must not stop the others
                 if tab.client.client_id in self.server.get_clients():
                     raise
 

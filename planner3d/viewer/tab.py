@@ -28,7 +28,6 @@ import numpy.typing as npt
 import viser
 import viser.uplot
 
-from planner3d.viewer import scene
 from planner3d.viewer.live_arm import joint_table_html
 from planner3d.viewer.session import STEPS, PlanningSession, dial_angles_deg
 from planner3d.viewer.text import plan_markdown, report_markdown, residual_picture, score_markdown

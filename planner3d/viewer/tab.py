@@ -106,13 +106,16 @@ class Tab:
         self.images = self._stage_images()
         self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
         client.camera.near, client.camera.far = 5.0, 200000.0
+        self._aspect = None
+        # The X-rays first (small textures, the camera on them, sent at once), then the panel, then full resolution.
         self._build_planes(preview=True)
+        self.fit_camera()
+        client.flush()
         self._build_panel()
         self.set_layout("2D picking")
         self._build_planes(preview=False)
         self.refresh(frozenset({"all"}))
         client.camera.on_update(self._on_camera)
-        self._aspect = None
 
     # ---- the picking planes ------------------------------------------------------------------
     def _stage_images(self) -> dict[str, np.ndarray]:

@@ -91,7 +91,7 @@ def open_tab(browser, viewer, known: set[int]):
 
 
 def press(page, label: str) -> None:
-    page.get_by_role("button", name=label, exact=True).first.click(timeout=20000)
+    page.get_by_role("button", name=label, exact=True).first.click(timeout=20000, no_wait_after=True)
 
 
 def shot(page, name: str) -> None:

@@ -110,6 +110,17 @@ def depth_checks(depth_mm: float, needle_length_mm: float | None, gyro_offset_mm
     return tuple(out)
 
 
+def images_of(case: RecordedCase, kind: str) -> dict[str, np.ndarray]:
+    """View name -> its ``"calibration"`` or ``"target"`` image, for the views that have one (a
+    calibration-only case has no target images; a pre-calibrated case no calibration images)."""
+    out = {}
+    for v in case.views:
+        has = v.target_image is not None if kind == "target" else (v.calibration_image is not None or case.calibration_from is not None)
+        if has:
+            out[v.name] = case.load_image(v.name, kind)
+    return out
+
+
 def expert_selections(case: RecordedCase):
     """The expert's picks to reveal after a rehearsal: the case's own, else those of the expert's
     case a trainee copy was made from (the sibling folder without ``-trainee``), else None."""
@@ -140,8 +151,8 @@ class PlanningSession:
         self.markers = case.load_wrist_markers()
         self.names = tuple(v.name for v in case.views)
         self.kinds = ("entry", "target", *self.markers.ids)
-        self.calibration_images = {n: case.load_image(n, "calibration") for n in self.names}
-        self.target_images = {n: case.load_image(n, "target") for n in self.names if case.view(n).target_image is not None}
+        self.calibration_images = images_of(case, "calibration")
+        self.target_images = images_of(case, "target")
         self.calibration: CaseCalibration | None = None
         self.picks: PickSession | None = None
         self.marker_candidates: dict[str, Array] = {}
@@ -170,8 +181,8 @@ class PlanningSession:
         self.version = 0
         self._suggestions: dict[str, tuple[int, object]] = {}
         # What Proceed needs and calibration does not (marker candidates, the recorded picks'
-        # feature snaps) is prepared in the background while the calibration runs (not before:
-        # the first page load comes first): Proceed then only assembles it.
+        # feature snaps) is prepared in the background once the first tab shows the images (or
+        # when the calibration starts): Proceed then only assembles it.
         self._snap_cache: dict[tuple, object] = {}
         self._prepared = threading.Thread(target=self._prepare_targeting, name="prepare-targeting", daemon=True)
 
@@ -324,7 +335,7 @@ class PlanningSession:
             if self.progress is not None:
                 raise PlannerError("calibration is already running")
             self.progress = ("detecting spheres", 0.0)
-            self._start_preparing()
+            self.prepare_in_background()
         self._changed("progress")
 
         def progress(stage: str, fraction: float) -> None:
@@ -347,7 +358,7 @@ class PlanningSession:
         case = case_with_calibration_image(self.case, view, image)
         with self.lock:
             self.case = case
-            self.calibration_images = {n: case.load_image(n, "calibration") for n in self.names}
+            self.calibration_images = images_of(case, "calibration")
             self.calibration = None
             self.picks = None
             self.plan = None
@@ -370,9 +381,11 @@ class PlanningSession:
             for kind, click in clicks.items():
                 self._snap(n, kind, np.asarray(click, dtype=np.float64))
 
-    def _start_preparing(self) -> None:
-        if self._prepared.ident is None:
-            self._prepared.start()
+    def prepare_in_background(self) -> None:
+        """Start preparing targeting (marker candidates, the recorded picks' feature snaps) if not started yet."""
+        with self.lock:
+            if self._prepared.ident is None:
+                self._prepared.start()
 
     def _snap(self, view: str, kind: str, click: Array):
         """``feature_snap`` of one click, remembered (the same click snaps the same way)."""
@@ -390,7 +403,7 @@ class PlanningSession:
             self.progress = ("finding the wrist-marker candidates", 0.1)
             self._changed("progress")
             try:
-                self._start_preparing()
+                self.prepare_in_background()
                 self._prepared.join()
                 if getattr(self, "_prepare_error", None) is not None:
                     raise self._prepare_error

@@ -28,7 +28,6 @@ import numpy.typing as npt
 import viser
 import viser.uplot
 
-from planner3d.viewer import scene
 from planner3d.viewer.live_arm import joint_table_html
 from planner3d.viewer.session import STEPS, PlanningSession, dial_angles_deg
 from planner3d.viewer.text import plan_markdown, report_markdown, residual_picture, score_markdown
@@ -107,18 +106,22 @@ class Tab:
         self.images = self._stage_images()
         self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
         client.camera.near, client.camera.far = 5.0, 200000.0
+        self._aspect = None
+        # The X-rays first (small textures, the camera on them, sent at once), then the panel, then full resolution.
         self._build_planes(preview=True)
+        self.fit_camera()
+        client.flush()
         self._build_panel()
         self.set_layout("2D picking")
         self._build_planes(preview=False)
         self.refresh(frozenset({"all"}))
         client.camera.on_update(self._on_camera)
-        self._aspect = None
 
     # ---- the picking planes ------------------------------------------------------------------
     def _stage_images(self) -> dict[str, np.ndarray]:
         s = self.session
-        self._stage = "target" if s.picks is not None else "calibration"
+        targeting = s.picks is not None or len(s.calibration_images) < len(s.names)  # pre-calibrated: no calibration images
+        self._stage = "target" if targeting else "calibration"
         return s.target_images if self._stage == "target" else s.calibration_images
 
     def _size(self, n: str) -> tuple[int, int]:
@@ -262,7 +265,7 @@ class Tab:
             detectors = np.array([p.centre_mm for p in world.placements.values()])
             beam = detectors.mean(0) - sources.mean(0)
             side = np.cross(beam, [0.0, 1.0, 0.0])
-            position = centre + 2200.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -900.0, 0.0]
+            position = centre + 1700.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -900.0, 0.0]
             look, fov = centre, np.radians(50.0)
             up = beam / np.linalg.norm(beam) * -1.0
         with self.client.atomic():
@@ -312,7 +315,7 @@ class Tab:
         self.gui_legend = gui.add_html(legend_html(s.kinds))
 
         with gui.add_folder("1 · Calibrate", expand_by_default=True) as self.folder_calibrate:
-            gui.add_markdown("Calibration images: " + ", ".join(f"`{case.image_path(n, 'calibration').name}`" for n in s.names))
+            gui.add_markdown("Calibration images: " + (", ".join(f"`{case.image_path(n, 'calibration').name}`" for n in s.calibration_images) or "none"))
             for n in s.names:
                 upload = gui.add_upload_button(f"Upload {n} calibration image", hint="a raster image or DICOM file; written as a new case")
                 upload.on_upload(lambda _, n=n, b=upload: self._upload(n, b))
@@ -392,10 +395,15 @@ class Tab:
         """Draw the session's state in this tab (panel always; images when they changed)."""
         s = self.session
         with s.lock, self.lock, self.client.atomic():
-            if self._stage != ("target" if s.picks is not None else "calibration"):
+            if self._stage != ("target" if s.picks is not None or len(s.calibration_images) < len(s.names) else "calibration"):
                 self.images = self._stage_images()
                 self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
                 self._build_planes(preview=False)
+            if changed == {"live"}:  # 25 times a second: only the joint table and the capture button
+                self._set(self.gui_dial, "content", self._dial_html())
+                reason = s.why_not("capture")
+                self._set(self._actions["capture"], "disabled", reason is not None)
+                return
             first_draw = tuple(c.split(":", 1)[1] for c in changed if c.startswith("kind:"))
             if first_draw:  # a pick's curve, at once; the rest follows with the pick's next announcement
                 for n in s.names:

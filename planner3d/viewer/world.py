@@ -104,7 +104,7 @@ class World:
     # ---- drawing -----------------------------------------------------------------------------
     def _place_views(self) -> None:
         s = self.session
-        shape = s.calibration_images[s.names[0]].shape
+        shape = next(iter({**s.target_images, **s.calibration_images}.values())).shape
         size = (int(shape[1]), int(shape[0]))
         if s.calibration is not None:
             P = {n: s.calibration.views[n].P for n in s.names}
@@ -118,8 +118,9 @@ class World:
         for i, n in enumerate(s.names):
             placement = self.placements[n]
             scene.add_carm_pose(self.server, f"/views/{n}", placement, VIEW_COLOURS[i % 2])
-            images = s.target_images if targeting and n in s.target_images else s.calibration_images
-            scene.add_detector_image(self.server, f"/views/{n}/image", images[n], placement)
+            images = s.target_images if (targeting or n not in s.calibration_images) else s.calibration_images
+            if n in images:
+                scene.add_detector_image(self.server, f"/views/{n}/image", images[n], placement)
 
     def _draw_calibration_volume(self) -> None:
         scene.remove(self.server, "/calibration")
@@ -136,7 +137,7 @@ class World:
         )
         lo, hi = objects.centres_mm.min(0), objects.centres_mm.max(0)
         self.server.scene.add_box("/calibration/box", (120, 120, 120), tuple(hi - lo + 20.0), wireframe=True, position=(lo + hi) / 2)
-        self.server.scene.add_label("/calibration/label", f"calibrated volume ({', '.join(c.views)})", position=hi + 10.0)
+        self.server.scene.add_label("/calibration/label", f"calibrated volume ({', '.join(c.views)}): triangulated spheres grey (0 mm) to white (1 mm error)", position=hi + 10.0)
 
     def _draw_picks(self) -> None:
         s = self.session

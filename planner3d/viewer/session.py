@@ -12,9 +12,10 @@ one per server) with the set of parts that changed. What an action may do is ask
 disables the button and shows the reason). An action that fails keeps its message in
 ``errors[action]`` (shown next to its control; other content is left alone).
 
-Every number comes from the core and ``workflow``: ``calibrate_case``, ``PickSession`` (stereo
-functions), ``feature_snap`` (the planner's snap policy), ``plan_from_picks`` (its default
-registration), ``label_wrist_markers``, ``score_attempt``, ``verify_case``.
+Every number comes from the core and ``workflow``: ``cached_calibrate_case``, ``PickSession``
+(stereo functions), ``feature_snap`` (the planner's snap policy), ``checked_plan`` (as
+``planner3d plan``: its default registration and plausibility checks), ``label_wrist_markers``,
+``score_attempt``, ``verify_case``.
 """
 
 from __future__ import annotations
@@ -330,7 +331,7 @@ class PlanningSession:
 
     # ---- 1. calibration ----------------------------------------------------------------------
     def calibrate(self) -> CaseCalibration:
-        """``calibrate_case`` with progress announced; then the report (and Proceed if it passed)."""
+        """``cached_calibrate_case`` with progress announced; then the report (and Proceed if it passed)."""
         with self.lock:
             if self.progress is not None:
                 raise PlannerError("calibration is already running")

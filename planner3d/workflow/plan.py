@@ -29,7 +29,7 @@ from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.detection.snap import SnapResult, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
-from planner3d.detection.wrist_markers import marker_candidates, snap_to_candidate
+from planner3d.detection.wrist_markers import MarkerLabelling, label_wrist_markers, marker_candidates, snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
@@ -149,6 +149,18 @@ def marker_candidates_of(case: RecordedCase, image: np.ndarray, markers: MarkerS
     """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image."""
     circle = find_viewing_circle(image, source)
     return marker_candidates(image, circle, expected_radius_px(case, float(np.median(markers.diameters_mm))))
+
+
+def label_markers_of(
+    case: RecordedCase, views: dict[str, ViewCalibration], images: dict[str, np.ndarray], candidates: dict[str, Array], markers: MarkerSet
+) -> MarkerLabelling:
+    """M1-M4 labelled in both target images (``label_wrist_markers``), with the case's images (to
+    recover a marker the detector missed) and its arm at the imaging angles (to tell the marker
+    file's near-symmetric labellings apart)."""
+    theta = case.joint_angles_deg
+    T_base_wrist = forward_kinematics(load_arm(case.arm_path()), np.asarray(theta)) if theta is not None else None
+    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    return label_wrist_markers(candidates, views, markers, images=images, radius_range_px=radius, T_base_wrist=T_base_wrist)
 
 
 def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, candidates: Array, snap: bool) -> Picks:

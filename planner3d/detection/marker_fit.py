@@ -1,0 +1,166 @@
+"""One wrist marker measured where it must be, by a model fit (beyond the thesis).
+
+The general sphere detector (``detection.spheres``) finds a marker as a round blob on a smooth
+local background; a marker lying on the edge of a washer ring, a yoke or a calyx is not one, and
+it is missed or its centroid is pulled by the edge. When the marker file's geometry says where
+a marker must be (``detection.wrist_markers``), it is measured there by least squares on the
+attenuation image (``spheres.attenuation_image``): a sphere's chord profile, its rim softened by
+the imaging blur, on a plane background plus up to two blurred, curved steps (the edges of the
+structures it lies on). The profile's radius and blur are the image's own, taken from the
+markers found in the same image (``fit_marker_shape``), so only the centre, the amplitude and the
+background are fitted at the missing one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import scipy.optimize
+from scipy.special import ndtr
+
+from planner3d.detection.spheres import window
+
+Array = npt.NDArray[np.float64]
+
+#: The fit window's half-size beyond the profile radius, px.
+WINDOW_MARGIN_PX = 6.0
+#: Edge orientations tried when an edge is added (starting one radius off the centre, on that side).
+EDGE_ORIENTATIONS = 8
+#: At most this many edges in the background model.
+MAX_EDGES = 2
+#: A measured marker's peak must exceed the fit's RMS residual this many times.
+MIN_CONTRAST = 5.0
+#: The blur (soft rim) is never taken below this, px.
+MIN_BLUR_PX = 0.2
+
+
+@dataclass(frozen=True)
+class MarkerShape:
+    """The imaged profile of the markers in one image: radius and rim blur of the chord model, px."""
+
+    radius_px: float
+    blur_px: float
+
+
+def chord_profile(d2: Array, radius_px: float, blur_px: float) -> Array:
+    """A sphere's chord length sqrt(R^2 - d^2) with its rim softened over ~``blur_px`` (same shape as d2).
+
+    sqrt(2 R s softplus((R^2 - d^2) / (2 R s))): the chord inside, a smooth tail outside.
+    """
+    scale = 2.0 * radius_px * blur_px
+    return np.sqrt(scale * np.logaddexp(0.0, (radius_px**2 - d2) / scale))
+
+
+def marker_model(params: Array, gx: Array, gy: Array, shape: MarkerShape) -> Array:
+    """Attenuation at pixels (gx, gy) (N,) of one marker on its background.
+
+    Args:
+        params: (6 + 4 E,) cx, cy, amplitude, b0, bx, by, then per edge: height, angle (rad),
+            offset (px, along the edge normal from the centre), curvature (1/px).
+        gx, gy: (N,) pixel coordinates.
+        shape: the profile's radius and blur.
+    """
+    cx, cy, amplitude, b0, bx, by = params[:6]
+    dx, dy = gx - cx, gy - cy
+    model = amplitude * chord_profile(dx**2 + dy**2, shape.radius_px, shape.blur_px) + b0 + bx * dx + by * dy
+    for height, angle, offset, curvature in np.reshape(params[6:], (-1, 4)):
+        c, s = np.cos(angle), np.sin(angle)
+        along = -s * dx + c * dy
+        model = model + height * ndtr((c * dx + s * dy - offset + 0.5 * curvature * along**2) / shape.blur_px)
+    return model
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerFit:
+    """A marker measured by the model fit.
+
+    Attributes:
+        centre_px: (2,) raw px.
+        edges: number of background edges the fit used.
+        contrast: the marker's peak over the fit's RMS residual.
+    """
+
+    centre_px: Array
+    edges: int
+    contrast: float
+
+
+def _disc(attenuation: Array, centre: Array, half: float) -> tuple[Array, Array, Array, Array]:
+    """Pixels (gx, gy, values) of the disc of radius ``half`` about ``centre``, and their squared distance."""
+    ys, xs, patch = window(attenuation, centre, half)
+    d2 = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2
+    use = d2 <= half**2
+    return xs[use].astype(np.float64), ys[use].astype(np.float64), patch[use], d2[use]
+
+
+def _bic(residual: Array, n_params: int) -> float:
+    n = residual.size
+    return n * np.log(max(float(residual @ residual) / n, 1e-30)) + n_params * np.log(n)
+
+
+def fit_marker_shape(attenuation: Array, centres_px: Array, radius_guess_px: float) -> MarkerShape:
+    """The markers' profile radius and blur in one image, the median over markers found there.
+
+    Args:
+        attenuation: (H, W) attenuation image.
+        centres_px: (K, 2) centres of markers found in it (K >= 1).
+        radius_guess_px: a start for the radius (the detector's expected radius).
+    """
+    radii, blurs = [], []
+    for centre in np.asarray(centres_px, dtype=np.float64):
+        gx, gy, v, d2 = _disc(attenuation, centre, radius_guess_px + WINDOW_MARGIN_PX)
+        background = float(np.median(v[d2 >= (radius_guess_px + 2.0) ** 2])) if np.any(d2 >= (radius_guess_px + 2.0) ** 2) else 0.0
+        start = np.array([centre[0], centre[1], 0.7 * radius_guess_px, 1.0, max(v.max() - background, 1e-3) / radius_guess_px, background, 0.0, 0.0])
+
+        def residuals(p: Array) -> Array:
+            shape = MarkerShape(abs(p[2]) + 1e-3, max(abs(p[3]), MIN_BLUR_PX))
+            return marker_model(np.concatenate([p[:2], p[4:]]), gx, gy, shape) - v
+
+        fit = scipy.optimize.least_squares(residuals, start, method="lm", max_nfev=400)
+        radii.append(abs(fit.x[2]))
+        blurs.append(max(abs(fit.x[3]), MIN_BLUR_PX))
+    return MarkerShape(float(np.median(radii)), float(np.median(blurs)))
+
+
+def measure_marker(attenuation: Array, predicted_px: npt.ArrayLike, shape: MarkerShape, search_px: float) -> MarkerFit | None:
+    """The marker near ``predicted_px``: the model fit with the fewest edges that explains the
+    window (Bayesian information criterion), edges added one at a time.
+
+    Args:
+        attenuation: (H, W) attenuation image.
+        predicted_px: (2,) where the marker must be, raw px.
+        shape: the image's marker profile (``fit_marker_shape``).
+        search_px: the centre may lie this far from the prediction.
+
+    Returns:
+        the fit, or None when no marker of that profile is there (the centre leaves the search
+        radius, the amplitude is not positive, or the marker does not stand out of the residual).
+    """
+    p = np.asarray(predicted_px, dtype=np.float64)
+    gx, gy, v, d2 = _disc(attenuation, p, shape.radius_px + WINDOW_MARGIN_PX)
+    if v.size < 20:
+        return None
+    outside = d2 >= (shape.radius_px + 2.0) ** 2
+    background = float(np.median(v[outside])) if outside.any() else 0.0
+    step = float(np.ptp(v[outside])) if outside.any() else 0.0
+
+    def solve(start: Array) -> tuple[float, Array, Array]:
+        fit = scipy.optimize.least_squares(lambda q: marker_model(q, gx, gy, shape) - v, start, method="lm", max_nfev=100 * (start.size + 1))
+        return _bic(fit.fun, start.size), fit.x, fit.fun
+
+    best = solve(np.array([p[0], p[1], max(v.max() - background, 1e-3) / shape.radius_px, background, 0.0, 0.0]))
+    for _ in range(MAX_EDGES):
+        tries = [solve(np.concatenate([best[1], [0.5 * step, angle, shape.radius_px, 0.0]]))
+                 for angle in np.linspace(0.0, 2 * np.pi, EDGE_ORIENTATIONS, endpoint=False)]  # fmt: skip
+        tries = [t for t in tries if np.hypot(*(t[1][:2] - p)) <= search_px]
+        if not tries or min(t[0] for t in tries) >= best[0]:
+            break
+        best = min(tries, key=lambda t: t[0])
+    _, x, residual = best
+    rms = float(np.sqrt(np.mean(residual**2))) + 1e-12
+    contrast = float(x[2] * shape.radius_px / rms)
+    if np.hypot(*(x[:2] - p)) > search_px or x[2] <= 0 or contrast < MIN_CONTRAST:
+        return None
+    return MarkerFit(x[:2].copy(), (x.size - 6) // 4, contrast)

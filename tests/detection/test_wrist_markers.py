@@ -1,0 +1,106 @@
+"""Automatic M1-M4 labelling on every bundled case with target images, against the simulator's
+true marker centres; the model-fit measurement of a marker on a washer's edge; relabelling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner3d.detection.marker_fit import fit_marker_shape, measure_marker
+from planner3d.detection.spheres import attenuation_image
+from planner3d.detection.wrist_markers import relabel_marker
+from planner3d.errors import PlannerError
+from planner3d.io.case import load_case
+from planner3d.paths import assets_dir
+from planner3d.workflow.calibrate import calibrate_case, expected_radius_px
+from planner3d.workflow.plan import label_markers_of, marker_candidates_of
+
+BUNDLED = sorted(p.name for p in (assets_dir() / "cases").iterdir() if (p / "case.json").is_file() and not p.name.endswith("-trainee"))
+#: the detector misses a marker lying on a washer's ring in one view of these (the reason for recovery)
+MISSED_BY_THE_DETECTOR = ("accuracy-7mm", "phantom2-calyx1", "rep1-run1", "rep2-pos2")
+
+
+@pytest.fixture(scope="module")
+def calibrations():
+    """Calibrated views per calibration-image folder (cases sharing a calibration share it)."""
+    made: dict = {}
+
+    def get(case):
+        key = str(case.image_path(case.views[0].name, "calibration").parent)
+        if key not in made:
+            made[key] = calibrate_case(case).views
+        return made[key]
+
+    return get
+
+
+def labelled(name, calibrations):
+    case = load_case(assets_dir() / "cases" / name)
+    markers = case.load_wrist_markers()
+    images = {v.name: case.load_image(v.name, "target") for v in case.views}
+    candidates = {n: marker_candidates_of(case, image, markers) for n, image in images.items()}
+    return case, markers, candidates, label_markers_of(case, calibrations(case), images, candidates, markers)
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_auto_label_agrees_with_the_true_marker_centres(name, calibrations):
+    """Every label names the right marker: a recovered marker lies within 1 px of its true centre;
+    a labelled candidate is the candidate nearest that marker's true centre (and within 1 px of
+    it, unless the detector's own centre is farther off)."""
+    case, markers, candidates, labelling = labelled(name, calibrations)
+    for view, found in labelling.found.items():
+        truth = case.ground_truth.views[view].marker_centres_px
+        for i, marker_id in enumerate(markers.ids):
+            px = labelling.pixels[view][marker_id]
+            if found[marker_id] is None:
+                assert np.linalg.norm(px - truth[i]) < 1.0, (view, marker_id, "recovered")
+            else:
+                nearest = int(np.argmin(np.linalg.norm(candidates[view] - truth[i], axis=1)))
+                assert found[marker_id] == nearest, (view, marker_id)
+                np.testing.assert_array_equal(px, candidates[view][nearest])
+                assert np.linalg.norm(px - truth[i]) < max(1.0, np.linalg.norm(candidates[view][nearest] - truth[i]) + 1e-9)
+    assert labelling.rms_mm < 1.0
+    recovered = [m for v in labelling.found for m in labelling.recovered(v)]
+    assert bool(recovered) == (name in MISSED_BY_THE_DETECTOR)
+
+
+@pytest.mark.parametrize("name", ["rep1-run1", "rep2-pos2", "phantom2-calyx1"])
+def test_model_fit_measures_markers_on_ring_edges(name):
+    """The model fit at every true marker (started 2 px off), with the image's profile from the
+    other three, lands within 0.5 px of the true centre, the missed ones on ring edges included."""
+    case = load_case(assets_dir() / "cases" / name)
+    r_min, r_max = expected_radius_px(case, float(np.median(case.load_wrist_markers().diameters_mm)))
+    rng = np.random.default_rng(3)
+    for view in case.views:
+        attenuation = attenuation_image(case.load_image(view.name, "target"), r_max)
+        truth = case.ground_truth.views[view.name].marker_centres_px
+        for i in range(len(truth)):
+            shape = fit_marker_shape(attenuation, np.delete(truth, i, axis=0), np.sqrt(r_min * r_max))
+            start = truth[i] + rng.uniform(-2.0, 2.0, 2)
+            fit = measure_marker(attenuation, start, shape, 6.0)
+            assert fit is not None and np.linalg.norm(fit.centre_px - truth[i]) < 0.5, (view.name, i)
+
+
+def test_model_fit_finds_nothing_where_there_is_no_marker():
+    case = load_case(assets_dir() / "cases" / "rep1-run1")
+    r_min, r_max = expected_radius_px(case, 3.0)
+    attenuation = attenuation_image(case.load_image("0deg", "target"), r_max)
+    truth = case.ground_truth.views["0deg"].marker_centres_px
+    shape = fit_marker_shape(attenuation, truth, np.sqrt(r_min * r_max))
+    assert measure_marker(attenuation, np.array([300.0, 300.0]), shape, 6.0) is None  # plain background
+
+
+def test_relabel_swaps_two_labels_and_back(calibrations):
+    case, markers, candidates, labelling = labelled("rep1-run3", calibrations)
+    views = calibrations(case)
+    view = next(iter(labelling.pixels))
+    m1, m2 = labelling.pixels[view]["M1"], labelling.pixels[view]["M2"]
+    swapped = relabel_marker(labelling, view, "M1", m2, views, markers, candidate=labelling.found[view]["M2"])
+    np.testing.assert_array_equal(swapped.pixels[view]["M1"], m2)
+    np.testing.assert_array_equal(swapped.pixels[view]["M2"], m1)
+    assert swapped.found[view]["M2"] == labelling.found[view]["M1"]
+    assert swapped.rms_mm > 5.0  # M1 and M2 swapped in one view only: nothing fits
+    back = relabel_marker(swapped, view, "M2", m2, views, markers, candidate=labelling.found[view]["M2"])
+    assert back.rms_mm == pytest.approx(labelling.rms_mm, abs=1e-9)
+    with pytest.raises(PlannerError, match="M9"):
+        relabel_marker(labelling, view, "M9", m1, views, markers)

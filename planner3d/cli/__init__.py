@@ -13,7 +13,7 @@ import sys
 from planner3d import __version__
 from planner3d.errors import PlannerError
 
-SUBCOMMANDS = ("bench", "urdf", "arm", "calibrate", "plan", "view", "simulate", "cases")
+SUBCOMMANDS = ("bench", "urdf", "arm", "calibrate", "plan", "score", "view", "simulate", "cases")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -520,16 +520,16 @@ def _pixel(value: object, name: str, p: _Problems) -> tuple[float, float] | None
     return None
 
 
-def _parse_selections(value: object, views: list[CaseView], p: _Problems) -> dict[str, ViewSelection] | None:
+def _parse_selections(value: object, views: list[CaseView], p: _Problems, prefix: str = "selections.") -> dict[str, ViewSelection] | None:
     if value is None:
         return None
     if not isinstance(value, dict):
-        p.add("selections", f"must be an object keyed by view name, got {value!r}")
+        p.add(prefix.rstrip(".") or "(top level)", f"must be an object keyed by view name, got {value!r}")
         return None
     names = {v.name for v in views}
     out = {}
     for view_name, sel in value.items():
-        where = f"selections.{view_name}"
+        where = f"{prefix}{view_name}"
         if names and view_name not in names:
             p.add(where, f"names no view of the case (views: {', '.join(sorted(names))})")
             continue
@@ -672,10 +672,10 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
     _check_selections(case, markers, expected, p)
 
 
-def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _Problems) -> None:
+def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _Problems, prefix: str = "selections.") -> None:
     views = {v.name: v for v in case.views}
     for view_name, sel in (case.selections or {}).items():
-        where = f"selections.{view_name}"
+        where = f"{prefix}{view_name}"
         if view_name not in views:
             continue  # the views themselves were refused
         if views[view_name].target_image is None:
@@ -692,6 +692,37 @@ def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _P
         for key, (x, y) in points.items():
             if not (-0.5 <= x <= size[0] - 0.5 and -0.5 <= y <= size[1] - 0.5):
                 p.add(f"{where}.{key}", f"pixel ({x}, {y}) lies outside the {size[0]}x{size[1]} image")
+
+
+def read_selections(path: str | Path, case: RecordedCase) -> dict[str, ViewSelection]:
+    """Picks for ``case`` from a JSON file holding one object in the form of ``case.json``'s
+    ``selections`` (a trainee's saved picks), checked as the case's own are: known views with
+    target images, known marker ids, pixels of two finite numbers inside the image.
+
+    Raises:
+        PlannerError: unreadable file, invalid JSON, or every bad field listed
+            ("PICKS.json: field '0deg.entry': reason").
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise PlannerError(f"{path}: cannot read ({exc.strerror})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PlannerError(f"{path}: not valid JSON ({exc})") from None
+    problems = _Problems(str(path))
+    if not isinstance(data, dict):
+        raise PlannerError(f"{path}: must hold one JSON object keyed by view name (the form of case.json's selections), got {type(data).__name__}")
+    selections = _parse_selections(data, list(case.views), problems, prefix="") or {}
+    markers = case.load_wrist_markers() if case.folder is not None else None
+    size = case.carm.image_size_px
+    if size is None and case.folder is not None and case.views and case.views[0].target_image is not None:
+        shape = case.load_image(case.views[0].name, "target").shape
+        size = (shape[1], shape[0])
+    _check_selections(replace(case, selections=selections), markers, size, problems, prefix="")
+    if problems.items:
+        raise PlannerError(f"{path}: picks refused, {len(problems.items)} problem(s): " + "; ".join(problems.items))
+    return selections
 
 
 # ----------------------------------------------------------------------------------------------

@@ -15,7 +15,10 @@ import os
 import sqlite3
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
+
+import numpy as np
 
 from planner3d.errors import PlannerError
 from planner3d.rehearsal.scoring import RehearsalScore
@@ -138,3 +141,44 @@ class AttemptHistory:
                 yield db
         finally:
             db.close()
+
+
+@dataclass(frozen=True, eq=False)
+class HistorySeries:
+    """A trainee's attempts on one case as plot data, oldest first.
+
+    Attributes:
+        attempt: (N,) attempt numbers 1…N.  finished_utc: (N,) ISO 8601 times.
+        elapsed_days: (N,) days since the first attempt (NaN where a time does not parse).
+        target_miss_mm, entry_miss_mm, angle_error_deg, time_s: (N,) the scores.
+    """
+
+    attempt: np.ndarray
+    finished_utc: tuple[str, ...]
+    elapsed_days: np.ndarray
+    target_miss_mm: np.ndarray
+    entry_miss_mm: np.ndarray
+    angle_error_deg: np.ndarray
+    time_s: np.ndarray
+
+
+def history_series(attempts: list[Attempt]) -> HistorySeries:
+    """The plot data of attempts (``AttemptHistory.attempts``), in the order given (pure)."""
+    times = []
+    for a in attempts:
+        try:
+            times.append(datetime.fromisoformat(a.finished_utc.replace("Z", "+00:00")).timestamp())
+        except ValueError:
+            times.append(np.nan)
+    t = np.array(times, dtype=np.float64)
+    first = t[np.isfinite(t)][0] if np.isfinite(t).any() else np.nan
+    column = lambda name: np.array([getattr(a.score, name) for a in attempts], dtype=np.float64)
+    return HistorySeries(
+        attempt=np.arange(1, len(attempts) + 1),
+        finished_utc=tuple(a.finished_utc for a in attempts),
+        elapsed_days=(t - first) / 86400.0,
+        target_miss_mm=column("target_miss_mm"),
+        entry_miss_mm=column("entry_miss_mm"),
+        angle_error_deg=column("angle_error_deg"),
+        time_s=column("time_s"),
+    )

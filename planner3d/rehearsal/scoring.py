@@ -1,14 +1,15 @@
 """The score of one rehearsal attempt against a case's ground truth (pure).
 
-The trainee's entry and target are triangulated from their picks, exactly as a plan would be; the
-needle then runs along entry -> target to the target. So the miss at the target is the distance
-from the trainee's target to the true target, the miss at the entry the distance from the trainee's
-entry to the true entry, and the angle error the angle between the two entry -> target vectors.
+``RehearsalScore`` is the record. Its misses are those of the needle line the trainee's plan sets
+(``workflow.score.score_selections``: the plan from the picks, the arm set to the LCD's angles on
+its true base, the line's distance from the true entry and target). ``score_attempt`` is the
+older, plan-free measure between triangulated points (kept for points without a plan).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -23,11 +24,20 @@ class RehearsalScore:
     """How close one attempt came.
 
     Attributes:
-        target_miss_mm: trainee target to true target, mm.
-        entry_miss_mm: trainee entry to true entry, mm.
-        angle_error_deg: angle between the trainee's and the true entry -> target vectors, degrees.
+        target_miss_mm: distance of the true target from the trainee's needle line, mm.
+        entry_miss_mm: distance of the true entry from it, mm.
+        angle_error_deg: angle between the needle and the true entry -> target direction, degrees.
         time_s: time from opening the case to the plan, s.
         picks: number of picks made (every click that set or moved a point, undone ones included).
+        joint_angles_deg: θ1…θ5 as set (the plan's LCD readings), degrees; empty if unknown.
+        insertion_depth_mm: the plan's insertion depth, mm (NaN if unknown).
+        reachable: whether the plan was reachable.
+        pick_errors_px: view name -> pick name (entry, target, marker ids) -> distance of the
+            pick from the true pixel, px, where the case has it.
+        floor_target_miss_mm, floor_entry_miss_mm: the misses of the same plan made from the true
+            pixels (what the planner itself leaves), mm; NaN without them.
+        picks_target_miss_mm, picks_entry_miss_mm: the trainee's own part: how far the trainee's
+            line passes from the reference line at the true target and entry, mm; NaN without it.
     """
 
     target_miss_mm: float
@@ -35,6 +45,33 @@ class RehearsalScore:
     angle_error_deg: float
     time_s: float
     picks: int
+    joint_angles_deg: tuple[float, ...] = ()
+    insertion_depth_mm: float = float("nan")
+    reachable: bool = True
+    pick_errors_px: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    floor_target_miss_mm: float = float("nan")
+    floor_entry_miss_mm: float = float("nan")
+    picks_target_miss_mm: float = float("nan")
+    picks_entry_miss_mm: float = float("nan")
+
+    def to_dict(self) -> dict:
+        """The JSON object of ``planner3d score --json`` (../shared/spec/recorded-case.md)."""
+        number = lambda v: None if v != v else v  # NaN (unknown) -> null
+        return {
+            "target_miss_mm": self.target_miss_mm,
+            "entry_miss_mm": self.entry_miss_mm,
+            "angle_error_deg": self.angle_error_deg,
+            "joint_angles_deg": list(self.joint_angles_deg),
+            "insertion_depth_mm": number(self.insertion_depth_mm),
+            "reachable": self.reachable,
+            "floor_target_miss_mm": number(self.floor_target_miss_mm),
+            "floor_entry_miss_mm": number(self.floor_entry_miss_mm),
+            "picks_target_miss_mm": number(self.picks_target_miss_mm),
+            "picks_entry_miss_mm": number(self.picks_entry_miss_mm),
+            "pick_errors_px": {view: dict(errors) for view, errors in self.pick_errors_px.items()},
+            "time_s": self.time_s,
+            "picks": self.picks,
+        }
 
 
 def score_attempt(

@@ -1,0 +1,39 @@
+"""``planner3d score CASE --picks PICKS.json [--json]``: score saved picks as a rehearsal attempt is scored.
+
+PICKS.json holds one object in the form of ``case.json``'s ``selections`` (a trainee's picks), checked
+as the case's own picks are (``io.case.read_selections``). The score is ``workflow.score``'s: the plan
+from the picks, the arm set to its LCD angles on its true base, the needle line's miss at the true
+target and entry. A tutor scores a class's saved picks in batch by running it once per file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from planner3d.io.case import load_case, read_selections
+from planner3d.workflow.score import score_selections
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("score", help="score saved picks against a case's ground truth (rehearsal)")
+    parser.add_argument("case", help="the recorded-case folder, with ground_truth (a trainee's copy or the expert's)")
+    parser.add_argument("--picks", required=True, help="JSON file of picks in the form of case.json's selections")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    case = load_case(args.case)
+    selections = read_selections(args.picks, case)
+    score = score_selections(case, selections)
+    if args.json:
+        print(json.dumps(score.to_dict()))
+        return 0
+    print(f"Needle as set: target miss {score.target_miss_mm:.2f} mm, entry miss {score.entry_miss_mm:.2f} mm, angle error {score.angle_error_deg:.2f} deg")
+    if score.floor_target_miss_mm == score.floor_target_miss_mm:
+        print(f"  the planner from the true pixels: target {score.floor_target_miss_mm:.2f} mm, entry {score.floor_entry_miss_mm:.2f} mm")
+        print(f"  the picks' own part: target {score.picks_target_miss_mm:.2f} mm, entry {score.picks_entry_miss_mm:.2f} mm")
+    for view, errors in score.pick_errors_px.items():
+        print(f"  {view}: " + ", ".join(f"{name} {px:.1f} px" for name, px in errors.items()))
+    return 0

@@ -1,0 +1,125 @@
+"""Rehearsal scored as the needle would go (``workflow.score``), on the bundled trainee cases, and
+``planner3d score``; the history's plot data."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner3d.errors import PlannerError
+from planner3d.io.case import ViewSelection, load_case, read_selections
+from planner3d.paths import assets_dir
+from planner3d.rehearsal.history import Attempt, history_series
+from planner3d.rehearsal.scoring import RehearsalScore
+from planner3d.workflow.calibrate import calibrate_case
+from planner3d.workflow.score import score_selections, true_selections
+
+TRAINEE = sorted(p.name for p in (assets_dir() / "cases").iterdir() if p.name.endswith("-trainee"))
+#: what the planner itself leaves with perfect picks on the bundled 10-bit cases (measured 0.21-1.71 mm)
+PLANNER_FLOOR_MM = 2.5
+
+
+@pytest.fixture(scope="module")
+def calibrations():
+    made: dict = {}
+
+    def get(case):
+        key = str(case.image_path(case.views[0].name, "calibration").parent)
+        if key not in made:
+            made[key] = calibrate_case(case)
+        return made[key]
+
+    return get
+
+
+def trainee(name):
+    return load_case(assets_dir() / "cases" / name)
+
+
+@pytest.mark.parametrize("name", TRAINEE)
+def test_clicking_the_true_pixels_leaves_only_the_planners_own_miss(name, calibrations):
+    """The trainee's own part is nil (<= 0.3 mm); the needle as set misses by what the planner leaves."""
+    case = trainee(name)
+    picks = true_selections(case)
+    score = score_selections(case, picks, calibrations(case), time_s=12.0, picks=12)
+    assert score.picks_target_miss_mm <= 0.3 and score.picks_entry_miss_mm <= 0.3
+    assert score.target_miss_mm == pytest.approx(score.floor_target_miss_mm, abs=1e-9)
+    assert score.target_miss_mm < PLANNER_FLOOR_MM and score.angle_error_deg < 2.0
+    assert all(px == 0.0 for errors in score.pick_errors_px.values() for px in errors.values())
+    assert len(score.joint_angles_deg) == 5 and (score.time_s, score.picks) == (12.0, 12)  # (rep2-pos2 plans θ5 at its limit: reachable either way by 0.1 px)
+
+
+def test_a_target_clicked_off_scores_worse_by_about_its_error(calibrations):
+    """The target clicked 12 px off (along the other view's epipolar-free direction, so it is not
+    pulled back) in one view: the picks' part grows to millimetres and its pixel error shows."""
+    case = trainee("rep1-run1-trainee")
+    picks = true_selections(case)
+    view = case.views[0].name
+    x, y = picks[view].target
+    moved = dict(picks)
+    moved[view] = ViewSelection(picks[view].wrist_markers, picks[view].entry, (x, y + 12.0))
+    score = score_selections(case, moved, calibrations(case))
+    assert score.pick_errors_px[view]["target"] == pytest.approx(12.0)
+    assert score.picks_target_miss_mm > 1.0
+    assert score.target_miss_mm > score.floor_target_miss_mm
+
+
+def test_scoring_needs_ground_truth(calibrations):
+    case = load_case(assets_dir() / "cases" / "rep1-run1")
+    with pytest.raises(PlannerError, match="ground truth"):
+        score_selections(replace(case, ground_truth=None), true_selections(case), calibrations(case))
+
+
+def test_cli_score_json_contract_and_bad_picks(tmp_path):
+    case = trainee("rep1-run1-trainee")
+    picks = {v: {"wrist_markers": dict(s.wrist_markers), "entry": list(s.entry), "target": list(s.target)} for v, s in true_selections(case).items()}
+    good = tmp_path / "picks.json"
+    good.write_text(json.dumps(picks))
+    run = subprocess.run([sys.executable, "-m", "planner3d", "score", str(case.folder), "--picks", str(good), "--json"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    data = json.loads(run.stdout)
+    assert {"target_miss_mm", "entry_miss_mm", "angle_error_deg"} <= set(data)
+    assert all(isinstance(data[k], float) and data[k] >= 0 for k in ("target_miss_mm", "entry_miss_mm", "angle_error_deg"))
+    assert data["picks_target_miss_mm"] <= 0.3
+    picks["20deg"]["target"] = [1.0, "x"]
+    picks["0deg"]["wrist_markers"]["M7"] = [10.0, 10.0]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(picks))
+    run = subprocess.run([sys.executable, "-m", "planner3d", "score", str(case.folder), "--picks", str(bad), "--json"], capture_output=True, text=True)
+    assert run.returncode != 0 and run.stdout == ""
+    assert "bad.json" in run.stderr and "'20deg.target'" in run.stderr and "'0deg.wrist_markers.M7'" in run.stderr
+    assert "Traceback" not in run.stderr
+
+
+def test_read_selections_refuses_pixels_outside_the_image_and_unknown_views(tmp_path):
+    case = trainee("rep1-run1-trainee")
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"0deg": {"entry": [5000.0, 10.0]}, "90deg": {}}))
+    with pytest.raises(PlannerError) as info:
+        read_selections(path, case)
+    assert "'0deg.entry'" in str(info.value) and "outside" in str(info.value) and "'90deg'" in str(info.value)
+    path.write_text("[1, 2]")
+    with pytest.raises(PlannerError, match="one JSON object"):
+        read_selections(path, case)
+    path.write_text("{nope")
+    with pytest.raises(PlannerError, match="not valid JSON"):
+        read_selections(path, case)
+
+
+def test_history_series_is_the_attempts_in_order():
+    attempts = [
+        Attempt("Dr A", "c", "t", "2026-12-13T10:00:00+00:00", RehearsalScore(3.0, 2.0, 1.0, 60.0, 9)),
+        Attempt("Dr A", "c", "t", "2026-12-14T10:00:00+00:00", RehearsalScore(1.5, 1.0, 0.5, 40.0, 7)),
+        Attempt("Dr A", "c", "t", "not a time", RehearsalScore(0.5, 0.4, 0.2, 30.0, 6)),
+    ]
+    series = history_series(attempts)
+    np.testing.assert_array_equal(series.attempt, [1, 2, 3])
+    np.testing.assert_allclose(series.elapsed_days[:2], [0.0, 1.0])
+    assert np.isnan(series.elapsed_days[2])
+    np.testing.assert_array_equal(series.target_miss_mm, [3.0, 1.5, 0.5])
+    assert history_series([]).attempt.size == 0

@@ -57,3 +57,20 @@ def simulated_case(tmp_path_factory):
         return made[key]
 
     return make
+
+
+@pytest.fixture(scope="session")
+def bundled_calibration():
+    """``bundled_calibration(case)`` -> the case's ``CaseCalibration``, made once per set of
+    calibration images (bundled cases sharing a calibration share it)."""
+    from planner3d.workflow.calibrate import calibrate_case
+
+    made: dict = {}
+
+    def get(case):
+        key = str(case.image_path(case.views[0].name, "calibration").parent)
+        if key not in made:
+            made[key] = calibrate_case(case)
+        return made[key]
+
+    return get

@@ -98,6 +98,8 @@ MAX_ASYMMETRY = 0.12
 #: weaker than MIN_PAIR_CONTRAST_RATIO is refused: two identical washers image equally dark.
 MIN_PARTNER_CONTRAST = 0.25
 MIN_PAIR_CONTRAST_RATIO = 0.7
+#: Entry and target snapped closer than this, px, have merged into one ring (``snap_entry_target``).
+MERGE_PX = 2.0
 #: Marker blobs: accepted imaged radius range, px, the starting radius guesses, px, and the click's
 #: largest distance from the centre, in radii.
 MARKER_RADIUS_PX = (2.5, 20.0)
@@ -123,12 +125,14 @@ class SnapResult:
         click_px: (x, y) the click.
         feature: ``"marker"``, ``"washer"``, ``"blob"`` or ``"none"``.
         moved_px: distance from the click to ``point_px``.
+        reason: why a snap was refused, where that is worth telling the user ("" otherwise).
     """
 
     point_px: tuple[float, float]
     click_px: tuple[float, float]
     feature: str
     moved_px: float
+    reason: str = ""
 
 
 @dataclass(frozen=True)
@@ -234,6 +238,61 @@ def snap_pick(image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", fe
     else:
         centre, feature = snap_blob(attenuation_image(grey, feature_radius_px), local), "blob"
     return _result(click, None if centre is None else centre + offset, feature)
+
+
+def snap_entry_target(image: np.ndarray, entry_px: npt.ArrayLike, target_px: npt.ArrayLike, feature_radius_px: float = 48.0) -> tuple[SnapResult, SnapResult]:
+    """Entry and target snapped (``auto``) so that they never merge into one ring.
+
+    Each is snapped on its own first. When both land on washers within ``MERGE_PX`` of each
+    other although the clicks were farther apart (the two washers nearly coincide in the 20°
+    view and one ring fit took both), the two rings are fitted jointly from the two clicks
+    (``snap_washer_pair``); if that fit does not separate them, both snaps are refused (the
+    clicks kept) with the reason.
+
+    Returns:
+        (entry's SnapResult, target's SnapResult).
+    """
+    entry, target = (np.asarray(p, dtype=np.float64).reshape(2) for p in (entry_px, target_px))
+    a, b = snap_pick(image, entry, "auto", feature_radius_px), snap_pick(image, target, "auto", feature_radius_px)
+    apart = float(np.linalg.norm(np.subtract(a.point_px, b.point_px)))
+    if a.feature != "washer" or b.feature != "washer" or apart > MERGE_PX or np.linalg.norm(entry - target) <= MERGE_PX:
+        return a, b
+    joint = snap_washer_pair(image, entry, target, feature_radius_px)
+    if joint is not None:
+        return _result(entry, joint[0], "washer"), _result(target, joint[1], "washer")
+    reason = (f"entry and target snapped to one ring ({apart:.1f} px apart) and a joint fit of the two washers "
+              "did not separate them: both kept as clicked")  # fmt: skip
+    return replace(_result(entry, None, "none"), reason=reason), replace(_result(target, None, "none"), reason=reason)
+
+
+def snap_washer_pair(image: np.ndarray, entry: Array, target: Array, max_radius_px: float) -> tuple[Array, Array] | None:
+    """Centres (2,) x 2 of the entry's and the target's washers fitted together as a pair, each
+    ring started at its own click, or None unless both rings pass the fit's checks (contrast,
+    residual, centre uncertainty), lie within ``MAX_MOVE_PX`` of their clicks and stay at least
+    ``MERGE_PX`` apart (raw px)."""
+    middle = 0.5 * (entry + target)
+    window = _window(image, middle, int(np.ceil(1.6 * max_radius_px + 8 + np.linalg.norm(entry - target))))
+    if window is None:
+        return None
+    grey, offset = window
+    clicks = [entry - offset, target - offset]
+    wide = attenuation_image(grey, max_radius_px)
+    noise = pixel_noise(wide)
+    scale = ring_scale(wide, clicks[0], max_radius_px, noise)
+    if scale is None:
+        return None
+    attenuation = attenuation_image(grey, BACKGROUND_SCALE * scale)
+    data = _fit_window(attenuation, middle - offset, 2.0 * scale + 6.0 + 0.5 * float(np.linalg.norm(entry - target)))
+    single = None if data is None else fit_rings(data, [(clicks[0], scale)])
+    fit = None if single is None else fit_rings(data, [(c, scale) for c in clicks], single, blur_px=SCREEN_BLUR_PX)
+    if fit is None or np.linalg.norm(fit.centres_px[0] - fit.centres_px[1]) < MERGE_PX:
+        return None
+    for i, click in enumerate(clicks):
+        if fit.contrasts[i] < MIN_CONTRAST_SIGMAS * noise or fit.relative_residuals[i] > MAX_RELATIVE_RESIDUAL:
+            return None
+        if fit.centre_sigmas_px[i] > MAX_CENTRE_SIGMA_PX or np.linalg.norm(fit.centres_px[i] - click) > MAX_MOVE_PX:
+            return None
+    return fit.centres_px[0] + offset, fit.centres_px[1] + offset
 
 
 def pixel_noise(attenuation: Array) -> float:
@@ -511,13 +570,86 @@ def _fit_window(attenuation: Array, centre: Array, half: float) -> FitWindow | N
 
 def _ring_band(xs: Array, ys: Array, centre: Array, inner: float, q: float, angle: float, ratio: float, blur: float) -> Array:
     """One blurred elliptical band (0..1), shape of ``xs`` (see ``ring_model``)."""
+    return _band_terms(xs, ys, centre, inner, q, angle, ratio, blur, derivatives=False)[0]
+
+
+def _band_terms(xs, ys, centre, inner, q, angle, ratio, blur, derivatives: bool = True) -> tuple[Array, Array | None]:
+    """``_ring_band`` and, with ``derivatives``, its partial derivatives (N, 7) with respect to
+    [cx, cy, inner, q, angle, ratio, blur] (analytic: the chain rule through the elliptical
+    radius rho, the edge width sqrt(2) blur |grad rho| and erfc)."""
     c, s = np.cos(angle), np.sin(angle)
     dx, dy = xs - centre[0], ys - centre[1]
-    u, v = c * dx + s * dy, (-s * dx + c * dy) / q
-    rho = np.hypot(u, v) + 1e-9
-    grad = np.hypot(u, v / q) / rho  # |d rho / d x|: the normal distance to an ellipse is (rho - a) / grad
+    w = -s * dx + c * dy
+    u, v = c * dx + s * dy, w / q
+    rho0 = np.hypot(u, v)
+    rho = rho0 + 1e-9
+    g = np.hypot(u, v / q)
+    grad = g / rho  # |d rho / d x|: the normal distance to an ellipse is (rho - a) / grad
+    clipped = grad < 1e-3
     width = np.sqrt(2.0) * blur * np.maximum(grad, 1e-3)
-    return 0.5 * (scipy.special.erfc((rho - ratio * inner) / width) - scipy.special.erfc((rho - inner) / width))
+    z1, z2 = (rho - ratio * inner) / width, (rho - inner) / width
+    band = 0.5 * (scipy.special.erfc(z1) - scipy.special.erfc(z2))
+    if not derivatives:
+        return band, None
+    e1, e2 = np.exp(-(z1**2)), np.exp(-(z2**2))
+    r0 = np.maximum(rho0, 1e-12)
+    g0 = np.maximum(g, 1e-12)
+    # (du, dv, dq) of [cx, cy, q, angle]
+    du = np.stack([-c * np.ones_like(u), -s * np.ones_like(u), np.zeros_like(u), w])
+    dv = np.stack([s / q * np.ones_like(u), -c / q * np.ones_like(u), -v / q, -u / q])
+    dq = np.array([0.0, 0.0, 1.0, 0.0])[:, None]
+    d_rho = (u * du + v * dv) / r0
+    d_g = (u * du + (v / q) * (dv / q - v * dq / q**2)) / g0
+    d_grad = d_g / rho - g * d_rho / rho**2
+    d_width = np.where(clipped, 0.0, np.sqrt(2.0) * blur * d_grad)
+    # d band = -(1 / sqrt(pi)) (e1 dz1 - e2 dz2), z = (rho - a) / width
+    k = -1.0 / np.sqrt(np.pi)
+    geometric = k * (e1 * (d_rho - z1 * d_width) - e2 * (d_rho - z2 * d_width)) / width  # (4, N): cx, cy, q, angle
+    d_inner = k * (e1 * (-ratio) - e2 * (-1.0)) / width
+    d_ratio = k * e1 * (-inner) / width
+    d_blur = k * (-(e1 * z1) + e2 * z2) * np.sqrt(2.0) * np.maximum(grad, 1e-3) / width
+    return band, np.column_stack([geometric[0], geometric[1], d_inner, geometric[2], geometric[3], d_ratio, d_blur])
+
+
+def ring_model_jacobian(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array) -> Array:
+    """d ``ring_model`` / d params, shape (N, P), analytic (the fit's ``jac``; skip=None)."""
+    q, angle, ratio, blur, _, _, _, overlap = params[:8]
+    J = np.zeros((xs.size, params.size))
+    J[:, 4], J[:, 5], J[:, 6] = 1.0, xs - origin[0], ys - origin[1]
+    rows = _rings(params, n_rings)
+    bands, partials = [], []
+    for cx, cy, inner, _ in rows:
+        band, d = _band_terms(xs, ys, (cx, cy), inner, q, angle, ratio, blur)
+        bands.append(band)
+        partials.append(d)
+    # the model's sensitivity to each band: its contrast, less the overlap's product term
+    weights = [rows[k, 3] - (overlap * bands[1 - k] if n_rings > 1 and k < 2 else 0.0) for k in range(n_rings)]
+    first_inner = params[10]
+    for k, (band, d, weight) in enumerate(zip(bands, partials, weights)):
+        weight = np.asarray(weight)
+        J[:, 0] += weight * d[:, 3]
+        J[:, 1] += weight * d[:, 4]
+        J[:, 2] += weight * d[:, 5]
+        J[:, 3] += weight * d[:, 6]
+        col = 8 + 4 * k
+        J[:, col] = weight * d[:, 0]
+        J[:, col + 1] = weight * d[:, 1]
+        if k == 0:
+            J[:, col + 2] += weight * d[:, 2]
+        else:  # inner_k = rel_k * first inner
+            J[:, col + 2] = weight * d[:, 2] * first_inner
+            J[:, 10] += weight * d[:, 2] * params[col + 2]
+        J[:, col + 3] = band
+    if n_rings > 1:
+        J[:, 7] = -bands[0] * bands[1]
+    if params.size > 8 + 4 * n_rings:
+        i = 8 + 4 * n_rings
+        cx, cy, inner, contrast, own_ratio, own_q, own_angle = params[i:]
+        band, d = _band_terms(xs, ys, (cx, cy), inner, own_q, own_angle, own_ratio, blur)
+        J[:, i], J[:, i + 1], J[:, i + 2], J[:, i + 3] = contrast * d[:, 0], contrast * d[:, 1], contrast * d[:, 2], band
+        J[:, i + 4], J[:, i + 5], J[:, i + 6] = contrast * d[:, 5], contrast * d[:, 3], contrast * d[:, 4]
+        J[:, 3] += contrast * d[:, 6]
+    return J
 
 
 def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: float) -> list[tuple[Array, float]] | None:
@@ -611,7 +743,7 @@ def fit_rings(
     try:
         fit = scipy.optimize.least_squares(
             lambda p: ring_model(p, xs, ys, n, data.origin) - values, start, bounds=(lower, upper),
-            loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS, tr_solver="lsmr",
+            jac=lambda p: ring_model_jacobian(p, xs, ys, n, data.origin), loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS, tr_solver="lsmr",
         )  # fmt: skip
     except (ValueError, np.linalg.LinAlgError):
         return None

@@ -27,7 +27,7 @@ import numpy.typing as npt
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.detection.snap import SnapResult, snap_pick
+from planner3d.detection.snap import SnapResult, snap_entry_target
 from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.detection.wrist_markers import MarkerLabelling, label_wrist_markers, marker_candidates, snap_to_candidate
 from planner3d.errors import PlannerError
@@ -138,7 +138,7 @@ class Plan:
                     "wrist_markers": {k: v.tolist() for k, v in p.wrist_markers.items()},
                     "entry": p.entry.tolist(),
                     "target": p.target.tolist(),
-                    "snaps": {k: {"feature": s.feature, "moved_px": s.moved_px} for k, s in p.snaps.items()},
+                    "snaps": {k: {"feature": s.feature, "moved_px": s.moved_px, "reason": s.reason} for k, s in p.snaps.items()},
                 }
                 for name, p in self.picks.items()
             },
@@ -182,15 +182,10 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
         feature = "none" if centre is None else "marker"
         snaps[marker_id] = SnapResult(tuple(point), tuple(click), feature, float(np.linalg.norm(point - click)))
         wrist[marker_id] = point
-    points = {}
-    for name in ("entry", "target"):
-        click = np.asarray(getattr(selection, name), dtype=np.float64)
-        if snap:
-            result = snap_pick(image, click, "auto")
-            snaps[name] = result
-            points[name] = np.array(result.point_px)
-        else:
-            points[name] = click
+    points = {name: np.asarray(getattr(selection, name), dtype=np.float64) for name in ("entry", "target")}
+    if snap:  # the two snapped together: they never merge into one ring
+        snaps["entry"], snaps["target"] = snap_entry_target(image, points["entry"], points["target"])
+        points = {name: np.array(snaps[name].point_px) for name in ("entry", "target")}
     return Picks(wrist, points["entry"], points["target"], snaps)
 
 
@@ -288,6 +283,7 @@ def plan_from_picks(
     display = nearest_on_grid(ik.theta_deg, theta_imaging_deg, joint_step_deg)
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
+    flags += tuple(sorted({f"{name}: {s.reason}" for name, p in picks.items() for s in p.snaps.values() if s.reason}))
     return Plan(
         joint_angles_deg=ik.theta_deg,
         joint_angles_display=display,

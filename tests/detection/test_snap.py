@@ -9,10 +9,12 @@ and refuse (feature ``"none"``, the click unchanged) where it is not sure.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from planner3d.detection.snap import KINDS, SnapResult, snap_pick
+from planner3d.detection.snap import KINDS, SnapResult, ring_model, ring_model_jacobian, snap_entry_target, snap_pick
 from planner3d.errors import PlannerError
 
 #: A snap may move a point farther from the truth by at most this, px.
@@ -175,3 +177,50 @@ def test_synthetic_blank_and_outside_clicks_are_refused():
 def test_unknown_kind_is_a_clear_error():
     with pytest.raises(PlannerError, match="unknown snap kind 'ring'"):
         snap_pick(np.zeros((50, 50), np.uint8), (10.0, 10.0), "ring")
+
+
+# --- entry and target never merge; the ring fit's analytic Jacobian ---------------------------
+
+
+def _merging(monkeypatch, centre):
+    """Make every single snap land on ``centre`` (what one ring fit over two near-concentric
+    washers does on the independent renderer's images), to drive ``snap_entry_target``'s guard."""
+    import planner3d.detection.snap as snap
+
+    real = snap.snap_pick
+    monkeypatch.setattr(snap, "snap_pick", lambda image, click, kind="auto", r=48.0: replace(real(image, click, kind, r), point_px=tuple(centre), feature="washer"))
+
+
+def test_merged_entry_and_target_are_fitted_jointly(monkeypatch):
+    first = np.array([100.3, 99.6])
+    second = first + (3.0, -1.5)
+    image = ring_image([first, second], 8.0)
+    _merging(monkeypatch, 0.5 * (first + second))
+    entry, target = snap_entry_target(image, first + [0.4, -0.3], second + [-0.3, 0.5])
+    assert entry.feature == target.feature == "washer" and entry.reason == target.reason == ""
+    assert np.linalg.norm(np.array(entry.point_px) - first) < 0.1 and np.linalg.norm(np.array(target.point_px) - second) < 0.1
+
+
+def test_merged_entry_and_target_on_one_washer_are_refused_with_a_reason(monkeypatch):
+    centre = np.array([100.3, 99.6])
+    image = ring_image([centre], 8.0)
+    _merging(monkeypatch, centre)
+    clicks = (centre + [-1.6, 0.4], centre + [1.5, -0.6])
+    entry, target = snap_entry_target(image, *clicks)
+    for result, click in zip((entry, target), clicks):
+        assert result.feature == "none" and result.point_px == pytest.approx(tuple(click)) and "one ring" in result.reason
+
+
+@pytest.mark.parametrize(("n_rings", "intruder"), [(1, False), (2, False), (2, True)])
+def test_ring_model_jacobian_matches_finite_differences(n_rings, intruder):
+    from scipy.optimize._numdiff import approx_derivative
+
+    ys, xs = np.mgrid[0:40, 0:40].astype(np.float64)
+    xs, ys, origin = xs.ravel(), ys.ravel(), np.array([20.0, 20.0])
+    p = [0.8, 0.4, 1.9, 1.1, 0.1, 0.01, -0.02, 0.3, 19.3, 20.7, 8.0, 1.0] + ([22.1, 18.4, 1.02, 0.8] if n_rings == 2 else [])
+    p = np.array(p + ([18.0, 23.0, 5.0, 0.5, 1.6, 0.7, -0.3] if intruder else []))
+    analytic = ring_model_jacobian(p, xs, ys, n_rings, origin)
+    numeric = approx_derivative(lambda q: ring_model(q, xs, ys, n_rings, origin), p, method="3-point")
+    np.testing.assert_allclose(analytic, numeric, atol=1e-6 * np.abs(numeric).max())
+    moving = np.abs(numeric).max(axis=0) > 0
+    assert moving.all() if n_rings > 1 else moving[np.arange(p.size) != 7].all()  # none untested (one ring: no overlap term)

@@ -12,7 +12,7 @@ from planner3d.detection.wrist_markers import relabel_marker
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
-from planner3d.workflow.calibrate import calibrate_case, expected_radius_px
+from planner3d.workflow.calibrate import expected_radius_px
 from planner3d.workflow.plan import label_markers_of, marker_candidates_of
 
 BUNDLED = sorted(p.name for p in (assets_dir() / "cases").iterdir() if (p / "case.json").is_file() and not p.name.endswith("-trainee"))
@@ -20,34 +20,20 @@ BUNDLED = sorted(p.name for p in (assets_dir() / "cases").iterdir() if (p / "cas
 MISSED_BY_THE_DETECTOR = ("accuracy-7mm", "phantom2-calyx1", "rep1-run1", "rep2-pos2")
 
 
-@pytest.fixture(scope="module")
-def calibrations():
-    """Calibrated views per calibration-image folder (cases sharing a calibration share it)."""
-    made: dict = {}
-
-    def get(case):
-        key = str(case.image_path(case.views[0].name, "calibration").parent)
-        if key not in made:
-            made[key] = calibrate_case(case).views
-        return made[key]
-
-    return get
-
-
-def labelled(name, calibrations):
+def labelled(name, bundled_calibration):
     case = load_case(assets_dir() / "cases" / name)
     markers = case.load_wrist_markers()
     images = {v.name: case.load_image(v.name, "target") for v in case.views}
     candidates = {n: marker_candidates_of(case, image, markers) for n, image in images.items()}
-    return case, markers, candidates, label_markers_of(case, calibrations(case), images, candidates, markers)
+    return case, markers, candidates, label_markers_of(case, bundled_calibration(case).views, images, candidates, markers)
 
 
 @pytest.mark.parametrize("name", BUNDLED)
-def test_auto_label_agrees_with_the_true_marker_centres(name, calibrations):
+def test_auto_label_agrees_with_the_true_marker_centres(name, bundled_calibration):
     """Every label names the right marker: a recovered marker lies within 1 px of its true centre;
     a labelled candidate is the candidate nearest that marker's true centre (and within 1 px of
     it, unless the detector's own centre is farther off)."""
-    case, markers, candidates, labelling = labelled(name, calibrations)
+    case, markers, candidates, labelling = labelled(name, bundled_calibration)
     for view, found in labelling.found.items():
         truth = case.ground_truth.views[view].marker_centres_px
         for i, marker_id in enumerate(markers.ids):
@@ -90,9 +76,9 @@ def test_model_fit_finds_nothing_where_there_is_no_marker():
     assert measure_marker(attenuation, np.array([300.0, 300.0]), shape, 6.0) is None  # plain background
 
 
-def test_relabel_swaps_two_labels_and_back(calibrations):
-    case, markers, candidates, labelling = labelled("rep1-run3", calibrations)
-    views = calibrations(case)
+def test_relabel_swaps_two_labels_and_back(bundled_calibration):
+    case, markers, candidates, labelling = labelled("rep1-run3", bundled_calibration)
+    views = bundled_calibration(case).views
     view = next(iter(labelling.pixels))
     m1, m2 = labelling.pixels[view]["M1"], labelling.pixels[view]["M2"]
     swapped = relabel_marker(labelling, view, "M1", m2, views, markers, candidate=labelling.found[view]["M2"])

@@ -16,7 +16,6 @@ from planner3d.io.case import ViewSelection, load_case, read_selections
 from planner3d.paths import assets_dir
 from planner3d.rehearsal.history import Attempt, history_series
 from planner3d.rehearsal.scoring import RehearsalScore
-from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.score import score_selections, true_selections
 
 TRAINEE = sorted(p.name for p in (assets_dir() / "cases").iterdir() if p.name.endswith("-trainee"))
@@ -24,29 +23,16 @@ TRAINEE = sorted(p.name for p in (assets_dir() / "cases").iterdir() if p.name.en
 PLANNER_FLOOR_MM = 2.5
 
 
-@pytest.fixture(scope="module")
-def calibrations():
-    made: dict = {}
-
-    def get(case):
-        key = str(case.image_path(case.views[0].name, "calibration").parent)
-        if key not in made:
-            made[key] = calibrate_case(case)
-        return made[key]
-
-    return get
-
-
 def trainee(name):
     return load_case(assets_dir() / "cases" / name)
 
 
 @pytest.mark.parametrize("name", TRAINEE)
-def test_clicking_the_true_pixels_leaves_only_the_planners_own_miss(name, calibrations):
+def test_clicking_the_true_pixels_leaves_only_the_planners_own_miss(name, bundled_calibration):
     """The trainee's own part is nil (<= 0.3 mm); the needle as set misses by what the planner leaves."""
     case = trainee(name)
     picks = true_selections(case)
-    score = score_selections(case, picks, calibrations(case), time_s=12.0, picks=12)
+    score = score_selections(case, picks, bundled_calibration(case), time_s=12.0, picks=12)
     assert score.picks_target_miss_mm <= 0.3 and score.picks_entry_miss_mm <= 0.3
     assert score.target_miss_mm == pytest.approx(score.floor_target_miss_mm, abs=1e-9)
     assert score.target_miss_mm < PLANNER_FLOOR_MM and score.angle_error_deg < 2.0
@@ -54,7 +40,7 @@ def test_clicking_the_true_pixels_leaves_only_the_planners_own_miss(name, calibr
     assert len(score.joint_angles_deg) == 5 and (score.time_s, score.picks) == (12.0, 12)  # (rep2-pos2 plans θ5 at its limit: reachable either way by 0.1 px)
 
 
-def test_a_target_clicked_off_scores_worse_by_about_its_error(calibrations):
+def test_a_target_clicked_off_scores_worse_by_about_its_error(bundled_calibration):
     """The target clicked 12 px off (along the other view's epipolar-free direction, so it is not
     pulled back) in one view: the picks' part grows to millimetres and its pixel error shows."""
     case = trainee("rep1-run1-trainee")
@@ -63,16 +49,16 @@ def test_a_target_clicked_off_scores_worse_by_about_its_error(calibrations):
     x, y = picks[view].target
     moved = dict(picks)
     moved[view] = ViewSelection(picks[view].wrist_markers, picks[view].entry, (x, y + 12.0))
-    score = score_selections(case, moved, calibrations(case))
+    score = score_selections(case, moved, bundled_calibration(case))
     assert score.pick_errors_px[view]["target"] == pytest.approx(12.0)
     assert score.picks_target_miss_mm > 1.0
     assert score.target_miss_mm > score.floor_target_miss_mm
 
 
-def test_scoring_needs_ground_truth(calibrations):
+def test_scoring_needs_ground_truth(bundled_calibration):
     case = load_case(assets_dir() / "cases" / "rep1-run1")
     with pytest.raises(PlannerError, match="ground truth"):
-        score_selections(replace(case, ground_truth=None), true_selections(case), calibrations(case))
+        score_selections(replace(case, ground_truth=None), true_selections(case), bundled_calibration(case))
 
 
 def test_cli_score_json_contract_and_bad_picks(tmp_path):

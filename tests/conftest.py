@@ -68,3 +68,20 @@ def _session_cache_dir(tmp_path_factory) -> Path:
 def _cache_outside_home(_session_cache_dir: Path, monkeypatch) -> None:
     """The calibration cache of every test (and of the commands it runs) lives in a temporary folder, never under ~."""
     monkeypatch.setenv("PLANNER3D_CACHE_DIR", str(_session_cache_dir))
+
+
+@pytest.fixture(scope="session")
+def bundled_calibration():
+    """``bundled_calibration(case)`` -> the case's ``CaseCalibration``, made once per set of
+    calibration images (bundled cases sharing a calibration share it)."""
+    from planner3d.workflow.calibrate import calibrate_case
+
+    made: dict = {}
+
+    def get(case):
+        key = str(case.image_path(case.views[0].name, "calibration").parent)
+        if key not in made:
+            made[key] = calibrate_case(case)
+        return made[key]
+
+    return get

@@ -24,7 +24,7 @@ import traceback
 from planner3d import __version__
 from planner3d.errors import PlannerError
 
-SUBCOMMANDS = ("bench", "urdf", "arm", "calibrate", "plan", "view", "simulate", "cases", "markers")
+SUBCOMMANDS = ("bench", "urdf", "arm", "calibrate", "plan", "score", "view", "simulate", "cases", "markers")
 #: Exit status after a closed output pipe, as a shell reports a command ended by SIGPIPE.
 EXIT_BROKEN_PIPE = 128 + 13
 

@@ -33,9 +33,9 @@ from planner3d.arm.kinematics import forward_kinematics
 from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.arm.readout_setting import GYRO_OFFSET_RANGE_MM, ReadoutSetting, readout_aware_setting, rounded_setting
 from planner3d.detection.pick_consistency import pick_image_problems
-from planner3d.detection.snap import SnapResult, snap_pick
+from planner3d.detection.snap import SnapResult, snap_entry_target, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
-from planner3d.detection.wrist_markers import marker_candidates, snap_to_candidate
+from planner3d.detection.wrist_markers import MarkerLabelling, label_wrist_markers, marker_candidates, snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
@@ -176,7 +176,7 @@ class Plan:
                     "wrist_markers": {k: v.tolist() for k, v in p.wrist_markers.items()},
                     "entry": p.entry.tolist(),
                     "target": p.target.tolist(),
-                    "snaps": {k: {"feature": s.feature, "moved_px": s.moved_px} for k, s in p.snaps.items()},
+                    "snaps": {k: {"feature": s.feature, "moved_px": s.moved_px, "reason": s.reason} for k, s in p.snaps.items()},
                 }
                 for name, p in self.picks.items()
             },
@@ -187,6 +187,18 @@ def marker_candidates_of(case: RecordedCase, image: np.ndarray, markers: MarkerS
     """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image."""
     circle = find_viewing_circle(image, source)
     return marker_candidates(image, circle, expected_radius_px(case, float(np.median(markers.diameters_mm))))
+
+
+def label_markers_of(
+    case: RecordedCase, views: dict[str, ViewCalibration], images: dict[str, np.ndarray], candidates: dict[str, Array], markers: MarkerSet
+) -> MarkerLabelling:
+    """M1-M4 labelled in both target images (``label_wrist_markers``), with the case's images (to
+    recover a marker the detector missed) and its arm at the imaging angles (to tell the marker
+    file's near-symmetric labellings apart)."""
+    theta = case.joint_angles_deg
+    T_base_wrist = forward_kinematics(load_arm(case.arm_path()), np.asarray(theta)) if theta is not None else None
+    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    return label_wrist_markers(candidates, views, markers, images=images, radius_range_px=radius, T_base_wrist=T_base_wrist)
 
 
 def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, candidates: Array, snap: bool) -> Picks:
@@ -204,14 +216,10 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
     for marker_id in markers.ids:
         snaps[marker_id] = feature_snap(image, candidates, marker_id, selection.wrist_markers[marker_id])
         wrist[marker_id] = np.array(snaps[marker_id].point_px)
-    points = {}
-    for name in ("entry", "target"):
-        click = np.asarray(getattr(selection, name), dtype=np.float64)
-        if snap:
-            snaps[name] = feature_snap(image, candidates, name, click)
-            points[name] = np.array(snaps[name].point_px)
-        else:
-            points[name] = click
+    points = {name: np.asarray(getattr(selection, name), dtype=np.float64) for name in ("entry", "target")}
+    if snap:  # the two snapped together: they never merge into one ring
+        snaps["entry"], snaps["target"] = snap_entry_target(image, points["entry"], points["target"])
+        points = {name: np.array(snaps[name].point_px) for name in ("entry", "target")}
     return Picks(wrist, points["entry"], points["target"], snaps)
 
 
@@ -383,6 +391,7 @@ def plan_from_picks(
     setting = setting or rounding
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
+    flags += tuple(sorted({f"{name}: {s.reason}" for name, p in picks.items() for s in p.snaps.values() if s.reason}))
     problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(np.linalg.inv(T_bw), target, arm) + label_problems + entry_target_problems(length)
     return flagged(Plan(
         joint_angles_deg=ik.theta_deg,

@@ -673,7 +673,7 @@ def _pixel(value: object, name: str, p: _Problems) -> tuple[float, float] | None
 def _parse_selections(value: object, views: list[CaseView], p: _Problems, prefix: str = "selections.") -> dict[str, ViewSelection] | None:
     if value is None:
         return None
-    per_view = parse_per_view(value, prefix.rstrip(".") or "(top level)", [v.name for v in views], p)
+    per_view = parse_per_view(value, prefix.rstrip("."), [v.name for v in views], p)
     if per_view is None:
         return None
     out = {}
@@ -698,7 +698,7 @@ def parse_per_view(value: object, where: str, view_names: list[str], p: _Problem
         view name -> the raw entry, or None if ``value`` is not an object.
     """
     if not isinstance(value, dict):
-        p.add(where, f"must be an object keyed by view name, got {value!r}")
+        p.add(where or "(top level)", f"must be an object keyed by view name, got {value!r}")
         return None
     listed = ", ".join(sorted(view_names))
     for name in view_names if required else ():
@@ -707,7 +707,7 @@ def parse_per_view(value: object, where: str, view_names: list[str], p: _Problem
     out = {}
     for name, entry in value.items():
         if view_names and name not in view_names:
-            p.add(f"{where}.{name}", f"names no view of the case (views: {listed})")
+            p.add(f"{where}.{name}" if where else name, f"names no view of the case (views: {listed})")
             continue
         out[name] = entry
     return out

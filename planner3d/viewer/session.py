@@ -15,7 +15,7 @@ disables the button and shows the reason). An action that fails keeps its messag
 Every number comes from the core and ``workflow``: ``cached_calibrate_case``, ``PickSession``
 (stereo functions), ``feature_snap`` (the planner's snap policy), ``checked_plan`` (as
 ``planner3d plan``: its default registration and plausibility checks), ``label_wrist_markers``,
-``score_attempt``, ``verify_case``.
+``score_selections``, ``verify_case``.
 """
 
 from __future__ import annotations
@@ -37,12 +37,12 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase, load_case
 from planner3d.readout.reader import Reading
 from planner3d.rehearsal.history import Attempt, AttemptHistory
-from planner3d.rehearsal.scoring import score_attempt
 from planner3d.viewer.picking import Pick, PickSession
 from planner3d.viewer.uploads import default_copy_folder, write_case_copy
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.calibration_cache import cached_calibrate_case
 from planner3d.workflow.plan import Picks, Plan, checked_plan, feature_snap, marker_candidates_of
+from planner3d.workflow.score import score_selections
 from planner3d.workflow.verify import Verification, parse_verify, verify_case
 
 Array = npt.NDArray[np.float64]
@@ -255,8 +255,8 @@ class PlanningSession:
         if action == "score":
             if self.history is None:
                 return "the case has no ground truth: no rehearsal"
-            if picks.triangulated("entry") is None or picks.triangulated("target") is None:
-                return "pick the entry and the target in both images first"
+            if not picks.complete():
+                return "pick the four wrist markers, the entry and the target in both images first (the score is the plan's needle)"
             return None
         raise PlannerError(f"unknown action {action!r}")
 
@@ -689,15 +689,16 @@ class PlanningSession:
             self._changed("picks", "plan", "rehearsal", "steps")
 
     def score(self, trainee: str | None = None) -> Attempt:
-        """Score the trainee's entry and target against the ground truth, store it and reveal the truth."""
+        """Score the trainee's picks as the needle would go (``workflow.score.score_selections``: the
+        plan from these picks, the arm set by its LCD on its true base, the miss at the true target
+        and entry), store it and reveal the truth."""
         with self.lock:
             if self.why_not("score") is not None:
                 raise PlannerError(self.why_not("score"))
             name = (trainee if trainee is not None else self.trainee).strip() or "trainee"
-            truth = self.case.ground_truth
-            entry, target = self.picks.triangulated("entry"), self.picks.triangulated("target")
-            result = score_attempt(entry, target, truth.entry_world_mm, truth.target_world_mm, time.monotonic() - self.attempt_started, self.picks.pick_count)
-            angles = tuple(float(v) for v in self.plan.joint_angles_display) if self.plan is not None else ()
+            result = score_selections(self.case, self.picks.selections(), self.calibration,
+                                      time_s=time.monotonic() - self.attempt_started, picks=self.picks.pick_count)  # fmt: skip
+            angles = tuple(result.joint_angles_deg)
             attempt = Attempt(name, self.case.name, self.case.title, datetime.now(timezone.utc).isoformat(timespec="seconds"), result, angles)
             self.trainee = name
             self.last_attempt = self.history.add(attempt)

@@ -64,7 +64,10 @@ def residual_picture(case: RecordedCase, calibration: CaseCalibration, width_px:
 
 
 def score_markdown(score: RehearsalScore) -> str:
-    return (
-        f"**Score** · target miss {score.target_miss_mm:.2f} mm · entry miss {score.entry_miss_mm:.2f} mm · "
-        f"angle error {score.angle_error_deg:.2f}° · {score.time_s:.0f} s · {score.picks} picks"
+    """The score as the trainee reads it: the needle's miss, and each pick's distance from the truth."""
+    text = (
+        f"**Score** (the needle a plan from these picks would set) · target miss {score.target_miss_mm:.2f} mm · "
+        f"entry miss {score.entry_miss_mm:.2f} mm · angle error {score.angle_error_deg:.2f}° · {score.time_s:.0f} s · {score.picks} picks"
     )
+    errors = [f"{view} {name} {px:.1f} px" for view, names in score.pick_errors_px.items() for name, px in names.items()]
+    return text + ("\n\nPicks from the truth: " + ", ".join(errors) if errors else "")

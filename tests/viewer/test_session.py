@@ -11,6 +11,8 @@ import threading
 import numpy as np
 import pytest
 
+from planner3d.workflow.score import score_selections
+
 from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
@@ -152,11 +154,15 @@ def test_rehearsal_scores_hides_the_truth_on_the_next_attempt(session):
     assert session.picks.picks() == () and not session.revealed
     assert session.why_not("score") is not None
     for n in session.names:
-        session.pick(n, "entry", np.asarray(truth.views[n].entry_px) + [1.0, 0.0])
+        session.pick(n, "entry", truth.views[n].entry_px)
+        assert session.why_not("score") is not None  # the score is the plan's needle: every pick is needed
         session.pick(n, "target", truth.views[n].target_px)
+        for marker_id, px in zip(session.markers.ids, truth.views[n].marker_centres_px):
+            session.pick(n, marker_id, px)
     attempt = session.score()
-    expected = np.linalg.norm(session.picks.triangulated("target") - truth.target_world_mm)
-    assert attempt.score.target_miss_mm == pytest.approx(expected)
+    # the same score as `planner3d score` on these picks (its accuracy: tests/rehearsal)
+    expected = score_selections(session.case, session.picks.selections(), session.calibration)
+    assert attempt.score.target_miss_mm == pytest.approx(expected.target_miss_mm, abs=1e-9)
     assert session.revealed and attempt.trainee == "Dr Test" and len(session.attempts()) == 1
     session.start_attempt()
     assert not session.revealed and session.picks.picks() == ()

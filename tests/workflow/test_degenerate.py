@@ -16,7 +16,7 @@ CASE = assets_dir() / "cases" / "rep1-run1"
 
 #: kind -> (how it must end, a phrase that must be among the reasons).
 EXPECTED = {
-    "orbital hints swapped": ("flagged", "the orbital hints of views 0deg and 20deg look swapped"),
+    "orbital hints swapped": ("refused", "the two views appear swapped"),  # the images then match the other view's nominal pose
     "orbital+lateral hints swapped": ("refused", "the two views appear swapped"),
     "M1/M2 swapped (both views)": ("flagged", "M1 and M2 look swapped: relabelled"),
     "M3/M4 swapped (both views)": ("flagged", "M3 and M4 look swapped: relabelled"),

@@ -30,7 +30,7 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.targeting.miss import miss_distance, set_needle_line
-from planner3d.workflow.calibrate import calibrate_case
+from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
 from planner3d.workflow.plan import plan_case
 
 #: Cases with their own calibration images (the variants edit them).
@@ -154,6 +154,10 @@ KINDS: dict[str, Callable[[Path, dict], None]] = {
 }
 
 
+#: The kinds that change what the calibration is made from (the others reuse the case's own).
+CALIBRATION_KINDS = ("as recorded", "orbital hints swapped", "orbital+lateral hints swapped", "a level hidden (view 1)")
+
+
 def make_variant(source: Path, work: Path, kind: str) -> Path:
     """A copy of the case ``source`` under ``work`` with ``KINDS[kind]`` applied (the source
     untouched; a borrowed calibration's sibling folder is copied beside it)."""
@@ -183,12 +187,19 @@ class Outcome:
     angles_deg: tuple[float, ...] = ()
 
 
-def run_variant(folder: Path) -> Outcome:
-    """Calibrate and plan a case as ``planner3d plan`` does, and judge it (module docstring)."""
+def run_variant(folder: Path, calibration: CaseCalibration | None = None, snap: bool = True) -> Outcome:
+    """Calibrate and plan a case as ``planner3d plan`` does, and judge it (module docstring).
+
+    Args:
+        folder: the variant's case folder.
+        calibration: the calibration to plan with when the variant leaves the calibration's
+            inputs as recorded (``CALIBRATION_KINDS`` do not); None calibrates the variant.
+        snap: snap entry and target to the feature under them (the planner's default).
+    """
     try:
         case = load_case(folder)
-        calibration = calibrate_case(case)
-        plan = plan_case(case, calibration)
+        calibration = calibration or calibrate_case(case)
+        plan = plan_case(case, calibration, snap=snap)
     except PlannerError as exc:
         return Outcome("refused", str(exc), float("nan"))
     except Exception as exc:  # noqa: BLE001 - a traceback is what this bench counts
@@ -208,8 +219,9 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     results: dict[str, list[Outcome]] = {kind: [] for kind in KINDS}
     with tempfile.TemporaryDirectory(prefix="planner3d-degenerate-") as tmp:
         for i, source in enumerate(cases):
+            recorded = calibrate_case(load_case(source))
             for j, kind in enumerate(KINDS):
-                outcome = run_variant(make_variant(source, Path(tmp) / f"{i}-{j}", kind))
+                outcome = run_variant(make_variant(source, Path(tmp) / f"{i}-{j}", kind), None if kind in CALIBRATION_KINDS else recorded)
                 results[kind].append(outcome)
                 print(f"  {source.name:18s} {kind:32s} {outcome.status:10s} {outcome.reason[:110]}", flush=True)
     print(f"\nDegenerate geometries on {len(cases)} case(s): per kind, refused / flagged / unflagged (true target miss of unflagged plans, mm)")

@@ -179,10 +179,13 @@ def resolve_labelling(
 
     Returns:
         (order (4,) as ``Labelling.order``, notes: corrections made, problems: ambiguities).
+        Angles that look unread (``unread_angle_problems``) keep the picks' labelling.
     """
+    identity = tuple(range(len(model_mm)))
+    if unread_angle_problems(theta_imaging_deg):
+        return identity, [], []  # no read-out to be consistent with
     T_base_wrist = forward_kinematics(arm, theta_imaging_deg)
     candidates = labellings(np.asarray(model_mm, dtype=np.float64), np.asarray(markers_world_mm, dtype=np.float64), T_base_wrist)
-    identity = tuple(range(len(model_mm)))
     upright = [c for c in candidates if c.tilt_deg <= UPRIGHT_TOLERANCE_DEG]
     as_picked = next((c for c in candidates if c.order == identity), None)
     if not upright:

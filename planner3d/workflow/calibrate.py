@@ -193,12 +193,13 @@ def calibrate_case(
         raise PlannerError(f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed")
     detections = {name: results[name].centres_raw_px[both] for name in names}
     views = {name: results[name].calibration for name in names}
-    implausible = plausibility_reasons(case, objects, results, dict(zip(names, names)), images[names[0]].shape, tolerances)
+    coverage, geometry = plausibility_reasons(case, objects, results, dict(zip(names, names)), images[names[0]].shape, tolerances)
+    implausible = [reason for name in names for reason in coverage[name]] + geometry
     held_out, method = None, "in fit (not held out: the calibration failed the checks below)"
     if not implausible:
         held_out, method, implausible = held_out_ground_truth(objects, results, names, both, tolerances.folds)
     report = replace(quality_report(objects.centres_mm[both], detections, views, thresholds, held_out_errors_mm=held_out), ground_truth_method=method)
-    if implausible:
+    if all(coverage.values()):  # neither view matched well: were they matched with each other's pose?
         report_progress("trying the views with their nominal poses exchanged", 0.9)
         implausible += swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances)
     if implausible:
@@ -233,17 +234,18 @@ def held_out_ground_truth(
 
 def plausibility_reasons(
     case: RecordedCase, objects: MarkerSet, results: dict[str, ViewResult], hints: dict[str, str], shape: tuple[int, int], tolerances: GeometryTolerances
-) -> list[str]:
-    """``geometry.plausibility``'s reasons for a calibrated pair; ``hints``: view name -> the view
-    whose nominal pose it was matched with."""
+) -> tuple[dict[str, list[str]], list[str]]:
+    """``geometry.plausibility``'s reasons for a calibrated pair: per view, its spheres' coverage;
+    and the pair's against the nominal geometry. ``hints``: view name -> the view whose nominal
+    pose it was matched with."""
     levels = object_levels(objects.groups, objects.centres_mm)
-    reasons = []
-    for name, result in results.items():
-        reasons += coverage_reasons(name, result.match.found, objects.centres_mm, levels, result.calibration.P, tolerances)
+    coverage = {
+        name: coverage_reasons(name, result.match.found, objects.centres_mm, levels, result.calibration.P, tolerances) for name, result in results.items()
+    }
     geometry = nominal_geometry(case, shape)
     beams = {name: beam_direction(geometry, CArmPose(case.view(hint).orbital_deg, case.view(hint).lateral_mm)) for name, hint in hints.items()}
     views = {name: result.calibration for name, result in results.items()}
-    return reasons + nominal_geometry_reasons(views, beams, case.carm.sid_mm, case.carm.pixel_mm, tolerances)
+    return coverage, nominal_geometry_reasons(views, beams, case.carm.sid_mm, case.carm.pixel_mm, tolerances)
 
 
 def swapped_hint_reasons(
@@ -261,7 +263,8 @@ def swapped_hint_reasons(
         }
     except PlannerError:
         return []
-    if plausibility_reasons(case, objects, results, exchanged, images[names[0]].shape, tolerances):
+    coverage, geometry = plausibility_reasons(case, objects, results, exchanged, images[names[0]].shape, tolerances)
+    if any(coverage.values()) or geometry:
         return []
     a, b = names
     found = {name: int(result.match.found.sum()) for name, result in results.items()}

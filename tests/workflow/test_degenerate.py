@@ -1,7 +1,9 @@
 """Degenerate geometries (issue 11 item 8): each refused or flagged with the expected reason.
 
 Each variant is a mutated copy of a bundled case (``bench.degenerate.KINDS``), calibrated and
-planned as ``planner3d plan`` does; the expected reasons are the causes in words.
+planned as ``planner3d plan`` does (``bench degenerate`` runs them all with the feature snap; here
+without it, which is most of the time, and with the recorded calibration where the variant leaves
+its inputs alone); the expected reasons are the causes in words.
 """
 
 from __future__ import annotations
@@ -9,8 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner3d.bench.degenerate import KINDS, make_variant, run_variant
+from planner3d.bench.degenerate import CALIBRATION_KINDS, KINDS, make_variant, run_variant
+from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
+from planner3d.workflow.calibrate import calibrate_case
 
 CASE = assets_dir() / "cases" / "rep1-run1"
 
@@ -28,7 +32,7 @@ EXPECTED = {
     "a level hidden (view 1)": ("flagged", "view 0deg: too few spheres matched on level(s) top 0/9"),
     "collinear marker picks": ("flagged", "check the marker picks"),
     "collinear marker file": ("refused", "collinear"),
-    "entry = target": ("flagged", "entry and target are only"),
+    "entry = target": ("refused", "entry and target triangulate to the same point"),
 }
 #: Corrections: the plan is made (reachable) after relabelling, and equals the recorded one.
 CORRECTED = ("M1/M2 swapped (both views)", "M3/M4 swapped (both views)")
@@ -37,11 +41,13 @@ CORRECTED = ("M1/M2 swapped (both views)", "M3/M4 swapped (both views)")
 @pytest.fixture(scope="module")
 def outcomes(tmp_path_factory):
     work = tmp_path_factory.mktemp("degenerate")
+    recorded = calibrate_case(load_case(CASE))
     done = {}
 
     def outcome(kind):
         if kind not in done:
-            done[kind] = run_variant(make_variant(CASE, work / str(len(done)), kind))
+            folder = make_variant(CASE, work / str(len(done)), kind)
+            done[kind] = run_variant(folder, None if kind in CALIBRATION_KINDS else recorded, snap=False)
         return done[kind]
 
     return outcome

@@ -42,6 +42,9 @@ UPRIGHT_TOLERANCE_DEG = 15.0
 RELABEL_MARGIN_MM = 0.5
 #: ... and below this at all (as ``detection.wrist_markers.ACCEPT_RMS_MM``), mm.
 RELABEL_MAX_RMS_MM = 1.0
+#: Two upright labellings whose base tilts differ by less than this are both consistent with the
+#: arm (the true one's tilt is the bed's and the registration's error, a degree or two), degrees.
+AMBIGUITY_DEG = 5.0
 #: A read-out step matches a converter when within this relative difference of range / (2^bits - 1).
 STEP_RELATIVE_TOLERANCE = 0.01
 ADC_BITS = (10, 12)
@@ -186,16 +189,17 @@ def resolve_labelling(
         return identity, [], []  # no read-out to be consistent with
     T_base_wrist = forward_kinematics(arm, theta_imaging_deg)
     candidates = labellings(np.asarray(model_mm, dtype=np.float64), np.asarray(markers_world_mm, dtype=np.float64), T_base_wrist)
-    upright = [c for c in candidates if c.tilt_deg <= UPRIGHT_TOLERANCE_DEG]
-    as_picked = next((c for c in candidates if c.order == identity), None)
+    upright = sorted((c for c in candidates if c.tilt_deg <= UPRIGHT_TOLERANCE_DEG), key=lambda c: c.tilt_deg)
     if not upright:
         return identity, [], []  # no labelling helps: base_pose_problems says why
-    if len(upright) > 1:
-        others = ", ".join(f"{describe_relabelling(c.order, ids) if c.order != identity else 'as picked'} "
-                           f"({c.rms_mm:.2f} mm, base {c.tilt_deg:.0f}° from vertical)" for c in upright)
-        return (upright[0].order if as_picked not in upright else identity), [], [
-            f"two marker labellings fit the marker file and an upright base: {others}: check the marker labels"
-        ]
+    rivals = [c for c in upright[1:] if c.tilt_deg - upright[0].tilt_deg < AMBIGUITY_DEG]
+    as_picked = next((c for c in candidates if c.order == identity), None)
+    if rivals:
+        fits = [upright[0]] + rivals
+        listed = ", ".join(f"{describe_relabelling(c.order, ids) if c.order != identity else 'as picked'} "
+                           f"({c.rms_mm:.2f} mm, base {c.tilt_deg:.0f}° from vertical)" for c in fits)
+        chosen = identity if as_picked in fits else upright[0].order
+        return chosen, [], [f"two marker labellings fit the marker file and an upright base: {listed}: check the marker labels"]
     chosen = upright[0]
     if chosen.order == identity:
         return identity, [], []

@@ -132,3 +132,24 @@ def test_unread_angles_are_not_relabelled(markers_world):
 def test_a_relabelling_is_described_in_words():
     assert describe_relabelling((1, 0, 2, 3), MARKER_IDS) == "M1 and M2 look swapped"
     assert describe_relabelling((1, 2, 0, 3), MARKER_IDS).startswith("the marker labels look permuted")
+
+
+def test_two_labellings_that_both_fit_an_upright_base_are_flagged(markers_world):
+    """With the M3-M4 line vertical, the layout's near-symmetry (180 deg about that line, i.e.
+    M1 <-> M2) turns the base about a vertical axis: both labellings put it upright."""
+    import scipy.optimize
+
+    model, _ = markers_world
+    l1 = (model[3] - model[2]) / np.linalg.norm(model[3] - model[2])
+
+    def off_vertical(joints):
+        theta = np.concatenate([THETA[:1], joints])
+        return np.linalg.norm(np.cross(forward_kinematics(ARM, theta)[:3, :3] @ l1, [0, 0, 1]))
+
+    fit = scipy.optimize.minimize(off_vertical, THETA[1:], bounds=ARM.joint_limits_deg[1:], method="L-BFGS-B")
+    theta = np.concatenate([THETA[:1], fit.x])
+    assert off_vertical(fit.x) < 1e-3
+    world = transform_points(pose() @ forward_kinematics(ARM, theta), model)
+    chosen, notes, problems = resolve_labelling(model, world[[1, 0, 2, 3]], theta, ARM, MARKER_IDS)
+    assert chosen == (0, 1, 2, 3) and notes == []  # the picks' labelling is kept, and the doubt said
+    assert problems and problems[0].startswith("two marker labellings fit the marker file and an upright base") and "M1 and M2 look swapped" in problems[0]

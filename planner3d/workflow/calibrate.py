@@ -190,7 +190,8 @@ def calibrate_case(
     both = results[names[0]].match.found & results[names[1]].match.found
     if both.sum() < 6:
         missing = ", ".join(np.array(objects.ids)[~both])
-        raise PlannerError(f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed")
+        swapped = "; ".join(swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances))
+        raise PlannerError(f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed" + (f": {swapped}" if swapped else ""))
     detections = {name: results[name].centres_raw_px[both] for name in names}
     views = {name: results[name].calibration for name in names}
     coverage, geometry = plausibility_reasons(case, objects, results, dict(zip(names, names)), images[names[0]].shape, tolerances)

@@ -224,13 +224,14 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
                 outcome = run_variant(make_variant(source, Path(tmp) / f"{i}-{j}", kind), None if kind in CALIBRATION_KINDS else recorded)
                 results[kind].append(outcome)
                 print(f"  {source.name:18s} {kind:32s} {outcome.status:10s} {outcome.reason[:110]}", flush=True)
-    print(f"\nDegenerate geometries on {len(cases)} case(s): per kind, refused / flagged / unflagged (true target miss of unflagged plans, mm)")
-    print(f"  {'kind':32s}{'refused':>9s}{'flagged':>9s}{'unflagged':>11s}{'traceback':>11s}   unflagged miss max")
+    print(f"\nDegenerate geometries on {len(cases)} case(s): per kind, refused / flagged / unflagged, and the largest true target miss of the plans made (mm)")
+    print(f"  {'kind':32s}{'refused':>9s}{'flagged':>9s}{'unflagged':>11s}{'traceback':>11s}   miss max: unflagged | flagged")
     degenerate = wrong = tracebacks = 0
     for kind, outcomes in results.items():
         count = {s: sum(o.status == s for o in outcomes) for s in ("refused", "flagged", "unflagged", "traceback")}
         misses = [o.miss_mm for o in outcomes if o.status == "unflagged"]
-        cell = f"{max(misses):.2f}" if misses else "-"
+        flagged = [o.miss_mm for o in outcomes if o.status == "flagged"]
+        cell = (f"{max(misses):.2f}" if misses else "-") + " | " + (f"{max(flagged):.1f}" if flagged else "-")
         print(f"  {kind:32s}{count['refused']:9d}{count['flagged']:9d}{count['unflagged']:11d}{count['traceback']:11d}   {cell}")
         tracebacks += count["traceback"]
         if kind != "as recorded":

@@ -7,12 +7,14 @@ from the images themselves:
 - most snaps fail (no marker blob within 5 px of a marker click, no feature under entry/target);
 - the wrist markers found in an image do not sit where that view's marker picks are;
 - a view's marker picks fit the other view's image better than their own;
-- the target images' own wrist markers (``wrist_markers.label_wrist_markers``, no picks needed)
-  fit the calibrated views exchanged better than as recorded: the target images are swapped,
+- the target images' own wrist markers (``wrist_markers.label_wrist_markers``, no picks needed;
+  all four or any three) fit the calibrated views exchanged better than as recorded: the target images are swapped,
   the same test as the calibration images' (``workflow.calibrate.check_not_swapped``).
 """
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 import numpy.typing as npt
@@ -74,18 +76,25 @@ def pick_image_problems(
     return problems + swapped_target_images(candidates, views, markers)
 
 
-def _labelling_rms(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet) -> float:
-    try:
-        return label_wrist_markers(candidates, views, markers).rms_mm
-    except PlannerError:
-        return float("inf")
+def labelling_rms(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet) -> float:
+    """The best rigid-fit RMS (mm) of the markers found in both images, all of them or any three
+    (one is often hidden behind the yoke in one view); inf when none fit."""
+    best = float("inf")
+    for keep in [list(range(len(markers)))] + [list(k) for k in itertools.combinations(range(len(markers)), len(markers) - 1)]:
+        ids, groups = tuple(markers.ids[k] for k in keep), tuple(markers.groups[k] for k in keep)
+        subset = MarkerSet(ids, markers.centres_mm[keep], markers.diameters_mm[keep], groups, markers.source)
+        try:
+            best = min(best, label_wrist_markers(candidates, views, subset).rms_mm)
+        except PlannerError:
+            continue
+    return best
 
 
 def swapped_target_images(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet) -> list[str]:
     """A reason when the wrist markers of the two target images fit the views exchanged, not as recorded."""
     a, b = list(views)
-    recorded = _labelling_rms(candidates, views, markers)
-    exchanged = _labelling_rms({a: candidates[b], b: candidates[a]}, views, markers)
+    recorded = labelling_rms(candidates, views, markers)
+    exchanged = labelling_rms({a: candidates[b], b: candidates[a]}, views, markers)
     if np.isfinite(exchanged) and exchanged + SWAP_MARGIN_MM < recorded:
         as_recorded = f"{recorded:.2f} mm" if np.isfinite(recorded) else "no fit"
         return [

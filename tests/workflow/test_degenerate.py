@@ -24,7 +24,7 @@ EXPECTED = {
     "orbital+lateral hints swapped": ("refused", "the two views appear swapped"),
     "M1/M2 swapped (both views)": ("flagged", "M1 and M2 look swapped: relabelled"),
     "M3/M4 swapped (both views)": ("flagged", "M3 and M4 look swapped: relabelled"),
-    "target images swapped": ("flagged", "the picks do not match these images (swapped views?)"),
+    "target images swapped": ("flagged", "the target images of views 0deg and 20deg look swapped: their wrist markers fit the marker file with the views exchanged"),
     "joint angles all zero": ("flagged", "the joint angles look unread: all zero"),
     "theta2 + 720 deg": ("refused", "θ2 = 733.851° is outside the joint's range [-45, 105]°"),
     "joint_step 5 deg": ("refused", "joint_step_deg [0] = 5°, [1] = 5°, [2] = 5°, [3] = 5°, [4] = 5° does not match the arm's read-out"),

@@ -53,7 +53,9 @@ def report_table(result: CaseCalibration) -> str:
                      f"{len(view.match.spurious)} spurious blobs, model {view.calibration.distortion.name}, "
                      f"raw reprojection RMS {view.calibration.rms_px:.3f} px")
     header = f"  {'':30s}" + "".join(f"{h:>10s}" for h in ("min", "mean", "max", "std"))
-    rows = [("ground truth (mm)", report.ground_truth_mm)]
+    rows = [(f"ground truth, {'held out' if report.ground_truth_in_fit_mm is not None else 'in fit'} (mm)", report.ground_truth_mm)]
+    if report.ground_truth_in_fit_mm is not None:
+        rows.append(("ground truth, in fit (mm)", report.ground_truth_in_fit_mm))
     rows += [(f"back-projection {n} (px)", report.backprojection_px[n]) for n in names]
     rows += [(f"triangulation {n} (px)", report.triangulation_px[n]) for n in names + ["combined"]]
     lines.append(header)

@@ -1,7 +1,9 @@
 """Degenerate geometries (issue 11 item 8): each refused or flagged with the expected reason.
 
 Each variant is a mutated copy of a bundled case (``bench.degenerate.KINDS``), calibrated and
-planned as ``planner3d plan`` does; the expected reasons are the causes in words.
+planned as ``planner3d plan`` does (``bench degenerate`` runs them all with the feature snap; here
+without it, which is most of the time, and with the recorded calibration where the variant leaves
+its inputs alone); the expected reasons are the causes in words.
 """
 
 from __future__ import annotations
@@ -9,8 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner3d.bench.degenerate import KINDS, make_variant, run_variant
+from planner3d.bench.degenerate import CALIBRATION_KINDS, KINDS, make_variant, run_variant
+from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
+from planner3d.workflow.calibrate import calibrate_case
 
 CASE = assets_dir() / "cases" / "rep1-run1"
 
@@ -20,7 +24,7 @@ EXPECTED = {
     "orbital+lateral hints swapped": ("refused", "the two views appear swapped"),
     "M1/M2 swapped (both views)": ("flagged", "M1 and M2 look swapped: relabelled"),
     "M3/M4 swapped (both views)": ("flagged", "M3 and M4 look swapped: relabelled"),
-    "target images swapped": ("flagged", "the picks do not match these images (swapped views?)"),
+    "target images swapped": ("flagged", "the target images of views 0deg and 20deg look swapped: their wrist markers fit the marker file with the views exchanged"),
     "joint angles all zero": ("flagged", "the joint angles look unread: all zero"),
     "theta2 = 720 deg": ("refused", "θ2 = 720° is outside the joint's range [-45, 105]°"),
     "joint_step 5 deg": ("refused", "joint_step_deg [0] = 5°, [1] = 5°, [2] = 5°, [3] = 5°, [4] = 5° does not match the arm's read-out"),
@@ -37,11 +41,13 @@ CORRECTED = ("M1/M2 swapped (both views)", "M3/M4 swapped (both views)")
 @pytest.fixture(scope="module")
 def outcomes(tmp_path_factory):
     work = tmp_path_factory.mktemp("degenerate")
+    recorded = calibrate_case(load_case(CASE))
     done = {}
 
     def outcome(kind):
         if kind not in done:
-            done[kind] = run_variant(make_variant(CASE, work / str(len(done)), kind))
+            folder = make_variant(CASE, work / str(len(done)), kind)
+            done[kind] = run_variant(folder, None if kind in CALIBRATION_KINDS else recorded, snap=False)
         return done[kind]
 
     return outcome

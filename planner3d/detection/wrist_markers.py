@@ -138,9 +138,10 @@ def label_wrist_markers(
         best = (None, recovered_labelling(candidates, views, markers, images, radius_range_px, T_base_wrist, pairs, X, distances, model_distances))
     labelling = best[1]
     if labelling is None and len(pairs) < len(markers):
+        searched = "and no missing marker was found where the others put it" if images is not None else "(no images given to look for a missed one)"
         raise PlannerError(
-            f"only {len(pairs)} marker candidates agree between the two target images and no missing marker was found "
-            f"where the others put it; {len(markers)} wrist markers are needed: click the markers instead"
+            f"only {len(pairs)} marker candidates agree between the two target images {searched}; "
+            f"{len(markers)} wrist markers are needed: click the markers instead"
         )
     if labelling is None:
         raise PlannerError(f"no four marker candidates fit the wrist-marker file within {ACCEPT_RMS_MM} mm: click the markers instead")

@@ -8,7 +8,7 @@ import pytest
 
 from planner3d.detection.marker_fit import fit_marker_shape, measure_marker
 from planner3d.detection.spheres import attenuation_image
-from planner3d.detection.wrist_markers import relabel_marker
+from planner3d.detection.wrist_markers import label_wrist_markers, relabel_marker
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
@@ -90,3 +90,11 @@ def test_relabel_swaps_two_labels_and_back(bundled_calibration):
     assert back.rms_mm == pytest.approx(labelling.rms_mm, abs=1e-9)
     with pytest.raises(PlannerError, match="M9"):
         relabel_marker(labelling, view, "M9", m1, views, markers)
+
+
+def test_too_few_candidates_are_refused_with_what_to_do(bundled_calibration):
+    case, markers, candidates, _ = labelled("rep1-run1", bundled_calibration)
+    views = bundled_calibration(case).views
+    few = {n: c[:2] for n, c in candidates.items()}
+    with pytest.raises(PlannerError, match=r"only \d marker candidates agree.*click the markers"):
+        label_wrist_markers(few, views, markers)

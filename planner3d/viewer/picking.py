@@ -88,6 +88,8 @@ class PickSession:
         feature_snapper: the feature snap, or None for none.
         snap_to_curve: snap a second pick onto the first pick's epipolar curve (default on).
         match_radius_px: half-size of the patch matched along the curve for the suggestion, px.
+        point_kinds: the kinds before the markers (default entry and target; a pre-calibrated
+            case's named points start empty and grow with ``add_kind``).
     """
 
     def __init__(
@@ -98,12 +100,13 @@ class PickSession:
         feature_snapper: FeatureSnapper | None = None,
         snap_to_curve: bool = True,
         match_radius_px: int = PATCH_RADIUS_PX,
+        point_kinds: tuple[str, ...] = PointKinds,
     ) -> None:
         if len(views) != 2 or set(views) != set(images):
             raise PlannerError(f"picking needs two calibrated views with their images, got views {list(views)} and images {list(images)}")
         self.views = dict(views)
         self.images = dict(images)
-        self.kinds = (*PointKinds, *marker_ids)
+        self.kinds = (*point_kinds, *marker_ids)
         self.marker_ids = tuple(marker_ids)
         self.feature_snapper = feature_snapper
         self.snap_to_curve = snap_to_curve
@@ -115,6 +118,12 @@ class PickSession:
         self._curves: dict[tuple, Array] = {}
 
     # ---- picks -------------------------------------------------------------------------------
+    def add_kind(self, kind: str) -> None:
+        """One more kind to pick (a named point of a pre-calibrated case)."""
+        if kind in self.kinds:
+            raise PlannerError(f"{kind!r} is already a pick kind")
+        self.kinds = (*self.kinds, kind)
+
     def other(self, view: str) -> str:
         """The other view's name."""
         self._check_view(view)

@@ -211,21 +211,33 @@ def triangulate_matches(names: list[str], views: dict[str, ViewCalibration], a: 
     """Each index pair triangulated (optimal method) with its residuals; matches behind a source are dropped."""
     if len(pairs) == 0:
         return ()
-    va, vb = views[names[0]], views[names[1]]
     xa, xb = a.centres_px[pairs[:, 0]], b.centres_px[pairs[:, 1]]
+    X, epipolar, reprojection, in_front = triangulate_pairs(views[names[0]], views[names[1]], xa, xb)
+    return tuple(
+        MarkerMatch({names[0]: xa[k], names[1]: xb[k]}, X[k], float(epipolar[k]), float(reprojection[k]), bool(a.clipped[i] or b.clipped[j]))
+        for k, (i, j) in enumerate(pairs)
+        if in_front[k]
+    )
+
+
+def triangulate_pairs(va: ViewCalibration, vb: ViewCalibration, xa: Array, xb: Array) -> tuple[Array, Array, Array, npt.NDArray[np.bool_]]:
+    """Pixel pairs triangulated (optimal method) with their residuals (also the viewer's named points).
+
+    Args:
+        va, vb: the two views.  xa, xb: shape (N, 2), raw pixels of the same points in each.
+
+    Returns:
+        world_mm (N, 3); epipolar_px (N,): mean distance of each point from the other's epipolar
+        line, corrected px; reprojection_px (N,): RMS over the two views of the reprojection
+        error, corrected px; in_front (N,): the point lies in front of both sources.
+    """
     X = triangulate_raw(va, vb, xa, xb)
     ca, cb = va.distortion.to_corrected(xa), vb.distortion.to_corrected(xb)
     F = fundamental_from_projections(va.P, vb.P)
     epipolar = 0.5 * (np.abs(point_line_distance(epipolar_lines(F, ca), cb)) + np.abs(point_line_distance(epipolar_lines(F.T, cb), ca)))
     ea, eb = reprojection_errors(va.P, vb.P, ca, cb, X)
     depth_a, depth_b = (to_homogeneous(X) @ v.P[2] for v in (va, vb))
-    out = []
-    for k, (i, j) in enumerate(pairs):
-        if depth_a[k] <= 0 or depth_b[k] <= 0:
-            continue
-        out.append(MarkerMatch({names[0]: xa[k], names[1]: xb[k]}, X[k], float(epipolar[k]), float(np.sqrt(0.5 * (ea[k] ** 2 + eb[k] ** 2))),
-                               bool(a.clipped[i] or b.clipped[j])))  # fmt: skip
-    return tuple(out)
+    return X, epipolar, np.sqrt(0.5 * (ea**2 + eb**2)), (depth_a > 0) & (depth_b > 0)
 
 
 @dataclass(frozen=True, eq=False)

@@ -49,8 +49,9 @@ def _run(args: argparse.Namespace) -> int:
     folder = resolve_case(args.case) if args.case else default_case_folder()
     progress_on_stderr(f"loading {folder} and starting the viewer")
     case = load_case(folder)
-    if case.precalibrated:  # issue 14 item 3: workflow.precalibrated.precalibrated_views gives the viewer its two views
-        raise PlannerError(f"{folder}: the viewer does not open pre-calibrated cases yet; `planner3d markers {folder}` finds and triangulates its markers")
+    if case.precalibrated and (args.arm_port or args.simulate_arm or args.rehearsal):  # picking and triangulation only
+        option = "--rehearsal" if args.rehearsal else ("--arm-port" if args.arm_port else "--simulate-arm")
+        raise PlannerError(f"{folder}: {option} needs a planning case; this pre-calibrated case has no arm and no ground truth (the viewer picks and triangulates its points)")
     if warning:
         print(f"planner3d view: {warning}", file=sys.stderr)
     viewer = PlannerViewer(case, args.host, args.port, history_path=args.history, rehearsal=args.rehearsal)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import viser
 
+from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase
 from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader
@@ -40,14 +41,20 @@ class PlannerViewer:
     def __init__(
         self, case: RecordedCase, host: str = "127.0.0.1", port: int = 8080, *, history_path: str | Path | None = None, rehearsal: bool = False
     ) -> None:
-        self.session = PlanningSession(case, history_path=history_path, rehearsal=rehearsal)
+        if case.precalibrated:  # issue 14 item 3: another tool's calibration, no arm: pick and triangulate points
+            from planner3d.viewer.points import PointsSession
+            from planner3d.viewer.points_tab import PointsTab, PointsWorld
+
+            self.session, self._world_class, self._tab_class = PointsSession(case), PointsWorld, PointsTab
+        else:
+            self.session, self._world_class, self._tab_class = PlanningSession(case, history_path=history_path, rehearsal=rehearsal), World, Tab
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         # No share button: viser's share URL would tunnel the patient images to the internet.
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
         # Docked, the panel insets the canvas: the picking layout fills the space beside it.
         self.server.gui.main_panel.dock_right()
         self.server.gui.main_panel.set_width(PANEL_WIDTH_PX)
-        self.world = World(self.server, self.session)
+        self.world = self._world_class(self.server, self.session)
         self.tabs: dict[int, Tab] = {}
         self.live: LiveArmFollower | None = None
         self.simulated_arm: SimulatedArm | None = None
@@ -70,7 +77,7 @@ class PlannerViewer:
 
     def _connect(self, client: viser.ClientHandle) -> None:
         with self.session.lock:
-            self.tabs[client.client_id] = Tab(client, self.session, self.world)
+            self.tabs[client.client_id] = self._tab_class(client, self.session, self.world)
 
     def _draw(self, changed: frozenset[str]) -> None:
         """A session change: the shared scene, then every tab (the session's lock is held)."""
@@ -84,6 +91,8 @@ class PlannerViewer:
 
     def start_live_arm(self, port: str | None = None) -> None:
         """Follow the arm on ``port`` (a device or pyserial URL); None: a simulated arm at the imaging angles."""
+        if self.session.case.precalibrated:
+            raise PlannerError(f"{self.session.case.folder}: a pre-calibrated case has no arm to follow")
         mapping = load_readout_mapping(self.session.case.arm_path())
         if port is None:
             self.simulated_arm = SimulatedArm(mapping, theta_deg=self.session.theta_imaging)

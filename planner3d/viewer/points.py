@@ -51,7 +51,7 @@ STEPS = ("calibrate", "pick", "export")
 BEAD_SNAP_RADIUS_PX = 10.0
 MAX_NAME_LENGTH = 40
 #: The actions ``why_not`` knows (the renderer has one control each).
-ACTIONS = ("calibrate", "plan", "pick", "new_point", "rename", "confirm", "undo", "remove", "export")
+ACTIONS = ("calibrate", "plan", "pick", "new_point", "rename", "confirm", "undo", "remove", "export", "download")
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,7 +227,7 @@ class PointsSession:
             return None if self.picks.can_undo() else "nothing to undo"
         if action == "remove":
             return None if kind is not None and any(self.picks.get(n, kind) for n in self.names) else f"{self.point_names.get(kind, kind)} is not picked"
-        if action == "export":
+        if action in ("export", "download"):
             return None if any(p.world_mm is not None for p in self.points()) else "pick a point in both images first"
         raise PlannerError(f"unknown action {action!r}")
 

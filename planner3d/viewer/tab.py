@@ -80,10 +80,10 @@ def legend_html(kinds: tuple[str, ...]) -> str:
     return f"<div style='font-size:0.8em;line-height:1.6'>{cells}</div>"
 
 
-def steps_html(current: int) -> str:
+def steps_html(current: int, steps: tuple[str, ...] = STEPS) -> str:
     """The step strip: done steps ticked, the current one highlighted."""
     cells = []
-    for i, name in enumerate(STEPS):
+    for i, name in enumerate(steps):
         style = "background:#1c7ed6;color:white" if i == current else ("color:#2b8a3e" if i < current else "color:#868e96")
         mark = "✓ " if i < current else f"{i + 1} "
         cells.append(f"<span style='padding:1px 5px;border-radius:4px;{style}'>{mark}{name}</span>")
@@ -272,6 +272,10 @@ class Tab:
             camera.up_direction = up
             camera.position = position
             camera.look_at = look
+
+    def label(self, kind: str) -> str:
+        """A pick's label on the images (a pre-calibrated case's tab shows its points' names)."""
+        return kind
 
     def set_kind(self, kind: str) -> None:
         self.kind = kind
@@ -506,7 +510,7 @@ class Tab:
             if p is not None and v.inside(p.point_px[np.newaxis])[0]:
                 at = v.local_from_pixel(p.point_px[np.newaxis])[0]
                 self._segments(f"{base}/ring", circle(at, RING_RADIUS), kind_colour(kind), 2.5)
-                text = kind
+                text = self.label(kind)
                 if (n, kind) in s.unconfirmed:
                     clicked = v.local_from_pixel(np.array([p.clicked_px]))[0]
                     self._segments(f"{base}/moved", np.array([[at, clicked]]), (255, 255, 255), 1.5)

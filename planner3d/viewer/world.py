@@ -34,7 +34,13 @@ NEEDLE_COLOUR = (120, 255, 255)
 TICK_MM = 10.0
 
 
+#: The named points of a pre-calibrated case (P1, P2, …) cycle through these.
+POINT_COLOURS = ((255, 215, 0), (0, 225, 225), (255, 110, 200), (140, 255, 90), (255, 150, 40), (160, 150, 255))
+
+
 def kind_colour(kind: str) -> tuple[int, int, int]:
+    if kind[:1] == "P" and kind[1:].isdigit():
+        return POINT_COLOURS[(int(kind[1:]) - 1) % len(POINT_COLOURS)]
     return KIND_COLOURS.get(kind, (255, 255, 255))
 
 

@@ -13,7 +13,7 @@ reprojection residuals), and the points are exported as CSV (written atomically,
 case's folder: recorded cases are never modified in place).
 
 The beads are ``planner3d markers``'s detections (``workflow.markers.find_markers``), found in
-the background when the session opens; a click within ``BEAD_SNAP_RADIUS_PX`` of one takes its
+the background once the first tab is drawn (``start_bead_search``); a click within ``BEAD_SNAP_RADIUS_PX`` of one takes its
 sub-pixel centre.
 """
 
@@ -23,7 +23,6 @@ import csv
 import io
 import threading
 import unicodedata
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -38,13 +37,12 @@ from planner3d.geometry.triangulation import closest_point_of_rays
 from planner3d.io.case import RecordedCase
 from planner3d.io.images import write_bytes_atomic
 from planner3d.viewer.picking import PickSession
-from planner3d.viewer.session import CONFIRM_MOVE_PX
+from planner3d.viewer.session import CONFIRM_MOVE_PX, PlanningSession
 from planner3d.viewer.uploads import viewer_cases_dir
 from planner3d.workflow.markers import MarkerResult, find_markers, triangulate_pairs
 from planner3d.workflow.precalibrated import precalibrated_views
 
 Array = npt.NDArray[np.float64]
-Listener = Callable[[frozenset[str]], None]
 
 STEPS = ("calibrate", "pick", "export")
 #: A click this close to a detected bead takes the bead's centre, px (beads are ~4-5 px across).
@@ -137,13 +135,13 @@ class PointsSession:
         self.errors: dict[str, str] = {}
         self.messages: dict[str, str] = {}
         self.last_export: Path | None = None
-        self._listeners: list[Listener] = []
+        self._listeners: list = []
+        self.version = 0
         self._beads = beads
         self._beads_error = ""
         self._beads_done = threading.Event()
-        if beads is None:
-            threading.Thread(target=self._find_beads, name="find-beads", daemon=True).start()
-        else:
+        self._bead_search: threading.Thread | None = None
+        if beads is not None:
             self._beads_done.set()
         self.new_point()
 
@@ -152,29 +150,20 @@ class PointsSession:
         """The points' ids, in order of creation."""
         return self.picks.kinds
 
-    # ---- listeners ---------------------------------------------------------------------------
-    def subscribe(self, listener: Listener) -> None:
-        """Call ``listener(changed)`` after every change (``changed``: names of the parts that changed)."""
-        self._listeners.append(listener)
-
-    def _changed(self, *parts: str) -> None:
-        for listener in list(self._listeners):
-            listener(frozenset(parts))
-
-    def run(self, action: str, function: Callable[[], object]) -> object | None:
-        """A control's action: a PlannerError is kept under ``errors[action]`` and announced, not raised."""
-        with self.lock:
-            try:
-                result = function()
-            except PlannerError as exc:
-                self.errors[action] = str(exc)
-                self._changed("errors")
-                return None
-            if self.errors.pop(action, None) is not None:
-                self._changed("errors")
-            return result
+    # ---- listeners and actions: the planning session's protocol ------------------------------
+    subscribe = PlanningSession.subscribe
+    _changed = PlanningSession._changed
+    run = PlanningSession.run
 
     # ---- the beads ---------------------------------------------------------------------------
+    def start_bead_search(self) -> None:
+        """Find the beads in the background (once): the renderer starts it after the first tab is
+        drawn, so the search does not delay the first X-ray on the page."""
+        with self.lock:
+            if self._bead_search is None and not self._beads_done.is_set():
+                self._bead_search = threading.Thread(target=self._find_beads, name="find-beads", daemon=True)
+                self._bead_search.start()
+
     def _find_beads(self) -> None:
         try:
             self._beads = find_markers(self.case, self.views)
@@ -187,6 +176,7 @@ class PointsSession:
 
     def beads(self, timeout_s: float | None = None) -> MarkerResult | None:
         """``planner3d markers``'s result (waits up to ``timeout_s`` for the background search; None if not ready or failed)."""
+        self.start_bead_search()
         self._beads_done.wait(timeout_s)
         return self._beads
 
@@ -337,7 +327,6 @@ class PointsSession:
     # ---- what follows from the picks ----------------------------------------------------------
     def suggestion_for(self, kind: str) -> None:
         """No patch-match suggestion in this mode (beads snap instead); asked by the shared renderer."""
-        return None
 
     def points(self) -> tuple[NamedPoint, ...]:
         """Every named point with its pixels, 3D position and residuals (``triangulate_pairs``)."""

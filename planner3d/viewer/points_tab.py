@@ -22,8 +22,14 @@ import viser
 from planner3d.geometry.camera import decompose_projection
 from planner3d.viewer import scene
 from planner3d.viewer.placement import DetectorImage, detector_image, world_from_pixel
-from planner3d.viewer.points import STEPS, NamedPoint, PointsSession, common_field_centre, default_export_folder
-from planner3d.viewer.tab import Tab, steps_html
+from planner3d.viewer.points import (
+    STEPS,
+    NamedPoint,
+    PointsSession,
+    common_field_centre,
+    default_export_folder,
+)
+from planner3d.viewer.tab import Tab
 from planner3d.viewer.world import VIEW_COLOURS, kind_colour
 
 Array = npt.NDArray[np.float64]
@@ -109,6 +115,10 @@ class PointsTab(Tab):
 
     session: PointsSession
 
+    def __init__(self, client: viser.ClientHandle, session: PointsSession, world: PointsWorld) -> None:
+        super().__init__(client, session, world)
+        session.start_bead_search()  # after the first X-rays are sent
+
     def _stage_images(self) -> dict[str, np.ndarray]:
         self._stage = "target"
         return self.session.images
@@ -168,18 +178,7 @@ class PointsTab(Tab):
         self._errors: dict[str, viser.GuiMarkdownHandle] = {}
         self._actions: dict[str, viser.GuiButtonHandle] = {}
         case = s.case
-        gui.add_markdown(f"**planner3d** · {case.title or case.name}")
-        self.gui_steps = gui.add_html(steps_html(1, STEPS))
-        self.gui_next = gui.add_markdown("")
-        layout = gui.add_button_group("Layout", ("2D picking", "3D"))
-        layout.on_click(lambda _: self._guard(lambda: self.set_layout(layout.value)))
-        self._layout_only = {"2D picking": [], "3D": []}
-        for n in s.names:
-            zoom = gui.add_button_group(f"{n} zoom", ("−", "fit", "+"), hint="shift+click zooms in, alt+click out, drag pans")
-            zoom.on_click(lambda _, n=n, z=zoom: self._guard(lambda: self.zoom(n, z.value)))
-            self._layout_only["2D picking"].append(zoom)
-        presets = gui.add_button_group("Camera", ("overview",))
-        presets.on_click(lambda _: self._guard(lambda: self.camera_preset(presets.value)))
+        presets = self._build_header(STEPS, ("overview",))
         self._layout_only["3D"].append(presets)
         with gui.add_folder("1 · Calibrate ✓", expand_by_default=False):
             files = ", ".join(f"{v.name}: `{v.calibration['file']}` ({v.calibration['format']})" for v in case.views)
@@ -214,15 +213,7 @@ class PointsTab(Tab):
 
     def _refresh_panel(self) -> None:
         s = self.session
-        self._set(self.gui_steps, "content", steps_html(s.step(), STEPS))
-        self._set(self.gui_next, "content", "**Next:** " + s.next_instruction(self.kind))
-        for action, button in self._actions.items():
-            reason = s.why_not(action, self.kind)
-            self._set(button, "disabled", reason is not None)
-            self._set(button, "hint", reason)
-        for action, line in self._errors.items():
-            error = s.errors.get(action, "")
-            self._set(line, "content", f"<span style='color:#e03131'>⚠ {error}</span>" if error else "")
+        self._refresh_controls(STEPS)
         self._set(self.gui_kind, "options", tuple(self.label(k) for k in s.kinds))
         self._set(self.gui_kind, "value", self.label(self.kind))
         self._set(self.gui_beads, "content", s.beads_status())

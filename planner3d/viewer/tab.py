@@ -292,13 +292,11 @@ class Tab:
         button.on_click(lambda _: callback())
         return button
 
-    def _build_panel(self) -> None:
+    def _build_header(self, steps: tuple[str, ...], presets: tuple[str, ...]) -> viser.GuiButtonGroupHandle:
+        """The panel's head: title, step strip, next step, layout, each image's zoom, the 3D camera presets (returned)."""
         s, gui = self.session, self.client.gui
-        self._errors: dict[str, viser.GuiMarkdownHandle] = {}
-        self._actions: dict[str, viser.GuiButtonHandle] = {}
-        case = s.case
-        gui.add_markdown(f"**planner3d** · {case.title or case.name}")
-        self.gui_steps = gui.add_html(steps_html(0))
+        gui.add_markdown(f"**planner3d** · {s.case.title or s.case.name}")
+        self.gui_steps = gui.add_html(steps_html(0, steps))
         self.gui_next = gui.add_markdown("")
         layout = gui.add_button_group("Layout", ("2D picking", "3D"))
         layout.on_click(lambda _: self._guard(lambda: self.set_layout(layout.value)))
@@ -307,8 +305,16 @@ class Tab:
             zoom = gui.add_button_group(f"{n} zoom", ("−", "fit", "+"), hint="shift+click zooms in, alt+click out, drag pans")
             zoom.on_click(lambda _, n=n, z=zoom: self._guard(lambda: self.zoom(n, z.value)))
             self._layout_only["2D picking"].append(zoom)
-        presets = gui.add_button_group("Camera", ("overview", "needle"))
-        presets.on_click(lambda _: self._guard(lambda: self.camera_preset(presets.value)))
+        group = gui.add_button_group("Camera", presets)
+        group.on_click(lambda _: self._guard(lambda: self.camera_preset(group.value)))
+        return group
+
+    def _build_panel(self) -> None:
+        s, gui = self.session, self.client.gui
+        self._errors: dict[str, viser.GuiMarkdownHandle] = {}
+        self._actions: dict[str, viser.GuiButtonHandle] = {}
+        case = s.case
+        presets = self._build_header(STEPS, ("overview", "needle"))
         layers = [gui.add_checkbox(label, True) for label in ("Show the arm", "Show the calibration volume", "Show rays")]
         for box in layers:
             box.on_update(lambda _: self._guard(lambda: self.world.set_layers(*(b.value for b in layers))))
@@ -413,15 +419,7 @@ class Tab:
 
     def _refresh_panel(self) -> None:
         s = self.session
-        self._set(self.gui_steps, "content", steps_html(s.step()))
-        self._set(self.gui_next, "content", "**Next:** " + s.next_instruction(self.kind))
-        for action, button in self._actions.items():
-            reason = s.why_not(action, self.kind)
-            self._set(button, "disabled", reason is not None)
-            self._set(button, "hint", reason)
-        for action, line in self._errors.items():
-            error = s.errors.get(action, "")
-            self._set(line, "content", f"<span style='color:#e03131'>⚠ {error}</span>" if error else "")
+        self._refresh_controls(STEPS)
         progress = s.progress
         self._set(self.gui_progress, "visible", progress is not None)
         if progress is not None:
@@ -446,6 +444,19 @@ class Tab:
 
         self._set(self.gui_verify, "content", "" if v is None else "```\n" + verification_table(v, s.case.joint_step_deg) + "\n```")
         self._refresh_rehearsal()
+
+    def _refresh_controls(self, steps: tuple[str, ...]) -> None:
+        """The step strip, the next step, each button enabled or not (the reason as its hint), each control's error."""
+        s = self.session
+        self._set(self.gui_steps, "content", steps_html(s.step(), steps))
+        self._set(self.gui_next, "content", "**Next:** " + s.next_instruction(self.kind))
+        for action, button in self._actions.items():
+            reason = s.why_not(action, self.kind)
+            self._set(button, "disabled", reason is not None)
+            self._set(button, "hint", reason)
+        for action, line in self._errors.items():
+            error = s.errors.get(action, "")
+            self._set(line, "content", f"<span style='color:#e03131'>⚠ {error}</span>" if error else "")
 
     def _picks_markdown(self) -> str:
         s = self.session

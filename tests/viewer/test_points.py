@@ -50,7 +50,7 @@ def folder_state(folder):
 
 
 def test_picked_beads_are_triangulated_as_planner3d_markers_triangulates_them(session, real):
-    case, views, beads = real
+    _, views, beads = real
     a, b = session.names
     rng = np.random.default_rng(7)
     matches = beads.matched[:3]
@@ -143,8 +143,7 @@ def test_csv_export_is_atomic_outside_the_case_and_reads_back(session, real, tmp
     assert folder_state(CASE) == before
 
 
-def test_refusals_say_why(session, real, tmp_path, capsys):
-    case, _, _ = real
+def test_refusals_say_why(session, capsys):
     assert "no arm" in session.why_not("plan") and "pre-calibrated (mayacam2 files)" in session.why_not("calibrate")
     assert session.why_not("remove", "P1") == "P1 is not picked" and session.why_not("undo") == "nothing to undo"
     for name, message in (("  ", "cannot be empty"), ("P1\nP2", "control characters"), ("x" * 41, "at most 40")):

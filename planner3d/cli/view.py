@@ -51,7 +51,7 @@ def _run(args: argparse.Namespace) -> int:
     case = load_case(folder)
     if case.precalibrated and (args.arm_port or args.simulate_arm or args.rehearsal):  # picking and triangulation only
         option = "--rehearsal" if args.rehearsal else ("--arm-port" if args.arm_port else "--simulate-arm")
-        raise PlannerError(f"{folder}: {option} needs a planning case; this pre-calibrated case has no arm and no ground truth (the viewer picks and triangulates its points)")
+        raise PlannerError(f"{folder}: {option} needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only (no live arm, no rehearsal)")
     if warning:
         print(f"planner3d view: {warning}", file=sys.stderr)
     viewer = PlannerViewer(case, args.host, args.port, history_path=args.history, rehearsal=args.rehearsal)

@@ -105,6 +105,8 @@ def check_point_name(name: object, taken: set[str]) -> str:
 class PointsSession:
     """The named points of one pre-calibrated case (module docstring); shared by every browser tab.
 
+    A pre-calibrated case with an arm opens here too (its plan is ``planner3d plan``'s).
+
     Args:
         case: a loaded case whose views are all pre-calibrated (``case.precalibrated``).
         views: the two views' calibrations (default: ``precalibrated_views(case)``).
@@ -118,8 +120,6 @@ class PointsSession:
     def __init__(self, case: RecordedCase, views: dict[str, ViewCalibration] | None = None, beads: MarkerResult | None = None) -> None:
         if not case.precalibrated:
             raise PlannerError(f"{case.folder}: not a pre-calibrated case (it carries calibration images): open it in the planning viewer")
-        if case.has_arm:
-            raise PlannerError(f"{case.folder}: a pre-calibrated case with an arm is planned by `planner3d plan`, not picked here")
         self.lock = threading.RLock()
         self.case = case
         self.views = dict(views) if views is not None else precalibrated_views(case)
@@ -208,6 +208,8 @@ class PointsSession:
             formats = ", ".join(sorted({v.calibration["format"] for v in self.case.views}))
             return f"pre-calibrated ({formats} files): nothing to calibrate"
         if action == "plan":
+            if self.case.has_arm:
+                return f"the viewer plans the cases it calibrates: plan this pre-calibrated case with `planner3d plan {self.case.folder}`"
             return "this case has no arm: it is for picking and triangulating points, not for planning a needle"
         if action in ("pick", "new_point", "rename"):
             return None

@@ -169,7 +169,7 @@ class PointsTab(Tab):
         text = s.run("download", s.csv_text)
         if text is not None:
             name = s.csv_filename()
-            self.client.send_file_download(name, text.encode("utf-8"))
+            self.client.send_file_download(name, text.encode("utf-8"), save_immediately=True)
             s.messages["download"] = f"Sent `{name}` to this browser's downloads"
             self.refresh(frozenset({"points"}))
 

@@ -142,6 +142,9 @@ def test_pick_one_bead_in_each_real_image_see_it_triangulated_and_export_csv(log
             assert [r["name"] for r in rows] == ["P1"]
             np.testing.assert_allclose([float(rows[0][k]) for k in ("x_mm", "y_mm", "z_mm")], match.world_mm, atol=1e-3)
             shot(page, "4_exported")
+            with page.expect_download(timeout=15000) as download:  # viser's send_file_download
+                page.get_by_role("button", name="Download CSV", exact=True).click(timeout=10000)
+            assert Path(download.value.path()).read_text() == written[0].read_text()
             page.get_by_role("button", name="3D", exact=True).click()
             wait_until(lambda: not camera_settled(tab), 15.0, "the 3D camera")
             shot(page, "5_3d_sources_frusta_point")

@@ -79,10 +79,10 @@ def legend_html(kinds: tuple[str, ...]) -> str:
     return f"<div style='font-size:0.8em;line-height:1.6'>{cells}</div>"
 
 
-def steps_html(current: int) -> str:
+def steps_html(current: int, steps: tuple[str, ...] = STEPS) -> str:
     """The step strip: done steps ticked, the current one highlighted."""
     cells = []
-    for i, name in enumerate(STEPS):
+    for i, name in enumerate(steps):
         style = "background:#1c7ed6;color:white" if i == current else ("color:#2b8a3e" if i < current else "color:#868e96")
         mark = "✓ " if i < current else f"{i + 1} "
         cells.append(f"<span style='padding:1px 5px;border-radius:4px;{style}'>{mark}{name}</span>")
@@ -276,6 +276,10 @@ class Tab:
             camera.position = position
             camera.look_at = look
 
+    def label(self, kind: str) -> str:
+        """A pick's label on the images (a pre-calibrated case's tab shows its points' names)."""
+        return kind
+
     def set_kind(self, kind: str) -> None:
         self.kind = kind
         if self.gui_kind.value != kind:
@@ -291,13 +295,11 @@ class Tab:
         button.on_click(lambda _: callback())
         return button
 
-    def _build_panel(self) -> None:
+    def _build_header(self, steps: tuple[str, ...], presets: tuple[str, ...]) -> viser.GuiButtonGroupHandle:
+        """The panel's head: title, step strip, next step, layout, each image's zoom, the 3D camera presets (returned)."""
         s, gui = self.session, self.client.gui
-        self._errors: dict[str, viser.GuiMarkdownHandle] = {}
-        self._actions: dict[str, viser.GuiButtonHandle] = {}
-        case = s.case
-        gui.add_markdown(f"**planner3d** · {case.title or case.name}")
-        self.gui_steps = gui.add_html(steps_html(0))
+        gui.add_markdown(f"**planner3d** · {s.case.title or s.case.name}")
+        self.gui_steps = gui.add_html(steps_html(0, steps))
         self.gui_next = gui.add_markdown("")
         layout = gui.add_button_group("Layout", ("2D picking", "3D"))
         layout.on_click(lambda _: self._guard(lambda: self.set_layout(layout.value)))
@@ -306,8 +308,16 @@ class Tab:
             zoom = gui.add_button_group(f"{n} zoom", ("−", "fit", "+"), hint="shift+click zooms in, alt+click out, drag pans")
             zoom.on_click(lambda _, n=n, z=zoom: self._guard(lambda: self.zoom(n, z.value)))
             self._layout_only["2D picking"].append(zoom)
-        presets = gui.add_button_group("Camera", ("overview", "needle"))
-        presets.on_click(lambda _: self._guard(lambda: self.camera_preset(presets.value)))
+        group = gui.add_button_group("Camera", presets)
+        group.on_click(lambda _: self._guard(lambda: self.camera_preset(group.value)))
+        return group
+
+    def _build_panel(self) -> None:
+        s, gui = self.session, self.client.gui
+        self._errors: dict[str, viser.GuiMarkdownHandle] = {}
+        self._actions: dict[str, viser.GuiButtonHandle] = {}
+        case = s.case
+        presets = self._build_header(STEPS, ("overview", "needle"))
         layers = [gui.add_checkbox(label, True) for label in ("Show the arm", "Show the calibration volume", "Show rays")]
         for box in layers:
             box.on_update(lambda _: self._guard(lambda: self.world.set_layers(*(b.value for b in layers))))
@@ -417,15 +427,7 @@ class Tab:
 
     def _refresh_panel(self) -> None:
         s = self.session
-        self._set(self.gui_steps, "content", steps_html(s.step()))
-        self._set(self.gui_next, "content", "**Next:** " + s.next_instruction(self.kind))
-        for action, button in self._actions.items():
-            reason = s.why_not(action, self.kind)
-            self._set(button, "disabled", reason is not None)
-            self._set(button, "hint", reason)
-        for action, line in self._errors.items():
-            error = s.errors.get(action, "")
-            self._set(line, "content", f"<span style='color:#e03131'>⚠ {error}</span>" if error else "")
+        self._refresh_controls(STEPS)
         progress = s.progress
         self._set(self.gui_progress, "visible", progress is not None)
         if progress is not None:
@@ -450,6 +452,19 @@ class Tab:
 
         self._set(self.gui_verify, "content", "" if v is None else "```\n" + verification_table(v, s.case.joint_step_deg) + "\n```")
         self._refresh_rehearsal()
+
+    def _refresh_controls(self, steps: tuple[str, ...]) -> None:
+        """The step strip, the next step, each button enabled or not (the reason as its hint), each control's error."""
+        s = self.session
+        self._set(self.gui_steps, "content", steps_html(s.step(), steps))
+        self._set(self.gui_next, "content", "**Next:** " + s.next_instruction(self.kind))
+        for action, button in self._actions.items():
+            reason = s.why_not(action, self.kind)
+            self._set(button, "disabled", reason is not None)
+            self._set(button, "hint", reason)
+        for action, line in self._errors.items():
+            error = s.errors.get(action, "")
+            self._set(line, "content", f"<span style='color:#e03131'>⚠ {error}</span>" if error else "")
 
     def _picks_markdown(self) -> str:
         s = self.session
@@ -514,7 +529,7 @@ class Tab:
             if p is not None and v.inside(p.point_px[np.newaxis])[0]:
                 at = v.local_from_pixel(p.point_px[np.newaxis])[0]
                 self._segments(f"{base}/ring", circle(at, RING_RADIUS), kind_colour(kind), 2.5)
-                text = kind
+                text = self.label(kind)
                 if (n, kind) in s.unconfirmed:
                     clicked = v.local_from_pixel(np.array([p.clicked_px]))[0]
                     self._segments(f"{base}/moved", np.array([[at, clicked]]), (255, 255, 255), 1.5)

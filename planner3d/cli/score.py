@@ -9,26 +9,35 @@ target and entry. A tutor scores a class's saved picks in batch by running it on
 from __future__ import annotations
 
 import argparse
-import json
 
-from planner3d.io.case import load_case, read_selections
-from planner3d.workflow.score import score_selections
+from planner3d.cli.output import progress_on_stderr
+from planner3d.paths import resolve_case
+
+HELP = "score saved picks against a case's ground truth (rehearsal)"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("score", help="score saved picks against a case's ground truth (rehearsal)")
-    parser.add_argument("case", help="the recorded-case folder, with ground_truth (a trainee's copy or the expert's)")
+    parser = subparsers.add_parser("score", help=HELP)
+    parser.add_argument("case", help="the recorded-case folder with ground_truth (a trainee's copy or the expert's), or a bundled case's name")
     parser.add_argument("--picks", required=True, help="JSON file of picks in the form of case.json's selections")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
+    parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    case = load_case(args.case)
+    from planner3d.io.case import load_case, read_selections
+    from planner3d.io.json_output import dumps_strict
+    from planner3d.workflow.calibration_cache import cached_calibrate_case
+    from planner3d.workflow.score import score_selections
+
+    case = load_case(resolve_case(args.case))
     selections = read_selections(args.picks, case)
-    score = score_selections(case, selections)
+    calibration = cached_calibrate_case(case, progress=progress_on_stderr, use_cache=not args.no_cache)
+    progress_on_stderr("scoring: the plan from these picks, the arm as set on its true base")
+    score = score_selections(case, selections, calibration)
     if args.json:
-        print(json.dumps(score.to_dict()))
+        print(dumps_strict(score.to_dict()))
         return 0
     print(f"Needle as set: target miss {score.target_miss_mm:.2f} mm, entry miss {score.entry_miss_mm:.2f} mm, angle error {score.angle_error_deg:.2f} deg")
     if score.floor_target_miss_mm == score.floor_target_miss_mm:

@@ -55,7 +55,7 @@ class RehearsalScore:
     picks_entry_miss_mm: float = float("nan")
 
     def to_dict(self) -> dict:
-        """The JSON object of ``planner3d score --json`` (../shared/spec/recorded-case.md)."""
+        """The JSON object of ``planner3d score --json`` (assets/spec/recorded-case.md)."""
         number = lambda v: None if v != v else v  # NaN (unknown) -> null
         return {
             "target_miss_mm": self.target_miss_mm,

@@ -15,7 +15,9 @@ from planner3d.paths import assets_dir
 from planner3d.workflow.calibrate import expected_radius_px
 from planner3d.workflow.plan import label_markers_of, marker_candidates_of
 
-BUNDLED = sorted(p.name for p in (assets_dir() / "cases").iterdir() if (p / "case.json").is_file() and not p.name.endswith("-trainee"))
+#: the bundled cases with the arm in view (the real pre-calibrated frames have no arm)
+BUNDLED = sorted(p.name for p in (assets_dir() / "cases").iterdir()
+                 if (p / "case.json").is_file() and not p.name.endswith("-trainee") and load_case(p).has_arm)  # fmt: skip
 #: the detector misses a marker lying on a washer's ring in one view of these (the reason for recovery)
 MISSED_BY_THE_DETECTOR = ("accuracy-7mm", "phantom2-calyx1", "rep1-run1", "rep2-pos2")
 

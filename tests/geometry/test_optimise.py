@@ -152,5 +152,5 @@ def test_unknown_triangulation_method_and_registration_are_errors():
 
     with pytest.raises(PlannerError, match="unknown triangulation method 'midpoint'"):
         triangulator("midpoint")
-    with pytest.raises(PlannerError, match=r"unknown registration 'rigd' \(expected one of refined, rigid, thesis\)"):
+    with pytest.raises(PlannerError, match=r"unknown registration 'rigd' \(expected one of refined, .*rigid, thesis\)"):
         plan_from_picks({}, {}, None, np.zeros(5), 40.0, np.ones(5), None, registration="rigd")

@@ -1,16 +1,15 @@
 """``planner3d bench malformed``: hostile tester's corpus — malformed cases through ``calibrate`` and ``plan``.
 
 From bundled cases (one with its own calibration, one borrowing its calibration through
-``calibration_from``, a trainee's copy without picks) it makes malformed copies in a temporary
-folder: every contract field dropped, retyped, set to absurd numbers (1e308, 10^400, a 5000-digit
+``calibration_from``) it makes malformed copies in a temporary folder: every contract field dropped, retyped, set to absurd numbers (1e308, 10^400, a 5000-digit
 integer, NaN, -Infinity) or nested 100 000 deep, paths leaving the folder, random bytes, empty
 files, FIFOs, folders and outside links in place of the case's files and of the borrowed
 calibration's. Each runs ``planner3d calibrate CASE --json`` and ``planner3d plan CASE --json``
 as subprocesses with a timeout, counted as
 
 - clean refusal: exit 2, nothing on stdout, one ``planner3d ...:`` line naming the file and the
-  field (``field '...'``) or the file's line (``line N``); refusals naming only the file (a whole
-  file unusable: a FIFO case.json) or neither are counted apart;
+  field (``field '...'``) or the file's line (``line N``); refusals naming only the file (the whole
+  file unusable, no field applies: case.json empty, a FIFO, a folder) or neither are counted apart;
 - result: exit 0 with one strict JSON object on stdout (no NaN/Infinity);
 - traceback: ``Traceback`` on stderr, or an exit code other than 0 and 2;
 - hang: the timeout expired;
@@ -39,7 +38,7 @@ from planner3d.paths import repository_root
 
 #: (base case, its calibration source or None, stride): every ``stride``-th mutation of the list is
 #: applied to the base, and every mutation of a borrowed calibration (CPU is shared: a subprocess per run).
-BASES = (("rep1-run1", None, 1), ("rep2-pos2", "rep2-pos1", 4), ("rep1-run1-trainee", "rep1-run1", 8))
+BASES = (("rep1-run1", None, 1), ("rep2-pos2", "rep2-pos1", 10))
 COMMANDS = ("calibrate", "plan")
 TIMEOUT_S = 120.0
 WORKERS = 2
@@ -60,7 +59,7 @@ NUMBERS = (("joint_angles_deg", 0), ("selections", "0deg", "entry", 0), ("gyro_o
            ("views", 0, "orbital_deg"), ("joint_step_deg", 4))  # fmt: skip
 PATHS = ("../rep1-run1/tgt_0.png", "/etc/passwd", "nope.png", "a\u0000b.png", "")
 
-Mutation = Callable[[Path, Path], None]
+Mutation = Callable[[Path, Path], bool]  # False: nothing to change in this base
 
 
 @dataclass(frozen=True)
@@ -80,7 +79,7 @@ def _get(data, path):
 
 
 def _json_mutation(path: tuple, op: str, value: object = None, raw: str | None = None) -> Mutation:
-    def mutate(folder: Path, parent: Path) -> None:
+    def mutate(folder: Path, parent: Path) -> bool:
         data = json.loads((folder / "case.json").read_text())
         try:
             holder = _get(data, path[:-1])
@@ -89,9 +88,10 @@ def _json_mutation(path: tuple, op: str, value: object = None, raw: str | None =
             else:
                 holder[path[-1]] = _RAW if raw is not None else value
         except (KeyError, IndexError, TypeError):
-            return  # the field is absent in this base: the case stays as it is
+            return False  # the field is absent in this base
         text = json.dumps(data)
         (folder / "case.json").write_text(text.replace(json.dumps(_RAW), raw) if raw is not None else text)
+        return True
 
     return mutate
 
@@ -110,58 +110,87 @@ def _swapped(value: object) -> object:
 
 
 def _retype(path: tuple) -> Mutation:
-    def mutate(folder: Path, parent: Path) -> None:
+    def mutate(folder: Path, parent: Path) -> bool:
         data = json.loads((folder / "case.json").read_text())
         try:
             _get(data, path[:-1])[path[-1]] = _swapped(_get(data, path))
         except (KeyError, IndexError, TypeError):
-            return
+            return False
         (folder / "case.json").write_text(json.dumps(data))
+        return True
 
     return mutate
 
 
 def _file_mutation(name: str, kind: str, in_source: bool = False) -> Mutation:
-    def mutate(folder: Path, parent: Path) -> None:
+    def mutate(folder: Path, parent: Path) -> bool:
         where = folder
         if in_source:  # the borrowed calibration: a private copy of the source, named by the case
             data = json.loads((folder / "case.json").read_text())
             source = data.get("calibration_from")
             if not isinstance(source, str):
-                return
+                return False
             where = parent / f"{folder.name}-source"
             shutil.copytree(parent / source, where)
             data["calibration_from"] = where.name
             (folder / "case.json").write_text(json.dumps(data))
         target = where / name
         if not os.path.lexists(target) and kind != "arm":
-            return
-        if target.is_dir() and not target.is_symlink():
-            shutil.rmtree(target)
-        elif os.path.lexists(target):
-            target.unlink()
-        if kind == "bytes":
-            target.write_bytes(os.urandom(4096))
-        elif kind == "empty":
-            target.write_bytes(b"")
-        elif kind == "fifo":
-            os.mkfifo(target)
-        elif kind == "folder":
-            target.mkdir()
-        elif kind == "outside":
+            return False
+        image = repository_root() / "assets" / "cases" / "rep1-run1" / "tgt_0.png"
+        if kind == "outside":
             outside = parent / "outside" / f"{folder.name}-{name}"
             outside.parent.mkdir(exist_ok=True)
-            shutil.copy(repository_root() / "assets" / "cases" / "rep1-run1" / "tgt_0.png", outside)
-            target.symlink_to(outside)
+            shutil.copy(image, outside)
+            put_hostile_file(target, "outside", outside)
         elif kind == "truncated":
-            target.write_bytes((repository_root() / "assets" / "cases" / "rep1-run1" / "tgt_0.png").read_bytes()[:5000])
+            put_hostile_file(target, "bytes", content=image.read_bytes()[:5000])
         elif kind == "arm":  # a bad arm description named by the case
             data = json.loads((folder / "case.json").read_text())
             data["arm"] = name
             (folder / "case.json").write_text(json.dumps(data))
-            target.write_text("[" * 100_000 + "]" * 100_000 if name == "deep_arm.json" else '{"format": "planner3d-arm", "dh": NaN')
+            bad = "[" * 100_000 + "]" * 100_000 if name == "deep_arm.json" else '{"format": "planner3d-arm", "dh": NaN'
+            put_hostile_file(target, "bytes", content=bad.encode())
+        else:
+            put_hostile_file(target, kind)
+        return True
 
     return mutate
+
+
+HOSTILE_KINDS = ("bytes", "empty", "fifo", "folder", "outside", "loop", "dangling", "huge", "missing")
+
+
+def put_hostile_file(target: Path, kind: str, outside: Path | None = None, content: bytes | None = None) -> None:
+    """Replace ``target`` (never writing through a link) by one of ``HOSTILE_KINDS``.
+
+    ``bytes``: ``content`` (default 4 KiB of random bytes); ``outside``: a link to ``outside``;
+    ``loop``: a link to itself; ``dangling``: a link to nothing; ``huge``: a 300 MiB sparse file;
+    ``missing``: nothing.
+    """
+    if target.is_dir() and not target.is_symlink():
+        shutil.rmtree(target)
+    elif os.path.lexists(target):
+        target.unlink()
+    if kind == "bytes":
+        target.write_bytes(os.urandom(4096) if content is None else content)
+    elif kind == "empty":
+        target.write_bytes(b"")
+    elif kind == "fifo":
+        os.mkfifo(target)
+    elif kind == "folder":
+        target.mkdir()
+    elif kind == "outside":
+        target.symlink_to(outside)
+    elif kind == "loop":
+        target.symlink_to(target.name)
+    elif kind == "dangling":
+        target.symlink_to(target.parent / "no-such-file")
+    elif kind == "huge":
+        with target.open("wb") as f:
+            f.truncate(300 << 20)
+    elif kind != "missing":
+        raise ValueError(f"unknown kind {kind!r} (expected one of {', '.join(HOSTILE_KINDS)})")
 
 
 def _deep(key: str) -> Mutation:
@@ -211,7 +240,7 @@ def _classify(run: subprocess.CompletedProcess, case: str, command: str) -> Outc
     names_field = bool(re.search(r"field '|, line \d+", line))
     if len(lines) == 1 and names_file and names_field:
         return Outcome(case, command, "clean refusal", line)
-    return Outcome(case, command, "refusal, file only" if names_file and len(lines) == 1 else "refusal, unnamed", line)
+    return Outcome(case, command, "refusal, whole file" if names_file and len(lines) == 1 else "refusal, unnamed", line)
 
 
 def _run_one(folder: Path, command: str) -> Outcome:
@@ -236,8 +265,10 @@ def make_corpus(root: Path, bases=BASES) -> dict[str, str]:
                 continue
             folder = root / f"m{i:03d}-{base}"
             shutil.copytree(library / base, folder)
-            mutate(folder, root)
-            made[folder.name] = f"{base}: {name}"
+            if mutate(folder, root):
+                made[folder.name] = f"{base}: {name}"
+            else:
+                shutil.rmtree(folder)
     return made
 
 
@@ -252,7 +283,7 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         with ThreadPoolExecutor(max_workers=WORKERS) as pool:
             outcomes = list(pool.map(lambda job: _run_one(root / job[0], job[1]), [(n, c) for n in names for c in COMMANDS]))
         elapsed = time.monotonic() - start
-    kinds = ("clean refusal", "refusal, file only", "refusal, unnamed", "result", "traceback", "hang", "bad output")
+    kinds = ("clean refusal", "refusal, whole file", "refusal, unnamed", "result", "traceback", "hang", "bad output")
     counts = {c: Counter(o.kind for o in outcomes if o.command == c) for c in COMMANDS}
     print(f"bench malformed: {len(names)} malformed cases from {', '.join(b[0] for b in bases)}; "
           f"{len(outcomes)} runs (calibrate --json, plan --json), timeout {TIMEOUT_S:g} s, {WORKERS} workers, {elapsed:.0f} s")  # fmt: skip

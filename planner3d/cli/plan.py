@@ -29,7 +29,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     case = load_case(args.case)
     if not case.selections:
-        raise PlannerError(f"{case.folder}: the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
+        raise PlannerError(f"{case.folder / 'case.json'}: field 'selections': the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
     calibration = calibrate_case(case)
     if not calibration.accepted:
         print("warning: the calibration was rejected: " + "; ".join(calibration.report.reasons), file=sys.stderr)

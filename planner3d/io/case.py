@@ -74,11 +74,12 @@ IMAGE_KINDS = ("calibration", "target")
 #: Sane ranges of the numbers of a case (beyond them a value is a typo or an attack, never data).
 #: Joint angles: two turns either way at most (the arm's own joint limits are checked when planning).
 JOINT_ANGLE_RANGE_DEG = (-720.0, 720.0)
-#: One read-out count: (0, 45] degrees (a 10-bit pot counts 0.26°; the arm's read-out is checked when planning).
-JOINT_STEP_RANGE_DEG = (0.0, 45.0)
+#: One read-out count: [0.0001, 45] degrees (a 10-bit pot counts 0.26°; the arm's read-out is checked when planning).
+JOINT_STEP_RANGE_DEG = (1e-4, 45.0)
 GYRO_OFFSET_RANGE_MM = (0.0, 2000.0)
-SID_RANGE_MM = (0.0, 10000.0)
-PIXEL_SIZE_RANGE_MM = (0.0, 10.0)
+#: Source-to-image and source-to-isocentre distances, mm; detector pixel size, mm.
+SID_RANGE_MM = (10.0, 10000.0)
+PIXEL_SIZE_RANGE_MM = (0.001, 10.0)
 ORBITAL_RANGE_DEG = (-360.0, 360.0)
 LATERAL_RANGE_MM = (-5000.0, 5000.0)
 #: Picks: raw pixels, within a million pixels of the image (then checked against its size).
@@ -471,8 +472,8 @@ def _parse_carm(value: object, p: _Problems) -> CArmNominal | None:
     ranges = {"sid_mm": SID_RANGE_MM, "sod_mm": SID_RANGE_MM, "pixel_mm": PIXEL_SIZE_RANGE_MM}
     for key, (low, high) in ranges.items():
         v = value.get(key)
-        if not (_is_number(v, low, high) and v > low):
-            p.add(f"carm.{key}", f"must be a number > 0 and at most {high:g} mm, got {v!r}")
+        if not _is_number(v, low, high):
+            p.add(f"carm.{key}", f"must be a number > 0, within [{low:g}, {high:g}] mm, got {v!r}")
             v = None
         numbers[key] = v
     if all(v is not None for v in numbers.values()) and numbers["sod_mm"] >= numbers["sid_mm"]:
@@ -564,7 +565,7 @@ def _vector(value, n: int, name: str, p: _Problems, required: bool, positive: bo
         p.add(name, f"must be a list of {n} numbers (θ1…θ5), got {got}")
         return None
     if not all(_is_number(v, *limits) and (v > 0 or not positive) for v in value):
-        bounds = f"in ({limits[0]:g}, {limits[1]:g}]" if positive else f"in [{limits[0]:g}, {limits[1]:g}]"
+        bounds = f"{'> 0, ' if positive else ''}in [{limits[0]:g}, {limits[1]:g}]"
         p.add(name, f"must hold {n} finite numbers {bounds} (degrees), got {value!r}")
         return None
     return tuple(float(v) for v in value)

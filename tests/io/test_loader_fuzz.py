@@ -20,6 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner3d.arm.description import load_arm, prototype_arm_path
+from planner3d.bench.malformed import HOSTILE_KINDS, put_hostile_file
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.simulate.library import library_dir
@@ -107,33 +108,12 @@ def _mutate_json(data: dict, draw, raws: list[str]) -> None:
 def _mutate_file(folder: Path, work: Path, draw) -> None:
     """Replace one file of a case folder by bytes, nothing, a FIFO, a folder or a link (never writing through a link)."""
     names = sorted(p.name for p in folder.iterdir()) + ["fifo.png", "dir.png", "loop.png", "outside-link.png", "arm.json"]
-    name = draw(st.sampled_from(names))
-    target = folder / name
-    if target.is_dir() and not target.is_symlink():
-        shutil.rmtree(target)
+    kind = draw(st.sampled_from(HOSTILE_KINDS + ("text",)))
+    target = folder / draw(st.sampled_from(names))
+    if kind == "text":
+        put_hostile_file(target, "bytes", content=draw(st.text(max_size=200)).encode("utf-8", "surrogatepass"))
     else:
-        target.unlink(missing_ok=True)
-    kind = draw(st.sampled_from(("bytes", "text", "empty", "fifo", "dir", "outside", "loop", "dangling", "missing", "huge")))
-    if kind == "bytes":
-        target.write_bytes(draw(st.binary(min_size=1, max_size=300)))
-    elif kind == "text":
-        target.write_bytes(draw(st.text(max_size=200)).encode("utf-8", "surrogatepass"))
-    elif kind == "empty":
-        target.write_bytes(b"")
-    elif kind == "fifo":
-        os.mkfifo(target)
-    elif kind == "dir":
-        target.mkdir()
-    elif kind == "outside":
-        target.symlink_to(work / "outside.png")
-    elif kind == "loop":
-        target.symlink_to(target.name)
-    elif kind == "dangling":
-        target.symlink_to(folder / "no-such-file")
-    elif kind == "huge":
-        with target.open("wb") as f:
-            f.truncate(300 << 20)  # sparse: larger than every cap
-    # "missing": left deleted
+        put_hostile_file(target, kind, outside=work / "outside.png", content=draw(st.binary(min_size=1, max_size=300)))
 
 
 def _copy_case(base: Path, folder: Path) -> None:

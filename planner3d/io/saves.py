@@ -98,7 +98,7 @@ def _alive(pid: int) -> bool:
         return False  # our own leftovers are from an earlier save of this process, finished or failed
     try:
         os.kill(pid, 0)
-    except ProcessLookupError:
+    except (ProcessLookupError, OverflowError):
         return False
     except PermissionError:
         return True
@@ -117,7 +117,11 @@ def recover_folder(folder: str | Path) -> str | None:
         return None
     pattern = re.compile(re.escape(f".{folder.name}.") + r"(?:old-(\d+)|(\d+)\..+\.tmp)$")
     olds, tmps = [], []
-    for entry in parent.iterdir():
+    try:
+        entries = list(parent.iterdir())
+    except OSError:
+        return None  # an unreadable parent: nothing we could restore there
+    for entry in entries:
         match = pattern.match(entry.name)
         if match and match.group(1) and not _alive(int(match.group(1))):
             olds.append(entry)

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         raise PlannerError(f"{case.folder}: a picking-and-triangulation case (no arm: no joint_angles_deg and wrist_markers): "
                            "nothing to plan; use `planner3d markers` or `planner3d view`")  # fmt: skip
     if not case.selections:
-        raise PlannerError(f"{case.folder}: the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
+        raise PlannerError(f"{case.folder / 'case.json'}: field 'selections': the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
     calibration = cached_calibrate_case(case, progress=progress_on_stderr, use_cache=not args.no_cache)
     if not calibration.accepted:
         print("warning: the calibration was rejected: " + "; ".join(calibration.report.reasons), file=sys.stderr)

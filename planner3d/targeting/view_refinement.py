@@ -19,7 +19,9 @@ the markers of view 2, so whatever the calibration gets wrong at the markers' pi
 misfit, correlated between neighbouring pixels) is read as re-positioning. The residuals are
 therefore weighted by the *total* predicted error at each pick, the detection's and the
 calibration's (``calibration_sigma_px``: its leave-one-out error at held-out spheres), so the
-correction moves a view only as far as the calibration can vouch for.
+correction moves a view only as far as the calibration can vouch for; and, by default, with a
+soft-l1 loss, so that a marker pulled off its centre by a washer ring or a link it overlaps (a
+few px: the largest error left on the simulated cases) does not drag the correction with it.
 """
 
 from __future__ import annotations
@@ -80,11 +82,12 @@ class Weighting:
 
 
 #: The refined registrations by name (``workflow.plan.REGISTRATIONS``): the first is the default.
+#: On 12 fresh simulated sessions (``bench accuracy``) the robust loss with the wide prior did best
+#: at 12 bit; the tight prior helps little where the markers, not the re-positioning, limit.
 WEIGHTINGS = {
-    "refined": Weighting(),
-    "refined-robust": Weighting(robust=True),
-    "refined-independent": Weighting(correlation_px=None),
-    "refined-loose": Weighting(rotation_sigma_deg=REPOSITION_SIGMA_DEG, translation_sigma_mm=REPOSITION_SIGMA_MM),
+    "refined": Weighting(robust=True, rotation_sigma_deg=REPOSITION_SIGMA_DEG, translation_sigma_mm=REPOSITION_SIGMA_MM),
+    "refined-robust-tight": Weighting(robust=True),
+    "refined-tight": Weighting(),
     "refined-fixed": Weighting(calibration=False, correlation_px=None, rotation_sigma_deg=REPOSITION_SIGMA_DEG,
                                translation_sigma_mm=REPOSITION_SIGMA_MM),
 }

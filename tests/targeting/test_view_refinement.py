@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 
@@ -69,5 +71,5 @@ def test_whitening_is_the_square_root_of_the_picks_inverse_covariance():
     d = np.linalg.norm(picks[0] - picks[1])
     np.testing.assert_allclose(C[0, 1], sigma**2 * np.exp(-0.5 * d**2 / CALIBRATION_CORRELATION_PX**2), rtol=1e-9)
     assert C[0, 2] < 0.02 * sigma**2  # 360 px apart: nearly independent
-    independent = np.linalg.inv(whitening(WEIGHTINGS["refined-independent"], view, picks, 4).T @ whitening(WEIGHTINGS["refined-independent"], view, picks, 4))
-    np.testing.assert_allclose(independent, np.diag(np.diag(C)), atol=1e-12)
+    W = whitening(replace(w, correlation_px=None), view, picks, 4)
+    np.testing.assert_allclose(np.linalg.inv(W.T @ W), np.diag(np.diag(C)), atol=1e-12)  # independent errors

@@ -22,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("case", help="the recorded-case folder (with selections)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
-    parser.add_argument("--registration", choices=REGISTRATIONS, default="refined", help="wrist registration (default refined: the marker fit with the target views' re-positioning estimated, weighted by the detection's and the calibration's predicted error, robust loss; refined-robust-tight / refined-tight / refined-fixed: other weightings; rigid: the plain fit; thesis: 5.2.2)")
+    parser.add_argument("--registration", choices=REGISTRATIONS, default="refined", help="wrist registration (default refined: the marker fit with the target views' re-positioning estimated, weighted by the detection's and the calibration's predicted error, robust loss, tight re-positioning prior; refined-robust-loose / refined-tight / refined-fixed: other weightings; rigid: the plain fit; thesis: 5.2.2)")
     parser.set_defaults(func=run)
 
 

@@ -3,11 +3,13 @@
 Everything by clicks: the panel's buttons by their labels, the images by computing where a pixel
 appears on the canvas from the tab's own camera (``client.camera``) and the picking plane's
 placement. The oracle for the clicks is the simulator's ground truth (true pixels); the server's
-log (its stderr) must stay free of tracebacks. Screenshots of each step go to tests/artifacts/.
+log (its stderr) must stay free of tracebacks. Screenshots of each step go to tests/artifacts/. The
+last test opens a real pre-calibrated case (real-wrist-0002) in the points mode.
 """
 
 from __future__ import annotations
 
+import csv
 import io
 import sys
 import time
@@ -18,6 +20,7 @@ import pytest
 from playwright import sync_api
 
 from planner3d.io.case import load_case
+from planner3d.paths import assets_dir
 from planner3d.viewer.app import PlannerViewer
 from planner3d.viewer.placement import screen_from_world
 from planner3d.viewer.tab import plane_centre
@@ -94,9 +97,9 @@ def press(page, label: str) -> None:
     page.get_by_role("button", name=label, exact=True).first.click(timeout=20000, no_wait_after=True)
 
 
-def shot(page, name: str) -> None:
+def shot(page, name: str, prefix: str = "viewer") -> None:
     time.sleep(1.5)  # the labels and textures reach the canvas a moment after the server sent them
-    page.screenshot(path=str(ARTIFACTS / f"viewer_{name}.png"))
+    page.screenshot(path=str(ARTIFACTS / f"{prefix}_{name}.png"))
 
 
 def click_pixel(page, tab, view: str, pixel) -> None:
@@ -253,3 +256,71 @@ def test_every_button_before_calibrating_raises_nothing_on_the_server(browser, c
         assert v.session.calibration is None and v.session.picks is None
     finally:
         v.stop()
+
+
+def distance_to_polyline(point, polyline) -> float:
+    a, b = polyline[:-1], polyline[1:]
+    t = np.clip(np.einsum("ij,ij->i", point - a, b - a) / np.maximum(np.einsum("ij,ij->i", b - a, b - a), 1e-12), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * (b - a) - point, axis=1)))
+
+
+def test_pick_one_bead_in_each_real_image_see_it_triangulated_and_export_csv(browser, log, tmp_path):
+    """real-wrist-0002 (two real 1760 x 1760 biplane X-rays, XMALab's calibration, no arm): one bead
+    a few pixels off in each image (snapped onto the detector's centre), the point in the points
+    panel, the CSV exported. The oracle is ``planner3d markers``'s matched bead."""
+    viewer = PlannerViewer(load_case(assets_dir() / "cases" / "real-wrist-0002"), port=8690)
+    s = viewer.session
+    try:
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        start = time.monotonic()
+        page.goto(viewer.url)
+        tab = wait_until(lambda: next(iter(viewer.tabs.values()), None), 30.0, "the tab's websocket connection")
+        page.get_by_text("2 · Pick").first.wait_for(timeout=30000)
+        print(f"\nreal 1760 x 1760 case: tab built {time.monotonic() - start:.2f} s after page load")
+        wait_until(lambda: camera_settled(tab), 20.0, "the picking camera")
+        shot(page, "1_opened", "realview")
+        beads = s.beads(timeout_s=60.0)
+        a, b = s.names
+        # A bead well inside both images, matched by ``planner3d markers`` (the detector, the epipolar match).
+        match = next(m for m in beads.matched if all(200 < v < 1560 for n in (a, b) for v in m.px[n]))
+        click_pixel(page, tab, a, match.px[a] + [2.5, -2.0])
+        wait_until(lambda: s.picks.get(a, "P1") is not None and s.picks.get(a, "P1").feature == "bead", 30.0, "the first pick snapped to its bead")
+        assert np.linalg.norm(s.picks.get(a, "P1").point_px - match.px[a]) < 0.5
+        curve = s.picks.curve(b, "P1")
+        assert distance_to_polyline(match.px[b], curve) < 1.5  # the curve passes through the bead in the other image
+        wait_until(lambda: tab.client.scene.get_handle_by_name(f"/picking/{b}/marks/P1/curve") is not None, 10.0, "the curve drawn")
+        shot(page, "2_bead_in_one_view_curve_in_the_other", "realview")
+        for _ in range(2):  # shift+click zooms the other image in about its bead (x4): the curve through it, magnified
+            page.keyboard.down("Shift")
+            click_pixel(page, tab, b, match.px[b])
+            page.keyboard.up("Shift")
+        wait_until(lambda: tab.viewports[b].zoom == 4.0, 10.0, "the zoom about the bead")
+        assert tab.viewports[a].zoom == 1.0 and s.picks.get(b, "P1") is None  # a zoom is no pick, and only its image zooms
+        shot(page, "2b_other_view_zoomed_about_its_bead", "realview")
+        click_pixel(page, tab, b, match.px[b] + [-2.0, 2.5])
+        wait_until(lambda: s.points()[0].world_mm is not None, 30.0, "the point triangulated")
+        point = s.points()[0]
+        np.testing.assert_allclose(point.world_mm, match.world_mm, atol=1e-6)
+        page.get_by_text(", ".join(f"{v:.2f}" for v in point.world_mm)).first.wait_for(timeout=15000)  # in the points panel
+        shot(page, "3_point_in_the_panel", "realview")
+        folder = page.get_by_role("textbox").nth(1)  # the panel's text fields: Name, Folder
+        folder.fill(str(tmp_path))
+        folder.press("Enter")
+        page.get_by_role("button", name="Export CSV", exact=True).click(timeout=10000)
+        page.get_by_text("Wrote 1 point").first.wait_for(timeout=15000)
+        written = list(tmp_path.glob("real-wrist-0002-points-*.csv"))
+        assert len(written) == 1
+        rows = list(csv.DictReader(written[0].open()))
+        assert [r["name"] for r in rows] == ["P1"]
+        np.testing.assert_allclose([float(rows[0][k]) for k in ("x_mm", "y_mm", "z_mm")], match.world_mm, atol=1e-3)
+        shot(page, "4_exported", "realview")
+        with page.expect_download(timeout=15000) as download:  # viser's send_file_download
+            page.get_by_role("button", name="Download CSV", exact=True).click(timeout=10000)
+        assert Path(download.value.path()).read_text() == written[0].read_text()
+        page.get_by_role("button", name="3D", exact=True).click()
+        wait_until(lambda: not camera_settled(tab), 15.0, "the 3D camera")
+        shot(page, "5_3d_sources_frusta_point", "realview")
+        page.close()
+    finally:
+        viewer.stop()
+    assert "Traceback" not in log.text.getvalue()

@@ -14,7 +14,7 @@ disables the button and shows the reason). An action that fails keeps its messag
 
 Every number comes from the core and ``workflow``: ``cached_calibrate_case``, ``PickSession``
 (stereo functions), ``feature_snap`` (the planner's snap policy), ``checked_plan`` (as
-``planner3d plan``: its default registration and plausibility checks), ``label_wrist_markers``,
+``planner3d plan``: its default registration and plausibility checks), ``label_markers_of``,
 ``score_selections``, ``verify_case``.
 """
 
@@ -32,7 +32,6 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.arm.description import N_JOINTS, load_arm
-from planner3d.detection.wrist_markers import label_wrist_markers
 from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase, load_case
 from planner3d.readout.reader import Reading
@@ -41,7 +40,7 @@ from planner3d.viewer.picking import Pick, PickSession
 from planner3d.viewer.uploads import default_copy_folder, write_case_copy
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.calibration_cache import cached_calibrate_case
-from planner3d.workflow.plan import Picks, Plan, checked_plan, feature_snap, marker_candidates_of
+from planner3d.workflow.plan import Picks, Plan, checked_plan, feature_snap, label_markers_of, marker_candidates_of
 from planner3d.workflow.score import score_selections
 from planner3d.workflow.verify import Verification, parse_verify, verify_case
 
@@ -550,12 +549,13 @@ class PlanningSession:
             self.pick(view, kind, match.point_px)
 
     def label_markers(self) -> None:
-        """Find and label M1-M4 in both target images (``label_wrist_markers``)."""
+        """Find and label M1-M4 in both target images as the planner does (``workflow.plan.label_markers_of``:
+        a marker the detector missed is recovered where the other three put it)."""
         with self.lock:
             reason = self.why_not("auto_label")
             if reason is not None:
                 raise PlannerError(reason)
-            labelling = label_wrist_markers(self.marker_candidates, self.calibration.views, self.markers)
+            labelling = label_markers_of(self.case, self.calibration.views, self.target_images, self.marker_candidates, self.markers)
             for n in self.names:
                 for marker_id, px in labelling.pixels[n].items():
                     self.picks.accept(n, marker_id, px)

@@ -182,3 +182,16 @@ def test_listeners_hear_every_change_and_errors_stay_with_their_control(session)
     session.run("angles", lambda: session.set_joint_angles(session.theta_imaging))
     assert "angles" not in session.errors and any("plan" in h for h in heard)
     session._listeners.remove(heard.append)
+
+
+def test_auto_label_finds_every_marker_on_the_default_case(case_folder, tmp_path):
+    """rep1-run1's detector misses M4 in one view (it lies on a washer's edge): the session's
+    auto-label recovers it as the planner does, and every label sits on its true centre."""
+    s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite", rehearsal=True)
+    s.calibrate()
+    s.proceed()
+    s.label_markers()
+    truth = s.case.ground_truth
+    for n in s.names:
+        for marker_id, px in zip(s.markers.ids, truth.views[n].marker_centres_px):
+            assert np.linalg.norm(s.picks.get(n, marker_id).point_px - px) < 1.5, (n, marker_id)

@@ -978,6 +978,14 @@ def read_selections(path: str | Path, case: RecordedCase) -> dict[str, ViewSelec
         shape = case.load_image(case.views[0].name, "target").shape
         size = (shape[1], shape[0])
     _check_selections(replace(case, selections=selections), markers, size, problems, prefix="")
+    for view in (v for v in case.views if v.target_image is not None):  # a plan needs every pick of every view
+        selection = selections.get(view.name)
+        lacking = [] if selection is None else [m for m in (markers.ids if markers else ()) if m not in selection.wrist_markers]
+        lacking += [] if selection is None else [k for k in ("entry", "target") if getattr(selection, k) is None]
+        if selection is None and view.name not in data:
+            problems.add(view.name, "missing: every view's picks are needed (the four wrist markers, entry and target)")
+        elif lacking:
+            problems.add(view.name, f"picks missing: {', '.join(lacking)} (a plan needs all of them)")
     if problems.items:
         raise PlannerError(f"{path}: picks refused, {len(problems.items)} problem(s): " + "; ".join(problems.items))
     return selections

@@ -89,6 +89,10 @@ def test_read_selections_refuses_pixels_outside_the_image_and_unknown_views(tmp_
     with pytest.raises(PlannerError) as info:
         read_selections(path, case)
     assert "'0deg.entry'" in str(info.value) and "outside" in str(info.value) and "'90deg'" in str(info.value)
+    path.write_text(json.dumps({"0deg": {"entry": [10.0, 10.0]}}))  # a plan needs every pick of every view
+    with pytest.raises(PlannerError) as info:
+        read_selections(path, case)
+    assert "'0deg': picks missing: M1, M2, M3, M4, target" in str(info.value) and "'20deg': missing" in str(info.value)
     path.write_text("[1, 2]")
     with pytest.raises(PlannerError, match="one JSON object"):
         read_selections(path, case)

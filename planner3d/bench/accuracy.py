@@ -53,7 +53,8 @@ import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.arm.readout_mapping import nearest_on_grid, joint_step_deg
+from planner3d.arm.readout_mapping import joint_step_deg, nearest_on_grid
+from planner3d.arm.readout_setting import line_misses, needle_lines
 from planner3d.bench.surgeon import set_arm, verify_shots, write_verify_case
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
@@ -266,12 +267,8 @@ _EDGES = np.stack(np.meshgrid(*[(-1.5, -0.5, 0.5, 1.5)] * 5, indexing="ij"), axi
 def _closest_line(plan: Plan, arm: ArmDescription, candidates: Array) -> Array:
     """The candidate joint angles (5,) of ``candidates`` (K, 5) whose needle line passes closest
     (worst of entry and target) to the planned points in the plan's base frame."""
-    T = forward_kinematics(arm, candidates)
     points = transform_points(invert_rigid(plan.T_world_base), np.array([plan.entry_world_mm, plan.target_world_mm]))
-    origin, direction = T[:, :3, 3], -T[:, :3, 0]
-    v = points[None] - origin[:, None]
-    along = np.einsum("kpi,ki->kp", v, direction)
-    miss = np.linalg.norm(v - along[..., None] * direction[:, None], axis=-1)
+    miss, _ = line_misses(*needle_lines(arm, candidates), points)
     return candidates[int(np.argmin(miss.max(axis=1)))]
 
 

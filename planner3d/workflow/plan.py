@@ -354,14 +354,14 @@ def plan_from_picks(
     x1 = np.array([picks[n1].wrist_markers[m] for m in MARKER_IDS] + [picks[n1].entry, picks[n1].target])
     x2 = np.array([picks[n2].wrist_markers[m] for m in MARKER_IDS] + [picks[n2].entry, picks[n2].target])
     X = triangulate_raw(v1, v2, x1, x2)
-    order, label_notes, label_problems = resolve_labelling(wrist_marker_centres(markers), X[:4], theta_imaging_deg, arm, MARKER_IDS)
+    model = wrist_marker_centres(markers)
+    order, label_notes, label_problems = resolve_labelling(model, X[:4], theta_imaging_deg, arm, MARKER_IDS)
     x1[:4], x2[:4], X[:4] = x1[:4][list(order)], x2[:4][list(order)], X[:4][list(order)]
     markers_world = X[:4]
     entry, target = X[4], X[5]
     F = fundamental_from_projections(v1.P, v2.P)
     lines = epipolar_lines(F, v1.distortion.to_corrected(x1))
     epipolar = dict(zip(labels, np.abs(point_line_distance(lines, v2.distortion.to_corrected(x2))).tolist()))
-    model = wrist_marker_centres(markers)
     T_world_wrist, rms = rigid_fit(model, markers_world)  # its residual is the quality check of the marker picks
     if registration in WEIGHTINGS:
         refined = refine_target_views(v1, v2, model, x1[:4], x2[:4], x1[4:], x2[4:], X[4:], markers_world, registration)
@@ -373,6 +373,7 @@ def plan_from_picks(
         marker_px = marker_reprojection_rms(v1, v2, transform_points(T_world_wrist, model), x1[:4], x2[:4])
     T_base_wrist = forward_kinematics(arm, theta_imaging_deg)
     T_bw = T_base_world(T_world_wrist, T_base_wrist)
+    T_world_base = invert_rigid(T_bw)
     entry_base, target_base = transform_points(T_bw, np.array([entry, target]))
     axis = target_base - entry_base
     length = float(np.linalg.norm(axis))
@@ -392,7 +393,7 @@ def plan_from_picks(
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
     flags += tuple(sorted({f"{name}: {s.reason}" for name, p in picks.items() for s in p.snaps.values() if s.reason}))
-    problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(np.linalg.inv(T_bw), target, arm) + label_problems + entry_target_problems(length)
+    problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(T_world_base, target, arm) + label_problems + entry_target_problems(length)
     return flagged(Plan(
         joint_angles_deg=ik.theta_deg,
         joint_angles_display=setting.theta_deg,
@@ -405,7 +406,7 @@ def plan_from_picks(
         target_world_mm=target,
         markers_world_mm=dict(zip(MARKER_IDS, markers_world)),
         T_world_wrist=T_world_wrist,
-        T_world_base=invert_rigid(T_bw),
+        T_world_base=T_world_base,
         registration_rms_mm=float(rms),
         marker_reprojection_px=float(marker_px),
         epipolar_px=epipolar,

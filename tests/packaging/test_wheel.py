@@ -6,6 +6,7 @@ import json
 import os
 import re
 import shutil
+import site
 import subprocess
 import sys
 import venv
@@ -51,10 +52,16 @@ def test_the_wheel_holds_every_module_and_the_bundled_data(wheel: Path) -> None:
 
 @pytest.fixture(scope="module")
 def installed(wheel: Path, tmp_path_factory) -> Path:
-    """A venv in another folder (system packages visible, for numpy and friends) with the wheel installed."""
+    """A venv in another folder with the wheel installed, seeing the test environment's packages
+    (numpy and friends) through a ``.pth`` file after its own: the base interpreter's packages
+    need not hold them (the suite normally runs inside a venv). A ``.pth`` line only adds its
+    folder, so the checkout's editable install there is not activated."""
     where = tmp_path_factory.mktemp("venv") / "env"
-    venv.EnvBuilder(system_site_packages=True, with_pip=False).create(where)
+    venv.EnvBuilder(system_site_packages=False, with_pip=False).create(where)
     python = where / "bin" / "python"
+    own = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                         capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    Path(own, "test-environment.pth").write_text("\n".join(site.getsitepackages()) + "\n")
     install = subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
                              capture_output=True, text=True, timeout=600, env=_clean_env())  # fmt: skip
     assert install.returncode == 0, install.stderr[-3000:]

@@ -29,7 +29,9 @@ Printed:
    pixels as picks; detection: true blob centroids for spheres and markers; the distortion
    model: the thesis's radial model instead of ours; C-arm re-positioning: the target images
    re-rendered without it; joint quantisation: true read-out at imaging, joints set exactly),
-   and all of them off; plus the plan's own error terms (triangulated points, base pose).
+   and all of them off; the read-out floor (all of them off but the LCD: read at imaging and set
+   by it, as in theatre), which no vision can beat; plus the plan's own error terms
+   (triangulated points, base pose).
 5. Verification before insertion (``workflow.verify``) on a verify pair rendered after the
    surgeon set the arm: predicted against true miss, and the true miss after the second round.
 """
@@ -109,6 +111,8 @@ TABLE_CASES = {
 }
 QUICK_TABLE_CASES = ("rep1-run1",)
 WASHERS_MM = (7.0, 5.0, 4.0, 3.0)
+#: Issue 12's targets for the batch: read-out bits -> (median, p95) target miss, mm.
+TARGETS_MM = {10: (0.6, 1.2), 12: (0.3, 0.6)}
 #: The wrist registrations compared in the batch (snap off).
 REGISTRATION_VARIANTS = REGISTRATIONS
 BATCH_SEEDS = 16
@@ -132,6 +136,7 @@ BUDGET = (
     ("display: each IK angle rounded alone (not read-out-aware)", "rounded"),
     ("set at count edges (LCD flips; best 4^5 around IK)", "edge"),
     ("all of the above off", "all_off"),
+    ("read-out floor: all of the above off but the LCD", "readout_floor"),
 )
 
 
@@ -519,6 +524,10 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
         rng = stream(seed, 71, bits)
         outcomes.append(judge(label, f"all_off {bits}", Inputs(views_truth, picks_all_off, theta_true), case_still,
                               loaded_still.truth, markers, arm, bits, rng, quantised=False))  # fmt: skip
+        # perfect vision, but read at imaging and set by the LCD: what the read-out alone leaves
+        rng = stream(seed, 71, bits)
+        outcomes.append(judge(label, f"readout_floor {bits}", Inputs(views_truth, picks_all_off, reading(bits)), case_still,
+                              loaded_still.truth, markers, arm, bits, rng))  # fmt: skip
     verification = verify_round(seed, session, target, case, calibration, Inputs(calibration.views, picks[False], reading(10)),
                                 truth, markers, arm, work)  # fmt: skip
     return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start, (verification,))
@@ -582,7 +591,8 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
-    print(f"\nTarget miss over {n_seeds} fresh session(s), first targeting (mm)      targets: median <= 1.0 (10-bit), <= 0.5 (12-bit)")
+    print(f"\nTarget miss over {n_seeds} fresh session(s), first targeting (mm)      targets (issue 12): median / p95 "
+          f"<= {TARGETS_MM[10][0]} / {TARGETS_MM[10][1]} (10-bit), <= {TARGETS_MM[12][0]} / {TARGETS_MM[12][1]} (12-bit)")
     print(f"  {'read-out':9s}{'snap (registration)':15s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success by washer (n ok / n)")
     for bits in (10, 12):
         for snap, prefix in (("off", "snap off"), ("on", "snap on"), ("off (rigid)", "rigid snap off"), ("on (rigid)", "rigid snap on")):

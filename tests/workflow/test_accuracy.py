@@ -52,7 +52,7 @@ def test_batch_and_budget_figures_are_finite(printed):
     budget = printed.split("Error budget")[1]
     for title, key in BUDGET:
         row = next(line for line in budget.splitlines() if line.strip().startswith(title.strip()))
-        if key in ("reposition", "all_off"):  # needs a second rendering of the targeting: left out by --quick
+        if key in ("reposition", "all_off", "readout_floor"):  # needs a second rendering of the targeting: left out by --quick
             assert "not run (--quick)" in row
             continue
         values = [float(v) for v in re.findall(NUMBER, row.split(title.strip())[1])]

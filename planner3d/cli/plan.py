@@ -21,14 +21,14 @@ HELP = "plan the needle from a recorded case's picks"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from planner3d.workflow.plan import REGISTRATIONS
+    from planner3d.workflow.plan import DEFAULT_REGISTRATION, REGISTRATIONS
 
     parser = subparsers.add_parser("plan", help=HELP)
     parser.add_argument("case", help="the recorded-case folder (with selections), or a bundled case's name (`planner3d cases`)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
     parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
-    parser.add_argument("--registration", choices=REGISTRATIONS, default="refined", help="wrist registration (default refined: the marker fit with the target views' re-positioning estimated, weighted by the detection's and the calibration's predicted error, robust loss, tight re-positioning prior; refined-robust-loose / refined-tight / refined-fixed: other weightings; rigid: the plain fit; thesis: 5.2.2)")
+    parser.add_argument("--registration", choices=REGISTRATIONS, default=DEFAULT_REGISTRATION, help="wrist registration (default refined: the marker fit with the target views' re-positioning estimated, weighted by the detection's and the calibration's predicted error, robust loss, tight re-positioning prior; refined-robust-loose / refined-tight / refined-fixed: other weightings; rigid: the plain fit; thesis: 5.2.2)")
     parser.set_defaults(func=run)
 
 

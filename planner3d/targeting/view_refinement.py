@@ -26,14 +26,14 @@ few px: the largest error left on the simulated cases) does not drag the correct
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 import scipy.optimize
 
 from planner3d.geometry.calibration import ViewCalibration
-from planner3d.geometry.camera import from_homogeneous, to_homogeneous
+from planner3d.geometry.camera import from_homogeneous, normalise_projection, to_homogeneous
 from planner3d.geometry.optimise import require_converged
 from planner3d.geometry.stereo import PICK_SIGMA_PX
 from planner3d.geometry.transforms import matrix_from_rotvec, rigid_fit, rotvec_from_matrix, transform_from
@@ -146,6 +146,21 @@ class RefinedTargeting:
     marker_rms_px: float
 
 
+def corrected_view(view: ViewCalibration, correction: npt.ArrayLike) -> ViewCalibration:
+    """The second view as the target images were taken: its calibration moved by a correction.
+
+    Args:
+        view: the calibrated view.
+        correction: (6,) its rigid correction (rotation vector rad, translation mm), as
+            ``RefinedTargeting.correction``: the view projects R X + t of a world point X.
+
+    Returns:
+        The view with P' = P [R t; 0 1] (the distortion map unchanged).
+    """
+    c = np.asarray(correction, dtype=np.float64).reshape(6)
+    return replace(view, P=normalise_projection(view.P @ transform_from(*_rigid(c))))
+
+
 def _project(view: ViewCalibration, X: Array) -> Array:
     return from_homogeneous(to_homogeneous(X) @ view.P.T)
 
@@ -172,7 +187,8 @@ def refine_target_views(
         view1, view2: the calibrated views.
         markers_wrist_mm: (4, 3) the marker file's centres, wrist frame.
         markers1_raw, markers2_raw: (4, 2) their pixels in the two target images.
-        points1_raw, points2_raw: (K, 2) picked points (entry, target) in the two images.
+        points1_raw, points2_raw: (K, 2) picked points (entry, target) in the two images (K may be
+            0: the markers alone, e.g. to draw epipolar curves before the points are picked).
         start_points_world_mm: (K, 3) their plain triangulation (a start).
         start_markers_world_mm: (4, 3) the markers' plain triangulation (a start).
         weighting: a name of ``WEIGHTINGS``.
@@ -180,8 +196,7 @@ def refine_target_views(
     w = WEIGHTINGS[weighting]
     m1 = view1.distortion.to_corrected(markers1_raw)
     m2 = view2.distortion.to_corrected(markers2_raw)
-    p1 = view1.distortion.to_corrected(points1_raw)
-    p2 = view2.distortion.to_corrected(points2_raw)
+    p1, p2 = (view.distortion.to_corrected(x) if len(x) else np.zeros((0, 2)) for view, x in ((view1, points1_raw), (view2, points2_raw)))
     observed1, observed2 = np.vstack([m1, p1]), np.vstack([m2, p2])
     n = len(m1)
     W1, W2 = whitening(w, view1, observed1, n), whitening(w, view2, observed2, n)

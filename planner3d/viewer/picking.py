@@ -10,6 +10,10 @@ pick goes through the same steps, each shown and switchable in the viewer:
    found nothing, the point is moved onto that pick's epipolar curve (``snap_to_epipolar_line``);
    a feature found in the image is kept where it is, as ``planner3d plan`` keeps it.
 
+The curves and the curve snap use ``curve_views``: the calibrated views until the wrist markers
+are picked, then the views as the target images were taken (``set_curve_views``, from
+``workflow.target_views``: the C-arm's re-positioning undone).
+
 From the picks come the epipolar curves drawn on the other image, the patch-match suggestion along
 them (``planner3d.detection.epipolar_match``), and the triangulated points with their covariance.
 Everything is computed by the core functions the command line uses; this module only keeps the
@@ -105,6 +109,7 @@ class PickSession:
         if len(views) != 2 or set(views) != set(images):
             raise PlannerError(f"picking needs two calibrated views with their images, got views {list(views)} and images {list(images)}")
         self.views = dict(views)
+        self.curve_views = dict(views)
         self.images = dict(images)
         self.kinds = (*point_kinds, *marker_ids)
         self.marker_ids = tuple(marker_ids)
@@ -209,6 +214,21 @@ class PickSession:
         """Every current pick, views then kinds in order."""
         return tuple(self._picks[(v, k)] for v in self.views for k in self.kinds if (v, k) in self._picks)
 
+    def set_curve_views(self, views: Mapping[str, ViewCalibration] | None) -> bool:
+        """The views the epipolar curves and the curve snap use (None: the calibrated views); every
+        curve-snapped pick is snapped again with them. Returns whether they changed."""
+        new = dict(views) if views is not None else dict(self.views)
+        if set(new) != set(self.views):
+            raise PlannerError(f"curve views {list(new)} are not the picking views {list(self.views)}")
+        if all(new[n] is self.curve_views[n] for n in new):
+            return False
+        self.curve_views = new
+        self._curves.clear()
+        for key, pick in list(self._picks.items()):
+            if pick.curve_px is not None:
+                self._picks[key] = self._curve_snapped(pick)
+        return True
+
     # ---- what follows from the picks ----------------------------------------------------------
     def curve(self, view_to: str, kind: str, samples: int = 200) -> Array | None:
         """The epipolar curve (M, 2) in ``view_to``'s raw image of the other view's pick of ``kind``."""
@@ -219,7 +239,8 @@ class PickSession:
         if key not in self._curves:  # a curve changes only with its source pick
             if len(self._curves) > 256:
                 self._curves.clear()
-            self._curves[key] = epipolar_curve_of_pick(self.views[source.view], self.views[view_to], source.point_px, self.image_size(view_to), samples)
+            self._curves[key] = epipolar_curve_of_pick(self.curve_views[source.view], self.curve_views[view_to], source.point_px,
+                                                       self.image_size(view_to), samples)  # fmt: skip
         return self._curves[key]
 
     def suggestion(self, view_to: str, kind: str) -> CurveMatch | None:
@@ -282,7 +303,7 @@ class PickSession:
         on_feature = pick.use_feature and pick.feature_px is not None  # image evidence: kept, as ``planner3d plan`` keeps it
         if not self.snap_to_curve or other is None or on_feature:
             return replace(pick, curve_px=None, curve_distance_px=0.0)
-        snapped, distance = snap_to_epipolar_line(self.views[other.view], self.views[pick.view], other.point_px, pick.before_curve_px)
+        snapped, distance = snap_to_epipolar_line(self.curve_views[other.view], self.curve_views[pick.view], other.point_px, pick.before_curve_px)
         return replace(pick, curve_px=(float(snapped[0]), float(snapped[1])), curve_distance_px=distance)
 
     def _push(self) -> None:

@@ -15,7 +15,8 @@ disables the button and shows the reason). An action that fails keeps its messag
 Every number comes from the core and ``workflow``: ``cached_calibrate_case``, ``PickSession``
 (stereo functions), ``feature_snap`` (the planner's snap policy), ``checked_plan`` (as
 ``planner3d plan``: its default registration and plausibility checks), ``label_markers_of``,
-``score_selections``, ``verify_case``.
+``score_selections``, ``verify_case``, ``target_views`` (the epipolar curves of the target images:
+once the four wrist markers are picked in both, the C-arm's re-positioning they show is undone).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.calibration_cache import cached_calibrate_case
 from planner3d.workflow.plan import Picks, Plan, checked_plan, feature_snap, label_markers_of, marker_candidates_of
 from planner3d.workflow.score import score_selections
+from planner3d.workflow.target_views import TargetViews, target_views
 from planner3d.workflow.verify import Verification, parse_verify, verify_case
 
 Array = npt.NDArray[np.float64]
@@ -156,6 +158,8 @@ class PlanningSession:
         self.calibration: CaseCalibration | None = None
         self.picks: PickSession | None = None
         self.marker_candidates: dict[str, Array] = {}
+        self.target_views: TargetViews | None = None
+        self._target_views_key: tuple | None = None
         self.plan: Plan | None = None
         self.plan_error = ""
         self.theta_imaging = np.array(case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(N_JOINTS), dtype=np.float64)
@@ -287,7 +291,9 @@ class PlanningSession:
             views = [n for n in self.names if self.picks.get(n, kind) is None] if kind else []
             if kind and views:
                 other = self.picks.other(views[0])
-                hint = " on its epipolar curve" if self.picks.get(other, kind) is not None else ""
+                hint = ""
+                if self.picks.get(other, kind) is not None:
+                    hint = " on its epipolar curve" + (f" ({self.target_views.describe()})" if self.target_views is not None else "")
                 return f"Click the **{kind}** in the **{views[0]}** image{hint}. Still to pick: {', '.join(missing)}."
             return f"Choose a point to pick. Still to pick: {', '.join(missing)}."
         verdict = self.verdict()
@@ -624,9 +630,31 @@ class PlanningSession:
             return saved
 
     # ---- 3. plan -----------------------------------------------------------------------------
+    def _update_curve_views(self) -> None:
+        """The curves and the curve snap follow the target images' geometry (``workflow.target_views``)
+        once the four wrist markers are picked in both images; moved curve snaps are checked again."""
+        picks = self.picks
+        markers = {n: {m: picks.get(n, m).point_px for m in self.markers.ids if picks.get(n, m) is not None} for n in self.names}
+        key = (tuple((n, m, tuple(p)) for n in self.names for m, p in markers[n].items()), tuple(self.theta_imaging))
+        if key == self._target_views_key:
+            return
+        self._target_views_key = key
+        self.target_views = None
+        if all(len(markers[n]) == len(self.markers.ids) for n in self.names):
+            try:
+                self.target_views = target_views(self.calibration.views, markers, self.markers, self.theta_imaging, self.arm)
+            except PlannerError:
+                self.target_views = None  # the plan says what is wrong with the markers; the curves stay the calibration's
+        if picks.set_curve_views(None if self.target_views is None else self.target_views.views):
+            for p in picks.picks():
+                if p.curve_px is not None:
+                    self._check_moved(p.view, p.kind)
+
     def _replan(self) -> Plan | None:
         """``checked_plan`` (as ``planner3d plan``) on the current picks (every kind in both views), default registration."""
         picks = self.picks
+        if picks is not None and self.calibration is not None:
+            self._update_curve_views()
         if picks is None or self.calibration is None or not picks.complete():
             self.plan = None
             self.plan_error = "" if picks is None else "pick the four wrist markers, the entry and the target in both images"

@@ -56,6 +56,8 @@ from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 Array = npt.NDArray[np.float64]
 
 REGISTRATIONS = (*WEIGHTINGS, "rigid", "thesis")
+#: The wrist registration of every plan unless told otherwise (``targeting.view_refinement``).
+DEFAULT_REGISTRATION = "refined"
 #: Quality limits: a flag is raised beyond them.
 MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal
@@ -242,7 +244,7 @@ def plan_case(
     selections: dict[str, ViewSelection] | None = None,
     joint_angles_deg: npt.ArrayLike | None = None,
     snap: bool = True,
-    registration: str = "refined",
+    registration: str = DEFAULT_REGISTRATION,
     images: dict[str, np.ndarray] | None = None,
     arm: ArmDescription | None = None,
 ) -> Plan:
@@ -299,7 +301,7 @@ def checked_plan(
     theta_imaging_deg: Array,
     arm: ArmDescription,
     markers: MarkerSet,
-    registration: str = "refined",
+    registration: str = DEFAULT_REGISTRATION,
 ) -> Plan:
     """``plan_from_picks`` with the case's read-out set-up, flagged by the checks that need the case:
     the calibration's verdict and whether the picks belong to these images
@@ -334,7 +336,7 @@ def plan_from_picks(
     gyro_offset_mm: float,
     joint_step_deg: Array,
     arm: ArmDescription,
-    registration: str = "refined",
+    registration: str = DEFAULT_REGISTRATION,
     gyro_offset_range_mm: float = GYRO_OFFSET_RANGE_MM,
 ) -> Plan:
     """Steps 2-6 of the module docstring on already refined picks, with the arm's plausibility

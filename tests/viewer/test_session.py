@@ -195,3 +195,28 @@ def test_auto_label_finds_every_marker_on_the_default_case(case_folder, tmp_path
     for n in s.names:
         for marker_id, px in zip(s.markers.ids, truth.views[n].marker_centres_px):
             assert np.linalg.norm(s.picks.get(n, marker_id).point_px - px) < 1.5, (n, marker_id)
+
+
+def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder, tmp_path):
+    from planner3d.geometry.epipolar import point_line_distance as line_distance
+    from planner3d.geometry.stereo import epipolar_line_of_pick
+
+    s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite")
+    s.calibrate()
+    s.proceed()  # the recorded picks: every marker in both views
+    first, second = s.names
+    assert s.target_views is not None and s.target_views.moved_view == second
+    assert s.picks.curve_views[second] is s.target_views.views[second] and s.picks.curve_views[first] is s.calibration.views[first]
+    s.set_snaps(curve=True, feature=False)
+    truth = s.case.ground_truth.views
+    s.remove("entry")
+    s.pick(first, "entry", truth[first].entry_px)
+    assert "re-positioning" in s.next_instruction("entry")  # the user is told which curve this is
+    s.pick(second, "entry", np.asarray(truth[second].entry_px) + [1.5, -1.0])
+    pick = s.picks.get(second, "entry")
+    assert pick.curve_px is not None
+    moved = s.picks.curve_views
+    line = epipolar_line_of_pick(moved[first], moved[second], s.picks.get(first, "entry").point_px)
+    assert abs(line_distance(line[None], moved[second].distortion.to_corrected(pick.point_px[None]))[0]) < 1e-6  # on the corrected curve
+    s.remove("M2")
+    assert s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]  # back to the calibration's curves

@@ -216,6 +216,7 @@ class Inputs:
     views: dict[str, ViewCalibration]
     picks: dict[str, Picks]
     theta_imaging_deg: Array
+    lcd_grid_deg: Array | None = None  # a reading of the LCD when theta_imaging_deg is not one (``plan_from_picks``)
 
 
 def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: CaseTruth, markers: MarkerSet,
@@ -227,7 +228,8 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
     """
     step = np.asarray(joint_step_deg(adc_bits))
     options = {} if registration is None else {"registration": registration}
-    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm, **options)
+    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm,
+                           lcd_grid_deg=inputs.lcd_grid_deg, **options)  # fmt: skip
     theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact, rounded, arm if edge else None)
     line = set_needle_line(arm, truth.T_world_base, theta_set)
     miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
@@ -499,7 +501,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
         run("true_calibration", lambda b: Inputs(views_exact, picks[False], reading(b)), bits)
         run("parametric", lambda b: Inputs(views_parametric, picks[False], reading(b)), bits)
         run("before", lambda b: Inputs(views_parametric, picks[False], reading(b)), bits, registration="refined-fixed")
-        run("quantisation_read", lambda b: Inputs(calibration.views, picks[False], theta_true), bits)
+        run("quantisation_read", lambda b: Inputs(calibration.views, picks[False], theta_true, reading(b)), bits)
         run("thesis_model", lambda b: Inputs(thesis.views, picks[False], reading(b)), bits)
         run("quantisation", lambda b: Inputs(calibration.views, picks[False], theta_true), bits, quantised=False)
         run("aim_exact", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, aim_exact=True)

@@ -338,9 +338,14 @@ def plan_from_picks(
     arm: ArmDescription,
     registration: str = DEFAULT_REGISTRATION,
     gyro_offset_range_mm: float = GYRO_OFFSET_RANGE_MM,
+    lcd_grid_deg: npt.ArrayLike | None = None,
 ) -> Plan:
     """Steps 2-6 of the module docstring on already refined picks, with the arm's plausibility
     checks (``targeting.plausibility``: read-out refused, marker labels resolved, base checked).
+
+    ``lcd_grid_deg``: (5,) any reading of the LCD, which fixes its grid's shift; None (as in
+    theatre) = the imaging angles, read off it. (An error budget that knows the true imaging
+    angles passes them as ``theta_imaging_deg`` and the LCD's reading here.)
 
     Raises:
         PlannerError: an unknown ``registration`` (``REGISTRATIONS``); imaging angles or read-out
@@ -387,10 +392,11 @@ def plan_from_picks(
     # the LCD's readings lie on a grid shifted by each potentiometer's zero (thesis 7.4.4); the
     # imaging-time angles were read off it, so they fix the shift (plain multiples of the step
     # would put the surgeon up to a whole count off)
-    rounding = rounded_setting(arm, ik.theta_deg, theta_imaging_deg, joint_step_deg, entry_base, target_base)
+    grid = theta_imaging_deg if lcd_grid_deg is None else np.asarray(lcd_grid_deg, dtype=np.float64)
+    rounding = rounded_setting(arm, ik.theta_deg, grid, joint_step_deg, entry_base, target_base)
     setting = None
     if ik.reachable:
-        setting = readout_aware_setting(arm, entry_base, target_base, gyro_offset_mm, theta_imaging_deg, joint_step_deg, gyro_offset_range_mm)
+        setting = readout_aware_setting(arm, entry_base, target_base, gyro_offset_mm, grid, joint_step_deg, gyro_offset_range_mm)
     setting = setting or rounding
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)

@@ -17,7 +17,7 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import ViewSelection, load_case
 from planner3d.geometry.transforms import invert_rigid, transform_points
 from planner3d.workflow.calibrate import calibrate_case
-from planner3d.workflow.plan import marker_candidates_of, plan_case
+from planner3d.workflow.plan import marker_candidates_of, plan_case, plan_from_picks
 
 SEEDS = (31, 41)
 
@@ -101,6 +101,20 @@ def test_the_lcd_setting_is_on_the_grid_near_ik_and_described_exactly(planned):
     assert np.linalg.norm(foot - target_base) == pytest.approx(plan.setting.target_miss_mm, abs=1e-6)
     assert abs(plan.setting.gyro_offset_mm - case.gyro_offset_mm) <= 10.5
     assert max(plan.setting.entry_miss_mm, plan.setting.target_miss_mm) <= max(plan.rounding.entry_miss_mm, plan.rounding.target_miss_mm) + 1e-6
+
+
+def test_true_imaging_angles_with_the_lcds_reading_keep_the_setting_on_the_lcd_grid(planned):
+    """An error budget plans with the true (off-grid) imaging angles: the readings to set must still
+    lie on the LCD's grid, fixed by its reading (``lcd_grid_deg``), not on one through the true angles."""
+    case, calibration, plan = planned
+    step, reading = np.asarray(case.joint_step_deg), np.asarray(case.joint_angles_deg)
+    true = np.asarray(case.ground_truth.joint_angles_deg)
+    args = (calibration.views, plan.picks, case.load_wrist_markers(), true, case.gyro_offset_mm, step, load_arm(case.arm_path()))
+    for grid, on in ((reading, reading), (None, true)):
+        counts = (plan_from_picks(*args, lcd_grid_deg=grid).joint_angles_display - on) / step
+        np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    off = (true - reading) / step
+    assert np.max(np.abs(off - np.round(off))) > 0.05  # the true angles are not on the LCD's grid
 
 
 def test_wrist_markers_are_labelled_automatically(simulated_case):

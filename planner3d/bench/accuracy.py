@@ -80,7 +80,7 @@ from planner3d.simulate.theatre import (
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
 from planner3d.workflow.plan import REGISTRATIONS, Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
-from planner3d.workflow.verify import parse_verify, verify_case
+from planner3d.workflow.verify import parse_verify, second_round_advice, verify_case
 
 Array = npt.NDArray[np.float64]
 
@@ -353,6 +353,7 @@ class VerifyOutcome:
         repicked_mm: (target, entry) at the points re-picked in the verify images (clicks as made).
         repicked_snap_mm: the same with the re-picked points snapped to the washers.
         second_round_mm: (target, entry) true miss after setting the second round's angles.
+        advised: whether the verification advised the second round (``workflow.verify.second_round_advice``).
     """
 
     true_mm: tuple[float, float]
@@ -360,6 +361,7 @@ class VerifyOutcome:
     repicked_mm: tuple[float, float]
     repicked_snap_mm: tuple[float, float]
     second_round_mm: tuple[float, float]
+    advised: bool = False
 
 
 def library_group(names: tuple[str, ...], folder: str | None, work: str) -> GroupResult:
@@ -553,7 +555,8 @@ def verify_round(seed: int, session, target: Targeting, case: RecordedCase, cali
     second_miss = miss_distance(set_needle_line(arm, truth.T_world_base, second), points)
     return VerifyOutcome(tuple(true.tolist()), (result.miss_target_mm, result.miss_entry_mm),
                          (result.miss_target_repicked_mm, result.miss_entry_repicked_mm),
-                         (snapped.miss_target_repicked_mm, snapped.miss_entry_repicked_mm), tuple(second_miss.tolist()))  # fmt: skip
+                         (snapped.miss_target_repicked_mm, snapped.miss_entry_repicked_mm), tuple(second_miss.tolist()),
+                         second_round_advice(result)[0])  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------
@@ -664,6 +667,10 @@ def print_verify(verifications: list[VerifyOutcome]) -> None:
         print(f"  {title:44s}{np.median(d[:, 0]):11.3f}{d[:, 0].max():7.3f}{np.median(d[:, 1]):11.3f}{d[:, 1].max():7.3f}")
     print(f"  true miss at the target: first round median {np.median(true[:, 0]):.3f} (max {true[:, 0].max():.3f}), "
           f"after the second round (plan re-run on the verify pair) median {np.median(second[:, 0]):.3f} (max {second[:, 0].max():.3f})")  # fmt: skip
+    advised = np.array([v.advised for v in verifications])
+    chosen = np.where(advised, second[:, 0], true[:, 0])
+    print(f"  the second round only where the verification advised it ({advised.sum()} of {len(advised)}): median {np.median(chosen):.3f} "
+          f"(max {chosen.max():.3f})")  # fmt: skip
 
 
 def default_registration() -> str:

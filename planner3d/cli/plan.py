@@ -79,6 +79,9 @@ def plan_table(plan: Plan, step_deg) -> str:
         f"{plan.setting.target_miss_mm:.2f} mm from the target and {plan.setting.entry_miss_mm:.2f} mm from the entry "
         f"(each angle rounded alone: {plan.rounding.target_miss_mm:.2f} / {plan.rounding.entry_miss_mm:.2f} mm)"
     )
+    spread = plan.readout_spread
+    lines.append(f"The LCD's resolution alone (each angle read and set anywhere within its count) leaves a miss at the target of "
+                 f"{spread.target_median_mm:.2f} mm median, {spread.target_p95_mm:.2f} mm in 95 % of settings")  # fmt: skip
     lines.append("Reachable: yes" if plan.reachable else "NOT REACHABLE: " + "; ".join(plan.reasons) + " (angles shown are the closest reachable alternative)")
     lines.append(f"Wrist markers: {plan.marker_reprojection_px:.2f} px (RMS) from their picks after registration; rigid-fit residual {plan.registration_rms_mm:.2f} mm")
     lines += [f"  warning: {flag}" for flag in plan.flags]

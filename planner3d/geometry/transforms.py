@@ -60,14 +60,18 @@ def invert_rigid(T_a_b: npt.ArrayLike) -> Array:
     """The inverse of a rigid transform, T_b_a = [Rᵀ, −Rᵀ t] (exact, no general matrix inverse).
 
     Args:
-        T_a_b: shape (4, 4), a rotation and a translation.
+        T_a_b: shape (..., 4, 4), rotations and translations.
 
     Returns:
-        shape (4, 4), T_b_a.
+        shape (..., 4, 4), T_b_a.
     """
     T = np.asarray(T_a_b, dtype=np.float64)
-    R, t = T[:3, :3], T[:3, 3]
-    return transform_from(R.T, -R.T @ t)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    out = np.zeros_like(T)
+    out[..., :3, :3] = np.swapaxes(R, -1, -2)
+    out[..., :3, 3] = -np.einsum("...ji,...j->...i", R, t)
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def transform_points(T_a_b: npt.ArrayLike, P_b: npt.ArrayLike) -> Array:

@@ -32,6 +32,7 @@ from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.arm.readout_setting import GYRO_OFFSET_RANGE_MM, ReadoutSetting, readout_aware_setting, rounded_setting
+from planner3d.arm.readout_spread import ReadoutSpread, readout_spread
 from planner3d.detection.pick_consistency import pick_image_problems
 from planner3d.detection.snap import SnapResult, snap_entry_target, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
@@ -89,6 +90,8 @@ class Plan:
         setting: the arm as set by its LCD (``arm.readout_setting``): the read-out-aware choice of
             readings and gyro-centre offset, with the needle line it gives and its predicted miss.
         rounding: the same for each IK angle rounded to its nearest reading (for comparison).
+        readout_spread: the miss the LCD's resolution alone leaves (``arm.readout_spread``: imaging
+            readings and set readings each anywhere within their count), at the planned points.
         entry_world_mm, target_world_mm: triangulated entry and target, world mm.
         markers_world_mm: marker id -> (3,), triangulated markers, world mm.
         T_world_wrist, T_world_base: (4, 4) registration results.
@@ -124,6 +127,7 @@ class Plan:
     ik: IKSolution
     setting: ReadoutSetting
     rounding: ReadoutSetting
+    readout_spread: ReadoutSpread
 
     @property
     def gyro_centre_base_mm(self) -> Array:
@@ -165,6 +169,7 @@ class Plan:
                 "gyro_offset_mm": self.setting.gyro_offset_mm,
                 "predicted_miss_mm": {"entry": self.setting.entry_miss_mm, "target": self.setting.target_miss_mm},
                 "rounding_miss_mm": {"entry": self.rounding.entry_miss_mm, "target": self.rounding.target_miss_mm},
+                "readout_spread_mm": self.readout_spread.to_dict(),
             },
             "entry_world_mm": self.entry_world_mm.tolist(),
             "target_world_mm": self.target_world_mm.tolist(),
@@ -424,6 +429,7 @@ def plan_from_picks(
         ik=ik,
         setting=setting,
         rounding=rounding,
+        readout_spread=readout_spread(arm, theta_imaging_deg, setting.theta_deg, joint_step_deg, entry_base, target_base),
     ), problems, label_notes)
 
 

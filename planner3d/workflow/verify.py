@@ -16,7 +16,12 @@ along -x of the wrist frame. Before the needle goes in this reports
   3.0 mm at the planned points; ``planner3d bench accuracy``);
 - what a second targeting round would set (the thesis's second round): the plan re-run with the
   verify images as target images and the verify joint angles as the imaging angles, and the
-  change per joint from the angles now set.
+  change per joint from the angles now set;
+- whether that second round is worth it (``second_round_advice``): it is read and set through the
+  same LCD, so it cannot get under the read-out's own spread (``arm.readout_spread``), and it adds
+  the verify pair's own picking and re-positioning errors (measured: a second round every time
+  took the median miss from 0.72 to 1.06 mm on 12 sessions at 10 bit). It is advised only when
+  the predicted miss exceeds ``ADVISE_RATIO`` times the second round's read-out median.
 
 The ``verify`` block of ``case.json`` (an optional top-level field of the recorded-case format;
 paths relative to the case folder, never leaving it)::
@@ -216,7 +221,30 @@ class Verification:
             "second_round_joint_angles_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
             "second_round_display_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
             "correction_deg": None if self.second_round is None else self.correction_deg.tolist(),
+            "second_round_advised": second_round_advice(self)[0],
+            "second_round_advice": second_round_advice(self)[1],
         }
+
+
+#: A second round is advised when the predicted miss at the target exceeds this many times the
+#: median miss the read-out alone leaves the second round (its picking and re-positioning errors
+#: come on top: on the simulated theatre a second round's miss is about 1.4 times that median).
+ADVISE_RATIO = 1.5
+
+
+def second_round_advice(verification: "Verification") -> tuple[bool, str]:
+    """(advised, why) for the second targeting round of a verification (module docstring)."""
+    v = verification
+    if v.second_round is None:
+        return False, "no second round: pick the entry and the target in the verify images to have one"
+    predicted = v.miss_target_repicked_mm
+    floor = v.second_round.readout_spread.target_median_mm
+    if predicted > ADVISE_RATIO * floor:
+        return True, (f"the predicted miss at the target, {predicted:.2f} mm, is well above what the read-out alone leaves a second round "
+                      f"({floor:.2f} mm median): set the second round's angles")  # fmt: skip
+    return False, (f"the predicted miss at the target, {predicted:.2f} mm, is within what the read-out alone would leave a second round "
+                   f"({floor:.2f} mm median, {v.second_round.readout_spread.target_p95_mm:.2f} mm in 95 %): a second round is not "
+                   "expected to do better")  # fmt: skip
 
 
 def load_verify_images(case: RecordedCase, block: VerifyBlock) -> dict[str, np.ndarray]:
@@ -298,4 +326,6 @@ def verification_table(verification: Verification, step_deg) -> str:
         lines.append("  a second targeting round would set:")
         for i, (value, delta, step) in enumerate(zip(v.second_round.joint_angles_display, v.correction_deg, step_deg), 1):
             lines.append(f"    theta{i} = {value:8.{2 if step < 0.1 else 1}f} deg   (change {delta:+.2f} deg)")
+    advised, why = second_round_advice(v)
+    lines.append(f"  {'SECOND ROUND ADVISED' if advised else 'second round not advised'}: {why}")
     return "\n".join(lines)

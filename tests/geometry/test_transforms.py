@@ -118,3 +118,14 @@ def test_frame_naming_convention_T_a_b_maps_b_coordinates_to_a():
     np.testing.assert_allclose(transform_points(compose(T_a_b, T_b_c), np.zeros(3)), [5.0, 0.0, 0.0], atol=1e-12)
     assert not np.allclose(transform_points(compose(T_b_c, T_a_b), np.zeros(3)), [5.0, 0.0, 0.0])
     np.testing.assert_allclose(transform_points(invert_rigid(T_a_b), [10.0, 0.0, 0.0]), np.zeros(3), atol=1e-12)
+
+
+def test_invert_rigid_works_on_stacks_as_on_one():
+    rng = np.random.default_rng(3)
+    from planner3d.geometry.transforms import invert_rigid, matrix_from_rotvec, transform_from
+
+    stack = np.array([transform_from(matrix_from_rotvec(rng.normal(size=3)), rng.normal(size=3) * 100) for _ in range(6)]).reshape(2, 3, 4, 4)
+    inverse = invert_rigid(stack)
+    assert inverse.shape == (2, 3, 4, 4)
+    np.testing.assert_allclose(inverse, np.linalg.inv(stack), atol=1e-12)
+    np.testing.assert_allclose(invert_rigid(stack[1, 2]), np.linalg.inv(stack[1, 2]), atol=1e-12)

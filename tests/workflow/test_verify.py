@@ -18,7 +18,7 @@ from planner3d.simulate.theatre import calibration_shots, draw_session, make_cas
 from planner3d.targeting.miss import miss_distance, set_needle_line
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import plan_case
-from planner3d.workflow.verify import parse_verify, verify_case
+from planner3d.workflow.verify import ADVISE_RATIO, parse_verify, second_round_advice, verify_case
 
 SEED = 4242
 #: |predicted - true| miss allowed, mm, measured over 16 sessions by ``planner3d bench accuracy``
@@ -156,3 +156,25 @@ def test_plan_command_prints_the_verification_next_to_the_contract(verified, cap
     assert main(["plan", str(verified["verify"].folder), "--no-snap"]) == 0
     text = capsys.readouterr().out
     assert "predicted miss at the target" in text and "a second targeting round would set" in text
+
+
+def test_a_second_round_is_advised_when_the_arm_was_set_wrong_and_it_then_helps(verified, tmp_path):
+    """A joint set four counts off (a slip of the hand): the verification must see the miss, advise
+    the second round and that round must bring the needle back (the true arm is the oracle)."""
+    r = verified["result"]
+    advised, why = second_round_advice(r)
+    assert advised == (r.miss_target_repicked_mm > ADVISE_RATIO * r.second_round.readout_spread.target_median_mm) and why
+    session = draw_session(SEED)
+    target = targeting(session, make_scene("phantom1", session, washer_mm=5.0), 0, GYRO_OFFSET_MM["phantom1"])
+    step = np.asarray(verified["case"].joint_step_deg)
+    slipped = verified["theta_set"] + np.array([4.0, 0.0, 0.0, 0.0, 0.0]) * step
+    shots, selections = verify_shots(session, target, slipped)
+    reading = nearest_on_grid(slipped, session.readout_zero_deg, step)
+    case = load_case(write_verify_case(verified["case"], tmp_path / "slipped", shots, selections, reading, slipped).folder)
+    result = verify_case(case, verified["calibration"], verified["plan"], snap=False)
+    first = miss_distance(set_needle_line(session.arm, target.T_world_base, slipped), np.array([target.target_world_mm]))[0]
+    advised, why = second_round_advice(result)
+    assert first > 2.0 and advised, (first, why)
+    second = set_arm(result.second_round.joint_angles_display, session.readout_zero_deg, step, stream(SEED, SET_STREAM, 1))
+    after = miss_distance(set_needle_line(session.arm, target.T_world_base, second), np.array([target.target_world_mm]))[0]
+    assert after < 0.5 * first, (first, after)

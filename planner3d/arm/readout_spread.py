@@ -30,8 +30,8 @@ from planner3d.geometry.transforms import invert_rigid
 
 Array = npt.NDArray[np.float64]
 
-#: Samples of the ten count offsets (enough for a p95 to about 2 %).
-SAMPLES = 4000
+#: Samples of the ten count offsets (a p95 to about 3 %; 2000 forward kinematics of three stacks take ~10 ms).
+SAMPLES = 2000
 #: The sampling is fixed (the same plan always reports the same spread).
 SEED = 7
 

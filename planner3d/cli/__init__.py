@@ -11,6 +11,12 @@ fraction of a second. Human text goes to stderr; ``--json`` output to stdout.
 ``main`` is the one place errors meet the user: a ``PlannerError`` is one line ``planner3d CMD:
 reason``, any other exception one line naming it (``--debug`` shows the traceback), both exit 2; a
 closed output pipe (``planner3d cases | head -3``) ends the command quietly.
+
+The command runs its linear algebra on one BLAS thread (``OPENBLAS_NUM_THREADS``, unless the
+user set it), set here before numpy is first imported: its problems are small (a few thousand
+rows, at most a few dozen columns), where a second thread gains nothing on an idle machine and,
+on a busy one, spins waiting for a core: the ring fits of ``planner3d plan`` ran 1.5x slower with
+it, the ``tr_solver="exact"`` variant 8x.
 """
 
 from __future__ import annotations
@@ -21,8 +27,10 @@ import os
 import sys
 import traceback
 
-from planner3d import __version__
-from planner3d.errors import PlannerError
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads OpenBLAS (module docstring)
+
+from planner3d import __version__  # noqa: E402
+from planner3d.errors import PlannerError  # noqa: E402
 
 SUBCOMMANDS = ("bench", "urdf", "arm", "calibrate", "plan", "score", "view", "simulate", "cases", "markers")
 #: Exit status after a closed output pipe, as a shell reports a command ended by SIGPIPE.

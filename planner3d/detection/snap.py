@@ -510,15 +510,6 @@ def ring_scale(attenuation: Array, click: Array, max_radius_px: float, noise: fl
     return best_scale
 
 
-def _solve_normal(A: Array, b: Array) -> Array:
-    """Least squares A x = b (A (M, K), K small) by the normal equations, without threaded LAPACK.
-
-    (einsum keeps the tall products off the BLAS thread pool, which stalls badly on a busy machine.)
-    """
-    AtA = np.einsum("mi,mj->ij", A, A) + 1e-12 * np.eye(A.shape[1])
-    return np.linalg.solve(AtA, np.einsum("mi,m->i", A, b))
-
-
 def ring_model(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array, skip: int | None = None) -> Array:
     """Blurred elliptical rings plus a background plane, shape of ``xs``.
 
@@ -614,7 +605,15 @@ def _band_terms(xs, ys, centre, inner, q, angle, ratio, blur, derivatives: bool 
 
 def ring_model_jacobian(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array) -> Array:
     """d ``ring_model`` / d params, shape (N, P), analytic (the fit's ``jac``; skip=None)."""
-    q, angle, ratio, blur, _, _, _, overlap = params[:8]
+    return ring_model_and_jacobian(params, xs, ys, n_rings, origin)[1]
+
+
+def ring_model_and_jacobian(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array) -> tuple[Array, Array]:
+    """``ring_model`` (skip=None) and its Jacobian (N, P) from one evaluation of each band: the
+    fit asks for the Jacobian at almost every point it evaluates (its steps are nearly all
+    accepted), so computing both together spares a second pass of the bands (same values)."""
+    q, angle, ratio, blur, b0, bx, by, overlap = params[:8]
+    model = b0 + bx * (xs - origin[0]) + by * (ys - origin[1])
     J = np.zeros((xs.size, params.size))
     J[:, 4], J[:, 5], J[:, 6] = 1.0, xs - origin[0], ys - origin[1]
     rows = _rings(params, n_rings)
@@ -623,6 +622,9 @@ def ring_model_jacobian(params: Array, xs: Array, ys: Array, n_rings: int, origi
         band, d = _band_terms(xs, ys, (cx, cy), inner, q, angle, ratio, blur)
         bands.append(band)
         partials.append(d)
+        model = model + rows[len(bands) - 1, 3] * band
+    if n_rings > 1:
+        model = model - overlap * bands[0] * bands[1]
     # the model's sensitivity to each band: its contrast, less the overlap's product term
     weights = [rows[k, 3] - (overlap * bands[1 - k] if n_rings > 1 and k < 2 else 0.0) for k in range(n_rings)]
     first_inner = params[10]
@@ -647,10 +649,11 @@ def ring_model_jacobian(params: Array, xs: Array, ys: Array, n_rings: int, origi
         i = 8 + 4 * n_rings
         cx, cy, inner, contrast, own_ratio, own_q, own_angle = params[i:]
         band, d = _band_terms(xs, ys, (cx, cy), inner, own_q, own_angle, own_ratio, blur)
+        model = model + contrast * band
         J[:, i], J[:, i + 1], J[:, i + 2], J[:, i + 3] = contrast * d[:, 0], contrast * d[:, 1], contrast * d[:, 2], band
         J[:, i + 4], J[:, i + 5], J[:, i + 6] = contrast * d[:, 5], contrast * d[:, 3], contrast * d[:, 4]
         J[:, 3] += contrast * d[:, 6]
-    return J
+    return model, J
 
 
 def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: float) -> list[tuple[Array, float]] | None:
@@ -672,31 +675,56 @@ def second_ring_start(data: FitWindow, single: RingFit, click: Array, scale: flo
     ]
 
     scale2 = (ROBUST_SCALE * max(float(np.percentile(values, 90)), 1e-3)) ** 2
-
-    def cost(columns: list[Array]) -> float:
-        A = np.column_stack(columns)
-        weights = np.ones_like(values)
-        for _ in range(2):  # iteratively reweighted: what the pair cannot explain weighs little
-            sw = np.sqrt(weights)
-            coef = _solve_normal(A * sw[:, None], values * sw)
-            r2 = (A @ coef - values) ** 2
-            weights = 1.0 / (1.0 + r2 / scale2)
-        if coef[3] <= 0 or coef[4] <= 0:
-            return np.inf
-        return float(np.sum(np.log1p(r2 / scale2)))
-
     best, best_cost = None, np.inf
     for inner, shape in shapes:
         for first in (click, single.centre_px):
             band1 = _ring_band(xs, ys, first, inner, *shape)
-            for r in np.array([0.25, 0.5, 0.8, 1.1, 1.4, 1.7, 2.0]) * inner:
-                for t in np.radians(np.arange(0, 360, 30 if r < inner else 20)):
-                    c2 = first + r * np.array([np.cos(t), np.sin(t)])
-                    band2 = _ring_band(xs, ys, c2, inner, *shape)
-                    value = cost([*base, band1, band2, band1 * band2])
-                    if value < best_cost:
-                        best, best_cost = [(first.copy(), inner), (c2, inner)], value
+            centres = first + _partner_offsets(inner)
+            bands2 = _ring_band(xs[None, :], ys[None, :], (centres[:, :1], centres[:, 1:]), inner, *shape)
+            costs = _pair_costs(np.column_stack([*base, band1]), bands2, values, scale2)
+            k = int(np.argmin(costs))
+            if costs[k] < best_cost:
+                best, best_cost = [(first.copy(), inner), (centres[k], inner)], float(costs[k])
     return best
+
+
+def _partner_offsets(inner: float) -> Array:
+    """(K, 2) offsets of the second ring's trial centres from the first (``second_ring_start``):
+    radii 0.25 to 2 inner radii, every 30° inside one inner radius and every 20° beyond."""
+    rows = []
+    for r in np.array([0.25, 0.5, 0.8, 1.1, 1.4, 1.7, 2.0]) * inner:
+        t = np.radians(np.arange(0, 360, 30 if r < inner else 20))
+        rows.append(r * np.column_stack([np.cos(t), np.sin(t)]))
+    return np.vstack(rows)
+
+
+def _pair_costs(shared: Array, bands2: Array, values: Array, scale2: float) -> Array:
+    """Robust cost (K,) of each trial pair, all at once: the columns ``shared`` (N, 4) (background
+    plane, first band) with each trial's second band ``bands2`` (K, N) and their product, the
+    contrasts solved by iteratively reweighted linear least squares (two rounds: what the pair
+    cannot explain weighs little); inf where a contrast comes out non-positive.
+
+    The (K, 6, 6) normal equations are assembled by blocks (shared x shared, shared x own,
+    own x own), so no (K, N, 6) design matrix is formed.
+    """
+    K, N = bands2.shape
+    own = np.stack([bands2, shared[:, 3] * bands2], axis=1)  # (K, 2, N)
+    pairs = (shared[:, :, None] * shared[:, None, :]).reshape(N, 16)
+    weights = np.ones((K, N))
+    for _ in range(2):
+        w_own = own * weights[:, None, :]  # (K, 2, N)
+        G = np.empty((K, 6, 6))
+        G[:, :4, :4] = (weights @ pairs).reshape(K, 4, 4)
+        G[:, :4, 4:] = np.swapaxes(w_own @ shared, 1, 2)
+        G[:, 4:, :4] = w_own @ shared
+        G[:, 4:, 4:] = w_own @ np.swapaxes(own, 1, 2)
+        rhs = np.concatenate([weights @ (shared * values[:, None]), w_own @ values], axis=1)
+        coef = np.linalg.solve(G + 1e-12 * np.eye(6), rhs[:, :, None])[:, :, 0]
+        r2 = (coef[:, :4] @ shared.T + np.einsum("ki,kin->kn", coef[:, 4:], own) - values) ** 2
+        weights = 1.0 / (1.0 + r2 / scale2)
+    costs = np.sum(np.log1p(r2 / scale2), axis=1)
+    costs[(coef[:, 3] <= 0) | (coef[:, 4] <= 0) | ~np.isfinite(costs)] = np.inf
+    return costs
 
 
 def fit_rings(
@@ -741,10 +769,21 @@ def fit_rings(
         lower += [c[0] - s, c[1] - s, 0.5 * s, 0.0, 1.1, 0.35, -2 * np.pi]
         upper += [c[0] + s, c[1] + s, 2.0 * s, np.inf, 4.0, 1.0, 2 * np.pi]
     start = np.clip(start, np.array(lower) + 1e-9, np.array(upper) - 1e-9)
+    latest: dict[str, Array] = {}  # the Jacobian at the point last evaluated (``ring_model_and_jacobian``)
+
+    def residuals(p: Array) -> Array:
+        model, latest["jac"] = ring_model_and_jacobian(p, xs, ys, n, data.origin)
+        latest["at"] = p.copy()
+        return model - values
+
+    def jacobian(p: Array, *_) -> Array:
+        if "at" in latest and np.array_equal(p, latest.pop("at")):
+            return latest.pop("jac")  # handed over once: the solver scales it in place
+        return ring_model_jacobian(p, xs, ys, n, data.origin)
+
     try:
         fit = scipy.optimize.least_squares(
-            lambda p: ring_model(p, xs, ys, n, data.origin) - values, start, bounds=(lower, upper),
-            jac=lambda p: ring_model_jacobian(p, xs, ys, n, data.origin), loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS, tr_solver="lsmr",
+            residuals, start, bounds=(lower, upper), jac=jacobian, loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS, tr_solver="lsmr",
         )  # fmt: skip
     except (ValueError, np.linalg.LinAlgError):
         return None

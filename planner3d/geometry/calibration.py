@@ -151,6 +151,10 @@ def intensifier_from_thesis(model: ThesisRadial, radius_px: float, samples: int 
     return IntensifierDistortion(model.centre_px, radius_px, tuple(float(v) for v in k))
 
 
+#: The relative forward-difference step of ``refine_view``'s Jacobian: scipy's ``"2-point"`` (sqrt(eps)).
+FORWARD_STEP = float(np.sqrt(np.finfo(np.float64).eps))
+
+
 def refine_view(
     X_world: Array,
     x_raw: Array,
@@ -178,15 +182,37 @@ def refine_view(
         R_ = matrix_from_rotvec(params[5:8])
         return K_ @ np.hstack([R_, -(R_ @ params[8:11])[:, np.newaxis]])
 
-    def residuals(params: Array) -> Array:
-        corrected = from_homogeneous(X_h @ camera(params).T)
+    def residuals_with(params: Array, corrected: Array) -> Array:
         r = (start.distortion.to_raw_with(params[11:], corrected) - x_raw).ravel()
         if free_centre:
             r = np.concatenate([r, (params[11:13] - centre0) * prior_weight])
         return r
 
+    def residuals(params: Array) -> Array:
+        return residuals_with(params, from_homogeneous(X_h @ camera(params).T))
+
+    def jacobian(params: Array) -> Array:
+        """Forward differences with the steps of scipy's ``"2-point"`` (the same Jacobian); the 11
+        camera columns share one distortion evaluation (the points of all 11 stepped cameras
+        stacked: the model maps each point on its own)."""
+        h = FORWARD_STEP * np.where(params >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(params))
+        stepped = np.tile(params, (params.size, 1))
+        stepped[np.diag_indices(params.size)] += h
+        dx = np.diag(stepped) - params
+        corrected = from_homogeneous(X_h @ camera(params).T)
+        f0 = residuals_with(params, corrected)
+        n = 2 * len(X_h)
+        J = np.empty((f0.size, params.size))
+        moved = np.vstack([from_homogeneous(X_h @ camera(x).T) for x in stepped[:11]])
+        raw = start.distortion.to_raw_with(params[11:], moved).reshape(11, n) - x_raw.ravel()
+        J[:n, :11] = ((raw - f0[:n]) / dx[:11, None]).T
+        J[n:, :11] = 0.0  # the centre prior does not depend on the camera
+        for i in range(11, params.size):
+            J[:, i] = (residuals_with(stepped[i], corrected) - f0) / dx[i]
+        return J
+
     fit = require_converged(scipy.optimize.least_squares(
-        residuals, np.concatenate([camera0, distortion0]), loss=loss, f_scale=loss_scale_px, x_scale="jac", method="trf"
+        residuals, np.concatenate([camera0, distortion0]), jac=jacobian, loss=loss, f_scale=loss_scale_px, x_scale="jac", method="trf"
     ), "the joint refinement of the camera and distortion")
     P = normalise_projection(camera(fit.x))
     model = start.distortion.with_parameters(fit.x[11:])

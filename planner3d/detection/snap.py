@@ -573,9 +573,10 @@ def _band_terms(xs, ys, centre, inner, q, angle, ratio, blur, derivatives: bool 
     dx, dy = xs - centre[0], ys - centre[1]
     w = -s * dx + c * dy
     u, v = c * dx + s * dy, w / q
-    rho0 = np.hypot(u, v)
+    uu, vq = u * u, v / q
+    rho0 = np.sqrt(uu + v * v)
     rho = rho0 + 1e-9
-    g = np.hypot(u, v / q)
+    g = np.sqrt(uu + vq * vq)
     grad = g / rho  # |d rho / d x|: the normal distance to an ellipse is (rho - a) / grad
     clipped = grad < 1e-3
     width = np.sqrt(2.0) * blur * np.maximum(grad, 1e-3)
@@ -583,24 +584,33 @@ def _band_terms(xs, ys, centre, inner, q, angle, ratio, blur, derivatives: bool 
     band = 0.5 * (scipy.special.erfc(z1) - scipy.special.erfc(z2))
     if not derivatives:
         return band, None
-    e1, e2 = np.exp(-(z1**2)), np.exp(-(z2**2))
-    r0 = np.maximum(rho0, 1e-12)
-    g0 = np.maximum(g, 1e-12)
-    # (du, dv, dq) of [cx, cy, q, angle]
-    du = np.stack([-c * np.ones_like(u), -s * np.ones_like(u), np.zeros_like(u), w])
-    dv = np.stack([s / q * np.ones_like(u), -c / q * np.ones_like(u), -v / q, -u / q])
-    dq = np.array([0.0, 0.0, 1.0, 0.0])[:, None]
-    d_rho = (u * du + v * dv) / r0
-    d_g = (u * du + (v / q) * (dv / q - v * dq / q**2)) / g0
-    d_grad = d_g / rho - g * d_rho / rho**2
-    d_width = np.where(clipped, 0.0, np.sqrt(2.0) * blur * d_grad)
+    e1, e2 = np.exp(-(z1 * z1)), np.exp(-(z2 * z2))
+    uw = u * w
+    # d rho and d g (g = |(u, v / q)|) with respect to [cx, cy, q, angle], through (u, v, q)
+    d_rho = np.empty((4, *u.shape))
+    d_rho[0] = (s / q) * v - c * u
+    d_rho[1] = -(s * u) - (c / q) * v
+    d_rho[2] = -(v * vq)
+    d_rho[3] = uw - u * vq
+    d_rho /= np.maximum(rho0, 1e-12)
+    d_g = np.empty_like(d_rho)
+    d_g[0] = (s / q**2) * vq - c * u
+    d_g[1] = -(s * u) - (c / q**2) * vq
+    d_g[2] = -2.0 * vq * vq / q
+    d_g[3] = uw - u * vq / q**2
+    d_g /= np.maximum(g, 1e-12)
+    # the edge width sqrt(2) blur grad, grad = g / rho (constant where clipped)
+    d_width = (d_g - grad * d_rho) * (np.sqrt(2.0) * blur * ~clipped / rho)
     # d band = -(1 / sqrt(pi)) (e1 dz1 - e2 dz2), z = (rho - a) / width
-    k = -1.0 / np.sqrt(np.pi)
-    geometric = k * (e1 * (d_rho - z1 * d_width) - e2 * (d_rho - z2 * d_width)) / width  # (4, N): cx, cy, q, angle
-    d_inner = k * (e1 * (-ratio) - e2 * (-1.0)) / width
-    d_ratio = k * e1 * (-inner) / width
-    d_blur = k * (-(e1 * z1) + e2 * z2) * np.sqrt(2.0) * np.maximum(grad, 1e-3) / width
-    return band, np.column_stack([geometric[0], geometric[1], d_inner, geometric[2], geometric[3], d_ratio, d_blur])
+    k_width = (-1.0 / np.sqrt(np.pi)) / width
+    e1z1, e2z2 = e1 * z1, e2 * z2
+    geometric = k_width * ((e1 - e2) * d_rho - (e1z1 - e2z2) * d_width)  # (4, N): cx, cy, q, angle
+    out = np.empty((7, *u.shape))
+    out[0], out[1], out[3], out[4] = geometric
+    out[2] = k_width * (e2 - ratio * e1)  # inner
+    out[5] = -inner * k_width * e1  # ratio
+    out[6] = (-1.0 / np.sqrt(np.pi)) * (e2z2 - e1z1) / blur  # blur: sqrt(2) grad / width = 1 / blur
+    return band, out.T
 
 
 def ring_model_jacobian(params: Array, xs: Array, ys: Array, n_rings: int, origin: Array) -> Array:

@@ -192,9 +192,10 @@ def refine_view(
         return residuals_with(params, from_homogeneous(X_h @ camera(params).T))
 
     def jacobian(params: Array) -> Array:
-        """Forward differences with the steps of scipy's ``"2-point"`` (the same Jacobian); the 11
-        camera columns share one distortion evaluation (the points of all 11 stepped cameras
-        stacked: the model maps each point on its own)."""
+        """Forward differences with the steps of scipy's ``"2-point"`` (the same Jacobian), in two
+        evaluations of the distortion model: the points of the 11 stepped cameras stacked, and the
+        points repeated once per distortion parameter, each copy with that parameter stepped (the
+        model maps each point on its own, with its own parameters: ``DistortionModel.to_raw_with``)."""
         h = FORWARD_STEP * np.where(params >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(params))
         stepped = np.tile(params, (params.size, 1))
         stepped[np.diag_indices(params.size)] += h
@@ -207,8 +208,13 @@ def refine_view(
         raw = start.distortion.to_raw_with(params[11:], moved).reshape(11, n) - x_raw.ravel()
         J[:n, :11] = ((raw - f0[:n]) / dx[:11, None]).T
         J[n:, :11] = 0.0  # the centre prior does not depend on the camera
-        for i in range(11, params.size):
-            J[:, i] = (residuals_with(stepped[i], corrected) - f0) / dx[i]
+        k = params.size - 11  # the distortion columns: one evaluation, each point with its column's parameters
+        per_point = np.repeat(stepped[11:, 11:], len(X_h), axis=0).T
+        raw = start.distortion.to_raw_with(per_point, np.tile(corrected, (k, 1))).reshape(k, n) - x_raw.ravel()
+        J[:n, 11:] = ((raw - f0[:n]) / dx[11:, None]).T
+        if free_centre:
+            prior = (stepped[11:, 11:13] - centre0) * prior_weight  # (k, 2)
+            J[n:, 11:] = ((prior - f0[n:]) / dx[11:, None]).T
         return J
 
     fit = require_converged(scipy.optimize.least_squares(

@@ -141,8 +141,21 @@ def matrix_from_rotvec(rotvec: npt.ArrayLike) -> Array:
 
     Returns:
         shape (3, 3); the identity for the zero vector.
+
+    R = I + (sin t / t) K + ((1 - cos t) / t^2) K^2, K the cross-product matrix of the vector, t its
+    length; below t = 1e-4 both coefficients from their Taylor series (exact to rounding there).
+    (Written out: scipy's ``Rotation.from_rotvec`` costs ~0.2 ms a call, and the calibration's
+    refinement calls it thousands of times.)
     """
-    return Rotation.from_rotvec(np.asarray(rotvec, dtype=np.float64)).as_matrix()
+    r = np.asarray(rotvec, dtype=np.float64).reshape(3)
+    t2 = float(r @ r)
+    if t2 < 1e-8:
+        a, b = 1.0 - t2 / 6.0 + t2 * t2 / 120.0, 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+    else:
+        t = np.sqrt(t2)
+        a, b = np.sin(t) / t, (1.0 - np.cos(t)) / t2
+    K = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    return np.eye(3) + a * K + b * (K @ K)
 
 
 def rotvec_from_matrix(R: npt.ArrayLike) -> Array:

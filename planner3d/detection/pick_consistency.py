@@ -76,9 +76,10 @@ def pick_image_problems(
     return problems + swapped_target_images(candidates, views, markers)
 
 
-def labelling_rms(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet) -> float:
+def labelling_rms(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet, good_enough_mm: float = -np.inf) -> float:
     """The best rigid-fit RMS (mm) of the markers found in both images, all of them or any three
-    (one is often hidden behind the yoke in one view); inf when none fit."""
+    (one is often hidden behind the yoke in one view); inf when none fit. The search stops at the
+    first labelling with an RMS of at most ``good_enough_mm`` (its RMS is returned)."""
     best = float("inf")
     for keep in [list(range(len(markers)))] + [list(k) for k in itertools.combinations(range(len(markers)), len(markers) - 1)]:
         ids, groups = tuple(markers.ids[k] for k in keep), tuple(markers.groups[k] for k in keep)
@@ -87,15 +88,23 @@ def labelling_rms(candidates: dict[str, Array], views: dict[str, ViewCalibration
             best = min(best, label_wrist_markers(candidates, views, subset).rms_mm)
         except PlannerError:
             continue
+        if best <= good_enough_mm:
+            break
     return best
 
 
 def swapped_target_images(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet) -> list[str]:
-    """A reason when the wrist markers of the two target images fit the views exchanged, not as recorded."""
+    """A reason when the wrist markers of the two target images fit the views exchanged, not as recorded.
+
+    The exchanged labelling is tried first: when it fails (the usual case) the recorded one is not
+    needed, and the recorded one's search stops as soon as it is within the margin of the exchanged.
+    """
     a, b = list(views)
-    recorded = labelling_rms(candidates, views, markers)
     exchanged = labelling_rms({a: candidates[b], b: candidates[a]}, views, markers)
-    if np.isfinite(exchanged) and exchanged + SWAP_MARGIN_MM < recorded:
+    if not np.isfinite(exchanged):
+        return []
+    recorded = labelling_rms(candidates, views, markers, good_enough_mm=exchanged + SWAP_MARGIN_MM)
+    if exchanged + SWAP_MARGIN_MM < recorded:
         as_recorded = f"{recorded:.2f} mm" if np.isfinite(recorded) else "no fit"
         return [
             f"the target images of views {a} and {b} look swapped: their wrist markers fit the marker file with the views exchanged "

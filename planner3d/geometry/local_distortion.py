@@ -38,15 +38,15 @@ SMOOTHING_GRID = tuple(float(v) for v in np.logspace(-5.0, 1.0, 25))
 LOO_TOLERANCE = 1.02
 
 
-def tps_kernel(r: Array) -> Array:
-    """phi(r) = r^2 ln r (0 at r = 0); shape as r."""
-    return np.where(r > 0, r**2 * np.log(np.maximum(r, 1e-300)), 0.0)
+def tps_kernel(r2: Array) -> Array:
+    """phi = r^2 ln r = r^2 ln(r^2) / 2 (0 at r = 0) of squared distances r2; shape as r2."""
+    return np.where(r2 > 0, 0.5 * r2 * np.log(np.maximum(r2, 1e-300)), 0.0)
 
 
 def _basis(u: Array, control: Array) -> tuple[Array, Array]:
     """Kernel (M, N) and affine (M, 3) design matrices of points u (M, 2) for control points (N, 2)."""
-    K = tps_kernel(np.linalg.norm(u[:, None, :] - control[None, :, :], axis=-1))
-    return K, np.column_stack([np.ones(len(u)), u])
+    dx, dy = u[:, None, 0] - control[None, :, 0], u[:, None, 1] - control[None, :, 1]
+    return tps_kernel(dx * dx + dy * dy), np.column_stack([np.ones(len(u)), u])
 
 
 def smoothing_spline(u: Array, y: Array, smoothing: float) -> tuple[Array, Array, Array]:

@@ -38,7 +38,6 @@ Printed:
 
 from __future__ import annotations
 
-import inspect
 import math
 import os
 import tempfile
@@ -79,7 +78,7 @@ from planner3d.simulate.theatre import (
 )
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
-from planner3d.workflow.plan import REGISTRATIONS, Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
+from planner3d.workflow.plan import DEFAULT_REGISTRATION, REGISTRATIONS, Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
 from planner3d.workflow.verify import parse_verify, second_round_advice, verify_case
 
 Array = npt.NDArray[np.float64]
@@ -612,7 +611,7 @@ def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
 
 
 def print_registrations(outcomes: list[Outcome], n_seeds: int) -> None:
-    print(f"\nWrist registration variants, snap off, {n_seeds} session(s): target miss (mm)   (default {default_registration()!r})")
+    print(f"\nWrist registration variants, snap off, {n_seeds} session(s): target miss (mm)   (default {DEFAULT_REGISTRATION!r})")
     print(f"  {'registration':16s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   10-bit success by washer")
     for registration in REGISTRATION_VARIANTS:
         cells, by = [], ""
@@ -673,11 +672,6 @@ def print_verify(verifications: list[VerifyOutcome]) -> None:
           f"(max {chosen.max():.3f})")  # fmt: skip
 
 
-def default_registration() -> str:
-    """The wrist registration ``plan_from_picks`` uses by default."""
-    return inspect.signature(plan_from_picks).parameters["registration"].default
-
-
 def _workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
@@ -701,7 +695,7 @@ def run(quick: bool = False, case_path: str | None = None, sessions: int | None 
     source = f"bundled cases in {folder}" if bundled else f"the library's campaign simulated afresh (seed {LIBRARY_SEED}; no bundled cases in {folder})"
     print(f"Accuracy on the simulated theatre (thesis Chapter 7): tables from {source}")
     print("Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by the LCD (10-bit unless said).")
-    print(f"Registration: the planner's default ({default_registration()!r}) unless a row says 'rigid' (the plain marker fit).")
+    print(f"Registration: the planner's default ({DEFAULT_REGISTRATION!r}) unless a row says 'rigid' (the plain marker fit).")
     for key, (title, _) in TABLE_CASES.items():
         print_table(key, title, tables.get(key))
     outcomes = [o for g in batch for o in g.outcomes]

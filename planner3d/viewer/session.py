@@ -160,6 +160,7 @@ class PlanningSession:
         self.marker_candidates: dict[str, Array] = {}
         self.target_views: TargetViews | None = None
         self._target_views_key: tuple | None = None
+        self._target_views_for: tuple[int, int] | None = None  # (pick session, calibration) the key was made for
         self.plan: Plan | None = None
         self.plan_error = ""
         self.theta_imaging = np.array(case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(N_JOINTS), dtype=np.float64)
@@ -293,7 +294,7 @@ class PlanningSession:
                 other = self.picks.other(views[0])
                 hint = ""
                 if self.picks.get(other, kind) is not None:
-                    hint = " on its epipolar curve" + (f" ({self.target_views.describe()})" if self.target_views is not None else "")
+                    hint = " on its epipolar curve" + (f", {self.target_views.describe()}" if self.target_views is not None else "")
                 return f"Click the **{kind}** in the **{views[0]}** image{hint}. Still to pick: {', '.join(missing)}."
             return f"Choose a point to pick. Still to pick: {', '.join(missing)}."
         verdict = self.verdict()
@@ -634,18 +635,21 @@ class PlanningSession:
         """The curves and the curve snap follow the target images' geometry (``workflow.target_views``)
         once the four wrist markers are picked in both images; moved curve snaps are checked again."""
         picks = self.picks
-        markers = {n: {m: picks.get(n, m).point_px for m in self.markers.ids if picks.get(n, m) is not None} for n in self.names}
+        # the markers as clicked or feature-snapped, never as curve-snapped: a curve snap follows
+        # these views, and the views must not follow it
+        markers = {n: {m: picks.get(n, m).before_curve_px for m in self.markers.ids if picks.get(n, m) is not None} for n in self.names}
         key = (tuple((n, m, tuple(p)) for n in self.names for m, p in markers[n].items()), tuple(self.theta_imaging))
-        if key == self._target_views_key:
+        if key == self._target_views_key and self._target_views_for == (id(picks), id(self.calibration)):
             return
-        self._target_views_key = key
-        self.target_views = None
+        found = None
         if all(len(markers[n]) == len(self.markers.ids) for n in self.names):
             try:
-                self.target_views = target_views(self.calibration.views, markers, self.markers, self.theta_imaging, self.arm)
-            except PlannerError:
-                self.target_views = None  # the plan says what is wrong with the markers; the curves stay the calibration's
-        if picks.set_curve_views(None if self.target_views is None else self.target_views.views):
+                found = target_views(self.calibration.views, markers, self.markers, self.theta_imaging, self.arm)
+            except (PlannerError, ValueError, np.linalg.LinAlgError):
+                found = None  # the plan says what is wrong with the markers; the curves stay the calibration's
+        self.target_views = found
+        self._target_views_key, self._target_views_for = key, (id(picks), id(self.calibration))
+        if picks.set_curve_views(None if found is None else found.views):
             for p in picks.picks():
                 if p.curve_px is not None:
                     self._check_moved(p.view, p.kind)

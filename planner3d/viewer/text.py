@@ -54,8 +54,8 @@ def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str
         text += "**reachable**"
     text += f"\n\nInsertion depth **{plan.insertion_depth_mm:.1f} mm** · wrist markers {plan.marker_reprojection_px:.2f} px from their picks (rms)"
     spread = plan.readout_spread
-    text += (f"\n\nExpected from the LCD's resolution alone: {spread.target_median_mm:.1f} mm at the target "
-             f"(95 %: {spread.target_p95_mm:.1f} mm)")  # fmt: skip
+    text += (f"\n\nMiss from the LCD's resolution alone (perfect images): median {spread.target_median_mm:.1f} mm at the target, "
+             f"95 % under {spread.target_p95_mm:.1f} mm")  # fmt: skip
     return text
 
 

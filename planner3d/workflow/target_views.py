@@ -6,10 +6,17 @@ refined registration (``targeting.view_refinement``: view 2's small rigid correc
 with the wrist pose, from the markers, the entry and the target). The picking workspace needs
 the correction earlier: the epipolar curve it draws for the entry and the target, and the curve
 snap, must be those of the images the surgeon picks in, not of the calibration images. On the
-bundled cases the calibration-time curve passes a median 1.7 px (up to 8.4 px) from the true
-corresponding point; the curve of the corrected views 0.6 px (up to 2.3 px). So once the four
-markers are picked in both images, the correction is estimated from them alone, with the plan's
-weighting, and the second view moved by it.
+bundled cases the calibration-time curve passes a median 1.7 px (p95 7.8, up to 8.4 px) from the
+true corresponding point; the curve of the corrected views 0.6 px (p95 1.9, up to 2.3 px). So once
+the four markers are picked in both images, the correction is estimated from them alone, with the
+plan's weighting, and the second view moved by it.
+
+Four markers a few centimetres apart determine the correction only roughly: where the
+re-positioning is small it can make the curve worse (3 of the 16 bundled cases: rep1-run1, the
+viewer's default case, 0.04 -> 2.0 px; phantom2-calyx3 0.2 -> 1.2; rep1-run3 0.5 -> 1.1). A
+significance gate on the markers' epipolar residuals does not help (rep1-run1's markers are
+1.5 px off under the calibrated views). The plan itself re-estimates the correction with the
+entry and the target too.
 """
 
 from __future__ import annotations
@@ -52,8 +59,8 @@ class TargetViews:
 
     def describe(self) -> str:
         """One line for the user."""
-        return (f"epipolar curves follow the C-arm's re-positioning seen at the wrist markers "
-                f"({self.moved_view} moved {self.rotation_deg:.2f}°, {self.translation_mm:.1f} mm)")  # fmt: skip
+        return (f"corrected for the C-arm's re-positioning seen at the wrist markers "
+                f"(view {self.moved_view}: {self.rotation_deg:.2f}°, {self.translation_mm:.1f} mm)")  # fmt: skip
 
 
 def target_views(
@@ -62,7 +69,7 @@ def target_views(
     markers: MarkerSet,
     theta_imaging_deg: npt.ArrayLike,
     arm: ArmDescription,
-    weighting: str = DEFAULT_REGISTRATION,
+    weighting: str | None = None,
 ) -> TargetViews:
     """View 2's re-positioning from the four wrist markers picked in both target images (module docstring).
 
@@ -72,13 +79,16 @@ def target_views(
         markers: the marker file.
         theta_imaging_deg: (5,) the imaging-time angles (they tell near-symmetric labellings apart, as in the plan).
         arm: the arm description.
-        weighting: a name of ``targeting.view_refinement.WEIGHTINGS``.
+        weighting: a name of ``targeting.view_refinement.WEIGHTINGS``; None: the plan's default
+            registration if it is one of them, else ``"refined"``.
 
     Raises:
         PlannerError: a view or a marker missing, or an unknown weighting.
     """
     if len(views) != 2:
         raise PlannerError(f"two calibrated views are needed, got {list(views)}")
+    if weighting is None:
+        weighting = DEFAULT_REGISTRATION if DEFAULT_REGISTRATION in WEIGHTINGS else "refined"
     if weighting not in WEIGHTINGS:
         raise PlannerError(f"unknown weighting {weighting!r} (expected one of {', '.join(WEIGHTINGS)})")
     (n1, v1), (n2, v2) = views.items()

@@ -237,6 +237,9 @@ def second_round_advice(verification: "Verification") -> tuple[bool, str]:
     v = verification
     if v.second_round is None:
         return False, "no second round: pick the entry and the target in the verify images to have one"
+    if not v.second_round.reachable or v.second_round.flags:
+        why = "; ".join(v.second_round.reasons if not v.second_round.reachable else v.second_round.flags)
+        return False, f"the second round's plan is {'not reachable' if not v.second_round.reachable else 'flagged'} ({why}): check it before setting it"
     predicted = v.miss_target_repicked_mm
     floor = v.second_round.readout_spread.target_median_mm
     if predicted > ADVISE_RATIO * floor:

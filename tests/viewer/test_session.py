@@ -218,5 +218,13 @@ def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder
     moved = s.picks.curve_views
     line = epipolar_line_of_pick(moved[first], moved[second], s.picks.get(first, "entry").point_px)
     assert abs(line_distance(line[None], moved[second].distortion.to_corrected(pick.point_px[None]))[0]) < 1e-6  # on the corrected curve
+    # with the feature snap off the markers are curve-snapped too: re-planning must not feed the
+    # curve-snapped markers back into the correction (the plan would drift with every re-plan)
+    s.set_snaps(curve=True, feature=False)
+    views, display = s.target_views, s.plan.joint_angles_display.copy()
+    for _ in range(3):
+        s.set_joint_angles(list(s.theta_imaging))  # re-plans, nothing changed
+        assert s.target_views is views
+        np.testing.assert_array_equal(s.plan.joint_angles_display, display)
     s.remove("M2")
     assert s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]  # back to the calibration's curves

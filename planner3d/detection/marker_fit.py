@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 import scipy.optimize
+import scipy.special
 from scipy.special import ndtr
 
 from planner3d.detection.spheres import window
@@ -26,8 +27,11 @@ Array = npt.NDArray[np.float64]
 
 #: The fit window's half-size beyond the profile radius, px.
 WINDOW_MARGIN_PX = 6.0
-#: Edge orientations tried when an edge is added (starting one radius off the centre, on that side).
-EDGE_ORIENTATIONS = 8
+#: Edge orientations and offsets from the centre (in profile radii) scanned when an edge is added.
+EDGE_ORIENTATIONS = 16
+EDGE_OFFSETS = np.array([0.0, 0.5, 1.0, 1.5])
+#: The best this many of the scan are fitted in full.
+EDGE_STARTS = 2
 #: At most this many edges in the background model.
 MAX_EDGES = 2
 #: A measured marker's peak must exceed the fit's RMS residual this many times.
@@ -70,6 +74,41 @@ def marker_model(params: Array, gx: Array, gy: Array, shape: MarkerShape) -> Arr
         along = -s * dx + c * dy
         model = model + height * ndtr((c * dx + s * dy - offset + 0.5 * curvature * along**2) / shape.blur_px)
     return model
+
+
+def marker_jacobian(params: Array, gx: Array, gy: Array, shape: MarkerShape) -> Array:
+    """The derivatives (N, 6 + 4 E) of ``marker_model`` with respect to its parameters (same order).
+
+    The chord profile's derivative is -sigmoid(z) / (2 P) per unit of d^2 (z = (R^2 - d^2) / (2 R s)),
+    a step's is its Gaussian density over the blur, along its curved normal coordinate.
+    """
+    cx, cy, amplitude, b0, bx, by = params[:6]
+    dx, dy = gx - cx, gy - cy
+    R, s = shape.radius_px, shape.blur_px
+    scale = 2.0 * R * s
+    z = (R**2 - dx**2 - dy**2) / scale
+    profile = np.sqrt(scale * np.logaddexp(0.0, z))
+    slope = scipy.special.expit(z) / np.maximum(profile, 1e-12)  # -d profile / d(d^2), times 2
+    J = np.empty((gx.size, params.size))
+    J[:, 0] = amplitude * slope * dx - bx
+    J[:, 1] = amplitude * slope * dy - by
+    J[:, 2] = profile
+    J[:, 3] = 1.0
+    J[:, 4] = dx
+    J[:, 5] = dy
+    for k, (height, angle, offset, curvature) in enumerate(np.reshape(params[6:], (-1, 4))):
+        c, sn = np.cos(angle), np.sin(angle)
+        normal, along = c * dx + sn * dy, -sn * dx + c * dy
+        u = (normal - offset + 0.5 * curvature * along**2) / s
+        density = height * np.exp(-0.5 * u**2) / (np.sqrt(2.0 * np.pi) * s)
+        J[:, 0] += density * (-c + curvature * along * sn)
+        J[:, 1] += density * (-sn - curvature * along * c)
+        j = 6 + 4 * k
+        J[:, j] = ndtr(u)
+        J[:, j + 1] = density * along * (1.0 - curvature * normal)
+        J[:, j + 2] = -density
+        J[:, j + 3] = density * 0.5 * along**2
+    return J
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,6 +163,42 @@ def fit_marker_shape(attenuation: Array, centres_px: Array, radius_guess_px: flo
     return MarkerShape(float(np.median(radii)), float(np.median(blurs)))
 
 
+def edge_starts(residual: Array, jacobian: Array, centre: Array, gx: Array, gy: Array, shape: MarkerShape, n_edges: int) -> list[Array]:
+    """Starts (n_edges x (height, angle, offset, 0)) of the ``EDGE_STARTS`` sets of ``n_edges``
+    straight blurred steps (1 or 2) that best explain a fit's residual, by linear least squares.
+
+    The steps scanned are ``EDGE_ORIENTATIONS`` orientations at offsets ``EDGE_OFFSETS`` profile
+    radii from ``centre``; each is first made orthogonal to the fit's own Jacobian (N, P), so a
+    step is scored by what the marker and its plane cannot explain. Two steps are scored
+    jointly: a ring or a link seen as a band is two edges of opposite sign, neither of which
+    alone explains it.
+
+    Args:
+        residual: (N,) data - model of the fit so far.  jacobian: its (N, P) Jacobian.
+        centre: (2,) the fit's centre.  gx, gy: (N,) pixels.  shape: the profile.
+    """
+    dx, dy = gx - centre[0], gy - centre[1]
+    angles, offsets = np.meshgrid(np.linspace(0.0, 2 * np.pi, EDGE_ORIENTATIONS, endpoint=False), EDGE_OFFSETS * shape.radius_px)
+    angles, offsets = angles.ravel(), offsets.ravel()
+    normal = np.cos(angles)[:, None] * dx + np.sin(angles)[:, None] * dy
+    columns = ndtr((normal - offsets[:, None]) / shape.blur_px).T  # (N, S)
+    q, _ = np.linalg.qr(jacobian)
+    columns = columns - q @ (q.T @ columns)
+    gram, along = columns.T @ columns, columns.T @ residual
+    diagonal = np.maximum(np.diag(gram), 1e-12)
+    if n_edges == 1:
+        score, heights = along**2 / diagonal, along / diagonal
+        best = np.argsort(-score)[:EDGE_STARTS]
+        return [np.array([heights[k], angles[k], offsets[k], 0.0]) for k in best]
+    i, j = np.triu_indices(len(angles), 1)
+    det = np.maximum(diagonal[i] * diagonal[j] - gram[i, j] ** 2, 1e-12)
+    hi = (diagonal[j] * along[i] - gram[i, j] * along[j]) / det
+    hj = (diagonal[i] * along[j] - gram[i, j] * along[i]) / det
+    score = hi * along[i] + hj * along[j]
+    best = np.argsort(-score)[:EDGE_STARTS]
+    return [np.array([hi[k], angles[i[k]], offsets[i[k]], 0.0, hj[k], angles[j[k]], offsets[j[k]], 0.0]) for k in best]
+
+
 def measure_marker(attenuation: Array, predicted_px: npt.ArrayLike, shape: MarkerShape, search_px: float) -> MarkerFit | None:
     """The marker near ``predicted_px``: the model fit with the fewest edges that explains the
     window (Bayesian information criterion), edges added one at a time.
@@ -144,20 +219,18 @@ def measure_marker(attenuation: Array, predicted_px: npt.ArrayLike, shape: Marke
         return None
     outside = d2 >= (shape.radius_px + 2.0) ** 2
     background = float(np.median(v[outside])) if outside.any() else 0.0
-    step = float(np.ptp(v[outside])) if outside.any() else 0.0
 
     def solve(start: Array) -> tuple[float, Array, Array]:
-        fit = scipy.optimize.least_squares(lambda q: marker_model(q, gx, gy, shape) - v, start, method="lm", max_nfev=100 * (start.size + 1))
+        fit = scipy.optimize.least_squares(lambda q: marker_model(q, gx, gy, shape) - v, start, jac=lambda q: marker_jacobian(q, gx, gy, shape),
+                                           method="lm", max_nfev=100 * (start.size + 1))  # fmt: skip
         return _bic(fit.fun, start.size), fit.x, fit.fun
 
-    best = solve(np.array([p[0], p[1], max(v.max() - background, 1e-3) / shape.radius_px, background, 0.0, 0.0]))
-    for _ in range(MAX_EDGES):
-        tries = [solve(np.concatenate([best[1], [0.5 * step, angle, shape.radius_px, 0.0]]))
-                 for angle in np.linspace(0.0, 2 * np.pi, EDGE_ORIENTATIONS, endpoint=False)]  # fmt: skip
-        tries = [t for t in tries if np.hypot(*(t[1][:2] - p)) <= search_px]
-        if not tries or min(t[0] for t in tries) >= best[0]:
-            break
-        best = min(tries, key=lambda t: t[0])
+    plain = solve(np.array([p[0], p[1], max(v.max() - background, 1e-3) / shape.radius_px, background, 0.0, 0.0]))
+    jacobian = marker_jacobian(plain[1], gx, gy, shape)
+    tries = [plain] + [solve(np.concatenate([plain[1], edges]))
+                       for n_edges in range(1, MAX_EDGES + 1) for edges in edge_starts(-plain[2], jacobian, plain[1][:2], gx, gy, shape, n_edges)]  # fmt: skip
+    tries = [t for t in tries if np.hypot(*(t[1][:2] - p)) <= search_px] or [plain]
+    best = min(tries, key=lambda t: t[0])
     _, x, residual = best
     rms = float(np.sqrt(np.mean(residual**2))) + 1e-12
     contrast = float(x[2] * shape.radius_px / rms)

@@ -78,7 +78,7 @@ from planner3d.simulate.theatre import (
     targeting,
 )
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
-from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
+from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, expected_radius_px
 from planner3d.workflow.plan import REGISTRATIONS, Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
 from planner3d.workflow.verify import parse_verify, verify_case
 
@@ -293,7 +293,8 @@ def zero_for_bits(zero_10bit_deg: Array, adc_bits: int) -> Array:
 def recorded_picks(case: RecordedCase, images: dict, candidates: dict, markers: MarkerSet, snap: bool, selections=None) -> dict[str, Picks]:
     """The case's recorded (or the given) selections refined as ``plan_case`` does."""
     selections = selections if selections is not None else case.selections
-    return {n: refine_picks(images[n], selections[n], markers, candidates[n], snap) for n in images}
+    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    return {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius) for n in images}
 
 
 @dataclass(frozen=True)

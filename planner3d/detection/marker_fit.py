@@ -1,14 +1,16 @@
-"""One wrist marker measured where it must be, by a model fit (beyond the thesis).
+"""A wrist marker measured by a model fit (beyond the thesis).
 
 The general sphere detector (``detection.spheres``) finds a marker as a round blob on a smooth
-local background; a marker lying on the edge of a washer ring, a yoke or a calyx is not one, and
-it is missed or its centroid is pulled by the edge. When the marker file's geometry says where
-a marker must be (``detection.wrist_markers``), it is measured there by least squares on the
-attenuation image (``spheres.attenuation_image``): a sphere's chord profile, its rim softened by
-the imaging blur, on a plane background plus up to two blurred, curved steps (the edges of the
-structures it lies on). The profile's radius and blur are the image's own, taken from the
-markers found in the same image (``fit_marker_shape``), so only the centre, the amplitude and the
-background are fitted at the missing one.
+local background; a marker lying over the edge of a washer ring, the yoke it is set in, a link or
+a calyx is not one: it is missed, or its centroid is pulled towards the structure by up to a few
+px. Each marker is measured here by least squares on the attenuation image
+(``spheres.attenuation_image``, where structures crossed by one ray add up): a sphere's chord
+profile, its rim softened by the imaging blur, on a plane background plus two blurred, curved
+steps (the edges of the structures under it), so the structure is modelled rather than averaged
+into the centre. The profile's radius and blur are the image's own, taken from the markers found
+in the same image (``fit_marker_shape``), so only the centre, the amplitude and the background
+are fitted at each marker. It measures every detected marker (``wrist_markers.marker_candidates``)
+and one the detector missed where the other three put it (``wrist_markers.recover_marker``).
 """
 
 from __future__ import annotations
@@ -25,15 +27,18 @@ from planner3d.detection.spheres import window
 
 Array = npt.NDArray[np.float64]
 
-#: The fit window's half-size beyond the profile radius, px.
-WINDOW_MARGIN_PX = 6.0
-#: Edge orientations and offsets from the centre (in profile radii) scanned when an edge is added.
+#: The fit window's half-size beyond the profile radius, px (the background's structure farther
+#: out tells little about the centre and needs more model).
+WINDOW_MARGIN_PX = 4.0
+#: Edge orientations and offsets from the centre (in profile radii) scanned for the two edges' start.
 EDGE_ORIENTATIONS = 16
 EDGE_OFFSETS = np.array([0.0, 0.5, 1.0, 1.5])
-#: The best this many of the scan are fitted in full.
+#: The best this many pairs of the scan are fitted in full.
 EDGE_STARTS = 2
-#: At most this many edges in the background model.
-MAX_EDGES = 2
+#: Model evaluations allowed per fit (one converges in 10-30).
+MAX_EVALUATIONS = 60
+#: A fit whose centre lies farther than this from the window's centre is repeated about it, px.
+RECENTRE_PX = 1.0
 #: A measured marker's peak must exceed the fit's RMS residual this many times.
 MIN_CONTRAST = 5.0
 #: The blur (soft rim) is never taken below this, px.
@@ -163,19 +168,19 @@ def fit_marker_shape(attenuation: Array, centres_px: Array, radius_guess_px: flo
     return MarkerShape(float(np.median(radii)), float(np.median(blurs)))
 
 
-def edge_starts(residual: Array, jacobian: Array, centre: Array, gx: Array, gy: Array, shape: MarkerShape, n_edges: int) -> list[Array]:
-    """Starts (n_edges x (height, angle, offset, 0)) of the ``EDGE_STARTS`` sets of ``n_edges``
-    straight blurred steps (1 or 2) that best explain a fit's residual, by linear least squares.
+def edge_starts(residual: Array, jacobian: Array, centre: Array, gx: Array, gy: Array, shape: MarkerShape) -> list[Array]:
+    """Starts (height, angle, offset, 0) * 2 of the ``EDGE_STARTS`` pairs of straight blurred
+    steps that best explain a fit's residual together, by linear least squares.
 
     The steps scanned are ``EDGE_ORIENTATIONS`` orientations at offsets ``EDGE_OFFSETS`` profile
-    radii from ``centre``; each is first made orthogonal to the fit's own Jacobian (N, P), so a
-    step is scored by what the marker and its plane cannot explain. Two steps are scored
-    jointly: a ring or a link seen as a band is two edges of opposite sign, neither of which
-    alone explains it.
+    radii from ``centre``; each is first made orthogonal to the fit's own Jacobian, so a step is
+    scored by what the marker and its plane cannot explain. The two are scored jointly: a washer
+    ring, a link or the yoke seen across the marker is a band, two edges of opposite sign, neither
+    of which alone explains it.
 
     Args:
-        residual: (N,) data - model of the fit so far.  jacobian: its (N, P) Jacobian.
-        centre: (2,) the fit's centre.  gx, gy: (N,) pixels.  shape: the profile.
+        residual: (N,) data - model of the plain fit.  jacobian: its (N, P) Jacobian.
+        centre: (2,) its centre.  gx, gy: (N,) pixels.  shape: the profile.
     """
     dx, dy = gx - centre[0], gy - centre[1]
     angles, offsets = np.meshgrid(np.linspace(0.0, 2 * np.pi, EDGE_ORIENTATIONS, endpoint=False), EDGE_OFFSETS * shape.radius_px)
@@ -186,22 +191,19 @@ def edge_starts(residual: Array, jacobian: Array, centre: Array, gx: Array, gy: 
     columns = columns - q @ (q.T @ columns)
     gram, along = columns.T @ columns, columns.T @ residual
     diagonal = np.maximum(np.diag(gram), 1e-12)
-    if n_edges == 1:
-        score, heights = along**2 / diagonal, along / diagonal
-        best = np.argsort(-score)[:EDGE_STARTS]
-        return [np.array([heights[k], angles[k], offsets[k], 0.0]) for k in best]
     i, j = np.triu_indices(len(angles), 1)
     det = np.maximum(diagonal[i] * diagonal[j] - gram[i, j] ** 2, 1e-12)
     hi = (diagonal[j] * along[i] - gram[i, j] * along[j]) / det
     hj = (diagonal[i] * along[j] - gram[i, j] * along[i]) / det
-    score = hi * along[i] + hj * along[j]
-    best = np.argsort(-score)[:EDGE_STARTS]
+    best = np.argsort(-(hi * along[i] + hj * along[j]))[:EDGE_STARTS]  # the drop in the residual's sum of squares
     return [np.array([hi[k], angles[i[k]], offsets[i[k]], 0.0, hj[k], angles[j[k]], offsets[j[k]], 0.0]) for k in best]
 
 
 def measure_marker(attenuation: Array, predicted_px: npt.ArrayLike, shape: MarkerShape, search_px: float) -> MarkerFit | None:
-    """The marker near ``predicted_px``: the model fit with the fewest edges that explains the
-    window (Bayesian information criterion), edges added one at a time.
+    """The marker near ``predicted_px``: the marker on a plane, or on a plane and two curved
+    edges (started from ``edge_starts``), whichever explains the window better by the Bayesian
+    information criterion; measured again in a window about the first centre when that lies more
+    than ``RECENTRE_PX`` from the prediction (the window is then centred on the marker).
 
     Args:
         attenuation: (H, W) attenuation image.
@@ -214,7 +216,18 @@ def measure_marker(attenuation: Array, predicted_px: npt.ArrayLike, shape: Marke
         radius, the amplitude is not positive, or the marker does not stand out of the residual).
     """
     p = np.asarray(predicted_px, dtype=np.float64)
-    gx, gy, v, d2 = _disc(attenuation, p, shape.radius_px + WINDOW_MARGIN_PX)
+    fit = _fit_window(attenuation, p, shape)
+    if fit is not None and np.hypot(*(fit.centre_px - p)) > RECENTRE_PX:
+        fit = _fit_window(attenuation, fit.centre_px, shape)
+    if fit is None or np.hypot(*(fit.centre_px - p)) > search_px or fit.contrast < MIN_CONTRAST:
+        return None
+    return fit
+
+
+def _fit_window(attenuation: Array, centre: Array, shape: MarkerShape) -> MarkerFit | None:
+    """``measure_marker``'s fit in the window about ``centre``; None if the window is too small
+    or the amplitude not positive."""
+    gx, gy, v, d2 = _disc(attenuation, centre, shape.radius_px + WINDOW_MARGIN_PX)
     if v.size < 20:
         return None
     outside = d2 >= (shape.radius_px + 2.0) ** 2
@@ -222,18 +235,15 @@ def measure_marker(attenuation: Array, predicted_px: npt.ArrayLike, shape: Marke
 
     def solve(start: Array) -> tuple[float, Array, Array]:
         fit = scipy.optimize.least_squares(lambda q: marker_model(q, gx, gy, shape) - v, start, jac=lambda q: marker_jacobian(q, gx, gy, shape),
-                                           method="lm", max_nfev=100 * (start.size + 1))  # fmt: skip
+                                           method="lm", max_nfev=MAX_EVALUATIONS)  # fmt: skip
         return _bic(fit.fun, start.size), fit.x, fit.fun
 
-    plain = solve(np.array([p[0], p[1], max(v.max() - background, 1e-3) / shape.radius_px, background, 0.0, 0.0]))
+    plain = solve(np.array([centre[0], centre[1], max(v.max() - background, 1e-3) / shape.radius_px, background, 0.0, 0.0]))
     jacobian = marker_jacobian(plain[1], gx, gy, shape)
-    tries = [plain] + [solve(np.concatenate([plain[1], edges]))
-                       for n_edges in range(1, MAX_EDGES + 1) for edges in edge_starts(-plain[2], jacobian, plain[1][:2], gx, gy, shape, n_edges)]  # fmt: skip
-    tries = [t for t in tries if np.hypot(*(t[1][:2] - p)) <= search_px] or [plain]
-    best = min(tries, key=lambda t: t[0])
-    _, x, residual = best
-    rms = float(np.sqrt(np.mean(residual**2))) + 1e-12
-    contrast = float(x[2] * shape.radius_px / rms)
-    if np.hypot(*(x[:2] - p)) > search_px or x[2] <= 0 or contrast < MIN_CONTRAST:
+    tries = [plain] + [solve(np.concatenate([plain[1], edges])) for edges in edge_starts(-plain[2], jacobian, plain[1][:2], gx, gy, shape)]
+    tries = [t for t in tries if np.hypot(*(t[1][:2] - centre)) <= shape.radius_px] or [plain]
+    _, x, residual = min(tries, key=lambda t: t[0])
+    if x[2] <= 0:
         return None
-    return MarkerFit(x[:2].copy(), (x.size - 6) // 4, contrast)
+    rms = float(np.sqrt(np.mean(residual**2))) + 1e-12
+    return MarkerFit(x[:2].copy(), (x.size - 6) // 4, float(x[2] * shape.radius_px / rms))

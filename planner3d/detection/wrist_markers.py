@@ -44,14 +44,57 @@ ACCEPT_RMS_MM = 1.0
 RECOVERY_GATE_PX = 4.0
 #: A recovered marker is measured within this distance of where the other three put it, px.
 RECOVERY_SEARCH_PX = 6.0
+#: The model fit may move a detected marker centre this far, px (the detector's worst pull, on a
+#: washer ring's edge, is under 4 px).
+REFINE_SEARCH_PX = 5.0
 #: Scales of a labelling's cost: the rigid fit's RMS, mm, and the arm base's tilt, degrees.
 RMS_SCALE_MM = 0.25
 TILT_SCALE_DEG = 5.0
 
 
 def marker_candidates(image: np.ndarray, circle: ViewingCircle, radius_range_px: tuple[float, float]) -> Array:
-    """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image."""
-    return detect_spheres(image, circle, radius_range_px).centres_px
+    """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image: found
+    by the sphere detector, each measured by the model fit (``refine_marker_centres``)."""
+    detections = detect_spheres(image, circle, radius_range_px)
+    if len(detections) == 0:
+        return detections.centres_px
+    attenuation = attenuation_image(image, radius_range_px[1])
+    return refine_marker_centres(attenuation, detections.centres_px, detections.merged, radius_range_px)
+
+
+def refine_marker_centres(attenuation: Array, centres_px: Array, merged: npt.NDArray[np.bool_], radius_range_px: tuple[float, float]) -> Array:
+    """The detector's marker centres (K, 2) re-measured by the model fit (``marker_fit``).
+
+    The detector's centroid is taken against an annulus plane: a marker over a washer ring, a
+    link's or the yoke's edge is pulled towards the structure, by up to a few px. The model fit
+    explains the window as the marker's chord profile (the image's own radius and blur,
+    ``fit_marker_shape``) on a plane and up to two blurred curved steps, so the structure under it
+    is modelled, not averaged in. A blob split from a touching pair (``merged`` (K,)) keeps the
+    pair's joint fit, and a blob the model fit does not confirm within ``REFINE_SEARCH_PX`` keeps
+    the detector's centre.
+    """
+    centres = np.array(centres_px, dtype=np.float64).reshape(-1, 2)
+    single = ~np.asarray(merged, dtype=bool)
+    if not single.any():
+        return centres
+    shape = fit_marker_shape(attenuation, centres[single], float(np.sqrt(radius_range_px[0] * radius_range_px[1])))
+    for k in np.flatnonzero(single):
+        fit = measure_marker(attenuation, centres[k], shape, REFINE_SEARCH_PX)
+        if fit is not None:
+            centres[k] = fit.centre_px
+    return centres
+
+
+def measure_clicked_marker(image: np.ndarray, candidates: Array, click_px: npt.ArrayLike, radius_range_px: tuple[float, float]) -> Array | None:
+    """A marker click with no candidate near it (the detector missed that marker): the marker
+    measured within ``SNAP_RADIUS_PX`` of the click by the model fit (``marker_fit``), its profile
+    from the image's candidates (K, 2); None without candidates or when no marker is there."""
+    if len(candidates) == 0:
+        return None
+    attenuation = attenuation_image(image, radius_range_px[1])
+    shape = fit_marker_shape(attenuation, candidates, float(np.sqrt(radius_range_px[0] * radius_range_px[1])))
+    fit = measure_marker(attenuation, np.asarray(click_px, dtype=np.float64), shape, SNAP_RADIUS_PX)
+    return None if fit is None else fit.centre_px
 
 
 def snap_to_candidate(candidates: Array, click_px: npt.ArrayLike, radius_px: float = SNAP_RADIUS_PX) -> Array | None:

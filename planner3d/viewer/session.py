@@ -39,7 +39,7 @@ from planner3d.readout.reader import Reading
 from planner3d.rehearsal.history import Attempt, AttemptHistory
 from planner3d.viewer.picking import Pick, PickSession
 from planner3d.viewer.uploads import default_copy_folder, write_case_copy
-from planner3d.workflow.calibrate import CaseCalibration
+from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 from planner3d.workflow.calibration_cache import cached_calibrate_case
 from planner3d.workflow.plan import Picks, Plan, checked_plan, feature_snap, label_markers_of, marker_candidates_of
 from planner3d.workflow.score import score_selections
@@ -397,7 +397,8 @@ class PlanningSession:
         """``feature_snap`` of one click, remembered (the same click snaps the same way)."""
         key = (view, kind, float(click[0]), float(click[1]))
         if key not in self._snap_cache:
-            self._snap_cache[key] = feature_snap(self.target_images[view], self.marker_candidates[view], kind, click)
+            radius = expected_radius_px(self.case, float(np.median(self.markers.diameters_mm)))
+            self._snap_cache[key] = feature_snap(self.target_images[view], self.marker_candidates[view], kind, click, radius)
         return self._snap_cache[key]
 
     def proceed(self) -> PickSession:

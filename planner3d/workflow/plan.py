@@ -35,7 +35,7 @@ from planner3d.arm.readout_setting import GYRO_OFFSET_RANGE_MM, ReadoutSetting, 
 from planner3d.detection.pick_consistency import pick_image_problems
 from planner3d.detection.snap import SnapResult, snap_entry_target, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
-from planner3d.detection.wrist_markers import MarkerLabelling, label_wrist_markers, marker_candidates, snap_to_candidate
+from planner3d.detection.wrist_markers import MarkerLabelling, label_wrist_markers, marker_candidates, measure_clicked_marker, snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
@@ -203,12 +203,14 @@ def label_markers_of(
     return label_wrist_markers(candidates, views, markers, images=images, radius_range_px=radius, T_base_wrist=T_base_wrist)
 
 
-def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, candidates: Array, snap: bool) -> Picks:
+def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, candidates: Array, snap: bool,
+                 radius_range_px: tuple[float, float] | None = None) -> Picks:  # fmt: skip
     """Refine a view's picks from the image (thesis 6.2, improved).
 
     Marker clicks take the sub-pixel centre of the marker candidate within 5 px (the thesis's
-    rule; a click with none stays as clicked and is reported); entry and target snap to the
-    feature under them if ``snap``.
+    rule); a click with none is measured where it is by the model fit when the markers' imaged
+    radius range is given (``feature_snap``), else it stays as clicked and is reported; entry and
+    target snap to the feature under them if ``snap``.
     """
     missing = [m for m in markers.ids if m not in selection.wrist_markers]
     if missing or selection.entry is None or selection.target is None:
@@ -216,7 +218,7 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
         raise PlannerError(f"picks missing: {', '.join(absent)}")
     snaps, wrist = {}, {}
     for marker_id in markers.ids:
-        snaps[marker_id] = feature_snap(image, candidates, marker_id, selection.wrist_markers[marker_id])
+        snaps[marker_id] = feature_snap(image, candidates, marker_id, selection.wrist_markers[marker_id], radius_range_px)
         wrist[marker_id] = np.array(snaps[marker_id].point_px)
     points = {name: np.asarray(getattr(selection, name), dtype=np.float64) for name in ("entry", "target")}
     if snap:  # the two snapped together: they never merge into one ring
@@ -225,15 +227,20 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
     return Picks(wrist, points["entry"], points["target"], snaps)
 
 
-def feature_snap(image: np.ndarray, candidates: Array, kind: str, click_px: npt.ArrayLike) -> SnapResult:
+def feature_snap(image: np.ndarray, candidates: Array, kind: str, click_px: npt.ArrayLike,
+                 radius_range_px: tuple[float, float] | None = None) -> SnapResult:  # fmt: skip
     """The feature snap of one pick, the planner's policy (thesis 6.2, improved): a wrist-marker
-    click takes the marker candidate within 5 px (``candidates`` (K, 2)), an entry or target click
-    the washer ring or calyx blob under it (``snap_pick``). ``feature == "none"``: nothing found,
-    the click stands. The viewer's feature snap is this function."""
+    click takes the marker candidate within 5 px (``candidates`` (K, 2)), or with
+    ``radius_range_px`` (the markers' imaged radius range) and none there, the marker the detector
+    missed measured within 5 px (``measure_clicked_marker``); an entry or target click the washer
+    ring or calyx blob under it (``snap_pick``). ``feature == "none"``: nothing found, the click
+    stands. The viewer's feature snap is this function."""
     click = np.asarray(click_px, dtype=np.float64).reshape(2)
     if kind in ("entry", "target"):
         return snap_pick(image, click, "auto")
     centre = snap_to_candidate(candidates, click)
+    if centre is None and radius_range_px is not None:
+        centre = measure_clicked_marker(image, candidates, click, radius_range_px)
     point = click if centre is None else centre
     return SnapResult(tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click)))
 
@@ -287,7 +294,8 @@ def plan_case(
             raise PlannerError(f"{where}: field 'selections.{n}': picks missing: {', '.join(lacking)}")
     images = images or {n: case.load_image(n, "target") for n in names}
     candidates = {n: marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))) for n in names}
-    picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap) for n in names}
+    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius) for n in names}
     clicks = {n: selections[n].wrist_markers for n in names}
     return checked_plan(case, calibration, picks, clicks, candidates, np.asarray(theta, dtype=np.float64), arm, markers, registration)
 

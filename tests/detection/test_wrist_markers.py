@@ -13,13 +13,15 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.workflow.calibrate import expected_radius_px
-from planner3d.workflow.plan import label_markers_of, marker_candidates_of
+from planner3d.workflow.plan import feature_snap, label_markers_of, marker_candidates_of, refine_picks
 
 #: the bundled cases with the arm in view (the real pre-calibrated frames have no arm)
 BUNDLED = sorted(p.name for p in (assets_dir() / "cases").iterdir()
                  if (p / "case.json").is_file() and not p.name.endswith("-trainee") and load_case(p).has_arm)  # fmt: skip
 #: the detector misses a marker lying on a washer's ring in one view of these (the reason for recovery)
 MISSED_BY_THE_DETECTOR = ("accuracy-7mm", "phantom2-calyx1", "rep1-run1", "rep2-pos2")
+#: A labelled marker centre lies this close to its true silhouette centroid, px.
+LABELLED_BOUND_PX = 0.5
 
 
 def labelled(name, bundled_calibration):
@@ -50,6 +52,56 @@ def test_auto_label_agrees_with_the_true_marker_centres(name, bundled_calibratio
     assert labelling.rms_mm < 1.0
     recovered = [m for v in labelling.found for m in labelling.recovered(v)]
     assert bool(recovered) == (name in MISSED_BY_THE_DETECTOR)
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_labelled_marker_centres_are_within_half_a_pixel_of_the_truth(name, bundled_calibration):
+    """Every labelled marker centre, detected or recovered, within ``LABELLED_BOUND_PX`` of its
+    true silhouette centroid (the simulator's ``marker_blob_centres_px``), markers on washer
+    rings and yoke edges included (the detector's own centroid was up to 3.7 px off, rep1-run3)."""
+    case, markers, _, labelling = labelled(name, bundled_calibration)
+    for view, pixels in labelling.pixels.items():
+        truth = case.ground_truth.views[view].marker_blob_centres_px
+        errors = {m: float(np.linalg.norm(pixels[m] - truth[i])) for i, m in enumerate(markers.ids)}
+        assert max(errors.values()) < LABELLED_BOUND_PX, (view, errors)
+
+
+def test_marker_centres_over_the_bundled_library_rms():
+    """The planner's marker centres as the recorded clicks take them (``refine_picks``) over every
+    bundled case's target images (64 marker images of 16 cases), against the true silhouette
+    centroids: RMS under 0.15 px, none over 0.5 px (the sphere detector's centroids alone: RMS
+    0.47 px, max 3.7 px; a marker the detector missed stayed at the click, ~0.6 px off)."""
+    errors = []
+    for name in BUNDLED:
+        case = load_case(assets_dir() / "cases" / name)
+        markers = case.load_wrist_markers()
+        radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+        for view in case.views:
+            image = case.load_image(view.name, "target")
+            picks = refine_picks(image, case.selections[view.name], markers, marker_candidates_of(case, image, markers), False, radius)
+            truth = case.ground_truth.views[view.name].marker_blob_centres_px
+            errors += [float(np.linalg.norm(picks.wrist_markers[m] - truth[i])) for i, m in enumerate(markers.ids)]
+            assert all(picks.snaps[m].feature == "marker" for m in markers.ids), (name, view.name)
+    errors = np.array(errors)
+    assert len(errors) == 8 * len(BUNDLED)
+    assert np.sqrt(np.mean(errors**2)) < 0.15 and errors.max() < 0.5, (np.sqrt(np.mean(errors**2)), errors.max())
+
+
+def test_a_marker_click_the_detector_missed_is_measured_where_it_is():
+    """rep1-run1's M4 in the 20° target image lies on a washer's ring and the detector misses it:
+    the click (0.5 px off the truth) is measured by the model fit to within 0.1 px; without the
+    radius range (the old policy) it stays as clicked."""
+    case = load_case(assets_dir() / "cases" / "rep1-run1")
+    markers = case.load_wrist_markers()
+    image = case.load_image("20deg", "target")
+    candidates = marker_candidates_of(case, image, markers)
+    click = case.selections["20deg"].wrist_markers["M4"]
+    truth = case.ground_truth.views["20deg"].marker_blob_centres_px[markers.ids.index("M4")]
+    assert np.min(np.linalg.norm(candidates - truth, axis=1)) > 5.0  # missed by the detector
+    measured = feature_snap(image, candidates, "M4", click, expected_radius_px(case, 3.0))
+    assert measured.feature == "marker" and np.linalg.norm(np.array(measured.point_px) - truth) < 0.1
+    assert np.linalg.norm(np.asarray(click) - truth) > 0.3
+    assert feature_snap(image, candidates, "M4", click).feature == "none"
 
 
 @pytest.mark.parametrize("name", ["rep1-run1", "rep2-pos2", "phantom2-calyx1"])

@@ -2,13 +2,15 @@
 
 The thesis found every circle in the target images and made the user click each marker; a click
 within 5 px of a circle centre took that centre. Here the candidates are the sphere blobs of the
-marker size (sub-pixel centres, ``spheres.detect_spheres``), a click snaps the same way, and the
-four markers can be labelled without any click: candidate pairs across the two views that
-satisfy the epipolar constraint are triangulated, and the four 3D points (and labels) whose
-rigid fit to the marker file is best, with the needle pointing into the imaged volume and the
-arm base upright, are M1-M4. A marker the detector missed in one view (on a washer's edge) is
-recovered where the other three put it (``marker_fit``). A user corrects a label with
-``relabel_marker``.
+marker size (``spheres.detect_spheres``), each centre measured by a model fit of the marker and
+the structures under it (``marker_fit``: the detector's centroid is pulled by up to a few px
+towards a washer ring or the yoke's edge), a click snaps the same way (a click where the
+detector found nothing is measured there, ``measure_clicked_marker``), and the four markers can
+be labelled without any click: candidate pairs across the two views that satisfy the epipolar
+constraint are triangulated, and the four 3D points (and labels) whose rigid fit to the marker
+file is best, with the needle pointing into the imaged volume and the arm base upright, are
+M1-M4. A marker the detector missed in one view (on a washer's edge) is recovered where the
+other three put it (``marker_fit``). A user corrects a label with ``relabel_marker``.
 """
 
 from __future__ import annotations
@@ -68,7 +70,7 @@ def refine_marker_centres(attenuation: Array, centres_px: Array, merged: npt.NDA
     The detector's centroid is taken against an annulus plane: a marker over a washer ring, a
     link's or the yoke's edge is pulled towards the structure, by up to a few px. The model fit
     explains the window as the marker's chord profile (the image's own radius and blur,
-    ``fit_marker_shape``) on a plane and up to two blurred curved steps, so the structure under it
+    ``fit_marker_shape``) on a plane and two blurred curved steps, so the structure under it
     is modelled, not averaged in. A blob split from a touching pair (``merged`` (K,)) keeps the
     pair's joint fit, and a blob the model fit does not confirm within ``REFINE_SEARCH_PX`` keeps
     the detector's centre.

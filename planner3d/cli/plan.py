@@ -28,7 +28,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
     parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
     parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
-    parser.add_argument("--registration", choices=REGISTRATIONS, default=DEFAULT_REGISTRATION, help="wrist registration (default refined: the marker fit with the target views' re-positioning estimated, weighted by the detection's and the calibration's predicted error, robust loss, tight re-positioning prior; refined-robust-loose / refined-tight / refined-fixed: other weightings; rigid: the plain fit; thesis: 5.2.2)")
+    parser.add_argument("--registration", choices=REGISTRATIONS, default=DEFAULT_REGISTRATION, help=f"wrist registration (default {DEFAULT_REGISTRATION}; refined-*: the marker fit with the target views' re-positioning estimated, "
+                        "refined-fixed weighting the picks by their own noise with a loose re-positioning prior, refined-tight adding the "
+                        "calibration's predicted error with a tight prior, refined a robust loss on that, refined-robust-loose a robust loss "
+                        "with the loose prior; rigid: the plain fit; thesis: 5.2.2)")
     parser.set_defaults(func=run)
 
 

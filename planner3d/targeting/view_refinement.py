@@ -16,12 +16,19 @@ Model, for world points X: view 1 projects X; view 2 projects R(w) X + t (a rigi
 
 Weighting (``WEIGHTINGS``): with four markers per view the correction is nearly determined by
 the markers of view 2, so whatever the calibration gets wrong at the markers' pixels (its local
-misfit, correlated between neighbouring pixels) is read as re-positioning. The residuals are
-therefore weighted by the *total* predicted error at each pick, the detection's and the
-calibration's (``calibration_sigma_px``: its leave-one-out error at held-out spheres), so the
-correction moves a view only as far as the calibration can vouch for; and, by default, with a
-soft-l1 loss, so that a marker pulled off its centre by a washer ring or a link it overlaps (a
-few px: the largest error left on the simulated cases) does not drag the correction with it.
+misfit, correlated between neighbouring pixels) is read as re-positioning, and so is a marker
+centre pulled by what it lies on. The weightings differ in what they trust: the picks' own noise
+only, with a loose prior on the correction (``refined-fixed``, the planner's default,
+``workflow.plan.DEFAULT_REGISTRATION``); the *total* predicted error at each pick, the
+detection's and the calibration's (``calibration_sigma_px``: its leave-one-out error at held-out
+spheres, correlated between nearby picks), with a tight prior (``refined-tight``), and with a
+soft-l1 loss as well (``refined``) or a soft-l1 loss and the loose prior
+(``refined-robust-loose``). Which is best depends on how good the marker centres are: with the
+markers pulled by up to 3.7 px (the former detector) the robust, calibration-weighted one did
+best; with the marker centres measured by their model fit (``detection.marker_fit``, 0.1 px RMS)
+the plain weighting with the loose prior does (``bench accuracy``, 12 sessions, target miss
+median / p95 mm: 12-bit 0.148 / 0.462 against 0.188 / 0.715 for ``refined``; 10-bit 0.717 /
+1.662 against 0.666 / 1.975, the read-out's own floor being 0.738 / 1.574).
 """
 
 from __future__ import annotations
@@ -50,9 +57,9 @@ REPOSITION_TIGHT_SIGMA_MM = 0.8
 #: Correlation length of the calibration's misfit after the local spline (about the spheres' spacing), px.
 CALIBRATION_CORRELATION_PX = 120.0
 #: Detection noise of snapped marker centres, px (clicked points: ``geometry.stereo.PICK_SIGMA_PX``;
-#: the calibration's part is added per view): sub-pixel blob centres are good to a few hundredths
-#: of a pixel when a marker stands clear, but one imaged over a washer ring or a link is pulled by
-#: it (up to a few px).
+#: the calibration's part is added per view): the model fit (``detection.marker_fit``) measures the
+#: bundled cases' markers to 0.09 px RMS, up to 0.35 px for one over a washer ring (0.8 px on fresh
+#: sessions); the weightings were compared with this value.
 MARKER_SIGMA_PX = 0.3
 #: Parameters of a calibration: P (11) and, by default, the intensifier model (9).
 CALIBRATION_PARAMETERS = 20
@@ -82,9 +89,8 @@ class Weighting:
     robust: bool = False
 
 
-#: The refined registrations by name (``workflow.plan.REGISTRATIONS``): the first is the default.
-#: On 12 fresh simulated sessions (``bench accuracy``) the robust loss with the tight prior did
-#: best at 12 bit (median / p95 0.33 / 0.76 mm against 0.36 / 0.91 for the former fixed weights).
+#: The refined registrations by name (``workflow.plan.REGISTRATIONS``; the default is
+#: ``workflow.plan.DEFAULT_REGISTRATION``, chosen by ``bench accuracy``: module docstring).
 WEIGHTINGS = {
     "refined": Weighting(robust=True),
     "refined-robust-loose": Weighting(robust=True, rotation_sigma_deg=REPOSITION_SIGMA_DEG, translation_sigma_mm=REPOSITION_SIGMA_MM),

@@ -176,11 +176,14 @@ class PickSession:
         self._picks[(view, kind)] = self._curve_snapped(replace(current, use_feature=use))
         return self._picks[(view, kind)]
 
-    def accept(self, view: str, kind: str, point_px: npt.ArrayLike) -> Pick:
-        """Take a point (e.g. the patch-match suggestion) as the pick itself, without snapping it."""
+    def accept(self, view: str, kind: str, point_px: npt.ArrayLike, feature: str | None = None) -> Pick:
+        """Take a point (e.g. the patch-match suggestion) as the pick itself, without snapping it;
+        ``feature`` names the image feature it was measured on, if it was (e.g. an auto-labelled
+        marker's blob centre): the pick then counts as feature-snapped there."""
         p = np.asarray(point_px, dtype=np.float64).reshape(2)
+        xy = (float(p[0]), float(p[1]))
         self._push()
-        self._picks[(view, kind)] = Pick(view, kind, (float(p[0]), float(p[1])))
+        self._picks[(view, kind)] = Pick(view, kind, xy) if feature is None else Pick(view, kind, xy, feature_px=xy, feature=feature)
         self.pick_count += 1
         return self._picks[(view, kind)]
 

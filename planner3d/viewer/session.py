@@ -566,7 +566,7 @@ class PlanningSession:
             labelling = label_markers_of(self.case, self.calibration.views, self.target_images, self.marker_candidates, self.markers)
             for n in self.names:
                 for marker_id, px in labelling.pixels[n].items():
-                    self.picks.accept(n, marker_id, px)
+                    self.picks.accept(n, marker_id, px, feature="marker")  # the detector's measured centre
                     self.unconfirmed.pop((n, marker_id), None)
             self._replan()
             self._changed("picks", "plan", "steps")
@@ -634,11 +634,15 @@ class PlanningSession:
     # ---- 3. plan -----------------------------------------------------------------------------
     def _update_curve_views(self) -> None:
         """The curves and the curve snap follow the target images' geometry (``workflow.target_views``)
-        once the four wrist markers are picked in both images; moved curve snaps are checked again."""
+        once the four wrist markers are picked and measured (feature-snapped) in both images;
+        moved curve snaps are checked again."""
         picks = self.picks
-        # the markers as clicked or feature-snapped, never as curve-snapped: a curve snap follows
-        # these views, and the views must not follow it
-        markers = {n: {m: picks.get(n, m).before_curve_px for m in self.markers.ids if picks.get(n, m) is not None} for n in self.names}
+        # only markers measured in the image (their feature snap): a marker left as clicked carries
+        # a pixel of noise, which four markers would read as re-positioning; and never as
+        # curve-snapped (a curve snap follows these views: the views must not follow it)
+        measured = [picks.get(n, m) for n in self.names for m in self.markers.ids]
+        measured = [p for p in measured if p is not None and p.use_feature and p.feature_px is not None]
+        markers = {n: {p.kind: np.array(p.feature_px) for p in measured if p.view == n} for n in self.names}
         key = (tuple((n, m, tuple(p)) for n in self.names for m, p in markers[n].items()), tuple(self.theta_imaging))
         if key == self._target_views_key and self._target_views_for == (id(picks), id(self.calibration)):
             return

@@ -8,9 +8,9 @@
 2. Triangulation of all six points in the calibration's world frame.
 3. Wrist registration -> T_world_wrist: by default the marker file fitted to the markers of both
    target images while the second view's re-positioning error (thesis 7.4.1) is estimated with
-   it (``targeting.view_refinement``, beyond the thesis: on 12 simulated 3 mm-washer cases it
-   took the median target miss from 1.2 to 0.6 mm at 10-bit read-out and from 1.1 to 0.2 mm at
-   12-bit); or the plain rigid fit to the triangulated markers; or the thesis's l1/l2
+   it (``targeting.view_refinement``, beyond the thesis: on 12 fresh simulated sessions it takes
+   the median target miss from 1.18 to 0.72 mm at 10-bit read-out and from 0.77 to 0.15 mm at
+   12-bit, against the plain rigid fit); or the plain rigid fit to the triangulated markers; or the thesis's l1/l2
    construction (5.2.2).
 4. World -> base through the wrist (eqs. 5.1, 5.3) with the joint angles read at imaging.
 5. The needle along entry -> target, the gyro-centre ``gyro_offset_mm`` before the entry, IK
@@ -57,8 +57,9 @@ from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 Array = npt.NDArray[np.float64]
 
 REGISTRATIONS = (*WEIGHTINGS, "rigid", "thesis")
-#: The wrist registration of every plan unless told otherwise (``targeting.view_refinement``).
-DEFAULT_REGISTRATION = "refined"
+#: The wrist registration of every plan unless told otherwise: of the variants compared by
+#: ``bench accuracy`` the best at 12 bit and in the 10-bit tail (``targeting.view_refinement``).
+DEFAULT_REGISTRATION = "refined-fixed"
 #: Quality limits: a flag is raised beyond them.
 MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal
@@ -268,9 +269,9 @@ def plan_case(
         selections: view name -> picks; None = the case's recorded selections.
         joint_angles_deg: (5,) θ1…θ5 at imaging; None = the case's.
         snap: refine entry and target to the image feature under them.
-        registration: ``"refined"`` (default: the marker file fitted while the second target
-            view's re-positioning is estimated, ``targeting.view_refinement``; its other
-            weightings ``WEIGHTINGS`` are selectable by name), ``"rigid"`` (the
+        registration: a weighting of ``targeting.view_refinement.WEIGHTINGS`` (the marker file
+            fitted while the second target view's re-positioning is estimated; default
+            ``DEFAULT_REGISTRATION``), ``"rigid"`` (the
             rigid fit of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
         images: view name -> target image (already loaded), else read from the case.
         arm: the arm description; None = the case's (or the bundled prototype).

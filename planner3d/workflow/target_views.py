@@ -6,17 +6,17 @@ refined registration (``targeting.view_refinement``: view 2's small rigid correc
 with the wrist pose, from the markers, the entry and the target). The picking workspace needs
 the correction earlier: the epipolar curve it draws for the entry and the target, and the curve
 snap, must be those of the images the surgeon picks in, not of the calibration images. On the
-bundled cases the calibration-time curve passes a median 1.7 px (p95 7.8, up to 8.4 px) from the
-true corresponding point; the curve of the corrected views 0.6 px (p95 1.9, up to 2.3 px). So once
-the four markers are picked in both images, the correction is estimated from them alone, with the
-plan's weighting, and the second view moved by it.
+bundled cases (auto-labelled markers) the calibration-time curve passes a median 1.7 px (p95 7.8,
+up to 8.4 px) from the true corresponding point; the curve of the corrected views 0.5 px (p95 0.9,
+up to 1.0 px). So once the four markers are picked in both images, the correction is estimated
+from them alone, with the plan's weighting, and the second view moved by it.
 
 Four markers a few centimetres apart determine the correction only roughly: where the
-re-positioning is small it can make the curve worse (3 of the 16 bundled cases: rep1-run1, the
-viewer's default case, 0.04 -> 2.0 px; phantom2-calyx3 0.2 -> 1.2; rep1-run3 0.5 -> 1.1). A
-significance gate on the markers' epipolar residuals does not help (rep1-run1's markers are
-1.5 px off under the calibrated views). The plan itself re-estimates the correction with the
-entry and the target too.
+re-positioning is small it can make the curve a little worse (4 of the 16 bundled cases, all
+staying under 1 px: rep1-run1, the viewer's default case, 0.2 -> 0.8 px; rep1-run3 0.5 -> 1.0;
+porcine-kidney 0.3 -> 0.6; accuracy-3mm 0.1 -> 0.4). A significance gate on the markers'
+epipolar residuals would not help (rep1-run1's markers are 1.5 px off under the calibrated
+views). The plan itself re-estimates the correction with the entry and the target too.
 """
 
 from __future__ import annotations

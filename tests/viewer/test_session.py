@@ -195,6 +195,7 @@ def test_auto_label_finds_every_marker_on_the_default_case(case_folder, tmp_path
     for n in s.names:
         for marker_id, px in zip(s.markers.ids, truth.views[n].marker_centres_px):
             assert np.linalg.norm(s.picks.get(n, marker_id).point_px - px) < 1.5, (n, marker_id)
+    assert s.target_views is not None  # measured markers: the curves follow the target images at once
 
 
 def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder, tmp_path):
@@ -207,24 +208,27 @@ def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder
     first, second = s.names
     assert s.target_views is not None and s.target_views.moved_view == second
     assert s.picks.curve_views[second] is s.target_views.views[second] and s.picks.curve_views[first] is s.calibration.views[first]
-    s.set_snaps(curve=True, feature=False)
     truth = s.case.ground_truth.views
     s.remove("entry")
     s.pick(first, "entry", truth[first].entry_px)
     assert "re-positioning" in s.next_instruction("entry")  # the user is told which curve this is
-    s.pick(second, "entry", np.asarray(truth[second].entry_px) + [1.5, -1.0])
+    s.pick(second, "entry", np.asarray(truth[second].entry_px) + [0.0, 5.0])  # off the washer's centre: no feature snap
     pick = s.picks.get(second, "entry")
-    assert pick.curve_px is not None
+    assert pick.feature_px is None and pick.curve_px is not None
     moved = s.picks.curve_views
     line = epipolar_line_of_pick(moved[first], moved[second], s.picks.get(first, "entry").point_px)
     assert abs(line_distance(line[None], moved[second].distortion.to_corrected(pick.point_px[None]))[0]) < 1e-6  # on the corrected curve
-    # with the feature snap off the markers are curve-snapped too: re-planning must not feed the
-    # curve-snapped markers back into the correction (the plan would drift with every re-plan)
-    s.set_snaps(curve=True, feature=False)
+    # re-planning with nothing changed keeps the views and the plan (the curve-snapped picks are
+    # never fed back into the correction)
     views, display = s.target_views, s.plan.joint_angles_display.copy()
     for _ in range(3):
-        s.set_joint_angles(list(s.theta_imaging))  # re-plans, nothing changed
+        s.set_joint_angles(list(s.theta_imaging))
         assert s.target_views is views
         np.testing.assert_array_equal(s.plan.joint_angles_display, display)
+    # markers left as clicked (feature snap off) carry a pixel of noise: no correction from them
+    s.set_snaps(curve=True, feature=False)
+    assert s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]
+    s.set_snaps(curve=True, feature=True)
+    assert s.target_views is not None
     s.remove("M2")
     assert s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]  # back to the calibration's curves

@@ -64,7 +64,7 @@ def test_the_target_in_the_wrist_frame_matches_the_truth(planned):
 
 
 def test_thesis_registration_agrees_with_the_rigid_fit(planned):
-    """Both register the same triangulated markers (the default refined registration also moves
+    """Both register the same triangulated markers (the default, refined registration also moves
     view 2, and so the points, by up to a few mm in depth: it is compared with the truth above)."""
     case, calibration, _ = planned
     thesis = plan_case(case, calibration, snap=False, registration="thesis")

@@ -57,10 +57,10 @@ def test_the_target_views_curves_pass_through_the_true_corresponding_points(miss
     before, after = misses
     b, a = np.concatenate(list(before.values())), np.concatenate(list(after.values()))
     assert np.median(a) < 0.5 * np.median(b), (before, after)
-    assert a.max() < 2.5, after  # the calibration-time curves miss by up to 8.4 px on these cases
+    assert a.max() < 1.5, after  # the calibration-time curves miss by up to 8.4 px on these cases
     for name in CASES:
-        if min(before[name]) > 3.0:  # a large re-positioning: undone to well under the confirm threshold
-            assert max(after[name]) < 1.5, (name, before[name], after[name])
+        if min(before[name]) > 3.0:  # a large re-positioning: undone to a fraction of the confirm threshold
+            assert max(after[name]) < 1.0, (name, before[name], after[name])
 
 
 def test_a_zero_correction_leaves_the_view_and_missing_markers_are_named():

@@ -42,6 +42,9 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         }
         _time(["calibrate", case, "--json"], env)  # fills the cache for the warm runs
         for label, argv in commands.items():
+            if quick and label not in TARGETS_S:
+                print(f"  {label:<22} not run (--quick)   reference")
+                continue
             samples = [_time(argv, env) for _ in range(runs)]
             walls, cpus = [s[0] for s in samples], [s[1] for s in samples]
             wall = statistics.median(walls)

@@ -24,20 +24,43 @@ MISSED_BY_THE_DETECTOR = ("accuracy-7mm", "phantom2-calyx1", "rep1-run1", "rep2-
 LABELLED_BOUND_PX = 0.5
 
 
-def labelled(name, bundled_calibration):
-    case = load_case(assets_dir() / "cases" / name)
-    markers = case.load_wrist_markers()
-    images = {v.name: case.load_image(v.name, "target") for v in case.views}
-    candidates = {n: marker_candidates_of(case, image, markers) for n, image in images.items()}
-    return case, markers, candidates, label_markers_of(case, bundled_calibration(case).views, images, candidates, markers)
+@pytest.fixture(scope="module")
+def candidates_of():
+    """``candidates_of(name)`` -> (case, markers, images, view -> marker candidates), found once per case
+    (each candidate is measured by the marker model fit: the costly part, shared by the tests)."""
+    found: dict = {}
+
+    def get(name):
+        if name not in found:
+            case = load_case(assets_dir() / "cases" / name)
+            markers = case.load_wrist_markers()
+            images = {v.name: case.load_image(v.name, "target") for v in case.views}
+            found[name] = (case, markers, images, {n: marker_candidates_of(case, image, markers) for n, image in images.items()})
+        return found[name]
+
+    return get
+
+
+@pytest.fixture(scope="module")
+def labelled(bundled_calibration, candidates_of):
+    """``labelled(name)`` -> (case, markers, candidates, the auto-labelling), once per case."""
+    made: dict = {}
+
+    def get(name):
+        if name not in made:
+            case, markers, images, candidates = candidates_of(name)
+            made[name] = (case, markers, candidates, label_markers_of(case, bundled_calibration(case).views, images, candidates, markers))
+        return made[name]
+
+    return get
 
 
 @pytest.mark.parametrize("name", BUNDLED)
-def test_auto_label_agrees_with_the_true_marker_centres(name, bundled_calibration):
+def test_auto_label_agrees_with_the_true_marker_centres(name, labelled):
     """Every label names the right marker: a recovered marker lies within 1 px of its true centre;
     a labelled candidate is the candidate nearest that marker's true centre (and within 1 px of
     it, unless the detector's own centre is farther off)."""
-    case, markers, candidates, labelling = labelled(name, bundled_calibration)
+    case, markers, candidates, labelling = labelled(name)
     for view, found in labelling.found.items():
         truth = case.ground_truth.views[view].marker_centres_px
         for i, marker_id in enumerate(markers.ids):
@@ -55,30 +78,28 @@ def test_auto_label_agrees_with_the_true_marker_centres(name, bundled_calibratio
 
 
 @pytest.mark.parametrize("name", BUNDLED)
-def test_labelled_marker_centres_are_within_half_a_pixel_of_the_truth(name, bundled_calibration):
+def test_labelled_marker_centres_are_within_half_a_pixel_of_the_truth(name, labelled):
     """Every labelled marker centre, detected or recovered, within ``LABELLED_BOUND_PX`` of its
     true silhouette centroid (the simulator's ``marker_blob_centres_px``), markers on washer
     rings and yoke edges included (the detector's own centroid was up to 3.7 px off, rep1-run3)."""
-    case, markers, _, labelling = labelled(name, bundled_calibration)
+    case, markers, _, labelling = labelled(name)
     for view, pixels in labelling.pixels.items():
         truth = case.ground_truth.views[view].marker_blob_centres_px
         errors = {m: float(np.linalg.norm(pixels[m] - truth[i])) for i, m in enumerate(markers.ids)}
         assert max(errors.values()) < LABELLED_BOUND_PX, (view, errors)
 
 
-def test_marker_centres_over_the_bundled_library_rms():
+def test_marker_centres_over_the_bundled_library_rms(candidates_of):
     """The planner's marker centres as the recorded clicks take them (``refine_picks``) over every
     bundled case's target images (64 marker images of 16 cases), against the true silhouette
     centroids: RMS under 0.15 px, none over 0.5 px (the sphere detector's centroids alone: RMS
     0.47 px, max 3.7 px; a marker the detector missed stayed at the click, ~0.6 px off)."""
     errors = []
     for name in BUNDLED:
-        case = load_case(assets_dir() / "cases" / name)
-        markers = case.load_wrist_markers()
+        case, markers, images, candidates = candidates_of(name)
         radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
         for view in case.views:
-            image = case.load_image(view.name, "target")
-            picks = refine_picks(image, case.selections[view.name], markers, marker_candidates_of(case, image, markers), False, radius)
+            picks = refine_picks(images[view.name], case.selections[view.name], markers, candidates[view.name], False, radius)
             truth = case.ground_truth.views[view.name].marker_blob_centres_px
             errors += [float(np.linalg.norm(picks.wrist_markers[m] - truth[i])) for i, m in enumerate(markers.ids)]
             assert all(picks.snaps[m].feature == "marker" for m in markers.ids), (name, view.name)
@@ -130,8 +151,8 @@ def test_model_fit_finds_nothing_where_there_is_no_marker():
     assert measure_marker(attenuation, np.array([300.0, 300.0]), shape, 6.0) is None  # plain background
 
 
-def test_relabel_swaps_two_labels_and_back(bundled_calibration):
-    case, markers, candidates, labelling = labelled("rep1-run3", bundled_calibration)
+def test_relabel_swaps_two_labels_and_back(bundled_calibration, labelled):
+    case, markers, candidates, labelling = labelled("rep1-run3")
     views = bundled_calibration(case).views
     view = next(iter(labelling.pixels))
     m1, m2 = labelling.pixels[view]["M1"], labelling.pixels[view]["M2"]
@@ -146,8 +167,8 @@ def test_relabel_swaps_two_labels_and_back(bundled_calibration):
         relabel_marker(labelling, view, "M9", m1, views, markers)
 
 
-def test_too_few_candidates_are_refused_with_what_to_do(bundled_calibration):
-    case, markers, candidates, _ = labelled("rep1-run1", bundled_calibration)
+def test_too_few_candidates_are_refused_with_what_to_do(bundled_calibration, labelled):
+    case, markers, candidates, _ = labelled("rep1-run1")
     views = bundled_calibration(case).views
     few = {n: c[:2] for n, c in candidates.items()}
     with pytest.raises(PlannerError, match=r"only \d marker candidates agree.*click the markers"):

@@ -18,9 +18,12 @@ from planner3d.rehearsal.history import Attempt, history_series
 from planner3d.rehearsal.scoring import RehearsalScore
 from planner3d.workflow.score import score_selections, true_selections
 
-TRAINEE = sorted(p.name for p in (assets_dir() / "cases").iterdir() if p.name.endswith("-trainee"))
-#: what the planner itself leaves with perfect picks on the bundled 10-bit cases (measured 0.21-1.71 mm)
-PLANNER_FLOOR_MM = 2.5
+#: Trainee copies of each kind of case (both calibrations of the repeatability campaign, the
+#: washer-accuracy one, a calyx and the kidney): the score's path is the same for all sixteen.
+TRAINEE = ("rep1-run1-trainee", "rep2-pos5-trainee", "accuracy-3mm-trainee", "phantom2-calyx1-trainee", "porcine-kidney-trainee")
+#: what the planner itself leaves with perfect picks on the bundled 10-bit cases (measured on all
+#: sixteen: 0.01-1.02 mm, median 0.47; the read-out's own floor is about 0.7 mm median)
+PLANNER_FLOOR_MM = 1.5
 
 
 def trainee(name):

@@ -69,7 +69,7 @@ def target_views(
     markers: MarkerSet,
     theta_imaging_deg: npt.ArrayLike,
     arm: ArmDescription,
-    weighting: str | None = None,
+    weighting: str = DEFAULT_REGISTRATION,
 ) -> TargetViews:
     """View 2's re-positioning from the four wrist markers picked in both target images (module docstring).
 
@@ -79,16 +79,13 @@ def target_views(
         markers: the marker file.
         theta_imaging_deg: (5,) the imaging-time angles (they tell near-symmetric labellings apart, as in the plan).
         arm: the arm description.
-        weighting: a name of ``targeting.view_refinement.WEIGHTINGS``; None: the plan's default
-            registration if it is one of them, else ``"refined"``.
+        weighting: a name of ``targeting.view_refinement.WEIGHTINGS`` (default: the plan's).
 
     Raises:
         PlannerError: a view or a marker missing, or an unknown weighting.
     """
     if len(views) != 2:
         raise PlannerError(f"two calibrated views are needed, got {list(views)}")
-    if weighting is None:
-        weighting = DEFAULT_REGISTRATION if DEFAULT_REGISTRATION in WEIGHTINGS else "refined"
     if weighting not in WEIGHTINGS:
         raise PlannerError(f"unknown weighting {weighting!r} (expected one of {', '.join(WEIGHTINGS)})")
     (n1, v1), (n2, v2) = views.items()

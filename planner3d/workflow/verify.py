@@ -20,7 +20,7 @@ along -x of the wrist frame. Before the needle goes in this reports
 - whether that second round is worth it (``second_round_advice``): it is read and set through the
   same LCD, so it cannot get under the read-out's own spread (``arm.readout_spread``), and it adds
   the verify pair's own picking and re-positioning errors (measured: a second round every time
-  took the median miss from 0.72 to 1.06 mm on 12 sessions at 10 bit). It is advised only when
+  took the median miss from 0.72 to 1.15 mm on 12 sessions at 10 bit). It is advised only when
   the predicted miss exceeds ``ADVISE_RATIO`` times the second round's read-out median.
 
 The ``verify`` block of ``case.json`` (an optional top-level field of the recorded-case format;
@@ -210,6 +210,7 @@ class Verification:
 
     def to_dict(self) -> dict:
         """JSON-ready summary."""
+        advised, advice = second_round_advice(self)
         return {
             "miss_target_mm": self.miss_target_mm,
             "miss_entry_mm": self.miss_entry_mm,
@@ -221,8 +222,8 @@ class Verification:
             "second_round_joint_angles_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
             "second_round_display_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
             "correction_deg": None if self.second_round is None else self.correction_deg.tolist(),
-            "second_round_advised": second_round_advice(self)[0],
-            "second_round_advice": second_round_advice(self)[1],
+            "second_round_advised": advised,
+            "second_round_advice": advice,
         }
 
 

@@ -47,4 +47,6 @@ def resolve_case(text: str | Path) -> Path:
         return assets_dir() / "cases" / name
     near = difflib.get_close_matches(path.name, names, n=3, cutoff=0.5)
     hint = f"did you mean {', '.join(near)}? " if near else ""
-    raise PlannerError(f"{name}: case folder not found, nor the name of a bundled case ({hint}`planner3d cases` lists them)")
+    raise PlannerError(
+        f"{name}: case folder not found, nor the name of a bundled case ({hint}`planner3d cases` lists them)"
+    )

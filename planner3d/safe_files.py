@@ -71,7 +71,9 @@ def _check_stat(path: Path, st: os.stat_result, kind: str) -> None:
         raise PlannerError(f"{path}: is {_kind_of(st.st_mode)}, not a regular file (refused)")
     cap = SIZE_CAPS[kind]
     if st.st_size > cap:
-        raise PlannerError(f"{path}: {st.st_size} bytes is larger than the {cap // MiB} MiB allowed for this kind of file")
+        raise PlannerError(
+            f"{path}: {st.st_size} bytes is larger than the {cap // MiB} MiB allowed for this kind of file"
+        )
 
 
 def read_bytes(path: str | Path, kind: str = "json", limit: int | None = None) -> bytes:
@@ -123,7 +125,9 @@ def read_text(path: str | Path, kind: str = "json") -> str:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = data[: exc.start].count(b"\n") + 1
-        raise PlannerError(f"{path}, line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+        raise PlannerError(
+            f"{path}, line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})"
+        ) from None
 
 
 class _BadNumber(ValueError):
@@ -134,7 +138,9 @@ class _BadNumber(ValueError):
 
 def _parse_int(text: str) -> int:
     if len(text.lstrip("-")) > MAX_INT_DIGITS:
-        raise _BadNumber(text, f"an integer of {len(text.lstrip('-'))} digits is out of range (at most {MAX_INT_DIGITS})")
+        raise _BadNumber(
+            text, f"an integer of {len(text.lstrip('-'))} digits is out of range (at most {MAX_INT_DIGITS})"
+        )
     return int(text)
 
 
@@ -197,7 +203,9 @@ def parse_json(text: str, source: str | Path) -> object:
     """
     depth, beyond = json_depth(text)
     if beyond is not None:
-        raise PlannerError(f"{source}, {_where(text, beyond)} JSON nested {depth} deep (at most {MAX_JSON_DEPTH} levels accepted)")
+        raise PlannerError(
+            f"{source}, {_where(text, beyond)} JSON nested {depth} deep (at most {MAX_JSON_DEPTH} levels accepted)"
+        )
     try:
         return json.loads(text, parse_int=_parse_int, parse_float=_parse_float, parse_constant=_parse_constant)
     except _BadNumber as exc:

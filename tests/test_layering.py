@@ -76,7 +76,9 @@ def _package_edges() -> dict[tuple[str, str], list[str]]:
         mine = _package_of(_module_name(path))
         for line, module in _imports(path):
             if module.startswith("planner3d.") and (theirs := _package_of(module)) != mine:
-                edges.setdefault((mine, theirs), []).append(f"{path.relative_to(PACKAGE.parent)}:{line} imports {module}")
+                edges.setdefault((mine, theirs), []).append(
+                    f"{path.relative_to(PACKAGE.parent)}:{line} imports {module}"
+                )
     return edges
 
 
@@ -106,7 +108,7 @@ def test_no_cycle_between_packages():
         state[node] = 1
         for nxt in sorted(graph.get(node, ())):
             if state.get(nxt) == 1:
-                cycles.append(" -> ".join(path[path.index(nxt):] + [node, nxt]) if nxt in path else f"{node} -> {nxt}")
+                cycles.append(" -> ".join(path[path.index(nxt) :] + [node, nxt]) if nxt in path else f"{node} -> {nxt}")
             elif nxt not in state:
                 visit(nxt, path + [node])
         state[node] = 2
@@ -131,7 +133,9 @@ def test_gui_and_serial_libraries_stay_in_the_edges():
 def test_the_checker_sees_function_level_and_relative_imports():
     """The scanner itself: an import inside a function and a relative import are both found."""
     probe = PACKAGE / "geometry" / "probe.py"  # not read: the text is given
-    text = "import numpy\ndef f():\n    from planner3d.workflow import plan\nfrom ..io import case\nfrom . import camera\n"
+    text = (
+        "import numpy\ndef f():\n    from planner3d.workflow import plan\nfrom ..io import case\nfrom . import camera\n"
+    )
     found = _imports(probe, text)
     assert found == [(1, "numpy"), (3, "planner3d.workflow"), (4, "planner3d.io"), (5, "planner3d.geometry")]
     assert [LAYER_OF[_package_of(m)] >= LAYER_OF["geometry"] for _, m in found[1:3]] == [True, True]

@@ -18,8 +18,8 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
-from planner3d.safe_files import read_json
 from planner3d.paths import assets_dir
+from planner3d.safe_files import read_json
 
 FORMAT = "planner3d-arm"
 VERSION = 1

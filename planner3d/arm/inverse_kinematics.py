@@ -92,7 +92,9 @@ def elbow_cosine(arm: ArmDescription, gyro_centre_mm: npt.ArrayLike) -> npt.NDAr
     return (r**2 + s**2 - a2**2 - d4**2) / (2.0 * a2 * d4)
 
 
-def position_ik(arm: ArmDescription, gyro_centre_mm: npt.ArrayLike, reach_over: bool = False) -> npt.NDArray[np.float64]:
+def position_ik(
+    arm: ArmDescription, gyro_centre_mm: npt.ArrayLike, reach_over: bool = False
+) -> npt.NDArray[np.float64]:
     """θ1, θ2, θ3 (elbow-up) placing the gyro-centre; joint limits are not checked.
 
     Args:
@@ -164,14 +166,18 @@ def analytic_ik(
     return np.where(take_over[..., None], over, out)
 
 
-def _branch(arm: ArmDescription, gyro_centre_mm: npt.ArrayLike, needle_dir: npt.ArrayLike, reach_over: bool) -> np.ndarray:
+def _branch(
+    arm: ArmDescription, gyro_centre_mm: npt.ArrayLike, needle_dir: npt.ArrayLike, reach_over: bool
+) -> np.ndarray:
     theta123 = position_ik(arm, gyro_centre_mm, reach_over)
     theta = np.concatenate([theta123, orientation_ik(arm, np.nan_to_num(theta123), needle_dir)], axis=-1)
     theta = np.where(np.isnan(theta123).any(axis=-1, keepdims=True), np.nan, theta)
     return wrap_into_limits(arm, theta)
 
 
-def wrap_into_limits(arm: ArmDescription, theta_deg: npt.ArrayLike, joints: slice = slice(None)) -> npt.NDArray[np.float64]:
+def wrap_into_limits(
+    arm: ArmDescription, theta_deg: npt.ArrayLike, joints: slice = slice(None)
+) -> npt.NDArray[np.float64]:
     """Each revolute angle shifted by a multiple of 360° into [lower, upper] where one fits.
 
     Args:
@@ -207,9 +213,7 @@ def within_limits(
     return np.all((theta >= lo - tol_deg) & (theta <= hi + tol_deg), axis=-1)
 
 
-def inverse_kinematics(
-    arm: ArmDescription, gyro_centre_mm: npt.ArrayLike, needle_dir: npt.ArrayLike
-) -> IKSolution:
+def inverse_kinematics(arm: ArmDescription, gyro_centre_mm: npt.ArrayLike, needle_dir: npt.ArrayLike) -> IKSolution:
     """The joint angles for one desired gyro-centre and needle direction, with reasons if unreachable.
 
     Args:
@@ -287,7 +291,9 @@ def _reach_reasons(arm: ArmDescription, target: np.ndarray) -> list[str]:
     if distance > a2 + d4 + 1e-9:
         return [f"too far: the gyro-centre is {distance:.1f} mm from the shoulder, the arm reaches {a2 + d4:.1f} mm"]
     if distance < abs(a2 - d4) - 1e-9:
-        return [f"too close: the gyro-centre is {distance:.1f} mm from the shoulder, the arm folds to {abs(a2 - d4):.1f} mm at best"]
+        return [
+            f"too close: the gyro-centre is {distance:.1f} mm from the shoulder, the arm folds to {abs(a2 - d4):.1f} mm at best"
+        ]
     return []
 
 
@@ -319,9 +325,15 @@ def _closest_position(arm: ArmDescription, target: np.ndarray, theta123: np.ndar
     starts = [guess, np.clip(np.nan_to_num(relaxed), lo, hi)]
     starts += [lo + f * (hi - lo) for f in (np.array([0.5, 0.25, 0.25]), np.array([0.5, 0.75, 0.75]), np.full(3, 0.5))]
     starts = [np.clip(s, lo + 1e-9, hi - 1e-9) for s in starts]
-    fits = [fit for fit in (least_squares(residual, s, bounds=(lo, hi), xtol=1e-12, ftol=1e-12) for s in starts) if converged(fit)]
+    fits = [
+        fit
+        for fit in (least_squares(residual, s, bounds=(lo, hi), xtol=1e-12, ftol=1e-12) for s in starts)
+        if converged(fit)
+    ]
     if not fits:
-        raise ConvergenceError(f"the closest reachable gyro-centre to {np.round(target, 1).tolist()} mm: no start of the bounded fit converged")
+        raise ConvergenceError(
+            f"the closest reachable gyro-centre to {np.round(target, 1).tolist()} mm: no start of the bounded fit converged"
+        )
     return min(fits, key=lambda r: r.cost).x
 
 
@@ -335,7 +347,9 @@ def _on_sphere(arm: ArmDescription, target: np.ndarray, D: float) -> np.ndarray:
     return shoulder + (ray / norm * radius if norm > 1e-9 else np.array([radius, 0.0, 0.0]))
 
 
-def _closest_direction(arm: ArmDescription, theta123: np.ndarray, direction: np.ndarray, theta45: np.ndarray) -> np.ndarray:
+def _closest_direction(
+    arm: ArmDescription, theta123: np.ndarray, direction: np.ndarray, theta45: np.ndarray
+) -> np.ndarray:
     """θ4, θ5 within limits whose needle direction is nearest ``direction`` at fixed θ1…θ3."""
     lo, hi = arm.joint_limits_deg[3:, 0], arm.joint_limits_deg[3:, 1]
 
@@ -343,4 +357,7 @@ def _closest_direction(arm: ArmDescription, theta123: np.ndarray, direction: np.
         return needle_direction(forward_kinematics(arm, np.concatenate([theta123, t]))) - direction
 
     start = np.clip(theta45, lo + 1e-9, hi - 1e-9)
-    return require_converged(least_squares(residual, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12), "the closest reachable needle direction (θ4, θ5)").x
+    return require_converged(
+        least_squares(residual, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12),
+        "the closest reachable needle direction (θ4, θ5)",
+    ).x

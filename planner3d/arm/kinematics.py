@@ -49,9 +49,7 @@ def link_transforms(arm: ArmDescription, theta_deg: npt.ArrayLike) -> npt.NDArra
         shape (..., 5, 4, 4); entry i is the pose of frame i+1 in frame i, mm.
     """
     theta = _check_angles(theta_deg)
-    return dh_transform(
-        np.radians(theta + arm.theta_offset_deg), arm.d_mm, arm.a_mm, np.radians(arm.alpha_deg)
-    )
+    return dh_transform(np.radians(theta + arm.theta_offset_deg), arm.d_mm, arm.a_mm, np.radians(arm.alpha_deg))
 
 
 def frame_poses(arm: ArmDescription, theta_deg: npt.ArrayLike) -> npt.NDArray[np.float64]:

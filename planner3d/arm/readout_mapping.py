@@ -106,7 +106,9 @@ def quantise_theta(mapping: ReadoutMapping, theta_deg: npt.ArrayLike) -> npt.NDA
     return counts_to_theta(mapping, theta_to_counts(mapping, theta_deg))
 
 
-def nearest_on_grid(theta_deg: npt.ArrayLike, grid_point_deg: npt.ArrayLike, step_deg: npt.ArrayLike) -> npt.NDArray[np.float64]:
+def nearest_on_grid(
+    theta_deg: npt.ArrayLike, grid_point_deg: npt.ArrayLike, step_deg: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """The value of the grid ``grid_point + k * step`` nearest each angle (what an LCD can show).
 
     An LCD shows count x step minus each potentiometer's zero, so its readings lie on a grid

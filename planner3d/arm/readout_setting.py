@@ -25,8 +25,8 @@ import numpy.typing as npt
 from planner3d.arm.description import ArmDescription
 from planner3d.arm.inverse_kinematics import inverse_kinematics, within_limits
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.errors import PlannerError
 from planner3d.arm.readout_mapping import nearest_on_grid
+from planner3d.errors import PlannerError
 
 Array = npt.NDArray[np.float64]
 
@@ -109,9 +109,13 @@ def line_misses(origin: Array, direction: Array, points: Array) -> tuple[Array, 
 
 
 def rounded_setting(
-    arm: ArmDescription, theta_deg: npt.ArrayLike, grid_point_deg: npt.ArrayLike, step_deg: npt.ArrayLike,
-    entry_mm: npt.ArrayLike, target_mm: npt.ArrayLike,
-) -> ReadoutSetting:  # fmt: skip
+    arm: ArmDescription,
+    theta_deg: npt.ArrayLike,
+    grid_point_deg: npt.ArrayLike,
+    step_deg: npt.ArrayLike,
+    entry_mm: npt.ArrayLike,
+    target_mm: npt.ArrayLike,
+) -> ReadoutSetting:
     """Each joint angle rounded to its nearest LCD reading on its own (the plain way).
 
     Args:
@@ -126,9 +130,14 @@ def rounded_setting(
 
 
 def readout_aware_setting(
-    arm: ArmDescription, entry_mm: npt.ArrayLike, target_mm: npt.ArrayLike, gyro_offset_mm: float,
-    grid_point_deg: npt.ArrayLike, step_deg: npt.ArrayLike, offset_range_mm: float = GYRO_OFFSET_RANGE_MM,
-) -> ReadoutSetting | None:  # fmt: skip
+    arm: ArmDescription,
+    entry_mm: npt.ArrayLike,
+    target_mm: npt.ArrayLike,
+    gyro_offset_mm: float,
+    grid_point_deg: npt.ArrayLike,
+    step_deg: npt.ArrayLike,
+    offset_range_mm: float = GYRO_OFFSET_RANGE_MM,
+) -> ReadoutSetting | None:
     """The LCD readings whose needle line passes closest to entry and target (module docstring).
 
     Args:
@@ -152,7 +161,9 @@ def readout_aware_setting(
     if length == 0.0:
         raise PlannerError("entry and target coincide: no needle direction to set")
     if not np.all(step > 0) or not np.isfinite(offset_range_mm) or offset_range_mm < 0:
-        raise PlannerError(f"read-out search: steps must be > 0 and the offset range >= 0, got {step.tolist()}, {offset_range_mm}")
+        raise PlannerError(
+            f"read-out search: steps must be > 0 and the offset range >= 0, got {step.tolist()}, {offset_range_mm}"
+        )
     direction = axis / length
     low, high = max(gyro_offset_mm - offset_range_mm, 0.0), gyro_offset_mm + offset_range_mm
     count = int(np.floor((high - low) / OFFSET_SPACING_MM)) + 1

@@ -47,14 +47,21 @@ class ReadoutSpread:
 
     def to_dict(self) -> dict:
         """JSON-ready (mm)."""
-        return {"entry": {"median": self.entry_median_mm, "p95": self.entry_p95_mm},
-                "target": {"median": self.target_median_mm, "p95": self.target_p95_mm}}  # fmt: skip
+        return {
+            "entry": {"median": self.entry_median_mm, "p95": self.entry_p95_mm},
+            "target": {"median": self.target_median_mm, "p95": self.target_p95_mm},
+        }
 
 
 def readout_spread(
-    arm: ArmDescription, theta_read_deg: npt.ArrayLike, theta_set_deg: npt.ArrayLike, step_deg: npt.ArrayLike,
-    entry_base_mm: npt.ArrayLike, target_base_mm: npt.ArrayLike, samples: int = SAMPLES,
-) -> ReadoutSpread:  # fmt: skip
+    arm: ArmDescription,
+    theta_read_deg: npt.ArrayLike,
+    theta_set_deg: npt.ArrayLike,
+    step_deg: npt.ArrayLike,
+    entry_base_mm: npt.ArrayLike,
+    target_base_mm: npt.ArrayLike,
+    samples: int = SAMPLES,
+) -> ReadoutSpread:
     """The miss of the arm as set from the read-out's resolution alone (module docstring).
 
     Args:

@@ -67,7 +67,9 @@ def reachable(arm: ArmDescription, gyro_centre_mm: npt.ArrayLike) -> npt.NDArray
     return ok
 
 
-def dome_grid(spacing_mm: float, centre_mm: npt.ArrayLike = DOME_CENTRE_MM, radius_mm: float = DOME_RADIUS_MM) -> np.ndarray:
+def dome_grid(
+    spacing_mm: float, centre_mm: npt.ArrayLike = DOME_CENTRE_MM, radius_mm: float = DOME_RADIUS_MM
+) -> np.ndarray:
     """Cell centres of a cubic grid inside the half-sphere z ≥ centre_z, shape (N, 3), mm."""
     n = int(np.ceil(radius_mm / spacing_mm))
     axis = (np.arange(-n, n) + 0.5) * spacing_mm
@@ -77,7 +79,10 @@ def dome_grid(spacing_mm: float, centre_mm: npt.ArrayLike = DOME_CENTRE_MM, radi
 
 
 def dome_coverage(
-    arm: ArmDescription, spacing_mm: float = 5.0, centre_mm: npt.ArrayLike = DOME_CENTRE_MM, radius_mm: float = DOME_RADIUS_MM
+    arm: ArmDescription,
+    spacing_mm: float = 5.0,
+    centre_mm: npt.ArrayLike = DOME_CENTRE_MM,
+    radius_mm: float = DOME_RADIUS_MM,
 ) -> Coverage:
     """The reachable share of the half-sphere, on a grid of ``spacing_mm``.
 
@@ -102,8 +107,11 @@ def dome_coverage(
 
 
 def workspace_picture(
-    arm: ArmDescription, mm_per_px: float = 2.0, centre_mm: npt.ArrayLike = DOME_CENTRE_MM,
-    radius_mm: float = DOME_RADIUS_MM, coverage: Coverage | None = None,
+    arm: ArmDescription,
+    mm_per_px: float = 2.0,
+    centre_mm: npt.ArrayLike = DOME_CENTRE_MM,
+    radius_mm: float = DOME_RADIUS_MM,
+    coverage: Coverage | None = None,
 ) -> npt.NDArray[np.uint8]:
     """Two sections of the workspace, side (y = 0) and top (z = dome centre + radius/3), as a BGR image.
 
@@ -120,24 +128,54 @@ def workspace_picture(
     lo = np.array([min(-reach, centre[0] - radius_mm) - 20.0, min(arm.d_mm[0] - reach, centre[2]) - 20.0])
     hi = np.array([x_hi, max(arm.d_mm[0] + reach, centre[2] + radius_mm) + 20.0])
     y_extent = max(reach, abs(centre[1]) + radius_mm) + 20.0
-    side = _section(arm, mm_per_px, lo, hi, lambda u, v: np.stack([u, np.zeros_like(u), v], -1),
-                    lambda u, v: (v >= centre[2]) & (np.hypot(u - centre[0], v - centre[2]) <= radius_mm))
+    side = _section(
+        arm,
+        mm_per_px,
+        lo,
+        hi,
+        lambda u, v: np.stack([u, np.zeros_like(u), v], -1),
+        lambda u, v: (v >= centre[2]) & (np.hypot(u - centre[0], v - centre[2]) <= radius_mm),
+    )
     z_cut = centre[2] + radius_mm / 3.0
     r_cut = np.sqrt(radius_mm**2 - (z_cut - centre[2]) ** 2)
-    top = _section(arm, mm_per_px, np.array([lo[0], -y_extent]), np.array([x_hi, y_extent]),
-                   lambda u, v: np.stack([u, v, np.full_like(u, z_cut)], -1),
-                   lambda u, v: np.hypot(u - centre[0], v - centre[1]) <= r_cut)
+    top = _section(
+        arm,
+        mm_per_px,
+        np.array([lo[0], -y_extent]),
+        np.array([x_hi, y_extent]),
+        lambda u, v: np.stack([u, v, np.full_like(u, z_cut)], -1),
+        lambda u, v: np.hypot(u - centre[0], v - centre[1]) <= r_cut,
+    )
     height = max(side.shape[0], top.shape[0]) + 80
     picture = np.full((height, side.shape[1] + top.shape[1] + 30, 3), 255, np.uint8)
-    picture[40:40 + side.shape[0], :side.shape[1]] = side
-    picture[40:40 + top.shape[0], side.shape[1] + 30:] = top
-    cv2.putText(picture, "side section y = 0 (x right, z up)", (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(picture, f"top section z = {z_cut:.0f} mm (x right, y up)", (side.shape[1] + 40, 25),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    picture[40 : 40 + side.shape[0], : side.shape[1]] = side
+    picture[40 : 40 + top.shape[0], side.shape[1] + 30 :] = top
+    cv2.putText(
+        picture,
+        "side section y = 0 (x right, z up)",
+        (10, 25),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.55,
+        (0, 0, 0),
+        1,
+        cv2.LINE_AA,
+    )
+    cv2.putText(
+        picture,
+        f"top section z = {z_cut:.0f} mm (x right, y up)",
+        (side.shape[1] + 40, 25),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.55,
+        (0, 0, 0),
+        1,
+        cv2.LINE_AA,
+    )
     if coverage is not None:
-        text = (f"{radius_mm:.0f} mm half-sphere at ({centre[0]:.0f}, {centre[1]:.0f}, {centre[2]:.0f}) mm: "
-                f"{100 * coverage.fraction:.1f}% reachable, near half {100 * coverage.near_half_fraction:.1f}%, "
-                f"with vertical needle {100 * coverage.vertical_needle_fraction:.1f}%")
+        text = (
+            f"{radius_mm:.0f} mm half-sphere at ({centre[0]:.0f}, {centre[1]:.0f}, {centre[2]:.0f}) mm: "
+            f"{100 * coverage.fraction:.1f}% reachable, near half {100 * coverage.near_half_fraction:.1f}%, "
+            f"with vertical needle {100 * coverage.vertical_needle_fraction:.1f}%"
+        )
         cv2.putText(picture, text, (10, height - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     return picture
 
@@ -157,8 +195,10 @@ def _section(arm: ArmDescription, mm_per_px: float, lo: np.ndarray, hi: np.ndarr
     image[ok & ~dome] = (200, 200, 200)
     image[ok & dome] = (80, 190, 80)
     image[~ok & dome] = (80, 80, 230)
+
     def px(x: float, y: float) -> tuple[int, int]:
         return int(round((x - lo[0]) / mm_per_px)), int(round((hi[1] - y) / mm_per_px))
+
     outline = np.uint8(dome) * 255
     contours, _ = cv2.findContours(outline, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     cv2.drawContours(image, contours, -1, (200, 60, 0), 2)

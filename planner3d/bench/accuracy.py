@@ -45,9 +45,9 @@ import time
 import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, fields, replace
-from typing import ClassVar
 from multiprocessing import get_context
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -59,14 +59,14 @@ from planner3d.arm.readout_setting import line_misses, needle_lines
 from planner3d.bench.surgeon import set_arm, verify_shots, write_verify_case
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
-from planner3d.geometry.quality import QualityReport
 from planner3d.geometry.camera import normalise_projection
 from planner3d.geometry.markers import MARKER_IDS, MarkerSet
+from planner3d.geometry.quality import QualityReport
+from planner3d.geometry.transforms import invert_rigid, transform_points
 from planner3d.io.case import RecordedCase, load_case, write_case
 from planner3d.simulate.intensifier import IntensifierField
 from planner3d.simulate.library import GYRO_OFFSET_MM, LIBRARY_SEED, library_dir, library_plan, make_scene
 from planner3d.simulate.scene import Phantom1
-from planner3d.geometry.transforms import invert_rigid, transform_points
 from planner3d.simulate.theatre import (
     Targeting,
     blob_centres_raw,
@@ -78,7 +78,15 @@ from planner3d.simulate.theatre import (
 )
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, expected_radius_px
-from planner3d.workflow.plan import DEFAULT_REGISTRATION, REGISTRATIONS, Picks, Plan, marker_candidates_of, plan_from_picks, refine_picks
+from planner3d.workflow.plan import (
+    DEFAULT_REGISTRATION,
+    REGISTRATIONS,
+    Picks,
+    Plan,
+    marker_candidates_of,
+    plan_from_picks,
+    refine_picks,
+)
 from planner3d.workflow.verify import parse_verify, second_round_advice, verify_case
 
 Array = npt.NDArray[np.float64]
@@ -87,26 +95,69 @@ Array = npt.NDArray[np.float64]
 #: camera 2 back-projection (px) and ground truth (mm) for the calibration, then camera 1,
 #: camera 2 and combined back-projection (px) for the triangulation.
 THESIS_TABLES = {
-    "7.1": ((0.1, 1.2, 2.8, 0.6), (0.4, 1.5, 3.9, 0.9), (0.2, 0.9, 2.2, 0.6), (0.1, 1.2, 2.8, 0.6), (0.1, 1.4, 3.9, 1.0), (0.1, 1.3, 3.9, 0.8)),
-    "7.2": ((0.2, 1.2, 2.8, 0.7), (0.3, 1.9, 4.8, 1.0), (0.2, 1.1, 7.1, 1.2), (0.2, 1.2, 2.8, 0.7), (0.3, 1.2, 2.8, 0.6), (0.2, 1.2, 2.8, 0.7)),
-    "7.3": ((0.4, 1.2, 3.2, 0.7), (0.6, 2.8, 7.6, 1.7), (0.2, 1.0, 3.1, 0.7), (0.4, 1.2, 3.2, 0.7), (0.5, 1.6, 3.4, 0.8), (0.8, 1.4, 3.4, 0.8)),
-    "7.4": ((0.1, 1.7, 3.8, 0.9), (0.6, 1.9, 3.8, 0.8), (0.2, 1.0, 3.0, 0.7), (0.2, 1.7, 3.8, 0.9), (0.7, 1.8, 3.3, 0.7), (0.2, 1.7, 3.8, 0.8)),
-    "7.5": ((0.2, 1.7, 3.8, 0.9), (0.6, 1.9, 3.9, 0.8), (0.2, 1.0, 3.0, 0.7), (0.2, 1.7, 3.8, 0.9), (0.5, 1.8, 3.3, 0.7), (0.2, 1.7, 3.8, 0.8)),
+    "7.1": (
+        (0.1, 1.2, 2.8, 0.6),
+        (0.4, 1.5, 3.9, 0.9),
+        (0.2, 0.9, 2.2, 0.6),
+        (0.1, 1.2, 2.8, 0.6),
+        (0.1, 1.4, 3.9, 1.0),
+        (0.1, 1.3, 3.9, 0.8),
+    ),
+    "7.2": (
+        (0.2, 1.2, 2.8, 0.7),
+        (0.3, 1.9, 4.8, 1.0),
+        (0.2, 1.1, 7.1, 1.2),
+        (0.2, 1.2, 2.8, 0.7),
+        (0.3, 1.2, 2.8, 0.6),
+        (0.2, 1.2, 2.8, 0.7),
+    ),
+    "7.3": (
+        (0.4, 1.2, 3.2, 0.7),
+        (0.6, 2.8, 7.6, 1.7),
+        (0.2, 1.0, 3.1, 0.7),
+        (0.4, 1.2, 3.2, 0.7),
+        (0.5, 1.6, 3.4, 0.8),
+        (0.8, 1.4, 3.4, 0.8),
+    ),
+    "7.4": (
+        (0.1, 1.7, 3.8, 0.9),
+        (0.6, 1.9, 3.8, 0.8),
+        (0.2, 1.0, 3.0, 0.7),
+        (0.2, 1.7, 3.8, 0.9),
+        (0.7, 1.8, 3.3, 0.7),
+        (0.2, 1.7, 3.8, 0.8),
+    ),
+    "7.5": (
+        (0.2, 1.7, 3.8, 0.9),
+        (0.6, 1.9, 3.9, 0.8),
+        (0.2, 1.0, 3.0, 0.7),
+        (0.2, 1.7, 3.8, 0.9),
+        (0.5, 1.8, 3.3, 0.7),
+        (0.2, 1.7, 3.8, 0.8),
+    ),
 }
 #: The thesis's insertion results (Tables 7.1-7.5 and the text of 7.2.2-7.2.3).
 THESIS_INSERTIONS = {
-    "rep1-run1": "successful", "rep1-run2": "successful", "rep1-run3": "successful",
-    "rep2-pos1": "successful", **{f"rep2-pos{k}": "successful, 2 rounds" for k in range(2, 6)},
-    "accuracy-7mm": "successful", "accuracy-5mm": "successful", "accuracy-4mm": "successful, 2 rounds",
+    "rep1-run1": "successful",
+    "rep1-run2": "successful",
+    "rep1-run3": "successful",
+    "rep2-pos1": "successful",
+    **{f"rep2-pos{k}": "successful, 2 rounds" for k in range(2, 6)},
+    "accuracy-7mm": "successful",
+    "accuracy-5mm": "successful",
+    "accuracy-4mm": "successful, 2 rounds",
     "accuracy-3mm": "unsuccessful after 2 rounds",
-}  # fmt: skip
+}
 #: Which library cases make each table (Table 7.4: repeatability 2; Table 7.5: accuracy).
 TABLE_CASES = {
     "7.1": ("repeatability 1, run 1", ("rep1-run1",)),
     "7.2": ("repeatability 1, run 2", ("rep1-run2",)),
     "7.3": ("repeatability 1, run 3", ("rep1-run3",)),
     "7.4": ("repeatability 2 (one calibration, five positions)", tuple(f"rep2-pos{k}" for k in range(1, 6))),
-    "7.5": ("accuracy (one calibration, washers 7, 5, 4, 3 mm)", ("accuracy-7mm", "accuracy-5mm", "accuracy-4mm", "accuracy-3mm")),
+    "7.5": (
+        "accuracy (one calibration, washers 7, 5, 4, 3 mm)",
+        ("accuracy-7mm", "accuracy-5mm", "accuracy-4mm", "accuracy-3mm"),
+    ),
 }
 QUICK_TABLE_CASES = ("rep1-run1",)
 WASHERS_MM = (7.0, 5.0, 4.0, 3.0)
@@ -166,15 +217,23 @@ def case_truth(case: RecordedCase) -> CaseTruth:
     truth = case.ground_truth
     scene = dict(truth.scene or {}) if truth is not None else {}
     if truth is None or truth.T_world_base is None or scene.get("kind") != "phantom1":
-        raise PlannerError(f"{case.folder}: the accuracy benchmark needs a simulated phantom-1 case with its ground truth")
+        raise PlannerError(
+            f"{case.folder}: the accuracy benchmark needs a simulated phantom-1 case with its ground truth"
+        )
     names = {f.name for f in fields(Phantom1)}
-    phantom = Phantom1(**{k: tuple(v) if isinstance(v, list) else v for k, v in dict(scene["phantom"]).items() if k in names})
+    phantom = Phantom1(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in dict(scene["phantom"]).items() if k in names}
+    )
     T_world_bed = np.asarray(scene["T_world_bed"], dtype=np.float64)
     return CaseTruth(
-        np.asarray(truth.entry_world_mm), np.asarray(truth.target_world_mm), phantom.washer_normal_world(T_world_bed),
-        phantom.washer_inner_mm, np.asarray(truth.T_world_base), np.asarray(truth.joint_angles_deg),
+        np.asarray(truth.entry_world_mm),
+        np.asarray(truth.target_world_mm),
+        phantom.washer_normal_world(T_world_bed),
+        phantom.washer_inner_mm,
+        np.asarray(truth.T_world_base),
+        np.asarray(truth.joint_angles_deg),
         np.asarray(scene["readout_zero_deg"], dtype=np.float64),
-    )  # fmt: skip
+    )
 
 
 @dataclass(frozen=True)
@@ -218,17 +277,39 @@ class Inputs:
     lcd_grid_deg: Array | None = None  # a reading of the LCD when theta_imaging_deg is not one (``plan_from_picks``)
 
 
-def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: CaseTruth, markers: MarkerSet,
-          arm: ArmDescription, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
-          aim_exact: bool = False, rounded: bool = False, edge: bool = False, registration: str | None = None) -> Outcome:  # fmt: skip
+def judge(
+    label: str,
+    variant: str,
+    inputs: Inputs,
+    case: RecordedCase,
+    truth: CaseTruth,
+    markers: MarkerSet,
+    arm: ArmDescription,
+    adc_bits: int,
+    rng: np.random.Generator,
+    quantised: bool = True,
+    aim_exact: bool = False,
+    rounded: bool = False,
+    edge: bool = False,
+    registration: str | None = None,
+) -> Outcome:
     """Plan from ``inputs``, let the surgeon set the arm, and measure the set line against the truth.
 
     ``registration``: the plan's wrist registration (None: the planner's default).
     """
     step = np.asarray(joint_step_deg(adc_bits))
     options = {} if registration is None else {"registration": registration}
-    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm,
-                           lcd_grid_deg=inputs.lcd_grid_deg, **options)  # fmt: skip
+    plan = plan_from_picks(
+        inputs.views,
+        inputs.picks,
+        markers,
+        inputs.theta_imaging_deg,
+        case.gyro_offset_mm,
+        step,
+        arm,
+        lcd_grid_deg=inputs.lcd_grid_deg,
+        **options,
+    )
     theta_set = surgeon_sets(plan, truth, adc_bits, rng, quantised, aim_exact, rounded, arm if edge else None)
     line = set_needle_line(arm, truth.T_world_base, theta_set)
     miss_entry, miss_target = miss_distance(line, np.array([truth.entry_mm, truth.target_mm]))
@@ -238,13 +319,30 @@ def judge(label: str, variant: str, inputs: Inputs, case: RecordedCase, truth: C
     true_pts = np.array([truth.entry_mm, truth.target_mm])
     planned = np.array([plan.entry_world_mm, plan.target_world_mm])
     base_err = np.linalg.norm(transform_points(T_bw_plan, planned) - transform_points(T_bw_true, true_pts), axis=1)
-    return Outcome(label, variant, truth.washer_inner_mm, plan.reachable, tuple(plan.reasons), float(miss_entry), float(miss_target), offsets,  # type: ignore[arg-type]
-                   tuple(np.linalg.norm(planned - true_pts, axis=1).tolist()), tuple(base_err.tolist()))  # fmt: skip
+    return Outcome(
+        label,
+        variant,
+        truth.washer_inner_mm,
+        plan.reachable,
+        tuple(plan.reasons),
+        float(miss_entry),
+        float(miss_target),
+        offsets,  # type: ignore[arg-type]
+        tuple(np.linalg.norm(planned - true_pts, axis=1).tolist()),
+        tuple(base_err.tolist()),
+    )
 
 
-def surgeon_sets(plan: Plan, truth: CaseTruth, adc_bits: int, rng: np.random.Generator, quantised: bool = True,
-                 aim_exact: bool = False, rounded: bool = False,
-                 edge: ArmDescription | None = None) -> Array:  # fmt: skip
+def surgeon_sets(
+    plan: Plan,
+    truth: CaseTruth,
+    adc_bits: int,
+    rng: np.random.Generator,
+    quantised: bool = True,
+    aim_exact: bool = False,
+    rounded: bool = False,
+    edge: ArmDescription | None = None,
+) -> Array:
     """The true angles (5,) after the surgeon set the arm to the plan by an ``adc_bits`` LCD (``surgeon.set_arm``).
 
     ``aim_exact``: aim at the exact IK angles instead of the display; ``rounded``: aim at each IK
@@ -255,7 +353,9 @@ def surgeon_sets(plan: Plan, truth: CaseTruth, adc_bits: int, rng: np.random.Gen
     step = np.asarray(joint_step_deg(adc_bits))
     if edge is not None:
         # set at the angle where the LCD flips between two counts, found to within the flicker band
-        return best_count_edges(plan, edge, zero, step) + rng.uniform(-EDGE_FLICKER_COUNTS, EDGE_FLICKER_COUNTS, 5) * step
+        return (
+            best_count_edges(plan, edge, zero, step) + rng.uniform(-EDGE_FLICKER_COUNTS, EDGE_FLICKER_COUNTS, 5) * step
+        )
     if rounded:
         wanted = plan.rounding.theta_deg
     else:
@@ -289,7 +389,9 @@ def zero_for_bits(zero_10bit_deg: Array, adc_bits: int) -> Array:
     return np.asarray(zero_10bit_deg) * np.asarray(joint_step_deg(adc_bits)) / np.asarray(joint_step_deg(10))
 
 
-def recorded_picks(case: RecordedCase, images: dict, candidates: dict, markers: MarkerSet, snap: bool, selections=None) -> dict[str, Picks]:
+def recorded_picks(
+    case: RecordedCase, images: dict, candidates: dict, markers: MarkerSet, snap: bool, selections=None
+) -> dict[str, Picks]:
     """The case's recorded (or the given) selections refined as ``plan_case`` does."""
     selections = selections if selections is not None else case.selections
     radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
@@ -323,8 +425,20 @@ def table_outcomes(label: str, loaded: Loaded, calibration: CaseCalibration, arm
         picks = recorded_picks(loaded.case, loaded.images, loaded.candidates, loaded.markers, snap)
         rng = stream(LIBRARY_SEED, 70, zlib.crc32(label.encode()) % 1000)
         variant = f"snap {'on' if snap else 'off'}" + (f" {registration}" if registration else "")
-        out.append(judge(label, variant, Inputs(calibration.views, picks, theta), loaded.case,
-                         loaded.truth, loaded.markers, arm, bits, rng, registration=registration))  # fmt: skip
+        out.append(
+            judge(
+                label,
+                variant,
+                Inputs(calibration.views, picks, theta),
+                loaded.case,
+                loaded.truth,
+                loaded.markers,
+                arm,
+                bits,
+                rng,
+                registration=registration,
+            )
+        )
     return out
 
 
@@ -396,8 +510,13 @@ def parametric_calibration(calibration: CaseCalibration) -> dict[str, ViewCalibr
     views = {}
     for name, result in calibration.results.items():
         found = result.match.found
-        views[name] = calibrate_view(objects.centres_mm[found], result.centres_raw_px[found], result.circle.centre_px,
-                                     radius_px=result.circle.radius_px, local_residual=False)  # fmt: skip
+        views[name] = calibrate_view(
+            objects.centres_mm[found],
+            result.centres_raw_px[found],
+            result.circle.centre_px,
+            radius_px=result.circle.radius_px,
+            local_residual=False,
+        )
     return views
 
 
@@ -407,7 +526,9 @@ def truth_calibration(case: RecordedCase, calibration: CaseCalibration) -> dict[
     views = {}
     for name, result in calibration.results.items():
         centres = np.asarray(case.ground_truth.views[name].sphere_blob_centres_px)
-        views[name] = calibrate_view(objects.centres_mm, centres, result.circle.centre_px, radius_px=result.circle.radius_px)
+        views[name] = calibrate_view(
+            objects.centres_mm, centres, result.circle.centre_px, radius_px=result.circle.radius_px
+        )
     return views
 
 
@@ -432,11 +553,15 @@ def exact_calibration(case: RecordedCase) -> dict[str, ViewCalibration]:
     views = {}
     for name, truth in case.ground_truth.views.items():
         field = IntensifierField.from_json(dict(truth.calibration_distortion))
-        views[name] = ViewCalibration(normalise_projection(np.asarray(truth.calibration_P)), TrueField(field), np.zeros((1, 2)), "truth")
+        views[name] = ViewCalibration(
+            normalise_projection(np.asarray(truth.calibration_P)), TrueField(field), np.zeros((1, 2)), "truth"
+        )
     return views
 
 
-def true_marker_picks(target: Targeting, markers: MarkerSet, arm: ArmDescription, entry_target: dict) -> dict[str, Picks]:
+def true_marker_picks(
+    target: Targeting, markers: MarkerSet, arm: ArmDescription, entry_target: dict
+) -> dict[str, Picks]:
     """Picks with the markers at their true blob centroids and entry/target as given (view -> (2, 2))."""
     T_world_wrist = target.T_world_base @ forward_kinematics(arm, target.theta_true_deg)
     world = transform_points(T_world_wrist, markers.centres_mm)
@@ -473,21 +598,39 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
 
     def run(variant: str, inputs_of_bits, bits: int, **options) -> None:
         rng = stream(seed, 71, bits)
-        outcomes.append(judge(label, f"{variant} {bits}", inputs_of_bits(bits), case, truth, markers, arm, bits, rng, **options))
+        outcomes.append(
+            judge(label, f"{variant} {bits}", inputs_of_bits(bits), case, truth, markers, arm, bits, rng, **options)
+        )
 
     picks = {snap: recorded_picks(case, loaded.images, loaded.candidates, markers, snap) for snap in (False, True)}
     for bits in (10, 12):
         for registration in REGISTRATION_VARIANTS:
-            run(f"registration {registration}", lambda b: Inputs(calibration.views, picks[False], reading(b)), bits, registration=registration)
+            run(
+                f"registration {registration}",
+                lambda b: Inputs(calibration.views, picks[False], reading(b)),
+                bits,
+                registration=registration,
+            )
         for snap in (False, True):
-            run(f"snap {'on' if snap else 'off'}", lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)), bits)
-            run(f"rigid snap {'on' if snap else 'off'}", lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)), bits,
-                registration="rigid")  # fmt: skip
+            run(
+                f"snap {'on' if snap else 'off'}",
+                lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)),
+                bits,
+            )
+            run(
+                f"rigid snap {'on' if snap else 'off'}",
+                lambda b, s=snap: Inputs(calibration.views, picks[s], reading(b)),
+                bits,
+                registration="rigid",
+            )
     # error budget (snap off)
     gt = case.ground_truth.views
     true_points = {n: (np.asarray(gt[n].entry_px), np.asarray(gt[n].target_px)) for n in loaded.images}
     clicked = {n: (picks[False][n].entry, picks[False][n].target) for n in loaded.images}
-    true_selection = {n: replace(case.selections[n], entry=tuple(true_points[n][0]), target=tuple(true_points[n][1])) for n in loaded.images}
+    true_selection = {
+        n: replace(case.selections[n], entry=tuple(true_points[n][0]), target=tuple(true_points[n][1]))
+        for n in loaded.images
+    }
     picks_true_px = recorded_picks(case, loaded.images, loaded.candidates, markers, False, true_selection)
     views_truth = truth_calibration(case, calibration)
     views_exact = exact_calibration(case)
@@ -523,29 +666,87 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
     picks_all_off = true_marker_picks(target_still, markers, arm, still_true)
     for bits in (10, 12):
         rng = stream(seed, 71, bits)
-        outcomes.append(judge(label, f"reposition {bits}", Inputs(calibration.views, picks_still, reading(bits)), case_still,
-                              loaded_still.truth, markers, arm, bits, rng))  # fmt: skip
+        outcomes.append(
+            judge(
+                label,
+                f"reposition {bits}",
+                Inputs(calibration.views, picks_still, reading(bits)),
+                case_still,
+                loaded_still.truth,
+                markers,
+                arm,
+                bits,
+                rng,
+            )
+        )
         rng = stream(seed, 71, bits)
-        outcomes.append(judge(label, f"all_off {bits}", Inputs(views_truth, picks_all_off, theta_true), case_still,
-                              loaded_still.truth, markers, arm, bits, rng, quantised=False))  # fmt: skip
+        outcomes.append(
+            judge(
+                label,
+                f"all_off {bits}",
+                Inputs(views_truth, picks_all_off, theta_true),
+                case_still,
+                loaded_still.truth,
+                markers,
+                arm,
+                bits,
+                rng,
+                quantised=False,
+            )
+        )
         # perfect vision, but read at imaging and set by the LCD: what the read-out alone leaves
         rng = stream(seed, 71, bits)
-        outcomes.append(judge(label, f"readout_floor {bits}", Inputs(views_truth, picks_all_off, reading(bits)), case_still,
-                              loaded_still.truth, markers, arm, bits, rng))  # fmt: skip
-    verification = verify_round(seed, session, target, case, calibration, Inputs(calibration.views, picks[False], reading(10)),
-                                truth, markers, arm, work)  # fmt: skip
+        outcomes.append(
+            judge(
+                label,
+                f"readout_floor {bits}",
+                Inputs(views_truth, picks_all_off, reading(bits)),
+                case_still,
+                loaded_still.truth,
+                markers,
+                arm,
+                bits,
+                rng,
+            )
+        )
+    verification = verify_round(
+        seed,
+        session,
+        target,
+        case,
+        calibration,
+        Inputs(calibration.views, picks[False], reading(10)),
+        truth,
+        markers,
+        arm,
+        work,
+    )
     return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start, (verification,))
 
 
-def verify_round(seed: int, session, target: Targeting, case: RecordedCase, calibration: CaseCalibration, inputs: Inputs,
-                 truth: CaseTruth, markers: MarkerSet, arm: ArmDescription, work: str) -> VerifyOutcome:  # fmt: skip
+def verify_round(
+    seed: int,
+    session,
+    target: Targeting,
+    case: RecordedCase,
+    calibration: CaseCalibration,
+    inputs: Inputs,
+    truth: CaseTruth,
+    markers: MarkerSet,
+    arm: ArmDescription,
+    work: str,
+) -> VerifyOutcome:
     """Set the arm to the plan (10-bit), take the verify pair, verify, and set the second round too."""
     step = np.asarray(joint_step_deg(10))
-    plan = plan_from_picks(inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm)
+    plan = plan_from_picks(
+        inputs.views, inputs.picks, markers, inputs.theta_imaging_deg, case.gyro_offset_mm, step, arm
+    )
     theta_set = surgeon_sets(plan, truth, 10, stream(seed, 71, 10))
     shots, selections = verify_shots(session, target, theta_set)
     zero = zero_for_bits(truth.readout_zero_deg, 10)
-    verify = write_verify_case(case, Path(work) / f"seed{seed}-verify", shots, selections, nearest_on_grid(theta_set, zero, step), theta_set)
+    verify = write_verify_case(
+        case, Path(work) / f"seed{seed}-verify", shots, selections, nearest_on_grid(theta_set, zero, step), theta_set
+    )
     block = parse_verify(verify)
     result = verify_case(verify, calibration, plan, snap=False, block=block)
     snapped = verify_case(verify, calibration, plan, snap=True, block=block)
@@ -553,10 +754,14 @@ def verify_round(seed: int, session, target: Targeting, case: RecordedCase, cali
     true = miss_distance(set_needle_line(arm, truth.T_world_base, theta_set), points)
     second = surgeon_sets(result.second_round, truth, 10, stream(seed, 72, 10))
     second_miss = miss_distance(set_needle_line(arm, truth.T_world_base, second), points)
-    return VerifyOutcome(tuple(true.tolist()), (result.miss_target_mm, result.miss_entry_mm),
-                         (result.miss_target_repicked_mm, result.miss_entry_repicked_mm),
-                         (snapped.miss_target_repicked_mm, snapped.miss_entry_repicked_mm), tuple(second_miss.tolist()),
-                         second_round_advice(result)[0])  # fmt: skip
+    return VerifyOutcome(
+        tuple(true.tolist()),
+        (result.miss_target_mm, result.miss_entry_mm),
+        (result.miss_target_repicked_mm, result.miss_entry_repicked_mm),
+        (snapped.miss_target_repicked_mm, snapped.miss_entry_repicked_mm),
+        tuple(second_miss.tolist()),
+        second_round_advice(result)[0],
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -574,9 +779,14 @@ def print_table(key: str, title: str, group: GroupResult | None) -> None:
         return
     r = group.report
     n1, n2 = list(r.backprojection_px)
-    rows = (("calibration  cam 1 back-projection px", r.backprojection_px[n1]), ("calibration  cam 2 back-projection px", r.backprojection_px[n2]),
-            ("calibration  ground truth mm", r.ground_truth_mm), ("triangulation cam 1 back-projection px", r.triangulation_px[n1]),
-            ("triangulation cam 2 back-projection px", r.triangulation_px[n2]), ("triangulation combined px", r.triangulation_px["combined"]))  # fmt: skip
+    rows = (
+        ("calibration  cam 1 back-projection px", r.backprojection_px[n1]),
+        ("calibration  cam 2 back-projection px", r.backprojection_px[n2]),
+        ("calibration  ground truth mm", r.ground_truth_mm),
+        ("triangulation cam 1 back-projection px", r.triangulation_px[n1]),
+        ("triangulation cam 2 back-projection px", r.triangulation_px[n2]),
+        ("triangulation combined px", r.triangulation_px["combined"]),
+    )
     print(f"  {'':40s}{'min':>13s}{'mean':>13s}{'max':>13s}{'std':>13s}")
     for (name, stats), thesis in zip(rows, THESIS_TABLES[key]):
         cells = [_stats_cell(getattr(stats, k), t) for k, t in zip(("min", "mean", "max", "std"), thesis)]
@@ -585,10 +795,14 @@ def print_table(key: str, title: str, group: GroupResult | None) -> None:
     for name in group.names:
         for o in (o for o in group.outcomes if o.case == name):
             verdict = ("success" if o.success else "FAIL") + ("" if o.reachable else "*")
-            print(f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:15s} {verdict:8s} {o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
-                  f"   ({o.washer_offsets_mm[0]:.2f}, {o.washer_offsets_mm[1]:.2f})      {THESIS_INSERTIONS.get(name, '')}")  # fmt: skip
+            print(
+                f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:15s} {verdict:8s} {o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
+                f"   ({o.washer_offsets_mm[0]:.2f}, {o.washer_offsets_mm[1]:.2f})      {THESIS_INSERTIONS.get(name, '')}"
+            )
             if not o.reachable:
-                print(f"      * IK flagged the plan unreachable (the closest alternative was set): {'; '.join(o.reasons)}")
+                print(
+                    f"      * IK flagged the plan unreachable (the closest alternative was set): {'; '.join(o.reasons)}"
+                )
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -596,24 +810,42 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
-    print(f"\nTarget miss over {n_seeds} fresh session(s), first targeting (mm)      targets (issue 12): median / p95 "
-          f"<= {TARGETS_MM[10][0]} / {TARGETS_MM[10][1]} (10-bit), <= {TARGETS_MM[12][0]} / {TARGETS_MM[12][1]} (12-bit)")
-    print(f"  {'read-out':9s}{'snap (registration)':15s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success by washer (n ok / n)")
+    print(
+        f"\nTarget miss over {n_seeds} fresh session(s), first targeting (mm)      targets (issue 12): median / p95 "
+        f"<= {TARGETS_MM[10][0]} / {TARGETS_MM[10][1]} (10-bit), <= {TARGETS_MM[12][0]} / {TARGETS_MM[12][1]} (12-bit)"
+    )
+    print(
+        f"  {'read-out':9s}{'snap (registration)':15s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success by washer (n ok / n)"
+    )
     for bits in (10, 12):
-        for snap, prefix in (("off", "snap off"), ("on", "snap on"), ("off (rigid)", "rigid snap off"), ("on (rigid)", "rigid snap on")):
+        for snap, prefix in (
+            ("off", "snap off"),
+            ("on", "snap on"),
+            ("off (rigid)", "rigid snap off"),
+            ("on (rigid)", "rigid snap on"),
+        ):
             rows = [o for o in outcomes if o.variant == f"{prefix} {bits}"]
             t = [o.miss_target_mm for o in rows]
             e = [o.miss_entry_mm for o in rows]
-            by = "  ".join(f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
-                           for w in WASHERS_MM if any(o.washer_mm == w for o in rows))  # fmt: skip
+            by = "  ".join(
+                f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
+                for w in WASHERS_MM
+                if any(o.washer_mm == w for o in rows)
+            )
             flagged = sum(not o.reachable for o in rows)
-            print(f"  {bits:2d}-bit   {snap:15s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}"
-                  + (f"   (IK flagged {flagged} unreachable)" if flagged else ""))  # fmt: skip
+            print(
+                f"  {bits:2d}-bit   {snap:15s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}"
+                + (f"   (IK flagged {flagged} unreachable)" if flagged else "")
+            )
 
 
 def print_registrations(outcomes: list[Outcome], n_seeds: int) -> None:
-    print(f"\nWrist registration variants, snap off, {n_seeds} session(s): target miss (mm)   (default {DEFAULT_REGISTRATION!r})")
-    print(f"  {'registration':16s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   10-bit success by washer")
+    print(
+        f"\nWrist registration variants, snap off, {n_seeds} session(s): target miss (mm)   (default {DEFAULT_REGISTRATION!r})"
+    )
+    print(
+        f"  {'registration':16s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   10-bit success by washer"
+    )
     for registration in REGISTRATION_VARIANTS:
         cells, by = [], ""
         for bits in (10, 12):
@@ -621,14 +853,19 @@ def print_registrations(outcomes: list[Outcome], n_seeds: int) -> None:
             t = [o.miss_target_mm for o in rows]
             cells.append(f"{_pct(t, 50):11.3f}{_pct(t, 95):7.3f}")
             if bits == 10:
-                by = "  ".join(f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
-                               for w in WASHERS_MM if any(o.washer_mm == w for o in rows))  # fmt: skip
+                by = "  ".join(
+                    f"{w:g} mm {sum(o.success for o in rows if o.washer_mm == w)}/{sum(o.washer_mm == w for o in rows)}"
+                    for w in WASHERS_MM
+                    if any(o.washer_mm == w for o in rows)
+                )
         print(f"  {registration:16s}{cells[0]} {cells[1]}   {by}")
 
 
 def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
     print(f"\nError budget: target miss (mm) with one source off at a time, snap off, {n_seeds} session(s)")
-    print(f"  {'':50s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   {'gain 10/12 (median of per-case drop)':s}")
+    print(
+        f"  {'':50s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   {'gain 10/12 (median of per-case drop)':s}"
+    )
     base = {bits: {o.case: o.miss_target_mm for o in outcomes if o.variant == f"base {bits}"} for bits in (10, 12)}
     for title, key in BUDGET:
         cells, gains = [], []
@@ -645,9 +882,11 @@ def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
     if rows:
         pe = np.array([o.point_error_mm for o in rows])
         be = np.array([o.base_error_mm for o in rows])
-        print("  plan error terms (median, all sources on): triangulated entry/target vs truth "
-              f"{np.median(pe[:, 0]):.2f} / {np.median(pe[:, 1]):.2f} mm; the same in the base frame (after registration) "
-              f"{np.median(be[:, 0]):.2f} / {np.median(be[:, 1]):.2f} mm")  # fmt: skip
+        print(
+            "  plan error terms (median, all sources on): triangulated entry/target vs truth "
+            f"{np.median(pe[:, 0]):.2f} / {np.median(pe[:, 1]):.2f} mm; the same in the base frame (after registration) "
+            f"{np.median(be[:, 0]):.2f} / {np.median(be[:, 1]):.2f} mm"
+        )
 
 
 def print_verify(verifications: list[VerifyOutcome]) -> None:
@@ -659,18 +898,29 @@ def print_verify(verifications: list[VerifyOutcome]) -> None:
     rep = np.array([v.repicked_mm for v in verifications])
     rep_snap = np.array([v.repicked_snap_mm for v in verifications])
     second = np.array([v.second_round_mm for v in verifications])
-    print(f"\nVerification before insertion ({len(verifications)} session(s), 10-bit, snap off): |predicted - true| miss, mm")
+    print(
+        f"\nVerification before insertion ({len(verifications)} session(s), 10-bit, snap off): |predicted - true| miss, mm"
+    )
     print(f"  {'':44s}{'target med':>11s}{'max':>7s}{'entry med':>11s}{'max':>7s}")
-    for title, values in (("at the planned points", pred), ("at the points re-picked in the verify pair", rep),
-                          ("the same, re-picked points snapped", rep_snap)):
+    for title, values in (
+        ("at the planned points", pred),
+        ("at the points re-picked in the verify pair", rep),
+        ("the same, re-picked points snapped", rep_snap),
+    ):
         d = np.abs(values - true)
-        print(f"  {title:44s}{np.median(d[:, 0]):11.3f}{d[:, 0].max():7.3f}{np.median(d[:, 1]):11.3f}{d[:, 1].max():7.3f}")
-    print(f"  true miss at the target: first round median {np.median(true[:, 0]):.3f} (max {true[:, 0].max():.3f}), "
-          f"after the second round (plan re-run on the verify pair) median {np.median(second[:, 0]):.3f} (max {second[:, 0].max():.3f})")  # fmt: skip
+        print(
+            f"  {title:44s}{np.median(d[:, 0]):11.3f}{d[:, 0].max():7.3f}{np.median(d[:, 1]):11.3f}{d[:, 1].max():7.3f}"
+        )
+    print(
+        f"  true miss at the target: first round median {np.median(true[:, 0]):.3f} (max {true[:, 0].max():.3f}), "
+        f"after the second round (plan re-run on the verify pair) median {np.median(second[:, 0]):.3f} (max {second[:, 0].max():.3f})"
+    )
     advised = np.array([v.advised for v in verifications])
     chosen = np.where(advised, second[:, 0], true[:, 0])
-    print(f"  the second round only where the verification advised it ({advised.sum()} of {len(advised)}): median {np.median(chosen):.3f} "
-          f"(max {chosen.max():.3f})")  # fmt: skip
+    print(
+        f"  the second round only where the verification advised it ({advised.sum()} of {len(advised)}): median {np.median(chosen):.3f} "
+        f"(max {chosen.max():.3f})"
+    )
 
 
 def _workers() -> int:
@@ -693,10 +943,18 @@ def run(quick: bool = False, case_path: str | None = None, sessions: int | None 
             group_jobs = [pool.submit(library_group, g, str(folder) if bundled else None, work) for g in groups]
             tables = dict(zip(table_keys, (j.result() for j in group_jobs)))
             batch = [j.result() for j in seed_jobs]
-    source = f"bundled cases in {folder}" if bundled else f"the library's campaign simulated afresh (seed {LIBRARY_SEED}; no bundled cases in {folder})"
+    source = (
+        f"bundled cases in {folder}"
+        if bundled
+        else f"the library's campaign simulated afresh (seed {LIBRARY_SEED}; no bundled cases in {folder})"
+    )
     print(f"Accuracy on the simulated theatre (thesis Chapter 7): tables from {source}")
-    print("Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by the LCD (10-bit unless said).")
-    print(f"Registration: the planner's default ({DEFAULT_REGISTRATION!r}) unless a row says 'rigid' (the plain marker fit).")
+    print(
+        "Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by the LCD (10-bit unless said)."
+    )
+    print(
+        f"Registration: the planner's default ({DEFAULT_REGISTRATION!r}) unless a row says 'rigid' (the plain marker fit)."
+    )
     for key, (title, _) in TABLE_CASES.items():
         print_table(key, title, tables.get(key))
     outcomes = [o for g in batch for o in g.outcomes]
@@ -704,5 +962,7 @@ def run(quick: bool = False, case_path: str | None = None, sessions: int | None 
     print_registrations(outcomes, len(batch))
     print_budget(outcomes, len(batch))
     print_verify([v for g in batch for v in g.verifications])
-    print(f"\n({time.perf_counter() - start:.0f} s wall, {_workers()} worker(s); per session {np.median([g.seconds for g in batch]):.0f} s)")
+    print(
+        f"\n({time.perf_counter() - start:.0f} s wall, {_workers()} worker(s); per session {np.median([g.seconds for g in batch]):.0f} s)"
+    )
     return 0

@@ -50,7 +50,9 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
             wall = statistics.median(walls)
             target = TARGETS_S.get(label)
             verdict = "reference" if target is None else f"{target:.1f} s ({'met' if wall <= target else 'over'})"
-            print(f"  {label:<22} {wall:>9.3f} s  ({min(walls):.3f}-{max(walls):.3f}) {statistics.median(cpus):>8.3f} s  {verdict}")
+            print(
+                f"  {label:<22} {wall:>9.3f} s  ({min(walls):.3f}-{max(walls):.3f}) {statistics.median(cpus):>8.3f} s  {verdict}"
+            )
     return 0
 
 
@@ -58,8 +60,14 @@ def _time(argv: list[str], env: dict) -> tuple[float, float]:
     """(wall s, cpu s of the child) of one ``python -m planner3d ARGV``; its output is discarded."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "planner3d", *argv], env=env, cwd=Path(tempfile.gettempdir()),
-                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "planner3d", *argv],
+        env=env,
+        cwd=Path(tempfile.gettempdir()),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:

@@ -86,7 +86,11 @@ def set_step(step: float) -> Callable[[Path, dict], None]:
 def hide_level(folder: Path, data: dict) -> None:
     """Inpaint every sphere of the object's first level in the first view's calibration image."""
     view = _views(data)[0]
-    lines = [line.split(",") for line in (folder / data["calibration_object"]).read_text().splitlines() if line and not line.startswith("#")]
+    lines = [
+        line.split(",")
+        for line in (folder / data["calibration_object"]).read_text().splitlines()
+        if line and not line.startswith("#")
+    ]
     header, rows = lines[0], lines[1:]
     level = [row[header.index("level")] for row in rows]
     centres = np.asarray(data["ground_truth"]["views"][view["name"]]["sphere_blob_centres_px"])
@@ -211,33 +215,49 @@ def run_variant(folder: Path, calibration: CaseCalibration | None = None, snap: 
     angles = tuple(plan.joint_angles_deg.tolist())
     if plan.reachable and not notes:
         return Outcome("unflagged", "", miss, (), angles)
-    return Outcome("flagged", notes[0] if notes else "not reachable", miss, tuple(notes + list(calibration.report.reasons)), angles)
+    return Outcome(
+        "flagged", notes[0] if notes else "not reachable", miss, tuple(notes + list(calibration.report.reasons)), angles
+    )
 
 
 def run(quick: bool = False, case_path: str | None = None) -> int:
-    cases = [Path(case_path)] if case_path else [assets_dir() / "cases" / name for name in (QUICK_CASES if quick else CASES)]
+    cases = (
+        [Path(case_path)]
+        if case_path
+        else [assets_dir() / "cases" / name for name in (QUICK_CASES if quick else CASES)]
+    )
     results: dict[str, list[Outcome]] = {kind: [] for kind in KINDS}
     with tempfile.TemporaryDirectory(prefix="planner3d-degenerate-") as tmp:
         for i, source in enumerate(cases):
             recorded = calibrate_case(load_case(source))
             for j, kind in enumerate(KINDS):
-                outcome = run_variant(make_variant(source, Path(tmp) / f"{i}-{j}", kind), None if kind in CALIBRATION_KINDS else recorded)
+                outcome = run_variant(
+                    make_variant(source, Path(tmp) / f"{i}-{j}", kind), None if kind in CALIBRATION_KINDS else recorded
+                )
                 results[kind].append(outcome)
                 print(f"  {source.name:18s} {kind:32s} {outcome.status:10s} {outcome.reason[:110]}", flush=True)
-    print(f"\nDegenerate geometries on {len(cases)} case(s): per kind, refused / flagged / unflagged, and the largest true target miss of the plans made (mm)")
-    print(f"  {'kind':32s}{'refused':>9s}{'flagged':>9s}{'unflagged':>11s}{'traceback':>11s}   miss max: unflagged | flagged")
+    print(
+        f"\nDegenerate geometries on {len(cases)} case(s): per kind, refused / flagged / unflagged, and the largest true target miss of the plans made (mm)"
+    )
+    print(
+        f"  {'kind':32s}{'refused':>9s}{'flagged':>9s}{'unflagged':>11s}{'traceback':>11s}   miss max: unflagged | flagged"
+    )
     degenerate = wrong = tracebacks = 0
     for kind, outcomes in results.items():
         count = {s: sum(o.status == s for o in outcomes) for s in ("refused", "flagged", "unflagged", "traceback")}
         misses = [o.miss_mm for o in outcomes if o.status == "unflagged"]
         flagged = [o.miss_mm for o in outcomes if o.status == "flagged"]
         cell = (f"{max(misses):.2f}" if misses else "-") + " | " + (f"{max(flagged):.1f}" if flagged else "-")
-        print(f"  {kind:32s}{count['refused']:9d}{count['flagged']:9d}{count['unflagged']:11d}{count['traceback']:11d}   {cell}")
+        print(
+            f"  {kind:32s}{count['refused']:9d}{count['flagged']:9d}{count['unflagged']:11d}{count['traceback']:11d}   {cell}"
+        )
         tracebacks += count["traceback"]
         if kind != "as recorded":
             degenerate += len(outcomes)
             wrong += sum(m > WRONG_MM for m in misses)
     reference = [o.miss_mm for o in results["as recorded"]]
     print(f"\n  reference (cases as recorded): true target miss {', '.join(f'{m:.2f}' for m in reference)} mm")
-    print(f"  {degenerate} degenerate variants: {tracebacks} tracebacks, {wrong} plans wrong by more than {WRONG_MM:g} mm without a flag (target 0)")
+    print(
+        f"  {degenerate} degenerate variants: {tracebacks} tracebacks, {wrong} plans wrong by more than {WRONG_MM:g} mm without a flag (target 0)"
+    )
     return 0

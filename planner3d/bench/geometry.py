@@ -16,11 +16,11 @@ import numpy as np
 
 from planner3d.geometry.calibration import calibrate_thesis_loop, calibrate_view
 from planner3d.geometry.camera import project
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.geometry.triangulation import triangulate_dlt, triangulate_optimal
 from planner3d.io.marker_files import read_calibration_object
 from planner3d.paths import assets_dir
-from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 
 
 def median_ms(function, repeats: int) -> float:
@@ -55,14 +55,22 @@ def run(quick: bool = False) -> int:
         print(f"  {label:40s} {median_ms(function, repeats):8.1f} ms")
 
     obj = read_calibration_object(assets_dir() / "hardware" / "calibration_object.csv")
-    truth = IntensifierDistortion(tuple(geometry.image_centre_px + [6.0, -5.0]), 500.0, (0.045, 0.006, 0.0), (0.02, 0.01), (0.3, -0.2))
+    truth = IntensifierDistortion(
+        tuple(geometry.image_centre_px + [6.0, -5.0]), 500.0, (0.045, 0.006, 0.0), (0.02, 0.01), (0.3, -0.2)
+    )
     raw = truth.to_raw(project(P1, obj.centres_mm)) + rng.normal(0, 0.1, (len(obj), 2))
     centre = geometry.image_centre_px
     print(f"One-view calibration, {len(obj)} spheres, median of {repeats} runs:")
     calibrations = [
         ("thesis loop (k1, k2 around a DLT)", lambda: calibrate_thesis_loop(obj.centres_mm, raw, centre)),
-        ("thesis_radial: loop + joint refinement", lambda: calibrate_view(obj.centres_mm, raw, centre, model="thesis_radial")),
-        ("intensifier: loop + joint refinement", lambda: calibrate_view(obj.centres_mm, raw, centre, model="intensifier")),
+        (
+            "thesis_radial: loop + joint refinement",
+            lambda: calibrate_view(obj.centres_mm, raw, centre, model="thesis_radial"),
+        ),
+        (
+            "intensifier: loop + joint refinement",
+            lambda: calibrate_view(obj.centres_mm, raw, centre, model="intensifier"),
+        ),
     ]
     for label, function in calibrations:
         rms = function().rms_px

@@ -46,17 +46,51 @@ WORKERS = 2
 BEFORE = {"runs": 250, "clean refusal": 191, "traceback": 10, "hang": 4}
 
 _RAW = "@@raw@@"
-ABSURD = {"1e308": "1e308", "10^400": "1" + "0" * 400, "5000 digits": "9" * 5000, "NaN": "NaN", "-Infinity": "-Infinity", "1e-400": "1e-400"}
+ABSURD = {
+    "1e308": "1e308",
+    "10^400": "1" + "0" * 400,
+    "5000 digits": "9" * 5000,
+    "NaN": "NaN",
+    "-Infinity": "-Infinity",
+    "1e-400": "1e-400",
+}
 FIELDS = (
-    ("format",), ("version",), ("title",), ("calibration_object",), ("wrist_markers",), ("carm",),
-    ("carm", "sid_mm"), ("carm", "sod_mm"), ("carm", "pixel_mm"), ("carm", "image_size_px"), ("views",),
-    ("views", 0), ("views", 0, "name"), ("views", 0, "orbital_deg"), ("views", 1, "lateral_mm"),
-    ("views", 0, "target_image"), ("views", 1, "calibration_image"), ("joint_angles_deg",), ("joint_angles_deg", 0),
-    ("joint_step_deg",), ("joint_step_deg", 3), ("gyro_offset_mm",), ("selections",), ("selections", "0deg", "entry"),
-    ("selections", "20deg", "wrist_markers", "M1"), ("ground_truth",), ("calibration_from",),
-)  # fmt: skip
-NUMBERS = (("joint_angles_deg", 0), ("selections", "0deg", "entry", 0), ("gyro_offset_mm",), ("carm", "sid_mm"),
-           ("views", 0, "orbital_deg"), ("joint_step_deg", 4))  # fmt: skip
+    ("format",),
+    ("version",),
+    ("title",),
+    ("calibration_object",),
+    ("wrist_markers",),
+    ("carm",),
+    ("carm", "sid_mm"),
+    ("carm", "sod_mm"),
+    ("carm", "pixel_mm"),
+    ("carm", "image_size_px"),
+    ("views",),
+    ("views", 0),
+    ("views", 0, "name"),
+    ("views", 0, "orbital_deg"),
+    ("views", 1, "lateral_mm"),
+    ("views", 0, "target_image"),
+    ("views", 1, "calibration_image"),
+    ("joint_angles_deg",),
+    ("joint_angles_deg", 0),
+    ("joint_step_deg",),
+    ("joint_step_deg", 3),
+    ("gyro_offset_mm",),
+    ("selections",),
+    ("selections", "0deg", "entry"),
+    ("selections", "20deg", "wrist_markers", "M1"),
+    ("ground_truth",),
+    ("calibration_from",),
+)
+NUMBERS = (
+    ("joint_angles_deg", 0),
+    ("selections", "0deg", "entry", 0),
+    ("gyro_offset_mm",),
+    ("carm", "sid_mm"),
+    ("views", 0, "orbital_deg"),
+    ("joint_step_deg", 4),
+)
 PATHS = ("../rep1-run1/tgt_0.png", "/etc/passwd", "nope.png", "a\u0000b.png", "")
 
 Mutation = Callable[[Path, Path], bool]  # False: nothing to change in this base
@@ -246,8 +280,14 @@ def _classify(run: subprocess.CompletedProcess, case: str, command: str) -> Outc
 def _run_one(folder: Path, command: str) -> Outcome:
     env = {**os.environ, "PYTHONPATH": str(repository_root()), "OPENBLAS_NUM_THREADS": "1"}
     try:
-        run = subprocess.run([sys.executable, "-m", "planner3d", command, str(folder), "--json"],
-                             capture_output=True, text=True, timeout=TIMEOUT_S, env=env, errors="replace")  # fmt: skip
+        run = subprocess.run(
+            [sys.executable, "-m", "planner3d", command, str(folder), "--json"],
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT_S,
+            env=env,
+            errors="replace",
+        )
     except subprocess.TimeoutExpired:
         return Outcome(folder.name, command, "hang", f"no answer within {TIMEOUT_S:g} s")
     return _classify(run, folder.name, command)
@@ -281,18 +321,26 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         names = sorted(made)[:: 8 if quick else 1]
         start = time.monotonic()
         with ThreadPoolExecutor(max_workers=WORKERS) as pool:
-            outcomes = list(pool.map(lambda job: _run_one(root / job[0], job[1]), [(n, c) for n in names for c in COMMANDS]))
+            outcomes = list(
+                pool.map(lambda job: _run_one(root / job[0], job[1]), [(n, c) for n in names for c in COMMANDS])
+            )
         elapsed = time.monotonic() - start
     kinds = ("clean refusal", "refusal, whole file", "refusal, unnamed", "result", "traceback", "hang", "bad output")
     counts = {c: Counter(o.kind for o in outcomes if o.command == c) for c in COMMANDS}
-    print(f"bench malformed: {len(names)} malformed cases from {', '.join(b[0] for b in bases)}; "
-          f"{len(outcomes)} runs (calibrate --json, plan --json), timeout {TIMEOUT_S:g} s, {WORKERS} workers, {elapsed:.0f} s")  # fmt: skip
+    print(
+        f"bench malformed: {len(names)} malformed cases from {', '.join(b[0] for b in bases)}; "
+        f"{len(outcomes)} runs (calibrate --json, plan --json), timeout {TIMEOUT_S:g} s, {WORKERS} workers, {elapsed:.0f} s"
+    )
     print(f"  {'outcome':22s}{'calibrate':>10s}{'plan':>8s}{'total':>8s}{'before (issue 11)':>20s}")
     for kind in kinds:
         total = sum(counts[c][kind] for c in COMMANDS)
         before = BEFORE.get(kind)
-        print(f"  {kind:22s}{counts['calibrate'][kind]:10d}{counts['plan'][kind]:8d}{total:8d}{'' if before is None else before:>20}")
-    print(f"  {'runs':22s}{sum(counts['calibrate'].values()):10d}{sum(counts['plan'].values()):8d}{len(outcomes):8d}{BEFORE['runs']:>20}")
+        print(
+            f"  {kind:22s}{counts['calibrate'][kind]:10d}{counts['plan'][kind]:8d}{total:8d}{'' if before is None else before:>20}"
+        )
+    print(
+        f"  {'runs':22s}{sum(counts['calibrate'].values()):10d}{sum(counts['plan'].values()):8d}{len(outcomes):8d}{BEFORE['runs']:>20}"
+    )
     shown = [o for o in outcomes if o.kind not in ("clean refusal", "result")]
     for o in shown[:40]:
         print(f"  {o.kind}: {made[o.case]} ({o.command}): {o.line[:220]}")

@@ -24,7 +24,9 @@ VIEWER_RATE_HZ = 20.0
 def run(quick: bool) -> int:
     seconds = 1.0 if quick else 5.0
     mapping = load_readout_mapping()
-    print(f"readout: simulated arm at {FIRMWARE_RATE_HZ:g} Hz, latest() polled every {1000 * POLL_S:g} ms for {seconds:g} s")
+    print(
+        f"readout: simulated arm at {FIRMWARE_RATE_HZ:g} Hz, latest() polled every {1000 * POLL_S:g} ms for {seconds:g} s"
+    )
     for transport in ("pty", "tcp"):
         with SimulatedArm(mapping, motion=lambda t: 10 * np.sin(2 * np.pi * t / np.array([11, 13, 7, 17, 5]))) as arm:
             port = arm.serve_pty() if transport == "pty" else arm.serve_tcp()

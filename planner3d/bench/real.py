@@ -40,20 +40,28 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     for name, result, confirmed, contradicted in zip(FRAMES, pair.results, pair.confirmed, pair.contradicted):
         found = ", ".join(f"{n} {len(d)} ({int(d.clipped.sum())} clipped bg)" for n, d in result.detections.items())
         epipolar = np.array([m.epipolar_px for m in result.matched])
-        print(f"  {name}: beads found {found}; {len(result.matched)} matched unambiguously, "
-              f"{len({(v, i) for v, i, _ in result.ambiguous})} ambiguous refused; "
-              f"rigidity confirms {confirmed}, contradicts {contradicted}")  # fmt: skip
+        print(
+            f"  {name}: beads found {found}; {len(result.matched)} matched unambiguously, "
+            f"{len({(v, i) for v, i, _ in result.ambiguous})} ambiguous refused; "
+            f"rigidity confirms {confirmed}, contradicts {contradicted}"
+        )
         if len(epipolar):
-            print(f"    epipolar residual of the unambiguous matches: median {np.median(epipolar):.2f} px, max {epipolar.max():.2f} px")
+            print(
+                f"    epipolar residual of the unambiguous matches: median {np.median(epipolar):.2f} px, max {epipolar.max():.2f} px"
+            )
     settled = np.array([m.epipolar_px for frame in (0, 1) for m in pair.body_matches(frame)])
     if len(settled):
-        print(f"  epipolar residual of the beads settled by rigidity (both frames, {len(settled)}): "
-              f"median {np.median(settled):.2f} px, max {settled.max():.2f} px   (thesis detector: up to {THESIS_DETECTION_PX:.0f} px)")  # fmt: skip
+        print(
+            f"  epipolar residual of the beads settled by rigidity (both frames, {len(settled)}): "
+            f"median {np.median(settled):.2f} px, max {settled.max():.2f} px   (thesis detector: up to {THESIS_DETECTION_PX:.0f} px)"
+        )
     print(f"  rigid bodies across the frames: {len(pair.bodies)}")
     changes = []
     for k, body in enumerate(pair.bodies, 1):
-        print(f"    body {k}: {len(body.index_a)} beads, rigid-fit RMS {body.fit_rms_mm:.3f} mm, "
-              f"inter-bead distance change RMS {body.distance_rms_mm:.3f} mm")  # fmt: skip
+        print(
+            f"    body {k}: {len(body.index_a)} beads, rigid-fit RMS {body.fit_rms_mm:.3f} mm, "
+            f"inter-bead distance change RMS {body.distance_rms_mm:.3f} mm"
+        )
         changes.append(body.distance_rms_mm**2 * len(body.index_a) * (len(body.index_a) - 1) / 2)
     if pair.bodies:
         n = sum(len(b.index_a) * (len(b.index_a) - 1) / 2 for b in pair.bodies)

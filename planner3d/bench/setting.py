@@ -43,7 +43,12 @@ def phantom_cases() -> list:
             continue
         case = load_case(folder)
         truth = case.ground_truth
-        if case.selections and truth is not None and truth.T_world_base is not None and (truth.scene or {}).get("kind") == "phantom1":
+        if (
+            case.selections
+            and truth is not None
+            and truth.T_world_base is not None
+            and (truth.scene or {}).get("kind") == "phantom1"
+        ):
             out.append(case)
     return out
 
@@ -67,7 +72,11 @@ def run(quick: bool = False) -> int:
         for bits in (10, 12):
             step = np.asarray(joint_step_deg(bits))
             zero = zero_for_bits(truth.readout_zero_deg, bits)
-            reading = np.asarray(case.joint_angles_deg) if bits == 10 else nearest_on_grid(truth.theta_imaging_deg, zero, step)
+            reading = (
+                np.asarray(case.joint_angles_deg)
+                if bits == 10
+                else nearest_on_grid(truth.theta_imaging_deg, zero, step)
+            )
             at_bits = replace(case, joint_step_deg=tuple(float(s) for s in step))
             plan = plan_case(at_bits, calibration, joint_angles_deg=reading, snap=False)
             for name, setting in (("read-out-aware", plan.setting), ("rounded alone", plan.rounding)):
@@ -77,14 +86,19 @@ def run(quick: bool = False) -> int:
                     target, entry = miss_distance(set_needle_line(arm, truth.T_world_base, theta), points)
                     misses.setdefault((bits, name), []).append(float(target))
                     misses.setdefault((bits, name + " entry"), []).append(float(entry))
-    print(f"Arm set by its LCD: read-out-aware readings vs each angle rounded alone ({len(cases)} bundled phantom-1 cases, "
-          f"{draws} settings each, snap off)")  # fmt: skip
-    print(f"  {'read-out':9s} {'setting':16s} {'target median':>13s} {'p95':>6s} {'entry median':>13s}   predicted at count centres (median)   target (whole chain)")
+    print(
+        f"Arm set by its LCD: read-out-aware readings vs each angle rounded alone ({len(cases)} bundled phantom-1 cases, "
+        f"{draws} settings each, snap off)"
+    )
+    print(
+        f"  {'read-out':9s} {'setting':16s} {'target median':>13s} {'p95':>6s} {'entry median':>13s}   predicted at count centres (median)   target (whole chain)"
+    )
     for bits in (10, 12):
         for name in ("rounded alone", "read-out-aware"):
             m, e = np.asarray(misses[(bits, name)]), np.asarray(misses[(bits, name + " entry")])
-            print(f"  {bits:2d}-bit    {name:16s} {np.median(m):13.3f} {np.percentile(m, 95):6.3f} {np.median(e):13.3f}"
-                  f"   {np.median(predicted[(bits, name)]):8.3f}                              {TARGETS[bits]}")  # fmt: skip
+            print(
+                f"  {bits:2d}-bit    {name:16s} {np.median(m):13.3f} {np.percentile(m, 95):6.3f} {np.median(e):13.3f}"
+                f"   {np.median(predicted[(bits, name)]):8.3f}                              {TARGETS[bits]}"
+            )
     print(f"({time.perf_counter() - start:.0f} s wall)")
     return 0
-

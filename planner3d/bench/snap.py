@@ -23,13 +23,19 @@ from planner3d.detection.snap import snap_pick
 
 #: (scene, seed, options) of the full run; the quick run takes the first of each scene.
 CASES = (
-    ("phantom1", 61, {"washer_mm": 3.0}), ("phantom1", 62, {"washer_mm": 4.0}),
-    ("phantom1", 63, {"washer_mm": 5.0}), ("phantom1", 64, {"washer_mm": 8.0}),
-    ("phantom1", 65, {"washer_mm": 3.0}), ("phantom1", 66, {"washer_mm": 4.0}),
-    ("phantom1", 67, {"washer_mm": 5.0}), ("phantom1", 68, {"washer_mm": 8.0}),
-    ("phantom2", 69, {"calyx": 1}), ("phantom2", 70, {"calyx": 2}), ("phantom2", 71, {"calyx": 3}),
+    ("phantom1", 61, {"washer_mm": 3.0}),
+    ("phantom1", 62, {"washer_mm": 4.0}),
+    ("phantom1", 63, {"washer_mm": 5.0}),
+    ("phantom1", 64, {"washer_mm": 8.0}),
+    ("phantom1", 65, {"washer_mm": 3.0}),
+    ("phantom1", 66, {"washer_mm": 4.0}),
+    ("phantom1", 67, {"washer_mm": 5.0}),
+    ("phantom1", 68, {"washer_mm": 8.0}),
+    ("phantom2", 69, {"calyx": 1}),
+    ("phantom2", 70, {"calyx": 2}),
+    ("phantom2", 71, {"calyx": 3}),
     ("porcine", 72, {}),
-)  # fmt: skip
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,8 +72,8 @@ def simulated_target_views(scene: str, seed: int, **options) -> dict[str, Target
         options: ``simulate.library.make_scene`` options (``washer_mm``, ``calyx``).
     """
     from planner3d.arm.kinematics import forward_kinematics
-    from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene
     from planner3d.geometry.transforms import transform_points
+    from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene
     from planner3d.simulate.theatre import draw_session, targeting
 
     session = draw_session(seed, None)
@@ -106,9 +112,11 @@ def _line(name: str, rows: list) -> str:
     s = e[:, 2] > 0
     rms = lambda v: float(np.sqrt(np.mean(v**2))) if v.size else float("nan")  # noqa: E731
     snapped = f"{rms(e[s, 0]):5.2f} -> {rms(e[s, 1]):5.2f} (max {e[s, 1].max():4.2f})" if s.any() else "   -"
-    return (f"  {name:32}{len(e):4d}{100 * (1 - s.mean()):8.0f}%  {rms(e[:, 0]):5.2f} {e[:, 0].max():5.2f}"
-            f"   {rms(e[:, 1]):5.2f} {e[:, 1].max():5.2f}  {(e[:, 1] - e[:, 0]).max():+6.2f}   {snapped}"
-            f"  {1e3 * e[:, 3].mean():6.0f}")  # fmt: skip
+    return (
+        f"  {name:32}{len(e):4d}{100 * (1 - s.mean()):8.0f}%  {rms(e[:, 0]):5.2f} {e[:, 0].max():5.2f}"
+        f"   {rms(e[:, 1]):5.2f} {e[:, 1].max():5.2f}  {(e[:, 1] - e[:, 0]).max():+6.2f}   {snapped}"
+        f"  {1e3 * e[:, 3].mean():6.0f}"
+    )
 
 
 def run(quick: bool = False) -> int:
@@ -132,8 +140,10 @@ def run(quick: bool = False) -> int:
                 entry = _snap(view, view.entry_click_px, view.entry_px, "blob")
                 groups.setdefault(f"calyx entries, {scene} (blob)", []).append(entry)
     print(f"pick snapping on {len(cases)} simulated targetings (errors vs the simulator's truth, px)")
-    print(f"  {'feature (kind)':32}{'n':>4}{'refused':>9}  {'click RMS max':>12}   {'after RMS max':>12}  {'worst':>6}"
-          f"   {'snapped only: click -> snap':28}  {'ms':>5}")  # fmt: skip
+    print(
+        f"  {'feature (kind)':32}{'n':>4}{'refused':>9}  {'click RMS max':>12}   {'after RMS max':>12}  {'worst':>6}"
+        f"   {'snapped only: click -> snap':28}  {'ms':>5}"
+    )
     for name in sorted(groups, key=lambda n: (not n.startswith("washers"), n)):
         print(_line(name, groups[name]))
     print(f"  calyx entry/target clicks snapped by auto: {calyx_auto_snapped} (must be 0)")

@@ -20,12 +20,12 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.errors import PlannerError
-from planner3d.io.case import RecordedCase, ViewSelection, case_files, write_case
 from planner3d.arm.readout_mapping import nearest_on_grid
+from planner3d.errors import PlannerError
+from planner3d.geometry.transforms import transform_points
+from planner3d.io.case import RecordedCase, ViewSelection, case_files, write_case
 from planner3d.simulate.render import render_image
 from planner3d.simulate.scene import arm_bodies, bed_bodies
-from planner3d.geometry.transforms import transform_points
 from planner3d.simulate.theatre import (
     FIELD_MARGIN_PX,
     NOMINAL_VIEWS,
@@ -46,8 +46,13 @@ SET_STREAM = 61
 VERIFY_IMAGES = {"0deg": "verify_0.png", "20deg": "verify_20.png"}
 
 
-def set_arm(wanted_deg: npt.ArrayLike, zero_deg: npt.ArrayLike, step_deg: npt.ArrayLike, rng: np.random.Generator,
-            quantised: bool = True) -> Array:  # fmt: skip
+def set_arm(
+    wanted_deg: npt.ArrayLike,
+    zero_deg: npt.ArrayLike,
+    step_deg: npt.ArrayLike,
+    rng: np.random.Generator,
+    quantised: bool = True,
+) -> Array:
     """The true joint angles (5,) after the surgeon set the arm to ``wanted_deg`` by its LCD (module docstring)."""
     wanted = np.asarray(wanted_deg, dtype=np.float64)
     if not quantised:
@@ -56,7 +61,9 @@ def set_arm(wanted_deg: npt.ArrayLike, zero_deg: npt.ArrayLike, step_deg: npt.Ar
     return nearest_on_grid(wanted, zero_deg, step) + rng.uniform(-0.5, 0.5, wanted.shape) * step
 
 
-def verify_shots(session: Session, target: Targeting, theta_set_deg: npt.ArrayLike, index: int = 0) -> tuple[dict[str, Shot], dict[str, ViewSelection]]:
+def verify_shots(
+    session: Session, target: Targeting, theta_set_deg: npt.ArrayLike, index: int = 0
+) -> tuple[dict[str, Shot], dict[str, ViewSelection]]:
     """The verify pair with the arm at ``theta_set_deg``: the C moved back to each pose again, and clicks.
 
     Args:
@@ -73,7 +80,9 @@ def verify_shots(session: Session, target: Targeting, theta_set_deg: npt.ArrayLi
     """
     rng = stream(session.seed, VERIFY_STREAM, index)
     theta = np.asarray(theta_set_deg, dtype=np.float64)
-    markers_world = transform_points(target.T_world_base @ forward_kinematics(session.arm, theta), session.markers.centres_mm)
+    markers_world = transform_points(
+        target.T_world_base @ forward_kinematics(session.arm, theta), session.markers.centres_mm
+    )
     bodies = (
         target.scene.bodies(session.T_world_bed)
         + bed_bodies(session.T_world_bed)
@@ -95,12 +104,20 @@ def verify_shots(session: Session, target: Targeting, theta_set_deg: npt.ArrayLi
             noisy = xy + rng.normal(0.0, sd, 2)
             return (round(float(noisy[0]), 1), round(float(noisy[1]), 1))
 
-        selections[name] = ViewSelection({m: click(b) for m, b in zip(session.markers.ids, blobs)}, click(points[4]), click(points[5]))
+        selections[name] = ViewSelection(
+            {m: click(b) for m, b in zip(session.markers.ids, blobs)}, click(points[4]), click(points[5])
+        )
     return shots, selections
 
 
-def write_verify_case(source: RecordedCase, folder: str | Path, shots: dict[str, Shot], selections: dict[str, ViewSelection],
-                      theta_read_deg: npt.ArrayLike, theta_true_deg: npt.ArrayLike | None = None) -> RecordedCase:  # fmt: skip
+def write_verify_case(
+    source: RecordedCase,
+    folder: str | Path,
+    shots: dict[str, Shot],
+    selections: dict[str, ViewSelection],
+    theta_read_deg: npt.ArrayLike,
+    theta_true_deg: npt.ArrayLike | None = None,
+) -> RecordedCase:
     """A new case folder: ``source`` (never modified) plus its ``verify`` block and images, written atomically.
 
     Args:
@@ -111,7 +128,9 @@ def write_verify_case(source: RecordedCase, folder: str | Path, shots: dict[str,
         theta_true_deg: (5,) the true angles, kept as the block's ground truth (or None).
     """
     if source.calibration_from is not None:
-        raise PlannerError(f"{source.folder}: takes its calibration from {source.calibration_from!r}; write verify cases of self-calibrated cases")
+        raise PlannerError(
+            f"{source.folder}: takes its calibration from {source.calibration_from!r}; write verify cases of self-calibrated cases"
+        )
     files: dict = dict(case_files(source))
     for name, shot in shots.items():
         files[VERIFY_IMAGES[name]] = shot.image

@@ -29,16 +29,25 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run"
 def _line(name: str, times_s: list[float]) -> str:
     ms = 1e3 * np.asarray(times_s)
     target = TARGETS_S.get(name)
-    verdict = "" if target is None else f"  target ≤ {1e3 * target:.0f} ms: {'met' if np.percentile(ms, 95) <= 1e3 * target else 'MISSED'}"
+    verdict = (
+        ""
+        if target is None
+        else f"  target ≤ {1e3 * target:.0f} ms: {'met' if np.percentile(ms, 95) <= 1e3 * target else 'MISSED'}"
+    )
     return f"  {name:<28} median {np.median(ms):7.1f}  p95 {np.percentile(ms, 95):7.1f}  max {ms.max():7.1f} ms (n={len(ms)}){verdict}"
 
 
 def run(quick: bool = False) -> int:
-    from planner3d.viewer.default_case import default_case_folder
     from planner3d.viewer.app import PlannerViewer
+    from planner3d.viewer.default_case import default_case_folder
 
     case = load_case(default_case_folder())
-    figures: dict[str, list[float]] = {"Proceed": [], "first X-ray visible": [], "pick -> curve": [], "whole pick (snap, plan, draw)": []}
+    figures: dict[str, list[float]] = {
+        "Proceed": [],
+        "first X-ray visible": [],
+        "pick -> curve": [],
+        "whole pick (snap, plan, draw)": [],
+    }
     with tempfile.TemporaryDirectory() as tmp:
         viewer = PlannerViewer(case, port=8790, history_path=Path(tmp) / "bench.sqlite")
         try:
@@ -52,7 +61,9 @@ def run(quick: bool = False) -> int:
                     start = time.perf_counter()
                     session.proceed()
                     figures["Proceed"].append(time.perf_counter() - start)
-                figures["pick -> curve"], figures["whole pick (snap, plan, draw)"] = measure_picks(viewer, 10 if quick else 40)
+                figures["pick -> curve"], figures["whole pick (snap, plan, draw)"] = measure_picks(
+                    viewer, 10 if quick else 40
+                )
         finally:
             viewer.stop()
     print(f"planner3d bench viewer: {case.name} ({case.title}), server side unless said")
@@ -96,7 +107,14 @@ def first_xray_s(viewer, page) -> float:
             # the left image's centre: a quarter of the canvas across, half down (the picking layout)
             import cv2
 
-            shot = page.screenshot(clip={"x": box["x"] + 0.25 * box["width"] - 20, "y": box["y"] + 0.5 * box["height"] - 20, "width": 40, "height": 40})
+            shot = page.screenshot(
+                clip={
+                    "x": box["x"] + 0.25 * box["width"] - 20,
+                    "y": box["y"] + 0.5 * box["height"] - 20,
+                    "width": 40,
+                    "height": 40,
+                }
+            )
             pixels = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_GRAYSCALE)
             if pixels is not None and pixels.mean() > 60:  # the X-ray's bright field, not the dark background
                 return time.monotonic() - start

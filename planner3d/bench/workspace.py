@@ -19,8 +19,8 @@ import numpy as np
 from planner3d.arm.description import ArmDescription, load_arm
 from planner3d.arm.error_propagation import readout_error
 from planner3d.arm.inverse_kinematics import inverse_kinematics
-from planner3d.arm.workspace import DOME_CENTRE_MM, DOME_RADIUS_MM, dome_coverage, workspace_picture
 from planner3d.arm.readout_mapping import load_readout_mapping
+from planner3d.arm.workspace import DOME_CENTRE_MM, DOME_RADIUS_MM, dome_coverage, workspace_picture
 
 TIP_DEPTH_MM = 100.0  # a point on the needle this far past the gyro-centre (gyro offset + insertion depth)
 
@@ -31,10 +31,14 @@ def run(quick: bool) -> int:
     start = time.perf_counter()
     coverage = dome_coverage(arm, spacing_mm=spacing)
     seconds = time.perf_counter() - start
-    print(f"workspace: {DOME_RADIUS_MM:.0f} mm half-sphere centred at {DOME_CENTRE_MM} mm (bed surface, base frame), "
-          f"{coverage.samples} grid points at {spacing:g} mm ({seconds:.1f} s)")
-    print(f"  reachable gyro-centre:  {100 * coverage.fraction:5.1f} % of the half-sphere "
-          f"(thesis B.1.2: 'only covers one half', judged by eye)")
+    print(
+        f"workspace: {DOME_RADIUS_MM:.0f} mm half-sphere centred at {DOME_CENTRE_MM} mm (bed surface, base frame), "
+        f"{coverage.samples} grid points at {spacing:g} mm ({seconds:.1f} s)"
+    )
+    print(
+        f"  reachable gyro-centre:  {100 * coverage.fraction:5.1f} % of the half-sphere "
+        f"(thesis B.1.2: 'only covers one half', judged by eye)"
+    )
     print(f"  near half (x <= {DOME_CENTRE_MM[0]:.0f}): {100 * coverage.near_half_fraction:5.1f} %")
     print(f"  with the needle vertical: {100 * coverage.vertical_needle_fraction:5.1f} %")
     out = Path(tempfile.mkdtemp(prefix="planner3d-workspace-")) / "workspace.png"
@@ -57,20 +61,28 @@ def _print_readout_errors(arm: ArmDescription) -> None:
             poses[label] = solution.theta_deg
         else:
             print(f"  (skipped {label}: {'; '.join(solution.reasons)})")
-    print(f"read-out error (first order; uniform quantisation, RMS with sigma = step/sqrt(12); "
-          f"'tip' = {TIP_DEPTH_MM:g} mm along the needle):")
-    print(f"  {'pose':44s} {'bits':>4s} {'gyro worst':>10s} {'gyro RMS':>9s} {'dir worst':>9s} {'dir RMS':>8s} "
-          f"{'tip worst':>9s} {'tip RMS':>8s}")
+    print(
+        f"read-out error (first order; uniform quantisation, RMS with sigma = step/sqrt(12); "
+        f"'tip' = {TIP_DEPTH_MM:g} mm along the needle):"
+    )
+    print(
+        f"  {'pose':44s} {'bits':>4s} {'gyro worst':>10s} {'gyro RMS':>9s} {'dir worst':>9s} {'dir RMS':>8s} "
+        f"{'tip worst':>9s} {'tip RMS':>8s}"
+    )
     for name, theta in poses.items():
         for bits in (10, 12):
             steps = dataclasses.replace(mapping, adc_bits=bits).step_deg
             gyro = readout_error(arm, theta, steps)
             tip = readout_error(arm, theta, steps, depth_mm=TIP_DEPTH_MM)
-            print(f"  {name:44s} {bits:4d} {gyro.worst_position_mm:8.3f}mm {gyro.rms_position_mm:7.3f}mm "
-                  f"{gyro.worst_direction_deg:8.3f}d {gyro.rms_direction_deg:7.3f}d "
-                  f"{tip.worst_position_mm:7.3f}mm {tip.rms_position_mm:6.3f}mm")
+            print(
+                f"  {name:44s} {bits:4d} {gyro.worst_position_mm:8.3f}mm {gyro.rms_position_mm:7.3f}mm "
+                f"{gyro.worst_direction_deg:8.3f}d {gyro.rms_direction_deg:7.3f}d "
+                f"{tip.worst_position_mm:7.3f}mm {tip.rms_position_mm:6.3f}mm"
+            )
     steps10 = dataclasses.replace(mapping, adc_bits=10).step_deg
     stretched = readout_error(arm, np.zeros(5), steps10)
-    print(f"  thesis B.1.1 (one joint, one full step of {steps10[2]:.2f} deg): joint 3 ds = l3 dtheta = "
-          f"{arm.d_mm[3] * np.radians(steps10[2]):.3f} mm; ours, theta = 0, one full step of joint 3 alone: "
-          f"{2 * stretched.per_joint_position_mm[2]:.3f} mm, of joint 2 alone: {2 * stretched.per_joint_position_mm[1]:.3f} mm")
+    print(
+        f"  thesis B.1.1 (one joint, one full step of {steps10[2]:.2f} deg): joint 3 ds = l3 dtheta = "
+        f"{arm.d_mm[3] * np.radians(steps10[2]):.3f} mm; ours, theta = 0, one full step of joint 3 alone: "
+        f"{2 * stretched.per_joint_position_mm[2]:.3f} mm, of joint 2 alone: {2 * stretched.per_joint_position_mm[1]:.3f} mm"
+    )

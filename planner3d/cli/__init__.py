@@ -43,8 +43,12 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     With ``argv`` the subcommands it does not run get a summary-only parser, enough for
     ``planner3d --help``; without, every subcommand gets its full parser (for tests and docs).
     """
-    parser = argparse.ArgumentParser(prog="planner3d", description="Plan fluoroscopy-guided needle placement with a 5-joint passive arm.")
-    parser.add_argument("--version", action="version", version=f"planner3d {__version__}", help="print the version and exit")
+    parser = argparse.ArgumentParser(
+        prog="planner3d", description="Plan fluoroscopy-guided needle placement with a 5-joint passive arm."
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"planner3d {__version__}", help="print the version and exit"
+    )
     parser.add_argument("--debug", action="store_true", help="on an unexpected error, print its full traceback")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = _chosen_subcommand(argv) if argv is not None else None
@@ -86,8 +90,11 @@ def main(argv: list[str] | None = None) -> int:
         if debug:
             traceback.print_exc()
         else:
-            print(f"planner3d {command}: unexpected {type(exc).__name__}: {_one_line(str(exc))} "
-                  "(a bug: re-run with --debug for the traceback and report it)", file=sys.stderr)  # fmt: skip
+            print(
+                f"planner3d {command}: unexpected {type(exc).__name__}: {_one_line(str(exc))} "
+                "(a bug: re-run with --debug for the traceback and report it)",
+                file=sys.stderr,
+            )
         return 2
 
 

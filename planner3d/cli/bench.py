@@ -5,7 +5,21 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHMARKS = ("geometry", "workspace", "calibrate", "simulate", "readout", "accuracy", "viewer", "snap", "cli", "setting", "malformed", "degenerate", "real")
+BENCHMARKS = (
+    "geometry",
+    "workspace",
+    "calibrate",
+    "simulate",
+    "readout",
+    "accuracy",
+    "viewer",
+    "snap",
+    "cli",
+    "setting",
+    "malformed",
+    "degenerate",
+    "real",
+)
 HELP = "run a benchmark and print its figures"
 
 
@@ -14,7 +28,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("name", choices=BENCHMARKS, help="which benchmark")
     parser.add_argument("--quick", action="store_true", help="smaller sizes (for smoke tests)")
     parser.add_argument("--case", help="a recorded case for the benchmarks that run on one (default: a bundled case)")
-    parser.add_argument("--sessions", type=int, help="fresh simulated sessions for the benchmarks that run a batch (accuracy)")
+    parser.add_argument(
+        "--sessions", type=int, help="fresh simulated sessions for the benchmarks that run a batch (accuracy)"
+    )
     parser.set_defaults(func=_run)
 
 

@@ -21,19 +21,50 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
     parser = subparsers.add_parser("calibrate", help=HELP)
     parser.add_argument("case", help="the recorded-case folder, or a bundled case's name (`planner3d cases`)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
-    parser.add_argument("--plot", metavar="FILE", help="write a PNG of detected vs corrected sphere centres and residuals")
-    parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
-    parser.add_argument("--model", choices=MODELS, default="intensifier", help="distortion model (default: intensifier)")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object on stdout (the command-line contract)"
+    )
+    parser.add_argument(
+        "--plot", metavar="FILE", help="write a PNG of detected vs corrected sphere centres and residuals"
+    )
+    parser.add_argument(
+        "--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration"
+    )
+    parser.add_argument(
+        "--model", choices=MODELS, default="intensifier", help="distortion model (default: intensifier)"
+    )
     limits = AcceptanceThresholds()
-    parser.add_argument("--max-ground-truth-std-mm", type=float, default=limits.ground_truth_std_mm, metavar="MM",
-                        help="acceptance: largest std of the ground-truth error, mm (default %(default)g)")  # fmt: skip
-    parser.add_argument("--max-backprojection-std-px", type=float, default=limits.backprojection_std_px, metavar="PX",
-                        help="acceptance: largest std of the back-projection error in either view, px (default %(default)g)")  # fmt: skip
-    parser.add_argument("--max-triangulation-std-px", type=float, default=limits.triangulation_std_px, metavar="PX",
-                        help="acceptance: largest std of the triangulation error, px (default %(default)g)")  # fmt: skip
-    parser.add_argument("--export-mayacam", metavar="DIR", help="also write each view's calibration as MayaCam 2.0 (XMALab), with its distortion block")
-    parser.add_argument("--export-dlt11", metavar="DIR", help="also write each view's calibration as 11 DLT coefficients (XMALab), with its distortion block")
+    parser.add_argument(
+        "--max-ground-truth-std-mm",
+        type=float,
+        default=limits.ground_truth_std_mm,
+        metavar="MM",
+        help="acceptance: largest std of the ground-truth error, mm (default %(default)g)",
+    )
+    parser.add_argument(
+        "--max-backprojection-std-px",
+        type=float,
+        default=limits.backprojection_std_px,
+        metavar="PX",
+        help="acceptance: largest std of the back-projection error in either view, px (default %(default)g)",
+    )
+    parser.add_argument(
+        "--max-triangulation-std-px",
+        type=float,
+        default=limits.triangulation_std_px,
+        metavar="PX",
+        help="acceptance: largest std of the triangulation error, px (default %(default)g)",
+    )
+    parser.add_argument(
+        "--export-mayacam",
+        metavar="DIR",
+        help="also write each view's calibration as MayaCam 2.0 (XMALab), with its distortion block",
+    )
+    parser.add_argument(
+        "--export-dlt11",
+        metavar="DIR",
+        help="also write each view's calibration as 11 DLT coefficients (XMALab), with its distortion block",
+    )
     parser.set_defaults(func=run)
 
 
@@ -46,8 +77,12 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         check_writable_destination(Path(args.plot), "the plot")
     case = load_case(resolve_case(args.case))
-    thresholds = AcceptanceThresholds(args.max_ground_truth_std_mm, args.max_backprojection_std_px, args.max_triangulation_std_px)
-    result = cached_calibrate_case(case, model=args.model, thresholds=thresholds, progress=progress_on_stderr, use_cache=not args.no_cache)
+    thresholds = AcceptanceThresholds(
+        args.max_ground_truth_std_mm, args.max_backprojection_std_px, args.max_triangulation_std_px
+    )
+    result = cached_calibrate_case(
+        case, model=args.model, thresholds=thresholds, progress=progress_on_stderr, use_cache=not args.no_cache
+    )
     if args.plot:
         from planner3d.workflow.plots import write_calibration_plot
 
@@ -60,7 +95,9 @@ def run(args: argparse.Namespace) -> int:
             image = case.load_image(case.views[0].name, "calibration")
             for path in export_calibrations(folder, result.views, (image.shape[1], image.shape[0]), (fmt,)):
                 announce_written(path, f"{fmt} calibration")
-            progress_on_stderr(f"{fmt}: P maps to distortion-corrected pixels; undistort the raw images with each view's *_distortion.json first")
+            progress_on_stderr(
+                f"{fmt}: P maps to distortion-corrected pixels; undistort the raw images with each view's *_distortion.json first"
+            )
     if args.json:
         print(dumps_strict(result.to_dict()))
     else:
@@ -77,11 +114,18 @@ def report_table(result: CaseCalibration) -> str:
     for name in names:
         view = result.results[name]
         missing = ", ".join(result.missing[name]) or "none"
-        lines.append(f"  view {name}: {int(view.match.found.sum())} spheres found (missing: {missing}), "
-                     f"{len(view.match.spurious)} spurious blobs, model {view.calibration.distortion.name}, "
-                     f"raw reprojection RMS {view.calibration.rms_px:.3f} px")
+        lines.append(
+            f"  view {name}: {int(view.match.found.sum())} spheres found (missing: {missing}), "
+            f"{len(view.match.spurious)} spurious blobs, model {view.calibration.distortion.name}, "
+            f"raw reprojection RMS {view.calibration.rms_px:.3f} px"
+        )
     header = f"  {'':30s}" + "".join(f"{h:>10s}" for h in ("min", "mean", "max", "std"))
-    rows = [(f"ground truth, {'held out' if report.ground_truth_in_fit_mm is not None else 'in fit'} (mm)", report.ground_truth_mm)]
+    rows = [
+        (
+            f"ground truth, {'held out' if report.ground_truth_in_fit_mm is not None else 'in fit'} (mm)",
+            report.ground_truth_mm,
+        )
+    ]
     if report.ground_truth_in_fit_mm is not None:
         rows.append(("ground truth, in fit (mm)", report.ground_truth_in_fit_mm))
     rows += [(f"back-projection {n} (px)", report.backprojection_px[n]) for n in names]

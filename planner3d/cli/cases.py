@@ -18,7 +18,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON list on stdout")
     parser.add_argument("--check", action="store_true", help="load every case fully (files, images, selections)")
     parser.add_argument("--rebuild", action="store_true", help="re-make the simulated library into the folder first")
-    parser.add_argument("--seed", type=int, default=LIBRARY_SEED, help=f"library seed for --rebuild (default {LIBRARY_SEED})")
+    parser.add_argument(
+        "--seed", type=int, default=LIBRARY_SEED, help=f"library seed for --rebuild (default {LIBRARY_SEED})"
+    )
     parser.set_defaults(func=run)
 
 

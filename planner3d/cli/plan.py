@@ -24,14 +24,27 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from planner3d.workflow.plan import DEFAULT_REGISTRATION, REGISTRATIONS
 
     parser = subparsers.add_parser("plan", help=HELP)
-    parser.add_argument("case", help="the recorded-case folder (with selections), or a bundled case's name (`planner3d cases`)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
-    parser.add_argument("--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)")
-    parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
-    parser.add_argument("--registration", choices=REGISTRATIONS, default=DEFAULT_REGISTRATION, help=f"wrist registration (default {DEFAULT_REGISTRATION}; refined-*: the marker fit with the target views' re-positioning estimated, "
-                        "refined-fixed weighting the picks by their own noise with a loose re-positioning prior, refined-tight adding the "
-                        "calibration's predicted error with a tight prior, refined a robust loss on that, refined-robust-loose a robust loss "
-                        "with the loose prior; rigid: the plain fit; thesis: 5.2.2)")
+    parser.add_argument(
+        "case", help="the recorded-case folder (with selections), or a bundled case's name (`planner3d cases`)"
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object on stdout (the command-line contract)"
+    )
+    parser.add_argument(
+        "--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)"
+    )
+    parser.add_argument(
+        "--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration"
+    )
+    parser.add_argument(
+        "--registration",
+        choices=REGISTRATIONS,
+        default=DEFAULT_REGISTRATION,
+        help=f"wrist registration (default {DEFAULT_REGISTRATION}; refined-*: the marker fit with the target views' re-positioning estimated, "
+        "refined-fixed weighting the picks by their own noise with a loose re-positioning prior, refined-tight adding the "
+        "calibration's predicted error with a tight prior, refined a robust loss on that, refined-robust-loose a robust loss "
+        "with the loose prior; rigid: the plain fit; thesis: 5.2.2)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -44,19 +57,29 @@ def run(args: argparse.Namespace) -> int:
 
     case = load_case(resolve_case(args.case))
     if not case.has_arm:
-        raise PlannerError(f"{case.folder}: a picking-and-triangulation case (no arm: no joint_angles_deg and wrist_markers): "
-                           "nothing to plan; use `planner3d markers` or `planner3d view`")  # fmt: skip
+        raise PlannerError(
+            f"{case.folder}: a picking-and-triangulation case (no arm: no joint_angles_deg and wrist_markers): "
+            "nothing to plan; use `planner3d markers` or `planner3d view`"
+        )
     if not case.selections:
-        raise PlannerError(f"{case.folder / 'case.json'}: field 'selections': the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`")
+        raise PlannerError(
+            f"{case.folder / 'case.json'}: field 'selections': the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`"
+        )
     calibration = cached_calibrate_case(case, progress=progress_on_stderr, use_cache=not args.no_cache)
     if not calibration.accepted:
         print("warning: the calibration was rejected: " + "; ".join(calibration.report.reasons), file=sys.stderr)
-    progress_on_stderr("planning: wrist markers, " + ("" if args.no_snap else "entry and target snaps, ") + "registration, joint angles")
+    progress_on_stderr(
+        "planning: wrist markers, "
+        + ("" if args.no_snap else "entry and target snaps, ")
+        + "registration, joint angles"
+    )
     plan = plan_case(case, calibration, snap=not args.no_snap, registration=args.registration)
     block = parse_verify(case)
     if block is not None:
         progress_on_stderr("verifying: the arm as set, second round")
-    verification = verify_case(case, calibration, plan, snap=not args.no_snap, block=block) if block is not None else None
+    verification = (
+        verify_case(case, calibration, plan, snap=not args.no_snap, block=block) if block is not None else None
+    )
     if args.json:
         data = plan.to_dict()
         data["calibration_accepted"] = calibration.accepted
@@ -83,9 +106,17 @@ def plan_table(plan: Plan, step_deg) -> str:
         f"(each angle rounded alone: {plan.rounding.target_miss_mm:.2f} / {plan.rounding.entry_miss_mm:.2f} mm)"
     )
     spread = plan.readout_spread
-    lines.append(f"The LCD's resolution alone (each angle read and set anywhere within its count) leaves a miss at the target of "
-                 f"{spread.target_median_mm:.2f} mm median, {spread.target_p95_mm:.2f} mm in 95 % of settings")  # fmt: skip
-    lines.append("Reachable: yes" if plan.reachable else "NOT REACHABLE: " + "; ".join(plan.reasons) + " (angles shown are the closest reachable alternative)")
-    lines.append(f"Wrist markers: {plan.marker_reprojection_px:.2f} px (RMS) from their picks after registration; rigid-fit residual {plan.registration_rms_mm:.2f} mm")
+    lines.append(
+        f"The LCD's resolution alone (each angle read and set anywhere within its count) leaves a miss at the target of "
+        f"{spread.target_median_mm:.2f} mm median, {spread.target_p95_mm:.2f} mm in 95 % of settings"
+    )
+    lines.append(
+        "Reachable: yes"
+        if plan.reachable
+        else "NOT REACHABLE: " + "; ".join(plan.reasons) + " (angles shown are the closest reachable alternative)"
+    )
+    lines.append(
+        f"Wrist markers: {plan.marker_reprojection_px:.2f} px (RMS) from their picks after registration; rigid-fit residual {plan.registration_rms_mm:.2f} mm"
+    )
     lines += [f"  warning: {flag}" for flag in plan.flags]
     return "\n".join(lines)

@@ -18,10 +18,17 @@ HELP = "score saved picks against a case's ground truth (rehearsal)"
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("score", help=HELP)
-    parser.add_argument("case", help="the recorded-case folder with ground_truth (a trainee's copy or the expert's), or a bundled case's name")
+    parser.add_argument(
+        "case",
+        help="the recorded-case folder with ground_truth (a trainee's copy or the expert's), or a bundled case's name",
+    )
     parser.add_argument("--picks", required=True, help="JSON file of picks in the form of case.json's selections")
-    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the command-line contract)")
-    parser.add_argument("--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object on stdout (the command-line contract)"
+    )
+    parser.add_argument(
+        "--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration"
+    )
     parser.set_defaults(func=run)
 
 
@@ -39,10 +46,16 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps_strict(score.to_dict()))
         return 0
-    print(f"Needle as set: target miss {score.target_miss_mm:.2f} mm, entry miss {score.entry_miss_mm:.2f} mm, angle error {score.angle_error_deg:.2f} deg")
+    print(
+        f"Needle as set: target miss {score.target_miss_mm:.2f} mm, entry miss {score.entry_miss_mm:.2f} mm, angle error {score.angle_error_deg:.2f} deg"
+    )
     if score.floor_target_miss_mm == score.floor_target_miss_mm:
-        print(f"  the planner from the true pixels: target {score.floor_target_miss_mm:.2f} mm, entry {score.floor_entry_miss_mm:.2f} mm")
-        print(f"  the picks' own part: target {score.picks_target_miss_mm:.2f} mm, entry {score.picks_entry_miss_mm:.2f} mm")
+        print(
+            f"  the planner from the true pixels: target {score.floor_target_miss_mm:.2f} mm, entry {score.floor_entry_miss_mm:.2f} mm"
+        )
+        print(
+            f"  the picks' own part: target {score.picks_target_miss_mm:.2f} mm, entry {score.picks_entry_miss_mm:.2f} mm"
+        )
     for view, errors in score.pick_errors_px.items():
         print(f"  {view}: " + ", ".join(f"{name} {px:.1f} px" for name, px in errors.items()))
     return 0

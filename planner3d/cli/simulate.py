@@ -21,11 +21,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="the session's seed (same seed, same case)")
     parser.add_argument("--washer-mm", type=float, default=8.0, help="phantom 1: washer inner diameter, mm")
     parser.add_argument("--calyx", type=int, choices=(1, 2, 3), default=1, help="phantom 2: calyx to target")
-    parser.add_argument("--position", type=float, nargs=2, metavar=("X_MM", "Y_MM"), default=(0.0, 0.0),
-                        help="where the phantom lies on the bed, mm (default: centre of the calibrated volume)")  # fmt: skip
+    parser.add_argument(
+        "--position",
+        type=float,
+        nargs=2,
+        metavar=("X_MM", "Y_MM"),
+        default=(0.0, 0.0),
+        help="where the phantom lies on the bed, mm (default: centre of the calibrated volume)",
+    )
     parser.add_argument("--adc-bits", type=int, choices=(10, 12), default=10, help="joint read-out converter")
-    parser.add_argument("--photons", type=float, default=VideoChain().photons_per_px,
-                        help="X-ray quanta per pixel of open beam: lower is noisier (default %(default)g)")  # fmt: skip
+    parser.add_argument(
+        "--photons",
+        type=float,
+        default=VideoChain().photons_per_px,
+        help="X-ray quanta per pixel of open beam: lower is noisier (default %(default)g)",
+    )
     parser.add_argument("--trainee", action="store_true", help="leave the expert's selections out")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing case folder")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -59,13 +69,17 @@ def run(args: argparse.Namespace) -> int:
     announce_written(case.folder, f"recorded case: {case.title}")
     if args.json:
         truth = case.ground_truth
-        print(dumps_strict({
-            "case": str(case.folder),
-            "title": case.title,
-            "scene": args.scene,
-            "seed": args.seed,
-            "joint_angles_deg": case.joint_angles_deg,
-            "entry_world_mm": None if truth.entry_world_mm is None else truth.entry_world_mm.tolist(),
-            "target_world_mm": None if truth.target_world_mm is None else truth.target_world_mm.tolist(),
-        }))  # fmt: skip
+        print(
+            dumps_strict(
+                {
+                    "case": str(case.folder),
+                    "title": case.title,
+                    "scene": args.scene,
+                    "seed": args.seed,
+                    "joint_angles_deg": case.joint_angles_deg,
+                    "entry_world_mm": None if truth.entry_world_mm is None else truth.entry_world_mm.tolist(),
+                    "target_world_mm": None if truth.target_world_mm is None else truth.target_world_mm.tolist(),
+                }
+            )
+        )
     return 0

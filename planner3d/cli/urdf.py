@@ -16,7 +16,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--arm", default=None, help="arm description JSON (default: the bundled prototype)")
     parser.add_argument("--root", default=None, help="folder that holds urdf/ and meshes/ (default: the repository)")
     parser.add_argument(
-        "--check", action="store_true", help="write nothing; exit 1 if the files there differ from what would be generated"
+        "--check",
+        action="store_true",
+        help="write nothing; exit 1 if the files there differ from what would be generated",
     )
     parser.set_defaults(func=_run)
 

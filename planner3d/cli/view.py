@@ -12,11 +12,11 @@ import argparse
 import sys
 import time
 
-from planner3d.viewer.hosts import check_bind_host
 from planner3d.cli.output import progress_on_stderr
 from planner3d.errors import PlannerError
 from planner3d.paths import resolve_case
 from planner3d.viewer.default_case import DEFAULT_CASE, default_case_folder
+from planner3d.viewer.hosts import check_bind_host
 
 HELP = "open a case in the planning viewer (browser)"
 DEFAULT_PORT = 8080
@@ -24,19 +24,33 @@ DEFAULT_PORT = 8080
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("view", help=HELP)
-    parser.add_argument("case", nargs="?", default=None, help=f"case folder or a bundled case's name (default: {DEFAULT_CASE})")
+    parser.add_argument(
+        "case", nargs="?", default=None, help=f"case folder or a bundled case's name (default: {DEFAULT_CASE})"
+    )
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
-    parser.add_argument("--allow-remote", action="store_true", help="allow a --host beyond this machine (serves patient images to the network, no authentication)")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; the next free one if taken)")
+    parser.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a --host beyond this machine (serves patient images to the network, no authentication)",
+    )
+    parser.add_argument(
+        "--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; the next free one if taken)"
+    )
     parser.add_argument("--rehearsal", action="store_true", help="rehearsal mode: expert picks hidden, attempts scored")
-    parser.add_argument("--history", default=None, help="rehearsal database (default: ~/.local/share/planner3d/rehearsal.sqlite, made at the first scored attempt)")
+    parser.add_argument(
+        "--history",
+        default=None,
+        help="rehearsal database (default: ~/.local/share/planner3d/rehearsal.sqlite, made at the first scored attempt)",
+    )
     arm = parser.add_mutually_exclusive_group()
     arm.add_argument("--arm-port", default=None, help="serial port or pyserial URL of the arm for the live mode")
-    arm.add_argument("--simulate-arm", action="store_true", help="live mode with a simulated arm (at the case's imaging angles)")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    arm.add_argument(
+        "--simulate-arm", action="store_true", help="live mode with a simulated arm (at the case's imaging angles)"
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)"
+    )
     parser.set_defaults(func=_run)
-
-
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -51,7 +65,9 @@ def _run(args: argparse.Namespace) -> int:
     case = load_case(folder)
     if case.precalibrated and (args.arm_port or args.simulate_arm or args.rehearsal):  # picking and triangulation only
         option = "--rehearsal" if args.rehearsal else ("--arm-port" if args.arm_port else "--simulate-arm")
-        raise PlannerError(f"{folder}: {option} needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only (no live arm, no rehearsal)")
+        raise PlannerError(
+            f"{folder}: {option} needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only (no live arm, no rehearsal)"
+        )
     if warning:
         print(f"planner3d view: {warning}", file=sys.stderr)
     viewer = PlannerViewer(case, args.host, args.port, history_path=args.history, rehearsal=args.rehearsal)

@@ -32,7 +32,14 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.detection.spheres import annulus_plane, attenuation_image, noise_level, smooth_wide, weighted_centroid, window
+from planner3d.detection.spheres import (
+    annulus_plane,
+    attenuation_image,
+    noise_level,
+    smooth_wide,
+    weighted_centroid,
+    window,
+)
 
 Array = npt.NDArray[np.float64]
 
@@ -114,7 +121,9 @@ def detect_beads(image: np.ndarray, diameter_px: float, mask: npt.NDArray[np.boo
     a32 = a.astype(np.float32)
     response = cv2.GaussianBlur(a32, (0, 0), max(0.5 * r, 0.7)) - smooth_wide(a32, 1.5 * r + 1.0)
     size = 2 * max(1, int(np.floor(r))) + 1
-    clipped = (image >= np.iinfo(image.dtype).max) | (image <= 0) if image.dtype.kind == "u" else np.zeros(image.shape, bool)
+    clipped = (
+        (image >= np.iinfo(image.dtype).max) | (image <= 0) if image.dtype.kind == "u" else np.zeros(image.shape, bool)
+    )
     # the noise is measured where the image is not clipped (a saturated background has none)
     unclipped = inside & ~cv2.dilate(clipped.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     if unclipped.sum() < 0.05 * max(inside.sum(), 1):
@@ -143,7 +152,9 @@ def detect_beads(image: np.ndarray, diameter_px: float, mask: npt.NDArray[np.boo
     )
 
 
-def measure_bead(attenuation: Array, start: Array, radius: float, others: list[Array]) -> tuple[Array, float, float] | None:
+def measure_bead(
+    attenuation: Array, start: Array, radius: float, others: list[Array]
+) -> tuple[Array, float, float] | None:
     """Centre (2,), half-maximum radius and peak excess of the bead near ``start``, or None if it is none.
 
     In a window around ``start`` (already-found beads ``others`` masked out): a background plane
@@ -187,7 +198,9 @@ def measure_bead(attenuation: Array, start: Array, radius: float, others: list[A
         if equivalent < RADIUS_RANGE[0] * radius:
             return None
         points = np.column_stack([gx[region], gy[region]]).astype(np.float64)
-        eigenvalues = np.linalg.eigvalsh(np.cov(points.T) + 1e-9 * np.eye(2)) if len(points) > 2 else np.array([0.0, 1.0])
+        eigenvalues = (
+            np.linalg.eigvalsh(np.cov(points.T) + 1e-9 * np.eye(2)) if len(points) > 2 else np.array([0.0, 1.0])
+        )
         if equivalent <= RADIUS_RANGE[1] * radius and eigenvalues[1] <= MAX_ELONGATION * max(eigenvalues[0], 1e-9):
             break
     else:

@@ -176,7 +176,9 @@ def match_spheres(
     detections = np.asarray(detections_px, dtype=np.float64)
     centre = np.asarray(image_centre_px, dtype=np.float64)
     if len(detections) < min_matches:
-        raise PlannerError(f"only {len(detections)} sphere blobs were found; at least {min_matches} are needed to match the object file")
+        raise PlannerError(
+            f"only {len(detections)} sphere blobs were found; at least {min_matches} are needed to match the object file"
+        )
     predicted, orientation = search_pose(X_world, detections, np.asarray(P_nominal, dtype=np.float64), centre)
     matched = assign(predicted, detections, COARSE_GATE_PX)
     for gate in GATES_PX:
@@ -199,7 +201,9 @@ def match_spheres(
         raise too_few_matched(found, ids, len(detections))
     residual = np.linalg.norm(calibration.project_raw(X_world[found]) - detections[matched[found]], axis=1)
     spurious = np.setdiff1d(np.arange(len(detections)), matched[found])
-    final = calibration if np.array_equal(calibrated_on, matched) else None  # the same spheres: the caller need not refit
+    final = (
+        calibration if np.array_equal(calibrated_on, matched) else None
+    )  # the same spheres: the caller need not refit
     return SphereMatch(matched, float(np.sqrt(np.mean(residual**2))), orientation, spurious, final)
 
 
@@ -213,7 +217,9 @@ def too_few_matched(found: npt.NDArray[np.bool_], ids: tuple[str, ...] | None, b
     )
 
 
-def refit_and_assign(X_world: Array, detections: Array, matched: npt.NDArray[np.int64], gate: float, min_matches: int) -> npt.NDArray[np.int64]:
+def refit_and_assign(
+    X_world: Array, detections: Array, matched: npt.NDArray[np.int64], gate: float, min_matches: int
+) -> npt.NDArray[np.int64]:
     """Fit a DLT camera to the matched pairs and re-assign with ``gate``, until stable."""
     for _ in range(10):
         found = matched >= 0

@@ -109,7 +109,9 @@ def match_along_curve(
     curve = check_points(curve_px, 2, "curve_px", min_count=1)
     pick = np.asarray(pick_from_px, dtype=np.float64).reshape(2)
     if not _patch_inside(np.asarray(image_from).shape, pick[np.newaxis], radius_px)[0]:
-        raise PlannerError(f"pick {pick.round(1).tolist()} px is closer than {radius_px} px to its image's border: no patch to match")
+        raise PlannerError(
+            f"pick {pick.round(1).tolist()} px is closer than {radius_px} px to its image's border: no patch to match"
+        )
     template = patch_at(image_from, pick, radius_px)
     if template.std() <= FLAT_STD:
         raise PlannerError(f"the image around pick {pick.round(1).tolist()} px is flat: nothing to match")

@@ -155,8 +155,23 @@ def fit_marker_shape(attenuation: Array, centres_px: Array, radius_guess_px: flo
     radii, blurs = [], []
     for centre in np.asarray(centres_px, dtype=np.float64):
         gx, gy, v, d2 = _disc(attenuation, centre, radius_guess_px + WINDOW_MARGIN_PX)
-        background = float(np.median(v[d2 >= (radius_guess_px + 2.0) ** 2])) if np.any(d2 >= (radius_guess_px + 2.0) ** 2) else 0.0
-        start = np.array([centre[0], centre[1], 0.7 * radius_guess_px, 1.0, max(v.max() - background, 1e-3) / radius_guess_px, background, 0.0, 0.0])
+        background = (
+            float(np.median(v[d2 >= (radius_guess_px + 2.0) ** 2]))
+            if np.any(d2 >= (radius_guess_px + 2.0) ** 2)
+            else 0.0
+        )
+        start = np.array(
+            [
+                centre[0],
+                centre[1],
+                0.7 * radius_guess_px,
+                1.0,
+                max(v.max() - background, 1e-3) / radius_guess_px,
+                background,
+                0.0,
+                0.0,
+            ]
+        )
 
         def residuals(p: Array) -> Array:
             shape = MarkerShape(abs(p[2]) + 1e-3, max(abs(p[3]), MIN_BLUR_PX))
@@ -168,7 +183,9 @@ def fit_marker_shape(attenuation: Array, centres_px: Array, radius_guess_px: flo
     return MarkerShape(float(np.median(radii)), float(np.median(blurs)))
 
 
-def edge_starts(residual: Array, jacobian: Array, centre: Array, gx: Array, gy: Array, shape: MarkerShape) -> list[Array]:
+def edge_starts(
+    residual: Array, jacobian: Array, centre: Array, gx: Array, gy: Array, shape: MarkerShape
+) -> list[Array]:
     """Starts (height, angle, offset, 0) * 2 of the ``EDGE_STARTS`` pairs of straight blurred
     steps that best explain a fit's residual together, by linear least squares.
 
@@ -183,7 +200,9 @@ def edge_starts(residual: Array, jacobian: Array, centre: Array, gx: Array, gy: 
         centre: (2,) its centre.  gx, gy: (N,) pixels.  shape: the profile.
     """
     dx, dy = gx - centre[0], gy - centre[1]
-    angles, offsets = np.meshgrid(np.linspace(0.0, 2 * np.pi, EDGE_ORIENTATIONS, endpoint=False), EDGE_OFFSETS * shape.radius_px)
+    angles, offsets = np.meshgrid(
+        np.linspace(0.0, 2 * np.pi, EDGE_ORIENTATIONS, endpoint=False), EDGE_OFFSETS * shape.radius_px
+    )
     angles, offsets = angles.ravel(), offsets.ravel()
     normal = np.cos(angles)[:, None] * dx + np.sin(angles)[:, None] * dy
     columns = ndtr((normal - offsets[:, None]) / shape.blur_px).T  # (N, S)
@@ -199,7 +218,9 @@ def edge_starts(residual: Array, jacobian: Array, centre: Array, gx: Array, gy: 
     return [np.array([hi[k], angles[i[k]], offsets[i[k]], 0.0, hj[k], angles[j[k]], offsets[j[k]], 0.0]) for k in best]
 
 
-def measure_marker(attenuation: Array, predicted_px: npt.ArrayLike, shape: MarkerShape, search_px: float) -> MarkerFit | None:
+def measure_marker(
+    attenuation: Array, predicted_px: npt.ArrayLike, shape: MarkerShape, search_px: float
+) -> MarkerFit | None:
     """The marker near ``predicted_px``: the marker on a plane, or on a plane and two curved
     edges (started from ``edge_starts``), whichever explains the window better by the Bayesian
     information criterion; measured again in a window about the first centre when that lies more
@@ -234,13 +255,23 @@ def _fit_window(attenuation: Array, centre: Array, shape: MarkerShape) -> Marker
     background = float(np.median(v[outside])) if outside.any() else 0.0
 
     def solve(start: Array) -> tuple[float, Array, Array]:
-        fit = scipy.optimize.least_squares(lambda q: marker_model(q, gx, gy, shape) - v, start, jac=lambda q: marker_jacobian(q, gx, gy, shape),
-                                           method="lm", max_nfev=MAX_EVALUATIONS)  # fmt: skip
+        fit = scipy.optimize.least_squares(
+            lambda q: marker_model(q, gx, gy, shape) - v,
+            start,
+            jac=lambda q: marker_jacobian(q, gx, gy, shape),
+            method="lm",
+            max_nfev=MAX_EVALUATIONS,
+        )
         return _bic(fit.fun, start.size), fit.x, fit.fun
 
-    plain = solve(np.array([centre[0], centre[1], max(v.max() - background, 1e-3) / shape.radius_px, background, 0.0, 0.0]))
+    plain = solve(
+        np.array([centre[0], centre[1], max(v.max() - background, 1e-3) / shape.radius_px, background, 0.0, 0.0])
+    )
     jacobian = marker_jacobian(plain[1], gx, gy, shape)
-    tries = [plain] + [solve(np.concatenate([plain[1], edges])) for edges in edge_starts(-plain[2], jacobian, plain[1][:2], gx, gy, shape)]
+    tries = [plain] + [
+        solve(np.concatenate([plain[1], edges]))
+        for edges in edge_starts(-plain[2], jacobian, plain[1][:2], gx, gy, shape)
+    ]
     tries = [t for t in tries if np.hypot(*(t[1][:2] - centre)) <= shape.radius_px] or [plain]
     _, x, residual = min(tries, key=lambda t: t[0])
     if x[2] <= 0:

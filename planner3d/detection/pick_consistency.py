@@ -37,7 +37,8 @@ def clicks_without_marker(clicks_px: dict[str, npt.ArrayLike], candidates_px: Ar
     if len(candidates_px) == 0:
         return len(clicks_px)
     return sum(
-        int(np.min(np.linalg.norm(candidates_px - np.asarray(click, dtype=np.float64), axis=1)) > SNAP_RADIUS_PX) for click in clicks_px.values()
+        int(np.min(np.linalg.norm(candidates_px - np.asarray(click, dtype=np.float64), axis=1)) > SNAP_RADIUS_PX)
+        for click in clicks_px.values()
     )
 
 
@@ -68,7 +69,9 @@ def pick_image_problems(
         theirs = clicks_without_marker(marker_clicks[name], candidates[other])
         count = len(marker_clicks[name])
         if own >= 2:
-            problems.append(f"view {name}: {own} of {count} wrist-marker picks have no marker within {SNAP_RADIUS_PX:g} px in its image: {MISMATCH}")
+            problems.append(
+                f"view {name}: {own} of {count} wrist-marker picks have no marker within {SNAP_RADIUS_PX:g} px in its image: {MISMATCH}"
+            )
         if theirs < own:
             problems.append(
                 f"view {name}: its marker picks fit the {other} image better ({count - theirs} of {count} on a marker) than its own ({count - own}): {MISMATCH}"
@@ -76,12 +79,16 @@ def pick_image_problems(
     return problems + swapped_target_images(candidates, views, markers)
 
 
-def labelling_rms(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet, good_enough_mm: float = -np.inf) -> float:
+def labelling_rms(
+    candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet, good_enough_mm: float = -np.inf
+) -> float:
     """The best rigid-fit RMS (mm) of the markers found in both images, all of them or any three
     (one is often hidden behind the yoke in one view); inf when none fit. The search stops at the
     first labelling with an RMS of at most ``good_enough_mm`` (its RMS is returned)."""
     best = float("inf")
-    for keep in [list(range(len(markers)))] + [list(k) for k in itertools.combinations(range(len(markers)), len(markers) - 1)]:
+    for keep in [list(range(len(markers)))] + [
+        list(k) for k in itertools.combinations(range(len(markers)), len(markers) - 1)
+    ]:
         ids, groups = tuple(markers.ids[k] for k in keep), tuple(markers.groups[k] for k in keep)
         subset = MarkerSet(ids, markers.centres_mm[keep], markers.diameters_mm[keep], groups, markers.source)
         try:
@@ -93,7 +100,9 @@ def labelling_rms(candidates: dict[str, Array], views: dict[str, ViewCalibration
     return best
 
 
-def swapped_target_images(candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet) -> list[str]:
+def swapped_target_images(
+    candidates: dict[str, Array], views: dict[str, ViewCalibration], markers: MarkerSet
+) -> list[str]:
     """A reason when the wrist markers of the two target images fit the views exchanged, not as recorded.
 
     The exchanged labelling is tried first: when it fails (the usual case) the recorded one is not

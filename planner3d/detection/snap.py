@@ -210,7 +210,9 @@ def _result(click: Array, point: Array | None, feature: str) -> SnapResult:
     return SnapResult((float(point[0]), float(point[1])), c, feature, float(np.linalg.norm(point - click)))
 
 
-def snap_pick(image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", feature_radius_px: float = 48.0) -> SnapResult:
+def snap_pick(
+    image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", feature_radius_px: float = 48.0
+) -> SnapResult:
     """Move a click to the feature under it, or refuse (module docstring).
 
     Args:
@@ -241,7 +243,9 @@ def snap_pick(image: np.ndarray, click_px: npt.ArrayLike, kind: str = "auto", fe
     return _result(click, None if centre is None else centre + offset, feature)
 
 
-def snap_entry_target(image: np.ndarray, entry_px: npt.ArrayLike, target_px: npt.ArrayLike, feature_radius_px: float = 48.0) -> tuple[SnapResult, SnapResult]:
+def snap_entry_target(
+    image: np.ndarray, entry_px: npt.ArrayLike, target_px: npt.ArrayLike, feature_radius_px: float = 48.0
+) -> tuple[SnapResult, SnapResult]:
     """Entry and target snapped (``auto``) so that they never merge into one ring.
 
     Each is snapped on its own first. When both land on washers within ``MERGE_PX`` of each
@@ -261,12 +265,16 @@ def snap_entry_target(image: np.ndarray, entry_px: npt.ArrayLike, target_px: npt
     joint = snap_washer_pair(image, entry, target, feature_radius_px)
     if joint is not None:
         return _result(entry, joint[0], "washer"), _result(target, joint[1], "washer")
-    reason = (f"entry and target snapped to one ring ({apart:.1f} px apart) and a joint fit of the two washers "
-              "did not separate them: both kept as clicked")  # fmt: skip
+    reason = (
+        f"entry and target snapped to one ring ({apart:.1f} px apart) and a joint fit of the two washers "
+        "did not separate them: both kept as clicked"
+    )
     return replace(_result(entry, None, "none"), reason=reason), replace(_result(target, None, "none"), reason=reason)
 
 
-def snap_washer_pair(image: np.ndarray, entry: Array, target: Array, max_radius_px: float) -> tuple[Array, Array] | None:
+def snap_washer_pair(
+    image: np.ndarray, entry: Array, target: Array, max_radius_px: float
+) -> tuple[Array, Array] | None:
     """Centres (2,) x 2 of the entry's and the target's washers fitted together as a pair, each
     ring started at its own click, or None unless both rings pass the fit's checks (contrast,
     residual, centre uncertainty), lie within ``MAX_MOVE_PX`` of their clicks and stay at least
@@ -430,9 +438,11 @@ def symmetry_centre(attenuation: Array, fit: RingFit) -> tuple[Array, float]:
     offsets = disc_offsets(radius)
     simplex = fit.centre_px + np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     best = scipy.optimize.minimize(
-        lambda c: point_asymmetry(J, c, offsets), fit.centre_px, method="Nelder-Mead",
+        lambda c: point_asymmetry(J, c, offsets),
+        fit.centre_px,
+        method="Nelder-Mead",
         options={"xatol": 0.01, "fatol": 1e-7, "initial_simplex": simplex},
-    )  # fmt: skip
+    )
     return best.x, float(best.fun) if converged(best) else np.inf  # not converged: no agreement to claim
 
 
@@ -454,8 +464,9 @@ def point_asymmetry(values: np.ndarray, centre: Array, offsets: Array) -> float:
 
     def sample(sign: float) -> Array:
         m = (c + sign * offsets).astype(np.float32)
-        return cv2.remap(J, m[None, :, 0], m[None, :, 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=np.nan).ravel()  # fmt: skip
+        return cv2.remap(
+            J, m[None, :, 0], m[None, :, 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan
+        ).ravel()
 
     plus, minus = sample(1.0), sample(-1.0)
     if np.isnan(plus).any() or np.isnan(minus).any():
@@ -560,7 +571,9 @@ def _fit_window(attenuation: Array, centre: Array, half: float) -> FitWindow | N
     return FitWindow(xs, ys, values, np.asarray(centre, dtype=np.float64).copy())
 
 
-def _ring_band(xs: Array, ys: Array, centre: Array, inner: float, q: float, angle: float, ratio: float, blur: float) -> Array:
+def _ring_band(
+    xs: Array, ys: Array, centre: Array, inner: float, q: float, angle: float, ratio: float, blur: float
+) -> Array:
     """One blurred elliptical band (0..1), shape of ``xs`` (see ``ring_model``)."""
     return _band_terms(xs, ys, centre, inner, q, angle, ratio, blur, derivatives=False)[0]
 
@@ -660,7 +673,12 @@ def ring_model_and_jacobian(params: Array, xs: Array, ys: Array, n_rings: int, o
         cx, cy, inner, contrast, own_ratio, own_q, own_angle = params[i:]
         band, d = _band_terms(xs, ys, (cx, cy), inner, own_q, own_angle, own_ratio, blur)
         model = model + contrast * band
-        J[:, i], J[:, i + 1], J[:, i + 2], J[:, i + 3] = contrast * d[:, 0], contrast * d[:, 1], contrast * d[:, 2], band
+        J[:, i], J[:, i + 1], J[:, i + 2], J[:, i + 3] = (
+            contrast * d[:, 0],
+            contrast * d[:, 1],
+            contrast * d[:, 2],
+            band,
+        )
         J[:, i + 4], J[:, i + 5], J[:, i + 6] = contrast * d[:, 5], contrast * d[:, 3], contrast * d[:, 4]
         J[:, 3] += contrast * d[:, 6]
     return model, J
@@ -793,8 +811,16 @@ def fit_rings(
 
     try:
         fit = scipy.optimize.least_squares(
-            residuals, start, bounds=(lower, upper), jac=jacobian, loss=FIT_LOSS, f_scale=ROBUST_SCALE * contrast, x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS, tr_solver="lsmr",
-        )  # fmt: skip
+            residuals,
+            start,
+            bounds=(lower, upper),
+            jac=jacobian,
+            loss=FIT_LOSS,
+            f_scale=ROBUST_SCALE * contrast,
+            x_scale="jac",
+            max_nfev=MAX_FIT_EVALUATIONS,
+            tr_solver="lsmr",
+        )
     except (ValueError, np.linalg.LinAlgError):
         return None
     if fit.status < 0 or not np.isfinite(fit.cost):
@@ -821,8 +847,20 @@ def fit_rings(
         support |= _ring_band(xs, ys, (cx, cy), 1e-3, q, angle, inner / 1e-3, blur) > 0.5  # the hole
         rms = 1.4826 * float(np.median(np.abs(residual[support]))) if support.any() else np.inf
         relative.append(rms / ring_contrast if ring_contrast > 0 else np.inf)
-    return RingFit(per_ring[:, :2].copy(), per_ring[:, 2].copy(), per_ring[:, 3].copy(), centre_sigmas,
-                   np.array(relative), q, angle, ratio, blur, float(fit.cost), p, data.origin)  # fmt: skip
+    return RingFit(
+        per_ring[:, :2].copy(),
+        per_ring[:, 2].copy(),
+        per_ring[:, 3].copy(),
+        centre_sigmas,
+        np.array(relative),
+        q,
+        angle,
+        ratio,
+        blur,
+        float(fit.cost),
+        p,
+        data.origin,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -875,7 +913,9 @@ def snap_blob(attenuation: Array, click: Array) -> Array | None:
         return None
     yy, xx = np.nonzero(region)
     centre = np.array([xx.mean(), yy.mean()])
-    minor = 2.0 * np.sqrt(max(np.linalg.eigvalsh(np.cov(np.vstack([xx, yy])))[0], 0.0))  # uniform ellipse: var = a^2 / 4
+    minor = 2.0 * np.sqrt(
+        max(np.linalg.eigvalsh(np.cov(np.vstack([xx, yy])))[0], 0.0)
+    )  # uniform ellipse: var = a^2 / 4
     if np.linalg.norm(centre - click) > BLOB_CLICK_FRACTION * minor:
         return None
     if point_asymmetry(attenuation, centre, np.column_stack([xx, yy]) - centre) > MAX_BLOB_ASYMMETRY:

@@ -140,7 +140,11 @@ def second_moments(attenuation: Array, centre: Array, window: float) -> Array:
     dx, dy = xs - centre[0], ys - centre[1]
     weights = attenuation[y0:y1, x0:x1] * (dx**2 + dy**2 <= window**2)
     total = max(weights.sum(), 1e-12)
-    sxx, syy, sxy = (weights * dx * dx).sum() / total, (weights * dy * dy).sum() / total, (weights * dx * dy).sum() / total
+    sxx, syy, sxy = (
+        (weights * dx * dx).sum() / total,
+        (weights * dy * dy).sum() / total,
+        (weights * dx * dy).sum() / total,
+    )
     return np.array([[sxx, sxy], [sxy, syy]])
 
 
@@ -158,7 +162,9 @@ def sphere_profiles(params: Array, xs: Array, ys: Array) -> Array:
     return model
 
 
-def split_merged(attenuation: Array, centres: list[Array], radii: list[float], background: float, with_radii: bool = False):
+def split_merged(
+    attenuation: Array, centres: list[Array], radii: list[float], background: float, with_radii: bool = False
+):
     """Centres of touching spheres by a joint least-squares fit of their chord profiles.
 
     Args:
@@ -175,7 +181,10 @@ def split_merged(attenuation: Array, centres: list[Array], radii: list[float], b
     patch = patch - background
     peak = float(patch.max())
     start = np.concatenate([[c[0], c[1], r, peak / max(r, 1.0)] for c, r in zip(centres, radii)])
-    fit = require_converged(scipy.optimize.least_squares(lambda p: (sphere_profiles(p, gx, gy) - patch).ravel(), start, method="lm"), f"the joint fit of touching spheres near {np.round(middle, 1).tolist()} px")
+    fit = require_converged(
+        scipy.optimize.least_squares(lambda p: (sphere_profiles(p, gx, gy) - patch).ravel(), start, method="lm"),
+        f"the joint fit of touching spheres near {np.round(middle, 1).tolist()} px",
+    )
     rows = fit.x.reshape(-1, 4)
     centres_fit = [row[:2] for row in rows]
     return (centres_fit, [abs(float(row[2])) for row in rows]) if with_radii else centres_fit
@@ -261,7 +270,9 @@ def detect_spheres(
                 blobs.extend(pair)  # resolve_touching refits them together and marks them merged
                 continue
             # not two spheres: one on a curved structure (a marker on a washer's ring)
-            measured = measure_blob(a, np.array([x, y], dtype=np.float64), r_mid, others, max_elongation=LAST_RESORT_ELONGATION)
+            measured = measure_blob(
+                a, np.array([x, y], dtype=np.float64), r_mid, others, max_elongation=LAST_RESORT_ELONGATION
+            )
             if not isinstance(measured, tuple):
                 continue
         centre, radius, background = measured
@@ -274,7 +285,11 @@ def detect_spheres(
 
 
 def measure_blob(
-    attenuation: Array, start: Array, radius: float, others: list[tuple[Array, float]] = (), max_elongation: float | None = None
+    attenuation: Array,
+    start: Array,
+    radius: float,
+    others: list[tuple[Array, float]] = (),
+    max_elongation: float | None = None,
 ) -> tuple[Array, float, float] | str | None:
     """Centre (2,), radius and local background of the blob near ``start``; None if no filled disc,
     ``ELONGATED`` if the blob is too elongated to be a single sphere.
@@ -300,7 +315,9 @@ def measure_blob(
     for _ in range(3):
         plane = annulus_plane(local, centre, radius + 3.0, radius + 7.0)
         background = plane[0]
-        excess = np.nan_to_num(np.maximum(local - (plane[0] + plane[1] * (gx - centre[0]) + plane[2] * (gy - centre[1])), 0.0))
+        excess = np.nan_to_num(
+            np.maximum(local - (plane[0] + plane[1] * (gx - centre[0]) + plane[2] * (gy - centre[1])), 0.0)
+        )
         centre = weighted_centroid(excess, centre, radius + WINDOW_MARGIN_PX, window=radius + 8.0)
         radius = profile_radius(excess, centre, radius + WINDOW_MARGIN_PX)
         if not np.isfinite(radius) or radius <= 0 or radius > half / 3:
@@ -414,4 +431,6 @@ def detect_spheres_thesis(
         if radius_range_px[0] <= r <= radius_range_px[1] and circle.contains(np.array([[x, y]]))[0]:
             centres.append((x, y))
             radii.append(r)
-    return SphereDetections(np.array(centres, dtype=np.float64).reshape(-1, 2), np.array(radii), np.zeros(len(radii), dtype=bool))
+    return SphereDetections(
+        np.array(centres, dtype=np.float64).reshape(-1, 2), np.array(radii), np.zeros(len(radii), dtype=bool)
+    )

@@ -92,7 +92,9 @@ def find_viewing_circle(image: np.ndarray, source: str = "image", min_radius_fra
     h, w = image.shape[:2]
     on_border = (boundary[:, 0] <= 0) | (boundary[:, 1] <= 0) | (boundary[:, 0] >= w - 1) | (boundary[:, 1] >= h - 1)
     if on_border.mean() > 0.5:
-        raise PlannerError(f"{source}: the bright region fills the image: no circular field (an image cropped inside its field?)")
+        raise PlannerError(
+            f"{source}: the bright region fills the image: no circular field (an image cropped inside its field?)"
+        )
     points = boundary[~on_border]
     centre, radius = fit_circle(points)
     for _ in range(5):  # drop boundary points of text or notches touching the rim
@@ -101,6 +103,8 @@ def find_viewing_circle(image: np.ndarray, source: str = "image", min_radius_fra
         centre, radius = fit_circle(points[keep])
     inliers = np.abs(np.hypot(*(points - centre).T) - radius) < 3.0
     if inliers.mean() < 0.7 or radius < min_radius_fraction * min(h, w):
-        raise PlannerError(f"{source}: the bright region is not a circular field (fit radius {radius:.0f} px, {inliers.mean():.0%} of its rim on the circle)")
+        raise PlannerError(
+            f"{source}: the bright region is not a circular field (fit radius {radius:.0f} px, {inliers.mean():.0%} of its rim on the circle)"
+        )
     # the region's edge lies half a pixel inside the last bright pixel centres
     return ViewingCircle((float(centre[0]), float(centre[1])), radius + 0.5)

@@ -16,6 +16,7 @@ other three put it (``marker_fit``). A user corrects a label with ``relabel_mark
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 import numpy as np
 import numpy.typing as npt
 
@@ -26,8 +27,8 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
-from planner3d.geometry.stereo import triangulate_raw
 from planner3d.geometry.markers import MarkerSet
+from planner3d.geometry.stereo import triangulate_raw
 from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
 from planner3d.geometry.triangulation import closest_point_of_rays
 
@@ -64,7 +65,9 @@ def marker_candidates(image: np.ndarray, circle: ViewingCircle, radius_range_px:
     return refine_marker_centres(attenuation, detections.centres_px, detections.merged, radius_range_px)
 
 
-def refine_marker_centres(attenuation: Array, centres_px: Array, merged: npt.NDArray[np.bool_], radius_range_px: tuple[float, float]) -> Array:
+def refine_marker_centres(
+    attenuation: Array, centres_px: Array, merged: npt.NDArray[np.bool_], radius_range_px: tuple[float, float]
+) -> Array:
     """The detector's marker centres (K, 2) re-measured by the model fit (``marker_fit``).
 
     The detector's centroid is taken against an annulus plane: a marker over a washer ring, a
@@ -87,7 +90,9 @@ def refine_marker_centres(attenuation: Array, centres_px: Array, merged: npt.NDA
     return centres
 
 
-def measure_clicked_marker(image: np.ndarray, candidates: Array, click_px: npt.ArrayLike, radius_range_px: tuple[float, float]) -> Array | None:
+def measure_clicked_marker(
+    image: np.ndarray, candidates: Array, click_px: npt.ArrayLike, radius_range_px: tuple[float, float]
+) -> Array | None:
     """A marker click with no candidate near it (the detector missed that marker): the marker
     measured within ``SNAP_RADIUS_PX`` of the click by the model fit (``marker_fit``), its profile
     from the image's candidates (K, 2); None without candidates or when no marker is there."""
@@ -168,7 +173,11 @@ def label_wrist_markers(
     pairs = epipolar_pairs(a, b, views[name_a], views[name_b])
     model = markers.centres_mm
     model_distances = np.linalg.norm(model[:, None] - model[None], axis=2)
-    X = triangulate_raw(views[name_a], views[name_b], a[pairs[:, 0]], b[pairs[:, 1]]) if len(pairs) else np.zeros((0, 3))
+    X = (
+        triangulate_raw(views[name_a], views[name_b], a[pairs[:, 0]], b[pairs[:, 1]])
+        if len(pairs)
+        else np.zeros((0, 3))
+    )
     distances = np.linalg.norm(X[:, None] - X[None], axis=2)
     best: tuple[float, MarkerLabelling | None] = (np.inf, None)
     for chosen in consistent_labellings(pairs, distances, model_distances):
@@ -176,20 +185,37 @@ def label_wrist_markers(
         T, rms = rigid_fit(model, X[idx])
         cost = labelling_cost(T, rms, T_base_wrist)
         if cost < best[0] and needle_points_at_views(T, views):
-            found = {name_a: dict(zip(markers.ids, pairs[idx, 0].tolist())), name_b: dict(zip(markers.ids, pairs[idx, 1].tolist()))}
-            pixels = {name_a: {m: a[k] for m, k in found[name_a].items()}, name_b: {m: b[k] for m, k in found[name_b].items()}}
+            found = {
+                name_a: dict(zip(markers.ids, pairs[idx, 0].tolist())),
+                name_b: dict(zip(markers.ids, pairs[idx, 1].tolist())),
+            }
+            pixels = {
+                name_a: {m: a[k] for m, k in found[name_a].items()},
+                name_b: {m: b[k] for m, k in found[name_b].items()},
+            }
             best = (cost, MarkerLabelling(pixels, dict(zip(markers.ids, X[idx])), float(rms), found))
     if best[1] is None and images is not None and radius_range_px is not None:
-        best = (None, recovered_labelling(candidates, views, markers, images, radius_range_px, T_base_wrist, pairs, X, distances, model_distances))
+        best = (
+            None,
+            recovered_labelling(
+                candidates, views, markers, images, radius_range_px, T_base_wrist, pairs, X, distances, model_distances
+            ),
+        )
     labelling = best[1]
     if labelling is None and len(pairs) < len(markers):
-        searched = "and no missing marker was found where the others put it" if images is not None else "(no images given to look for a missed one)"
+        searched = (
+            "and no missing marker was found where the others put it"
+            if images is not None
+            else "(no images given to look for a missed one)"
+        )
         raise PlannerError(
             f"only {len(pairs)} marker candidates agree between the two target images {searched}; "
             f"{len(markers)} wrist markers are needed: click the markers instead"
         )
     if labelling is None:
-        raise PlannerError(f"no four marker candidates fit the wrist-marker file within {ACCEPT_RMS_MM} mm: click the markers instead")
+        raise PlannerError(
+            f"no four marker candidates fit the wrist-marker file within {ACCEPT_RMS_MM} mm: click the markers instead"
+        )
     return labelling
 
 
@@ -218,7 +244,9 @@ def needle_points_at_views(T_world_wrist: Array, views: dict[str, ViewCalibratio
     return bool((iso - T_world_wrist[:3, 3]) @ T_world_wrist[:3, 0] < 0)
 
 
-def recovered_labelling(candidates, views, markers, images, radius_range_px, T_base_wrist, pairs, X, distances, model_distances):
+def recovered_labelling(
+    candidates, views, markers, images, radius_range_px, T_base_wrist, pairs, X, distances, model_distances
+):
     """The labelling from three agreeing candidate pairs whose fourth marker is recovered in both
     views (``recover_marker``), the three tried most likely first (``labelling_cost``), or None.
     The arguments are ``label_wrist_markers``'s and its intermediate results (pairs (P, 2), their
@@ -234,15 +262,21 @@ def recovered_labelling(candidates, views, markers, images, radius_range_px, T_b
             if needle_points_at_views(T, views):
                 partial.append((labelling_cost(T, rms, T_base_wrist), missing, rest, idx, T))
     attenuation, shapes = {}, {}
-    for _, missing, rest, idx, T in sorted(partial, key=lambda p: p[0]):  # most likely first: the first recovered is kept
+    for _, missing, rest, idx, T in sorted(
+        partial, key=lambda p: p[0]
+    ):  # most likely first: the first recovered is kept
         found = {n: dict(zip([markers.ids[k] for k in rest], pairs[idx, i].tolist())) for i, n in enumerate(names)}
         pixels = {}
         for i, n in enumerate(names):
             found_px = candidates[n][pairs[idx, i]]
             if n not in attenuation:
                 attenuation[n] = attenuation_image(images[n], radius_range_px[1])
-                shapes[n] = fit_marker_shape(attenuation[n], found_px, float(np.sqrt(radius_range_px[0] * radius_range_px[1])))
-            point, k = recover_marker(attenuation[n], candidates[n], views[n], T, model[rest], found_px, model[missing], shapes[n])
+                shapes[n] = fit_marker_shape(
+                    attenuation[n], found_px, float(np.sqrt(radius_range_px[0] * radius_range_px[1]))
+                )
+            point, k = recover_marker(
+                attenuation[n], candidates[n], views[n], T, model[rest], found_px, model[missing], shapes[n]
+            )
             if point is None:
                 break
             found[n][markers.ids[missing]] = k
@@ -294,7 +328,12 @@ def recover_marker(
 
 
 def relabel_marker(
-    labelling: MarkerLabelling, view: str, marker_id: str, point_px: npt.ArrayLike, views: dict[str, ViewCalibration], markers: MarkerSet,
+    labelling: MarkerLabelling,
+    view: str,
+    marker_id: str,
+    point_px: npt.ArrayLike,
+    views: dict[str, ViewCalibration],
+    markers: MarkerSet,
     candidate: int | None = None,
 ) -> MarkerLabelling:
     """The labelling with ``marker_id`` of ``view`` moved to ``point_px`` (a user's correction).
@@ -311,16 +350,24 @@ def relabel_marker(
         PlannerError: an unknown view or marker id.
     """
     if view not in labelling.pixels or marker_id not in labelling.pixels[view]:
-        raise PlannerError(f"no marker {marker_id!r} in view {view!r} to relabel (views: {', '.join(labelling.pixels)}; markers: {', '.join(markers.ids)})")
+        raise PlannerError(
+            f"no marker {marker_id!r} in view {view!r} to relabel (views: {', '.join(labelling.pixels)}; markers: {', '.join(markers.ids)})"
+        )
     point = np.asarray(point_px, dtype=np.float64)
     pixels = {n: dict(p) for n, p in labelling.pixels.items()}
-    found = {n: dict(f) for n, f in labelling.found.items()} if labelling.found else {n: {m: None for m in p} for n, p in pixels.items()}
+    found = (
+        {n: dict(f) for n, f in labelling.found.items()}
+        if labelling.found
+        else {n: {m: None for m in p} for n, p in pixels.items()}
+    )
     for other, px in pixels[view].items():
         if other != marker_id and np.linalg.norm(px - point) <= SNAP_RADIUS_PX:
             pixels[view][other], found[view][other] = pixels[view][marker_id], found[view][marker_id]
     pixels[view][marker_id], found[view][marker_id] = point, candidate
     (n1, v1), (n2, v2) = views.items()
-    world = triangulate_raw(v1, v2, np.array([pixels[n1][m] for m in markers.ids]), np.array([pixels[n2][m] for m in markers.ids]))
+    world = triangulate_raw(
+        v1, v2, np.array([pixels[n1][m] for m in markers.ids]), np.array([pixels[n2][m] for m in markers.ids])
+    )
     _, rms = rigid_fit(markers.centres_mm, world)
     return MarkerLabelling(pixels, dict(zip(markers.ids, world)), float(rms), found)
 
@@ -339,7 +386,9 @@ def consistent_labellings(pairs: npt.NDArray[np.int64], distances: Array, model_
         for candidate in range(len(pairs)):
             if any(pairs[candidate, 0] == pairs[c, 0] or pairs[candidate, 1] == pairs[c, 1] for c in chosen):
                 continue
-            if all(abs(distances[candidate, c] - model_distances[k, j]) <= DISTANCE_GATE_MM for j, c in enumerate(chosen)):
+            if all(
+                abs(distances[candidate, c] - model_distances[k, j]) <= DISTANCE_GATE_MM for j, c in enumerate(chosen)
+            ):
                 yield from extend(chosen + [candidate])
 
     yield from extend([])

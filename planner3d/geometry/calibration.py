@@ -24,7 +24,14 @@ import numpy.typing as npt
 import scipy.optimize
 
 from planner3d.errors import PlannerError
-from planner3d.geometry.camera import decompose_projection, dlt_camera, from_homogeneous, normalise_projection, project, to_homogeneous
+from planner3d.geometry.camera import (
+    decompose_projection,
+    dlt_camera,
+    from_homogeneous,
+    normalise_projection,
+    project,
+    to_homogeneous,
+)
 from planner3d.geometry.checks import check_points, check_same_count
 from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
 from planner3d.geometry.local_distortion import fit_local_residual
@@ -97,7 +104,9 @@ def calibrate_view(
     check_same_count(X_world, x_raw, "X_world", "x_raw")
     start = calibrate_thesis_loop(X_world, x_raw, centre_px, radius_px)
     if model == IntensifierDistortion.name:
-        start = ViewCalibration(start.P, intensifier_from_thesis(start.distortion, radius_px), start.residuals_px, start.method)
+        start = ViewCalibration(
+            start.P, intensifier_from_thesis(start.distortion, radius_px), start.residuals_px, start.method
+        )
     refined = refine_view(X_world, x_raw, start, loss=loss, loss_scale_px=loss_scale_px)
     if not (model == IntensifierDistortion.name if local_residual is None else local_residual):
         return refined
@@ -106,7 +115,9 @@ def calibrate_view(
     return ViewCalibration(refined.P, distortion, distortion.to_raw(corrected) - x_raw, refined.method)
 
 
-def calibrate_thesis_loop(X_world: Array, x_raw: Array, centre_px: npt.ArrayLike, radius_px: float = 500.0) -> ViewCalibration:
+def calibrate_thesis_loop(
+    X_world: Array, x_raw: Array, centre_px: npt.ArrayLike, radius_px: float = 500.0
+) -> ViewCalibration:
     """The thesis's calibration loop (Section 3.2.5): (k1, k2) around a DLT, by least squares.
 
     Steps 1-6 of Van der Merwe's algorithm: correct the measured points with the current
@@ -130,7 +141,10 @@ def calibrate_thesis_loop(X_world: Array, x_raw: Array, centre_px: npt.ArrayLike
         corrected = model.to_corrected(x_raw)
         return (project(dlt_camera(X_world, corrected), X_world) - corrected).ravel()
 
-    fit = require_converged(scipy.optimize.least_squares(backprojection_residuals, np.zeros(2), method="lm"), "the thesis loop's distortion fit (k1, k2)")
+    fit = require_converged(
+        scipy.optimize.least_squares(backprojection_residuals, np.zeros(2), method="lm"),
+        "the thesis loop's distortion fit (k1, k2)",
+    )
     model = base.with_parameters(fit.x * scales)
     P = dlt_camera(X_world, model.to_corrected(x_raw))
     return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "thesis_loop")
@@ -217,9 +231,18 @@ def refine_view(
             J[n:, 11:] = ((prior - f0[n:]) / dx[11:, None]).T
         return J
 
-    fit = require_converged(scipy.optimize.least_squares(
-        residuals, np.concatenate([camera0, distortion0]), jac=jacobian, loss=loss, f_scale=loss_scale_px, x_scale="jac", method="trf"
-    ), "the joint refinement of the camera and distortion")
+    fit = require_converged(
+        scipy.optimize.least_squares(
+            residuals,
+            np.concatenate([camera0, distortion0]),
+            jac=jacobian,
+            loss=loss,
+            f_scale=loss_scale_px,
+            x_scale="jac",
+            method="trf",
+        ),
+        "the joint refinement of the camera and distortion",
+    )
     P = normalise_projection(camera(fit.x))
     model = start.distortion.with_parameters(fit.x[11:])
     return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "joint_refinement")

@@ -39,4 +39,6 @@ def check_matrix(matrix: npt.ArrayLike, shape: tuple[int, int], name: str = "mat
 def check_same_count(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
     """Raise PlannerError unless ``a`` and ``b`` hold the same number of rows."""
     if a.shape[0] != b.shape[0]:
-        raise PlannerError(f"{name_a} and {name_b} must correspond one to one, got {a.shape[0]} and {b.shape[0]} points")
+        raise PlannerError(
+            f"{name_a} and {name_b} must correspond one to one, got {a.shape[0]} and {b.shape[0]} points"
+        )

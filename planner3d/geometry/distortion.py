@@ -52,7 +52,7 @@ class DistortionModel(Protocol):
 
     def parameters(self) -> Array: ...
 
-    def with_parameters(self, values: Array) -> "DistortionModel": ...
+    def with_parameters(self, values: Array) -> DistortionModel: ...
 
     def to_dict(self) -> dict: ...
 
@@ -102,7 +102,9 @@ class ThesisRadial:
             if np.all(np.abs(step) < NEWTON_TOLERANCE_PX):
                 break
         else:
-            raise ConvergenceError(f"radial distortion inversion did not converge (k1 = {np.max(k1):.3g}/px, k2 = {np.max(k2):.3g}/px²): the model folds the image over")
+            raise ConvergenceError(
+                f"radial distortion inversion did not converge (k1 = {np.max(k1):.3g}/px, k2 = {np.max(k2):.3g}/px²): the model folds the image over"
+            )
         scale = np.divide(r, rc, out=np.ones_like(rc), where=rc > 0)
         return c + scale[:, np.newaxis] * d
 
@@ -110,7 +112,7 @@ class ThesisRadial:
         """The calibrated parameters (k1, k2), in 1/px and 1/px^2."""
         return np.array([self.k1_per_px, self.k2_per_px2])
 
-    def with_parameters(self, values: Array) -> "ThesisRadial":
+    def with_parameters(self, values: Array) -> ThesisRadial:
         return replace(self, k1_per_px=float(values[0]), k2_per_px2=float(values[1]))
 
     def to_dict(self) -> dict:
@@ -172,9 +174,15 @@ class IntensifierDistortion:
         """(cx, cy, k1, k2, k3, s1, s2, p1, p2): px, dimensionless, rad, px."""
         return np.array([*self.centre_px, *self.radial, *self.s_curve_rad, *self.tangential_px])
 
-    def with_parameters(self, values: Array) -> "IntensifierDistortion":
+    def with_parameters(self, values: Array) -> IntensifierDistortion:
         v = [float(x) for x in values]
-        return replace(self, centre_px=(v[0], v[1]), radial=(v[2], v[3], v[4]), s_curve_rad=(v[5], v[6]), tangential_px=(v[7], v[8]))
+        return replace(
+            self,
+            centre_px=(v[0], v[1]),
+            radial=(v[2], v[3], v[4]),
+            s_curve_rad=(v[5], v[6]),
+            tangential_px=(v[7], v[8]),
+        )
 
     def to_dict(self) -> dict:
         return {

@@ -129,5 +129,3 @@ def symmetric_epipolar_distance(F: npt.ArrayLike, x1: npt.ArrayLike, x2: npt.Arr
     d2 = point_line_distance(epipolar_lines(F, x1), x2)
     d1 = point_line_distance(epipolar_lines(np.asarray(F).T, x2), x1)
     return 0.5 * (np.abs(d1) + np.abs(d2))
-
-

@@ -20,7 +20,9 @@ GRID = 9
 DEPTHS = 64
 
 
-def common_field_fraction(P1: npt.ArrayLike, size1: tuple[int, int], P2: npt.ArrayLike, size2: tuple[int, int]) -> float:
+def common_field_fraction(
+    P1: npt.ArrayLike, size1: tuple[int, int], P2: npt.ArrayLike, size2: tuple[int, int]
+) -> float:
     """The fraction of sampled rays of view 1 along which some point lies in front of view 2 inside its image.
 
     Rays through a GRID x GRID grid of view 1's image are sampled at depths from 1 % to 20 times

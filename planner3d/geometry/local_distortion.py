@@ -157,14 +157,24 @@ class LocalResidualSpline:
     def from_dict(cls, data: dict, base: DistortionModel) -> LocalResidualSpline:
         pairs = lambda rows: tuple((float(x), float(y)) for x, y in rows)
         return cls(
-            base, tuple(float(v) for v in data["origin_px"]), float(data["scale_px"]), pairs(data["control_points_px"]),
-            pairs(data["weights_px"]), pairs(data["affine_px"]), float(data["smoothing"]), float(data["loo_rms_px"]),
+            base,
+            tuple(float(v) for v in data["origin_px"]),
+            float(data["scale_px"]),
+            pairs(data["control_points_px"]),
+            pairs(data["weights_px"]),
+            pairs(data["affine_px"]),
+            float(data["smoothing"]),
+            float(data["loo_rms_px"]),
             float(data["loo_rms_base_px"]),
-        )  # fmt: skip
+        )
 
 
 def fit_local_residual(
-    base: DistortionModel, corrected_px: Array, residuals_px: Array, scale_px: float, smoothing_grid: tuple[float, ...] = SMOOTHING_GRID
+    base: DistortionModel,
+    corrected_px: Array,
+    residuals_px: Array,
+    scale_px: float,
+    smoothing_grid: tuple[float, ...] = SMOOTHING_GRID,
 ) -> DistortionModel:
     """The base model with the local spline that best predicts held-out spheres, or the base alone.
 
@@ -196,6 +206,13 @@ def fit_local_residual(
         return base
     pairs = lambda a: tuple((float(r[0]), float(r[1])) for r in a)
     return LocalResidualSpline(
-        base, (float(origin[0]), float(origin[1])), float(scale_px), pairs(corrected_px), pairs(weights), pairs(affine),
-        smoothing, loo, loo_base,
-    )  # fmt: skip
+        base,
+        (float(origin[0]), float(origin[1])),
+        float(scale_px),
+        pairs(corrected_px),
+        pairs(weights),
+        pairs(affine),
+        smoothing,
+        loo,
+        loo_base,
+    )

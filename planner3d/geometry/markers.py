@@ -46,8 +46,7 @@ class MarkerSet:
             return self.ids.index(marker_id)
         except ValueError:
             raise PlannerError(
-                f"{self.source or 'marker set'}: no marker named {marker_id!r} "
-                f"(known: {', '.join(self.ids)})"
+                f"{self.source or 'marker set'}: no marker named {marker_id!r} (known: {', '.join(self.ids)})"
             ) from None
 
     def __eq__(self, other: object) -> bool:

@@ -103,9 +103,14 @@ def coverage_reasons(
     names, level = levels
     n, total = int(found.sum()), len(found)
     if n < limits.min_found_fraction * total:
-        reasons.append(f"view {view_name}: only {n} of {total} calibration spheres were matched (at least {limits.min_found_fraction:.0%} are needed)")
-    short = [f"{names[k]} {int(found[level == k].sum())}/{int((level == k).sum())}" for k in range(len(names))
-             if found[level == k].sum() < min(limits.min_spheres_per_level, int((level == k).sum()))]
+        reasons.append(
+            f"view {view_name}: only {n} of {total} calibration spheres were matched (at least {limits.min_found_fraction:.0%} are needed)"
+        )
+    short = [
+        f"{names[k]} {int(found[level == k].sum())}/{int((level == k).sum())}"
+        for k in range(len(names))
+        if found[level == k].sum() < min(limits.min_spheres_per_level, int((level == k).sum()))
+    ]
     if short:
         reasons.append(
             f"view {view_name}: too few spheres matched on level(s) {', '.join(short)} (at least {limits.min_spheres_per_level} on every level): "
@@ -169,7 +174,9 @@ def nominal_geometry_reasons(
     for name, other in ((a, b), (b, a)):
         own, theirs = angle_deg(beams[name], nominal_beams[name]), angle_deg(beams[name], nominal_beams[other])
         if own > limits.beam_deg:
-            reasons.append(f"view {name}: the calibrated beam is {own:.1f} deg from the view's nominal pose (more than {limits.beam_deg:g} deg)")
+            reasons.append(
+                f"view {name}: the calibrated beam is {own:.1f} deg from the view's nominal pose (more than {limits.beam_deg:g} deg)"
+            )
         if theirs < own and nominal > limits.beam_deg:
             reasons.append(
                 f"view {name}: the calibrated beam is closer to the nominal pose of view {other} ({theirs:.1f} deg) than to its own ({own:.1f} deg): "

@@ -38,7 +38,7 @@ class Stats:
     std: float
 
     @staticmethod
-    def of(values: npt.ArrayLike) -> "Stats":
+    def of(values: npt.ArrayLike) -> Stats:
         v = np.asarray(values, dtype=np.float64)
         return Stats(float(v.min()), float(v.mean()), float(v.max()), float(v.std()))
 
@@ -80,7 +80,11 @@ class QualityReport:
 
     def to_dict(self) -> dict:
         """The JSON form of ``planner3d calibrate --json`` (the spec's field names)."""
-        in_fit = {} if self.ground_truth_in_fit_mm is None else {"ground_truth_in_fit_mm": asdict(self.ground_truth_in_fit_mm)}
+        in_fit = (
+            {}
+            if self.ground_truth_in_fit_mm is None
+            else {"ground_truth_in_fit_mm": asdict(self.ground_truth_in_fit_mm)}
+        )
         return {
             "accepted": self.accepted,
             "reasons": list(self.reasons),
@@ -135,16 +139,22 @@ def quality_report(
     return QualityReport(Stats.of(ground_truth), back, tri, not reasons, reasons, ground_truth, X_tri, in_fit, label)
 
 
-def acceptance_reasons(ground_truth: Stats, back: dict[str, Stats], tri: dict[str, Stats], limits: AcceptanceThresholds) -> tuple[str, ...]:
+def acceptance_reasons(
+    ground_truth: Stats, back: dict[str, Stats], tri: dict[str, Stats], limits: AcceptanceThresholds
+) -> tuple[str, ...]:
     """Every limit of the thesis's rule that the report exceeds, as a sentence each."""
     reasons = []
     if ground_truth.std > limits.ground_truth_std_mm:
         reasons.append(f"ground-truth error std {ground_truth.std:.2f} mm exceeds {limits.ground_truth_std_mm:g} mm")
     for name, stats in back.items():
         if stats.std > limits.backprojection_std_px:
-            reasons.append(f"back-projection error std of view {name} {stats.std:.2f} px exceeds {limits.backprojection_std_px:g} px")
+            reasons.append(
+                f"back-projection error std of view {name} {stats.std:.2f} px exceeds {limits.backprojection_std_px:g} px"
+            )
     for name, stats in tri.items():
         if stats.std > limits.triangulation_std_px:
             label = "both views combined" if name == "combined" else f"view {name}"
-            reasons.append(f"triangulation error std of {label} {stats.std:.2f} px exceeds {limits.triangulation_std_px:g} px")
+            reasons.append(
+                f"triangulation error std of {label} {stats.std:.2f} px exceeds {limits.triangulation_std_px:g} px"
+            )
     return tuple(reasons)

@@ -11,7 +11,12 @@ import numpy.typing as npt
 
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.checks import check_points
-from planner3d.geometry.epipolar import epipolar_curve, epipolar_lines, fundamental_from_projections, point_line_distance
+from planner3d.geometry.epipolar import (
+    epipolar_curve,
+    epipolar_lines,
+    fundamental_from_projections,
+    point_line_distance,
+)
 from planner3d.geometry.triangulation import triangulation_covariance, triangulator
 
 Array = npt.NDArray[np.float64]
@@ -24,7 +29,13 @@ Array = npt.NDArray[np.float64]
 PICK_SIGMA_PX = 1.0
 
 
-def triangulate_raw(view1: ViewCalibration, view2: ViewCalibration, x1_raw: npt.ArrayLike, x2_raw: npt.ArrayLike, method: str = "optimal") -> Array:
+def triangulate_raw(
+    view1: ViewCalibration,
+    view2: ViewCalibration,
+    x1_raw: npt.ArrayLike,
+    x2_raw: npt.ArrayLike,
+    method: str = "optimal",
+) -> Array:
     """World points (N, 3) mm from raw pixel pairs (N, 2) in two calibrated views."""
     x1 = view1.distortion.to_corrected(check_points(x1_raw, 2, "x1_raw"))
     x2 = view2.distortion.to_corrected(check_points(x2_raw, 2, "x2_raw"))
@@ -46,13 +57,19 @@ def epipolar_line_of_pick(view_from: ViewCalibration, view_to: ViewCalibration, 
 
 
 def epipolar_curve_of_pick(
-    view_from: ViewCalibration, view_to: ViewCalibration, x_raw: npt.ArrayLike, image_size: tuple[int, int], samples: int = 200
+    view_from: ViewCalibration,
+    view_to: ViewCalibration,
+    x_raw: npt.ArrayLike,
+    image_size: tuple[int, int],
+    samples: int = 200,
 ) -> Array:
     """The epipolar curve (M, 2) in the raw image of ``view_to`` (width, height) of a raw pick."""
     return epipolar_curve(epipolar_line_of_pick(view_from, view_to, x_raw), view_to.distortion, image_size, samples)
 
 
-def snap_to_epipolar_line(view_from: ViewCalibration, view_to: ViewCalibration, pick_from_raw: npt.ArrayLike, click_to_raw: npt.ArrayLike) -> tuple[Array, float]:
+def snap_to_epipolar_line(
+    view_from: ViewCalibration, view_to: ViewCalibration, pick_from_raw: npt.ArrayLike, click_to_raw: npt.ArrayLike
+) -> tuple[Array, float]:
     """Move a click in ``view_to`` onto the epipolar curve of a pick in ``view_from``.
 
     The click is corrected, projected orthogonally onto the corrected epipolar line and mapped

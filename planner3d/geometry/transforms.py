@@ -113,7 +113,9 @@ def rigid_fit(source_points: npt.ArrayLike, target_points: npt.ArrayLike) -> tup
     scale = max(np.abs(A).max(), 1e-300)
     singular = np.linalg.svd(A / scale, compute_uv=False)
     if singular[1] < 1e-9 * singular[0]:
-        raise DegenerateConfigurationError("rigid_fit: the source points are collinear; the rotation about their line is undetermined")
+        raise DegenerateConfigurationError(
+            "rigid_fit: the source points are collinear; the rotation about their line is undetermined"
+        )
     U, _, Vt = np.linalg.svd(B.T @ A)  # cross-covariance H = Σ b aᵀ = U S Vᵀ, R = U D Vᵀ
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])  # a proper rotation (det = +1)
     R = U @ D @ Vt

@@ -132,7 +132,12 @@ def triangulate_dlt(P1: npt.ArrayLike, P2: npt.ArrayLike, x1: npt.ArrayLike, x2:
     iterate = schur > 1e-15 * np.max(np.abs(M), axis=(0, 1))
     for _ in range(2):
         X_h /= np.sqrt(np.sum(X_h**2, axis=0))
-        t = np.divide(X_h[3] - np.sum(b * np.einsum("ijn,jn->in", B_inv, X_h[:3]), axis=0), schur, out=np.zeros_like(schur), where=iterate)
+        t = np.divide(
+            X_h[3] - np.sum(b * np.einsum("ijn,jn->in", B_inv, X_h[:3]), axis=0),
+            schur,
+            out=np.zeros_like(schur),
+            where=iterate,
+        )
         y = np.einsum("ijn,jn->in", B_inv, X_h[:3] - b * t)
         X_h = np.where(iterate, np.concatenate([y, t[np.newaxis]]), X_h)
     return centre + scale * (X_h[:3] / X_h[3]).T
@@ -206,11 +211,15 @@ def triangulator(method: str):
     """The two-view triangulation named ``method``: ``"optimal"`` (``triangulate_optimal``) or
     ``"dlt"`` (``triangulate_dlt``, the thesis's TriangulateDLT); PlannerError for any other name."""
     if method not in TRIANGULATION_METHODS:
-        raise PlannerError(f"unknown triangulation method {method!r} (expected one of {', '.join(TRIANGULATION_METHODS)})")
+        raise PlannerError(
+            f"unknown triangulation method {method!r} (expected one of {', '.join(TRIANGULATION_METHODS)})"
+        )
     return triangulate_optimal if method == "optimal" else triangulate_dlt
 
 
-def reprojection_errors(P1: npt.ArrayLike, P2: npt.ArrayLike, x1: npt.ArrayLike, x2: npt.ArrayLike, X: npt.ArrayLike) -> tuple[Array, Array]:
+def reprojection_errors(
+    P1: npt.ArrayLike, P2: npt.ArrayLike, x1: npt.ArrayLike, x2: npt.ArrayLike, X: npt.ArrayLike
+) -> tuple[Array, Array]:
     """Per point (N,) reprojection distance of X in view 1 and in view 2, px."""
     P1, P2, x1, x2 = _check_pairs(P1, P2, x1, x2)
     X = check_points(X, 3, "X")

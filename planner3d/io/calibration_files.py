@@ -62,8 +62,8 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
-from planner3d.io.case import CALIBRATION_FORMATS
 from planner3d.geometry.camera import decompose_projection, normalise_projection
+from planner3d.io.case import CALIBRATION_FORMATS
 from planner3d.io.images import write_bytes_atomic
 
 if TYPE_CHECKING:
@@ -118,14 +118,18 @@ def _lines(path: Path) -> list[str]:
 def _numbers(path: Path, lines: list[str], index: int, count: int, what: str) -> list[float]:
     """The ``count`` comma-separated finite numbers on line ``index`` (0-based) of a file."""
     if index >= len(lines):
-        raise CalibrationFileError(f"{path}: line {index + 1}: expected {what} ({count} comma-separated numbers), got the end of the file")
+        raise CalibrationFileError(
+            f"{path}: line {index + 1}: expected {what} ({count} comma-separated numbers), got the end of the file"
+        )
     text = lines[index].strip()
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
         values = []
     if len(values) != count or not all(np.isfinite(values)):
-        raise CalibrationFileError(f"{path}: line {index + 1}: expected {what} ({count} comma-separated numbers), got {text[:60]!r}")
+        raise CalibrationFileError(
+            f"{path}: line {index + 1}: expected {what} ({count} comma-separated numbers), got {text[:60]!r}"
+        )
     return values
 
 
@@ -135,7 +139,9 @@ def _section(path: Path, lines: list[str], index: int, title: str) -> int:
         index += 1
     got = lines[index].strip() if index < len(lines) else "the end of the file"
     if got.lower() != title:
-        raise CalibrationFileError(f"{path}: line {index + 1}: expected the section title {title!r} (MayaCam 2.0), got {got[:60]!r}")
+        raise CalibrationFileError(
+            f"{path}: line {index + 1}: expected the section title {title!r} (MayaCam 2.0), got {got[:60]!r}"
+        )
     return index + 1
 
 
@@ -152,7 +158,9 @@ def read_mayacam(path: str | Path) -> MayaCam:
     i = _section(path, lines, 0, "image size")
     width, height = _numbers(path, lines, i, 2, "the image size 'width,height'")
     if not (width == int(width) > 0 and height == int(height) > 0):
-        raise CalibrationFileError(f"{path}: line {i + 1}: the image size must be two whole numbers > 0, got {lines[i].strip()!r}")
+        raise CalibrationFileError(
+            f"{path}: line {i + 1}: the image size must be two whole numbers > 0, got {lines[i].strip()!r}"
+        )
     i = _section(path, lines, i + 1, "camera matrix")
     K = np.array([_numbers(path, lines, i + r, 3, f"camera-matrix row {r + 1}") for r in range(3)])
     i = _section(path, lines, i + 3, "rotation")
@@ -160,9 +168,13 @@ def read_mayacam(path: str | Path) -> MayaCam:
     i = _section(path, lines, i + 3, "translation")
     t = np.array([_numbers(path, lines, i + r, 1, f"translation component {'xyz'[r]} (mm)")[0] for r in range(3)])
     if not (np.allclose(K[2], [0, 0, 1]) and K[1, 0] == 0 and K[0, 0] > 0 and K[1, 1] > 0):
-        raise CalibrationFileError(f"{path}: camera matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+        raise CalibrationFileError(
+            f"{path}: camera matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+        )
     if np.max(np.abs(R @ R.T - np.eye(3))) > ROTATION_TOLERANCE or np.linalg.det(R) < 0:
-        raise CalibrationFileError(f"{path}: rotation: expected a rotation matrix (orthonormal, det +1), got {R.tolist()}")
+        raise CalibrationFileError(
+            f"{path}: rotation: expected a rotation matrix (orthonormal, det +1), got {R.tolist()}"
+        )
     _check_no_undistortion(path, lines, i + 3)
     return MayaCam((int(width), int(height)), K, R, t)
 
@@ -173,13 +185,17 @@ def _check_no_undistortion(path: Path, lines: list[str], index: int) -> None:
         return
     k, title = rest[0]
     if title.lower() != "undistortion":
-        raise CalibrationFileError(f"{path}: line {k + 1}: expected the end of the file or an 'undistortion' section, got {title[:60]!r}")
+        raise CalibrationFileError(
+            f"{path}: line {k + 1}: expected the end of the file or an 'undistortion' section, got {title[:60]!r}"
+        )
     values = []
     for k, text in rest[1:]:
         try:
             values += [float(v) for v in text.split(",")]
         except ValueError:
-            raise CalibrationFileError(f"{path}: line {k + 1}: expected undistortion coefficients, got {text[:60]!r}") from None
+            raise CalibrationFileError(
+                f"{path}: line {k + 1}: expected undistortion coefficients, got {text[:60]!r}"
+            ) from None
     if any(v != 0 for v in values):
         raise CalibrationFileError(
             f"{path}: an 'undistortion' block with non-zero OpenCV coefficients is not supported: "
@@ -200,8 +216,19 @@ def mayacam_text(camera: MayaCam) -> str:
         return ",".join(f"{float(v):.{DIGITS}g}" for v in values)
 
     width, height = camera.image_size_px
-    parts = ["image size", f"{width},{height}", "", "camera matrix", *(row(r) for r in camera.K), "",
-             "rotation", *(row(r) for r in camera.R), "", "translation", *(row([v]) for v in camera.t)]  # fmt: skip
+    parts = [
+        "image size",
+        f"{width},{height}",
+        "",
+        "camera matrix",
+        *(row(r) for r in camera.K),
+        "",
+        "rotation",
+        *(row(r) for r in camera.R),
+        "",
+        "translation",
+        *(row([v]) for v in camera.t),
+    ]
     return "\n".join(parts) + "\n"
 
 
@@ -255,10 +282,14 @@ def read_dlt11(path: str | Path, image_height_px: int) -> Array:
         except ValueError:
             value = float("nan")
         if not np.isfinite(value):
-            raise CalibrationFileError(f"{path}: line {k + 1}: expected DLT coefficient L{len(values) + 1} (a number), got {text[:60]!r}")
+            raise CalibrationFileError(
+                f"{path}: line {k + 1}: expected DLT coefficient L{len(values) + 1} (a number), got {text[:60]!r}"
+            )
         values.append(value)
     if len(values) != 11:
-        raise CalibrationFileError(f"{path}: expected the 11 DLT coefficients L1..L11, one per line (L12 = 1), got {len(values)}")
+        raise CalibrationFileError(
+            f"{path}: expected the 11 DLT coefficients L1..L11, one per line (L12 = 1), got {len(values)}"
+        )
     P = projection_from_dlt11(values, image_height_px)
     if abs(np.linalg.det(P[:, :3])) <= 1e-9 * np.linalg.norm(P[:, :3]) ** 3:
         raise CalibrationFileError(f"{path}: the 11 DLT coefficients describe no finite camera (singular left 3x3)")
@@ -275,7 +306,9 @@ def write_dlt11(path: str | Path, P: npt.ArrayLike, image_height_px: int) -> Non
     write_bytes_atomic(Path(path), dlt11_text(P, image_height_px).encode("utf-8"))
 
 
-def read_calibration_file(path: str | Path, fmt: str, image_size_px: tuple[int, int] | None) -> tuple[Array, tuple[int, int] | None]:
+def read_calibration_file(
+    path: str | Path, fmt: str, image_size_px: tuple[int, int] | None
+) -> tuple[Array, tuple[int, int] | None]:
     """P (3, 4) in our frame and the file's image size (MayaCam) or None (DLT11).
 
     Args:
@@ -290,13 +323,19 @@ def read_calibration_file(path: str | Path, fmt: str, image_size_px: tuple[int, 
         return camera.P, camera.image_size_px
     if fmt == "dlt11":
         if image_size_px is None:
-            raise CalibrationFileError(f"{path}: a DLT11 calibration needs the view's image (its height sets the DLT's y axis)")
+            raise CalibrationFileError(
+                f"{path}: a DLT11 calibration needs the view's image (its height sets the DLT's y axis)"
+            )
         return read_dlt11(path, image_size_px[1]), None
     raise CalibrationFileError(f"{path}: unknown calibration format {fmt!r} (expected one of {', '.join(FORMATS)})")
 
 
-def export_calibrations(folder: str | Path, views: Mapping[str, ViewCalibration], image_size_px: tuple[int, int],
-                        formats: tuple[str, ...] = FORMATS) -> list[Path]:  # fmt: skip
+def export_calibrations(
+    folder: str | Path,
+    views: Mapping[str, ViewCalibration],
+    image_size_px: tuple[int, int],
+    formats: tuple[str, ...] = FORMATS,
+) -> list[Path]:
     """Write each view's calibration for other tools (XMALab): MayaCam 2.0 and/or DLT11 files.
 
     P maps world points to *distortion-corrected* pixels, so beside each view's file goes its
@@ -333,8 +372,13 @@ def export_calibrations(folder: str | Path, views: Mapping[str, ViewCalibration]
             else:
                 write_dlt11(path, view.P, image_size_px[1])
             written.append(path)
-        entries.append({"name": name, "calibration": {"format": formats[0], "file": f"{name}_{formats[0]}.txt"},
-                        "distortion": view.distortion.to_dict()})  # fmt: skip
+        entries.append(
+            {
+                "name": name,
+                "calibration": {"format": formats[0], "file": f"{name}_{formats[0]}.txt"},
+                "distortion": view.distortion.to_dict(),
+            }
+        )
     index = folder / "views.json"
     write_bytes_atomic(index, (json.dumps({"views": entries}, indent=1) + "\n").encode("utf-8"))
     return written + [index]

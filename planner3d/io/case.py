@@ -111,10 +111,22 @@ MAX_GYRO_OFFSET_RANGE_MM = 50.0
 CALIBRATION_FORMATS = ("mayacam2", "dlt11")
 
 _KNOWN_KEYS = {
-    "format", "version", "title", "calibration_object", "wrist_markers", "arm", "carm", "views",
-    "joint_angles_deg", "joint_step_deg", "gyro_offset_mm", "gyro_offset_range_mm", "selections", "ground_truth",
+    "format",
+    "version",
+    "title",
+    "calibration_object",
+    "wrist_markers",
+    "arm",
+    "carm",
+    "views",
+    "joint_angles_deg",
+    "joint_step_deg",
+    "gyro_offset_mm",
+    "gyro_offset_range_mm",
+    "selections",
+    "ground_truth",
     "calibration_from",
-}  # fmt: skip
+}
 
 
 class CaseError(PlannerError):
@@ -286,7 +298,9 @@ class RecordedCase:
         """The calibration file of a pre-calibrated view."""
         view = self.view(view_name)
         if view.calibration is None:
-            raise PlannerError(f"{self._where()}: view {view_name!r} is not pre-calibrated (it has no 'calibration' file)")
+            raise PlannerError(
+                f"{self._where()}: view {view_name!r} is not pre-calibrated (it has no 'calibration' file)"
+            )
         return self._require_folder() / view.calibration["file"]
 
     @property
@@ -439,27 +453,47 @@ def _parse_case(data: dict, folder: Path, p: _Problems) -> RecordedCase:
     if precalibrated and calibration_from is not None:
         p.add("calibration_from", "must be absent: every view carries its own calibration file")
     # a pre-calibrated case needs no calibration object, and no arm (a picking-and-triangulation case)
-    paths = {key: _relative_path(data.get(key), key, folder, p) if data.get(key) is not None or not precalibrated else None
-             for key in ("calibration_object", "wrist_markers")}  # fmt: skip
+    paths = {
+        key: _relative_path(data.get(key), key, folder, p) if data.get(key) is not None or not precalibrated else None
+        for key in ("calibration_object", "wrist_markers")
+    }
     arm = _relative_path(data["arm"], "arm", folder, p) if data.get("arm") is not None else None
     carm = _parse_carm(data.get("carm"), p) if data.get("carm") is not None or not precalibrated else None
-    targeting = any(v.target_image is not None for v in views) and not (precalibrated and paths["wrist_markers"] is None)
-    angles = _vector(data.get("joint_angles_deg"), N_JOINTS, "joint_angles_deg", p, required=targeting, limits=JOINT_ANGLE_RANGE_DEG)
-    steps = _vector(data.get("joint_step_deg"), N_JOINTS, "joint_step_deg", p, required=False, positive=True, limits=JOINT_STEP_RANGE_DEG)
+    targeting = any(v.target_image is not None for v in views) and not (
+        precalibrated and paths["wrist_markers"] is None
+    )
+    angles = _vector(
+        data.get("joint_angles_deg"), N_JOINTS, "joint_angles_deg", p, required=targeting, limits=JOINT_ANGLE_RANGE_DEG
+    )
+    steps = _vector(
+        data.get("joint_step_deg"),
+        N_JOINTS,
+        "joint_step_deg",
+        p,
+        required=False,
+        positive=True,
+        limits=JOINT_STEP_RANGE_DEG,
+    )
     gyro = data.get("gyro_offset_mm")
     if gyro is None and targeting:
         p.add("gyro_offset_mm", "missing (a case with target images needs it, mm)")
     elif gyro is not None and not _is_number(gyro, *GYRO_OFFSET_RANGE_MM):
-        p.add("gyro_offset_mm", f"must be a number in [{GYRO_OFFSET_RANGE_MM[0]:g}, {GYRO_OFFSET_RANGE_MM[1]:g}] (mm), got {gyro!r}")
+        p.add(
+            "gyro_offset_mm",
+            f"must be a number in [{GYRO_OFFSET_RANGE_MM[0]:g}, {GYRO_OFFSET_RANGE_MM[1]:g}] (mm), got {gyro!r}",
+        )
     gyro_range = data.get("gyro_offset_range_mm")
     if gyro_range is not None and not _is_number(gyro_range, 0.0, MAX_GYRO_OFFSET_RANGE_MM):
-        p.add("gyro_offset_range_mm", f"must be a number from 0 to {MAX_GYRO_OFFSET_RANGE_MM:g} (mm), got {gyro_range!r}")
+        p.add(
+            "gyro_offset_range_mm", f"must be a number from 0 to {MAX_GYRO_OFFSET_RANGE_MM:g} (mm), got {gyro_range!r}"
+        )
         gyro_range = None
     selections = _parse_selections(data.get("selections"), views, p)
     truth = _parse_truth(data.get("ground_truth"), views, p)
     return RecordedCase(
         title=title if isinstance(title, str) else "",
-        carm=carm or (None if precalibrated else CArmNominal(1.0, 0.5, 1.0)),  # placeholder: carm's problems are recorded
+        carm=carm
+        or (None if precalibrated else CArmNominal(1.0, 0.5, 1.0)),  # placeholder: carm's problems are recorded
         views=tuple(views),
         calibration_object=paths["calibration_object"] or "",
         wrist_markers=paths["wrist_markers"] or "",
@@ -534,9 +568,10 @@ def _parse_carm(value: object, p: _Problems) -> CArmNominal | None:
         p.add("carm.sod_mm", f"must be less than sid_mm ({numbers['sid_mm']}), got {numbers['sod_mm']}")
     size = value.get("image_size_px")
     if size is not None and not (
-        isinstance(size, list) and len(size) == 2
+        isinstance(size, list)
+        and len(size) == 2
         and all(isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX for s in size)
-    ):  # fmt: skip
+    ):
         p.add("carm.image_size_px", f"must be [width, height] in whole pixels, got {size!r}")
         size = None
     if any(v is None for v in numbers.values()):
@@ -563,7 +598,9 @@ def _parse_calibration_from(value: object, folder: Path, p: _Problems) -> str | 
         p.add("calibration_from", f"{value!r} cannot be resolved ({exc})")
         return None
     if not inside:
-        p.add("calibration_from", f"{value!r} is a link out of {folder.parent} (the case must be a real sibling folder)")
+        p.add(
+            "calibration_from", f"{value!r} is a link out of {folder.parent} (the case must be a real sibling folder)"
+        )
         return None
     return value
 
@@ -601,7 +638,9 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
             if v.get("target_image") is None:
                 p.add(f"{where}.target_image", "missing: a pre-calibrated view needs its target image")
         elif shared_calibration and cal is not None:
-            p.add(f"{where}.calibration_image", "must be absent: the case takes its calibration from 'calibration_from'")
+            p.add(
+                f"{where}.calibration_image", "must be absent: the case takes its calibration from 'calibration_from'"
+            )
         elif not shared_calibration:
             cal = _relative_path(cal, f"{where}.calibration_image", folder, p)
         tgt = v.get("target_image")
@@ -613,7 +652,11 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
         if source is not None and not isinstance(source, dict):
             p.add(f"{where}.source", f"must be an object, got {source!r}")
         if all(_is_number(v.get(key), *ranges[key]) for key in ranges):
-            views.append(CaseView(name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source, calibration, distortion))
+            views.append(
+                CaseView(
+                    name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source, calibration, distortion
+                )
+            )
     if views and any(v.calibration is not None for v in views) and not all(v.calibration is not None for v in views):
         p.add("views", "either every view carries a 'calibration' file (pre-calibrated) or none does")
     return views
@@ -627,7 +670,10 @@ def _parse_precalibration(v: dict, where: str, folder: Path, p: _Problems) -> tu
         if not isinstance(block, dict):
             p.add(f"{where}.calibration", f'must be an object {{"format": ..., "file": ...}}, got {block!r}')
         elif block.get("format") not in CALIBRATION_FORMATS:
-            p.add(f"{where}.calibration.format", f"must be one of {', '.join(map(repr, CALIBRATION_FORMATS))}, got {block.get('format')!r}")
+            p.add(
+                f"{where}.calibration.format",
+                f"must be one of {', '.join(map(repr, CALIBRATION_FORMATS))}, got {block.get('format')!r}",
+            )
         else:
             name = _relative_path(block.get("file"), f"{where}.calibration.file", folder, p)
             calibration = {"format": block["format"], "file": name} if name is not None else None
@@ -647,8 +693,15 @@ def _parse_precalibration(v: dict, where: str, folder: Path, p: _Problems) -> tu
     return calibration, distortion
 
 
-def _vector(value, n: int, name: str, p: _Problems, required: bool, positive: bool = False,
-            limits: tuple[float, float] = (-MAX_MAGNITUDE, MAX_MAGNITUDE)):  # fmt: skip
+def _vector(
+    value,
+    n: int,
+    name: str,
+    p: _Problems,
+    required: bool,
+    positive: bool = False,
+    limits: tuple[float, float] = (-MAX_MAGNITUDE, MAX_MAGNITUDE),
+):
     if value is None:
         if required:
             p.add(name, f"missing (expected {n} numbers)")
@@ -671,7 +724,9 @@ def _pixel(value: object, name: str, p: _Problems) -> tuple[float, float] | None
     return None
 
 
-def _parse_selections(value: object, views: list[CaseView], p: _Problems, prefix: str = "selections.") -> dict[str, ViewSelection] | None:
+def _parse_selections(
+    value: object, views: list[CaseView], p: _Problems, prefix: str = "selections."
+) -> dict[str, ViewSelection] | None:
     if value is None:
         return None
     per_view = parse_per_view(value, prefix.rstrip("."), [v.name for v in views], p)
@@ -685,7 +740,9 @@ def _parse_selections(value: object, views: list[CaseView], p: _Problems, prefix
     return out
 
 
-def parse_per_view(value: object, where: str, view_names: list[str], p: _Problems, required: str | None = None) -> dict | None:
+def parse_per_view(
+    value: object, where: str, view_names: list[str], p: _Problems, required: str | None = None
+) -> dict | None:
     """A JSON object keyed by view name: its entries that name a view of the case.
 
     Args:
@@ -739,7 +796,10 @@ def parse_selection(
     else:
         absent = [m for m in required_markers or () if m not in markers_in]
         if absent:
-            p.add(f"{where}.wrist_markers", f"missing {', '.join(absent)} (all {len(required_markers)} markers are needed)")
+            p.add(
+                f"{where}.wrist_markers",
+                f"missing {', '.join(absent)} (all {len(required_markers)} markers are needed)",
+            )
         for marker_id, px in markers_in.items():
             if required_markers and marker_id not in required_markers:
                 p.add(f"{where}.wrist_markers.{marker_id}", f"unknown marker (expected {', '.join(required_markers)})")
@@ -921,9 +981,11 @@ def _check_calibration_files(case: RecordedCase, folder: Path, sizes: dict[str, 
             p.add(f"views[{i}].calibration.file", str(exc))
             continue
         if file_size is not None and size is not None and tuple(file_size) != tuple(size):
-            p.add(f"views[{i}].calibration.file",
-                  f"{view.calibration['file']} is for {file_size[0]}x{file_size[1]} px images, "
-                  f"but the target image {view.target_image} is {size[0]}x{size[1]} px")  # fmt: skip
+            p.add(
+                f"views[{i}].calibration.file",
+                f"{view.calibration['file']} is for {file_size[0]}x{file_size[1]} px images, "
+                f"but the target image {view.target_image} is {size[0]}x{size[1]} px",
+            )
             continue
         if file_size or size:
             cameras[view.name] = (P, tuple(file_size or size))
@@ -935,7 +997,9 @@ def _check_calibration_files(case: RecordedCase, folder: Path, sizes: dict[str, 
             p.add("views", str(exc))
 
 
-def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _Problems, prefix: str = "selections.") -> None:
+def _check_selections(
+    case: RecordedCase, markers: MarkerSet | None, size, p: _Problems, prefix: str = "selections."
+) -> None:
     views = {v.name: v for v in case.views}
     for view_name, sel in (case.selections or {}).items():
         where = f"{prefix}{view_name}"
@@ -947,8 +1011,10 @@ def _check_selections(case: RecordedCase, markers: MarkerSet | None, size, p: _P
         if markers is not None:
             for marker_id in sel.wrist_markers:
                 if marker_id not in markers.ids:
-                    p.add(f"{where}.wrist_markers.{marker_id}",
-                          f"names no marker of {case.wrist_markers} (markers: {', '.join(markers.ids)})")  # fmt: skip
+                    p.add(
+                        f"{where}.wrist_markers.{marker_id}",
+                        f"names no marker of {case.wrist_markers} (markers: {', '.join(markers.ids)})",
+                    )
         points.update({k: v for k, v in (("entry", sel.entry), ("target", sel.target)) if v is not None})
         if size is None:
             continue
@@ -970,7 +1036,9 @@ def read_selections(path: str | Path, case: RecordedCase) -> dict[str, ViewSelec
     data = read_json(path, "json")  # a regular file, size-capped, bounded JSON
     problems = _Problems(str(path))
     if not isinstance(data, dict):
-        raise PlannerError(f"{path}: must hold one JSON object keyed by view name (the form of case.json's selections), got {type(data).__name__}")
+        raise PlannerError(
+            f"{path}: must hold one JSON object keyed by view name (the form of case.json's selections), got {type(data).__name__}"
+        )
     selections = _parse_selections(data, list(case.views), problems, prefix="") or {}
     markers = case.load_wrist_markers() if case.folder is not None else None
     size = case.carm.image_size_px
@@ -980,7 +1048,11 @@ def read_selections(path: str | Path, case: RecordedCase) -> dict[str, ViewSelec
     _check_selections(replace(case, selections=selections), markers, size, problems, prefix="")
     for view in (v for v in case.views if v.target_image is not None):  # a plan needs every pick of every view
         selection = selections.get(view.name)
-        lacking = [] if selection is None else [m for m in (markers.ids if markers else ()) if m not in selection.wrist_markers]
+        lacking = (
+            []
+            if selection is None
+            else [m for m in (markers.ids if markers else ()) if m not in selection.wrist_markers]
+        )
         lacking += [] if selection is None else [k for k in ("entry", "target") if getattr(selection, k) is None]
         if selection is None and view.name not in data:
             problems.add(view.name, "missing: every view's picks are needed (the four wrist markers, entry and target)")

@@ -118,7 +118,7 @@ def dicom_without_identifiers(content: bytes, name: str) -> bytes:
     """
     pydicom = _pydicom()
     from pydicom.dataset import Dataset, FileMetaDataset
-    from pydicom.uid import ExplicitVRLittleEndian, PYDICOM_IMPLEMENTATION_UID, generate_uid
+    from pydicom.uid import PYDICOM_IMPLEMENTATION_UID, ExplicitVRLittleEndian, generate_uid
 
     image, _ = read_dicom(io.BytesIO(content), name)
     original = pydicom.dcmread(io.BytesIO(content), stop_before_pixels=True)

@@ -272,7 +272,7 @@ def _dicom_grey(ds, pixels: np.ndarray, label: str, pydicom) -> GreyImage:
         pixels = np.clip(pixels, 0, None)
     pixels = pixels.astype(np.uint8 if bits <= 8 else np.uint16)
     if photometric == "MONOCHROME1":  # white is zero: invert within the stored bits
-        pixels = (np.array((1 << min(bits, 16)) - 1).astype(pixels.dtype) - np.minimum(pixels, (1 << min(bits, 16)) - 1))
+        pixels = np.array((1 << min(bits, 16)) - 1).astype(pixels.dtype) - np.minimum(pixels, (1 << min(bits, 16)) - 1)
     return to_grey(pixels, label)
 
 

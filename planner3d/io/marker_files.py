@@ -93,7 +93,9 @@ def _number(row: dict, column: str, path: Path, line_no: int) -> float:
     except ValueError:
         raise PlannerError(f"{path}, line {line_no}: field {column!r} must be a number, got {text!r}") from None
     if not np.isfinite(value) or abs(value) > MAX_MM:
-        raise PlannerError(f"{path}, line {line_no}: field {column!r} must be a finite number within ±{MAX_MM:g} mm, got {text[:40]!r}")
+        raise PlannerError(
+            f"{path}, line {line_no}: field {column!r} must be a finite number within ±{MAX_MM:g} mm, got {text[:40]!r}"
+        )
     return value
 
 

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import serial
 
+from planner3d.arm.description import N_JOINTS
 from planner3d.arm.readout_mapping import ReadoutMapping, counts_to_theta, lcd_calibration, load_readout_mapping
 from planner3d.readout.protocol import (
     COMMAND_IDENTIFY,
@@ -36,7 +37,6 @@ from planner3d.readout.protocol import (
     command_set_offset,
     parse_line,
 )
-from planner3d.arm.description import N_JOINTS
 
 BAUD_RATE = 115200
 READ_TIMEOUT_S = 0.005  # bounds the error of a sample's receive time

@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.arm.description import N_JOINTS
 from planner3d.arm.readout_mapping import ReadoutMapping, load_readout_mapping, theta_to_counts
 from planner3d.readout.protocol import (
     FIRMWARE_NAME,
@@ -36,7 +37,6 @@ from planner3d.readout.protocol import (
     encode_sample,
     parse_command,
 )
-from planner3d.arm.description import N_JOINTS
 
 SIMULATOR_VERSION = "sim-1.0.0"
 Motion = Callable[[float], npt.ArrayLike]
@@ -188,7 +188,7 @@ class SimulatedArm:
         while not self._stop.is_set():
             try:
                 client, _ = listener.accept()
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return

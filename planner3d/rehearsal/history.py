@@ -112,10 +112,17 @@ class AttemptHistory:
             raise PlannerError("a rehearsal attempt needs the trainee's name")
         s = attempt.score
         row = (
-            attempt.trainee.strip(), attempt.case_name, attempt.case_title, attempt.finished_utc,
-            s.target_miss_mm, s.entry_miss_mm, s.angle_error_deg, s.time_s, s.picks,
+            attempt.trainee.strip(),
+            attempt.case_name,
+            attempt.case_title,
+            attempt.finished_utc,
+            s.target_miss_mm,
+            s.entry_miss_mm,
+            s.angle_error_deg,
+            s.time_s,
+            s.picks,
             json.dumps([float(v) for v in attempt.joint_angles_deg]),
-        )  # fmt: skip
+        )
         self._create()
         try:
             with self._connect() as db:
@@ -127,8 +134,15 @@ class AttemptHistory:
                 row_id = cursor.lastrowid
         except sqlite3.Error as exc:
             raise PlannerError(f"{self.path}: cannot store the attempt ({exc})") from None
-        return Attempt(attempt.trainee.strip(), attempt.case_name, attempt.case_title, attempt.finished_utc, s,
-                       attempt.joint_angles_deg, row_id)  # fmt: skip
+        return Attempt(
+            attempt.trainee.strip(),
+            attempt.case_name,
+            attempt.case_title,
+            attempt.finished_utc,
+            s,
+            attempt.joint_angles_deg,
+            row_id,
+        )
 
     def attempts(self, trainee: str, case_name: str) -> list[Attempt]:
         """Every attempt of one trainee on one case, oldest first."""
@@ -145,7 +159,9 @@ class AttemptHistory:
         except sqlite3.Error as exc:
             raise PlannerError(f"{self.path}: cannot read the attempts ({exc})") from None
         return [
-            Attempt(r[1], r[2], r[3], r[4], RehearsalScore(r[5], r[6], r[7], r[8], r[9]), tuple(json.loads(r[10])), r[0])
+            Attempt(
+                r[1], r[2], r[3], r[4], RehearsalScore(r[5], r[6], r[7], r[8], r[9]), tuple(json.loads(r[10])), r[0]
+            )
             for r in rows
         ]
 

@@ -115,4 +115,3 @@ def score_attempt(
         time_s=float(time_s),
         picks=int(picks),
     )
-

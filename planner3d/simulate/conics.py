@@ -49,7 +49,7 @@ def circle_conic(P: npt.ArrayLike, centre_mm: npt.ArrayLike, normal: npt.ArrayLi
     v = np.cross(n, u)
     H = P @ np.column_stack([np.append(u, 0.0), np.append(v, 0.0), np.append(centre_mm, 1.0)])
     Hinv = np.linalg.inv(H)
-    return Hinv.T @ np.diag([1.0, 1.0, -radius_mm**2]) @ Hinv
+    return Hinv.T @ np.diag([1.0, 1.0, -(radius_mm**2)]) @ Hinv
 
 
 def ellipse_of_conic(Q: npt.ArrayLike) -> tuple[Array, Array, float]:

@@ -89,7 +89,9 @@ class LocalFieldBuild:
 
     def for_field(self, centre_px: npt.ArrayLike, b_image_ut: npt.ArrayLike) -> LocalField:
         """The local field of one image whose tube sees the magnetic field ``b_image_ut`` (3,), µT."""
-        a = np.asarray(self.static_px) + np.einsum("j,jkc->kc", np.asarray(b_image_ut, dtype=np.float64), np.asarray(self.per_ut_px))
+        a = np.asarray(self.static_px) + np.einsum(
+            "j,jkc->kc", np.asarray(b_image_ut, dtype=np.float64), np.asarray(self.per_ut_px)
+        )
         return LocalField(
             tuple(float(v) for v in np.asarray(centre_px)),
             self.wavevectors_rad_per_px,
@@ -118,4 +120,6 @@ def draw_local_build(
     # three field components of equal weight: |b| = field_ut gives field_rms_px on average
     per_ut = rng.normal(0.0, field_rms_px / (field_ut * np.sqrt(modes)), (3, modes, 2))
     as_tuple = lambda a: tuple(tuple(float(c) for c in row) for row in a)
-    return LocalFieldBuild(as_tuple(w), tuple(float(p) for p in phases), as_tuple(static), tuple(as_tuple(m) for m in per_ut))
+    return LocalFieldBuild(
+        as_tuple(w), tuple(float(p) for p in phases), as_tuple(static), tuple(as_tuple(m) for m in per_ut)
+    )

@@ -289,7 +289,9 @@ def video_chain(
     log_t = np.asarray(log_transmission, dtype=np.float64)
     h, w = log_t.shape
     y, x = np.ogrid[:h, :w]
-    r2 = (((x - chain.field_centre_px[0]) ** 2 + (y - chain.field_centre_px[1]) ** 2) / chain.field_radius_px**2).astype(np.float32)
+    r2 = (
+        ((x - chain.field_centre_px[0]) ** 2 + (y - chain.field_centre_px[1]) ** 2) / chain.field_radius_px**2
+    ).astype(np.float32)
     mask = np.clip((chain.field_radius_px * (1.0 - np.sqrt(r2))) / np.float32(1.5) + np.float32(0.5), 0.0, 1.0)
     lit = mask > 0
     quanta = np.zeros((h, w), dtype=np.float32)

@@ -46,8 +46,15 @@ def library_dir() -> Path:
     return assets_dir() / "cases"
 
 
-def make_scene(kind: str, session: Session, *, washer_mm: float = 8.0, calyx: int = 1,
-               position_mm: tuple[float, float] = (0.0, 0.0), shape_seed: int = 7):  # fmt: skip
+def make_scene(
+    kind: str,
+    session: Session,
+    *,
+    washer_mm: float = 8.0,
+    calyx: int = 1,
+    position_mm: tuple[float, float] = (0.0, 0.0),
+    shape_seed: int = 7,
+):
     """A scene by name, placed on the bed at ``position_mm`` (x, y in the bed frame).
 
     Phantom 1's washer midpoint goes there; phantom 2 and the kidney are placed so that the
@@ -136,25 +143,64 @@ def library_plan(seed: int = LIBRARY_SEED) -> tuple[PlannedCase, ...]:
     """The cases of the bundled library, calibration owners before the cases that borrow from them."""
     plan = []
     for run in range(1, 4):
-        plan.append(PlannedCase(f"rep1-run{run}", f"repeatability 1, run {run}: phantom 1, 8 mm washers, own calibration",
-                                seed + run, "phantom1"))  # fmt: skip
+        plan.append(
+            PlannedCase(
+                f"rep1-run{run}",
+                f"repeatability 1, run {run}: phantom 1, 8 mm washers, own calibration",
+                seed + run,
+                "phantom1",
+            )
+        )
     border = [(0.0, 0.0), (75.0, 0.0), (0.0, 75.0), (-75.0, 0.0), (0.0, -75.0)]
     for k, xy in enumerate(border, 1):
-        where = "centre of the calibrated volume" if k == 1 else f"border of the calibrated volume ({xy[0]:.0f}, {xy[1]:.0f}) mm"
-        plan.append(PlannedCase(f"rep2-pos{k}", f"repeatability 2, position {k}: phantom 1, 8 mm washers, {where}",
-                                seed + 10, "phantom1", position_mm=xy, calibration_from=None if k == 1 else "rep2-pos1",
-                                index=k - 1))  # fmt: skip
+        where = (
+            "centre of the calibrated volume"
+            if k == 1
+            else f"border of the calibrated volume ({xy[0]:.0f}, {xy[1]:.0f}) mm"
+        )
+        plan.append(
+            PlannedCase(
+                f"rep2-pos{k}",
+                f"repeatability 2, position {k}: phantom 1, 8 mm washers, {where}",
+                seed + 10,
+                "phantom1",
+                position_mm=xy,
+                calibration_from=None if k == 1 else "rep2-pos1",
+                index=k - 1,
+            )
+        )
     for k, washer in enumerate((7.0, 5.0, 4.0, 3.0)):
-        plan.append(PlannedCase(f"accuracy-{washer:g}mm", f"accuracy: phantom 1, {washer:g} mm washers, one calibration",
-                                seed + 20, "phantom1", washer_mm=washer,
-                                calibration_from=None if k == 0 else "accuracy-7mm", index=k))  # fmt: skip
+        plan.append(
+            PlannedCase(
+                f"accuracy-{washer:g}mm",
+                f"accuracy: phantom 1, {washer:g} mm washers, one calibration",
+                seed + 20,
+                "phantom1",
+                washer_mm=washer,
+                calibration_from=None if k == 0 else "accuracy-7mm",
+                index=k,
+            )
+        )
     for calyx in (1, 2, 3):
-        plan.append(PlannedCase(f"phantom2-calyx{calyx}",
-                                f"phantom 2: calyx {calyx} ({['vertical', '45 degrees', 'horizontal'][calyx - 1]})",
-                                seed + 30, "phantom2", calyx=calyx,
-                                calibration_from=None if calyx == 1 else "phantom2-calyx1", index=calyx - 1))  # fmt: skip
-    plan.append(PlannedCase("porcine-kidney", "porcine-like kidney with contrast-filled calyces in the foam abdomen",
-                            seed + 40, "porcine"))  # fmt: skip
+        plan.append(
+            PlannedCase(
+                f"phantom2-calyx{calyx}",
+                f"phantom 2: calyx {calyx} ({['vertical', '45 degrees', 'horizontal'][calyx - 1]})",
+                seed + 30,
+                "phantom2",
+                calyx=calyx,
+                calibration_from=None if calyx == 1 else "phantom2-calyx1",
+                index=calyx - 1,
+            )
+        )
+    plan.append(
+        PlannedCase(
+            "porcine-kidney",
+            "porcine-like kidney with contrast-filled calyces in the foam abdomen",
+            seed + 40,
+            "porcine",
+        )
+    )
     return tuple(plan)
 
 
@@ -180,11 +226,17 @@ def build_library(
         own = planned.calibration_from is None
         if own:
             calibrations[planned.session_seed] = calibration_shots(session)
-        scene = make_scene(planned.kind, session, washer_mm=planned.washer_mm, calyx=planned.calyx,
-                           position_mm=planned.position_mm)  # fmt: skip
+        scene = make_scene(
+            planned.kind, session, washer_mm=planned.washer_mm, calyx=planned.calyx, position_mm=planned.position_mm
+        )
         target = targeting(session, scene, planned.index, GYRO_OFFSET_MM[planned.kind])
-        case, files = make_case(session, planned.title, calibrations[planned.session_seed], target,
-                                calibration_from=planned.calibration_from)  # fmt: skip
+        case, files = make_case(
+            session,
+            planned.title,
+            calibrations[planned.session_seed],
+            target,
+            calibration_from=planned.calibration_from,
+        )
         written.append(write_case(case, folder / planned.name, files, overwrite=overwrite).folder)
         trainee = trainee_copy(folder / planned.name, folder / (planned.name + TRAINEE_SUFFIX), overwrite=overwrite)
         written.append(trainee.folder)
@@ -204,8 +256,14 @@ class CaseSummary:
     calibration_from: str | None
 
     def to_json(self) -> dict:
-        return {"name": self.name, "title": self.title, "scene": self.scene, "has_selections": self.has_selections,
-                "has_ground_truth": self.has_ground_truth, "calibration_from": self.calibration_from}  # fmt: skip
+        return {
+            "name": self.name,
+            "title": self.title,
+            "scene": self.scene,
+            "has_selections": self.has_selections,
+            "has_ground_truth": self.has_ground_truth,
+            "calibration_from": self.calibration_from,
+        }
 
 
 def list_cases(folder: str | Path | None = None, validate: bool = False) -> list[CaseSummary]:
@@ -227,8 +285,16 @@ def list_cases(folder: str | Path | None = None, validate: bool = False) -> list
         scene = (truth.get("scene") or {}).get("kind", "unknown") if isinstance(truth, dict) else "unknown"
         if not truth and _precalibrated(data):
             scene = "real" if (data.get("source") or {}).get("kind") == "real" else "pre-calibrated"
-        out.append(CaseSummary(sub.name, str(data.get("title", "")), scene, bool(data.get("selections")),
-                               bool(truth), data.get("calibration_from")))  # fmt: skip
+        out.append(
+            CaseSummary(
+                sub.name,
+                str(data.get("title", "")),
+                scene,
+                bool(data.get("selections")),
+                bool(truth),
+                data.get("calibration_from"),
+            )
+        )
     return out
 
 

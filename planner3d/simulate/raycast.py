@@ -160,7 +160,9 @@ def sphere(name: str, centre_mm: npt.ArrayLike, diameter_mm: float, mu_per_mm: f
     return Body(name, mu_per_mm, (Ellipsoid(c, np.eye(3) / r**2),), np.array([c - r, c + r]), fine=fine)
 
 
-def ellipsoid(name: str, centre_mm: npt.ArrayLike, axes: npt.ArrayLike, semi_axes_mm: npt.ArrayLike, mu_per_mm: float) -> Body:
+def ellipsoid(
+    name: str, centre_mm: npt.ArrayLike, axes: npt.ArrayLike, semi_axes_mm: npt.ArrayLike, mu_per_mm: float
+) -> Body:
     """A solid ellipsoid; ``axes`` (3, 3) has the unit principal directions as columns."""
     c = np.asarray(centre_mm, dtype=np.float64)
     U = np.asarray(axes, dtype=np.float64)
@@ -187,7 +189,9 @@ def box(name: str, T_world_box: npt.ArrayLike, size_mm: npt.ArrayLike, mu_per_mm
     return Body(name, mu_per_mm, _box_pieces(T, size), _box_bounds(T, size))
 
 
-def tube(name: str, T_world_tube: npt.ArrayLike, width_mm: float, length_mm: float, wall_mm: float, mu_per_mm: float) -> Body:
+def tube(
+    name: str, T_world_tube: npt.ArrayLike, width_mm: float, length_mm: float, wall_mm: float, mu_per_mm: float
+) -> Body:
     """A square tube along the frame's z axis (open ends), centred on the frame."""
     T = np.asarray(T_world_tube, dtype=np.float64)
     outer = np.array([width_mm, width_mm, length_mm])
@@ -218,8 +222,14 @@ def ring(
     return Body(name, mu_per_mm, pieces, np.array([c - half, c + half]), holes=holes, fine=fine)
 
 
-def rod(name: str, start_mm: npt.ArrayLike, end_mm: npt.ArrayLike, diameter_mm: float, mu_per_mm: float,
-        bore_mm: float = 0.0) -> Body:  # fmt: skip
+def rod(
+    name: str,
+    start_mm: npt.ArrayLike,
+    end_mm: npt.ArrayLike,
+    diameter_mm: float,
+    mu_per_mm: float,
+    bore_mm: float = 0.0,
+) -> Body:
     """A cylinder (optionally a tube with a bore) from ``start_mm`` to ``end_mm``."""
     a, b = np.asarray(start_mm, dtype=np.float64), np.asarray(end_mm, dtype=np.float64)
     length = float(np.linalg.norm(b - a))
@@ -231,7 +241,12 @@ def rod(name: str, start_mm: npt.ArrayLike, end_mm: npt.ArrayLike, diameter_mm: 
 
 
 def half_cylinder_shell(
-    name: str, T_world_shell: npt.ArrayLike, outer_radius_mm: float, thickness_mm: float, length_mm: float, mu_per_mm: float
+    name: str,
+    T_world_shell: npt.ArrayLike,
+    outer_radius_mm: float,
+    thickness_mm: float,
+    length_mm: float,
+    mu_per_mm: float,
 ) -> Body:
     """The upper half (local z >= 0) of a cylindrical shell along the local y axis of ``T_world_shell`` (4, 4).
 

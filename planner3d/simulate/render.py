@@ -57,7 +57,9 @@ class Exposure:
         """Unit world directions of the rays through ideal pixels (N, 2) -> (N, 3)."""
         Minv = self._inverse_M
         x, y = ideal_px[:, 0], ideal_px[:, 1]
-        d = np.stack([Minv[k, 0] * x + Minv[k, 1] * y + Minv[k, 2] for k in range(3)], axis=1)  # no BLAS (see raycast._dot)
+        d = np.stack(
+            [Minv[k, 0] * x + Minv[k, 1] * y + Minv[k, 2] for k in range(3)], axis=1
+        )  # no BLAS (see raycast._dot)
         return d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
 
     @cached_property
@@ -115,7 +117,9 @@ def dense_ideal_map(exposure: Exposure) -> Array:
     gy = np.arange(gy0, cy + r + 2 * step, step)
     grid = np.stack(np.meshgrid(gx, gy), axis=-1)
     offset = exposure.field.undistort(grid, tolerance_px=1e-6) - grid
-    map_x, map_y = np.meshgrid((np.arange(w) - gx0).astype(np.float32) / step, (np.arange(h) - gy0).astype(np.float32) / step)
+    map_x, map_y = np.meshgrid(
+        (np.arange(w) - gx0).astype(np.float32) / step, (np.arange(h) - gy0).astype(np.float32) / step
+    )
     out = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), axis=-1)
     for k in range(2):
         out[..., k] += cv2.remap(offset[..., k].astype(np.float32), map_x, map_y, cv2.INTER_LINEAR)
@@ -170,8 +174,9 @@ def _box_ideal(exposure: Exposure, box: tuple[int, int, int, int]) -> tuple[Arra
     return centre, d_dx, d_dy
 
 
-def subpixel_rays(exposure: Exposure, box: tuple[int, int, int, int], supersample: int,
-                  pixels: tuple[Array, Array] | None = None) -> Array:  # fmt: skip
+def subpixel_rays(
+    exposure: Exposure, box: tuple[int, int, int, int], supersample: int, pixels: tuple[Array, Array] | None = None
+) -> Array:
     """Unit world directions of ``supersample``² rays per raw pixel, (n, s, s, 3).
 
     The ideal pixel of each sub-ray starts from the dense map plus its local Jacobian and is
@@ -191,8 +196,12 @@ def subpixel_rays(exposure: Exposure, box: tuple[int, int, int, int], supersampl
         rows, cols = pixels
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
     oy, ox = offsets[None, :, None, None], offsets[None, None, :, None]
-    guess = centre[rows, cols][:, None, None] + ox * d_dx[rows, cols][:, None, None] + oy * d_dy[rows, cols][:, None, None]
-    raw = np.stack(np.broadcast_arrays((cols + x0)[:, None, None] + ox[..., 0], (rows + y0)[:, None, None] + oy[..., 0]), -1)
+    guess = (
+        centre[rows, cols][:, None, None] + ox * d_dx[rows, cols][:, None, None] + oy * d_dy[rows, cols][:, None, None]
+    )
+    raw = np.stack(
+        np.broadcast_arrays((cols + x0)[:, None, None] + ox[..., 0], (rows + y0)[:, None, None] + oy[..., 0]), -1
+    )
     ideal = exposure.field.undistort(raw.reshape(-1, 2), guess.reshape(-1, 2), tolerance_px=1e-5)
     return exposure.directions(ideal).reshape(raw.shape[:-1] + (3,))
 

@@ -113,23 +113,44 @@ class Phantom1:
         F = self.frame(T_world_bed)
         n = F[:3, 2]
         washers = [
-            ring(f"washer {k}", c, n, self.washer_inner_mm, self.washer_outer_mm, self.washer_thickness_mm,
-                 MU_PER_MM["steel"], fine=True)  # fmt: skip
+            ring(
+                f"washer {k}",
+                c,
+                n,
+                self.washer_inner_mm,
+                self.washer_outer_mm,
+                self.washer_thickness_mm,
+                MU_PER_MM["steel"],
+                fine=True,
+            )
             for k, c in zip(("entry", "target"), self.entry_target_world(T_world_bed))
         ]
         # the sponge stands on the frame's 5 mm base on the bed and covers the upper washer by 20 mm
         height_on_bed = transform_points(invert_rigid(T_world_bed), F[None, :3, 3])[0][2]
         bottom, top = BED_TOP_MM + 5.0, height_on_bed + self.vertical_offset_mm / 2 + 20.0
         sponge_centre = np.array([0.0, 0.0, (top + bottom) / 2 - height_on_bed])
-        parts = [box("sponge", F @ transform_from(np.eye(3), sponge_centre), (110.0, 110.0, top - bottom), MU_PER_MM["sponge"])]
+        parts = [
+            box(
+                "sponge",
+                F @ transform_from(np.eye(3), sponge_centre),
+                (110.0, 110.0, top - bottom),
+                MU_PER_MM["sponge"],
+            )
+        ]
         wall = 0.6 * (top - bottom)  # the frame's walls hold the lower part of the sponge
-        for k, (dx, dy, sx, sy) in enumerate(((-62, 0, 10, 134), (62, 0, 10, 134), (0, -62, 114, 10), (0, 62, 114, 10))):
+        for k, (dx, dy, sx, sy) in enumerate(
+            ((-62, 0, 10, 134), (62, 0, 10, 134), (0, -62, 114, 10), (0, 62, 114, 10))
+        ):
             T = F @ transform_from(np.eye(3), [dx, dy, bottom + wall / 2 - height_on_bed])
             parts.append(box(f"wooden frame {k}", T, (sx, sy, wall), MU_PER_MM["wood"]))
         return washers + parts
 
     def to_json(self) -> dict:
-        return {**asdict(self), "washer_outer_mm": self.washer_outer_mm, "washer_thickness_mm": self.washer_thickness_mm}
+        return {
+            **asdict(self),
+            "washer_outer_mm": self.washer_outer_mm,
+            "washer_thickness_mm": self.washer_thickness_mm,
+        }
 
 
 def _abdomen(T_world_bed: npt.ArrayLike, x_mm: float, y_mm: float) -> Body:
@@ -190,7 +211,15 @@ class Phantom2:
         R = F[:3, :3]
         out = [ellipsoid("foam kidney", F[:3, 3], R, (55.0, 30.0, 25.0), MU_PER_MM["foam"])]
         for k, (c, a) in enumerate(self.calyces_local(), 1):
-            out.append(ellipsoid(f"calyx {k}", transform_points(F, [c])[0], R @ _axes_along(a), (9.0, 3.5, 3.5), MU_PER_MM["contrast"]))
+            out.append(
+                ellipsoid(
+                    f"calyx {k}",
+                    transform_points(F, [c])[0],
+                    R @ _axes_along(a),
+                    (9.0, 3.5, 3.5),
+                    MU_PER_MM["contrast"],
+                )
+            )
         x, y = self.centre_bed_mm[:2]
         return out + [_abdomen(T_world_bed, x, y)]
 
@@ -289,8 +318,12 @@ def arm_bodies(
     width, wall = arm.link("tube_width_mm"), arm.link("tube_wall_mm")
     origins = frames[:, :3, 3]
     out = [
-        box("column", frames[0] @ transform_from(np.eye(3), [0.0, 0.0, arm.d_mm[0] / 2]),
-            (arm.link("column_width_mm"),) * 2 + (arm.d_mm[0],), pvc),  # fmt: skip
+        box(
+            "column",
+            frames[0] @ transform_from(np.eye(3), [0.0, 0.0, arm.d_mm[0] / 2]),
+            (arm.link("column_width_mm"),) * 2 + (arm.d_mm[0],),
+            pvc,
+        ),
     ]
     gyro = origins[5]
     yoke_room = arm.link("yoke_outer_radius_mm") + 5.0
@@ -314,8 +347,9 @@ def arm_bodies(
     needle = -W[:3, 0]
     offset, length = arm.link("needle_guide_offset_mm"), arm.link("needle_guide_length_mm")
     guide = arm.link("needle_guide_outer_diameter_mm")
-    out.append(rod("needle guide", gyro + offset * needle, gyro + (offset + length) * needle, guide, pvc,
-                   bore_mm=guide - 2.0))  # fmt: skip
+    out.append(
+        rod("needle guide", gyro + offset * needle, gyro + (offset + length) * needle, guide, pvc, bore_mm=guide - 2.0)
+    )
     for marker_id, centre, diameter in zip(markers.ids, transform_points(W, markers.centres_mm), markers.diameters_mm):
         out.append(sphere(f"marker {marker_id}", centre, diameter, MU_PER_MM["steel"]))
     return out

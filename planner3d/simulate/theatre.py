@@ -24,7 +24,12 @@ from scipy.optimize import least_squares
 
 from planner3d.arm.description import N_JOINTS, ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics, frame_poses
+from planner3d.arm.readout_mapping import joint_step_deg
 from planner3d.errors import PlannerError
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection
+from planner3d.geometry.markers import MarkerSet
+from planner3d.geometry.optimise import converged
+from planner3d.geometry.transforms import invert_rigid, rotation_z, transform_from, transform_points
 from planner3d.io.case import (
     CArmNominal,
     CaseView,
@@ -33,13 +38,8 @@ from planner3d.io.case import (
     ViewSelection,
     ViewTruth,
 )
-from planner3d.arm.readout_mapping import joint_step_deg
 from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
-from planner3d.geometry.markers import MarkerSet
 from planner3d.paths import assets_dir
-from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection
-from planner3d.geometry.optimise import converged
-from planner3d.geometry.transforms import invert_rigid, rotation_z, transform_from, transform_points
 from planner3d.simulate.conics import raw_blob_centroid
 from planner3d.simulate.field_distortion import draw_local_build
 from planner3d.simulate.intensifier import IntensifierBuild, VideoChain, field_for_pose
@@ -174,7 +174,9 @@ def draw_session(
     rng = stream(seed, 1)
     s = settings
     yaw = rng.normal(0.0, s.placement_yaw_sd_deg)
-    T_bed_world = transform_from(rotation_z(yaw), [rng.normal(0, s.placement_sd_mm), rng.normal(0, s.placement_sd_mm), 0.0])
+    T_bed_world = transform_from(
+        rotation_z(yaw), [rng.normal(0, s.placement_sd_mm), rng.normal(0, s.placement_sd_mm), 0.0]
+    )
     T_world_bed = invert_rigid(T_bed_world)
     rail_x = float(rng.normal(-280.0, 3.0))
     heading = rng.uniform(0, 2 * np.pi)
@@ -252,7 +254,12 @@ def pointing_pose(arm: ArmDescription, gyro_base_mm: Array, needle_base: Array) 
     for t4 in (0.0, 90.0, -90.0, 170.0):
         start = np.clip([heading, 40.0, -80.0, t4, 0.0], lo + 1e-6, hi - 1e-6)
         fit = least_squares(residual, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12, gtol=1e-12)
-        if converged(fit) and np.max(np.abs(fit.fun)) < 1e-5 and _elbow_up(arm, fit.x) and (best is None or fit.cost < best.cost):
+        if (
+            converged(fit)
+            and np.max(np.abs(fit.fun)) < 1e-5
+            and _elbow_up(arm, fit.x)
+            and (best is None or fit.cost < best.cost)
+        ):
             best = fit
     return None if best is None else best.x
 
@@ -273,7 +280,9 @@ class Shot:
     exposure: Exposure
 
 
-def _text(pose_name: str, nominal: tuple[float, float], when: _dt.datetime, rng: np.random.Generator) -> tuple[str, ...]:
+def _text(
+    pose_name: str, nominal: tuple[float, float], when: _dt.datetime, rng: np.random.Generator
+) -> tuple[str, ...]:
     kv = int(round(rng.normal(62, 3)))
     return (
         "PHILIPS  BV Pulsera",
@@ -323,7 +332,9 @@ class Targeting:
 CLAMP_REACH_MM = (390.0, 400.0, 380.0, 370.0, 405.0, 360.0, 350.0)
 
 
-def plan_arm(session: Session, scene: Scene, gyro_offset_mm: float, rng: np.random.Generator) -> tuple[Array, Array, Array, Array]:
+def plan_arm(
+    session: Session, scene: Scene, gyro_offset_mm: float, rng: np.random.Generator
+) -> tuple[Array, Array, Array, Array]:
     """Clamp the arm on the rail within reach of the target and find the pose pointing through it.
 
     Returns:
@@ -374,7 +385,9 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
     exposures = {name: session.exposure(p) for name, p in poses.items()}
     for name, e in exposures.items():
         if not _in_field(e, e.raw_of_world(np.vstack([entry, target]))):
-            raise PlannerError(f"{scene.kind}: the entry or target images outside the {name} field (move the phantom inwards)")
+            raise PlannerError(
+                f"{scene.kind}: the entry or target images outside the {name} field (move the phantom inwards)"
+            )
     lo, hi = session.arm.joint_limits_deg.T
     for _ in range(200):
         theta = np.clip(theta_plan + rng.normal(0.0, session.settings.arm_set_sd_deg, N_JOINTS), lo, hi)
@@ -400,13 +413,25 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
         text = _text(name, (orbital, lateral), _session_time(session, 10 + 6 * index + 2 * i), noise)
         shots[name] = Shot(render_image(bodies, e, session.settings.chain, noise, text), poses[name], e)
         selections[name] = _clicks(session, e, markers_world, entry, target, stream(session.seed, 5, index, i))
-    return Targeting(scene, shots, theta, read_out(session, theta), theta_plan, T_world_base, entry, target, gyro_offset_mm,
-                     selections)  # fmt: skip
+    return Targeting(
+        scene,
+        shots,
+        theta,
+        read_out(session, theta),
+        theta_plan,
+        T_world_base,
+        entry,
+        target,
+        gyro_offset_mm,
+        selections,
+    )
 
 
 def blob_centres_raw(exposure: Exposure, centres_mm: Array, diameters_mm: Array) -> Array:
     """(N, 2) area centroid of each sphere's silhouette in the raw image (``conics.raw_blob_centroid``)."""
-    return np.array([raw_blob_centroid(exposure.P, exposure.field.distort, c, d / 2) for c, d in zip(centres_mm, diameters_mm)])
+    return np.array(
+        [raw_blob_centroid(exposure.P, exposure.field.distort, c, d / 2) for c, d in zip(centres_mm, diameters_mm)]
+    )
 
 
 def _clicks(session: Session, e: Exposure, markers_world: Array, entry: Array, target: Array, rng) -> ViewSelection:
@@ -475,7 +500,10 @@ def make_case(
         calibration_from: sibling case folder whose calibration images this case uses.
         with_selections: record the expert's picks (False: a trainee's case).
     """
-    files: dict = {"calibration_object.csv": Path(session.spheres.source), "wrist_markers.csv": Path(session.markers.source)}
+    files: dict = {
+        "calibration_object.csv": Path(session.spheres.source),
+        "wrist_markers.csv": Path(session.markers.source),
+    }
     views = []
     for name, orbital, lateral in NOMINAL_VIEWS:
         cal_name, tgt_name = IMAGE_NAMES[name]
@@ -484,11 +512,15 @@ def make_case(
         if target is not None:
             files[tgt_name] = target.shots[name].image
         views.append(
-            CaseView(name, orbital, lateral, cal_name if calibration_from is None else None,
-                     tgt_name if target is not None else None)  # fmt: skip
+            CaseView(
+                name,
+                orbital,
+                lateral,
+                cal_name if calibration_from is None else None,
+                tgt_name if target is not None else None,
+            )
         )
-    truth_views = {name: _view_truth(session, calibration[name], target, name)
-                   for name, _, _ in NOMINAL_VIEWS}  # fmt: skip
+    truth_views = {name: _view_truth(session, calibration[name], target, name) for name, _, _ in NOMINAL_VIEWS}
     scene = {
         "kind": target.scene.kind if target else "calibration",
         "session_seed": session.seed,
@@ -509,7 +541,9 @@ def make_case(
             "joint_angles_deg": target.theta_plan_deg.tolist(),
             "gyro_centre_base_mm": T_plan[:3, 3].tolist(),
             "needle_direction_base": (-T_plan[:3, 0]).tolist(),
-            "insertion_depth_mm": float(target.gyro_offset_mm + np.linalg.norm(target.target_world_mm - target.entry_world_mm)),
+            "insertion_depth_mm": float(
+                target.gyro_offset_mm + np.linalg.norm(target.target_world_mm - target.entry_world_mm)
+            ),
         }
     truth = GroundTruth(
         entry_world_mm=target.entry_world_mm if target else None,

@@ -77,17 +77,25 @@ def imaging_readout_problems(
             )
     if range_deg is None:
         bad = [i for i, s in enumerate(step) if not (np.isfinite(s) and 0 < s <= 1.0)]
-        problems += [f"joint_step_deg[{i}] = {step[i]:g}° is not a read-out step (expected a fraction of a degree)" for i in bad]
+        problems += [
+            f"joint_step_deg[{i}] = {step[i]:g}° is not a read-out step (expected a fraction of a degree)" for i in bad
+        ]
         return problems
     ranges = np.asarray(range_deg, dtype=np.float64)
     common, wrong = set(ADC_BITS), []
     for i, (s, span) in enumerate(zip(step, ranges)):
-        bits = {b for b in ADC_BITS if np.isfinite(s) and abs(s - span / ((1 << b) - 1)) <= STEP_RELATIVE_TOLERANCE * span / ((1 << b) - 1)}
+        bits = {
+            b
+            for b in ADC_BITS
+            if np.isfinite(s) and abs(s - span / ((1 << b) - 1)) <= STEP_RELATIVE_TOLERANCE * span / ((1 << b) - 1)
+        }
         common &= bits
         if not bits:
             wrong.append(i)
     if wrong:
-        counts = ", ".join(f"{span:g}°/{(1 << b) - 1}" for span in dict.fromkeys(ranges[wrong].tolist()) for b in ADC_BITS)
+        counts = ", ".join(
+            f"{span:g}°/{(1 << b) - 1}" for span in dict.fromkeys(ranges[wrong].tolist()) for b in ADC_BITS
+        )
         problems.append(
             f"joint_step_deg {', '.join(f'[{i}] = {step[i]:g}°' for i in wrong)} does not match the arm's read-out "
             f"(one count of its potentiometers at 10 or 12 bits: {counts})"
@@ -101,7 +109,9 @@ def unread_angle_problems(theta_deg: npt.ArrayLike) -> list[str]:
     """A reason when the imaging-time angles look like a read-out not taken (all exactly zero)."""
     theta = np.asarray(theta_deg, dtype=np.float64)
     if np.all(theta == 0.0):
-        return ["the joint angles look unread: all zero (joint_angles_deg): read θ1…θ5 off the arm while the target images are taken"]
+        return [
+            "the joint angles look unread: all zero (joint_angles_deg): read θ1…θ5 off the arm while the target images are taken"
+        ]
     return []
 
 
@@ -113,7 +123,12 @@ def base_tilt_deg(T_world_base: npt.ArrayLike) -> float:
 def max_reach_mm(arm: ArmDescription) -> float:
     """An upper bound of the distance from the shoulder (frame 1) to the needle's tip, mm: the
     links beyond joint 1 stretched out, plus the needle (``links.needle_length_mm``, else 0)."""
-    return float(np.sum(np.abs(arm.a_mm[1:])) + np.sum(np.abs(arm.d_mm[1:])) + np.abs(arm.a_mm[0]) + arm.links.get("needle_length_mm", 0.0))
+    return float(
+        np.sum(np.abs(arm.a_mm[1:]))
+        + np.sum(np.abs(arm.d_mm[1:]))
+        + np.abs(arm.a_mm[0])
+        + arm.links.get("needle_length_mm", 0.0)
+    )
 
 
 def base_pose_problems(T_world_base: npt.ArrayLike, target_world_mm: npt.ArrayLike, arm: ArmDescription) -> list[str]:
@@ -126,13 +141,19 @@ def base_pose_problems(T_world_base: npt.ArrayLike, target_world_mm: npt.ArrayLi
             f"the registered arm base is {state}: its z axis is {tilt:.0f}° from vertical (at most {UPRIGHT_TOLERANCE_DEG:g}° for a base clamped "
             "to the bed rail): the marker labels or the joint angles read at imaging are wrong"
         )
-    target_base = transform_points(invert_rigid(np.asarray(T_world_base, dtype=np.float64)), np.asarray(target_world_mm, dtype=np.float64))
+    target_base = transform_points(
+        invert_rigid(np.asarray(T_world_base, dtype=np.float64)), np.asarray(target_world_mm, dtype=np.float64)
+    )
     if target_base[2] < 0:
-        problems.append(f"the target lies {-target_base[2]:.0f} mm below the arm's base plate: the base is registered above the bed top")
+        problems.append(
+            f"the target lies {-target_base[2]:.0f} mm below the arm's base plate: the base is registered above the bed top"
+        )
     shoulder = np.array([0.0, 0.0, arm.d_mm[0]])
     distance = float(np.linalg.norm(target_base - shoulder))
     if distance > max_reach_mm(arm):
-        problems.append(f"the target is {distance:.0f} mm from the arm's shoulder, beyond its reach ({max_reach_mm(arm):.0f} mm with the needle)")
+        problems.append(
+            f"the target is {distance:.0f} mm from the arm's shoulder, beyond its reach ({max_reach_mm(arm):.0f} mm with the needle)"
+        )
     return problems
 
 
@@ -164,7 +185,9 @@ def labellings(model_mm: Array, markers_world_mm: Array, T_base_wrist: Array) ->
         T_world_wrist, rms = rigid_fit(model_mm, markers_world_mm[list(order)])
         fits.append(Labelling(order, rms, base_tilt_deg(T_world_wrist @ invert_rigid(T_base_wrist))))
     best = min(f.rms_mm for f in fits)
-    return sorted((f for f in fits if f.rms_mm <= min(best + RELABEL_MARGIN_MM, RELABEL_MAX_RMS_MM)), key=lambda f: f.rms_mm)
+    return sorted(
+        (f for f in fits if f.rms_mm <= min(best + RELABEL_MARGIN_MM, RELABEL_MAX_RMS_MM)), key=lambda f: f.rms_mm
+    )
 
 
 def describe_relabelling(order: tuple[int, ...], ids: tuple[str, ...]) -> str:
@@ -172,11 +195,19 @@ def describe_relabelling(order: tuple[int, ...], ids: tuple[str, ...]) -> str:
     moved = [k for k, j in enumerate(order) if j != k]
     if len(moved) == 2:
         return f"{ids[moved[0]]} and {ids[moved[1]]} look swapped"
-    return "the marker labels look permuted (" + ", ".join(f"the pick labelled {ids[order[k]]} is {ids[k]}" for k in moved) + ")"
+    return (
+        "the marker labels look permuted ("
+        + ", ".join(f"the pick labelled {ids[order[k]]} is {ids[k]}" for k in moved)
+        + ")"
+    )
 
 
 def resolve_labelling(
-    model_mm: Array, markers_world_mm: Array, theta_imaging_deg: npt.ArrayLike, arm: ArmDescription, ids: tuple[str, ...]
+    model_mm: Array,
+    markers_world_mm: Array,
+    theta_imaging_deg: npt.ArrayLike,
+    arm: ArmDescription,
+    ids: tuple[str, ...],
 ) -> tuple[tuple[int, ...], list[str], list[str]]:
     """The marker labelling consistent with an upright base (module docstring).
 
@@ -188,7 +219,9 @@ def resolve_labelling(
     if unread_angle_problems(theta_imaging_deg):
         return identity, [], []  # no read-out to be consistent with
     T_base_wrist = forward_kinematics(arm, theta_imaging_deg)
-    candidates = labellings(np.asarray(model_mm, dtype=np.float64), np.asarray(markers_world_mm, dtype=np.float64), T_base_wrist)
+    candidates = labellings(
+        np.asarray(model_mm, dtype=np.float64), np.asarray(markers_world_mm, dtype=np.float64), T_base_wrist
+    )
     upright = sorted((c for c in candidates if c.tilt_deg <= UPRIGHT_TOLERANCE_DEG), key=lambda c: c.tilt_deg)
     if not upright:
         return identity, [], []  # no labelling helps: base_pose_problems says why
@@ -196,15 +229,28 @@ def resolve_labelling(
     as_picked = next((c for c in candidates if c.order == identity), None)
     if rivals:
         fits = [upright[0]] + rivals
-        listed = ", ".join(f"{describe_relabelling(c.order, ids) if c.order != identity else 'as picked'} "
-                           f"({c.rms_mm:.2f} mm, base {c.tilt_deg:.0f}° from vertical)" for c in fits)
+        listed = ", ".join(
+            f"{describe_relabelling(c.order, ids) if c.order != identity else 'as picked'} "
+            f"({c.rms_mm:.2f} mm, base {c.tilt_deg:.0f}° from vertical)"
+            for c in fits
+        )
         chosen = identity if as_picked in fits else upright[0].order
-        return chosen, [], [f"two marker labellings fit the marker file and an upright base: {listed}: check the marker labels"]
+        return (
+            chosen,
+            [],
+            [f"two marker labellings fit the marker file and an upright base: {listed}: check the marker labels"],
+        )
     chosen = upright[0]
     if chosen.order == identity:
         return identity, [], []
-    picked = f"base {as_picked.tilt_deg:.0f}° from vertical" if as_picked is not None else "no fit within the marker file"
-    return chosen.order, [
-        f"{describe_relabelling(chosen.order, ids)}: relabelled (as picked: {picked}; relabelled: {chosen.tilt_deg:.0f}°, "
-        f"rigid fit {chosen.rms_mm:.2f} mm)"
-    ], []
+    picked = (
+        f"base {as_picked.tilt_deg:.0f}° from vertical" if as_picked is not None else "no fit within the marker file"
+    )
+    return (
+        chosen.order,
+        [
+            f"{describe_relabelling(chosen.order, ids)}: relabelled (as picked: {picked}; relabelled: {chosen.tilt_deg:.0f}°, "
+            f"rigid fit {chosen.rms_mm:.2f} mm)"
+        ],
+        [],
+    )

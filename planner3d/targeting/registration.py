@@ -84,7 +84,9 @@ def thesis_wrist_frame(
     return T
 
 
-def line_intersection_2d(l1_points: npt.ArrayLike, l2_points: npt.ArrayLike, min_angle_deg: float = 0.01) -> npt.NDArray[np.float64]:
+def line_intersection_2d(
+    l1_points: npt.ArrayLike, l2_points: npt.ArrayLike, min_angle_deg: float = 0.01
+) -> npt.NDArray[np.float64]:
     """The image-space gyro-centre: the point closest (least squares) to two lines through marker pairs.
 
     For two lines that are not parallel this is their intersection; its error grows as

@@ -58,8 +58,14 @@ def distance_changes(X_a: Array, X_b: Array) -> Array:
     return np.linalg.norm(X_b[i] - X_b[j], axis=1) - np.linalg.norm(X_a[i] - X_a[j], axis=1)
 
 
-def group_rigid_bodies(X_a: npt.ArrayLike, X_b: npt.ArrayLike, tolerance_mm: float = DEFAULT_TOLERANCE_MM, min_size: int = 3,
-                       owners_a: npt.ArrayLike | None = None, owners_b: npt.ArrayLike | None = None) -> list[RigidBody]:  # fmt: skip
+def group_rigid_bodies(
+    X_a: npt.ArrayLike,
+    X_b: npt.ArrayLike,
+    tolerance_mm: float = DEFAULT_TOLERANCE_MM,
+    min_size: int = 3,
+    owners_a: npt.ArrayLike | None = None,
+    owners_b: npt.ArrayLike | None = None,
+) -> list[RigidBody]:
     """Rigid bodies of at least ``min_size`` markers shared by two frames, largest first.
 
     Args:
@@ -95,8 +101,9 @@ def shares_owner(owner: npt.NDArray, owners: npt.NDArray) -> bool:
     return bool(np.any(owners == owner[None]))
 
 
-def best_motion(A: Array, B: Array, tolerance_mm: float, own_a: npt.NDArray, own_b: npt.NDArray
-                ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None:  # fmt: skip
+def best_motion(
+    A: Array, B: Array, tolerance_mm: float, own_a: npt.NDArray, own_b: npt.NDArray
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None:
     """The consensus (indices into A, into B) of the rigid motion that carries the most of A onto B.
 
     The consensus of one motion is built greedily, closest pairs first, with no owner used twice.
@@ -125,7 +132,9 @@ def best_motion(A: Array, B: Array, tolerance_mm: float, own_a: npt.NDArray, own
     return None if best is None else (best[1], best[2])
 
 
-def consensus(d: Array, tolerance_mm: float, own_a: npt.NDArray, own_b: npt.NDArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+def consensus(
+    d: Array, tolerance_mm: float, own_a: npt.NDArray, own_b: npt.NDArray
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
     """Pairs (i, j) with d[i, j] within the tolerance, closest first, no owner of A or of B used twice."""
     ia, ib = np.nonzero(d <= tolerance_mm)
     order = np.argsort(d[ia, ib])

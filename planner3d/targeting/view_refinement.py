@@ -93,10 +93,16 @@ class Weighting:
 #: ``workflow.plan.DEFAULT_REGISTRATION``, chosen by ``bench accuracy``: module docstring).
 WEIGHTINGS = {
     "refined": Weighting(robust=True),
-    "refined-robust-loose": Weighting(robust=True, rotation_sigma_deg=REPOSITION_SIGMA_DEG, translation_sigma_mm=REPOSITION_SIGMA_MM),
+    "refined-robust-loose": Weighting(
+        robust=True, rotation_sigma_deg=REPOSITION_SIGMA_DEG, translation_sigma_mm=REPOSITION_SIGMA_MM
+    ),
     "refined-tight": Weighting(),
-    "refined-fixed": Weighting(calibration=False, correlation_px=None, rotation_sigma_deg=REPOSITION_SIGMA_DEG,
-                               translation_sigma_mm=REPOSITION_SIGMA_MM),
+    "refined-fixed": Weighting(
+        calibration=False,
+        correlation_px=None,
+        rotation_sigma_deg=REPOSITION_SIGMA_DEG,
+        translation_sigma_mm=REPOSITION_SIGMA_MM,
+    ),
 }
 
 
@@ -202,7 +208,10 @@ def refine_target_views(
     w = WEIGHTINGS[weighting]
     m1 = view1.distortion.to_corrected(markers1_raw)
     m2 = view2.distortion.to_corrected(markers2_raw)
-    p1, p2 = (view.distortion.to_corrected(x) if len(x) else np.zeros((0, 2)) for view, x in ((view1, points1_raw), (view2, points2_raw)))
+    p1, p2 = (
+        view.distortion.to_corrected(x) if len(x) else np.zeros((0, 2))
+        for view, x in ((view1, points1_raw), (view2, points2_raw))
+    )
     observed1, observed2 = np.vstack([m1, p1]), np.vstack([m2, p2])
     n = len(m1)
     W1, W2 = whitening(w, view1, observed1, n), whitening(w, view2, observed2, n)
@@ -219,16 +228,19 @@ def refine_target_views(
 
     def residuals(x: Array) -> Array:
         q1, q2 = predicted(x)
-        return np.concatenate([
-            (W1 @ (q1 - observed1)).ravel(),
-            (W2 @ (q2 - observed2)).ravel(),
-            x[:3] / sigma_rotation,
-            x[3:6] / w.translation_sigma_mm,
-        ])
+        return np.concatenate(
+            [
+                (W1 @ (q1 - observed1)).ravel(),
+                (W2 @ (q2 - observed2)).ravel(),
+                x[:3] / sigma_rotation,
+                x[3:6] / w.translation_sigma_mm,
+            ]
+        )
 
     start = np.concatenate([np.zeros(6), wrist0, np.asarray(start_points_world_mm, dtype=np.float64).ravel()])
     n_picks = 2 * (len(observed1) + len(observed2))
     if w.robust:  # soft-l1 on the picks only: the prior stays quadratic
+
         def robust_residuals(x: Array) -> Array:
             r = residuals(x)
             picks = r[:n_picks]

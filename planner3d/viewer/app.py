@@ -13,9 +13,9 @@ from pathlib import Path
 
 import viser
 
+from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase
-from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.readout.reader import JointReader
 from planner3d.readout.simulator import SimulatedArm
 from planner3d.viewer.hosts import http_url
@@ -23,7 +23,6 @@ from planner3d.viewer.live_arm import LiveArmFollower
 from planner3d.viewer.session import PlanningSession
 from planner3d.viewer.tab import Tab
 from planner3d.viewer.world import World
-
 
 PANEL_WIDTH_PX = 440
 
@@ -39,7 +38,13 @@ class PlannerViewer:
     """
 
     def __init__(
-        self, case: RecordedCase, host: str = "127.0.0.1", port: int = 8080, *, history_path: str | Path | None = None, rehearsal: bool = False
+        self,
+        case: RecordedCase,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        *,
+        history_path: str | Path | None = None,
+        rehearsal: bool = False,
     ) -> None:
         if case.precalibrated:  # issue 14 item 3: another tool's calibration, no arm: pick and triangulate points
             from planner3d.viewer.points import PointsSession
@@ -47,7 +52,11 @@ class PlannerViewer:
 
             self.session, self._world_class, self._tab_class = PointsSession(case), PointsWorld, PointsTab
         else:
-            self.session, self._world_class, self._tab_class = PlanningSession(case, history_path=history_path, rehearsal=rehearsal), World, Tab
+            self.session, self._world_class, self._tab_class = (
+                PlanningSession(case, history_path=history_path, rehearsal=rehearsal),
+                World,
+                Tab,
+            )
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         # No share button: viser's share URL would tunnel the patient images to the internet.
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)

@@ -15,7 +15,9 @@ def default_case_folder() -> Path:
     from planner3d.simulate.library import library_dir, list_cases
 
     cases = list_cases()
-    preferred = [c for c in cases if c.name == DEFAULT_CASE] or [c for c in cases if c.has_selections and c.calibration_from is None]
+    preferred = [c for c in cases if c.name == DEFAULT_CASE] or [
+        c for c in cases if c.has_selections and c.calibration_from is None
+    ]
     if not preferred:
         raise PlannerError(f"{library_dir()}: no bundled case with expert picks found; give a case folder")
     return library_dir() / preferred[0].name

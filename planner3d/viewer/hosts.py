@@ -15,7 +15,9 @@ from planner3d.errors import PlannerError
 
 #: Longest wait for the name lookup of ``--host``, seconds.
 LOOKUP_TIMEOUT_S = 3.0
-RISK = "the case's patient images are served to the network, to anyone who connects, without authentication or encryption"
+RISK = (
+    "the case's patient images are served to the network, to anyone who connects, without authentication or encryption"
+)
 
 
 def is_loopback(host: str) -> bool:
@@ -67,9 +69,13 @@ def check_bind_host(host: str, allow_remote: bool, timeout_s: float = LOOKUP_TIM
     beyond = [a for a in addresses if not ipaddress.ip_address(a).is_loopback]
     if not beyond:
         return None
-    shown = ", ".join(beyond) + (" (every interface)" if any(ipaddress.ip_address(a).is_unspecified for a in beyond) else "")
+    shown = ", ".join(beyond) + (
+        " (every interface)" if any(ipaddress.ip_address(a).is_unspecified for a in beyond) else ""
+    )
     if not allow_remote:
-        raise PlannerError(f"--host {host!r} listens beyond this machine ({shown}): {RISK}; give --allow-remote to do it deliberately")
+        raise PlannerError(
+            f"--host {host!r} listens beyond this machine ({shown}): {RISK}; give --allow-remote to do it deliberately"
+        )
     return f"WARNING: listening on {host} ({shown}): {RISK}"
 
 

@@ -22,14 +22,20 @@ from planner3d.readout.reader import JointReader, Reading
 FOLLOW_RATE_HZ = 25.0
 
 
-def within_one_count(target_deg: npt.ArrayLike, current_deg: npt.ArrayLike, step_deg: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+def within_one_count(
+    target_deg: npt.ArrayLike, current_deg: npt.ArrayLike, step_deg: npt.ArrayLike
+) -> npt.NDArray[np.bool_]:
     """Per joint (5,): is the current angle within one read-out count of the target?"""
     difference = np.abs(np.asarray(current_deg, dtype=np.float64) - np.asarray(target_deg, dtype=np.float64))
     return difference <= np.asarray(step_deg, dtype=np.float64) * (1.0 + 1e-9)
 
 
 def joint_table_html(
-    target_deg: npt.ArrayLike | None, current_deg: npt.ArrayLike | None, step_deg: npt.ArrayLike, status: str, digits: list[int] | None = None
+    target_deg: npt.ArrayLike | None,
+    current_deg: npt.ArrayLike | None,
+    step_deg: npt.ArrayLike,
+    status: str,
+    digits: list[int] | None = None,
 ) -> str:
     """An HTML table: joint, target, current, difference; a row turns green within one count.
 
@@ -52,9 +58,20 @@ def joint_table_html(
             close = within_one_count([target], [current], [np.asarray(step_deg)[i]])[0]
             colour = "#1a9e3a" if close else "#c0392b"
         d = digits[i]
-        cells = [f"θ{i + 1}", "–" if target is None else f"{target:.{d}f}", "–" if current is None else f"{current:.{d}f}", difference]
-        rows.append(f'<tr style="color:{colour}">' + "".join(f"<td style='padding:0 8px'>{c}</td>" for c in cells) + "</tr>")
-    header = "<tr>" + "".join(f"<th style='padding:0 8px'>{h}</th>" for h in ("joint", "target °", "current °", "diff °")) + "</tr>"
+        cells = [
+            f"θ{i + 1}",
+            "–" if target is None else f"{target:.{d}f}",
+            "–" if current is None else f"{current:.{d}f}",
+            difference,
+        ]
+        rows.append(
+            f'<tr style="color:{colour}">' + "".join(f"<td style='padding:0 8px'>{c}</td>" for c in cells) + "</tr>"
+        )
+    header = (
+        "<tr>"
+        + "".join(f"<th style='padding:0 8px'>{h}</th>" for h in ("joint", "target °", "current °", "diff °"))
+        + "</tr>"
+    )
     return f"<div style='font-size:0.85em'><p>{status}</p><table>{header}{''.join(rows)}</table></div>"
 
 
@@ -67,7 +84,9 @@ class LiveArmFollower:
         rate_hz: how often.
     """
 
-    def __init__(self, reader: JointReader, on_reading: Callable[[Reading], None], rate_hz: float = FOLLOW_RATE_HZ) -> None:
+    def __init__(
+        self, reader: JointReader, on_reading: Callable[[Reading], None], rate_hz: float = FOLLOW_RATE_HZ
+    ) -> None:
         self.reader = reader
         self.updates = 0
         self.last_error: Exception | None = None

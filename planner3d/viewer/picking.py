@@ -107,7 +107,9 @@ class PickSession:
         point_kinds: tuple[str, ...] = PointKinds,
     ) -> None:
         if len(views) != 2 or set(views) != set(images):
-            raise PlannerError(f"picking needs two calibrated views with their images, got views {list(views)} and images {list(images)}")
+            raise PlannerError(
+                f"picking needs two calibrated views with their images, got views {list(views)} and images {list(images)}"
+            )
         self.views = dict(views)
         self.curve_views = dict(views)
         self.images = dict(images)
@@ -183,7 +185,9 @@ class PickSession:
         p = np.asarray(point_px, dtype=np.float64).reshape(2)
         xy = (float(p[0]), float(p[1]))
         self._push()
-        self._picks[(view, kind)] = Pick(view, kind, xy) if feature is None else Pick(view, kind, xy, feature_px=xy, feature=feature)
+        self._picks[(view, kind)] = (
+            Pick(view, kind, xy) if feature is None else Pick(view, kind, xy, feature_px=xy, feature=feature)
+        )
         self.pick_count += 1
         return self._picks[(view, kind)]
 
@@ -242,8 +246,13 @@ class PickSession:
         if key not in self._curves:  # a curve changes only with its source pick
             if len(self._curves) > 256:
                 self._curves.clear()
-            self._curves[key] = epipolar_curve_of_pick(self.curve_views[source.view], self.curve_views[view_to], source.point_px,
-                                                       self.image_size(view_to), samples)  # fmt: skip
+            self._curves[key] = epipolar_curve_of_pick(
+                self.curve_views[source.view],
+                self.curve_views[view_to],
+                source.point_px,
+                self.image_size(view_to),
+                samples,
+            )
         return self._curves[key]
 
     def suggestion(self, view_to: str, kind: str) -> CurveMatch | None:
@@ -253,7 +262,9 @@ class PickSession:
         if curve is None or source is None or len(curve) == 0:
             return None
         try:
-            return match_along_curve(self.images[source.view], source.point_px, self.images[view_to], curve, self.match_radius_px)
+            return match_along_curve(
+                self.images[source.view], source.point_px, self.images[view_to], curve, self.match_radius_px
+            )
         except PlannerError:
             return None
 
@@ -288,7 +299,9 @@ class PickSession:
         out = {}
         for view in self.views:
             markers = {m: tuple(self._picks[(view, m)].point_px) for m in self.marker_ids if (view, m) in self._picks}
-            points = {k: tuple(self._picks[(view, k)].point_px) if (view, k) in self._picks else None for k in PointKinds}
+            points = {
+                k: tuple(self._picks[(view, k)].point_px) if (view, k) in self._picks else None for k in PointKinds
+            }
             out[view] = ViewSelection(markers, points["entry"], points["target"])
         return out
 
@@ -303,10 +316,14 @@ class PickSession:
 
     def _curve_snapped(self, pick: Pick) -> Pick:
         other = self._picks.get((self.other(pick.view), pick.kind))
-        on_feature = pick.use_feature and pick.feature_px is not None  # image evidence: kept, as ``planner3d plan`` keeps it
+        on_feature = (
+            pick.use_feature and pick.feature_px is not None
+        )  # image evidence: kept, as ``planner3d plan`` keeps it
         if not self.snap_to_curve or other is None or on_feature:
             return replace(pick, curve_px=None, curve_distance_px=0.0)
-        snapped, distance = snap_to_epipolar_line(self.curve_views[other.view], self.curve_views[pick.view], other.point_px, pick.before_curve_px)
+        snapped, distance = snap_to_epipolar_line(
+            self.curve_views[other.view], self.curve_views[pick.view], other.point_px, pick.before_curve_px
+        )
         return replace(pick, curve_px=(float(snapped[0]), float(snapped[1])), curve_distance_px=distance)
 
     def _push(self) -> None:

@@ -24,7 +24,7 @@ import io
 import threading
 import unicodedata
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -117,14 +117,20 @@ class PointsSession:
     plan = None
     revealed = False
 
-    def __init__(self, case: RecordedCase, views: dict[str, ViewCalibration] | None = None, beads: MarkerResult | None = None) -> None:
+    def __init__(
+        self, case: RecordedCase, views: dict[str, ViewCalibration] | None = None, beads: MarkerResult | None = None
+    ) -> None:
         if not case.precalibrated:
-            raise PlannerError(f"{case.folder}: not a pre-calibrated case (it carries calibration images): open it in the planning viewer")
+            raise PlannerError(
+                f"{case.folder}: not a pre-calibrated case (it carries calibration images): open it in the planning viewer"
+            )
         self.lock = threading.RLock()
         self.case = case
         self.views = dict(views) if views is not None else precalibrated_views(case)
         if len(self.views) != 2:
-            raise PlannerError(f"{case.folder}: points are triangulated from exactly two views, the case has {len(self.views)}")
+            raise PlannerError(
+                f"{case.folder}: points are triangulated from exactly two views, the case has {len(self.views)}"
+            )
         self.names = tuple(self.views)
         self.images = {n: case.load_image(n, "target") for n in self.names}
         self.picks = PickSession(self.views, self.images, (), feature_snapper=self._bead_snap, point_kinds=())
@@ -218,7 +224,11 @@ class PointsSession:
         if action == "undo":
             return None if self.picks.can_undo() else "nothing to undo"
         if action == "remove":
-            return None if kind is not None and any(self.picks.get(n, kind) for n in self.names) else f"{self.point_names.get(kind, kind)} is not picked"
+            return (
+                None
+                if kind is not None and any(self.picks.get(n, kind) for n in self.names)
+                else f"{self.point_names.get(kind, kind)} is not picked"
+            )
         if action in ("export", "download"):
             return None if any(p.world_mm is not None for p in self.points()) else "pick a point in both images first"
         raise PlannerError(f"unknown action {action!r}")
@@ -319,7 +329,9 @@ class PointsSession:
         if pick is not None:
             moved = float(np.linalg.norm(pick.point_px - np.array(pick.clicked_px)))
             if moved > CONFIRM_MOVE_PX:
-                self.unconfirmed[(view, kind)] = f"moved {moved:.1f} px by the {'bead' if pick.feature_px is not None and pick.use_feature else 'curve'} snap"
+                self.unconfirmed[(view, kind)] = (
+                    f"moved {moved:.1f} px by the {'bead' if pick.feature_px is not None and pick.use_feature else 'curve'} snap"
+                )
 
     def _recheck_all(self) -> None:
         for key in list(self.unconfirmed):
@@ -340,14 +352,39 @@ class PointsSession:
                 xa = np.array([self.picks.get(a, k).point_px for k in both])
                 xb = np.array([self.picks.get(b, k).point_px for k in both])
                 X, epipolar, reprojection, in_front = triangulate_pairs(self.views[a], self.views[b], xa, xb)
-                solved = {k: (X[i], float(epipolar[i]), float(reprojection[i])) for i, k in enumerate(both) if in_front[i]}
+                solved = {
+                    k: (X[i], float(epipolar[i]), float(reprojection[i])) for i, k in enumerate(both) if in_front[i]
+                }
             out = []
             for k in self.kinds:
                 picks = {n: self.picks.get(n, k) for n in self.names}
-                snap = {n: None if p is None else ("bead" if p.use_feature and p.feature_px is not None else ("curve" if p.curve_px is not None else None)) for n, p in picks.items()}
-                moved = {n: 0.0 if p is None else float(np.linalg.norm(p.point_px - np.array(p.clicked_px))) for n, p in picks.items()}
+                snap = {
+                    n: None
+                    if p is None
+                    else (
+                        "bead"
+                        if p.use_feature and p.feature_px is not None
+                        else ("curve" if p.curve_px is not None else None)
+                    )
+                    for n, p in picks.items()
+                }
+                moved = {
+                    n: 0.0 if p is None else float(np.linalg.norm(p.point_px - np.array(p.clicked_px)))
+                    for n, p in picks.items()
+                }
                 X, e, r = solved.get(k, (None, None, None))
-                out.append(NamedPoint(k, self.point_names[k], {n: None if p is None else p.point_px for n, p in picks.items()}, snap, moved, X, e, r))
+                out.append(
+                    NamedPoint(
+                        k,
+                        self.point_names[k],
+                        {n: None if p is None else p.point_px for n, p in picks.items()},
+                        snap,
+                        moved,
+                        X,
+                        e,
+                        r,
+                    )
+                )
             return tuple(out)
 
     def csv_text(self) -> str:
@@ -357,14 +394,26 @@ class PointsSession:
             raise PlannerError("nothing to export: pick a point in both images first")
         out = io.StringIO()
         writer = csv.writer(out, lineterminator="\n")
-        writer.writerow(["name", *(f"{n}_{c}_px" for n in self.names for c in "xy"), "x_mm", "y_mm", "z_mm", "epipolar_px", "reprojection_px"])
+        writer.writerow(
+            [
+                "name",
+                *(f"{n}_{c}_px" for n in self.names for c in "xy"),
+                "x_mm",
+                "y_mm",
+                "z_mm",
+                "epipolar_px",
+                "reprojection_px",
+            ]
+        )
         for p in points:
             pixels = [f"{v:.3f}" for n in self.names for v in p.px[n]]
-            writer.writerow([p.name, *pixels, *(f"{v:.4f}" for v in p.world_mm), f"{p.epipolar_px:.3f}", f"{p.reprojection_px:.3f}"])
+            writer.writerow(
+                [p.name, *pixels, *(f"{v:.4f}" for v in p.world_mm), f"{p.epipolar_px:.3f}", f"{p.reprojection_px:.3f}"]
+            )
         return out.getvalue()
 
     def csv_filename(self) -> str:
-        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
         return f"{self.case.name or 'case'}-points-{stamp}.csv"
 
     def export_csv(self, folder: str | Path | None = None) -> Path:
@@ -373,13 +422,19 @@ class PointsSession:
         the case's own folder or one inside it, a file of that name already there."""
         with self.lock:
             text = self.csv_text()
-            target = default_export_folder() if folder is None or not str(folder).strip() else Path(str(folder).strip()).expanduser()
+            target = (
+                default_export_folder()
+                if folder is None or not str(folder).strip()
+                else Path(str(folder).strip()).expanduser()
+            )
             if folder is None or not str(folder).strip():
                 target.mkdir(parents=True, exist_ok=True)
             elif not target.is_dir():
                 raise PlannerError(f"the export folder {target} does not exist (or is not a folder)")
             if self.case.folder is not None and target.resolve().is_relative_to(Path(self.case.folder).resolve()):
-                raise PlannerError(f"{target} is inside the case's folder {self.case.folder}, which is never modified: choose another folder")
+                raise PlannerError(
+                    f"{target} is inside the case's folder {self.case.folder}, which is never modified: choose another folder"
+                )
             path = target / self.csv_filename()
             if path.exists():
                 raise PlannerError(f"{path} already exists: wait a second or choose another folder")

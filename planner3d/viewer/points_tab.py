@@ -52,7 +52,11 @@ def points_html(points: tuple[NamedPoint, ...], names: tuple[str, ...], unconfir
                 continue
             note = p.snap[n] or "click"
             warn = unconfirmed.get((n, p.id))
-            note += f" · <b style='color:#f08c00'>⚠ {html.escape(warn)}</b>" if warn else (f" · moved {p.moved_px[n]:.1f}" if p.moved_px[n] > 0.05 else "")
+            note += (
+                f" · <b style='color:#f08c00'>⚠ {html.escape(warn)}</b>"
+                if warn
+                else (f" · moved {p.moved_px[n]:.1f}" if p.moved_px[n] > 0.05 else "")
+            )
             cells.append(f"<td>{p.px[n][0]:.2f}, {p.px[n][1]:.2f}<br><span style='color:#adb5bd'>{note}</span></td>")
         if p.world_mm is not None:
             X = ", ".join(f"{v:.2f}" for v in p.world_mm)
@@ -63,9 +67,14 @@ def points_html(points: tuple[NamedPoint, ...], names: tuple[str, ...], unconfir
         rows.append(f"<tr><td><b>{html.escape(p.name)}</b></td>{''.join(cells)}{solved}</tr>")
     table = (
         "<table style='font-size:0.72em;border-collapse:collapse;width:100%' cellpadding=2>"
-        f"<tr style='text-align:left'><th>point</th>{head}<th>x, y, z mm</th><th>epi px</th><th>reproj px</th></tr>" + "".join(rows) + "</table>"
+        f"<tr style='text-align:left'><th>point</th>{head}<th>x, y, z mm</th><th>epi px</th><th>reproj px</th></tr>"
+        + "".join(rows)
+        + "</table>"
     )
-    return table + "<div style='font-size:0.7em;color:#adb5bd'>epi: distance from the other view's epipolar line; reproj: RMS reprojection error (both corrected px).</div>"
+    return (
+        table
+        + "<div style='font-size:0.7em;color:#adb5bd'>epi: distance from the other view's epipolar line; reproj: RMS reprojection error (both corrected px).</div>"
+    )
 
 
 class PointsWorld:
@@ -80,7 +89,9 @@ class PointsWorld:
             P = session.views[n].P
             _, R, C = decompose_projection(P)
             h, w = session.images[n].shape[:2]
-            self.placements[n] = placement = detector_image(P, (w, h), DETECTOR_FACTOR * float(R[2] @ (self.middle - C)))
+            self.placements[n] = placement = detector_image(
+                P, (w, h), DETECTOR_FACTOR * float(R[2] @ (self.middle - C))
+            )
             scene.add_carm_pose(server, f"/views/{n}", placement, VIEW_COLOURS[i % 2])
             scene.add_detector_image(server, f"/views/{n}/image", session.images[n], placement)
         self.draw(frozenset({"points"}))
@@ -101,12 +112,18 @@ class PointsWorld:
             for i, n in enumerate(s.names):
                 placement, view = self.placements[n], s.views[n]
                 for p in (p for p in s.picks.picks() if p.view == n):
-                    scene.image_point(self.server, f"/views/{n}/image/picks/{p.kind}", placement, p.point_px, kind_colour(p.kind), 6.0)
+                    scene.image_point(
+                        self.server, f"/views/{n}/image/picks/{p.kind}", placement, p.point_px, kind_colour(p.kind), 6.0
+                    )
                     end = world_from_pixel(placement, view.distortion.to_corrected(p.point_px[np.newaxis]))[0]
-                    scene.world_segments(self.server, f"/rays/{p.kind}/{n}", placement.source_mm, end, VIEW_COLOURS[i % 2], 1.0)
+                    scene.world_segments(
+                        self.server, f"/rays/{p.kind}/{n}", placement.source_mm, end, VIEW_COLOURS[i % 2], 1.0
+                    )
             for p in s.points():
                 if p.world_mm is not None:
-                    self.server.scene.add_icosphere(f"/rays/{p.id}/point", radius=1.5, color=kind_colour(p.id), position=p.world_mm)
+                    self.server.scene.add_icosphere(
+                        f"/rays/{p.id}/point", radius=1.5, color=kind_colour(p.id), position=p.world_mm
+                    )
                     self.server.scene.add_label(f"/rays/{p.id}/label", p.name, position=p.world_mm + [0.0, 0.0, 3.0])
 
 
@@ -188,19 +205,41 @@ class PointsTab(Tab):
             self.gui_name = gui.add_text("Name", self.label(self.kind))
             self._button("Rename point", "rename", self._rename)
             self._button("New point", "new_point", self._new_point)
-            self.gui_snap_curve = gui.add_checkbox("Snap to the epipolar curve", s.snap_curve, hint="when no bead is found under the click")
-            self.gui_snap_feature = gui.add_checkbox("Snap to beads", s.snap_feature, hint="the sub-pixel centre of the bead under the click")
+            self.gui_snap_curve = gui.add_checkbox(
+                "Snap to the epipolar curve", s.snap_curve, hint="when no bead is found under the click"
+            )
+            self.gui_snap_feature = gui.add_checkbox(
+                "Snap to beads", s.snap_feature, hint="the sub-pixel centre of the bead under the click"
+            )
             for box in (self.gui_snap_curve, self.gui_snap_feature):
-                box.on_update(lambda _: s.run("pick", lambda: s.set_snaps(self.gui_snap_curve.value, self.gui_snap_feature.value)))
+                box.on_update(
+                    lambda _: s.run("pick", lambda: s.set_snaps(self.gui_snap_curve.value, self.gui_snap_feature.value))
+                )
             self.gui_beads = gui.add_markdown("")
-            self._button("Confirm moved picks", "confirm", lambda: s.run("confirm", s.confirm), hint="the snap moved a pick far from the click")
+            self._button(
+                "Confirm moved picks",
+                "confirm",
+                lambda: s.run("confirm", s.confirm),
+                hint="the snap moved a pick far from the click",
+            )
             self._button("Undo", "undo", lambda: s.run("undo", s.undo), icon=viser.Icon.ARROW_BACK_UP)
-            self._button("Remove selected point's picks", "remove", lambda: s.run("remove", lambda: s.remove(self.kind)))
-            self.gui_loupe = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="loupe: the selected point in both images (x4)", visible=False)
+            self._button(
+                "Remove selected point's picks", "remove", lambda: s.run("remove", lambda: s.remove(self.kind))
+            )
+            self.gui_loupe = gui.add_image(
+                np.zeros((8, 16, 3), np.uint8), label="loupe: the selected point in both images (x4)", visible=False
+            )
             self.gui_points = gui.add_html("")
         with gui.add_folder("3 · Export", expand_by_default=True):
-            self.gui_folder = gui.add_text("Folder", str(default_export_folder()), hint="the CSV is written here (never into the case's folder)")
-            self._button("Export CSV", "export", lambda: s.run("export", lambda: s.export_csv(self.gui_folder.value)), icon=viser.Icon.DOWNLOAD)
+            self.gui_folder = gui.add_text(
+                "Folder", str(default_export_folder()), hint="the CSV is written here (never into the case's folder)"
+            )
+            self._button(
+                "Export CSV",
+                "export",
+                lambda: s.run("export", lambda: s.export_csv(self.gui_folder.value)),
+                icon=viser.Icon.DOWNLOAD,
+            )
             self._button("Download CSV", "download", self._download, hint="to this browser's downloads")
             self.gui_exported = gui.add_markdown("")
         with gui.add_folder("Plan (not for this case)", expand_by_default=False):
@@ -216,4 +255,6 @@ class PointsTab(Tab):
         self._set(self.gui_snap_curve, "value", s.snap_curve)
         self._set(self.gui_snap_feature, "value", s.snap_feature)
         self._set(self.gui_points, "content", points_html(s.points(), s.names, s.unconfirmed))
-        self._set(self.gui_exported, "content", "  \n".join(s.messages[k] for k in ("export", "download") if k in s.messages))
+        self._set(
+            self.gui_exported, "content", "  \n".join(s.messages[k] for k in ("export", "download") if k in s.messages)
+        )

@@ -19,9 +19,9 @@ from viser.extras import ViserUrdf
 
 from planner3d.arm.description import ArmDescription
 from planner3d.arm.urdf_model import URDF_PATH, model_files, write_model_files
+from planner3d.geometry.transforms import wxyz_from_matrix
 from planner3d.paths import repository_root
 from planner3d.viewer.placement import DetectorImage, local_from_pixel, world_from_pixel
-from planner3d.geometry.transforms import wxyz_from_matrix
 
 Array = npt.NDArray[np.float64]
 Color = tuple[int, int, int]
@@ -46,7 +46,9 @@ def display_rgb(image: np.ndarray, low_percentile: float = 0.5, high_percentile:
     return np.repeat(grey[:, :, np.newaxis], 3, axis=2)
 
 
-def add_detector_image(server: viser.ViserServer, name: str, image: np.ndarray, placement: DetectorImage, max_width_px: int = 512) -> viser.ImageHandle:
+def add_detector_image(
+    server: viser.ViserServer, name: str, image: np.ndarray, placement: DetectorImage, max_width_px: int = 512
+) -> viser.ImageHandle:
     """The image node on its detector plane, downscaled to ``max_width_px`` and sent as JPEG (the 3D
     layout shows where the images are; picking happens on the full-resolution 2D layout)."""
     rgb = display_rgb(image)
@@ -75,27 +77,52 @@ def add_carm_pose(server: viser.ViserServer, name: str, placement: DetectorImage
     outline = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)
     server.scene.add_icosphere(f"{name}/source", radius=8.0, color=color, position=placement.source_mm)
     server.scene.add_label(f"{name}/source_label", f"source {name.rsplit('/', 1)[-1]}", position=placement.source_mm)
-    server.scene.add_line_segments(f"{name}/frustum", np.concatenate([rays, outline]), color, thickness=1.5, thickness_units="screen")
+    server.scene.add_line_segments(
+        f"{name}/frustum", np.concatenate([rays, outline]), color, thickness=1.5, thickness_units="screen"
+    )
 
 
-def image_polyline(server: viser.ViserServer, name: str, placement: DetectorImage, pixels: npt.ArrayLike, color: Color, thickness: float = 2.0) -> None:
+def image_polyline(
+    server: viser.ViserServer,
+    name: str,
+    placement: DetectorImage,
+    pixels: npt.ArrayLike,
+    color: Color,
+    thickness: float = 2.0,
+) -> None:
     """A polyline (M, 2) in raw pixels drawn on an image; ``name`` is a child of the image node."""
     px = np.asarray(pixels, dtype=np.float64)
     if len(px) < 2:
         remove(server, name)
         return
     local = _lifted(placement, px)
-    server.scene.add_line_segments(name, np.stack([local[:-1], local[1:]], axis=1), color, thickness=thickness, thickness_units="screen")
+    server.scene.add_line_segments(
+        name, np.stack([local[:-1], local[1:]], axis=1), color, thickness=thickness, thickness_units="screen"
+    )
 
 
-def image_point(server: viser.ViserServer, name: str, placement: DetectorImage, pixel: npt.ArrayLike, color: Color, radius_px: float = 5.0) -> None:
+def image_point(
+    server: viser.ViserServer,
+    name: str,
+    placement: DetectorImage,
+    pixel: npt.ArrayLike,
+    color: Color,
+    radius_px: float = 5.0,
+) -> None:
     """A dot at a raw pixel on an image; ``name`` is a child of the image node."""
     local = _lifted(placement, np.asarray(pixel, dtype=np.float64).reshape(1, 2))[0]
     radius = radius_px * placement.render_width_mm / placement.width_px
     server.scene.add_icosphere(name, radius=radius, color=color, position=local, subdivisions=2, cast_shadow=False)
 
 
-def image_cross(server: viser.ViserServer, name: str, placement: DetectorImage, pixel: npt.ArrayLike, color: Color, size_px: float = 8.0) -> None:
+def image_cross(
+    server: viser.ViserServer,
+    name: str,
+    placement: DetectorImage,
+    pixel: npt.ArrayLike,
+    color: Color,
+    size_px: float = 8.0,
+) -> None:
     """A '+' at a raw pixel on an image (suggestions, ground truth)."""
     p = np.asarray(pixel, dtype=np.float64).reshape(2)
     ends = np.array([[-size_px, 0], [size_px, 0], [0, -size_px], [0, size_px]]) + p
@@ -103,22 +130,45 @@ def image_cross(server: viser.ViserServer, name: str, placement: DetectorImage, 
     server.scene.add_line_segments(name, local.reshape(2, 2, 3), color, thickness=2.0, thickness_units="screen")
 
 
-def world_segments(server: viser.ViserServer, name: str, starts: npt.ArrayLike, ends: npt.ArrayLike, color: Color, thickness: float = 2.0) -> None:
+def world_segments(
+    server: viser.ViserServer,
+    name: str,
+    starts: npt.ArrayLike,
+    ends: npt.ArrayLike,
+    color: Color,
+    thickness: float = 2.0,
+) -> None:
     """Line segments from ``starts`` (N, 3) to ``ends`` (N, 3), world mm."""
-    segments = np.stack([np.asarray(starts, dtype=np.float64).reshape(-1, 3), np.asarray(ends, dtype=np.float64).reshape(-1, 3)], axis=1)
+    segments = np.stack(
+        [np.asarray(starts, dtype=np.float64).reshape(-1, 3), np.asarray(ends, dtype=np.float64).reshape(-1, 3)], axis=1
+    )
     server.scene.add_line_segments(name, segments, color, thickness=thickness, thickness_units="screen")
 
 
-def ellipsoid(server: viser.ViserServer, name: str, centre_mm: npt.ArrayLike, covariance_mm2: npt.ArrayLike, color: Color, k_sigma: float = 3.0) -> None:
+def ellipsoid(
+    server: viser.ViserServer,
+    name: str,
+    centre_mm: npt.ArrayLike,
+    covariance_mm2: npt.ArrayLike,
+    color: Color,
+    k_sigma: float = 3.0,
+) -> None:
     """The k-sigma ellipsoid of a 3D covariance (a scaled, turned icosphere), world mm."""
     values, vectors = np.linalg.eigh(np.asarray(covariance_mm2, dtype=np.float64))
     if np.linalg.det(vectors) < 0:
         vectors[:, 0] = -vectors[:, 0]
     semi_axes = k_sigma * np.sqrt(np.clip(values, 1e-12, None))
     server.scene.add_icosphere(
-        name, radius=1.0, color=color, scale=tuple(semi_axes), wxyz=wxyz_from_matrix(vectors), position=np.asarray(centre_mm),
-        opacity=0.45, subdivisions=3, cast_shadow=False,
-    )  # fmt: skip
+        name,
+        radius=1.0,
+        color=color,
+        scale=tuple(semi_axes),
+        wxyz=wxyz_from_matrix(vectors),
+        position=np.asarray(centre_mm),
+        opacity=0.45,
+        subdivisions=3,
+        cast_shadow=False,
+    )
 
 
 def set_pose(handle: viser.SceneNodeHandle, T_world_node: npt.ArrayLike) -> None:

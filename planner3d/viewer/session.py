@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -54,9 +54,21 @@ STEPS = ("calibrate", "pick", "plan", "set the arm", "verify")
 CONFIRM_MOVE_PX = 3.0
 #: The actions ``why_not`` knows (the renderer has one control each).
 ACTIONS = (
-    "calibrate", "proceed", "pick", "auto_label", "accept_suggestion", "undo", "remove", "confirm", "angles",
-    "capture", "save", "verify", "start_attempt", "score",
-)  # fmt: skip
+    "calibrate",
+    "proceed",
+    "pick",
+    "auto_label",
+    "accept_suggestion",
+    "undo",
+    "remove",
+    "confirm",
+    "angles",
+    "capture",
+    "save",
+    "verify",
+    "start_attempt",
+    "score",
+)
 
 
 @dataclass(frozen=True)
@@ -106,9 +118,13 @@ def depth_checks(depth_mm: float, needle_length_mm: float | None, gyro_offset_mm
     needle, or shorter than the gyro-centre's offset before the entry (the target in front of the skin)."""
     out = []
     if needle_length_mm is not None and depth_mm > needle_length_mm:
-        out.append(f"the implied insertion depth {depth_mm:.1f} mm is longer than the {needle_length_mm:.0f} mm needle: a pick is probably wrong")
+        out.append(
+            f"the implied insertion depth {depth_mm:.1f} mm is longer than the {needle_length_mm:.0f} mm needle: a pick is probably wrong"
+        )
     if gyro_offset_mm is not None and depth_mm < gyro_offset_mm:
-        out.append(f"the implied insertion depth {depth_mm:.1f} mm puts the target in front of the entry ({gyro_offset_mm:.0f} mm gyro-centre offset)")
+        out.append(
+            f"the implied insertion depth {depth_mm:.1f} mm puts the target in front of the entry ({gyro_offset_mm:.0f} mm gyro-centre offset)"
+        )
     return tuple(out)
 
 
@@ -117,7 +133,11 @@ def images_of(case: RecordedCase, kind: str) -> dict[str, np.ndarray]:
     calibration-only case has no target images; a pre-calibrated case no calibration images)."""
     out = {}
     for v in case.views:
-        has = v.target_image is not None if kind == "target" else (v.calibration_image is not None or case.calibration_from is not None)
+        has = (
+            v.target_image is not None
+            if kind == "target"
+            else (v.calibration_image is not None or case.calibration_from is not None)
+        )
         if has:
             out[v.name] = case.load_image(v.name, kind)
     return out
@@ -163,7 +183,9 @@ class PlanningSession:
         self._target_views_for: tuple[int, int] | None = None  # (pick session, calibration) the key was made for
         self.plan: Plan | None = None
         self.plan_error = ""
-        self.theta_imaging = np.array(case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(N_JOINTS), dtype=np.float64)
+        self.theta_imaging = np.array(
+            case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(N_JOINTS), dtype=np.float64
+        )
         self.snap_curve = True
         self.snap_feature = True
         self.unconfirmed: dict[tuple[str, str], str] = {}
@@ -235,9 +257,17 @@ class PlanningSession:
         if action == "pick":
             return None
         if action == "auto_label":
-            return None if all(len(self.marker_candidates.get(n, ())) for n in self.names) else "no marker candidates found in the target images"
+            return (
+                None
+                if all(len(self.marker_candidates.get(n, ())) for n in self.names)
+                else "no marker candidates found in the target images"
+            )
         if action == "accept_suggestion":
-            return None if kind is not None and self.suggestion_for(kind) is not None else f"no suggestion for {kind}: pick it in one image first"
+            return (
+                None
+                if kind is not None and self.suggestion_for(kind) is not None
+                else f"no suggestion for {kind}: pick it in one image first"
+            )
         if action == "undo":
             return None if picks.can_undo() else "nothing to undo"
         if action == "remove":
@@ -294,7 +324,9 @@ class PlanningSession:
                 other = self.picks.other(views[0])
                 hint = ""
                 if self.picks.get(other, kind) is not None:
-                    hint = " on its epipolar curve" + (f", {self.target_views.describe()}" if self.target_views is not None else "")
+                    hint = " on its epipolar curve" + (
+                        f", {self.target_views.describe()}" if self.target_views is not None else ""
+                    )
                 return f"Click the **{kind}** in the **{views[0]}** image{hint}. Still to pick: {', '.join(missing)}."
             return f"Choose a point to pick. Still to pick: {', '.join(missing)}."
         verdict = self.verdict()
@@ -302,10 +334,16 @@ class PlanningSession:
             return "**Check the picks:** " + "; ".join(verdict.reasons)
         if verdict.status != "reachable":
             return "The plan is **not reachable**: " + "; ".join(verdict.reasons)
-        dial = " · ".join(f"θ{i + 1} {v:.{d}f}" for i, (v, d) in enumerate(zip(dial_angles_deg(self.plan), self.digits())))
+        dial = " · ".join(
+            f"θ{i + 1} {v:.{d}f}" for i, (v, d) in enumerate(zip(dial_angles_deg(self.plan), self.digits()))
+        )
         text = f"Set the arm: {dial}; insertion depth {self.plan.insertion_depth_mm:.1f} mm."
         if self.verify_block is not None:
-            text += " Then take the verify pair and press **Verify**." if self.verification is None else " Verified: see Plan."
+            text += (
+                " Then take the verify pair and press **Verify**."
+                if self.verification is None
+                else " Verified: see Plan."
+            )
         return text
 
     def missing_picks(self) -> list[str]:
@@ -324,7 +362,9 @@ class PlanningSession:
         if self.plan is None:
             return Verdict("no plan", (self.plan_error,) if self.plan_error else ())
         checks = tuple(f"{k} in {v}: {why}" for (v, k), why in self.unconfirmed.items()) + tuple(self.plan.flags)
-        checks += depth_checks(self.plan.insertion_depth_mm, self.arm.links.get("needle_length_mm"), self.case.gyro_offset_mm)
+        checks += depth_checks(
+            self.plan.insertion_depth_mm, self.arm.links.get("needle_length_mm"), self.case.gyro_offset_mm
+        )
         if checks:
             return Verdict("check picks", checks)
         if not self.plan.reachable:
@@ -377,14 +417,20 @@ class PlanningSession:
             return
         try:
             candidates = {
-                n: marker_candidates_of(self.case, self.target_images[n], self.markers, str(self.case.image_path(n, "target"))) for n in self.names
+                n: marker_candidates_of(
+                    self.case, self.target_images[n], self.markers, str(self.case.image_path(n, "target"))
+                )
+                for n in self.names
             }
         except PlannerError as exc:
             self._prepare_error = exc
             return
         self.marker_candidates = candidates
         for n, selection in (self.case.selections or {}).items():
-            clicks = {**selection.wrist_markers, **{k: getattr(selection, k) for k in ("entry", "target") if getattr(selection, k) is not None}}
+            clicks = {
+                **selection.wrist_markers,
+                **{k: getattr(selection, k) for k in ("entry", "target") if getattr(selection, k) is not None},
+            }
             for kind, click in clicks.items():
                 self._snap(n, kind, np.asarray(click, dtype=np.float64))
 
@@ -399,7 +445,9 @@ class PlanningSession:
         key = (view, kind, float(click[0]), float(click[1]))
         if key not in self._snap_cache:
             radius = expected_radius_px(self.case, float(np.median(self.markers.diameters_mm)))
-            self._snap_cache[key] = feature_snap(self.target_images[view], self.marker_candidates[view], kind, click, radius)
+            self._snap_cache[key] = feature_snap(
+                self.target_images[view], self.marker_candidates[view], kind, click, radius
+            )
         return self._snap_cache[key]
 
     def proceed(self) -> PickSession:
@@ -417,7 +465,13 @@ class PlanningSession:
                     raise self._prepare_error
                 self.progress = ("loading the picks", 0.5)
                 self._changed("progress")
-                self.picks = PickSession(self.calibration.views, self.target_images, tuple(self.markers.ids), self._feature_snapper(), self.snap_curve)
+                self.picks = PickSession(
+                    self.calibration.views,
+                    self.target_images,
+                    tuple(self.markers.ids),
+                    self._feature_snapper(),
+                    self.snap_curve,
+                )
                 if self.case.selections and not self.rehearsal:
                     self._load_recorded_selections()
                 self.attempt_started = time.monotonic()
@@ -500,7 +554,12 @@ class PlanningSession:
         moved = float(np.linalg.norm(pick.point_px - np.array(pick.clicked_px)))
         if moved > CONFIRM_MOVE_PX:
             by = " and ".join(
-                w for w, on in (("the feature snap", pick.use_feature and pick.feature_px is not None), ("the epipolar-curve snap", pick.curve_px is not None)) if on
+                w
+                for w, on in (
+                    ("the feature snap", pick.use_feature and pick.feature_px is not None),
+                    ("the epipolar-curve snap", pick.curve_px is not None),
+                )
+                if on
             )
             self.unconfirmed[(view, kind)] = f"moved {moved:.1f} px from the click by {by or 'the snaps'}"
 
@@ -563,7 +622,9 @@ class PlanningSession:
             reason = self.why_not("auto_label")
             if reason is not None:
                 raise PlannerError(reason)
-            labelling = label_markers_of(self.case, self.calibration.views, self.target_images, self.marker_candidates, self.markers)
+            labelling = label_markers_of(
+                self.case, self.calibration.views, self.target_images, self.marker_candidates, self.markers
+            )
             for n in self.names:
                 for marker_id, px in labelling.pixels[n].items():
                     self.picks.accept(n, marker_id, px, feature="marker")  # the detector's measured centre
@@ -666,16 +727,30 @@ class PlanningSession:
             self._update_curve_views()
         if picks is None or self.calibration is None or not picks.complete():
             self.plan = None
-            self.plan_error = "" if picks is None else "pick the four wrist markers, the entry and the target in both images"
+            self.plan_error = (
+                "" if picks is None else "pick the four wrist markers, the entry and the target in both images"
+            )
             return None
         refined = {
-            n: Picks({m: picks.get(n, m).point_px for m in self.markers.ids}, picks.get(n, "entry").point_px, picks.get(n, "target").point_px)
+            n: Picks(
+                {m: picks.get(n, m).point_px for m in self.markers.ids},
+                picks.get(n, "entry").point_px,
+                picks.get(n, "target").point_px,
+            )
             for n in self.names
         }
         try:
             clicks = {n: {m: picks.get(n, m).clicked_px for m in self.markers.ids} for n in self.names}
-            self.plan = checked_plan(self.case, self.calibration, refined, clicks, self.marker_candidates, self.theta_imaging,
-                                     self.arm, self.markers)  # fmt: skip
+            self.plan = checked_plan(
+                self.case,
+                self.calibration,
+                refined,
+                clicks,
+                self.marker_candidates,
+                self.theta_imaging,
+                self.arm,
+                self.markers,
+            )
             self.plan_error = ""
         except PlannerError as exc:
             self.plan, self.plan_error = None, str(exc)
@@ -704,7 +779,9 @@ class PlanningSession:
         with self.lock:
             reading = self.live_reading
             if reading is None or not reading.is_live:
-                raise PlannerError(f"the arm is not live ({reading.message if reading else 'no live mode'}): nothing to capture")
+                raise PlannerError(
+                    f"the arm is not live ({reading.message if reading else 'no live mode'}): nothing to capture"
+                )
             self.set_joint_angles(list(reading.theta_deg))
 
     # ---- rehearsal ---------------------------------------------------------------------------
@@ -733,10 +810,22 @@ class PlanningSession:
             if self.why_not("score") is not None:
                 raise PlannerError(self.why_not("score"))
             name = (trainee if trainee is not None else self.trainee).strip() or "trainee"
-            result = score_selections(self.case, self.picks.selections(), self.calibration,
-                                      time_s=time.monotonic() - self.attempt_started, picks=self.picks.pick_count)  # fmt: skip
+            result = score_selections(
+                self.case,
+                self.picks.selections(),
+                self.calibration,
+                time_s=time.monotonic() - self.attempt_started,
+                picks=self.picks.pick_count,
+            )
             angles = tuple(result.joint_angles_deg)
-            attempt = Attempt(name, self.case.name, self.case.title, datetime.now(timezone.utc).isoformat(timespec="seconds"), result, angles)
+            attempt = Attempt(
+                name,
+                self.case.name,
+                self.case.title,
+                datetime.now(UTC).isoformat(timespec="seconds"),
+                result,
+                angles,
+            )
             self.trainee = name
             self.last_attempt = self.history.add(attempt)
             self.revealed = True

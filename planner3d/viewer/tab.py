@@ -70,7 +70,11 @@ def faint(colour: tuple[int, int, int]) -> tuple[int, int, int]:
 
 def legend_html(kinds: tuple[str, ...]) -> str:
     """The colours of the picks and marks, one swatch each."""
-    items = [(k, kind_colour(k)) for k in kinds] + [("needle", NEEDLE_COLOUR), ("suggestion", (255, 255, 255)), ("truth", TRUTH_COLOUR)]
+    items = [(k, kind_colour(k)) for k in kinds] + [
+        ("needle", NEEDLE_COLOUR),
+        ("suggestion", (255, 255, 255)),
+        ("truth", TRUTH_COLOUR),
+    ]
     cells = "".join(
         f"<span style='margin-right:9px;white-space:nowrap'><span style='display:inline-block;width:10px;height:10px;border-radius:5px;"
         f"background:rgb{c};margin-right:3px'></span>{k}</span>"
@@ -83,7 +87,9 @@ def steps_html(current: int, steps: tuple[str, ...] = STEPS) -> str:
     """The step strip: done steps ticked, the current one highlighted."""
     cells = []
     for i, name in enumerate(steps):
-        style = "background:#1c7ed6;color:white" if i == current else ("color:#2b8a3e" if i < current else "color:#868e96")
+        style = (
+            "background:#1c7ed6;color:white" if i == current else ("color:#2b8a3e" if i < current else "color:#868e96")
+        )
         mark = "✓ " if i < current else f"{i + 1} "
         cells.append(f"<span style='padding:1px 5px;border-radius:4px;{style}'>{mark}{name}</span>")
     return "<div style='font-size:0.82em;line-height:1.8'>" + " → ".join(cells) + "</div>"
@@ -120,7 +126,9 @@ class Tab:
     # ---- the picking planes ------------------------------------------------------------------
     def _stage_images(self) -> dict[str, np.ndarray]:
         s = self.session
-        targeting = s.picks is not None or len(s.calibration_images) < len(s.names)  # pre-calibrated: no calibration images
+        targeting = s.picks is not None or len(s.calibration_images) < len(
+            s.names
+        )  # pre-calibrated: no calibration images
         self._stage = "target" if targeting else "calibration"
         return s.target_images if self._stage == "target" else s.calibration_images
 
@@ -133,14 +141,25 @@ class Tab:
         self.planes: dict[str, viser.ImageHandle] = getattr(self, "planes", {})
         for i, n in enumerate(self.session.names):
             v = self.viewports[n]
-            texture = v.texture(self.images[n]) if not preview else fitted_viewport(self._size(n), PLANE_WIDTH, PREVIEW_WIDTH).texture(self.images[n])
+            texture = (
+                v.texture(self.images[n])
+                if not preview
+                else fitted_viewport(self._size(n), PLANE_WIDTH, PREVIEW_WIDTH).texture(self.images[n])
+            )
             if n in self.planes:
                 self.planes[n].image = texture
                 continue
             handle = self.client.scene.add_image(
-                f"/picking/{n}", texture, v.plane_size[0], v.plane_size[1], format="jpeg", jpeg_quality=88,
-                position=plane_centre(i, v.plane_size), cast_shadow=False, receive_shadow=False,
-            )  # fmt: skip
+                f"/picking/{n}",
+                texture,
+                v.plane_size[0],
+                v.plane_size[1],
+                format="jpeg",
+                jpeg_quality=88,
+                position=plane_centre(i, v.plane_size),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
             handle.on_click(lambda event, n=n: self._on_plane_click(n, event, None))
             handle.on_click(modifier="shift")(lambda event, n=n: self._on_plane_click(n, event, 2.0))
             handle.on_click(modifier="alt")(lambda event, n=n: self._on_plane_click(n, event, 0.5))
@@ -305,7 +324,9 @@ class Tab:
         layout.on_click(lambda _: self._guard(lambda: self.set_layout(layout.value)))
         self._layout_only = {"2D picking": [], "3D": []}
         for n in s.names:
-            zoom = gui.add_button_group(f"{n} zoom", ("−", "fit", "+"), hint="shift+click zooms in, alt+click out, drag pans")
+            zoom = gui.add_button_group(
+                f"{n} zoom", ("−", "fit", "+"), hint="shift+click zooms in, alt+click out, drag pans"
+            )
             zoom.on_click(lambda _, n=n, z=zoom: self._guard(lambda: self.zoom(n, z.value)))
             self._layout_only["2D picking"].append(zoom)
         group = gui.add_button_group("Camera", presets)
@@ -318,41 +339,71 @@ class Tab:
         self._actions: dict[str, viser.GuiButtonHandle] = {}
         case = s.case
         presets = self._build_header(STEPS, ("overview", "needle"))
-        layers = [gui.add_checkbox(label, True) for label in ("Show the arm", "Show the calibration volume", "Show rays")]
+        layers = [
+            gui.add_checkbox(label, True) for label in ("Show the arm", "Show the calibration volume", "Show rays")
+        ]
         for box in layers:
             box.on_update(lambda _: self._guard(lambda: self.world.set_layers(*(b.value for b in layers))))
         self._layout_only["3D"] += [presets, *layers]
         self.gui_legend = gui.add_html(legend_html(s.kinds))
 
         with gui.add_folder("1 · Calibrate", expand_by_default=True) as self.folder_calibrate:
-            gui.add_markdown("Calibration images: " + (", ".join(f"`{case.image_path(n, 'calibration').name}`" for n in s.calibration_images) or "none"))
+            gui.add_markdown(
+                "Calibration images: "
+                + (", ".join(f"`{case.image_path(n, 'calibration').name}`" for n in s.calibration_images) or "none")
+            )
             for n in s.names:
-                upload = gui.add_upload_button(f"Upload {n} calibration image", hint="a raster image or DICOM file; written as a new case")
+                upload = gui.add_upload_button(
+                    f"Upload {n} calibration image", hint="a raster image or DICOM file; written as a new case"
+                )
                 upload.on_upload(lambda _, n=n, b=upload: self._upload(n, b))
             self._errors["upload"] = gui.add_markdown("")
             self._button("Calibrate", "calibrate", lambda: s.run("calibrate", s.calibrate), icon=viser.Icon.TARGET)
             self.gui_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.gui_report = gui.add_markdown("")
             self.gui_residuals = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="residuals (x50)", visible=False)
-            self._button("Proceed to targeting", "proceed", lambda: s.run("proceed", s.proceed), icon=viser.Icon.ARROW_RIGHT)
+            self._button(
+                "Proceed to targeting", "proceed", lambda: s.run("proceed", s.proceed), icon=viser.Icon.ARROW_RIGHT
+            )
         with gui.add_folder("2 · Pick", expand_by_default=True):
             self.gui_kind = gui.add_dropdown("Pick", s.kinds, initial_value=self.kind)
             self.gui_kind.on_update(lambda _: self._guard(lambda: self._kind_chosen()))
             self._errors["pick"] = gui.add_markdown("")
-            self.gui_snap_curve = gui.add_checkbox("Snap to the epipolar curve", s.snap_curve, hint="when no image feature is found under the click")
-            self.gui_snap_feature = gui.add_checkbox("Snap to the image feature", s.snap_feature, hint="marker blob, washer ring, calyx")
+            self.gui_snap_curve = gui.add_checkbox(
+                "Snap to the epipolar curve", s.snap_curve, hint="when no image feature is found under the click"
+            )
+            self.gui_snap_feature = gui.add_checkbox(
+                "Snap to the image feature", s.snap_feature, hint="marker blob, washer ring, calyx"
+            )
             for box in (self.gui_snap_curve, self.gui_snap_feature):
-                box.on_update(lambda _: s.run("pick", lambda: s.set_snaps(self.gui_snap_curve.value, self.gui_snap_feature.value)))
+                box.on_update(
+                    lambda _: s.run("pick", lambda: s.set_snaps(self.gui_snap_curve.value, self.gui_snap_feature.value))
+                )
             self._button("Auto-label wrist markers", "auto_label", lambda: s.run("auto_label", s.label_markers))
-            self._button("Accept suggestion", "accept_suggestion", lambda: s.run("accept_suggestion", lambda: s.accept_suggestion(self.kind)))
-            self._button("Confirm moved picks", "confirm", lambda: s.run("confirm", s.confirm), hint="the snaps moved a pick far from the click")
+            self._button(
+                "Accept suggestion",
+                "accept_suggestion",
+                lambda: s.run("accept_suggestion", lambda: s.accept_suggestion(self.kind)),
+            )
+            self._button(
+                "Confirm moved picks",
+                "confirm",
+                lambda: s.run("confirm", s.confirm),
+                hint="the snaps moved a pick far from the click",
+            )
             self._button("Undo", "undo", lambda: s.run("undo", s.undo), icon=viser.Icon.ARROW_BACK_UP)
             self._button("Remove selected pick", "remove", lambda: s.run("remove", lambda: s.remove(self.kind)))
-            self.gui_loupe = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="loupe: the selected pick in both images (x4)", visible=False)
+            self.gui_loupe = gui.add_image(
+                np.zeros((8, 16, 3), np.uint8), label="loupe: the selected pick in both images (x4)", visible=False
+            )
             self.gui_picks = gui.add_markdown("")
             gui.add_markdown("Joint angles at imaging, as the LCD read them (°)")
             self.gui_theta = [gui.add_text(f"θ{i + 1}", f"{v:g}") for i, v in enumerate(s.theta_imaging)]
-            self._button("Submit angles", "angles", lambda: s.run("angles", lambda: s.set_joint_angles([h.value for h in self.gui_theta])))
+            self._button(
+                "Submit angles",
+                "angles",
+                lambda: s.run("angles", lambda: s.set_joint_angles([h.value for h in self.gui_theta])),
+            )
             self._button("Take angles from the live arm", "capture", lambda: s.run("capture", s.capture_imaging_angles))
             self._button("Save picks and angles as a new case", "save", lambda: s.run("save", s.save_case))
             self.gui_saved = gui.add_markdown("")
@@ -365,15 +416,27 @@ class Tab:
             self.gui_verify = gui.add_markdown("")
         with gui.add_folder("Rehearsal", expand_by_default=s.rehearsal):
             self.gui_trainee = gui.add_text("Trainee", s.trainee)
-            self._button("Start attempt", "start_attempt", lambda: s.run("start_attempt", lambda: s.start_attempt(self.gui_trainee.value)))
+            self._button(
+                "Start attempt",
+                "start_attempt",
+                lambda: s.run("start_attempt", lambda: s.start_attempt(self.gui_trainee.value)),
+            )
             self._button("Score attempt", "score", lambda: s.run("score", lambda: s.score(self.gui_trainee.value)))
-            self.gui_score = gui.add_markdown("" if s.history is not None else "This case has no ground truth: no rehearsal.")
+            self.gui_score = gui.add_markdown(
+                "" if s.history is not None else "This case has no ground truth: no rehearsal."
+            )
             self.gui_history = gui.add_uplot(
                 (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
-                (viser.uplot.Series(label="attempt"), viser.uplot.Series(label="target miss mm", stroke="red", width=2),
-                 viser.uplot.Series(label="entry miss mm", stroke="green", width=2)),
-                title="attempts (mm)", aspect=1.6, visible=False, scales={"x": {"time": False}},
-            )  # fmt: skip
+                (
+                    viser.uplot.Series(label="attempt"),
+                    viser.uplot.Series(label="target miss mm", stroke="red", width=2),
+                    viser.uplot.Series(label="entry miss mm", stroke="green", width=2),
+                ),
+                title="attempts (mm)",
+                aspect=1.6,
+                visible=False,
+                scales={"x": {"time": False}},
+            )
 
     def _guard(self, action) -> None:
         """A tab-only action (layout, zoom, camera): a failure is written under the pick selector, never raised."""
@@ -391,7 +454,10 @@ class Tab:
         from planner3d.io.images import read_image_bytes
 
         s = self.session
-        s.run("upload", lambda: s.upload_calibration_image(n, read_image_bytes(button.value.content, button.value.name)[0]))
+        s.run(
+            "upload",
+            lambda: s.upload_calibration_image(n, read_image_bytes(button.value.content, button.value.name)[0]),
+        )
 
     def _set(self, handle, attribute: str, value) -> None:
         """Set a GUI property only when it changes (every set is a websocket message)."""
@@ -405,7 +471,9 @@ class Tab:
         """Draw the session's state in this tab (panel always; images when they changed)."""
         s = self.session
         with s.lock, self.lock, self.client.atomic():
-            if self._stage != ("target" if s.picks is not None or len(s.calibration_images) < len(s.names) else "calibration"):
+            if self._stage != (
+                "target" if s.picks is not None or len(s.calibration_images) < len(s.names) else "calibration"
+            ):
                 self.images = self._stage_images()
                 self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
                 self._build_planes(preview=False)
@@ -450,7 +518,11 @@ class Tab:
         v = s.verification
         from planner3d.workflow.verify import verification_table
 
-        self._set(self.gui_verify, "content", "" if v is None else "```\n" + verification_table(v, s.case.joint_step_deg) + "\n```")
+        self._set(
+            self.gui_verify,
+            "content",
+            "" if v is None else "```\n" + verification_table(v, s.case.joint_step_deg) + "\n```",
+        )
         self._refresh_rehearsal()
 
     def _refresh_controls(self, steps: tuple[str, ...]) -> None:
@@ -473,9 +545,17 @@ class Tab:
         lines = []
         for p in s.picks.picks():
             moved = float(np.linalg.norm(p.point_px - np.array(p.clicked_px)))
-            snaps = ([p.feature] if p.feature and p.use_feature else []) + ([f"curve {p.curve_distance_px:.1f} px"] if p.curve_px is not None else [])
-            warn = " **⚠ " + s.unconfirmed[(p.view, p.kind)] + "**" if (p.view, p.kind) in s.unconfirmed else (f" · moved {moved:.1f} px" if moved > 0.05 else "")
-            lines.append(f"- {p.view} **{p.kind}** ({p.point_px[0]:.1f}, {p.point_px[1]:.1f}) {' · '.join(snaps)}{warn}")
+            snaps = ([p.feature] if p.feature and p.use_feature else []) + (
+                [f"curve {p.curve_distance_px:.1f} px"] if p.curve_px is not None else []
+            )
+            warn = (
+                " **⚠ " + s.unconfirmed[(p.view, p.kind)] + "**"
+                if (p.view, p.kind) in s.unconfirmed
+                else (f" · moved {moved:.1f} px" if moved > 0.05 else "")
+            )
+            lines.append(
+                f"- {p.view} **{p.kind}** ({p.point_px[0]:.1f}, {p.point_px[1]:.1f}) {' · '.join(snaps)}{warn}"
+            )
         return "\n".join(lines)
 
     def _dial_html(self) -> str:
@@ -496,11 +576,21 @@ class Tab:
         attempt = s.last_attempt
         if s.history is None:
             return
-        self._set(self.gui_score, "content", score_markdown(attempt.score) if attempt is not None else ("Attempt running: pick, then **Score attempt**." if s.rehearsal else ""))
+        self._set(
+            self.gui_score,
+            "content",
+            score_markdown(attempt.score)
+            if attempt is not None
+            else ("Attempt running: pick, then **Score attempt**." if s.rehearsal else ""),
+        )
         attempts = s.attempts()
         if len(attempts) >= 1:
             x = np.arange(1, len(attempts) + 1, dtype=np.float64)
-            data = (x, np.array([a.score.target_miss_mm for a in attempts]), np.array([a.score.entry_miss_mm for a in attempts]))
+            data = (
+                x,
+                np.array([a.score.target_miss_mm for a in attempts]),
+                np.array([a.score.entry_miss_mm for a in attempts]),
+            )
             key = tuple(a.id for a in attempts)
             if self._shown.get((id(self.gui_history), "data")) != key:
                 self._shown[(id(self.gui_history), "data")] = key
@@ -549,7 +639,12 @@ class Tab:
         if suggestion is not None and suggestion[0] == n and v.inside(np.array([suggestion[1].point_px]))[0]:
             at = v.local_from_pixel(np.array([suggestion[1].point_px]))[0]
             r = RING_RADIUS
-            self._segments(f"{root}/suggestion", np.array([[at - [r, 0], at + [r, 0]], [at - [0, r], at + [0, r]]]), (255, 255, 255), 1.5)
+            self._segments(
+                f"{root}/suggestion",
+                np.array([[at - [r, 0], at + [r, 0]], [at - [0, r], at + [0, r]]]),
+                (255, 255, 255),
+                1.5,
+            )
         needle = needle_world(s)
         if needle is not None:
             line = np.linspace(needle[0], needle[1], 40)
@@ -562,14 +657,27 @@ class Tab:
                 if v.inside(px[np.newaxis])[0]:
                     at = v.local_from_pixel(px[np.newaxis])[0]
                     r = RING_RADIUS * 1.4
-                    self._segments(f"{root}/truth_{k}", np.array([[at - [r, r], at + [r, r]], [at - [r, -r], at + [r, -r]]]), TRUTH_COLOUR, 2.0)
+                    self._segments(
+                        f"{root}/truth_{k}",
+                        np.array([[at - [r, r], at + [r, r]], [at - [r, -r], at + [r, -r]]]),
+                        TRUTH_COLOUR,
+                        2.0,
+                    )
                     label_at = (*(at + [r, -r]), -1.0)
-                    sc.add_label(f"{root}/truth_label_{k}", f"true {k}", position=label_at, anchor="bottom-left", font_screen_scale=0.8)
+                    sc.add_label(
+                        f"{root}/truth_label_{k}",
+                        f"true {k}",
+                        position=label_at,
+                        anchor="bottom-left",
+                        font_screen_scale=0.8,
+                    )
 
     def _segments(self, name: str, segments_local: Array, colours, thickness: float) -> None:
         """Segments (N, 2, 2) in plane-local units, drawn just in front of their plane (``name`` is under the plane's node)."""
         lift = np.full(segments_local.shape[:2] + (1,), -0.5)
-        self.client.scene.add_line_segments(name, np.concatenate([segments_local, lift], axis=2), colours, thickness=thickness, thickness_units="screen")
+        self.client.scene.add_line_segments(
+            name, np.concatenate([segments_local, lift], axis=2), colours, thickness=thickness, thickness_units="screen"
+        )
 
     def _polyline(self, name: str, v: Viewport, pixels: Array, colour, thickness: float) -> None:
         """A polyline (M, 2) in raw px, its segments on the plane only."""
@@ -592,8 +700,16 @@ class Tab:
             tile = np.full((2 * h * LOUPE_SCALE, 2 * h * LOUPE_SCALE, 3), 40, np.uint8)  # not picked in this view yet
             if pick is not None:
                 centre = pick.point_px
-                cut = Viewport(self._size(n), (2.0 * h, 2.0 * h), 2 * h * LOUPE_SCALE, (float(centre[0]), float(centre[1])))
-                cut = Viewport(cut.image_size, cut.plane_size, cut.texture_width, cut.centre_px, zoom=max(cut.image_size) / (2.0 * h))
+                cut = Viewport(
+                    self._size(n), (2.0 * h, 2.0 * h), 2 * h * LOUPE_SCALE, (float(centre[0]), float(centre[1]))
+                )
+                cut = Viewport(
+                    cut.image_size,
+                    cut.plane_size,
+                    cut.texture_width,
+                    cut.centre_px,
+                    zoom=max(cut.image_size) / (2.0 * h),
+                )
                 tile = cut.texture(self.images[n]).copy()
                 mid = h * LOUPE_SCALE
                 colour = np.array(kind_colour(self.kind), np.uint8)

@@ -7,11 +7,11 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.io.case import RecordedCase
-from planner3d.workflow.plots import calibration_plot
 from planner3d.rehearsal.scoring import RehearsalScore
 from planner3d.viewer.session import Verdict, dial_angles_deg
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan
+from planner3d.workflow.plots import calibration_plot
 
 
 def error_colours(errors_mm: npt.ArrayLike, full_scale_mm: float) -> npt.NDArray[np.uint8]:
@@ -25,15 +25,24 @@ def report_markdown(calibration: CaseCalibration) -> str:
     """The thesis's error report (Section 6.1.4) with its verdict and every reason."""
     r = calibration.report
     verdict = "**PASS**" if r.accepted else "**FAIL**"
-    rows = [f"| ground truth (mm) | {r.ground_truth_mm.mean:.3f} | {r.ground_truth_mm.std:.3f} | {r.ground_truth_mm.max:.3f} |"]
-    rows += [f"| back-projection {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |" for n, s in r.backprojection_px.items()]
-    rows += [f"| triangulation {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |" for n, s in r.triangulation_px.items()]
+    rows = [
+        f"| ground truth (mm) | {r.ground_truth_mm.mean:.3f} | {r.ground_truth_mm.std:.3f} | {r.ground_truth_mm.max:.3f} |"
+    ]
+    rows += [
+        f"| back-projection {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |"
+        for n, s in r.backprojection_px.items()
+    ]
+    rows += [
+        f"| triangulation {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |" for n, s in r.triangulation_px.items()
+    ]
     reasons = "\n".join(f"- {reason}" for reason in r.reasons)
     missing = "; ".join(f"{n}: {', '.join(ids)}" for n, ids in calibration.missing.items() if ids)
     return (
         f"{verdict} · {len(calibration.sphere_ids)} spheres in both views\n\n| error | mean | std | max |\n|---|---|---|---|\n"
-        + "\n".join(rows) + (f"\n\n{reasons}" if reasons else "") + (f"\n\nnot found: {missing}" if missing else "")
-    )  # fmt: skip
+        + "\n".join(rows)
+        + (f"\n\n{reasons}" if reasons else "")
+        + (f"\n\nnot found: {missing}" if missing else "")
+    )
 
 
 def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str:
@@ -54,8 +63,10 @@ def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str
         text += "**reachable**"
     text += f"\n\nInsertion depth **{plan.insertion_depth_mm:.1f} mm** · wrist markers {plan.marker_reprojection_px:.2f} px from their picks (rms)"
     spread = plan.readout_spread
-    text += (f"\n\nMiss from the LCD's resolution alone (perfect images): median {spread.target_median_mm:.1f} mm at the target, "
-             f"95 % under {spread.target_p95_mm:.1f} mm")  # fmt: skip
+    text += (
+        f"\n\nMiss from the LCD's resolution alone (perfect images): median {spread.target_median_mm:.1f} mm at the target, "
+        f"95 % under {spread.target_p95_mm:.1f} mm"
+    )
     return text
 
 
@@ -72,5 +83,7 @@ def score_markdown(score: RehearsalScore) -> str:
         f"**Score** (the needle a plan from these picks would set) · target miss {score.target_miss_mm:.2f} mm · "
         f"entry miss {score.entry_miss_mm:.2f} mm · angle error {score.angle_error_deg:.2f}° · {score.time_s:.0f} s · {score.picks} picks"
     )
-    errors = [f"{view} {name} {px:.1f} px" for view, names in score.pick_errors_px.items() for name, px in names.items()]
+    errors = [
+        f"{view} {name} {px:.1f} px" for view, names in score.pick_errors_px.items() for name, px in names.items()
+    ]
     return text + ("\n\nPicks from the truth: " + ", ".join(errors) if errors else "")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -26,12 +26,16 @@ def viewer_cases_dir() -> Path:
 
 def default_copy_folder(case: RecordedCase, what: str) -> Path:
     """A new, time-stamped folder for a copy of ``case`` in ``viewer_cases_dir()``."""
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
     return viewer_cases_dir() / f"{case.name or 'case'}-{what}-{stamp}"
 
 
 def write_case_copy(
-    case: RecordedCase, folder: str | Path, *, calibration_images: dict[str, np.ndarray] | None = None, **changes: object
+    case: RecordedCase,
+    folder: str | Path,
+    *,
+    calibration_images: dict[str, np.ndarray] | None = None,
+    **changes: object,
 ) -> RecordedCase:
     """Write a copy of ``case`` with ``changes`` (``RecordedCase`` fields) into a new folder.
 
@@ -62,7 +66,9 @@ def write_case_copy(
     return write_case(copy, folder, files)
 
 
-def case_with_calibration_image(case: RecordedCase, view: str, image: np.ndarray, folder: str | Path | None = None) -> RecordedCase:
+def case_with_calibration_image(
+    case: RecordedCase, view: str, image: np.ndarray, folder: str | Path | None = None
+) -> RecordedCase:
     """A new case: ``case`` with view ``view``'s calibration image replaced by ``image`` (H, W)."""
     folder = folder if folder is not None else default_copy_folder(case, f"{view}-upload")
     return write_case_copy(case, folder, calibration_images={view: image})

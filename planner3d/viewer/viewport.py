@@ -83,9 +83,21 @@ class Viewport:
         interpolation = cv2.INTER_LINEAR
         if s > 1.5:  # a zoomed-out view: area-average the image first, then cut
             small = cv2.resize(image, None, fx=1.0 / s, fy=1.0 / s, interpolation=cv2.INTER_AREA)
-            M = np.array([[1.0, 0.0, (cx + s * (0.5 - tw / 2.0) + 0.5) / s - 0.5], [0.0, 1.0, (cy + s * (0.5 - th / 2.0) + 0.5) / s - 0.5]])
+            M = np.array(
+                [
+                    [1.0, 0.0, (cx + s * (0.5 - tw / 2.0) + 0.5) / s - 0.5],
+                    [0.0, 1.0, (cy + s * (0.5 - th / 2.0) + 0.5) / s - 0.5],
+                ]
+            )
             image, interpolation = small, cv2.INTER_LINEAR
-        grey = cv2.warpAffine(image, M, (tw, th), flags=interpolation | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        grey = cv2.warpAffine(
+            image,
+            M,
+            (tw, th),
+            flags=interpolation | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
         return np.repeat(grey[:, :, np.newaxis], 3, axis=2)
 
     def zoomed(self, factor: float, about_px: npt.ArrayLike | None = None) -> Viewport:
@@ -117,4 +129,6 @@ class Viewport:
 def fitted_viewport(image_size: tuple[int, int], plane_width: float, texture_width: int) -> Viewport:
     """The whole image on a plane ``plane_width`` wide (its height from the image's aspect)."""
     W, H = image_size
-    return Viewport((int(W), int(H)), (float(plane_width), float(plane_width) * H / W), int(texture_width), (0.0, 0.0)).fit()
+    return Viewport(
+        (int(W), int(H)), (float(plane_width), float(plane_width) * H / W), int(texture_width), (0.0, 0.0)
+    ).fit()

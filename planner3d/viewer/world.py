@@ -25,9 +25,13 @@ Array = npt.NDArray[np.float64]
 VIEW_COLOURS = ((230, 80, 40), (40, 120, 230))
 #: Each pick kind's colour, in both layouts and the legend (never the colour of anything else).
 KIND_COLOURS = {
-    "entry": (40, 200, 60), "target": (235, 45, 45),
-    "M1": (255, 215, 0), "M2": (255, 130, 20), "M3": (60, 170, 255), "M4": (190, 90, 255),
-}  # fmt: skip
+    "entry": (40, 200, 60),
+    "target": (235, 45, 45),
+    "M1": (255, 215, 0),
+    "M2": (255, 130, 20),
+    "M3": (60, 170, 255),
+    "M4": (190, 90, 255),
+}
 TRUTH_COLOUR = (255, 0, 255)
 NEEDLE_COLOUR = (120, 255, 255)
 #: Depth ticks along the planned needle, every this many mm.
@@ -135,15 +139,31 @@ class World:
             return
         objects = c.object
         self.server.scene.add_point_cloud(
-            "/calibration/object", objects.centres_mm.astype(np.float32), (150, 150, 150), point_size=1.5, point_shape="circle", precision="float32"
+            "/calibration/object",
+            objects.centres_mm.astype(np.float32),
+            (150, 150, 150),
+            point_size=1.5,
+            point_shape="circle",
+            precision="float32",
         )
         colours = error_colours(c.report.ground_truth_errors_mm, 1.0)
         self.server.scene.add_point_cloud(
-            "/calibration/triangulated", c.report.triangulated_mm.astype(np.float32), colours, point_size=2.0, point_shape="circle", precision="float32"
+            "/calibration/triangulated",
+            c.report.triangulated_mm.astype(np.float32),
+            colours,
+            point_size=2.0,
+            point_shape="circle",
+            precision="float32",
         )
         lo, hi = objects.centres_mm.min(0), objects.centres_mm.max(0)
-        self.server.scene.add_box("/calibration/box", (120, 120, 120), tuple(hi - lo + 20.0), wireframe=True, position=(lo + hi) / 2)
-        self.server.scene.add_label("/calibration/label", f"calibrated volume ({', '.join(c.views)}): triangulated spheres grey (0 mm) to white (1 mm error)", position=hi + 10.0)
+        self.server.scene.add_box(
+            "/calibration/box", (120, 120, 120), tuple(hi - lo + 20.0), wireframe=True, position=(lo + hi) / 2
+        )
+        self.server.scene.add_label(
+            "/calibration/label",
+            f"calibrated volume ({', '.join(c.views)}): triangulated spheres grey (0 mm) to white (1 mm error)",
+            position=hi + 10.0,
+        )
 
     def _draw_picks(self) -> None:
         s = self.session
@@ -166,7 +186,9 @@ class World:
             colour = kind_colour(kind)
             self.server.scene.add_icosphere(f"/rays/{kind}/point", radius=1.2, color=colour, position=X)
             if kind in ("entry", "target"):
-                scene.ellipsoid(self.server, f"/rays/{kind}/ellipsoid", X, picks.covariance(kind, PICK_SIGMA_PX), colour)
+                scene.ellipsoid(
+                    self.server, f"/rays/{kind}/ellipsoid", X, picks.covariance(kind, PICK_SIGMA_PX), colour
+                )
 
     def _draw_plan(self) -> None:
         scene.remove(self.server, "/plan")
@@ -174,7 +196,9 @@ class World:
         if plan is None:
             self.arm_plan[0].visible = self.arm_imaging[0].visible = False
             return
-        scene.world_segments(self.server, "/plan/target_vector", plan.entry_world_mm, plan.target_world_mm, (255, 140, 0), 4.0)
+        scene.world_segments(
+            self.server, "/plan/target_vector", plan.entry_world_mm, plan.target_world_mm, (255, 140, 0), 4.0
+        )
         gyro, tip = needle_world(self.session)
         scene.world_segments(self.server, "/plan/needle", gyro, tip, (30, 30, 30), 2.0)
         direction = (tip - gyro) / np.linalg.norm(tip - gyro)
@@ -198,7 +222,9 @@ class World:
             return
         for k, X in (("entry", truth.entry_world_mm), ("target", truth.target_world_mm)):
             self.server.scene.add_icosphere(f"/truth/{k}", radius=1.5, color=TRUTH_COLOUR, position=X, opacity=0.8)
-        scene.world_segments(self.server, "/truth/vector", truth.entry_world_mm, truth.target_world_mm, TRUTH_COLOUR, 3.0)
+        scene.world_segments(
+            self.server, "/truth/vector", truth.entry_world_mm, truth.target_world_mm, TRUTH_COLOUR, 3.0
+        )
 
     def _draw_verification(self) -> None:
         scene.remove(self.server, "/verify")
@@ -207,7 +233,9 @@ class World:
             return
         end = v.line.origin_mm + (plan.insertion_depth_mm + 30.0) * v.line.direction
         scene.world_segments(self.server, "/verify/needle_as_set", v.line.origin_mm, end, (150, 0, 200), 3.0)
-        self.server.scene.add_label("/verify/label", f"as set: miss {v.miss_target_mm:.2f} mm at the target", position=end)
+        self.server.scene.add_label(
+            "/verify/label", f"as set: miss {v.miss_target_mm:.2f} mm at the target", position=end
+        )
 
     def _draw_live(self) -> None:
         reading = self.session.live_reading

@@ -24,12 +24,18 @@ from planner3d.detection.viewing_circle import ViewingCircle, find_viewing_circl
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view, refine_view
 from planner3d.geometry.camera import decompose_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, beam_direction, carm_projection
 from planner3d.geometry.distortion import IntensifierDistortion
-from planner3d.geometry.plausibility import GeometryTolerances, coverage_reasons, held_out_errors_mm, nominal_geometry_reasons, object_levels
+from planner3d.geometry.markers import MarkerSet
+from planner3d.geometry.plausibility import (
+    GeometryTolerances,
+    coverage_reasons,
+    held_out_errors_mm,
+    nominal_geometry_reasons,
+    object_levels,
+)
 from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, quality_report
 from planner3d.io.case import RecordedCase
-from planner3d.geometry.markers import MarkerSet
-from planner3d.geometry.carm import CArmGeometry, CArmPose, beam_direction, carm_projection
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str, float], None]
@@ -103,13 +109,23 @@ class CaseCalibration:
             }
         data = self.report.to_dict()
         data.pop("backprojection_px")
-        return {"accepted": data.pop("accepted"), "reasons": data.pop("reasons"), "views": views, **data, "spheres_used": list(self.sphere_ids)}
+        return {
+            "accepted": data.pop("accepted"),
+            "reasons": data.pop("reasons"),
+            "views": views,
+            **data,
+            "spheres_used": list(self.sphere_ids),
+        }
 
 
 def nominal_geometry(case: RecordedCase, image_shape: tuple[int, int]) -> CArmGeometry:
     """The C-arm build of the case's nominal values, for an image of ``image_shape`` (H, W)."""
     return CArmGeometry(
-        sid_mm=case.carm.sid_mm, sod_mm=case.carm.sod_mm, pixel_mm=case.carm.pixel_mm, width_px=image_shape[1], height_px=image_shape[0]
+        sid_mm=case.carm.sid_mm,
+        sod_mm=case.carm.sod_mm,
+        pixel_mm=case.carm.pixel_mm,
+        width_px=image_shape[1],
+        height_px=image_shape[0],
     )
 
 
@@ -127,20 +143,35 @@ def expected_radius_px(case: RecordedCase, diameter_mm: float) -> tuple[float, f
 
 
 def calibrate_view_image(
-    image: np.ndarray, objects: MarkerSet, P_nominal: Array, radius_range_px: tuple[float, float], model: str, source: str
+    image: np.ndarray,
+    objects: MarkerSet,
+    P_nominal: Array,
+    radius_range_px: tuple[float, float],
+    model: str,
+    source: str,
 ) -> ViewResult:
     """One view: viewing circle, spheres, correspondence, calibration."""
     circle = find_viewing_circle(image, source)
     detections = detect_spheres(image, circle, radius_range_px)
     try:
-        match = match_spheres(objects.centres_mm, detections.centres_px, P_nominal, circle.centre_px, ids=objects.ids, radius_px=circle.radius_px)
+        match = match_spheres(
+            objects.centres_mm,
+            detections.centres_px,
+            P_nominal,
+            circle.centre_px,
+            ids=objects.ids,
+            radius_px=circle.radius_px,
+        )
     except PlannerError as exc:
         raise PlannerError(f"{source}: {exc}") from None
     found = match.found
     centres = np.full((len(objects), 2), np.nan)
     centres[found] = detections.centres_px[match.detection_of_sphere[found]]
-    calibration = match.calibration if model == IntensifierDistortion.name and match.calibration is not None else \
-        fit_view(objects.centres_mm[found], centres[found], circle, model)  # fmt: skip
+    calibration = (
+        match.calibration
+        if model == IntensifierDistortion.name and match.calibration is not None
+        else fit_view(objects.centres_mm[found], centres[found], circle, model)
+    )
     return ViewResult(circle, detections, match, calibration, centres)
 
 
@@ -152,7 +183,9 @@ def fit_view(X_world: Array, x_raw: Array, circle: ViewingCircle, model: str) ->
 def require_calibration_images(case: RecordedCase) -> None:
     """PlannerError for a case whose views are pre-calibrated (nothing to calibrate)."""
     if case.precalibrated:
-        raise PlannerError(f"{case.folder}: the views are pre-calibrated (calibration files, no calibration images): nothing to calibrate")
+        raise PlannerError(
+            f"{case.folder}: the views are pre-calibrated (calibration files, no calibration images): nothing to calibrate"
+        )
 
 
 def calibrate_case(
@@ -178,21 +211,35 @@ def calibrate_case(
     require_calibration_images(case)
     report_progress = progress or (lambda stage, fraction: None)
     if len(case.views) != 2:
-        raise PlannerError(f"{case.name or case.title}: calibration needs exactly two views, the case has {len(case.views)}")
+        raise PlannerError(
+            f"{case.name or case.title}: calibration needs exactly two views, the case has {len(case.views)}"
+        )
     objects = case.load_calibration_object()
     radius_range = expected_radius_px(case, float(np.median(objects.diameters_mm)))
     images = {view.name: case.load_image(view.name, "calibration") for view in case.views}
     names = [view.name for view in case.views]
     if np.array_equal(images[names[0]], images[names[1]]):
-        raise PlannerError(f"the calibration images of views {names[0]} and {names[1]} are identical: two different C-arm poses are needed")
+        raise PlannerError(
+            f"the calibration images of views {names[0]} and {names[1]} are identical: two different C-arm poses are needed"
+        )
     results = {}
     for i, (name, other) in enumerate(zip(names, names[::-1])):
         report_progress(f"view {name}: detecting and matching spheres", i / 2)
         source = str(case.image_path(name, "calibration"))
         try:
-            results[name] = calibrate_view_image(images[name], objects, nominal_projection(case, name, images[name].shape), radius_range, model, source)
+            results[name] = calibrate_view_image(
+                images[name], objects, nominal_projection(case, name, images[name].shape), radius_range, model, source
+            )
         except PlannerError as own_failure:
-            raise_if_swapped(images[name], objects, nominal_projection(case, other, images[name].shape), radius_range, source, name, other)
+            raise_if_swapped(
+                images[name],
+                objects,
+                nominal_projection(case, other, images[name].shape),
+                radius_range,
+                source,
+                name,
+                other,
+            )
             raise own_failure
     check_not_swapped(case, names, results, images[names[0]].shape)
     report_progress("quality report", 0.8)
@@ -200,15 +247,23 @@ def calibrate_case(
     if both.sum() < 6:
         missing = ", ".join(np.array(objects.ids)[~both])
         swapped = "; ".join(swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances))
-        raise PlannerError(f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed" + (f": {swapped}" if swapped else ""))
+        raise PlannerError(
+            f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed"
+            + (f": {swapped}" if swapped else "")
+        )
     detections = {name: results[name].centres_raw_px[both] for name in names}
     views = {name: results[name].calibration for name in names}
-    coverage, geometry = plausibility_reasons(case, objects, results, dict(zip(names, names)), images[names[0]].shape, tolerances)
+    coverage, geometry = plausibility_reasons(
+        case, objects, results, dict(zip(names, names)), images[names[0]].shape, tolerances
+    )
     implausible = [reason for name in names for reason in coverage[name]] + geometry
     held_out, method = None, "in fit (not held out: the calibration failed the checks below)"
     if not implausible:
         held_out, method, implausible = held_out_ground_truth(objects, results, names, both, tolerances.folds)
-    report = replace(quality_report(objects.centres_mm[both], detections, views, thresholds, held_out_errors_mm=held_out), ground_truth_method=method)
+    report = replace(
+        quality_report(objects.centres_mm[both], detections, views, thresholds, held_out_errors_mm=held_out),
+        ground_truth_method=method,
+    )
     if all(coverage.values()):  # neither view matched well: were they matched with each other's pose?
         report_progress("trying the views with their nominal poses exchanged", 0.9)
         implausible += swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances)
@@ -237,38 +292,66 @@ def held_out_ground_truth(
 
     detections = {name: results[name].centres_raw_px[both] for name in names}
     try:
-        return held_out_errors_mm(objects.centres_mm[both], detections, refit, folds), f"held out ({folds}-fold refits of both views)", []
+        return (
+            held_out_errors_mm(objects.centres_mm[both], detections, refit, folds),
+            f"held out ({folds}-fold refits of both views)",
+            [],
+        )
     except PlannerError as exc:
-        return None, "in fit", [f"the ground-truth error could not be measured on spheres held out of the fit ({exc}): too few spheres"]
+        return (
+            None,
+            "in fit",
+            [f"the ground-truth error could not be measured on spheres held out of the fit ({exc}): too few spheres"],
+        )
 
 
 def plausibility_reasons(
-    case: RecordedCase, objects: MarkerSet, results: dict[str, ViewResult], hints: dict[str, str], shape: tuple[int, int], tolerances: GeometryTolerances
+    case: RecordedCase,
+    objects: MarkerSet,
+    results: dict[str, ViewResult],
+    hints: dict[str, str],
+    shape: tuple[int, int],
+    tolerances: GeometryTolerances,
 ) -> tuple[dict[str, list[str]], list[str]]:
     """``geometry.plausibility``'s reasons for a calibrated pair: per view, its spheres' coverage;
     and the pair's against the nominal geometry. ``hints``: view name -> the view whose nominal
     pose it was matched with."""
     levels = object_levels(objects.groups, objects.centres_mm)
     coverage = {
-        name: coverage_reasons(name, result.match.found, objects.centres_mm, levels, result.calibration.P, tolerances) for name, result in results.items()
+        name: coverage_reasons(name, result.match.found, objects.centres_mm, levels, result.calibration.P, tolerances)
+        for name, result in results.items()
     }
     geometry = nominal_geometry(case, shape)
-    beams = {name: beam_direction(geometry, CArmPose(case.view(hint).orbital_deg, case.view(hint).lateral_mm)) for name, hint in hints.items()}
+    beams = {
+        name: beam_direction(geometry, CArmPose(case.view(hint).orbital_deg, case.view(hint).lateral_mm))
+        for name, hint in hints.items()
+    }
     views = {name: result.calibration for name, result in results.items()}
     return coverage, nominal_geometry_reasons(views, beams, case.carm.sid_mm, case.carm.pixel_mm, tolerances)
 
 
 def swapped_hint_reasons(
-    case: RecordedCase, objects: MarkerSet, images: dict[str, np.ndarray], names: list[str], radius_range, model: str, tolerances: GeometryTolerances
+    case: RecordedCase,
+    objects: MarkerSet,
+    images: dict[str, np.ndarray],
+    names: list[str],
+    radius_range,
+    model: str,
+    tolerances: GeometryTolerances,
 ) -> list[str]:
     """After a pair failed the plausibility checks: a reason if each image calibrates plausibly
     with the other view's nominal pose (the views' orbital/lateral hints, or the images, swapped)."""
     exchanged = dict(zip(names, names[::-1]))
-    if case.view(names[0]).orbital_deg == case.view(names[1]).orbital_deg and case.view(names[0]).lateral_mm == case.view(names[1]).lateral_mm:
+    if (
+        case.view(names[0]).orbital_deg == case.view(names[1]).orbital_deg
+        and case.view(names[0]).lateral_mm == case.view(names[1]).lateral_mm
+    ):
         return []
     try:
         results = {
-            name: calibrate_view_image(images[name], objects, nominal_projection(case, hint, images[name].shape), radius_range, model, name)
+            name: calibrate_view_image(
+                images[name], objects, nominal_projection(case, hint, images[name].shape), radius_range, model, name
+            )
             for name, hint in exchanged.items()
         }
     except PlannerError:
@@ -291,13 +374,20 @@ def raise_if_swapped(image, objects, P_other, radius_range, source: str, name: s
         calibrate_view_image(image, objects, P_other, radius_range, IntensifierDistortion.name, source)
     except PlannerError:
         return
-    raise PlannerError(f"{source}: this image matches the nominal pose of view {other}, not {name}: the two views appear swapped")
+    raise PlannerError(
+        f"{source}: this image matches the nominal pose of view {other}, not {name}: the two views appear swapped"
+    )
 
 
-def check_not_swapped(case: RecordedCase, names: list[str], results: dict[str, ViewResult], shape: tuple[int, int]) -> None:
+def check_not_swapped(
+    case: RecordedCase, names: list[str], results: dict[str, ViewResult], shape: tuple[int, int]
+) -> None:
     """Refuse two views whose calibrated beams match each other's nominal pose better than their own."""
     geometry = nominal_geometry(case, shape)
-    nominal = {name: beam_direction(geometry, CArmPose(case.view(name).orbital_deg, case.view(name).lateral_mm)) for name in names}
+    nominal = {
+        name: beam_direction(geometry, CArmPose(case.view(name).orbital_deg, case.view(name).lateral_mm))
+        for name in names
+    }
     if np.degrees(np.arccos(np.clip(nominal[names[0]] @ nominal[names[1]], -1, 1))) < 2 * SWAP_MARGIN_DEG:
         return  # nominal poses too close to tell
     beams = {name: decompose_projection(results[name].calibration.P)[1][2] for name in names}

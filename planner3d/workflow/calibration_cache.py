@@ -35,10 +35,29 @@ from planner3d.workflow.calibrate import CaseCalibration, Progress, calibrate_ca
 FORMAT = b"planner3d-calibration-cache 1\n"
 SUFFIX = ".calibration"
 #: numpy names an entry may use (arrays, dtypes and scalars).
-_NUMPY_NAMES = frozenset({"_reconstruct", "_frombuffer", "ndarray", "dtype", "scalar", "float64", "int64", "bool_", "str_"})
+_NUMPY_NAMES = frozenset(
+    {"_reconstruct", "_frombuffer", "ndarray", "dtype", "scalar", "float64", "int64", "bool_", "str_"}
+)
 _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 #: builtins an entry may name (pickle's reconstruction of dataclasses and containers).
-_SAFE_BUILTINS = frozenset({"object", "tuple", "list", "dict", "set", "frozenset", "str", "bytes", "int", "float", "bool", "complex", "slice", "range"})
+_SAFE_BUILTINS = frozenset(
+    {
+        "object",
+        "tuple",
+        "list",
+        "dict",
+        "set",
+        "frozenset",
+        "str",
+        "bytes",
+        "int",
+        "float",
+        "bool",
+        "complex",
+        "slice",
+        "range",
+    }
+)
 
 
 def cache_dir() -> Path:

@@ -87,24 +87,37 @@ class MarkerResult:
         names = list(self.detections)
         epipolar = np.array([m.epipolar_px for m in self.matched])
         views = {
-            n: {"markers_px": d.centres_px.tolist(), "clipped_background_px": d.centres_px[d.clipped].tolist(),
-                "diameter_px": self.diameter_px[n]}  # fmt: skip
+            n: {
+                "markers_px": d.centres_px.tolist(),
+                "clipped_background_px": d.centres_px[d.clipped].tolist(),
+                "diameter_px": self.diameter_px[n],
+            }
             for n, d in self.detections.items()
         }
         return {
             "views": views,
             "matched": [
-                {"px": {n: m.px[n].tolist() for n in names}, "world_mm": m.world_mm.tolist(), "epipolar_px": m.epipolar_px,
-                 "reprojection_px": m.reprojection_px, "clipped_background": m.clipped}  # fmt: skip
+                {
+                    "px": {n: m.px[n].tolist() for n in names},
+                    "world_mm": m.world_mm.tolist(),
+                    "epipolar_px": m.epipolar_px,
+                    "reprojection_px": m.reprojection_px,
+                    "clipped_background": m.clipped,
+                }
                 for m in self.matched
             ],
             "ambiguous": [
-                {"view": view, "px": self.detections[view].centres_px[i].tolist(),
-                 "candidates_px": self.detections[other(names, view)].centres_px[list(js)].tolist()}  # fmt: skip
+                {
+                    "view": view,
+                    "px": self.detections[view].centres_px[i].tolist(),
+                    "candidates_px": self.detections[other(names, view)].centres_px[list(js)].tolist(),
+                }
                 for view, i, js in self.ambiguous
             ],
             "epipolar_gate_px": self.epipolar_gate_px,
-            "epipolar_px": {"median": float(np.median(epipolar)), "max": float(epipolar.max())} if len(epipolar) else None,
+            "epipolar_px": {"median": float(np.median(epipolar)), "max": float(epipolar.max())}
+            if len(epipolar)
+            else None,
         }
 
 
@@ -128,7 +141,9 @@ def expected_diameter_px(view: ViewCalibration, other_view: ViewCalibration, dia
     return diameter_mm * 0.5 * (K[0, 0] + K[1, 1]) / depth
 
 
-def epipolar_distances(a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration) -> tuple[Array, Array]:
+def epipolar_distances(
+    a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration
+) -> tuple[Array, Array]:
     """Distances (Na, Nb), corrected px: of a_i from the epipolar line of b_j, and of b_j from that of a_i."""
     if len(a_raw) == 0 or len(b_raw) == 0:
         return np.zeros((len(a_raw), len(b_raw))), np.zeros((len(a_raw), len(b_raw)))
@@ -139,15 +154,24 @@ def epipolar_distances(a_raw: Array, b_raw: Array, view_a: ViewCalibration, view
     return to_a, to_b
 
 
-def candidate_pairs(a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration,
-                    gate_px: float = DEFAULT_EPIPOLAR_GATE_PX) -> npt.NDArray[np.int64]:  # fmt: skip
+def candidate_pairs(
+    a_raw: Array,
+    b_raw: Array,
+    view_a: ViewCalibration,
+    view_b: ViewCalibration,
+    gate_px: float = DEFAULT_EPIPOLAR_GATE_PX,
+) -> npt.NDArray[np.int64]:
     """Every index pair (M, 2) within the epipolar gate both ways, ambiguous ones included."""
     to_a, to_b = epipolar_distances(a_raw, b_raw, view_a, view_b)
     return np.argwhere((to_a <= gate_px) & (to_b <= gate_px))
 
 
 def match_markers(
-    a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration, gate_px: float = DEFAULT_EPIPOLAR_GATE_PX
+    a_raw: Array,
+    b_raw: Array,
+    view_a: ViewCalibration,
+    view_b: ViewCalibration,
+    gate_px: float = DEFAULT_EPIPOLAR_GATE_PX,
 ) -> tuple[npt.NDArray[np.int64], list[tuple[int, int, tuple[int, ...]]]]:
     """Unambiguous epipolar matches between two views' markers.
 
@@ -165,7 +189,9 @@ def match_markers(
     close = (to_b <= gate_px) & (to_a <= gate_px)
     near = (to_b <= AMBIGUITY_FACTOR * gate_px) & (to_a <= AMBIGUITY_FACTOR * gate_px)
     ambiguous = [(0, i, tuple(np.flatnonzero(row))) for i, row in enumerate(near) if row.sum() > 1 and close[i].any()]
-    ambiguous += [(1, j, tuple(np.flatnonzero(col))) for j, col in enumerate(near.T) if col.sum() > 1 and close[:, j].any()]
+    ambiguous += [
+        (1, j, tuple(np.flatnonzero(col))) for j, col in enumerate(near.T) if col.sum() > 1 and close[:, j].any()
+    ]
     unique = close & (near.sum(axis=1, keepdims=True) == 1) & (near.sum(axis=0, keepdims=True) == 1)
     return np.argwhere(unique), ambiguous
 
@@ -198,7 +224,12 @@ def find_markers(
     names = list(views)
     if diameter_px is not None and not diameter_px > 0 or not diameter_mm > 0 or not gate_px > 0:
         raise PlannerError("the marker diameter and the epipolar gate must be > 0")
-    sizes = {n: diameter_px if diameter_px is not None else expected_diameter_px(views[n], views[other(names, n)], diameter_mm) for n in names}
+    sizes = {
+        n: diameter_px
+        if diameter_px is not None
+        else expected_diameter_px(views[n], views[other(names, n)], diameter_mm)
+        for n in names
+    }
     detections = {n: detect_beads(case.load_image(n, "target"), sizes[n]) for n in names}
     a, b = (detections[n] for n in names)
     pairs, ambiguous = match_markers(a.centres_px, b.centres_px, views[names[0]], views[names[1]], gate_px)
@@ -206,21 +237,34 @@ def find_markers(
     return MarkerResult(detections, sizes, matched, tuple((names[side], i, js) for side, i, js in ambiguous), gate_px)
 
 
-def triangulate_matches(names: list[str], views: dict[str, ViewCalibration], a: BeadDetections, b: BeadDetections,
-                        pairs: npt.NDArray[np.int64]) -> tuple[MarkerMatch, ...]:  # fmt: skip
+def triangulate_matches(
+    names: list[str],
+    views: dict[str, ViewCalibration],
+    a: BeadDetections,
+    b: BeadDetections,
+    pairs: npt.NDArray[np.int64],
+) -> tuple[MarkerMatch, ...]:
     """Each index pair triangulated (optimal method) with its residuals; matches behind a source are dropped."""
     if len(pairs) == 0:
         return ()
     xa, xb = a.centres_px[pairs[:, 0]], b.centres_px[pairs[:, 1]]
     X, epipolar, reprojection, in_front = triangulate_pairs(views[names[0]], views[names[1]], xa, xb)
     return tuple(
-        MarkerMatch({names[0]: xa[k], names[1]: xb[k]}, X[k], float(epipolar[k]), float(reprojection[k]), bool(a.clipped[i] or b.clipped[j]))
+        MarkerMatch(
+            {names[0]: xa[k], names[1]: xb[k]},
+            X[k],
+            float(epipolar[k]),
+            float(reprojection[k]),
+            bool(a.clipped[i] or b.clipped[j]),
+        )
         for k, (i, j) in enumerate(pairs)
         if in_front[k]
     )
 
 
-def triangulate_pairs(va: ViewCalibration, vb: ViewCalibration, xa: Array, xb: Array) -> tuple[Array, Array, Array, npt.NDArray[np.bool_]]:
+def triangulate_pairs(
+    va: ViewCalibration, vb: ViewCalibration, xa: Array, xb: Array
+) -> tuple[Array, Array, Array, npt.NDArray[np.bool_]]:
     """Pixel pairs triangulated (optimal method) with their residuals (also the viewer's named points).
 
     Args:
@@ -234,7 +278,10 @@ def triangulate_pairs(va: ViewCalibration, vb: ViewCalibration, xa: Array, xb: A
     X = triangulate_raw(va, vb, xa, xb)
     ca, cb = va.distortion.to_corrected(xa), vb.distortion.to_corrected(xb)
     F = fundamental_from_projections(va.P, vb.P)
-    epipolar = 0.5 * (np.abs(point_line_distance(epipolar_lines(F, ca), cb)) + np.abs(point_line_distance(epipolar_lines(F.T, cb), ca)))
+    epipolar = 0.5 * (
+        np.abs(point_line_distance(epipolar_lines(F, ca), cb))
+        + np.abs(point_line_distance(epipolar_lines(F.T, cb), ca))
+    )
     ea, eb = reprojection_errors(va.P, vb.P, ca, cb, X)
     depth_a, depth_b = (to_homogeneous(X) @ v.P[2] for v in (va, vb))
     return X, epipolar, np.sqrt(0.5 * (ea**2 + eb**2)), (depth_a > 0) & (depth_b > 0)
@@ -266,7 +313,9 @@ class FramePair:
         used = {(n, tuple(m.px[n])) for m in self.body_matches(frame) for n in m.px}
         unique = self.results[frame].matched
         confirmed = sum(pixel_key(m) in placed for m in unique)
-        contradicted = sum(pixel_key(m) not in placed and any((n, tuple(m.px[n])) in used for n in m.px) for m in unique)
+        contradicted = sum(
+            pixel_key(m) not in placed and any((n, tuple(m.px[n])) in used for n in m.px) for m in unique
+        )
         return confirmed, contradicted
 
     def body_matches(self, frame: int) -> list[MarkerMatch]:
@@ -275,7 +324,9 @@ class FramePair:
         return [self.candidates[frame][k] for ks in index for k in ks]
 
 
-def rigid_frame_pair(case_a: RecordedCase, case_b: RecordedCase, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM, **options) -> FramePair:
+def rigid_frame_pair(
+    case_a: RecordedCase, case_b: RecordedCase, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM, **options
+) -> FramePair:
     """Markers of two frames (same cameras), paired between views by epipolar geometry *and* rigidity.
 
     Within one frame, two markers near the same epipolar line cannot be told apart; across two

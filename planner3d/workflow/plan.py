@@ -36,21 +36,32 @@ from planner3d.arm.readout_spread import ReadoutSpread, readout_spread
 from planner3d.detection.pick_consistency import pick_image_problems
 from planner3d.detection.snap import SnapResult, snap_entry_target, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
-from planner3d.detection.wrist_markers import MarkerLabelling, label_wrist_markers, marker_candidates, measure_clicked_marker, snap_to_candidate
+from planner3d.detection.wrist_markers import (
+    MarkerLabelling,
+    label_wrist_markers,
+    marker_candidates,
+    measure_clicked_marker,
+    snap_to_candidate,
+)
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
 from planner3d.geometry.markers import MARKER_IDS, MarkerSet, wrist_marker_centres
 from planner3d.geometry.stereo import PICK_SIGMA_PX, triangulate_raw, triangulation_covariance_raw
+from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
 from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
-from planner3d.targeting.plausibility import base_pose_problems, imaging_readout_problems, resolve_labelling, unread_angle_problems
+from planner3d.targeting.plausibility import (
+    base_pose_problems,
+    imaging_readout_problems,
+    resolve_labelling,
+    unread_angle_problems,
+)
 from planner3d.targeting.registration import (
     T_base_world,
     line_intersection_2d,
     marker_tilt_deg,
     thesis_wrist_frame,
 )
-from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
 from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 
@@ -184,21 +195,30 @@ class Plan:
                     "wrist_markers": {k: v.tolist() for k, v in p.wrist_markers.items()},
                     "entry": p.entry.tolist(),
                     "target": p.target.tolist(),
-                    "snaps": {k: {"feature": s.feature, "moved_px": s.moved_px, "reason": s.reason} for k, s in p.snaps.items()},
+                    "snaps": {
+                        k: {"feature": s.feature, "moved_px": s.moved_px, "reason": s.reason}
+                        for k, s in p.snaps.items()
+                    },
                 }
                 for name, p in self.picks.items()
             },
         }
 
 
-def marker_candidates_of(case: RecordedCase, image: np.ndarray, markers: MarkerSet, source: str = "target image") -> Array:
+def marker_candidates_of(
+    case: RecordedCase, image: np.ndarray, markers: MarkerSet, source: str = "target image"
+) -> Array:
     """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image."""
     circle = find_viewing_circle(image, source)
     return marker_candidates(image, circle, expected_radius_px(case, float(np.median(markers.diameters_mm))))
 
 
 def label_markers_of(
-    case: RecordedCase, views: dict[str, ViewCalibration], images: dict[str, np.ndarray], candidates: dict[str, Array], markers: MarkerSet
+    case: RecordedCase,
+    views: dict[str, ViewCalibration],
+    images: dict[str, np.ndarray],
+    candidates: dict[str, Array],
+    markers: MarkerSet,
 ) -> MarkerLabelling:
     """M1-M4 labelled in both target images (``label_wrist_markers``), with the case's images (to
     recover a marker the detector missed) and its arm at the imaging angles (to tell the marker
@@ -206,11 +226,19 @@ def label_markers_of(
     theta = case.joint_angles_deg
     T_base_wrist = forward_kinematics(load_arm(case.arm_path()), np.asarray(theta)) if theta is not None else None
     radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
-    return label_wrist_markers(candidates, views, markers, images=images, radius_range_px=radius, T_base_wrist=T_base_wrist)
+    return label_wrist_markers(
+        candidates, views, markers, images=images, radius_range_px=radius, T_base_wrist=T_base_wrist
+    )
 
 
-def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet, candidates: Array, snap: bool,
-                 radius_range_px: tuple[float, float] | None = None) -> Picks:  # fmt: skip
+def refine_picks(
+    image: np.ndarray,
+    selection: ViewSelection,
+    markers: MarkerSet,
+    candidates: Array,
+    snap: bool,
+    radius_range_px: tuple[float, float] | None = None,
+) -> Picks:
     """Refine a view's picks from the image (thesis 6.2, improved).
 
     Marker clicks take the sub-pixel centre of the marker candidate within 5 px (the thesis's
@@ -224,7 +252,9 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
         raise PlannerError(f"picks missing: {', '.join(absent)}")
     snaps, wrist = {}, {}
     for marker_id in markers.ids:
-        snaps[marker_id] = feature_snap(image, candidates, marker_id, selection.wrist_markers[marker_id], radius_range_px)
+        snaps[marker_id] = feature_snap(
+            image, candidates, marker_id, selection.wrist_markers[marker_id], radius_range_px
+        )
         wrist[marker_id] = np.array(snaps[marker_id].point_px)
     points = {name: np.asarray(getattr(selection, name), dtype=np.float64) for name in ("entry", "target")}
     if snap:  # the two snapped together: they never merge into one ring
@@ -233,8 +263,13 @@ def refine_picks(image: np.ndarray, selection: ViewSelection, markers: MarkerSet
     return Picks(wrist, points["entry"], points["target"], snaps)
 
 
-def feature_snap(image: np.ndarray, candidates: Array, kind: str, click_px: npt.ArrayLike,
-                 radius_range_px: tuple[float, float] | None = None) -> SnapResult:  # fmt: skip
+def feature_snap(
+    image: np.ndarray,
+    candidates: Array,
+    kind: str,
+    click_px: npt.ArrayLike,
+    radius_range_px: tuple[float, float] | None = None,
+) -> SnapResult:
     """The feature snap of one pick, the planner's policy (thesis 6.2, improved): a wrist-marker
     click takes the marker candidate within 5 px (``candidates`` (K, 2)), or with
     ``radius_range_px`` (the markers' imaged radius range) and none there, the marker the detector
@@ -248,7 +283,9 @@ def feature_snap(image: np.ndarray, candidates: Array, kind: str, click_px: npt.
     if centre is None and radius_range_px is not None:
         centre = measure_clicked_marker(image, candidates, click, radius_range_px)
     point = click if centre is None else centre
-    return SnapResult(tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click)))
+    return SnapResult(
+        tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click))
+    )
 
 
 def plan_case(
@@ -288,7 +325,9 @@ def plan_case(
         raise PlannerError(f"{where}: field 'selections': no picks for view(s) {', '.join(absent)}")
     theta = joint_angles_deg if joint_angles_deg is not None else case.joint_angles_deg
     if theta is None or np.shape(theta) != (N_JOINTS,):
-        raise PlannerError(f"{where}: field 'joint_angles_deg': the joint angles read at imaging ({N_JOINTS} values) are needed")
+        raise PlannerError(
+            f"{where}: field 'joint_angles_deg': the joint angles read at imaging ({N_JOINTS} values) are needed"
+        )
     if case.gyro_offset_mm is None:
         raise PlannerError(f"{where}: field 'gyro_offset_mm' is needed to place the gyro-centre before the entry")
     arm = arm or load_arm(case.arm_path())
@@ -303,7 +342,9 @@ def plan_case(
     radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
     picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius) for n in names}
     clicks = {n: selections[n].wrist_markers for n in names}
-    return checked_plan(case, calibration, picks, clicks, candidates, np.asarray(theta, dtype=np.float64), arm, markers, registration)
+    return checked_plan(
+        case, calibration, picks, clicks, candidates, np.asarray(theta, dtype=np.float64), arm, markers, registration
+    )
 
 
 def checked_plan(
@@ -329,9 +370,20 @@ def checked_plan(
     """
     offset_range = GYRO_OFFSET_RANGE_MM if case.gyro_offset_range_mm is None else case.gyro_offset_range_mm
     views = calibration.views
-    plan = plan_from_picks(views, picks, markers, theta_imaging_deg, case.gyro_offset_mm,
-                           np.asarray(case.joint_step_deg), arm, registration, offset_range)  # fmt: skip
-    rejected = [] if calibration.accepted else ["the calibration was rejected: " + "; ".join(calibration.report.reasons)]
+    plan = plan_from_picks(
+        views,
+        picks,
+        markers,
+        theta_imaging_deg,
+        case.gyro_offset_mm,
+        np.asarray(case.joint_step_deg),
+        arm,
+        registration,
+        offset_range,
+    )
+    rejected = (
+        [] if calibration.accepted else ["the calibration was rejected: " + "; ".join(calibration.report.reasons)]
+    )
     snaps = {n: picks[n].snaps for n in picks if picks[n].snaps}
     return flagged(plan, rejected + pick_image_problems(marker_clicks, candidates, snaps, views, markers))
 
@@ -410,36 +462,49 @@ def plan_from_picks(
     rounding = rounded_setting(arm, ik.theta_deg, grid, joint_step_deg, entry_base, target_base)
     setting = None
     if ik.reachable:
-        setting = readout_aware_setting(arm, entry_base, target_base, gyro_offset_mm, grid, joint_step_deg, gyro_offset_range_mm)
+        setting = readout_aware_setting(
+            arm, entry_base, target_base, gyro_offset_mm, grid, joint_step_deg, gyro_offset_range_mm
+        )
     setting = setting or rounding
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
     flags = quality_flags(marker_px, epipolar, length)
     flags += tuple(sorted({f"{name}: {s.reason}" for name, p in picks.items() for s in p.snaps.values() if s.reason}))
-    problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(T_world_base, target, arm) + label_problems + entry_target_problems(length)
-    return flagged(Plan(
-        joint_angles_deg=ik.theta_deg,
-        joint_angles_display=setting.theta_deg,
-        reachable=ik.reachable,
-        reasons=ik.reasons,
-        requested_gyro_centre_base_mm=gyro,
-        requested_needle_direction_base=direction,
-        requested_insertion_depth_mm=float(np.linalg.norm(target_base - gyro)),
-        entry_world_mm=entry,
-        target_world_mm=target,
-        markers_world_mm=dict(zip(MARKER_IDS, markers_world)),
-        T_world_wrist=T_world_wrist,
-        T_world_base=T_world_base,
-        registration_rms_mm=float(rms),
-        marker_reprojection_px=float(marker_px),
-        epipolar_px=epipolar,
-        covariance_mm2={"entry": covariance[0], "target": covariance[1]},
-        flags=flags,
-        picks=picks,
-        ik=ik,
-        setting=setting,
-        rounding=rounding,
-        readout_spread=readout_spread(arm, theta_imaging_deg, setting.theta_deg, joint_step_deg, entry_base, target_base),
-    ), problems, label_notes)
+    problems = (
+        unread_angle_problems(theta_imaging_deg)
+        + base_pose_problems(T_world_base, target, arm)
+        + label_problems
+        + entry_target_problems(length)
+    )
+    return flagged(
+        Plan(
+            joint_angles_deg=ik.theta_deg,
+            joint_angles_display=setting.theta_deg,
+            reachable=ik.reachable,
+            reasons=ik.reasons,
+            requested_gyro_centre_base_mm=gyro,
+            requested_needle_direction_base=direction,
+            requested_insertion_depth_mm=float(np.linalg.norm(target_base - gyro)),
+            entry_world_mm=entry,
+            target_world_mm=target,
+            markers_world_mm=dict(zip(MARKER_IDS, markers_world)),
+            T_world_wrist=T_world_wrist,
+            T_world_base=T_world_base,
+            registration_rms_mm=float(rms),
+            marker_reprojection_px=float(marker_px),
+            epipolar_px=epipolar,
+            covariance_mm2={"entry": covariance[0], "target": covariance[1]},
+            flags=flags,
+            picks=picks,
+            ik=ik,
+            setting=setting,
+            rounding=rounding,
+            readout_spread=readout_spread(
+                arm, theta_imaging_deg, setting.theta_deg, joint_step_deg, entry_base, target_base
+            ),
+        ),
+        problems,
+        label_notes,
+    )
 
 
 def flagged(plan: Plan, problems: list[str], notes: list[str] = ()) -> Plan:
@@ -448,7 +513,12 @@ def flagged(plan: Plan, problems: list[str], notes: list[str] = ()) -> Plan:
     extra = tuple(problems) + tuple(notes)
     if not extra:
         return plan
-    return replace(plan, reachable=plan.reachable and not problems, reasons=plan.reasons + extra, flags=plan.flags + tuple(e for e in extra if e not in plan.flags))
+    return replace(
+        plan,
+        reachable=plan.reachable and not problems,
+        reasons=plan.reasons + extra,
+        flags=plan.flags + tuple(e for e in extra if e not in plan.flags),
+    )
 
 
 def readout_range_deg(arm: ArmDescription) -> Array | None:
@@ -460,7 +530,9 @@ def readout_range_deg(arm: ArmDescription) -> Array | None:
         return None
 
 
-def thesis_registration(v1: ViewCalibration, v2: ViewCalibration, m1: Array, m2: Array, markers_world: Array, markers: MarkerSet) -> Array:
+def thesis_registration(
+    v1: ViewCalibration, v2: ViewCalibration, m1: Array, m2: Array, markers_world: Array, markers: MarkerSet
+) -> Array:
     """The thesis's wrist frame (5.2.2): gyro-centre from the marker lines' intersection in each
     (corrected) image, triangulated; axes from l1, l2 and the tilt (derived from the marker file)."""
     gyro_px = []
@@ -471,13 +543,17 @@ def thesis_registration(v1: ViewCalibration, v2: ViewCalibration, m1: Array, m2:
     return thesis_wrist_frame(markers_world, gyro_world, tilt_deg=marker_tilt_deg(markers))
 
 
-def marker_reprojection_rms(v1: ViewCalibration, v2: ViewCalibration, markers_world: Array, m1_raw: Array, m2_raw: Array) -> float:
+def marker_reprojection_rms(
+    v1: ViewCalibration, v2: ViewCalibration, markers_world: Array, m1_raw: Array, m2_raw: Array
+) -> float:
     """RMS distance (px) of registered marker centres (4, 3) from their picks in both views."""
     r = np.concatenate([v1.project_raw(markers_world) - m1_raw, v2.project_raw(markers_world) - m2_raw])
     return float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
 
 
-def quality_flags(marker_reprojection_px: float, epipolar_px: dict[str, float], entry_target_mm: float) -> tuple[str, ...]:
+def quality_flags(
+    marker_reprojection_px: float, epipolar_px: dict[str, float], entry_target_mm: float
+) -> tuple[str, ...]:
     """Warnings a surgeon should see before setting the arm."""
     flags = []
     if marker_reprojection_px > MARKER_REPROJECTION_LIMIT_PX:
@@ -487,7 +563,9 @@ def quality_flags(marker_reprojection_px: float, epipolar_px: dict[str, float], 
         )
     for name, distance in epipolar_px.items():
         if distance > EPIPOLAR_LIMIT_PX:
-            flags.append(f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same point")
+            flags.append(
+                f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same point"
+            )
     return tuple(flags + entry_target_problems(entry_target_mm))
 
 

@@ -38,7 +38,9 @@ def precalibrated_views(case: RecordedCase) -> dict[str, ViewCalibration]:
         PlannerError: the case is not pre-calibrated, or a file does not read.
     """
     if not case.precalibrated:
-        raise PlannerError(f"{case.folder}: the case's views carry calibration images, not calibration files: run `planner3d calibrate`")
+        raise PlannerError(
+            f"{case.folder}: the case's views carry calibration images, not calibration files: run `planner3d calibrate`"
+        )
     out = {}
     for view in case.views:
         image = case.load_image(view.name, "target")

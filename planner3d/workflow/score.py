@@ -74,7 +74,9 @@ def score_selections(
     floor = picks_part = (float("nan"), float("nan"))
     reference = true_selections(case)
     if reference is not None:
-        reference_line = set_needle_line(arm, truth.T_world_base, plan_case(case, calibration, selections=reference).joint_angles_display)
+        reference_line = set_needle_line(
+            arm, truth.T_world_base, plan_case(case, calibration, selections=reference).joint_angles_display
+        )
         floor = tuple(float(miss_distance(reference_line, p)) for p in (target, entry))
         picks_part = tuple(float(line_separation_at(line, reference_line, p)) for p in (target, entry))
     return RehearsalScore(
@@ -102,7 +104,13 @@ def true_selections(case: RecordedCase) -> dict[str, ViewSelection] | None:
     out = {}
     for view in case.views:
         vt = truth.views.get(view.name) if truth is not None else None
-        if vt is None or vt.entry_px is None or vt.target_px is None or vt.marker_centres_px is None or len(vt.marker_centres_px) != len(ids):
+        if (
+            vt is None
+            or vt.entry_px is None
+            or vt.target_px is None
+            or vt.marker_centres_px is None
+            or len(vt.marker_centres_px) != len(ids)
+        ):
             return None
         markers = {m: (float(x), float(y)) for m, (x, y) in zip(ids, vt.marker_centres_px)}
         out[view.name] = ViewSelection(markers, tuple(map(float, vt.entry_px)), tuple(map(float, vt.target_px)))
@@ -130,8 +138,16 @@ def pick_errors_px(case: RecordedCase, selections: Mapping[str, ViewSelection]) 
             continue
         pairs = [(name, getattr(selection, name), getattr(vt, f"{name}_px")) for name in ("entry", "target")]
         if vt.marker_centres_px is not None:
-            pairs += [(m, selection.wrist_markers.get(m), vt.marker_centres_px[i]) for i, m in enumerate(markers.ids) if i < len(vt.marker_centres_px)]
-        errors = {name: float(np.linalg.norm(np.asarray(pick, dtype=np.float64) - true)) for name, pick, true in pairs if pick is not None and true is not None}
+            pairs += [
+                (m, selection.wrist_markers.get(m), vt.marker_centres_px[i])
+                for i, m in enumerate(markers.ids)
+                if i < len(vt.marker_centres_px)
+            ]
+        errors = {
+            name: float(np.linalg.norm(np.asarray(pick, dtype=np.float64) - true))
+            for name, pick, true in pairs
+            if pick is not None and true is not None
+        }
         if errors:
             out[view] = errors
     return out

@@ -21,8 +21,8 @@ views). The plan itself re-estimates the correction with the entry and the targe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -59,8 +59,10 @@ class TargetViews:
 
     def describe(self) -> str:
         """One line for the user."""
-        return (f"corrected for the C-arm's re-positioning seen at the wrist markers "
-                f"(view {self.moved_view}: {self.rotation_deg:.2f}°, {self.translation_mm:.1f} mm)")  # fmt: skip
+        return (
+            f"corrected for the C-arm's re-positioning seen at the wrist markers "
+            f"(view {self.moved_view}: {self.rotation_deg:.2f}°, {self.translation_mm:.1f} mm)"
+        )
 
 
 def target_views(
@@ -100,5 +102,10 @@ def target_views(
     none = np.zeros((0, 2))
     refined = refine_target_views(v1, v2, model, x1, x2, none, none, np.zeros((0, 3)), X, weighting)
     c = refined.correction
-    return TargetViews({n1: v1, n2: corrected_view(v2, c)}, n2, float(np.degrees(np.linalg.norm(c[:3]))), float(np.linalg.norm(c[3:])),
-                       refined.marker_rms_px)  # fmt: skip
+    return TargetViews(
+        {n1: v1, n2: corrected_view(v2, c)},
+        n2,
+        float(np.degrees(np.linalg.norm(c[:3]))),
+        float(np.linalg.norm(c[3:])),
+        refined.marker_rms_px,
+    )

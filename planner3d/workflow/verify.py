@@ -58,7 +58,9 @@ import numpy.typing as npt
 from planner3d.arm.description import N_JOINTS
 from planner3d.detection.wrist_markers import snap_to_candidate
 from planner3d.errors import PlannerError
+from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
 from planner3d.geometry.stereo import triangulate_raw
+from planner3d.geometry.transforms import rigid_fit
 from planner3d.io.case import (
     CASE_FILE,
     FieldProblems,
@@ -71,8 +73,6 @@ from planner3d.io.case import (
 )
 from planner3d.io.images import read_image
 from planner3d.targeting.miss import NeedleLine, miss_distance, needle_line_from_wrist
-from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
-from planner3d.geometry.transforms import rigid_fit
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan, marker_candidates_of, plan_case
 
@@ -109,7 +109,11 @@ class VerifyBlock:
             "selections": {
                 name: {
                     "wrist_markers": {k: list(v) for k, v in s.wrist_markers.items()},
-                    **({"entry": list(s.entry), "target": list(s.target)} if s.entry is not None and s.target is not None else {}),
+                    **(
+                        {"entry": list(s.entry), "target": list(s.target)}
+                        if s.entry is not None and s.target is not None
+                        else {}
+                    ),
                 }
                 for name, s in self.selections.items()
             },
@@ -131,7 +135,9 @@ def parse_verify(case: RecordedCase) -> VerifyBlock | None:
     where = str(case.folder / CASE_FILE) if case.folder is not None else f"case {case.title!r}"
     p = FieldProblems(where)
     if not isinstance(data, dict):
-        raise PlannerError(f"{where}: field 'verify': must be an object with 'views', 'joint_angles_deg' and 'selections', got {data!r}")
+        raise PlannerError(
+            f"{where}: field 'verify': must be an object with 'views', 'joint_angles_deg' and 'selections', got {data!r}"
+        )
     unknown = sorted(set(data) - {"views", "joint_angles_deg", "selections", "ground_truth"})
     if unknown:
         p.add("verify", f"unknown key(s) {', '.join(unknown)}")
@@ -175,7 +181,9 @@ def require_verify(case: RecordedCase) -> VerifyBlock:
     """``parse_verify``, refusing a case without a ``verify`` block."""
     block = parse_verify(case)
     if block is None:
-        raise PlannerError(f"{case.folder / CASE_FILE if case.folder else case.title}: field 'verify': missing (no verify images to check the set arm)")
+        raise PlannerError(
+            f"{case.folder / CASE_FILE if case.folder else case.title}: field 'verify': missing (no verify images to check the set arm)"
+        )
     return block
 
 
@@ -214,13 +222,19 @@ class Verification:
         return {
             "miss_target_mm": self.miss_target_mm,
             "miss_entry_mm": self.miss_entry_mm,
-            "miss_target_repicked_mm": None if math.isnan(self.miss_target_repicked_mm) else self.miss_target_repicked_mm,
+            "miss_target_repicked_mm": None
+            if math.isnan(self.miss_target_repicked_mm)
+            else self.miss_target_repicked_mm,
             "miss_entry_repicked_mm": None if math.isnan(self.miss_entry_repicked_mm) else self.miss_entry_repicked_mm,
             "needle_origin_world_mm": self.line.origin_mm.tolist(),
             "needle_direction_world": self.line.direction.tolist(),
             "registration_rms_mm": self.registration_rms_mm,
-            "second_round_joint_angles_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
-            "second_round_display_deg": None if self.second_round is None else self.second_round.joint_angles_display.tolist(),
+            "second_round_joint_angles_deg": None
+            if self.second_round is None
+            else self.second_round.joint_angles_display.tolist(),
+            "second_round_display_deg": None
+            if self.second_round is None
+            else self.second_round.joint_angles_display.tolist(),
             "correction_deg": None if self.second_round is None else self.correction_deg.tolist(),
             "second_round_advised": advised,
             "second_round_advice": advice,
@@ -233,22 +247,29 @@ class Verification:
 ADVISE_RATIO = 1.5
 
 
-def second_round_advice(verification: "Verification") -> tuple[bool, str]:
+def second_round_advice(verification: Verification) -> tuple[bool, str]:
     """(advised, why) for the second targeting round of a verification (module docstring)."""
     v = verification
     if v.second_round is None:
         return False, "no second round: pick the entry and the target in the verify images to have one"
     if not v.second_round.reachable or v.second_round.flags:
         why = "; ".join(v.second_round.reasons if not v.second_round.reachable else v.second_round.flags)
-        return False, f"the second round's plan is {'not reachable' if not v.second_round.reachable else 'flagged'} ({why}): check it before setting it"
+        return (
+            False,
+            f"the second round's plan is {'not reachable' if not v.second_round.reachable else 'flagged'} ({why}): check it before setting it",
+        )
     predicted = v.miss_target_repicked_mm
     floor = v.second_round.readout_spread.target_median_mm
     if predicted > ADVISE_RATIO * floor:
-        return True, (f"the predicted miss at the target, {predicted:.2f} mm, is well above what the read-out alone leaves a second round "
-                      f"({floor:.2f} mm median): set the second round's angles")  # fmt: skip
-    return False, (f"the predicted miss at the target, {predicted:.2f} mm, is within what the read-out alone would leave a second round "
-                   f"({floor:.2f} mm median, {v.second_round.readout_spread.target_p95_mm:.2f} mm in 95 %): a second round is not "
-                   "expected to do better")  # fmt: skip
+        return True, (
+            f"the predicted miss at the target, {predicted:.2f} mm, is well above what the read-out alone leaves a second round "
+            f"({floor:.2f} mm median): set the second round's angles"
+        )
+    return False, (
+        f"the predicted miss at the target, {predicted:.2f} mm, is within what the read-out alone would leave a second round "
+        f"({floor:.2f} mm median, {v.second_round.readout_spread.target_p95_mm:.2f} mm in 95 %): a second round is not "
+        "expected to do better"
+    )
 
 
 def load_verify_images(case: RecordedCase, block: VerifyBlock) -> dict[str, np.ndarray]:
@@ -292,8 +313,10 @@ def verify_case(
         for marker_id in MARKER_IDS:
             centre = snap_to_candidate(candidates, block.selections[name].wrist_markers[marker_id])
             if centre is None:
-                raise PlannerError(f"{case.folder / block.images[name]}: no wrist-marker blob within reach of the {marker_id} click "
-                                   f"at {list(block.selections[name].wrist_markers[marker_id])} px")  # fmt: skip
+                raise PlannerError(
+                    f"{case.folder / block.images[name]}: no wrist-marker blob within reach of the {marker_id} click "
+                    f"at {list(block.selections[name].wrist_markers[marker_id])} px"
+                )
             px.append(centre)
         refined[name] = np.array(px)
     v1, v2 = (calibration.views[n] for n in names)
@@ -305,15 +328,30 @@ def verify_case(
         # the second round registers the wrist in the verify pair as planning does (its default
         # registration also estimates the pair's re-positioning), with the re-picked points in the same frame
         options = {} if registration is None else {"registration": registration}
-        second = plan_case(case, calibration, selections=block.selections, joint_angles_deg=block.joint_angles_deg,
-                           snap=snap, images=images, **options)  # fmt: skip
+        second = plan_case(
+            case,
+            calibration,
+            selections=block.selections,
+            joint_angles_deg=block.joint_angles_deg,
+            snap=snap,
+            images=images,
+            **options,
+        )
         T_world_wrist = second.T_world_wrist
-        correction = second.joint_angles_display - np.asarray(block.joint_angles_deg)  # reading to reading, whole counts
+        correction = second.joint_angles_display - np.asarray(
+            block.joint_angles_deg
+        )  # reading to reading, whole counts
     line = needle_line_from_wrist(T_world_wrist)
-    miss_entry, miss_target = (float(v) for v in miss_distance(line, np.array([plan.entry_world_mm, plan.target_world_mm])))
+    miss_entry, miss_target = (
+        float(v) for v in miss_distance(line, np.array([plan.entry_world_mm, plan.target_world_mm]))
+    )
     if second is not None:
-        repicked = tuple(float(v) for v in miss_distance(line, np.array([second.entry_world_mm, second.target_world_mm])))
-    return Verification(line, T_world_wrist, float(rms), refined, miss_target, miss_entry, repicked[1], repicked[0], second, correction)
+        repicked = tuple(
+            float(v) for v in miss_distance(line, np.array([second.entry_world_mm, second.target_world_mm]))
+        )
+    return Verification(
+        line, T_world_wrist, float(rms), refined, miss_target, miss_entry, repicked[1], repicked[0], second, correction
+    )
 
 
 def verification_table(verification: Verification, step_deg) -> str:
@@ -321,14 +359,20 @@ def verification_table(verification: Verification, step_deg) -> str:
     v = verification
     lines = ["Verification (arm as set, from the verify images):"]
     if not math.isnan(v.miss_target_repicked_mm):
-        lines.append(f"  predicted miss at the target: {v.miss_target_repicked_mm:.2f} mm, at the entry: "
-                     f"{v.miss_entry_repicked_mm:.2f} mm (entry and target re-picked in the verify images)")  # fmt: skip
-    lines.append(f"  predicted miss at the target: {v.miss_target_mm:.2f} mm, at the entry: {v.miss_entry_mm:.2f} mm "
-                 "(planned points; less exact: the C-arm was re-positioned in between)")  # fmt: skip
+        lines.append(
+            f"  predicted miss at the target: {v.miss_target_repicked_mm:.2f} mm, at the entry: "
+            f"{v.miss_entry_repicked_mm:.2f} mm (entry and target re-picked in the verify images)"
+        )
+    lines.append(
+        f"  predicted miss at the target: {v.miss_target_mm:.2f} mm, at the entry: {v.miss_entry_mm:.2f} mm "
+        "(planned points; less exact: the C-arm was re-positioned in between)"
+    )
     lines.append(f"  wrist registration residual: {v.registration_rms_mm:.2f} mm")
     if v.second_round is not None:
         lines.append("  a second targeting round would set:")
-        for i, (value, delta, step) in enumerate(zip(v.second_round.joint_angles_display, v.correction_deg, step_deg), 1):
+        for i, (value, delta, step) in enumerate(
+            zip(v.second_round.joint_angles_display, v.correction_deg, step_deg), 1
+        ):
             lines.append(f"    theta{i} = {value:8.{2 if step < 0.1 else 1}f} deg   (change {delta:+.2f} deg)")
     advised, why = second_round_advice(v)
     lines.append(f"  {'SECOND ROUND ADVISED' if advised else 'second round not advised'}: {why}")

@@ -9,11 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from planner3d.errors import PlannerError
 from planner3d.arm.readout_mapping import (
     ReadoutMapping,
-    joint_step_deg,
     counts_to_theta,
+    joint_step_deg,
     lcd_calibration,
     load_readout_mapping,
     nearest_on_grid,
@@ -21,6 +20,7 @@ from planner3d.arm.readout_mapping import (
     theta_to_counts,
     within_one_count,
 )
+from planner3d.errors import PlannerError
 
 
 def _write(tmp_path, readout, name="arm.json"):
@@ -80,7 +80,11 @@ def test_theta_to_counts_is_the_nearest_count(theta, bits, data):
 
 
 def test_lcd_calibration_in_centidegrees(tmp_path):
-    mapping = load_readout_mapping(_write(tmp_path, {"adc_bits": 10, "joints": _joints(offsets=(135, 12.345, -3, 180, 0), signs=(1, -1, 1, 1, -1))}))
+    mapping = load_readout_mapping(
+        _write(
+            tmp_path, {"adc_bits": 10, "joints": _joints(offsets=(135, 12.345, -3, 180, 0), signs=(1, -1, 1, 1, -1))}
+        )
+    )
     assert lcd_calibration(mapping) == ((13500, 1234, -300, 18000, 0), (1, -1, 1, 1, -1))
 
 
@@ -93,8 +97,16 @@ def test_lcd_calibration_in_centidegrees(tmp_path):
         ({"adc_bits": 10, "joints": _joints()[:4]}, "'readout.joints' has 4 entries", "list of 5"),
         ({"adc_bits": 10, "joints": "five"}, "'readout.joints' has str entries", "list of 5"),
         ({"adc_bits": 10, "joints": _joints(signs=(1, 1, 0, 1, 1))}, "'readout.joints[2].sign' is 0", "1 or -1"),
-        ({"adc_bits": 10, "joints": _joints(ranges=(270, 0, 270, 360, 360))}, "'readout.joints[1].range_deg' is 0", "0 < range"),
-        ({"adc_bits": 10, "joints": _joints(offsets=(135, 135, "x", 180, 180))}, "'readout.joints[2].offset_deg' is 'x'", "finite number"),
+        (
+            {"adc_bits": 10, "joints": _joints(ranges=(270, 0, 270, 360, 360))},
+            "'readout.joints[1].range_deg' is 0",
+            "0 < range",
+        ),
+        (
+            {"adc_bits": 10, "joints": _joints(offsets=(135, 135, "x", 180, 180))},
+            "'readout.joints[2].offset_deg' is 'x'",
+            "finite number",
+        ),
         ({"adc_bits": 10, "joints": [1, 2, 3, 4, 5]}, "'readout.joints[0]' is not an object", "range_deg"),
     ],
 )
@@ -111,7 +123,11 @@ def test_bad_sections_name_file_and_field(tmp_path, readout, field, expected):
 
 def test_non_finite_offset_and_unreadable_files(tmp_path):
     path = tmp_path / "nan.json"
-    path.write_text('{"readout": {"adc_bits": 10, "joints": [' + ",".join(['{"range_deg": 270, "offset_deg": NaN, "sign": 1}'] * 5) + "]}}")
+    path.write_text(
+        '{"readout": {"adc_bits": 10, "joints": ['
+        + ",".join(['{"range_deg": 270, "offset_deg": NaN, "sign": 1}'] * 5)
+        + "]}}"
+    )
     with pytest.raises(PlannerError, match=r"field 'offset_deg': NaN is not a number JSON allows"):
         load_readout_mapping(path)
     with pytest.raises(PlannerError, match="cannot read the arm description"):

@@ -26,7 +26,9 @@ def test_the_spread_is_the_theatres_miss_with_perfect_vision(bits):
     T_world_base = transform_from(matrix_from_rotvec([0.01, -0.02, 0.6]), [-420.0, 35.0, -60.0])
     aimed = forward_kinematics(arm, np.array([42.0, 18.0, -58.0, 12.0, 27.0]))  # a pose pointing at the target
     entry_world, target_world = transform_points(T_world_base, aimed[:3, 3] - np.outer([40.0, 85.0], aimed[:3, 0]))
-    reading = step * np.round(np.array([40.0, 20.0, -60.0, 10.0, 30.0]) / step) + 0.3 * step  # an LCD grid with its zero offsets
+    reading = (
+        step * np.round(np.array([40.0, 20.0, -60.0, 10.0, 30.0]) / step) + 0.3 * step
+    )  # an LCD grid with its zero offsets
     # what the images show (perfectly): the wrist and the two points, world frame
     T_world_wrist = T_world_base @ forward_kinematics(arm, reading + rng.uniform(-0.5, 0.5, 5) * step)
     # the planner: the base through the readings, the points in that frame, the readings to set
@@ -52,7 +54,9 @@ def test_a_finer_read_out_leaves_proportionally_less():
     arm = load_arm()
     reading = np.array([30.0, 25.0, -55.0, 5.0, 20.0])
     T = forward_kinematics(arm, reading + 1.0)
-    entry, target = T[:3, 3] - np.outer([40.0, 85.0], T[:3, 0])  # on the line the readings set, at their counts' centres
+    entry, target = T[:3, 3] - np.outer(
+        [40.0, 85.0], T[:3, 0]
+    )  # on the line the readings set, at their counts' centres
     coarse = readout_spread(arm, reading, reading + 1.0, np.asarray(joint_step_deg(10)), entry, target)
     fine = readout_spread(arm, reading, reading + 1.0, np.asarray(joint_step_deg(12)), entry, target)
     assert fine.target_median_mm == pytest.approx(coarse.target_median_mm / 4, rel=0.1)

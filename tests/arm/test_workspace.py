@@ -11,7 +11,14 @@ from scipy.optimize import least_squares
 
 from planner3d.arm.description import load_arm
 from planner3d.arm.kinematics import forward_kinematics, gyro_centre
-from planner3d.arm.workspace import DOME_CENTRE_MM, DOME_RADIUS_MM, dome_coverage, dome_grid, reachable, workspace_picture
+from planner3d.arm.workspace import (
+    DOME_CENTRE_MM,
+    DOME_RADIUS_MM,
+    dome_coverage,
+    dome_grid,
+    reachable,
+    workspace_picture,
+)
 from planner3d.bench import workspace as bench_workspace
 
 
@@ -34,8 +41,10 @@ def test_reachability_agrees_with_a_bounded_optimiser(arm):
     starts = [lo + f * (hi - lo) for f in np.random.default_rng(33).uniform(0.05, 0.95, size=(8, 3))]
     checked = 0
     for p, ok in zip(points, reachable(arm, points)):
+
         def residual(t):
             return gyro_centre(forward_kinematics(arm, np.r_[t, 0.0, 0.0])) - p
+
         best = min(np.sqrt(2 * least_squares(residual, s, bounds=(lo, hi)).cost) for s in starts)
         if 1e-4 < best < 1.0:
             continue  # within a millimetre of the boundary: the optimiser's tolerance decides

@@ -8,8 +8,8 @@ import time
 import pytest
 
 from planner3d.cli import main
-from planner3d.viewer.hosts import check_bind_host, http_url
 from planner3d.errors import PlannerError
+from planner3d.viewer.hosts import check_bind_host, http_url
 
 
 @pytest.mark.parametrize("host", ["127.0.0.1", "::1", "localhost", "127.0.0.2"])

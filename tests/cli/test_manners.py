@@ -28,16 +28,21 @@ def _walk(parser: argparse.ArgumentParser, where: str):
 
 
 def test_every_option_and_argument_has_help_text() -> None:
-    missing = [f"{where}: {action.dest}" for where, action in _walk(build_parser(), "planner3d")
-               if not isinstance(action, argparse._SubParsersAction) and not (action.help or "").strip()]  # fmt: skip
+    missing = [
+        f"{where}: {action.dest}"
+        for where, action in _walk(build_parser(), "planner3d")
+        if not isinstance(action, argparse._SubParsersAction) and not (action.help or "").strip()
+    ]
     assert missing == []
     subcommands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     assert all(choice.help for choice in subcommands._choices_actions)
 
 
 def test_top_level_help_loads_no_heavy_library() -> None:
-    code = ("import sys\nfrom planner3d.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-            "print(sorted(m for m in ('numpy', 'scipy', 'trimesh', 'viser', 'cv2') if m in sys.modules))")  # fmt: skip
+    code = (
+        "import sys\nfrom planner3d.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in ('numpy', 'scipy', 'trimesh', 'viser', 'cv2') if m in sys.modules))"
+    )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert run.stdout.splitlines()[-1] == "[]"
     assert "calibrate" in run.stdout and "cases" in run.stdout
@@ -52,7 +57,10 @@ def test_a_bundled_name_and_a_path_both_resolve(tmp_path: Path, monkeypatch) -> 
     assert resolve_case("rep1-run1") == Path("rep1-run1")  # a folder that exists wins over the bundled name
 
 
-@pytest.mark.parametrize(("typed", "suggested"), [("rep1-run", "rep1-run1"), ("porcine-kidny", "porcine-kidney"), ("acuracy-3mm", "accuracy-3mm")])
+@pytest.mark.parametrize(
+    ("typed", "suggested"),
+    [("rep1-run", "rep1-run1"), ("porcine-kidny", "porcine-kidney"), ("acuracy-3mm", "accuracy-3mm")],
+)
 def test_an_unknown_name_suggests_the_nearest(typed: str, suggested: str) -> None:
     with pytest.raises(PlannerError, match="planner3d cases") as caught:
         resolve_case(typed)
@@ -104,7 +112,9 @@ def test_a_planner_error_on_several_lines_is_printed_on_one(monkeypatch, capsys)
 def test_a_closed_output_pipe_ends_quietly(argv: list[str]) -> None:
     if argv[0] == "calibrate":
         assert main(argv) == 0  # fills the tests' calibration cache: the subprocess below reads it, quickly
-    process = subprocess.Popen([sys.executable, "-m", "planner3d", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "planner3d", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     process.stdout.close()  # the reader is gone before the first line: every write fails with EPIPE
     err = process.stderr.read().decode()
     assert process.wait(timeout=120) == EXIT_BROKEN_PIPE
@@ -165,11 +175,13 @@ def test_a_plot_that_cannot_be_written_is_refused_before_calibrating(tmp_path: P
 def test_every_subcommand_module_is_cheap_to_import_and_names_its_summary() -> None:
     from planner3d.cli import SUBCOMMANDS
 
-    code = ("import importlib, sys\n"
-            f"for name in {SUBCOMMANDS!r}:\n"
-            "    module = importlib.import_module('planner3d.cli.' + name)\n"
-            "    assert isinstance(module.HELP, str) and module.HELP, name\n"
-            "print(sorted(m for m in ('numpy', 'scipy', 'trimesh', 'viser', 'cv2', 'yourdfpy', 'serial') if m in sys.modules))")  # fmt: skip
+    code = (
+        "import importlib, sys\n"
+        f"for name in {SUBCOMMANDS!r}:\n"
+        "    module = importlib.import_module('planner3d.cli.' + name)\n"
+        "    assert isinstance(module.HELP, str) and module.HELP, name\n"
+        "print(sorted(m for m in ('numpy', 'scipy', 'trimesh', 'viser', 'cv2', 'yourdfpy', 'serial') if m in sys.modules))"
+    )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "[]"

@@ -8,9 +8,9 @@ import pytest
 from planner3d.detection.correspondence import ORIENTATIONS, match_spheres
 from planner3d.errors import PlannerError
 from planner3d.geometry.camera import project
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.io.marker_files import read_calibration_object
-from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 
 CENTRE = np.array([639.5, 511.5])
 GEOMETRY = CArmGeometry()
@@ -27,9 +27,17 @@ def true_detections(spheres, rng, orbital, lateral, pose_error_deg=5.0, shift_mm
     shift = shift_mm * e[3:6] / np.linalg.norm(e[3:6])
     true = carm_projection(
         GEOMETRY,
-        CArmPose(orbital + pose_error_deg * e[0], lateral + shift_mm * e[1], angulation_deg=pose_error_deg * e[2], shift_mm=tuple(shift), roll_deg=rng.uniform(-2, 2)),
+        CArmPose(
+            orbital + pose_error_deg * e[0],
+            lateral + shift_mm * e[1],
+            angulation_deg=pose_error_deg * e[2],
+            shift_mm=tuple(shift),
+            roll_deg=rng.uniform(-2, 2),
+        ),
     )
-    field = IntensifierDistortion(tuple(CENTRE + rng.uniform(-10, 10, 2)), 500.0, (0.045, 0.006, 0.0), (0.03, 0.01), (0.3, -0.2))
+    field = IntensifierDistortion(
+        tuple(CENTRE + rng.uniform(-10, 10, 2)), 500.0, (0.045, 0.006, 0.0), (0.03, 0.01), (0.3, -0.2)
+    )
     return field.to_raw(project(true, spheres)) + rng.normal(0, 0.1, (len(spheres), 2))
 
 
@@ -71,4 +79,9 @@ def test_an_object_file_that_does_not_match_is_refused(spheres):
 
 def test_too_few_blobs_is_refused(spheres):
     with pytest.raises(PlannerError, match="only 4 sphere blobs"):
-        match_spheres(spheres, np.random.default_rng(9).uniform(0, 1000, (4, 2)), carm_projection(GEOMETRY, CArmPose(0.0, 0.0)), CENTRE)
+        match_spheres(
+            spheres,
+            np.random.default_rng(9).uniform(0, 1000, (4, 2)),
+            carm_projection(GEOMETRY, CArmPose(0.0, 0.0)),
+            CENTRE,
+        )

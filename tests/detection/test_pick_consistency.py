@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner3d.detection.pick_consistency import MISMATCH, clicks_without_marker, pick_image_problems, swapped_target_images
+from planner3d.detection.pick_consistency import (
+    MISMATCH,
+    clicks_without_marker,
+    pick_image_problems,
+    swapped_target_images,
+)
 from planner3d.detection.snap import SnapResult
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import project
@@ -16,7 +21,9 @@ from planner3d.paths import assets_dir
 
 MARKERS = read_wrist_markers(assets_dir() / "hardware" / "wrist_markers.csv")
 VIEWS = {
-    name: ViewCalibration(carm_projection(CArmGeometry(), pose), ThesisRadial((639.5, 511.5)), np.zeros((1, 2)), "nominal")
+    name: ViewCalibration(
+        carm_projection(CArmGeometry(), pose), ThesisRadial((639.5, 511.5)), np.zeros((1, 2)), "nominal"
+    )
     for name, pose in {"0deg": CArmPose(0.0, 0.0), "20deg": CArmPose(20.0, 40.0)}.items()
 }
 
@@ -38,7 +45,9 @@ def clicks_on(points) -> dict:
 
 
 def test_clicks_count_against_the_snap_radius():
-    assert clicks_without_marker({"M1": [0, 0], "M2": [10, 0]}, np.array([[3.0, 4.0]])) == 1  # 5.0 px snaps, 7.6 does not
+    assert (
+        clicks_without_marker({"M1": [0, 0], "M2": [10, 0]}, np.array([[3.0, 4.0]])) == 1
+    )  # 5.0 px snaps, 7.6 does not
     assert clicks_without_marker({"M1": [0, 0]}, np.zeros((0, 2))) == 1
 
 
@@ -52,7 +61,10 @@ def test_picks_of_the_other_view_are_flagged(candidates):
     problems = pick_image_problems(clicks, candidates, {n: snaps("none") for n in VIEWS}, VIEWS, MARKERS)
     assert problems and all(p.endswith(MISMATCH) for p in problems)
     assert "12 of 12 picks found no image feature under them" in problems[0]
-    assert any("view 0deg: its marker picks fit the 20deg image better (4 of 4 on a marker) than its own (0)" in p for p in problems)
+    assert any(
+        "view 0deg: its marker picks fit the 20deg image better (4 of 4 on a marker) than its own (0)" in p
+        for p in problems
+    )
 
 
 def test_swapped_target_images_are_found_from_their_markers_alone(candidates):

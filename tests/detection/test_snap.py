@@ -38,8 +38,10 @@ def _check_report(result: SnapResult, click: np.ndarray) -> None:
 def _summary(name: str, rows: list[tuple[float, float, bool]]) -> str:
     e = np.array(rows, dtype=np.float64)
     rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
-    return (f"{name}: n={len(e)} snapped {int(e[:, 2].sum())} | click RMS {rms(e[:, 0]):.2f} max {e[:, 0].max():.2f}"
-            f" | after snap RMS {rms(e[:, 1]):.2f} max {e[:, 1].max():.2f} px")  # fmt: skip
+    return (
+        f"{name}: n={len(e)} snapped {int(e[:, 2].sum())} | click RMS {rms(e[:, 0]):.2f} max {e[:, 0].max():.2f}"
+        f" | after snap RMS {rms(e[:, 1]):.2f} max {e[:, 1].max():.2f} px"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -188,7 +190,13 @@ def _merging(monkeypatch, centre):
     import planner3d.detection.snap as snap
 
     real = snap.snap_pick
-    monkeypatch.setattr(snap, "snap_pick", lambda image, click, kind="auto", r=48.0: replace(real(image, click, kind, r), point_px=tuple(centre), feature="washer"))
+    monkeypatch.setattr(
+        snap,
+        "snap_pick",
+        lambda image, click, kind="auto", r=48.0: replace(
+            real(image, click, kind, r), point_px=tuple(centre), feature="washer"
+        ),
+    )
 
 
 def test_merged_entry_and_target_are_fitted_jointly(monkeypatch):
@@ -198,7 +206,10 @@ def test_merged_entry_and_target_are_fitted_jointly(monkeypatch):
     _merging(monkeypatch, 0.5 * (first + second))
     entry, target = snap_entry_target(image, first + [0.4, -0.3], second + [-0.3, 0.5])
     assert entry.feature == target.feature == "washer" and entry.reason == target.reason == ""
-    assert np.linalg.norm(np.array(entry.point_px) - first) < 0.1 and np.linalg.norm(np.array(target.point_px) - second) < 0.1
+    assert (
+        np.linalg.norm(np.array(entry.point_px) - first) < 0.1
+        and np.linalg.norm(np.array(target.point_px) - second) < 0.1
+    )
 
 
 def test_merged_entry_and_target_on_one_washer_are_refused_with_a_reason(monkeypatch):
@@ -208,7 +219,9 @@ def test_merged_entry_and_target_on_one_washer_are_refused_with_a_reason(monkeyp
     clicks = (centre + [-1.6, 0.4], centre + [1.5, -0.6])
     entry, target = snap_entry_target(image, *clicks)
     for result, click in zip((entry, target), clicks):
-        assert result.feature == "none" and result.point_px == pytest.approx(tuple(click)) and "one ring" in result.reason
+        assert (
+            result.feature == "none" and result.point_px == pytest.approx(tuple(click)) and "one ring" in result.reason
+        )
 
 
 @pytest.mark.parametrize(("n_rings", "intruder"), [(1, False), (2, False), (2, True)])
@@ -217,10 +230,14 @@ def test_ring_model_jacobian_matches_finite_differences(n_rings, intruder):
 
     ys, xs = np.mgrid[0:40, 0:40].astype(np.float64)
     xs, ys, origin = xs.ravel(), ys.ravel(), np.array([20.0, 20.0])
-    p = [0.8, 0.4, 1.9, 1.1, 0.1, 0.01, -0.02, 0.3, 19.3, 20.7, 8.0, 1.0] + ([22.1, 18.4, 1.02, 0.8] if n_rings == 2 else [])
+    p = [0.8, 0.4, 1.9, 1.1, 0.1, 0.01, -0.02, 0.3, 19.3, 20.7, 8.0, 1.0] + (
+        [22.1, 18.4, 1.02, 0.8] if n_rings == 2 else []
+    )
     p = np.array(p + ([18.0, 23.0, 5.0, 0.5, 1.6, 0.7, -0.3] if intruder else []))
     analytic = ring_model_jacobian(p, xs, ys, n_rings, origin)
     numeric = approx_derivative(lambda q: ring_model(q, xs, ys, n_rings, origin), p, method="3-point")
     np.testing.assert_allclose(analytic, numeric, atol=1e-6 * np.abs(numeric).max())
     moving = np.abs(numeric).max(axis=0) > 0
-    assert moving.all() if n_rings > 1 else moving[np.arange(p.size) != 7].all()  # none untested (one ring: no overlap term)
+    assert (
+        moving.all() if n_rings > 1 else moving[np.arange(p.size) != 7].all()
+    )  # none untested (one ring: no overlap term)

@@ -50,7 +50,15 @@ def test_sphere_detection_precision_recall_and_centre_error(calibration_case):
         assert np.sqrt(np.mean(recall_err**2)) <= 0.15
 
 
-BUNDLED_WITH_CALIBRATION = ("rep1-run1", "rep1-run2", "rep1-run3", "rep2-pos1", "accuracy-7mm", "phantom2-calyx1", "porcine-kidney")
+BUNDLED_WITH_CALIBRATION = (
+    "rep1-run1",
+    "rep1-run2",
+    "rep1-run3",
+    "rep2-pos1",
+    "accuracy-7mm",
+    "phantom2-calyx1",
+    "porcine-kidney",
+)
 
 
 @pytest.mark.parametrize("name", BUNDLED_WITH_CALIBRATION)

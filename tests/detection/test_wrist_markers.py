@@ -16,8 +16,11 @@ from planner3d.workflow.calibrate import expected_radius_px
 from planner3d.workflow.plan import feature_snap, label_markers_of, marker_candidates_of, refine_picks
 
 #: the bundled cases with the arm in view (the real pre-calibrated frames have no arm)
-BUNDLED = sorted(p.name for p in (assets_dir() / "cases").iterdir()
-                 if (p / "case.json").is_file() and not p.name.endswith("-trainee") and load_case(p).has_arm)  # fmt: skip
+BUNDLED = sorted(
+    p.name
+    for p in (assets_dir() / "cases").iterdir()
+    if (p / "case.json").is_file() and not p.name.endswith("-trainee") and load_case(p).has_arm
+)
 #: the detector misses a marker lying on a washer's ring in one view of these (the reason for recovery)
 MISSED_BY_THE_DETECTOR = ("accuracy-7mm", "phantom2-calyx1", "rep1-run1", "rep2-pos2")
 #: A labelled marker centre lies this close to its true silhouette centroid, px.
@@ -35,7 +38,12 @@ def candidates_of():
             case = load_case(assets_dir() / "cases" / name)
             markers = case.load_wrist_markers()
             images = {v.name: case.load_image(v.name, "target") for v in case.views}
-            found[name] = (case, markers, images, {n: marker_candidates_of(case, image, markers) for n, image in images.items()})
+            found[name] = (
+                case,
+                markers,
+                images,
+                {n: marker_candidates_of(case, image, markers) for n, image in images.items()},
+            )
         return found[name]
 
     return get
@@ -49,7 +57,12 @@ def labelled(bundled_calibration, candidates_of):
     def get(name):
         if name not in made:
             case, markers, images, candidates = candidates_of(name)
-            made[name] = (case, markers, candidates, label_markers_of(case, bundled_calibration(case).views, images, candidates, markers))
+            made[name] = (
+                case,
+                markers,
+                candidates,
+                label_markers_of(case, bundled_calibration(case).views, images, candidates, markers),
+            )
         return made[name]
 
     return get
@@ -71,7 +84,9 @@ def test_auto_label_agrees_with_the_true_marker_centres(name, labelled):
                 nearest = int(np.argmin(np.linalg.norm(candidates[view] - truth[i], axis=1)))
                 assert found[marker_id] == nearest, (view, marker_id)
                 np.testing.assert_array_equal(px, candidates[view][nearest])
-                assert np.linalg.norm(px - truth[i]) < max(1.0, np.linalg.norm(candidates[view][nearest] - truth[i]) + 1e-9)
+                assert np.linalg.norm(px - truth[i]) < max(
+                    1.0, np.linalg.norm(candidates[view][nearest] - truth[i]) + 1e-9
+                )
     assert labelling.rms_mm < 1.0
     recovered = [m for v in labelling.found for m in labelling.recovered(v)]
     assert bool(recovered) == (name in MISSED_BY_THE_DETECTOR)
@@ -99,7 +114,9 @@ def test_marker_centres_over_the_bundled_library_rms(candidates_of):
         case, markers, images, candidates = candidates_of(name)
         radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
         for view in case.views:
-            picks = refine_picks(images[view.name], case.selections[view.name], markers, candidates[view.name], False, radius)
+            picks = refine_picks(
+                images[view.name], case.selections[view.name], markers, candidates[view.name], False, radius
+            )
             truth = case.ground_truth.views[view.name].marker_blob_centres_px
             errors += [float(np.linalg.norm(picks.wrist_markers[m] - truth[i])) for i, m in enumerate(markers.ids)]
             assert all(picks.snaps[m].feature == "marker" for m in markers.ids), (name, view.name)

@@ -94,7 +94,10 @@ def mapping_10bit_defaults(tmp_path):
 
 
 def _mapping_file(tmp_path, bits):
-    joints = [{"range_deg": r, "offset_deg": o / 100, "sign": s} for r, o, s in zip(RANGE_DEG, DEFAULT_OFFSET_CDEG, DEFAULT_SIGN)]
+    joints = [
+        {"range_deg": r, "offset_deg": o / 100, "sign": s}
+        for r, o, s in zip(RANGE_DEG, DEFAULT_OFFSET_CDEG, DEFAULT_SIGN)
+    ]
     path = tmp_path / f"arm_{bits}.json"
     path.write_text(json.dumps({"readout": {"adc_bits": bits, "joints": joints}}))
     return load_readout_mapping(path)

@@ -22,7 +22,9 @@ def intensifier_truth(corrected: np.ndarray) -> np.ndarray:
     screen = 1300.0
     r_raw = screen * np.tan(r / screen)
     phi = 0.035 * (r[:, 0] / 500.0) ** 3
-    rotated = np.stack([np.cos(phi) * d[:, 0] - np.sin(phi) * d[:, 1], np.sin(phi) * d[:, 0] + np.cos(phi) * d[:, 1]], axis=1)
+    rotated = np.stack(
+        [np.cos(phi) * d[:, 0] - np.sin(phi) * d[:, 1], np.sin(phi) * d[:, 0] + np.cos(phi) * d[:, 1]], axis=1
+    )
     return c + rotated * np.divide(r_raw, r, out=np.ones_like(r), where=r > 0)
 
 
@@ -87,7 +89,9 @@ def test_robust_loss_resists_a_misdetected_sphere(carm_views, object_points):
     raw[7] += [6.0, -4.0]  # one centre pulled off by a neighbouring blob
     robust = calibrate_view(object_points, raw, CENTRE, loss="soft_l1", loss_scale_px=0.5)
     plain = calibrate_view(object_points, raw, CENTRE, loss="linear")
-    assert held_out_rms(robust, P, intensifier_truth, object_points) < held_out_rms(plain, P, intensifier_truth, object_points)
+    assert held_out_rms(robust, P, intensifier_truth, object_points) < held_out_rms(
+        plain, P, intensifier_truth, object_points
+    )
     assert np.linalg.norm(robust.residuals_px[7]) > 4.0  # the outlier stays visible in the residuals
 
 

@@ -7,13 +7,25 @@ import numpy as np
 import pytest
 
 from planner3d.errors import DegenerateConfigurationError, PlannerError
-from planner3d.geometry.camera import decompose_projection, dlt_camera, normalising_transform, project, projection_from_krc
+from planner3d.geometry.camera import (
+    decompose_projection,
+    dlt_camera,
+    normalising_transform,
+    project,
+    projection_from_krc,
+)
 
 
 def random_camera(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A well-conditioned random finite camera looking at the origin from 500-1500 mm."""
     f = rng.uniform(800, 4000)
-    K = np.array([[f, rng.uniform(-5, 5), rng.uniform(400, 900)], [0, f * rng.uniform(0.9, 1.1), rng.uniform(300, 700)], [0, 0, 1]])
+    K = np.array(
+        [
+            [f, rng.uniform(-5, 5), rng.uniform(400, 900)],
+            [0, f * rng.uniform(0.9, 1.1), rng.uniform(300, 700)],
+            [0, 0, 1],
+        ]
+    )
     R, _ = cv2.Rodrigues(rng.normal(size=3) * 0.8)
     C = -R.T @ np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(500, 1500)])
     return K, R, C

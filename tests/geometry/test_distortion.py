@@ -19,10 +19,15 @@ CENTRE = (639.5, 511.5)
 FIELD_RADIUS_PX = 500.0
 # about 24 px of pincushion at the field edge, as the thesis measured (Section 6.1.3)
 THESIS_MODEL = ThesisRadial(CENTRE, k1_per_px=-3.0e-5, k2_per_px2=-1.1e-7)
-INTENSIFIER_MODEL = IntensifierDistortion((646.0, 503.0), FIELD_RADIUS_PX, (0.045, 0.006, 0.002), (0.02, 0.015), (0.6, -0.4))
+INTENSIFIER_MODEL = IntensifierDistortion(
+    (646.0, 503.0), FIELD_RADIUS_PX, (0.045, 0.006, 0.002), (0.02, 0.015), (0.6, -0.4)
+)
 
 points_in_field = st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 2 * np.pi)).map(
-    lambda p: (CENTRE[0] + FIELD_RADIUS_PX * np.sqrt(p[0]) * np.cos(p[1]), CENTRE[1] + FIELD_RADIUS_PX * np.sqrt(p[0]) * np.sin(p[1]))
+    lambda p: (
+        CENTRE[0] + FIELD_RADIUS_PX * np.sqrt(p[0]) * np.cos(p[1]),
+        CENTRE[1] + FIELD_RADIUS_PX * np.sqrt(p[0]) * np.sin(p[1]),
+    )
 )
 
 

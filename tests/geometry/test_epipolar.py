@@ -101,5 +101,7 @@ def test_snap_moves_a_click_onto_the_curve(carm_views):
     snapped, distance = snap_to_epipolar_line(view1, view2, pick, truth + [3.0, -4.0])
     line = epipolar_lines(fundamental_from_projections(P1, P2), view1.distortion.to_corrected(pick[None]))
     assert abs(point_line_distance(line, view2.distortion.to_corrected(snapped[None]))[0]) < 1e-8
-    assert distance == pytest.approx(abs(point_line_distance(line, view2.distortion.to_corrected((truth + [3.0, -4.0])[None]))[0]))
+    assert distance == pytest.approx(
+        abs(point_line_distance(line, view2.distortion.to_corrected((truth + [3.0, -4.0])[None]))[0])
+    )
     assert np.linalg.norm(snapped - truth) < 5.0

@@ -8,7 +8,13 @@ import numpy as np
 from scipy.interpolate import RBFInterpolator
 
 from planner3d.geometry.distortion import IntensifierDistortion, model_from_dict
-from planner3d.geometry.local_distortion import LocalResidualSpline, fit_local_residual, loo_residuals, smoothing_spline, _basis
+from planner3d.geometry.local_distortion import (
+    LocalResidualSpline,
+    _basis,
+    fit_local_residual,
+    loo_residuals,
+    smoothing_spline,
+)
 
 RNG = np.random.default_rng(12)
 BASE = IntensifierDistortion((641.0, 509.0), 500.0, (0.04, 0.004, 0.0), (0.004, 0.001), (0.3, -0.2))
@@ -37,7 +43,9 @@ def test_spline_and_hat_matrix_match_scipy_and_brute_force_leave_one_out() -> No
         loo = loo_residuals(y, H)
         for i in (0, 7, 29):
             keep = np.arange(30) != i
-            held = RBFInterpolator(u[keep], y[keep], kernel="thin_plate_spline", smoothing=smoothing, degree=1)(u[i : i + 1])[0]
+            held = RBFInterpolator(u[keep], y[keep], kernel="thin_plate_spline", smoothing=smoothing, degree=1)(
+                u[i : i + 1]
+            )[0]
             np.testing.assert_allclose(loo[i], y[i] - held, atol=1e-8)
 
 

@@ -27,7 +27,9 @@ def test_a_converged_least_squares_result_passes_and_is_returned():
 def test_out_of_evaluations_is_an_error_naming_the_fit_and_the_status():
     fit = scipy.optimize.least_squares(_rosenbrock, [-1.2, 1.0], max_nfev=1)
     assert fit.status == 0 and not converged(fit)
-    with pytest.raises(ConvergenceError, match=r"the test fit did not converge \(status 0: The maximum number of function evaluations"):
+    with pytest.raises(
+        ConvergenceError, match=r"the test fit did not converge \(status 0: The maximum number of function evaluations"
+    ):
         require_converged(fit, "the test fit")
 
 

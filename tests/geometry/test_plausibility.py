@@ -9,7 +9,13 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import dlt_camera, project
 from planner3d.geometry.carm import CArmGeometry, CArmPose, beam_direction, carm_projection
 from planner3d.geometry.distortion import ThesisRadial
-from planner3d.geometry.plausibility import coverage_reasons, fold_of, held_out_errors_mm, nominal_geometry_reasons, object_levels
+from planner3d.geometry.plausibility import (
+    coverage_reasons,
+    fold_of,
+    held_out_errors_mm,
+    nominal_geometry_reasons,
+    object_levels,
+)
 from planner3d.io.marker_files import read_calibration_object
 from planner3d.paths import assets_dir
 
@@ -61,19 +67,30 @@ def test_the_nominal_c_arm_passes():
 
 def test_a_camera_of_another_sid_is_refused():
     other = CArmGeometry(sid_mm=1400.0)
-    views = {"0deg": view(carm_projection(other, POSES["0deg"])), "20deg": view(carm_projection(GEOMETRY, POSES["20deg"]))}
+    views = {
+        "0deg": view(carm_projection(other, POSES["0deg"])),
+        "20deg": view(carm_projection(GEOMETRY, POSES["20deg"])),
+    }
     reasons = nominal_geometry_reasons(views, BEAMS, GEOMETRY.sid_mm, GEOMETRY.pixel_mm)
-    assert reasons == ["view 0deg: the calibrated source-to-image distance is 1400 mm, the C-arm's is 1000 mm (more than 15% off): the fit is not this C-arm's camera"]
+    assert reasons == [
+        "view 0deg: the calibrated source-to-image distance is 1400 mm, the C-arm's is 1000 mm (more than 15% off): the fit is not this C-arm's camera"
+    ]
 
 
 def test_views_taken_at_each_others_pose_are_named_swapped():
-    views = {"0deg": view(carm_projection(GEOMETRY, POSES["20deg"])), "20deg": view(carm_projection(GEOMETRY, POSES["0deg"]))}
+    views = {
+        "0deg": view(carm_projection(GEOMETRY, POSES["20deg"])),
+        "20deg": view(carm_projection(GEOMETRY, POSES["0deg"])),
+    }
     reasons = nominal_geometry_reasons(views, BEAMS, GEOMETRY.sid_mm, GEOMETRY.pixel_mm)
     assert sum("look swapped" in r for r in reasons) == 2
 
 
 def test_views_too_far_apart_are_refused():
-    views = {"0deg": view(carm_projection(GEOMETRY, POSES["0deg"])), "20deg": view(carm_projection(GEOMETRY, CArmPose(35.0, 40.0)))}
+    views = {
+        "0deg": view(carm_projection(GEOMETRY, POSES["0deg"])),
+        "20deg": view(carm_projection(GEOMETRY, CArmPose(35.0, 40.0))),
+    }
     reasons = nominal_geometry_reasons(views, BEAMS, GEOMETRY.sid_mm, GEOMETRY.pixel_mm)
     assert any("35.0 deg apart, their orbital hints 20.0 deg" in r for r in reasons)
 
@@ -90,7 +107,10 @@ def test_the_held_out_error_exposes_what_the_fit_hides(sigma_px):
     without noise); the oracle is the true P of the C-arm's nominal pose."""
     rng = np.random.default_rng(1)
     X = OBJECT.centres_mm
-    x = {name: project(carm_projection(GEOMETRY, pose), X) + rng.normal(0, sigma_px, (len(X), 2)) for name, pose in POSES.items()}
+    x = {
+        name: project(carm_projection(GEOMETRY, pose), X) + rng.normal(0, sigma_px, (len(X), 2))
+        for name, pose in POSES.items()
+    }
     refit = lambda name, out: view(dlt_camera(X[~out], x[name][~out]))
     held = held_out_errors_mm(X, x, refit, folds=5)
     fitted = held_out_errors_mm(X, x, lambda name, out: view(dlt_camera(X, x[name])), folds=5)

@@ -14,7 +14,10 @@ CENTRE = (639.5, 511.5)
 
 
 def exact_views(carm_views):
-    return {name: ViewCalibration(P, ThesisRadial(CENTRE), np.zeros((0, 2)), "test") for name, P in zip(("0deg", "20deg"), carm_views)}
+    return {
+        name: ViewCalibration(P, ThesisRadial(CENTRE), np.zeros((0, 2)), "test")
+        for name, P in zip(("0deg", "20deg"), carm_views)
+    }
 
 
 def test_exact_data_has_no_error_and_is_accepted(carm_views, object_points):
@@ -47,7 +50,9 @@ def test_noise_gives_stats_as_numpy_computes_them(carm_views, object_points):
     report = quality_report(object_points, detections, views)
     errors = np.linalg.norm(project(views["20deg"].P, object_points) - detections["20deg"], axis=1)
     stats = report.backprojection_px["20deg"]
-    assert (stats.min, stats.mean, stats.max, stats.std) == pytest.approx((errors.min(), errors.mean(), errors.max(), errors.std()))
+    assert (stats.min, stats.mean, stats.max, stats.std) == pytest.approx(
+        (errors.min(), errors.mean(), errors.max(), errors.std())
+    )
     assert report.triangulation_px["combined"].mean < report.backprojection_px["20deg"].mean
 
 
@@ -59,8 +64,13 @@ def test_acceptance_rule_spells_out_every_reason(carm_views, object_points):
     report = quality_report(object_points, detections, views, strict)
     assert not report.accepted
     text = "\n".join(report.reasons)
-    for expected in ("ground-truth error std", "back-projection error std of view 0deg", "back-projection error std of view 20deg",
-                     "triangulation error std of view 0deg", "triangulation error std of both views combined"):
+    for expected in (
+        "ground-truth error std",
+        "back-projection error std of view 0deg",
+        "back-projection error std of view 20deg",
+        "triangulation error std of view 0deg",
+        "triangulation error std of both views combined",
+    ):
         assert expected in text
     assert len(report.reasons) == 6
     lenient = quality_report(object_points, detections, views)

@@ -39,7 +39,9 @@ def _random_transforms(seed: int, n: int = 20):
 
 def test_transform_from_invert_and_apply_match_pytransform3d():
     for T, rng in _random_transforms(1):
-        np.testing.assert_allclose(transform_from(T[:3, :3], T[:3, 3]), pt.transform_from(T[:3, :3], T[:3, 3]), atol=1e-12)
+        np.testing.assert_allclose(
+            transform_from(T[:3, :3], T[:3, 3]), pt.transform_from(T[:3, :3], T[:3, 3]), atol=1e-12
+        )
         np.testing.assert_allclose(invert_rigid(T), pt.invert_transform(T), atol=1e-12)
         P = rng.uniform(-200, 200, size=(7, 3))
         expected = pt.transform(T, pt.vectors_to_points(P))[:, :3]
@@ -90,11 +92,17 @@ def test_euler_sequences_used_here_match_pytransform3d():
         # URDF rpy: extrinsic x, y, z (R = Rz(yaw) Ry(pitch) Rx(roll))
         R = matrix_from_euler("xyz", rpy)
         np.testing.assert_allclose(R, pr.matrix_from_euler(rpy, 0, 1, 2, extrinsic=True), atol=1e-12)
-        np.testing.assert_allclose(R, rotation_z(np.degrees(rpy[2])) @ rotation_y(np.degrees(rpy[1])) @ rotation_x(np.degrees(rpy[0])), atol=1e-12)
+        np.testing.assert_allclose(
+            R,
+            rotation_z(np.degrees(rpy[2])) @ rotation_y(np.degrees(rpy[1])) @ rotation_x(np.degrees(rpy[0])),
+            atol=1e-12,
+        )
         np.testing.assert_allclose(euler_from_matrix(R, "xyz"), rpy, atol=1e-9)
         # the calibration object's tilt: extrinsic x then y, degrees
         tilt = np.degrees(rpy[:2])
-        np.testing.assert_allclose(matrix_from_euler("xy", tilt, degrees=True), rotation_y(tilt[1]) @ rotation_x(tilt[0]), atol=1e-12)
+        np.testing.assert_allclose(
+            matrix_from_euler("xy", tilt, degrees=True), rotation_y(tilt[1]) @ rotation_x(tilt[0]), atol=1e-12
+        )
 
 
 def test_quaternion_is_in_viser_order_wxyz_with_w_non_negative():
@@ -124,7 +132,9 @@ def test_invert_rigid_works_on_stacks_as_on_one():
     rng = np.random.default_rng(3)
     from planner3d.geometry.transforms import invert_rigid, matrix_from_rotvec, transform_from
 
-    stack = np.array([transform_from(matrix_from_rotvec(rng.normal(size=3)), rng.normal(size=3) * 100) for _ in range(6)]).reshape(2, 3, 4, 4)
+    stack = np.array(
+        [transform_from(matrix_from_rotvec(rng.normal(size=3)), rng.normal(size=3) * 100) for _ in range(6)]
+    ).reshape(2, 3, 4, 4)
     inverse = invert_rigid(stack)
     assert inverse.shape == (2, 3, 4, 4)
     np.testing.assert_allclose(inverse, np.linalg.inv(stack), atol=1e-12)

@@ -85,10 +85,14 @@ def test_covariance_matches_monte_carlo(carm_views):
     rng = np.random.default_rng(14)
     X = np.array([[10.0, -20.0, -60.0]])
     sigma = 0.5
-    samples = np.array([
-        triangulate_optimal(P1, P2, project(P1, X) + rng.normal(0, sigma, (1, 2)), project(P2, X) + rng.normal(0, sigma, (1, 2)))[0]
-        for _ in range(3000)
-    ])
+    samples = np.array(
+        [
+            triangulate_optimal(
+                P1, P2, project(P1, X) + rng.normal(0, sigma, (1, 2)), project(P2, X) + rng.normal(0, sigma, (1, 2))
+            )[0]
+            for _ in range(3000)
+        ]
+    )
     predicted = triangulation_covariance(P1, P2, X, sigma)[0]
     empirical = np.cov(samples.T)
     np.testing.assert_allclose(np.sqrt(np.diag(empirical)), np.sqrt(np.diag(predicted)), rtol=0.08)

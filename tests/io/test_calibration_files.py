@@ -104,7 +104,10 @@ def test_dlt11_needs_L12_normalisable_camera() -> None:
         (lambda lines: lines[:6] + lines[7:], r"line 7: expected camera-matrix row 3"),
         (lambda lines: ["image size", "1760"] + lines[2:], r"line 2: expected the image size"),
         (lambda lines: lines[:4] + ["6167.3,0,x"] + lines[5:], r"line 5: expected camera-matrix row 1"),
-        (lambda lines: [l.replace("rotation", "rotations") for l in lines], r"line 9: expected the section title 'rotation'"),
+        (
+            lambda lines: [line.replace("rotation", "rotations") for line in lines],
+            r"line 9: expected the section title 'rotation'",
+        ),
         (lambda lines: lines[:9] + ["1,0,0", "0,1,0", "0,0,-1"] + lines[12:], r"rotation: expected a rotation matrix"),
         (lambda lines: lines + ["", "undistortion", "0.1", "0", "0", "0", "0", "0", "0", "0"], r"undistortion"),
         (lambda lines: lines[:-1], r"line 17: expected translation component z"),

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner3d.arm.readout_mapping import joint_step_deg
 from planner3d.errors import PlannerError
 from planner3d.io.case import (
     DEFAULT_JOINT_STEP_DEG,
@@ -24,7 +25,6 @@ from planner3d.io.case import (
     trainee_copy,
     write_case,
 )
-from planner3d.arm.readout_mapping import joint_step_deg
 
 W, H = 64, 48
 
@@ -47,8 +47,13 @@ def _case(**changes) -> RecordedCase:
         np.array([1.5, 2.5, -60.0]),
         joint_angles_deg=np.array([1.0, 2.0, 3.0, 4.0, 5.0]),
         T_world_base=np.eye(4),
-        views={"0deg": ViewTruth(target_P=np.arange(12.0).reshape(3, 4), entry_px=np.array([30.1, 19.9]),
-                                 target_distortion={"model": "x", "k": 1.0})},  # fmt: skip
+        views={
+            "0deg": ViewTruth(
+                target_P=np.arange(12.0).reshape(3, 4),
+                entry_px=np.array([30.1, 19.9]),
+                target_distortion={"model": "x", "k": 1.0},
+            )
+        },
         scene={"kind": "phantom1", "washer_inner_diameter_mm": 8.0},
     )
     case = RecordedCase(
@@ -171,18 +176,30 @@ MALFORMED = {
     "four angles": (_set("joint_angles_deg", [1, 2, 3, 4]), "'joint_angles_deg': must be a list of 5 numbers"),
     "missing angles": (_set("joint_angles_deg", _DELETE), "'joint_angles_deg': missing"),
     "non-numeric angle": (_set("joint_angles_deg", [1, 2, "x", 4, 5]), "'joint_angles_deg': must hold 5 finite"),
-    "unknown marker": (_set("selections.0deg.wrist_markers.M9", [1, 2]), "'selections.0deg.wrist_markers.M9': names no marker"),
+    "unknown marker": (
+        _set("selections.0deg.wrist_markers.M9", [1, 2]),
+        "'selections.0deg.wrist_markers.M9': names no marker",
+    ),
     "unknown view in selections": (_set("selections.45deg", {}), "'selections.45deg': names no view"),
-    "pick outside image": (_set("selections.0deg.entry", [100, 10]), "'selections.0deg.entry': pixel (100.0, 10.0) lies outside"),
+    "pick outside image": (
+        _set("selections.0deg.entry", [100, 10]),
+        "'selections.0deg.entry': pixel (100.0, 10.0) lies outside",
+    ),
     "path leaves folder": (_set("views.0.target_image", "../elsewhere.png"), "leaves the case folder"),
     "absolute path": (_set("calibration_object", "/etc/passwd"), "leaves the case folder"),
     "missing image file": (_set("views.1.calibration_image", "nothere.png"), "'views[1].calibration_image': file"),
     "negative sid": (_set("carm.sid_mm", -1), "'carm.sid_mm': must be a number > 0"),
     "one view": (lambda d: d["views"].pop(), "'views': must be a list of at least 2 views"),
-    "bad ground truth": (_set("ground_truth.target_world_mm", [1, 2]), "'ground_truth.target_world_mm': must be a 3 array"),
+    "bad ground truth": (
+        _set("ground_truth.target_world_mm", [1, 2]),
+        "'ground_truth.target_world_mm': must be a 3 array",
+    ),
     "bad P": (_set("ground_truth.views.0deg.target_P", [[1, 2]]), "target_P': must be a 3 x 4 array"),
     "missing gyro offset": (_set("gyro_offset_mm", _DELETE), "'gyro_offset_mm': missing"),
-    "negative gyro offset range": (_set("gyro_offset_range_mm", -1), "'gyro_offset_range_mm': must be a number from 0 to"),
+    "negative gyro offset range": (
+        _set("gyro_offset_range_mm", -1),
+        "'gyro_offset_range_mm': must be a number from 0 to",
+    ),
     "huge gyro offset range": (_set("gyro_offset_range_mm", 1e6), "'gyro_offset_range_mm': must be a number from 0 to"),
     "calibration_from not a sibling": (_set("calibration_from", "../x"), "'calibration_from': must name a sibling"),
 }
@@ -232,8 +249,13 @@ def test_field_and_file_problems_are_reported_together(good_case: Path, tmp_path
     with pytest.raises(CaseError) as info:
         load_case(bad)
     problems = " | ".join(info.value.problems)
-    for reason in ("'joint_angles_deg': must be a list of 5", "'carm.pixel_mm': must be a number > 0",
-                   "leaves the case folder", "'views[0].target_image': file", "wrist_markers.M7': names no marker"):  # fmt: skip
+    for reason in (
+        "'joint_angles_deg': must be a list of 5",
+        "'carm.pixel_mm': must be a number > 0",
+        "leaves the case folder",
+        "'views[0].target_image': file",
+        "wrist_markers.M7': names no marker",
+    ):
         assert reason in problems, problems
     assert len(info.value.problems) == 5
 

@@ -18,7 +18,9 @@ def test_parse_selection_reads_markers_entry_and_target():
 def test_parse_selection_with_required_markers_and_pairing_reports_every_problem():
     p = FieldProblems("case.json")
     picks = {"M1": [1.0, 2.0], "M2": [1.0], "M7": [0.0, 0.0]}
-    sel = parse_selection({"wrist_markers": picks, "entry": [1, 2]}, "verify.selections.0deg", p, MARKER_IDS, paired=True)
+    sel = parse_selection(
+        {"wrist_markers": picks, "entry": [1, 2]}, "verify.selections.0deg", p, MARKER_IDS, paired=True
+    )
     assert sel.wrist_markers == {"M1": (1.0, 2.0)}
     text = "\n".join(p.items)
     assert "case.json: field 'verify.selections.0deg.wrist_markers': missing M3, M4" in text
@@ -59,7 +61,6 @@ def test_parse_joint_angles():
     assert len(p.items) == 2
 
 
-
 def test_parse_per_view_keeps_the_views_and_reports_unknown_and_missing_ones():
     p = FieldProblems("case.json")
     out = parse_per_view({"0deg": 1, "side": 2}, "verify.views", ["0deg", "20deg"], p, required="verify image")
@@ -68,5 +69,9 @@ def test_parse_per_view_keeps_the_views_and_reports_unknown_and_missing_ones():
         "field 'verify.views': no verify image for view '20deg' (views: 0deg, 20deg)",
         "field 'verify.views.side': names no view of the case (views: 0deg, 20deg)",
     ]
-    assert parse_per_view({"0deg": 1}, "selections", ["0deg", "20deg"], FieldProblems("c")) == {"0deg": 1}  # may leave views out
-    assert parse_per_view([1], "selections", ["0deg"], p) is None and "must be an object keyed by view name" in p.items[-1]
+    assert parse_per_view({"0deg": 1}, "selections", ["0deg", "20deg"], FieldProblems("c")) == {
+        "0deg": 1
+    }  # may leave views out
+    assert (
+        parse_per_view([1], "selections", ["0deg"], p) is None and "must be an object keyed by view name" in p.items[-1]
+    )

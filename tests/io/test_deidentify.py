@@ -80,7 +80,9 @@ def identified_cases(tmp_path_factory) -> Path:
             for key in ("calibration_image", "target_image"):
                 if key in view:
                     dcm = Path(view[key]).with_suffix(".dcm").name
-                    _write_identified_dicom(folder / dcm, read_image(source / view[key]), 4 * len(name) + 2 * i + len(key))
+                    _write_identified_dicom(
+                        folder / dcm, read_image(source / view[key]), 4 * len(name) + 2 * i + len(key)
+                    )
                     view[key] = dcm
         for csv in ("calibration_object.csv", "wrist_markers.csv"):
             shutil.copy(source / csv, folder / csv)
@@ -104,7 +106,10 @@ def _assert_clean(folder: Path) -> int:
             ds = pydicom.dcmread(path)
             assert "PatientSex" not in ds and "PatientName" not in ds and not any(e.tag.is_private for e in ds)
             assert ds.PatientIdentityRemoved == "YES"
-            assert float(ds.DistanceSourceToDetector) == 1000.0 and [float(v) for v in ds.ImagerPixelSpacing] == [0.305, 0.305]
+            assert float(ds.DistanceSourceToDetector) == 1000.0 and [float(v) for v in ds.ImagerPixelSpacing] == [
+                0.305,
+                0.305,
+            ]
     return dicoms
 
 
@@ -140,7 +145,9 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
 def test_raster_metadata_is_dropped_pixels_kept(tmp_path: Path) -> None:
     image = (np.arange(64 * 48) % 251).astype(np.uint8).reshape(48, 64)
     png = cv2.imencode(".png", image)[1].tobytes()
-    text = _png_chunk(b"tEXt", b"Patient\x00Doe^Jane^Marie") + _png_chunk(b"iTXt", b"Institution\x00\x00\x00\x00\x00Tygerberg Hospital")
+    text = _png_chunk(b"tEXt", b"Patient\x00Doe^Jane^Marie") + _png_chunk(
+        b"iTXt", b"Institution\x00\x00\x00\x00\x00Tygerberg Hospital"
+    )
     (tmp_path / "a.png").write_bytes(png[:33] + text + png[33:])  # after IHDR
     jpeg = cv2.imencode(".jpg", image)[1].tobytes()
     (tmp_path / "a.jpg").write_bytes(jpeg[:2] + b"\xff\xfe\x00\x10Doe^Jane^Marie" + jpeg[2:])  # a COM segment

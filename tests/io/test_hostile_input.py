@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from planner3d.errors import PlannerError
 from planner3d.io.case import CaseError, load_case
 from planner3d.io.json_output import dumps_strict
 from planner3d.safe_files import read_bytes
-from planner3d.errors import PlannerError
 from planner3d.simulate.library import library_dir
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,7 +35,9 @@ def _edit(folder: Path, text_of) -> None:
 def _run(*args: str) -> subprocess.CompletedProcess:
     """``planner3d ARGS`` in a subprocess, with a timeout: a hang fails the test instead of blocking it."""
     env = {**os.environ, "PYTHONPATH": str(REPO), "OPENBLAS_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "-m", "planner3d", *args], capture_output=True, text=True, timeout=120, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "planner3d", *args], capture_output=True, text=True, timeout=120, env=env
+    )
 
 
 def test_a_100000_deep_array_is_refused_before_parsing(tmp_path: Path) -> None:
@@ -48,7 +50,9 @@ def test_a_100000_deep_array_is_refused_before_parsing(tmp_path: Path) -> None:
 def test_a_5000_digit_integer_names_its_field(tmp_path: Path) -> None:
     folder = _case(tmp_path)
     _edit(folder, lambda t: t.replace('"gyro_offset_mm": 40.0', '"gyro_offset_mm": ' + "9" * 5000))
-    with pytest.raises(CaseError, match=r"case.json, line 1: field 'gyro_offset_mm': an integer of 5000 digits is out of range"):
+    with pytest.raises(
+        CaseError, match=r"case.json, line 1: field 'gyro_offset_mm': an integer of 5000 digits is out of range"
+    ):
         load_case(folder)
 
 
@@ -69,7 +73,10 @@ def test_ten_to_the_400_names_its_field(tmp_path: Path, where: str) -> None:
 @pytest.mark.parametrize("value", ["1e308", "-1e308", "1e300"])
 def test_absurd_but_finite_angles_are_out_of_range(tmp_path: Path, value: str) -> None:
     folder = _case(tmp_path)
-    _edit(folder, lambda t: t.replace('"joint_angles_deg": [', f'"joint_angles_deg": [{value}, ', 1).replace("47.7934, ", "", 1))
+    _edit(
+        folder,
+        lambda t: t.replace('"joint_angles_deg": [', f'"joint_angles_deg": [{value}, ', 1).replace("47.7934, ", "", 1),
+    )
     with pytest.raises(CaseError, match=r"field 'joint_angles_deg': must hold 5 finite numbers in \[-720, 720\]"):
         load_case(folder)
 
@@ -131,7 +138,9 @@ def test_a_borrowed_calibration_image_linked_out_of_the_tree_is_refused(tmp_path
     outside.mkdir()
     shutil.move(source / "cal_0.png", outside / "cal_0.png")
     (source / "cal_0.png").symlink_to(outside / "cal_0.png")
-    with pytest.raises(CaseError, match=r"rep2-pos1/case.json: field 'calibration_image': path 'cal_0.png' leaves the case folder"):
+    with pytest.raises(
+        CaseError, match=r"rep2-pos1/case.json: field 'calibration_image': path 'cal_0.png' leaves the case folder"
+    ):
         load_case(borrowing)
 
 

@@ -110,8 +110,16 @@ def test_dicom_import_keeps_no_patient_data(tmp_path: Path) -> None:
     written = (tmp_path / "case_img.png").read_bytes() + repr(tags).encode()
     for secret in (b"Doe", b"ID-123456", b"19700101", b"Tygerberg", b"Who"):
         assert secret not in written
-    assert set(tags) <= {"Modality", "SOPClassUID", "Rows", "Columns", "BitsStored", "PhotometricInterpretation",
-                         "ImagerPixelSpacing", "DistanceSourceToDetector"}  # fmt: skip
+    assert set(tags) <= {
+        "Modality",
+        "SOPClassUID",
+        "Rows",
+        "Columns",
+        "BitsStored",
+        "PhotometricInterpretation",
+        "ImagerPixelSpacing",
+        "DistanceSourceToDetector",
+    }
 
 
 def test_image_bytes_raster_and_dicom(tmp_path: Path) -> None:

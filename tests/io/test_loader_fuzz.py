@@ -30,12 +30,42 @@ BASES = ("rep1-run1", "rep1-run1-trainee", "rep2-pos1", "rep2-pos2")
 ALARM_S = 10
 _RAW = "@@raw@@"  # placeholder for a literal JSON cannot express through json.dumps
 
-ABSURD_LITERALS = ("1e308", "-1e308", "1e999", "NaN", "Infinity", "-Infinity", "1" + "0" * 400, "9" * 5000, "-" + "7" * 320, "1e-400")
-WRONG_PATHS = ("", ".", "..", "../rep1-run1/cal_0.png", "/etc/passwd", "nope.png", "a\u0000b.png", "x" * 5000,
-               "cal_0.png/", "outside-link.png", "fifo.png", "dir.png", "loop.png", "wrist_markers.csv", "case.json")  # fmt: skip
+ABSURD_LITERALS = (
+    "1e308",
+    "-1e308",
+    "1e999",
+    "NaN",
+    "Infinity",
+    "-Infinity",
+    "1" + "0" * 400,
+    "9" * 5000,
+    "-" + "7" * 320,
+    "1e-400",
+)
+WRONG_PATHS = (
+    "",
+    ".",
+    "..",
+    "../rep1-run1/cal_0.png",
+    "/etc/passwd",
+    "nope.png",
+    "a\u0000b.png",
+    "x" * 5000,
+    "cal_0.png/",
+    "outside-link.png",
+    "fifo.png",
+    "dir.png",
+    "loop.png",
+    "wrist_markers.csv",
+    "case.json",
+)
 
 any_json = st.recursive(
-    st.none() | st.booleans() | st.integers(-(10**30), 10**30) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=20),
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**30), 10**30)
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=20),
     lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
     max_leaves=10,
 )
@@ -107,7 +137,13 @@ def _mutate_json(data: dict, draw, raws: list[str]) -> None:
 
 def _mutate_file(folder: Path, work: Path, draw) -> None:
     """Replace one file of a case folder by bytes, nothing, a FIFO, a folder or a link (never writing through a link)."""
-    names = sorted(p.name for p in folder.iterdir()) + ["fifo.png", "dir.png", "loop.png", "outside-link.png", "arm.json"]
+    names = sorted(p.name for p in folder.iterdir()) + [
+        "fifo.png",
+        "dir.png",
+        "loop.png",
+        "outside-link.png",
+        "arm.json",
+    ]
     kind = draw(st.sampled_from(HOSTILE_KINDS + ("text",)))
     target = folder / draw(st.sampled_from(names))
     if kind == "text":
@@ -129,7 +165,9 @@ def _alarm(signum, frame):
 _counter = itertools.count()
 
 
-@settings(max_examples=500, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow], deadline=None)
+@settings(
+    max_examples=500, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow], deadline=None
+)
 @given(data=st.data())
 def test_loading_a_mutated_case_succeeds_or_says_why(work: Path, data) -> None:
     draw = data.draw

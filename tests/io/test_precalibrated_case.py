@@ -12,7 +12,7 @@ import pytest
 from planner3d.cli import main
 from planner3d.errors import PlannerError
 from planner3d.geometry.distortion import IntensifierDistortion
-from planner3d.io.calibration_files import read_mayacam, write_dlt11, write_mayacam, MayaCam
+from planner3d.io.calibration_files import MayaCam, read_mayacam, write_dlt11, write_mayacam
 from planner3d.io.case import CaseError, load_case
 from planner3d.paths import assets_dir
 from planner3d.workflow.precalibrated import precalibrated_views
@@ -36,7 +36,9 @@ def test_the_real_cases_load_as_pre_calibrated_picking_cases() -> None:
         case = load_case(assets_dir() / "cases" / name)
         assert case.precalibrated and not case.has_arm
         assert case.carm is None and case.calibration_object == "" and case.wrist_markers == ""
-        assert (assets_dir() / "cases" / name / "LICENSE").read_text().startswith("Copyright (c) 2011, Brown University")
+        assert (
+            (assets_dir() / "cases" / name / "LICENSE").read_text().startswith("Copyright (c) 2011, Brown University")
+        )
 
 
 def test_plan_refuses_a_picking_and_triangulation_case(capsys) -> None:
@@ -62,7 +64,10 @@ def test_image_size_must_match_the_calibration(tmp_path: Path) -> None:
     folder = copy_case(tmp_path)
     path = folder / "xr_calib_wrist_cam02.txt"
     path.write_text(path.read_text().replace("1760,1760", "1024,1024"))
-    with pytest.raises(CaseError, match=r"xr_calib_wrist_cam02.txt is for 1024x1024 px images, but the target image cam02.tif is 1760x1760"):
+    with pytest.raises(
+        CaseError,
+        match=r"xr_calib_wrist_cam02.txt is for 1024x1024 px images, but the target image cam02.tif is 1760x1760",
+    ):
         load_case(folder)
 
 
@@ -91,8 +96,13 @@ def test_views_that_see_nothing_in_common_are_refused(tmp_path: Path) -> None:
         (lambda d: d["views"][0]["calibration"].update(file="none.txt"), r"calibration file not found"),
         (lambda d: d["views"][0].update(distortion={"model": "fisheye"}), r"unknown distortion model"),
         (lambda d: d["views"][0].update(calibration_image="cam01.tif"), r"calibration_image.*must be absent"),
-        (lambda d: d["views"][1].pop("calibration") and d["views"][1].update(orbital_deg=0, lateral_mm=0, calibration_image="cam02.tif"),
-         r"either every view carries a 'calibration' file"),
+        (
+            lambda d: (
+                d["views"][1].pop("calibration")
+                and d["views"][1].update(orbital_deg=0, lateral_mm=0, calibration_image="cam02.tif")
+            ),
+            r"either every view carries a 'calibration' file",
+        ),
         (lambda d: d["views"][0].pop("target_image"), r"a pre-calibrated view needs its target image"),
     ],
 )

@@ -44,7 +44,13 @@ def case_folder(tmp_path: Path) -> Path:
 @pytest.mark.parametrize("step", STEPS)
 def test_killed_at_each_step_a_whole_case_remains(case_folder: Path, step: str) -> None:
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    run = subprocess.run([sys.executable, "-c", _SAVE_AND_DIE, str(case_folder), step], env=env, timeout=120, capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-c", _SAVE_AND_DIE, str(case_folder), step],
+        env=env,
+        timeout=120,
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == -signal.SIGKILL, run.stderr
     if step == "old-moved":
         assert not case_folder.exists()  # the instant with no case there: recovery must bring it back
@@ -58,7 +64,13 @@ def test_killed_at_each_step_a_whole_case_remains(case_folder: Path, step: str) 
 
 def test_not_killed_the_new_case_replaces_the_old(case_folder: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    run = subprocess.run([sys.executable, "-c", _SAVE_AND_DIE, str(case_folder), "no-such-step"], env=env, timeout=120, capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-c", _SAVE_AND_DIE, str(case_folder), "no-such-step"],
+        env=env,
+        timeout=120,
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     assert load_case(case_folder).title == "NEW"
     assert sorted(p.name for p in case_folder.parent.iterdir()) == ["my-case"]

@@ -34,8 +34,14 @@ def clone(tmp_path_factory) -> Path:
 
 def test_a_clone_collects_the_whole_suite_without_errors(clone: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(clone)}
-    run = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider"],
-                         cwd=clone, env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider"],
+        cwd=clone,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     tail = (run.stdout + run.stderr)[-3000:]
     assert run.returncode == 0, tail
     assert not re.search(r"\berrors?\b", run.stdout.splitlines()[-1]), tail
@@ -43,15 +49,26 @@ def test_a_clone_collects_the_whole_suite_without_errors(clone: Path) -> None:
 
 
 def test_the_clone_has_the_data_the_tests_read(clone: Path) -> None:
-    for path in ("tests/data/vgg-merton-college-1/3D/p3d", "tests/data/README.md", "assets/hardware/README.md",
-                 "assets/hardware/calibration_object.csv", "assets/hardware/wrist_markers.csv", "assets/spec/recorded-case.md"):  # fmt: skip
+    for path in (
+        "tests/data/vgg-merton-college-1/3D/p3d",
+        "tests/data/README.md",
+        "assets/hardware/README.md",
+        "assets/hardware/calibration_object.csv",
+        "assets/hardware/wrist_markers.csv",
+        "assets/spec/recorded-case.md",
+    ):
         assert (clone / path).is_file(), path
 
 
 def test_no_code_or_test_builds_a_path_beside_the_checkout() -> None:
     pattern = re.compile(r'(parent|parents\[[0-9]+\]) */ *"shared"|"\.\./shared|\.\./shared')
-    hits = [f"{p.relative_to(REPO)}:{n}" for folder in ("planner3d", "tests") for p in (REPO / folder).rglob("*.py")
-            for n, line in enumerate(p.read_text().splitlines(), 1) if pattern.search(line)]  # fmt: skip
+    hits = [
+        f"{p.relative_to(REPO)}:{n}"
+        for folder in ("planner3d", "tests")
+        for p in (REPO / folder).rglob("*.py")
+        for n, line in enumerate(p.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
     assert hits == []
 
 

@@ -30,8 +30,12 @@ def wheel(tmp_path_factory) -> Path:
         else:
             shutil.copy2(REPO / name, source / name)
     dist = tmp_path_factory.mktemp("dist")
-    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(source)],
-                           capture_output=True, text=True, timeout=600)  # fmt: skip
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(source)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert build.returncode == 0, build.stderr[-3000:]
     (found,) = dist.glob("planner3d-*.whl")
     return found
@@ -42,7 +46,9 @@ def test_the_wheel_holds_every_module_and_the_bundled_data(wheel: Path) -> None:
     modules = {p.relative_to(REPO).as_posix() for p in (REPO / "planner3d").rglob("*.py")}
     assert modules - names == set()
     for folder, packaged in DATA.items():
-        files = {f"{packaged}/{p.relative_to(REPO / folder).as_posix()}" for p in (REPO / folder).rglob("*") if p.is_file()}
+        files = {
+            f"{packaged}/{p.relative_to(REPO / folder).as_posix()}" for p in (REPO / folder).rglob("*") if p.is_file()
+        }
         assert files and files - names == set(), folder
     assert "planner3d/assets/cases/rep1-run1/case.json" in names and "planner3d/assets/spec/recorded-case.md" in names
     assert not any(n.startswith(("tests/", "assets/", "firmware/")) for n in names)
@@ -59,11 +65,20 @@ def installed(wheel: Path, tmp_path_factory) -> Path:
     where = tmp_path_factory.mktemp("venv") / "env"
     venv.EnvBuilder(system_site_packages=False, with_pip=False).create(where)
     python = where / "bin" / "python"
-    own = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                         capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    own = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     Path(own, "test-environment.pth").write_text("\n".join(site.getsitepackages()) + "\n")
-    install = subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
-                             capture_output=True, text=True, timeout=600, env=_clean_env())  # fmt: skip
+    install = subprocess.run(
+        [str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=_clean_env(),
+    )
     assert install.returncode == 0, install.stderr[-3000:]
     return where
 
@@ -74,9 +89,18 @@ def _clean_env() -> dict:
 
 
 def test_the_installed_copy_is_used_and_has_its_data(installed: Path, tmp_path: Path) -> None:
-    code = ("import planner3d, planner3d.paths as p\nfrom planner3d.arm.urdf_model import URDF_PATH\n"
-            "print(planner3d.__file__); print(p.assets_dir()); print(p.repository_root() / URDF_PATH)")  # fmt: skip
-    run = subprocess.run([str(installed / "bin" / "python"), "-c", code], cwd=tmp_path, env=_clean_env(), capture_output=True, text=True, check=True)
+    code = (
+        "import planner3d, planner3d.paths as p\nfrom planner3d.arm.urdf_model import URDF_PATH\n"
+        "print(planner3d.__file__); print(p.assets_dir()); print(p.repository_root() / URDF_PATH)"
+    )
+    run = subprocess.run(
+        [str(installed / "bin" / "python"), "-c", code],
+        cwd=tmp_path,
+        env=_clean_env(),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     module, assets, urdf = (Path(line) for line in run.stdout.splitlines())
     assert installed in module.parents and installed in assets.parents and REPO not in module.parents
     assert (assets / "hardware" / "calibration_object.csv").is_file() and urdf.is_file()
@@ -84,12 +108,23 @@ def test_the_installed_copy_is_used_and_has_its_data(installed: Path, tmp_path: 
         assert (urdf.parent / mesh).is_file(), mesh
 
 
-def test_the_installed_command_lists_and_plans_a_bundled_case_from_another_folder(installed: Path, tmp_path: Path) -> None:
+def test_the_installed_command_lists_and_plans_a_bundled_case_from_another_folder(
+    installed: Path, tmp_path: Path
+) -> None:
     command = str(installed / "bin" / "planner3d")
-    cases = subprocess.run([command, "cases"], cwd=tmp_path, env=_clean_env(), capture_output=True, text=True, timeout=120)
+    cases = subprocess.run(
+        [command, "cases"], cwd=tmp_path, env=_clean_env(), capture_output=True, text=True, timeout=120
+    )
     assert cases.returncode == 0, cases.stderr
     assert "rep1-run1" in cases.stdout and "porcine-kidney" in cases.stdout
-    plan = subprocess.run([command, "plan", "rep1-run1", "--json"], cwd=tmp_path, env=_clean_env(), capture_output=True, text=True, timeout=600)
+    plan = subprocess.run(
+        [command, "plan", "rep1-run1", "--json"],
+        cwd=tmp_path,
+        env=_clean_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert plan.returncode == 0, plan.stderr
     data = json.loads(plan.stdout)
     assert len(data["joint_angles_deg"]) == 5 and data["calibration_accepted"] is True

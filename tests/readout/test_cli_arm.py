@@ -8,8 +8,8 @@ import sys
 
 import numpy as np
 
-from planner3d.cli import main
 from planner3d.arm.readout_mapping import load_readout_mapping
+from planner3d.cli import main
 from planner3d.readout.reader import JointReader
 
 
@@ -53,7 +53,22 @@ def test_bad_options_are_refused(capsys, tmp_path):
 
 def test_serve_only_gives_a_url_another_program_reads():
     process = subprocess.Popen(
-        [sys.executable, "-m", "planner3d", "arm", "--simulate", "--serve", "--theta", "5", "6", "7", "8", "9", "--duration", "20"],
+        [
+            sys.executable,
+            "-m",
+            "planner3d",
+            "arm",
+            "--simulate",
+            "--serve",
+            "--theta",
+            "5",
+            "6",
+            "7",
+            "8",
+            "9",
+            "--duration",
+            "20",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -69,7 +69,9 @@ def test_garbage_partial_lines_and_bad_checksums_are_survived(raw_pty, mapping):
     path, master = raw_pty
     with JointReader(path, mapping, **FAST) as reader:
         _opened(reader)
-        os.write(master, b"\x00\xffhalf a line from before the open" + b"\r\n" + IDENTITY + encode_sample(0, (1, 2, 3, 4, 5)))
+        os.write(
+            master, b"\x00\xffhalf a line from before the open" + b"\r\n" + IDENTITY + encode_sample(0, (1, 2, 3, 4, 5))
+        )
         reading = reader.wait_for(_live_with(0, (1, 2, 3, 4, 5)), 2.0)
         assert reading.is_live, reading.message
         noise = random.Random(7).randbytes(600)
@@ -80,7 +82,9 @@ def test_garbage_partial_lines_and_bad_checksums_are_survived(raw_pty, mapping):
         os.write(master, noise + b"\n" + corrupted + truncated + beyond + encode_sample(5, (6, 7, 8, 9, 10)))
         reading = reader.wait_for(_live_with(5, (6, 7, 8, 9, 10)), 2.0)
         assert reading.is_live, reading.message
-        np.testing.assert_allclose(reading.theta_deg, mapping.sign * (np.array([6, 7, 8, 9, 10]) * mapping.step_deg - mapping.offset_deg))
+        np.testing.assert_allclose(
+            reading.theta_deg, mapping.sign * (np.array([6, 7, 8, 9, 10]) * mapping.step_deg - mapping.offset_deg)
+        )
         assert reading.counters.bad_lines >= 3
         assert reading.counters.dropped == 4  # seq 1-4 never arrived intact
         assert reading.counters.samples == 2
@@ -209,7 +213,9 @@ def test_write_lcd_calibration_stores_the_arm_files_offsets(mapping):
         reading = reader.wait_for(lambda r: r.is_live and r.offsets is not None, 2.0)
         assert not reading.offsets.from_eeprom
         reader.write_lcd_calibration()
-        reading = reader.wait_for(lambda r: r.offsets is not None and r.offsets.offset_cdeg[4] == 18000 and r.offsets.from_eeprom, 2.0)
+        reading = reader.wait_for(
+            lambda r: r.offsets is not None and r.offsets.offset_cdeg[4] == 18000 and r.offsets.from_eeprom, 2.0
+        )
         expected = tuple(int(round(100 * o)) for o in mapping.offset_deg)
         assert reading.offsets.offset_cdeg == expected and reading.offsets.sign == tuple(int(s) for s in mapping.sign)
 

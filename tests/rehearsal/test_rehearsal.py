@@ -43,10 +43,14 @@ def test_history_keeps_attempts_per_trainee_and_case(tmp_path):
     path = tmp_path / "sub" / "rehearsal.sqlite"
     history = AttemptHistory(path)
     score = RehearsalScore(1.25, 2.5, 0.75, 61.0, 6)
-    first = history.add(Attempt("Dr A", "phantom1-pos3", "phantom 1", "2026-12-13T10:00:00Z", score, (1.0, 2.0, 3.0, 4.0, 5.0)))
+    first = history.add(
+        Attempt("Dr A", "phantom1-pos3", "phantom 1", "2026-12-13T10:00:00Z", score, (1.0, 2.0, 3.0, 4.0, 5.0))
+    )
     history.add(Attempt("Dr B", "phantom1-pos3", "phantom 1", "2026-12-13T10:05:00Z", score))
     history.add(Attempt("Dr A", "other", "other case", "2026-12-13T10:06:00Z", score))
-    second = history.add(Attempt(" Dr A ", "phantom1-pos3", "phantom 1", "2026-12-13T10:10:00Z", RehearsalScore(0.5, 0.4, 0.2, 30.0, 4)))
+    second = history.add(
+        Attempt(" Dr A ", "phantom1-pos3", "phantom 1", "2026-12-13T10:10:00Z", RehearsalScore(0.5, 0.4, 0.2, 30.0, 4))
+    )
     mine = AttemptHistory(path).attempts("Dr A", "phantom1-pos3")  # a fresh handle reads the file
     assert [a.id for a in mine] == [first.id, second.id]
     assert mine[0].score == score and mine[0].joint_angles_deg == (1.0, 2.0, 3.0, 4.0, 5.0)

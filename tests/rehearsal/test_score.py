@@ -20,7 +20,13 @@ from planner3d.workflow.score import score_selections, true_selections
 
 #: Trainee copies of each kind of case (both calibrations of the repeatability campaign, the
 #: washer-accuracy one, a calyx and the kidney): the score's path is the same for all sixteen.
-TRAINEE = ("rep1-run1-trainee", "rep2-pos5-trainee", "accuracy-3mm-trainee", "phantom2-calyx1-trainee", "porcine-kidney-trainee")
+TRAINEE = (
+    "rep1-run1-trainee",
+    "rep2-pos5-trainee",
+    "accuracy-3mm-trainee",
+    "phantom2-calyx1-trainee",
+    "porcine-kidney-trainee",
+)
 #: what the planner itself leaves with perfect picks on the bundled 10-bit cases (measured on all
 #: sixteen: 0.01-1.02 mm, median 0.47; the read-out's own floor is about 0.7 mm median)
 PLANNER_FLOOR_MM = 1.5
@@ -40,7 +46,10 @@ def test_clicking_the_true_pixels_leaves_only_the_planners_own_miss(name, bundle
     assert score.target_miss_mm == pytest.approx(score.floor_target_miss_mm, abs=1e-9)
     assert score.target_miss_mm < PLANNER_FLOOR_MM and score.angle_error_deg < 2.0
     assert all(px == 0.0 for errors in score.pick_errors_px.values() for px in errors.values())
-    assert len(score.joint_angles_deg) == 5 and (score.time_s, score.picks) == (12.0, 12)  # (rep2-pos2 plans θ5 at its limit: reachable either way by 0.1 px)
+    assert len(score.joint_angles_deg) == 5 and (score.time_s, score.picks) == (
+        12.0,
+        12,
+    )  # (rep2-pos2 plans θ5 at its limit: reachable either way by 0.1 px)
 
 
 def test_a_target_clicked_off_scores_worse_by_about_its_error(bundled_calibration):
@@ -66,20 +75,33 @@ def test_scoring_needs_ground_truth(bundled_calibration):
 
 def test_cli_score_json_contract_and_bad_picks(tmp_path):
     case = trainee("rep1-run1-trainee")
-    picks = {v: {"wrist_markers": dict(s.wrist_markers), "entry": list(s.entry), "target": list(s.target)} for v, s in true_selections(case).items()}
+    picks = {
+        v: {"wrist_markers": dict(s.wrist_markers), "entry": list(s.entry), "target": list(s.target)}
+        for v, s in true_selections(case).items()
+    }
     good = tmp_path / "picks.json"
     good.write_text(json.dumps(picks))
-    run = subprocess.run([sys.executable, "-m", "planner3d", "score", str(case.folder), "--picks", str(good), "--json"], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "planner3d", "score", str(case.folder), "--picks", str(good), "--json"],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     data = json.loads(run.stdout)
     assert {"target_miss_mm", "entry_miss_mm", "angle_error_deg"} <= set(data)
-    assert all(isinstance(data[k], float) and data[k] >= 0 for k in ("target_miss_mm", "entry_miss_mm", "angle_error_deg"))
+    assert all(
+        isinstance(data[k], float) and data[k] >= 0 for k in ("target_miss_mm", "entry_miss_mm", "angle_error_deg")
+    )
     assert data["picks_target_miss_mm"] <= 0.3
     picks["20deg"]["target"] = [1.0, "x"]
     picks["0deg"]["wrist_markers"]["M7"] = [10.0, 10.0]
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(picks))
-    run = subprocess.run([sys.executable, "-m", "planner3d", "score", str(case.folder), "--picks", str(bad), "--json"], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "planner3d", "score", str(case.folder), "--picks", str(bad), "--json"],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode != 0 and run.stdout == ""
     assert "bad.json" in run.stderr and "'20deg.target'" in run.stderr and "'0deg.wrist_markers.M7'" in run.stderr
     assert "Traceback" not in run.stderr

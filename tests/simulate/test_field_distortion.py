@@ -15,8 +15,12 @@ GRID = GRID[np.linalg.norm(GRID - G.image_centre_px, axis=1) < 480]
 
 def _field(seed: int, orbital_deg: float) -> IntensifierField:
     _, R, _ = carm_camera(G, CArmPose(orbital_deg, 0.0))
-    build = IntensifierBuild(earth_field_ut=(11.0, 0.0, 23.6), s_per_ut_rad=5e-4, deflection_per_ut_px=0.15,
-                             local=draw_local_build(np.random.default_rng(seed)))  # fmt: skip
+    build = IntensifierBuild(
+        earth_field_ut=(11.0, 0.0, 23.6),
+        s_per_ut_rad=5e-4,
+        deflection_per_ut_px=0.15,
+        local=draw_local_build(np.random.default_rng(seed)),
+    )
     return field_for_pose(build, G.image_centre_px, G.focal_px, G.pixel_mm, R)
 
 
@@ -33,7 +37,9 @@ def test_local_residual_is_a_few_tenths_of_a_pixel_and_smooth() -> None:
 
 def test_local_residual_follows_the_orientation_and_inverse_and_json_hold() -> None:
     a, b, a_moved = _field(3, 0.0), _field(3, 20.0), _field(3, 0.3)
-    change = lambda f, g: np.sqrt(np.mean(np.sum((f.local.displacement(GRID) - g.local.displacement(GRID)) ** 2, axis=1)))
+    change = lambda f, g: np.sqrt(
+        np.mean(np.sum((f.local.displacement(GRID) - g.local.displacement(GRID)) ** 2, axis=1))
+    )
     assert change(a, b) > 3 * change(a, a_moved) > 0  # the two poses differ more than a re-positioned pose
     raw = a.distort(GRID)
     np.testing.assert_allclose(a.distort(a.undistort(raw)), raw, atol=1e-8)

@@ -40,7 +40,9 @@ def test_twenty_degree_pose_matches_readme() -> None:
 
 
 def test_projection_agrees_with_opencv() -> None:
-    pose = CArmPose(21.3, 37.0, angulation_deg=0.4, shift_mm=(2.0, -1.0, 3.0), roll_deg=0.7, principal_offset_px=(3.0, -2.0))
+    pose = CArmPose(
+        21.3, 37.0, angulation_deg=0.4, shift_mm=(2.0, -1.0, 3.0), roll_deg=0.7, principal_offset_px=(3.0, -2.0)
+    )
     K, R_cam_bed, C = carm_camera(GEOMETRY, pose)
     rvec, _ = cv2.Rodrigues(R_cam_bed)
     X = np.random.default_rng(1).uniform([-80, -80, -170], [80, 80, 10], (50, 3))

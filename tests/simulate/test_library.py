@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+
 import numpy as np
 import pytest
 
@@ -26,7 +27,9 @@ PLAN = {p.name: p for p in library_plan()}
 
 @pytest.fixture(scope="module")
 def summaries():
-    return {c.name: c for c in list_cases(LIBRARY, validate=True) if c.scene != "real"}  # real-wrist-*: tests/io/test_real_cases.py
+    return {
+        c.name: c for c in list_cases(LIBRARY, validate=True) if c.scene != "real"
+    }  # real-wrist-*: tests/io/test_real_cases.py
 
 
 def test_library_holds_the_thesis_campaign_and_trainee_copies(summaries) -> None:
@@ -35,7 +38,12 @@ def test_library_holds_the_thesis_campaign_and_trainee_copies(summaries) -> None
     assert len(rep1) == 3 and all(summaries[n].calibration_from is None for n in rep1)  # three full runs
     rep2 = [n for n in PLAN if n.startswith("rep2-")]
     assert len(rep2) == 5 and sum(summaries[n].calibration_from == "rep2-pos1" for n in rep2) == 4
-    assert {n for n in PLAN if n.startswith("accuracy-")} == {"accuracy-7mm", "accuracy-5mm", "accuracy-4mm", "accuracy-3mm"}
+    assert {n for n in PLAN if n.startswith("accuracy-")} == {
+        "accuracy-7mm",
+        "accuracy-5mm",
+        "accuracy-4mm",
+        "accuracy-3mm",
+    }
     assert {summaries[n].scene for n in PLAN} == {"phantom1", "phantom2", "porcine"}
     for name in PLAN:
         assert summaries[name].has_selections and summaries[name].has_ground_truth

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner3d.simulate.raycast import box, ellipsoid, half_cylinder_shell, ring, rod, sphere, tube
 from planner3d.geometry.transforms import transform_from
+from planner3d.simulate.raycast import box, ellipsoid, half_cylinder_shell, ring, rod, sphere, tube
 
 SOURCE = np.array([3.0, -2.0, -745.0])
 STEP = 0.002  # mm

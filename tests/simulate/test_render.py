@@ -39,8 +39,15 @@ def _moments(weights: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
     total = weights.sum()
     mean = np.array([(weights * xx).sum(), (weights * yy).sum()]) / total
     dx, dy = xx - mean[0], yy - mean[1]
-    cov = np.array([[(weights * dx * dx).sum(), (weights * dx * dy).sum()],
-                    [(weights * dx * dy).sum(), (weights * dy * dy).sum()]]) / total  # fmt: skip
+    cov = (
+        np.array(
+            [
+                [(weights * dx * dx).sum(), (weights * dx * dy).sum()],
+                [(weights * dx * dy).sum(), (weights * dy * dy).sum()],
+            ]
+        )
+        / total
+    )
     return mean, cov
 
 

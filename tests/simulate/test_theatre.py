@@ -16,10 +16,10 @@ from planner3d.arm.description import load_arm
 from planner3d.arm.kinematics import forward_kinematics, needle_direction
 from planner3d.cli import main
 from planner3d.geometry.camera import project
+from planner3d.geometry.transforms import transform_points
 from planner3d.io.case import load_case, load_case_json
 from planner3d.simulate.intensifier import IntensifierField
 from planner3d.simulate.library import simulate_case
-from planner3d.geometry.transforms import transform_points
 from planner3d.simulate.theatre import TheatreSettings, draw_session, read_out
 
 SEED = 11
@@ -77,7 +77,9 @@ def test_ground_truth_is_coherent_with_kinematics_and_markers(case_dir: Path) ->
         # the calibration and target images differ by the re-positioning error: a little, not nothing
         cal_field = IntensifierField.from_json(dict(vt.calibration_distortion))
         spheres = case.load_calibration_object().centres_mm
-        np.testing.assert_allclose(cal_field.distort(project(vt.calibration_P, spheres)), vt.sphere_centres_px, atol=1e-9)
+        np.testing.assert_allclose(
+            cal_field.distort(project(vt.calibration_P, spheres)), vt.sphere_centres_px, atol=1e-9
+        )
         moved = np.linalg.norm(project(vt.target_P, spheres) - project(vt.calibration_P, spheres), axis=1)
         assert 0.05 < moved.mean() < 15.0, view
     # the needle roughly points at the target from above (the arm was set by eye, then planned)
@@ -87,7 +89,9 @@ def test_ground_truth_is_coherent_with_kinematics_and_markers(case_dir: Path) ->
     needle = T_world_wrist[:3, :3] @ -np.eye(3)[0]
     assert gyro[2] > truth.entry_world_mm[2]
     assert np.degrees(np.arccos(np.clip(needle @ u, -1, 1))) < 30.0
-    assert np.allclose(needle, truth.T_world_base[:3, :3] @ needle_direction(forward_kinematics(arm, truth.joint_angles_deg)))
+    assert np.allclose(
+        needle, truth.T_world_base[:3, :3] @ needle_direction(forward_kinematics(arm, truth.joint_angles_deg))
+    )
 
 
 def test_read_out_and_clicks_carry_the_theatre_errors(case_dir: Path) -> None:
@@ -115,11 +119,13 @@ def test_rendered_calibration_blobs_sit_on_the_true_centroids(case_dir: Path) ->
         errors = []
         for c in centres[gaps.min(axis=1) > 45]:
             x0, y0 = np.round(c).astype(int) - 20
-            patch = image[y0:y0 + 41, x0:x0 + 41]
-            yy, xx = np.mgrid[y0:y0 + 41, x0:x0 + 41]
+            patch = image[y0 : y0 + 41, x0 : x0 + 41]
+            yy, xx = np.mgrid[y0 : y0 + 41, x0 : x0 + 41]
             ring = np.hypot(xx - c[0], yy - c[1])
             annulus = patch[(ring > 17) & (ring < 20)]
-            if annulus.std() > 3.0:  # a plate edge or a neighbour in the window: this simple estimator needs flat ground
+            if (
+                annulus.std() > 3.0
+            ):  # a plate edge or a neighbour in the window: this simple estimator needs flat ground
                 continue
             background = np.median(annulus)
             weight = np.clip(background - patch, 0, None) * (ring < 17)

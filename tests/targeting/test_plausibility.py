@@ -8,6 +8,8 @@ from scipy.spatial.transform import Rotation
 
 from planner3d.arm.description import load_arm
 from planner3d.arm.kinematics import forward_kinematics
+from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
+from planner3d.geometry.transforms import transform_points
 from planner3d.io.marker_files import read_wrist_markers
 from planner3d.paths import assets_dir
 from planner3d.targeting.plausibility import (
@@ -18,8 +20,6 @@ from planner3d.targeting.plausibility import (
     resolve_labelling,
     unread_angle_problems,
 )
-from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
-from planner3d.geometry.transforms import transform_points
 
 ARM = load_arm()
 #: The README's read-out: 270 deg potentiometers on joints 1-3, 360 deg on 4-5 (independent of the arm file).
@@ -44,12 +44,18 @@ def test_a_step_that_is_not_one_count_is_refused(step):
     steps = RANGES / 1023
     steps[2] = step
     problems = imaging_readout_problems(THETA, steps, ARM, RANGES)
-    assert len(problems) == 1 and "joint_step_deg [2]" in problems[0] and "does not match the arm's read-out" in problems[0]
+    assert (
+        len(problems) == 1
+        and "joint_step_deg [2]" in problems[0]
+        and "does not match the arm's read-out" in problems[0]
+    )
 
 
 def test_mixed_converters_are_refused():
     steps = np.concatenate([RANGES[:3] / 1023, RANGES[3:] / 4095])
-    assert imaging_readout_problems(THETA, steps, ARM, RANGES) == ["joint_step_deg mixes 10-bit and 12-bit steps: one converter reads every joint"]
+    assert imaging_readout_problems(THETA, steps, ARM, RANGES) == [
+        "joint_step_deg mixes 10-bit and 12-bit steps: one converter reads every joint"
+    ]
 
 
 def test_an_angle_outside_its_joint_is_refused_and_named():
@@ -91,7 +97,10 @@ def test_a_base_not_upright_is_flagged(tilt, word):
 
 
 def test_a_base_above_the_target_or_out_of_reach_is_flagged():
-    assert any("below the arm's base plate" in p for p in base_pose_problems(pose(origin=(-275, -290, 0.0)), [0, 0, -85.0], ARM))
+    assert any(
+        "below the arm's base plate" in p
+        for p in base_pose_problems(pose(origin=(-275, -290, 0.0)), [0, 0, -85.0], ARM)
+    )
     far = base_pose_problems(pose(origin=(-900.0, -290.0, -170.0)), [0, 0, -85.0], ARM)
     assert any("beyond its reach" in p for p in far)
 
@@ -116,7 +125,9 @@ def test_picks_as_labelled_are_kept(markers_world):
     assert resolve_labelling(model, world, THETA, ARM, MARKER_IDS) == ((0, 1, 2, 3), [], [])
 
 
-@pytest.mark.parametrize("order, words", [((1, 0, 2, 3), "M1 and M2 look swapped"), ((0, 1, 3, 2), "M3 and M4 look swapped")])
+@pytest.mark.parametrize(
+    "order, words", [((1, 0, 2, 3), "M1 and M2 look swapped"), ((0, 1, 3, 2), "M3 and M4 look swapped")]
+)
 def test_swapped_labels_are_relabelled_and_named(markers_world, order, words):
     model, world = markers_world
     picked = world[list(order)]  # the pick labelled M1 sits on M2, and so on
@@ -153,4 +164,8 @@ def test_two_labellings_that_both_fit_an_upright_base_are_flagged(markers_world)
     world = transform_points(pose() @ forward_kinematics(ARM, theta), model)
     chosen, notes, problems = resolve_labelling(model, world[[1, 0, 2, 3]], theta, ARM, MARKER_IDS)
     assert chosen == (0, 1, 2, 3) and notes == []  # the picks' labelling is kept, and the doubt said
-    assert problems and problems[0].startswith("two marker labellings fit the marker file and an upright base") and "M1 and M2 look swapped" in problems[0]
+    assert (
+        problems
+        and problems[0].startswith("two marker labellings fit the marker file and an upright base")
+        and "M1 and M2 look swapped" in problems[0]
+    )

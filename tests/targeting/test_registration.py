@@ -13,6 +13,8 @@ from planner3d.arm.description import load_arm
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.errors import DegenerateConfigurationError, PlannerError
 from planner3d.geometry.camera import camera_looking_at
+from planner3d.geometry.markers import wrist_marker_centres
+from planner3d.geometry.transforms import rigid_fit, transform_points
 from planner3d.io.marker_files import read_wrist_markers
 from planner3d.targeting.registration import (
     THESIS_TILT_DEG,
@@ -21,8 +23,6 @@ from planner3d.targeting.registration import (
     marker_tilt_deg,
     thesis_wrist_frame,
 )
-from planner3d.geometry.transforms import rigid_fit, transform_points
-from planner3d.geometry.markers import wrist_marker_centres
 
 
 def _random_rigid(rng):
@@ -183,5 +183,7 @@ def test_world_point_to_base_matches_pytransform3d_transform_manager():
     )
     # the gyro-centre (wrist origin) registered in the world lands on the FK gyro-centre
     np.testing.assert_allclose(
-        transform_points(T_base_world(T_world_wrist, T_base_wrist), T_world_wrist[:3, 3]), T_base_wrist[:3, 3], atol=1e-9
+        transform_points(T_base_world(T_world_wrist, T_base_wrist), T_world_wrist[:3, 3]),
+        T_base_wrist[:3, 3],
+        atol=1e-9,
     )

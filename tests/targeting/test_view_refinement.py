@@ -9,12 +9,12 @@ import numpy as np
 
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import project
+from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.geometry.distortion import ThesisRadial
+from planner3d.geometry.markers import wrist_marker_centres
+from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
 from planner3d.geometry.triangulation import triangulate_optimal
 from planner3d.io.marker_files import read_wrist_markers
-from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
-from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
-from planner3d.geometry.markers import wrist_marker_centres
 from planner3d.targeting.view_refinement import refine_target_views
 
 
@@ -37,7 +37,9 @@ def test_refinement_removes_most_of_a_relative_repositioning_error(hardware_dir)
         T_world_wrist = np.eye(4)
         T_world_wrist[:3, :3] = cv2.Rodrigues(rng.normal(0, 0.3, 3))[0]
         T_world_wrist[:3, 3] = rng.uniform(-30, 30, 3) + [0, 0, 40]
-        points = transform_points(T_world_wrist, np.array([[-40.0, 0.0, 0.0], [-50.0, 1.0, 3.0]]))  # entry, target along -x
+        points = transform_points(
+            T_world_wrist, np.array([[-40.0, 0.0, 0.0], [-50.0, 1.0, 3.0]])
+        )  # entry, target along -x
         markers_world = transform_points(T_world_wrist, markers)
         true_P2 = moved(P2, rng.normal(0, 0.5, 3), rng.normal(0, 1.0, 3))
         m1, m2 = project(P1, markers_world), project(true_P2, markers_world)
@@ -55,11 +57,15 @@ def test_refinement_removes_most_of_a_relative_repositioning_error(hardware_dir)
     assert np.mean(lateral_refined) < 0.5 * np.mean(lateral_plain)
 
 
-
 def test_whitening_is_the_square_root_of_the_picks_inverse_covariance():
     """Detection noise on the diagonal plus the calibration's error, correlated between picks close
     together (a smooth misfit moves them together) and not between picks far apart."""
-    from planner3d.targeting.view_refinement import CALIBRATION_CORRELATION_PX, WEIGHTINGS, calibration_sigma_px, whitening
+    from planner3d.targeting.view_refinement import (
+        CALIBRATION_CORRELATION_PX,
+        WEIGHTINGS,
+        calibration_sigma_px,
+        whitening,
+    )
 
     P = carm_projection(CArmGeometry(), CArmPose(0.0, 0.0))
     view = ViewCalibration(P, ThesisRadial((639.5, 511.5)), np.random.default_rng(4).normal(0.0, 0.25, (35, 2)), "test")
@@ -68,7 +74,9 @@ def test_whitening_is_the_square_root_of_the_picks_inverse_covariance():
     C = np.linalg.inv(whitening(w, view, picks, 4).T @ whitening(w, view, picks, 4))
     sigma = calibration_sigma_px(view)
     assert 0.15 < sigma < 0.35  # about the residuals' RMS per coordinate, inflated for the fitted parameters
-    np.testing.assert_allclose(np.diag(C), [w.marker_sigma_px**2 + sigma**2] * 4 + [w.point_sigma_px**2 + sigma**2], rtol=1e-9)
+    np.testing.assert_allclose(
+        np.diag(C), [w.marker_sigma_px**2 + sigma**2] * 4 + [w.point_sigma_px**2 + sigma**2], rtol=1e-9
+    )
     d = np.linalg.norm(picks[0] - picks[1])
     np.testing.assert_allclose(C[0, 1], sigma**2 * np.exp(-0.5 * d**2 / CALIBRATION_CORRELATION_PX**2), rtol=1e-9)
     assert C[0, 2] < 0.02 * sigma**2  # 360 px apart: nearly independent

@@ -15,8 +15,8 @@ import pytest
 
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection
-from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
+from planner3d.geometry.distortion import IntensifierDistortion
 
 WIDTH, HEIGHT = 640, 512
 PIXEL_MM = 0.61  # 1280 x 1024 at 0.305 mm, binned 2 x 2
@@ -72,7 +72,9 @@ def stereo() -> StereoScene:
     }
     raw = {name: {k: distortion[name].to_raw(project_opencv(P[name], X))[0] for k, X in points.items()} for name in P}
     radii = {"entry": 3.0, "target": 4.5, "M1": 2.0, "M2": 2.0, "M3": 2.0, "M4": 2.0}
-    images = {name: blob_image(list(raw[name].values()), [radii[k] for k in raw[name]], seed=i) for i, name in enumerate(P)}
+    images = {
+        name: blob_image(list(raw[name].values()), [radii[k] for k in raw[name]], seed=i) for i, name in enumerate(P)
+    }
     return StereoScene(views, images, points, raw, ("M1", "M2", "M3", "M4"))
 
 

@@ -59,8 +59,14 @@ def verify_viewer(case_folder, tmp_path_factory):
     from planner3d.workflow.verify import VerifyBlock
 
     case = load_case(case_folder.parent / "rep1-run2")
-    block = VerifyBlock({"0deg": "verify_0.png", "20deg": "verify_20.png"}, case.joint_angles_deg, dict(case.selections))
-    files = {**case_files(case), "verify_0.png": case.image_path("0deg", "target"), "verify_20.png": case.image_path("20deg", "target")}
+    block = VerifyBlock(
+        {"0deg": "verify_0.png", "20deg": "verify_20.png"}, case.joint_angles_deg, dict(case.selections)
+    )
+    files = {
+        **case_files(case),
+        "verify_0.png": case.image_path("0deg", "target"),
+        "verify_20.png": case.image_path("20deg", "target"),
+    }
     tmp = tmp_path_factory.mktemp("verify")
     with_verify = write_case(replace(case, extra={**case.extra, "verify": block.to_json()}), tmp / "with-verify", files)
     v = PlannerViewer(with_verify, port=8635, history_path=tmp / "r.sqlite")

@@ -27,9 +27,15 @@ from planner3d.viewer.tab import plane_centre
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--no-first-run", "--enable-unsafe-swiftshader",
-]  # fmt: skip
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--enable-unsafe-swiftshader",
+]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 
 
@@ -79,7 +85,11 @@ def browser():
 @pytest.fixture(scope="module")
 def viewer(case_folder, tmp_path_factory, log):
     """A trainee's copy (ground truth, no picks) of rep1-run2, whose eight marker blobs are all detected."""
-    v = PlannerViewer(load_case(case_folder.parent / "rep1-run2-trainee"), port=8660, history_path=tmp_path_factory.mktemp("db") / "r.sqlite")
+    v = PlannerViewer(
+        load_case(case_folder.parent / "rep1-run2-trainee"),
+        port=8660,
+        history_path=tmp_path_factory.mktemp("db") / "r.sqlite",
+    )
     yield v
     v.stop()
 
@@ -87,7 +97,11 @@ def viewer(case_folder, tmp_path_factory, log):
 def open_tab(browser, viewer, known: set[int]):
     page = browser.new_page(viewport={"width": 1600, "height": 1000})
     page.goto(viewer.url)
-    tab = wait_until(lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 30.0, "the tab's websocket connection")
+    tab = wait_until(
+        lambda: next((t for i, t in viewer.tabs.items() if i not in known), None),
+        30.0,
+        "the tab's websocket connection",
+    )
     known.add(tab.client.client_id)
     page.get_by_text("1 · Calibrate").first.wait_for(timeout=30000)
     return page, tab
@@ -120,7 +134,10 @@ def camera_settled(tab) -> bool:
     from planner3d.viewer.tab import PICKING_ORIGIN
 
     try:
-        return np.linalg.norm(tab.client.camera.look_at - PICKING_ORIGIN) < 1.0 and abs(tab.client.camera.position[2] - PICKING_ORIGIN[2]) > 100
+        return (
+            np.linalg.norm(tab.client.camera.look_at - PICKING_ORIGIN) < 1.0
+            and abs(tab.client.camera.position[2] - PICKING_ORIGIN[2]) > 100
+        )
     except AssertionError:
         return False
 
@@ -138,7 +155,11 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
     press(page, "Proceed to targeting")
     wait_until(lambda: s.picks is not None, 60.0, "targeting")
     press(page, "Auto-label wrist markers")
-    wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 30.0, "the wrist markers labelled")
+    wait_until(
+        lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids),
+        30.0,
+        "the wrist markers labelled",
+    )
     shot(page, "3_auto_labelled")
     wait_until(lambda: camera_settled(tab), 15.0, "the picking camera")
     for kind in ("entry", "target"):
@@ -168,7 +189,11 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
     press(page, "Score attempt")
     wait_until(lambda: s.revealed, 20.0, "the score")
     page.get_by_text("target miss").first.wait_for(timeout=20000)
-    wait_until(lambda: tab.client.scene.get_handle_by_name(f"/picking/{s.names[0]}/marks/truth_target") is not None, 10.0, "the truth drawn")
+    wait_until(
+        lambda: tab.client.scene.get_handle_by_name(f"/picking/{s.names[0]}/marks/truth_target") is not None,
+        10.0,
+        "the truth drawn",
+    )
     shot(page, "6_scored_truth_shown")
     press(page, "Start attempt")
     wait_until(lambda: not s.revealed, 20.0, "the next attempt")
@@ -224,8 +249,14 @@ def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, view
     # A reload is a new tab built from the same session: the picks are still there and drawn.
     known = set(viewer.tabs)
     page1.reload()
-    tab3 = wait_until(lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 30.0, "the reloaded tab")
-    wait_until(lambda: tab3.client.scene.get_handle_by_name(f"/picking/{view}/marks/entry/ring") is not None, 20.0, "the picks drawn again")
+    tab3 = wait_until(
+        lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 30.0, "the reloaded tab"
+    )
+    wait_until(
+        lambda: tab3.client.scene.get_handle_by_name(f"/picking/{view}/marks/entry/ring") is not None,
+        20.0,
+        "the picks drawn again",
+    )
     assert s.picks.get(view, "entry") is not None and s.picks.get(view, "target") is not None
     time.sleep(3.0)  # a reloaded page fades the scene in
     shot(page1, "13_reloaded_picks_kept")
@@ -260,7 +291,9 @@ def test_every_button_before_calibrating_raises_nothing_on_the_server(browser, c
 
 def distance_to_polyline(point, polyline) -> float:
     a, b = polyline[:-1], polyline[1:]
-    t = np.clip(np.einsum("ij,ij->i", point - a, b - a) / np.maximum(np.einsum("ij,ij->i", b - a, b - a), 1e-12), 0.0, 1.0)
+    t = np.clip(
+        np.einsum("ij,ij->i", point - a, b - a) / np.maximum(np.einsum("ij,ij->i", b - a, b - a), 1e-12), 0.0, 1.0
+    )
     return float(np.min(np.linalg.norm(a + t[:, None] * (b - a) - point, axis=1)))
 
 
@@ -284,24 +317,36 @@ def test_pick_one_bead_in_each_real_image_see_it_triangulated_and_export_csv(bro
         # A bead well inside both images, matched by ``planner3d markers`` (the detector, the epipolar match).
         match = next(m for m in beads.matched if all(200 < v < 1560 for n in (a, b) for v in m.px[n]))
         click_pixel(page, tab, a, match.px[a] + [2.5, -2.0])
-        wait_until(lambda: s.picks.get(a, "P1") is not None and s.picks.get(a, "P1").feature == "bead", 30.0, "the first pick snapped to its bead")
+        wait_until(
+            lambda: s.picks.get(a, "P1") is not None and s.picks.get(a, "P1").feature == "bead",
+            30.0,
+            "the first pick snapped to its bead",
+        )
         assert np.linalg.norm(s.picks.get(a, "P1").point_px - match.px[a]) < 0.5
         curve = s.picks.curve(b, "P1")
         assert distance_to_polyline(match.px[b], curve) < 1.5  # the curve passes through the bead in the other image
-        wait_until(lambda: tab.client.scene.get_handle_by_name(f"/picking/{b}/marks/P1/curve") is not None, 10.0, "the curve drawn")
+        wait_until(
+            lambda: tab.client.scene.get_handle_by_name(f"/picking/{b}/marks/P1/curve") is not None,
+            10.0,
+            "the curve drawn",
+        )
         shot(page, "2_bead_in_one_view_curve_in_the_other", "realview")
         for _ in range(2):  # shift+click zooms the other image in about its bead (x4): the curve through it, magnified
             page.keyboard.down("Shift")
             click_pixel(page, tab, b, match.px[b])
             page.keyboard.up("Shift")
         wait_until(lambda: tab.viewports[b].zoom == 4.0, 10.0, "the zoom about the bead")
-        assert tab.viewports[a].zoom == 1.0 and s.picks.get(b, "P1") is None  # a zoom is no pick, and only its image zooms
+        assert (
+            tab.viewports[a].zoom == 1.0 and s.picks.get(b, "P1") is None
+        )  # a zoom is no pick, and only its image zooms
         shot(page, "2b_other_view_zoomed_about_its_bead", "realview")
         click_pixel(page, tab, b, match.px[b] + [-2.0, 2.5])
         wait_until(lambda: s.points()[0].world_mm is not None, 30.0, "the point triangulated")
         point = s.points()[0]
         np.testing.assert_allclose(point.world_mm, match.world_mm, atol=1e-6)
-        page.get_by_text(", ".join(f"{v:.2f}" for v in point.world_mm)).first.wait_for(timeout=15000)  # in the points panel
+        page.get_by_text(", ".join(f"{v:.2f}" for v in point.world_mm)).first.wait_for(
+            timeout=15000
+        )  # in the points panel
         shot(page, "3_point_in_the_panel", "realview")
         folder = page.get_by_role("textbox").nth(1)  # the panel's text fields: Name, Folder
         folder.fill(str(tmp_path))

@@ -7,8 +7,8 @@ import socket
 import pytest
 
 from planner3d.cli import main
-from planner3d.viewer.hosts import is_loopback
 from planner3d.viewer.default_case import default_case_folder
+from planner3d.viewer.hosts import is_loopback
 
 
 def test_loopback_addresses():
@@ -25,7 +25,22 @@ def test_view_prints_the_port_it_really_got_when_the_requested_one_is_taken(case
         blocker.bind(("127.0.0.1", 0))
         blocker.listen()
         taken = blocker.getsockname()[1]
-        assert main(["view", str(case_folder), "--port", str(taken), "--simulate-arm", "--history", str(tmp_path / "r.sqlite"), "--duration", "0.5"]) == 0
+        assert (
+            main(
+                [
+                    "view",
+                    str(case_folder),
+                    "--port",
+                    str(taken),
+                    "--simulate-arm",
+                    "--history",
+                    str(tmp_path / "r.sqlite"),
+                    "--duration",
+                    "0.5",
+                ]
+            )
+            == 0
+        )
     err = capsys.readouterr().err
     line = next(line for line in err.splitlines() if line.startswith("planner3d view:"))
     port = int(line.rsplit(":", 1)[1])

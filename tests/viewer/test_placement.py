@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from planner3d.geometry.transforms import matrix_from_wxyz, wxyz_from_matrix
 from planner3d.viewer.placement import (
     detector_image,
     look_from,
@@ -16,7 +17,6 @@ from planner3d.viewer.placement import (
     screen_from_world,
     world_from_pixel,
 )
-from planner3d.geometry.transforms import matrix_from_wxyz, wxyz_from_matrix
 
 from .conftest import HEIGHT, WIDTH, project_opencv
 
@@ -69,7 +69,9 @@ def test_screen_projection_matches_opencv_with_the_same_field_of_view():
     oracle, _ = cv2.projectPoints(X.reshape(-1, 1, 3), cv2.Rodrigues(R)[0], -R @ position, K, None)
     ours = screen_from_world(position, wxyz, fov, width / height, X) * [width, height]
     np.testing.assert_allclose(ours, oracle.reshape(-1, 2), atol=1e-6)
-    np.testing.assert_allclose(screen_from_world(position, wxyz, fov, 16 / 9, [[0.0, 0.0, 0.0]]), [[0.5, 0.5]], atol=1e-12)
+    np.testing.assert_allclose(
+        screen_from_world(position, wxyz, fov, 16 / 9, [[0.0, 0.0, 0.0]]), [[0.5, 0.5]], atol=1e-12
+    )
 
 
 def test_quaternion_round_trip():
@@ -88,7 +90,9 @@ def test_uploaded_calibration_image_makes_a_new_case_and_leaves_the_original(cas
     original = case.load_image("20deg", "calibration")
     flipped = np.ascontiguousarray(original[:, ::-1])
     ok, png = cv2.imencode(".png", flipped)
-    copy = case_with_calibration_image(case, "20deg", read_image_bytes(png.tobytes(), "upload.png")[0], tmp_path / "uploaded")
+    copy = case_with_calibration_image(
+        case, "20deg", read_image_bytes(png.tobytes(), "upload.png")[0], tmp_path / "uploaded"
+    )
     np.testing.assert_array_equal(copy.load_image("20deg", "calibration"), flipped)
     np.testing.assert_array_equal(copy.load_image("0deg", "calibration"), case.load_image("0deg", "calibration"))
     np.testing.assert_array_equal(load_case(case_folder).load_image("20deg", "calibration"), original)

@@ -41,7 +41,9 @@ def session(real):
 
 def project_opencv(P, X):
     K, R, C = decompose_projection(P)
-    image_points, _ = cv2.projectPoints(np.asarray(X, np.float64).reshape(-1, 1, 3), cv2.Rodrigues(R)[0], -R @ C, K, None)
+    image_points, _ = cv2.projectPoints(
+        np.asarray(X, np.float64).reshape(-1, 1, 3), cv2.Rodrigues(R)[0], -R @ C, K, None
+    )
     return image_points.reshape(-1, 2)
 
 
@@ -62,7 +64,9 @@ def test_picked_beads_are_triangulated_as_planner3d_markers_triangulates_them(se
     points = session.points()
     for p, m in zip(points, matches):
         np.testing.assert_allclose(p.world_mm, m.world_mm, atol=1e-9)
-        assert p.epipolar_px == pytest.approx(m.epipolar_px, abs=1e-9) and p.reprojection_px == pytest.approx(m.reprojection_px, abs=1e-9)
+        assert p.epipolar_px == pytest.approx(m.epipolar_px, abs=1e-9) and p.reprojection_px == pytest.approx(
+            m.reprojection_px, abs=1e-9
+        )
         # OpenCV's projection of the 3D point lands back on the picks within the reported reprojection residual.
         errors = [np.linalg.norm(project_opencv(views[n].P, p.world_mm)[0] - p.px[n]) for n in (a, b)]
         assert np.sqrt(np.mean(np.square(errors))) == pytest.approx(p.reprojection_px, abs=1e-6)
@@ -86,8 +90,11 @@ def test_a_click_near_a_bead_takes_the_detectors_centre_and_a_click_elsewhere_sn
     pick = session.picks.get(b, "P1")
     assert pick.feature is None and pick.curve_px is not None
     Pa, Pb = views[a].P, views[b].P
-    F, _ = cv2.findFundamentalMat(project_opencv(Pa, np.random.default_rng(1).uniform(50, 200, (40, 3))),
-                                  project_opencv(Pb, np.random.default_rng(1).uniform(50, 200, (40, 3))), cv2.FM_8POINT)  # fmt: skip
+    F, _ = cv2.findFundamentalMat(
+        project_opencv(Pa, np.random.default_rng(1).uniform(50, 200, (40, 3))),
+        project_opencv(Pb, np.random.default_rng(1).uniform(50, 200, (40, 3))),
+        cv2.FM_8POINT,
+    )
     line = cv2.computeCorrespondEpilines(np.array([[m.px[a]]]), 1, F).reshape(3)
     assert abs(line @ [*pick.point_px, 1.0]) / np.linalg.norm(line[:2]) < 0.05
     # Switching the bead snap off keeps the click (then the curve snap).
@@ -115,7 +122,9 @@ def test_csv_export_is_atomic_outside_the_case_and_reads_back(session, real, tmp
     rows = list(csv.DictReader(path.open()))
     assert [r["name"] for r in rows] == ['radius, "distal"', "P2"]
     for row, m in zip(rows, beads.matched[:2]):
-        np.testing.assert_allclose([float(row[f"{n}_{c}_px"]) for n in (a, b) for c in "xy"], np.concatenate([m.px[a], m.px[b]]), atol=1e-3)
+        np.testing.assert_allclose(
+            [float(row[f"{n}_{c}_px"]) for n in (a, b) for c in "xy"], np.concatenate([m.px[a], m.px[b]]), atol=1e-3
+        )
         np.testing.assert_allclose([float(row[k]) for k in ("x_mm", "y_mm", "z_mm")], m.world_mm, atol=1e-4)
         assert float(row["epipolar_px"]) == pytest.approx(m.epipolar_px, abs=1e-3)
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary file left
@@ -158,8 +167,14 @@ def test_refusals_say_why(session, capsys):
         session.pick("cam01", "P1", (np.nan, 10.0))
     with pytest.raises(PlannerError, match="unknown point 'P9'"):
         session.pick("cam01", "P9", (10.0, 10.0))
-    assert session.run("pick", lambda: session.pick("cam01", "P9", (10.0, 10.0))) is None and "unknown point" in session.errors["pick"]
+    assert (
+        session.run("pick", lambda: session.pick("cam01", "P9", (10.0, 10.0))) is None
+        and "unknown point" in session.errors["pick"]
+    )
     with pytest.raises(PlannerError, match="not a pre-calibrated case"):
         PointsSession(load_case(assets_dir() / "cases" / "rep1-run1"))
     assert main(["view", str(CASE), "--simulate-arm", "--duration", "0.1"]) == 2
-    assert "--simulate-arm needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only" in capsys.readouterr().err
+    assert (
+        "--simulate-arm needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only"
+        in capsys.readouterr().err
+    )

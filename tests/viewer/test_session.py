@@ -11,13 +11,12 @@ import threading
 import numpy as np
 import pytest
 
-from planner3d.workflow.score import score_selections
-
 from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.viewer.session import ACTIONS, PlanningSession, depth_checks, dial_angles_deg, parse_joint_angles
 from planner3d.workflow.plan import plan_case
+from planner3d.workflow.score import score_selections
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +39,13 @@ def test_before_calibrating_every_action_is_refused_with_a_reason_and_nothing_ra
     assert refused["calibrate"] is None
     assert all(refused[a] for a in ACTIONS if a != "calibrate"), refused
     # The buttons of the old viewer that raised AttributeError before Proceed: now a message.
-    for action, call in (("accept_suggestion", lambda: s.accept_suggestion("entry")), ("remove", lambda: s.remove("entry")),
-                         ("undo", s.undo), ("pick", lambda: s.pick("0deg", "entry", (10, 10))), ("score", s.score)):  # fmt: skip
+    for action, call in (
+        ("accept_suggestion", lambda: s.accept_suggestion("entry")),
+        ("remove", lambda: s.remove("entry")),
+        ("undo", s.undo),
+        ("pick", lambda: s.pick("0deg", "entry", (10, 10))),
+        ("score", s.score),
+    ):
         assert s.run(action, call) is None
         assert s.errors[action]
     assert s.step() == 0 and "Calibrate" in s.next_instruction()
@@ -89,7 +93,9 @@ def test_a_pick_moved_far_by_the_curve_snap_asks_for_confirmation_and_the_plan_s
     assert session.step() == 2 and "Check" in session.next_instruction("entry")
     session.keep_as_clicked(view, "entry")
     assert (view, "entry") not in session.unconfirmed
-    np.testing.assert_allclose(session.picks.get(view, "entry").point_px, np.asarray(truth.views[view].entry_px) + [0.0, 40.0])
+    np.testing.assert_allclose(
+        session.picks.get(view, "entry").point_px, np.asarray(truth.views[view].entry_px) + [0.0, 40.0]
+    )
     # Far off the other pick's epipolar line: the planner's own flag keeps it at "check picks".
     assert session.verdict().status == "check picks" and any("epipolar" in r for r in session.verdict().reasons)
     session.undo()
@@ -207,7 +213,10 @@ def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder
     s.proceed()  # the recorded picks: every marker in both views
     first, second = s.names
     assert s.target_views is not None and s.target_views.moved_view == second
-    assert s.picks.curve_views[second] is s.target_views.views[second] and s.picks.curve_views[first] is s.calibration.views[first]
+    assert (
+        s.picks.curve_views[second] is s.target_views.views[second]
+        and s.picks.curve_views[first] is s.calibration.views[first]
+    )
     truth = s.case.ground_truth.views
     s.remove("entry")
     s.pick(first, "entry", truth[first].entry_px)
@@ -217,7 +226,9 @@ def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder
     assert pick.feature_px is None and pick.curve_px is not None
     moved = s.picks.curve_views
     line = epipolar_line_of_pick(moved[first], moved[second], s.picks.get(first, "entry").point_px)
-    assert abs(line_distance(line[None], moved[second].distortion.to_corrected(pick.point_px[None]))[0]) < 1e-6  # on the corrected curve
+    assert (
+        abs(line_distance(line[None], moved[second].distortion.to_corrected(pick.point_px[None]))[0]) < 1e-6
+    )  # on the corrected curve
     # re-planning with nothing changed keeps the views and the plan (the curve-snapped picks are
     # never fed back into the correction)
     views, display = s.target_views, s.plan.joint_angles_display.copy()
@@ -231,4 +242,6 @@ def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder
     s.set_snaps(curve=True, feature=True)
     assert s.target_views is not None
     s.remove("M2")
-    assert s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]  # back to the calibration's curves
+    assert (
+        s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]
+    )  # back to the calibration's curves

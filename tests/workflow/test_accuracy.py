@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
+from planner3d.arm.readout_mapping import joint_step_deg, nearest_on_grid
 from planner3d.bench.accuracy import BUDGET, THESIS_TABLES, zero_for_bits
-from planner3d.arm.readout_mapping import nearest_on_grid, joint_step_deg
 from planner3d.bench.surgeon import set_arm
 
 NUMBER = r"[-+]?\d+\.\d+"
@@ -20,7 +20,9 @@ def printed() -> str:
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-m", "planner3d", "bench", "accuracy", "--quick"], capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", "planner3d", "bench", "accuracy", "--quick"], capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr
     return done.stdout
 
@@ -29,7 +31,9 @@ def test_tables_7_1_to_7_5_are_printed_next_to_the_thesis(printed):
     for key in THESIS_TABLES:
         assert f"Table {key}:" in printed
     table = printed.split("Table 7.1:")[1].split("Table 7.2:")[0]
-    rows = [line for line in table.splitlines() if "back-projection" in line or "ground truth" in line or "combined" in line]
+    rows = [
+        line for line in table.splitlines() if "back-projection" in line or "ground truth" in line or "combined" in line
+    ]
     assert len(rows) == 6
     for row, thesis in zip(rows, THESIS_TABLES["7.1"]):
         pairs = re.findall(rf"({NUMBER}) \|\s*({NUMBER})", row)
@@ -52,7 +56,11 @@ def test_batch_and_budget_figures_are_finite(printed):
     budget = printed.split("Error budget")[1]
     for title, key in BUDGET:
         row = next(line for line in budget.splitlines() if line.strip().startswith(title.strip()))
-        if key in ("reposition", "all_off", "readout_floor"):  # needs a second rendering of the targeting: left out by --quick
+        if key in (
+            "reposition",
+            "all_off",
+            "readout_floor",
+        ):  # needs a second rendering of the targeting: left out by --quick
             assert "not run (--quick)" in row
             continue
         values = [float(v) for v in re.findall(NUMBER, row.split(title.strip())[1])]
@@ -68,6 +76,8 @@ def test_the_surgeon_sets_within_one_count_of_the_lcd_reading():
     for _ in range(200):
         theta = set_arm(wanted, zero, step, rng)
         shown = nearest_on_grid(theta, zero, step)
-        np.testing.assert_allclose(shown, nearest_on_grid(wanted, zero, step), atol=1e-9)  # the LCD shows the closest reading
+        np.testing.assert_allclose(
+            shown, nearest_on_grid(wanted, zero, step), atol=1e-9
+        )  # the LCD shows the closest reading
         assert np.all(np.abs(theta - shown) <= step / 2 + 1e-12)
     np.testing.assert_array_equal(set_arm(wanted, zero, step, rng, quantised=False), wanted)

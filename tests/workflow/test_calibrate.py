@@ -153,7 +153,11 @@ def test_an_object_file_that_does_not_match_is_refused(simulated_case, tmp_path)
 def test_cli_json_contract_and_plot(simulated_case, tmp_path):
     folder = simulated_case("calibration", SEEDS[0])
     plot = tmp_path / "residuals.png"
-    run = subprocess.run([sys.executable, "-m", "planner3d", "calibrate", str(folder), "--json", "--plot", str(plot)], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "planner3d", "calibrate", str(folder), "--json", "--plot", str(plot)],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     data = json.loads(run.stdout)
     assert data["accepted"] is True and data["reasons"] == []
@@ -170,7 +174,9 @@ def test_cli_json_contract_and_plot(simulated_case, tmp_path):
 
 
 def test_cli_bad_case_gives_one_line_reason(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "planner3d", "calibrate", str(tmp_path / "nothing")], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "planner3d", "calibrate", str(tmp_path / "nothing")], capture_output=True, text=True
+    )
     assert run.returncode == 2
     assert run.stdout == ""
     assert len(run.stderr.strip().splitlines()) == 1 and "nothing" in run.stderr

@@ -70,7 +70,10 @@ def test_second_calibration_is_read_back_equal_and_the_case_is_untouched(private
         np.testing.assert_array_equal(first.detections_raw[name], second.detections_raw[name])
     assert first.to_dict() == second.to_dict()
     assert sorted((p.name, p.read_bytes()) for p in case_copy.iterdir()) == before
-    assert oct(private_cache.stat().st_mode & 0o777) == "0o700" and oct(_entries(private_cache)[0].stat().st_mode & 0o777) == "0o600"
+    assert (
+        oct(private_cache.stat().st_mode & 0o777) == "0o700"
+        and oct(_entries(private_cache)[0].stat().st_mode & 0o777) == "0o600"
+    )
 
 
 def test_a_changed_image_or_object_file_means_a_new_calibration(private_cache, case_copy, counted) -> None:
@@ -88,7 +91,9 @@ def test_a_changed_image_or_object_file_means_a_new_calibration(private_cache, c
     objects = case_copy / case.calibration_object
     objects.write_text(objects.read_text() + "\n")
     assert cache.calibration_key(load_case(case_copy), "intensifier", cache.AcceptanceThresholds()) != key
-    assert cache.calibration_key(changed, "thesis_radial", cache.AcceptanceThresholds()) != cache.calibration_key(changed, "intensifier", cache.AcceptanceThresholds())
+    assert cache.calibration_key(changed, "thesis_radial", cache.AcceptanceThresholds()) != cache.calibration_key(
+        changed, "intensifier", cache.AcceptanceThresholds()
+    )
 
 
 def _tamper(path: Path, payload: bytes) -> None:
@@ -102,7 +107,9 @@ class _Boom:
         return (print, ("UNPICKLED-CODE-RAN",))
 
 
-@pytest.mark.parametrize("damage", ["truncated", "flipped byte", "foreign code", "wrong key", "not a calibration", "empty"])
+@pytest.mark.parametrize(
+    "damage", ["truncated", "flipped byte", "foreign code", "wrong key", "not a calibration", "empty"]
+)
 def test_a_bad_entry_is_ignored_and_rebuilt(private_cache, case_copy, counted, damage, capsys) -> None:
     case = load_case(case_copy)
     good = cache.cached_calibrate_case(case)
@@ -145,7 +152,9 @@ def test_an_unwritable_cache_still_gives_the_calibration(tmp_path: Path, monkeyp
     assert result.accepted and any(s.startswith("calibration not cached") for s in said)
 
 
-def test_a_case_without_image_files_to_key_on_is_calibrated_without_the_cache(private_cache, case_copy, counted) -> None:
+def test_a_case_without_image_files_to_key_on_is_calibrated_without_the_cache(
+    private_cache, case_copy, counted
+) -> None:
     case = load_case(case_copy)
     object.__setattr__(case, "folder", None)  # an in-memory case: nothing on disk to hash
     with pytest.raises(PlannerError):

@@ -20,15 +20,27 @@ CASE = assets_dir() / "cases" / "rep1-run1"
 
 #: kind -> (how it must end, a phrase that must be among the reasons).
 EXPECTED = {
-    "orbital hints swapped": ("refused", "the two views appear swapped"),  # the images then match the other view's nominal pose
+    "orbital hints swapped": (
+        "refused",
+        "the two views appear swapped",
+    ),  # the images then match the other view's nominal pose
     "orbital+lateral hints swapped": ("refused", "the two views appear swapped"),
     "M1/M2 swapped (both views)": ("flagged", "M1 and M2 look swapped: relabelled"),
     "M3/M4 swapped (both views)": ("flagged", "M3 and M4 look swapped: relabelled"),
-    "target images swapped": ("flagged", "the target images of views 0deg and 20deg look swapped: their wrist markers fit the marker file with the views exchanged"),
+    "target images swapped": (
+        "flagged",
+        "the target images of views 0deg and 20deg look swapped: their wrist markers fit the marker file with the views exchanged",
+    ),
     "joint angles all zero": ("flagged", "the joint angles look unread: all zero"),
     "theta2 = 720 deg": ("refused", "θ2 = 720° is outside the joint's range [-45, 105]°"),
-    "joint_step 5 deg": ("refused", "joint_step_deg [0] = 5°, [1] = 5°, [2] = 5°, [3] = 5°, [4] = 5° does not match the arm's read-out"),
-    "joint_step 1e300 deg": ("refused", "'joint_step_deg': must hold 5 finite numbers > 0, in [0.0001, 45]"),  # the loader's sane range
+    "joint_step 5 deg": (
+        "refused",
+        "joint_step_deg [0] = 5°, [1] = 5°, [2] = 5°, [3] = 5°, [4] = 5° does not match the arm's read-out",
+    ),
+    "joint_step 1e300 deg": (
+        "refused",
+        "'joint_step_deg': must hold 5 finite numbers > 0, in [0.0001, 45]",
+    ),  # the loader's sane range
     "a level hidden (view 1)": ("flagged", "view 0deg: too few spheres matched on level(s) top 0/9"),
     "collinear marker picks": ("flagged", "check the marker picks"),
     "collinear marker file": ("refused", "collinear"),

@@ -55,10 +55,15 @@ def test_exported_calibration_gives_the_same_cameras_and_points(tmp_path, origin
     for n in names:
         np.testing.assert_allclose(views[n].P, calibration.views[n].P, atol=1e-9)
         probe = np.array([[100.0, 80.0], [640.0, 512.0], [1200.0, 1000.0]])
-        np.testing.assert_allclose(views[n].distortion.to_corrected(probe), calibration.views[n].distortion.to_corrected(probe), atol=1e-9)
+        np.testing.assert_allclose(
+            views[n].distortion.to_corrected(probe), calibration.views[n].distortion.to_corrected(probe), atol=1e-9
+        )
     x = [calibration.detections_raw[n] for n in names]
-    np.testing.assert_allclose(triangulate_raw(views[names[0]], views[names[1]], *x),
-                               triangulate_raw(calibration.views[names[0]], calibration.views[names[1]], *x), atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        triangulate_raw(views[names[0]], views[names[1]], *x),
+        triangulate_raw(calibration.views[names[0]], calibration.views[names[1]], *x),
+        atol=1e-6,
+    )
 
 
 def test_markers_on_the_exported_case_find_the_calibration_object(tmp_path, original) -> None:

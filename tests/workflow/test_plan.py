@@ -14,8 +14,8 @@ from planner3d.arm.description import load_arm
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.detection.wrist_markers import label_wrist_markers
 from planner3d.errors import PlannerError
-from planner3d.io.case import ViewSelection, load_case
 from planner3d.geometry.transforms import invert_rigid, transform_points
+from planner3d.io.case import ViewSelection, load_case
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.plan import marker_candidates_of, plan_case, plan_from_picks
 
@@ -79,7 +79,9 @@ def test_the_plan_is_consistent_with_forward_kinematics(planned):
     T = forward_kinematics(load_arm(case.arm_path()), plan.joint_angles_deg)
     np.testing.assert_allclose(T[:3, 3], plan.requested_gyro_centre_base_mm, atol=1e-6)
     np.testing.assert_allclose(-T[:3, 0], plan.requested_needle_direction_base, atol=1e-9)
-    assert plan.requested_insertion_depth_mm == pytest.approx(case.gyro_offset_mm + np.linalg.norm(plan.target_world_mm - plan.entry_world_mm), rel=1e-6)
+    assert plan.requested_insertion_depth_mm == pytest.approx(
+        case.gyro_offset_mm + np.linalg.norm(plan.target_world_mm - plan.entry_world_mm), rel=1e-6
+    )
 
 
 def test_the_lcd_setting_is_on_the_grid_near_ik_and_described_exactly(planned):
@@ -90,17 +92,24 @@ def test_the_lcd_setting_is_on_the_grid_near_ik_and_described_exactly(planned):
     step, zero = np.asarray(case.joint_step_deg), np.asarray(case.joint_angles_deg)
     counts = (plan.joint_angles_display - zero) / step
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
-    assert np.all(np.abs(plan.joint_angles_display - plan.joint_angles_deg) <= 3.0)  # a 10 mm gyro move turns joints ~2°
+    assert np.all(
+        np.abs(plan.joint_angles_display - plan.joint_angles_deg) <= 3.0
+    )  # a 10 mm gyro move turns joints ~2°
     data = plan.to_dict()
     T = forward_kinematics(load_arm(case.arm_path()), data["joint_angles_deg"])
     np.testing.assert_allclose(T[:3, 3], data["gyro_centre_base_mm"], atol=1e-6)
     np.testing.assert_allclose(-T[:3, 0], data["needle_direction_base"], atol=1e-9)
     target_base = transform_points(invert_rigid(plan.T_world_base), plan.target_world_mm)
     foot = T[:3, 3] - data["insertion_depth_mm"] * T[:3, 0]
-    assert np.linalg.norm(np.cross(target_base - T[:3, 3], -T[:3, 0])) == pytest.approx(plan.setting.target_miss_mm, abs=1e-6)
+    assert np.linalg.norm(np.cross(target_base - T[:3, 3], -T[:3, 0])) == pytest.approx(
+        plan.setting.target_miss_mm, abs=1e-6
+    )
     assert np.linalg.norm(foot - target_base) == pytest.approx(plan.setting.target_miss_mm, abs=1e-6)
     assert abs(plan.setting.gyro_offset_mm - case.gyro_offset_mm) <= 10.5
-    assert max(plan.setting.entry_miss_mm, plan.setting.target_miss_mm) <= max(plan.rounding.entry_miss_mm, plan.rounding.target_miss_mm) + 1e-6
+    assert (
+        max(plan.setting.entry_miss_mm, plan.setting.target_miss_mm)
+        <= max(plan.rounding.entry_miss_mm, plan.rounding.target_miss_mm) + 1e-6
+    )
 
 
 def test_true_imaging_angles_with_the_lcds_reading_keep_the_setting_on_the_lcd_grid(planned):
@@ -109,7 +118,15 @@ def test_true_imaging_angles_with_the_lcds_reading_keep_the_setting_on_the_lcd_g
     case, calibration, plan = planned
     step, reading = np.asarray(case.joint_step_deg), np.asarray(case.joint_angles_deg)
     true = np.asarray(case.ground_truth.joint_angles_deg)
-    args = (calibration.views, plan.picks, case.load_wrist_markers(), true, case.gyro_offset_mm, step, load_arm(case.arm_path()))
+    args = (
+        calibration.views,
+        plan.picks,
+        case.load_wrist_markers(),
+        true,
+        case.gyro_offset_mm,
+        step,
+        load_arm(case.arm_path()),
+    )
     for grid, on in ((reading, reading), (None, true)):
         counts = (plan_from_picks(*args, lcd_grid_deg=grid).joint_angles_display - on) / step
         np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
@@ -142,14 +159,20 @@ def test_missing_picks_are_refused(planned):
     case, calibration, _ = planned
     selections = dict(case.selections)
     first = next(iter(selections))
-    selections[first] = ViewSelection({k: v for k, v in selections[first].wrist_markers.items() if k != "M3"}, selections[first].entry, selections[first].target)
+    selections[first] = ViewSelection(
+        {k: v for k, v in selections[first].wrist_markers.items() if k != "M3"},
+        selections[first].entry,
+        selections[first].target,
+    )
     with pytest.raises(PlannerError, match="M3"):
         plan_case(case, calibration, selections=selections)
 
 
 def test_cli_plan_json_contract(simulated_case):
     folder = simulated_case("phantom1", SEEDS[0], washer_mm=8.0)
-    run = subprocess.run([sys.executable, "-m", "planner3d", "plan", str(folder), "--json", "--no-snap"], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "planner3d", "plan", str(folder), "--json", "--no-snap"], capture_output=True, text=True
+    )
     assert run.returncode == 0, run.stderr
     data = json.loads(run.stdout)
     assert len(data["joint_angles_deg"]) == 5 and data["reachable"] is True and data["reasons"] == []
@@ -161,6 +184,10 @@ def test_cli_plan_json_contract(simulated_case):
 def test_cli_plan_refuses_a_case_without_picks():
     from planner3d.paths import assets_dir
 
-    run = subprocess.run([sys.executable, "-m", "planner3d", "plan", str(assets_dir() / "cases" / "rep1-run1-trainee"), "--json"], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "planner3d", "plan", str(assets_dir() / "cases" / "rep1-run1-trainee"), "--json"],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 2 and run.stdout == ""
     assert "no recorded selections" in run.stderr

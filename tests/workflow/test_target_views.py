@@ -30,7 +30,13 @@ def curve_misses(v1, v2, truth1, truth2) -> list[float]:
     out = []
     for k in ("entry_px", "target_px"):
         line = epipolar_line_of_pick(v1, v2, np.asarray(getattr(truth1, k)))
-        out.append(abs(float(point_line_distance(line[None], v2.distortion.to_corrected(np.asarray(getattr(truth2, k))[None]))[0])))
+        out.append(
+            abs(
+                float(
+                    point_line_distance(line[None], v2.distortion.to_corrected(np.asarray(getattr(truth2, k))[None]))[0]
+                )
+            )
+        )
     return out
 
 
@@ -44,7 +50,9 @@ def misses():
         (n1, v1), (n2, v2) = views.items()
         markers = case.load_wrist_markers()
         images = {n: case.load_image(n, "target") for n in views}
-        labelled = label_markers_of(case, views, images, {n: marker_candidates_of(case, images[n], markers) for n in views}, markers)
+        labelled = label_markers_of(
+            case, views, images, {n: marker_candidates_of(case, images[n], markers) for n in views}, markers
+        )
         moved = target_views(views, labelled.pixels, markers, case.joint_angles_deg, arm)
         assert moved.moved_view == n2 and moved.views[n1] is v1
         truth = case.ground_truth.views
@@ -69,4 +77,10 @@ def test_a_zero_correction_leaves_the_view_and_missing_markers_are_named():
     (n1, v1), (n2, v2) = views.items()
     np.testing.assert_allclose(corrected_view(v2, np.zeros(6)).P, v2.P, atol=1e-15)
     with pytest.raises(PlannerError, match="M3 in"):
-        target_views(views, {n1: {"M1": (1, 1), "M2": (2, 2), "M4": (3, 3)}, n2: {}}, case.load_wrist_markers(), case.joint_angles_deg, load_arm())
+        target_views(
+            views,
+            {n1: {"M1": (1, 1), "M2": (2, 2), "M4": (3, 3)}, n2: {}},
+            case.load_wrist_markers(),
+            case.joint_angles_deg,
+            load_arm(),
+        )

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner3d.arm.readout_mapping import nearest_on_grid
-from planner3d.bench.surgeon import set_arm, verify_shots, write_verify_case, SET_STREAM
+from planner3d.bench.surgeon import SET_STREAM, set_arm, verify_shots, write_verify_case
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, load_case, write_case
 from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene
@@ -50,8 +50,19 @@ def verified(tmp_path_factory):
     result = verify_case(verify, calibration, plan, snap=False)
     true_line = set_needle_line(session.arm, target.T_world_base, theta_set)
     true_miss = miss_distance(true_line, np.array([target.target_world_mm, target.entry_world_mm]))
-    return dict(root=root, case=case, verify=verify, plan=plan, result=result, true_line=true_line, true_miss=true_miss,
-                theta_set=theta_set, reading=reading, source_json=source_json, calibration=calibration)  # fmt: skip
+    return dict(
+        root=root,
+        case=case,
+        verify=verify,
+        plan=plan,
+        result=result,
+        true_line=true_line,
+        true_miss=true_miss,
+        theta_set=theta_set,
+        reading=reading,
+        source_json=source_json,
+        calibration=calibration,
+    )
 
 
 def test_predicted_miss_agrees_with_the_true_miss(verified):
@@ -62,7 +73,9 @@ def test_predicted_miss_agrees_with_the_true_miss(verified):
     assert abs(r.miss_entry_repicked_mm - true_entry) < REPICKED_TOLERANCE_MM
     # the measured line itself: the gyro-centre and the needle direction of the arm as really set
     true_line = verified["true_line"]
-    assert np.linalg.norm(r.line.origin_mm - true_line.origin_mm) < 8.0  # the verify pair's re-positioning shifts the world
+    assert (
+        np.linalg.norm(r.line.origin_mm - true_line.origin_mm) < 8.0
+    )  # the verify pair's re-positioning shifts the world
     assert np.degrees(np.arccos(np.clip(r.line.direction @ true_line.direction, -1, 1))) < 1.0
     assert r.registration_rms_mm < 0.5
 
@@ -71,7 +84,9 @@ def test_second_round_is_a_small_correction_from_the_angles_read(verified):
     r = verified["result"]
     assert r.second_round is not None and r.second_round.reachable
     assert np.all(np.abs(r.correction_deg) < 4.0)
-    np.testing.assert_allclose(r.correction_deg, r.second_round.joint_angles_display - verified["reading"], atol=1e-4)  # the block keeps 4 decimals
+    np.testing.assert_allclose(
+        r.correction_deg, r.second_round.joint_angles_display - verified["reading"], atol=1e-4
+    )  # the block keeps 4 decimals
 
 
 def test_the_source_case_is_left_alone_and_the_block_round_trips(verified):
@@ -102,15 +117,39 @@ def _drop(key):
 @pytest.mark.parametrize(
     ("edit", "field", "reason"),
     [
-        (lambda b: b["views"]["0deg"].update(target_image="../outside.png"), "verify.views.0deg.target_image", "leaves the case folder"),
+        (
+            lambda b: b["views"]["0deg"].update(target_image="../outside.png"),
+            "verify.views.0deg.target_image",
+            "leaves the case folder",
+        ),
         (lambda b: b["views"]["20deg"].update(target_image="nope.png"), "verify.views.20deg.target_image", "not found"),
         (lambda b: b["views"].pop("20deg"), "verify.views", "no verify image for view '20deg'"),
-        (lambda b: b.update(joint_angles_deg=[1.0, 2.0, 3.0, 4.0]), "verify.joint_angles_deg", "must be a list of 5 numbers"),
+        (
+            lambda b: b.update(joint_angles_deg=[1.0, 2.0, 3.0, 4.0]),
+            "verify.joint_angles_deg",
+            "must be a list of 5 numbers",
+        ),
         (_drop("joint_angles_deg"), "verify.joint_angles_deg", "missing (expected 5 numbers)"),
-        (lambda b: b["selections"]["0deg"]["wrist_markers"].update(M9=[1.0, 2.0]), "verify.selections.0deg.wrist_markers.M9", "unknown marker"),
-        (lambda b: b["selections"]["0deg"]["wrist_markers"].pop("M3"), "verify.selections.0deg.wrist_markers", "missing M3"),
-        (lambda b: b["selections"]["20deg"]["wrist_markers"].update(M1=[1.0]), "verify.selections.20deg.wrist_markers.M1", "pixel [x, y]"),
-        (lambda b: b["selections"]["0deg"].pop("target"), "verify.selections.0deg", "both 'entry' and 'target' or neither"),
+        (
+            lambda b: b["selections"]["0deg"]["wrist_markers"].update(M9=[1.0, 2.0]),
+            "verify.selections.0deg.wrist_markers.M9",
+            "unknown marker",
+        ),
+        (
+            lambda b: b["selections"]["0deg"]["wrist_markers"].pop("M3"),
+            "verify.selections.0deg.wrist_markers",
+            "missing M3",
+        ),
+        (
+            lambda b: b["selections"]["20deg"]["wrist_markers"].update(M1=[1.0]),
+            "verify.selections.20deg.wrist_markers.M1",
+            "pixel [x, y]",
+        ),
+        (
+            lambda b: b["selections"]["0deg"].pop("target"),
+            "verify.selections.0deg",
+            "both 'entry' and 'target' or neither",
+        ),
         (lambda b: b.update(lateral="x"), "verify", "unknown key(s) lateral"),
         (lambda b: b["selections"].update(side={"wrist_markers": {}}), "verify.selections.side", "names no view"),
     ],
@@ -148,7 +187,14 @@ def test_plan_command_prints_the_verification_next_to_the_contract(verified, cap
 
     assert main(["plan", str(verified["verify"].folder), "--json", "--no-snap"]) == 0
     data = json.loads(capsys.readouterr().out)
-    for key in ("joint_angles_deg", "reachable", "reasons", "gyro_centre_base_mm", "needle_direction_base", "insertion_depth_mm"):
+    for key in (
+        "joint_angles_deg",
+        "reachable",
+        "reasons",
+        "gyro_centre_base_mm",
+        "needle_direction_base",
+        "insertion_depth_mm",
+    ):
         assert key in data
     np.testing.assert_allclose(data["joint_angles_deg"], verified["plan"].joint_angles_display, atol=1e-9)
     assert data["verify"]["miss_target_mm"] == pytest.approx(verified["result"].miss_target_mm, abs=1e-9)
@@ -169,11 +215,19 @@ def test_a_second_round_is_advised_when_the_arm_was_set_wrong_and_it_then_helps(
     slipped = verified["theta_set"] + np.array([4.0, 0.0, 0.0, 0.0, 0.0]) * step
     shots, selections = verify_shots(session, target, slipped)
     reading = nearest_on_grid(slipped, session.readout_zero_deg, step)
-    case = load_case(write_verify_case(verified["case"], tmp_path / "slipped", shots, selections, reading, slipped).folder)
+    case = load_case(
+        write_verify_case(verified["case"], tmp_path / "slipped", shots, selections, reading, slipped).folder
+    )
     result = verify_case(case, verified["calibration"], verified["plan"], snap=False)
-    first = miss_distance(set_needle_line(session.arm, target.T_world_base, slipped), np.array([target.target_world_mm]))[0]
+    first = miss_distance(
+        set_needle_line(session.arm, target.T_world_base, slipped), np.array([target.target_world_mm])
+    )[0]
     advised, why = second_round_advice(result)
     assert first > 2.0 and advised, (first, why)
-    second = set_arm(result.second_round.joint_angles_display, session.readout_zero_deg, step, stream(SEED, SET_STREAM, 1))
-    after = miss_distance(set_needle_line(session.arm, target.T_world_base, second), np.array([target.target_world_mm]))[0]
+    second = set_arm(
+        result.second_round.joint_angles_display, session.readout_zero_deg, step, stream(SEED, SET_STREAM, 1)
+    )
+    after = miss_distance(
+        set_needle_line(session.arm, target.T_world_base, second), np.array([target.target_world_mm])
+    )[0]
     assert after < 0.5 * first, (first, after)

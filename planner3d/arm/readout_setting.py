@@ -158,7 +158,7 @@ def readout_aware_setting(
     step, grid = np.asarray(step_deg, dtype=np.float64), np.asarray(grid_point_deg, dtype=np.float64)
     axis = target - entry
     length = float(np.linalg.norm(axis))
-    if length == 0.0:
+    if length < 1e-6:  # mm: one point up to rounding (the planner refuses < MIN_ENTRY_TARGET_MM before)
         raise PlannerError("entry and target coincide: no needle direction to set")
     if not np.all(step > 0) or not np.isfinite(offset_range_mm) or offset_range_mm < 0:
         raise PlannerError(

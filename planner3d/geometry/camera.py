@@ -124,7 +124,7 @@ def check_spatial_spread(X_world: Array, name: str = "X_world") -> None:
     """
     centred = X_world - X_world.mean(axis=0)
     s = np.linalg.svd(centred, compute_uv=False)
-    if s[0] == 0 or s[1] / s[0] < DEGENERACY_TOLERANCE:
+    if s[1] <= DEGENERACY_TOLERANCE * s[0]:  # also all points coinciding (s = 0)
         raise DegenerateConfigurationError(
             f"{name}: the points are collinear (or coincide); a camera needs points spanning 3D"
         )

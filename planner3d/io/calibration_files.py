@@ -167,7 +167,7 @@ def read_mayacam(path: str | Path) -> MayaCam:
     R = np.array([_numbers(path, lines, i + r, 3, f"rotation row {r + 1}") for r in range(3)])
     i = _section(path, lines, i + 3, "translation")
     t = np.array([_numbers(path, lines, i + r, 1, f"translation component {'xyz'[r]} (mm)")[0] for r in range(3)])
-    if not (np.allclose(K[2], [0, 0, 1]) and K[1, 0] == 0 and K[0, 0] > 0 and K[1, 1] > 0):
+    if not (np.allclose(K[2], [0, 0, 1]) and abs(K[1, 0]) <= 1e-9 * K[1, 1] and K[0, 0] > 0 and K[1, 1] > 0):
         raise CalibrationFileError(
             f"{path}: camera matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
         )
@@ -196,7 +196,7 @@ def _check_no_undistortion(path: Path, lines: list[str], index: int) -> None:
             raise CalibrationFileError(
                 f"{path}: line {k + 1}: expected undistortion coefficients, got {text[:60]!r}"
             ) from None
-    if any(v != 0 for v in values):
+    if any(abs(v) > 1e-9 for v in values):  # smaller moves a pixel by < 1e-5 px: zero as written by another tool
         raise CalibrationFileError(
             f"{path}: an 'undistortion' block with non-zero OpenCV coefficients is not supported: "
             "undistort the images in XMALab first, or give the view a 'distortion' block"

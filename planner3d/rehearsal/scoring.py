@@ -104,7 +104,7 @@ def score_attempt(
     )
     if not (np.isfinite(time_s) and time_s >= 0):
         raise PlannerError(f"time_s must be a finite number of seconds >= 0, got {time_s!r}")
-    if np.linalg.norm(target - entry) == 0:
+    if np.linalg.norm(target - entry) < 1e-6:  # mm: one point up to rounding (picks are ~1 mm uncertain)
         raise PlannerError("the trainee's entry and target coincide: the needle direction is undefined")
     if picks < 0:
         raise PlannerError(f"picks must be >= 0, got {picks!r}")

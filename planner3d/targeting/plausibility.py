@@ -108,7 +108,7 @@ def imaging_readout_problems(
 def unread_angle_problems(theta_deg: npt.ArrayLike) -> list[str]:
     """A reason when the imaging-time angles look like a read-out not taken (all exactly zero)."""
     theta = np.asarray(theta_deg, dtype=np.float64)
-    if np.all(theta == 0.0):
+    if np.all(np.abs(theta) < 1e-9):  # deg: zeros as written (0, -0.0, 1e-12), far below one count (~0.1°)
         return [
             "the joint angles look unread: all zero (joint_angles_deg): read θ1…θ5 off the arm while the target images are taken"
         ]

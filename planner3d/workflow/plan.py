@@ -75,6 +75,9 @@ DEFAULT_REGISTRATION = "refined-fixed"
 MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal
 EPIPOLAR_LIMIT_PX = 6.0
+#: Entry and target closer than this are refused, one outcome and one message: a pick (PICK_SIGMA_PX) triangulates
+#: ~1 mm uncertain in depth (σ 0.9-1.0 mm on the bundled cases, 0.15 mm across), so two picks of one point lie
+#: ~√2 x 1 = 1.4 mm apart (σ); 5 mm is past 3σ (4.2 mm): closer, the needle direction is picking noise.
 MIN_ENTRY_TARGET_MM = 5.0
 
 
@@ -450,8 +453,8 @@ def plan_from_picks(
     entry_base, target_base = transform_points(T_bw, np.array([entry, target]))
     axis = target_base - entry_base
     length = float(np.linalg.norm(axis))
-    if length == 0:
-        raise PlannerError("entry and target triangulate to the same point: pick two distinct points")
+    if length < MIN_ENTRY_TARGET_MM:
+        raise PlannerError(f"entry and target are only {length:.1f} mm apart: too close to give the needle a direction")
     direction = axis / length
     gyro = entry_base - gyro_offset_mm * direction
     ik = inverse_kinematics(arm, gyro, direction)

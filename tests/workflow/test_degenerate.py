@@ -44,7 +44,7 @@ EXPECTED = {
     "a level hidden (view 1)": ("flagged", "view 0deg: too few spheres matched on level(s) top 0/9"),
     "collinear marker picks": ("flagged", "check the marker picks"),
     "collinear marker file": ("refused", "collinear"),
-    "entry = target": ("flagged", "entry and target are only"),
+    "entry = target": ("refused", "entry and target are only 0.0 mm apart"),
 }
 #: Corrections: the plan is made (reachable) after relabelling, and equals the recorded one.
 CORRECTED = ("M1/M2 swapped (both views)", "M3/M4 swapped (both views)")

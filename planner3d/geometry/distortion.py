@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.errors import ConvergenceError, PlannerError
+from planner3d.errors import ConvergenceError
 from planner3d.geometry.checks import check_points
 
 Array = npt.NDArray[np.float64]
@@ -231,30 +231,6 @@ def invert_map(forward, target: Array) -> Array:
     if np.max(np.abs(forward(x) - target), initial=0.0) < 1e-6:
         return x
     raise ConvergenceError("distortion inversion did not converge: the distortion parameters fold the image over")
-
-
-def model_from_dict(data: dict) -> DistortionModel:
-    """Rebuild a model from its ``to_dict`` form (as written in JSON)."""
-    try:
-        if data["model"] == "local_spline":
-            from planner3d.geometry.local_distortion import LocalResidualSpline  # it builds on this module
-
-            return LocalResidualSpline.from_dict(data, model_from_dict(data["base"]))
-        if data["model"] == ThesisRadial.name:
-            return ThesisRadial(tuple(data["centre_px"]), float(data["k1_per_px"]), float(data["k2_per_px2"]))
-        if data["model"] == IntensifierDistortion.name:
-            return IntensifierDistortion(
-                tuple(data["centre_px"]),
-                float(data["radius_px"]),
-                tuple(data["radial_k1_k2_k3"]),
-                tuple(data["s_curve_rad_s1_s2"]),
-                tuple(data["tangential_px_p1_p2"]),
-            )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise PlannerError(f"distortion description is incomplete or malformed: {exc!r}") from None
-    raise PlannerError(
-        f"unknown distortion model {data.get('model')!r} (expected {ThesisRadial.name}, {IntensifierDistortion.name} or local_spline)"
-    )
 
 
 def undistortion_maps(model: DistortionModel, shape: tuple[int, int]) -> tuple[Array, Array]:

@@ -27,8 +27,9 @@ from typing import ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from planner3d.errors import PlannerError
 from planner3d.geometry.checks import check_points
-from planner3d.geometry.distortion import DistortionModel, invert_map
+from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial, invert_map
 
 Array = npt.NDArray[np.float64]
 
@@ -215,4 +216,26 @@ def fit_local_residual(
         smoothing,
         loo,
         loo_base,
+    )
+
+
+def model_from_dict(data: dict) -> DistortionModel:
+    """Rebuild any distortion model from its ``to_dict`` form (as written in JSON); here, above every model."""
+    try:
+        if data["model"] == "local_spline":
+            return LocalResidualSpline.from_dict(data, model_from_dict(data["base"]))
+        if data["model"] == ThesisRadial.name:
+            return ThesisRadial(tuple(data["centre_px"]), float(data["k1_per_px"]), float(data["k2_per_px2"]))
+        if data["model"] == IntensifierDistortion.name:
+            return IntensifierDistortion(
+                tuple(data["centre_px"]),
+                float(data["radius_px"]),
+                tuple(data["radial_k1_k2_k3"]),
+                tuple(data["s_curve_rad_s1_s2"]),
+                tuple(data["tangential_px_p1_p2"]),
+            )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PlannerError(f"distortion description is incomplete or malformed: {exc!r}") from None
+    raise PlannerError(
+        f"unknown distortion model {data.get('model')!r} (expected {ThesisRadial.name}, {IntensifierDistortion.name} or local_spline)"
     )

@@ -68,7 +68,7 @@ import numpy.typing as npt
 from planner3d.arm.description import N_JOINTS
 from planner3d.arm.readout_mapping import joint_step_deg, load_readout_mapping
 from planner3d.errors import PlannerError
-from planner3d.geometry.distortion import model_from_dict
+from planner3d.geometry.local_distortion import model_from_dict
 from planner3d.geometry.markers import MarkerSet
 from planner3d.io.deidentify import copy_without_identifiers
 from planner3d.io.images import current_umask, read_image, write_bytes_atomic, write_image
@@ -161,7 +161,7 @@ class CaseView:
     ``calibration_image`` is None when the case takes its calibration from another case
     (``RecordedCase.calibration_from``) or when the view is pre-calibrated: then ``calibration``
     is ``{"format": "mayacam2" | "dlt11", "file": name}`` and ``distortion`` the optional
-    raw <-> corrected map (``geometry.distortion.model_from_dict`` form). ``target_image`` is None
+    raw <-> corrected map (``geometry.local_distortion.model_from_dict`` form). ``target_image`` is None
     in a calibration-only case.
     """
 

@@ -12,7 +12,8 @@ import numpy as np
 
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
-from planner3d.geometry.distortion import DistortionModel, ThesisRadial, model_from_dict
+from planner3d.geometry.distortion import DistortionModel, ThesisRadial
+from planner3d.geometry.local_distortion import model_from_dict
 from planner3d.io.calibration_files import read_calibration_file
 from planner3d.io.case import RecordedCase
 

@@ -11,9 +11,9 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.distortion import (
     IntensifierDistortion,
     ThesisRadial,
-    model_from_dict,
     undistort_image,
 )
+from planner3d.geometry.local_distortion import model_from_dict
 
 CENTRE = (639.5, 511.5)
 FIELD_RADIUS_PX = 500.0

@@ -7,12 +7,13 @@ import json
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from planner3d.geometry.distortion import IntensifierDistortion, model_from_dict
+from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.geometry.local_distortion import (
     LocalResidualSpline,
     _basis,
     fit_local_residual,
     loo_residuals,
+    model_from_dict,
     smoothing_spline,
 )
 

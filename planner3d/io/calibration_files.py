@@ -63,7 +63,6 @@ import numpy.typing as npt
 
 from planner3d.errors import PlannerError
 from planner3d.geometry.camera import decompose_projection, normalise_projection
-from planner3d.io.case import CALIBRATION_FORMATS
 from planner3d.io.images import write_bytes_atomic
 
 if TYPE_CHECKING:
@@ -71,7 +70,8 @@ if TYPE_CHECKING:
 
 Array = npt.NDArray[np.float64]
 
-FORMATS = CALIBRATION_FORMATS
+#: ``views[i].calibration.format`` values of a pre-calibrated case (``planner3d.io.case``).
+FORMATS = ("mayacam2", "dlt11")
 #: A MayaCam rotation must be orthonormal to this (the files hold 12 significant digits).
 ROTATION_TOLERANCE = 1e-6
 #: Significant digits written (XMALab writes 12).

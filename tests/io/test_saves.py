@@ -22,13 +22,14 @@ _SAVE_AND_DIE = """
 import functools, os, signal, sys
 from dataclasses import replace
 import planner3d.io.case as case_io
+import planner3d.io.case.write as case_write
 from planner3d.io.saves import replace_folder
 
 def die_at(step, name):
     if name == step:
         os.kill(os.getpid(), signal.SIGKILL)
 
-case_io.replace_folder = functools.partial(replace_folder, on_step=functools.partial(die_at, sys.argv[2]))
+case_write.replace_folder = functools.partial(replace_folder, on_step=functools.partial(die_at, sys.argv[2]))
 case = case_io.load_case(sys.argv[1])
 case_io.write_case(replace(case, title="NEW"), sys.argv[1], case_io.case_files(case), overwrite=True)
 """

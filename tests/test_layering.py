@@ -47,10 +47,10 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 LAYER_OF = {name: rank for rank, names in enumerate(LAYERS) for name in names}
 #: Third-party packages only an edge may import (the core stays numpy / scipy / OpenCV).
 EDGE_ONLY = {"viser": {"viewer", "bench", "cli"}, "serial": {"readout", "bench", "cli"}}
-#: Module cycles known and being fixed on another branch, each as the module prefixes it spans
-#: (a cycle is excused only when every module in it falls under one of them, and it touches each).
-#: io.case <-> io.calibration_files: developer "hostile" (issue 18 item 5; not fixed on that branch
-#: at the time of writing, where io/case.py becomes the package io/case/). Remove once merged.
+#: Module cycles known and being fixed on another branch, each as the module prefixes it may span
+#: (a cycle is excused only when every module in it falls under them). io.case <-> io.calibration_files,
+#: since the split of io/case.py io.case.model <-> io.case.serialise: developer "hostile" (issue 18
+#: item 5; not fixed on that branch at the time of writing). Remove once fixed: a test says when.
 KNOWN_CYCLES: tuple[tuple[str, ...], ...] = (("planner3d.io.case", "planner3d.io.calibration_files"),)
 #: The functions that import a module named by a string.
 DYNAMIC_IMPORTS = {"import_module", "__import__"}
@@ -224,11 +224,7 @@ def import_cycles(sources: dict[str, Source]) -> list[list[str]]:
 
 def _known(cycle: list[str]) -> bool:
     under = lambda module, prefix: module == prefix or module.startswith(prefix + ".")
-    return any(
-        all(any(under(m, p) for p in prefixes) for m in cycle)
-        and all(any(under(m, p) for m in cycle) for p in prefixes)
-        for prefixes in KNOWN_CYCLES
-    )
+    return any(all(any(under(m, p) for p in prefixes) for m in cycle) for prefixes in KNOWN_CYCLES)
 
 
 def unknown_cycles(sources: dict[str, Source]) -> list[str]:

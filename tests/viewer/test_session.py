@@ -16,7 +16,6 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.viewer.session import ACTIONS, PlanningSession, depth_checks, dial_angles_deg, parse_joint_angles
 from planner3d.workflow.plan import plan_case
-from planner3d.workflow.score import score_selections
 
 
 @pytest.fixture(scope="module")
@@ -166,9 +165,10 @@ def test_rehearsal_scores_hides_the_truth_on_the_next_attempt(session):
         for marker_id, px in zip(session.markers.ids, truth.views[n].marker_centres_px):
             session.pick(n, marker_id, px)
     attempt = session.score()
-    # the same score as `planner3d score` on these picks (its accuracy: tests/rehearsal)
-    expected = score_selections(session.case, session.picks.selections(), session.calibration)
-    assert attempt.score.target_miss_mm == pytest.approx(expected.target_miss_mm, abs=1e-9)
+    # the true pixels were picked (the oracle: the simulator's ground truth): the trainee's own part
+    # is nil and the needle misses by what the planner itself leaves (as tests/rehearsal bounds it)
+    assert attempt.score.picks_target_miss_mm <= 0.3 and attempt.score.picks_entry_miss_mm <= 0.3
+    assert attempt.score.target_miss_mm < 1.5
     assert session.revealed and attempt.trainee == "Dr Test" and len(session.attempts()) == 1
     session.start_attempt()
     assert not session.revealed and session.picks.picks() == ()

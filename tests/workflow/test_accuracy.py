@@ -43,7 +43,8 @@ def test_tables_7_1_to_7_5_are_printed_next_to_the_thesis(printed):
         assert ours[0] <= ours[1] <= ours[2]  # min <= mean <= max
         assert [float(b) for _, b in pairs] == list(thesis)
     insertions = [line for line in table.splitlines() if "rep1-run1" in line]
-    assert len(insertions) == 3 and all(("success" in s or "FAIL" in s) for s in insertions)
+    # ours is a success where the thesis's insertion was (the truth: the line through both washers)
+    assert len(insertions) == 3 and all(re.search(r" success +\d.* successful$", s.rstrip()) for s in insertions)
 
 
 def test_batch_and_budget_figures_are_finite(printed):
@@ -52,7 +53,9 @@ def test_batch_and_budget_figures_are_finite(printed):
     assert len(lines) == 8  # 10 and 12 bit, snap off / on, default and rigid registration
     for line in lines:
         median, p95, largest = (float(v) for v in re.findall(NUMBER, line.replace("(rigid)", ""))[:3])
-        assert 0 <= median <= p95 <= largest < 50
+        # against the simulator's truth: the 10-bit read-out alone spreads the miss to ~1.6 mm (p95,
+        # arm.readout_spread), perfect picks leave < 1.5 mm (tests/rehearsal); beyond 3 mm, a fault
+        assert 0 <= median <= p95 <= largest < 3.0
     budget = printed.split("Error budget")[1]
     for title, key in BUDGET:
         row = next(line for line in budget.splitlines() if line.strip().startswith(title.strip()))

@@ -21,6 +21,20 @@ settings.load_profile("planner3d")
 
 TEST_DATA = Path(__file__).resolve().parent / "data"
 
+#: The slow part of the suite, marked ``slow`` here (``pytest -m "not slow"`` leaves it out; CI runs
+#: everything): test files, or single tests, by node id prefix. Chosen from ``--durations=0`` of the
+#: whole suite on this 2-core machine under load (SLOW_MEASURED): what remains runs in under
+#: 2 minutes there.
+SLOW = (
+    "tests/viewer/test_browser.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.nodeid.startswith(SLOW):
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(scope="session")
 def test_data_dir() -> Path:

@@ -5,12 +5,18 @@ appears on the canvas from the tab's own camera (``client.camera``) and the pick
 placement. The oracle for the clicks is the simulator's ground truth (true pixels); the server's
 log (its stderr) must stay free of tracebacks. Screenshots of each step go to tests/artifacts/. The
 last test opens a real pre-calibrated case (real-wrist-0002) in the points mode.
+
+Every wait is for a condition, within a budget sized from measurement on a loaded 2-core machine
+(``STEP_S`` and the heavier budgets below; Playwright's own waits default to ``STEP_S`` through the
+context, never to its 5 s); no fixed sleeps. Each wait's time is printed at the end (``-s``), with
+the load, to size the budgets again.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import os
 import sys
 import time
 from pathlib import Path
@@ -38,6 +44,23 @@ CHROMIUM_ARGS = [
 ]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 
+# Budgets, measured with these tests on this 2-core machine at load 15-25 (seven developers running
+# tests at once; `-s` prints every wait). Each is about three times the slowest wait it covers
+# there, so a wait that runs out means something is wrong, not slow.
+#: One UI step: a click or key sent, the server answering, the browser showing it; Playwright's
+#: default for every wait and action of a page. Slowest measured: a frame of the 3D view 26-33 s
+#: (SwiftShader), a click on a page drawing it > 30 s (it ran out at Playwright's 30 s).
+STEP_S = 100.0
+#: A tab built: page load, websocket, the panel drawn (measured: websocket 22 s, panel 17 s).
+TAB_S = 100.0
+#: A computation behind a button: calibrating both views, proceeding, scoring, the real case's
+#: bead detection (slowest measured: the score, 27 s; the calibration 9 s).
+COMPUTE_S = 120.0
+#: Polling interval of the server-side waits.
+POLL_S = 0.05
+#: Every wait's time: what -> seconds (printed at the end).
+WAITED: dict[str, float] = {}
+
 
 class Tee(io.TextIOBase):
     """stderr kept as well as shown: the server's log."""
@@ -54,13 +77,54 @@ class Tee(io.TextIOBase):
 
 
 def wait_until(condition, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    """The condition's first truthy value, polled within ``timeout_s`` (a budget above)."""
+    start = time.monotonic()
+    while time.monotonic() < start + timeout_s:
         value = condition()
         if value:
+            WAITED[what] = max(WAITED.get(what, 0.0), time.monotonic() - start)
             return value
-        time.sleep(0.05)
+        time.sleep(POLL_S)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def wait_text(page, text: str, timeout_s: float = STEP_S) -> None:
+    """Until ``text`` shows on the page."""
+    start = time.monotonic()
+    page.get_by_text(text).first.wait_for(timeout=timeout_s * 1000)
+    WAITED[f"text {text!r}"] = max(WAITED.get(f"text {text!r}", 0.0), time.monotonic() - start)
+
+
+def drawn(page) -> None:
+    """Until the browser's next frame: the messages the server sent before are handled (the
+    screenshot then draws them)."""
+    start = time.monotonic()
+    page.evaluate("() => new Promise(done => requestAnimationFrame(() => done()))")
+    WAITED["the next frame"] = max(WAITED.get("the next frame", 0.0), time.monotonic() - start)
+
+
+def handlers_idle(viewer) -> bool:
+    """No client message waits for or runs in viser's handler pool (every button's handler has run)."""
+    pool = viewer.server._thread_executor
+    return pool._work_queue.empty() and pool._idle_semaphore._value >= len(pool._threads)
+
+
+@pytest.fixture(autouse=True)
+def pages_closed(browser):
+    """Every page a test opened is closed after it, passed or failed: a page left drawing the 3D
+    scene would starve the next test's pages on a loaded machine."""
+    yield
+    for context in browser.contexts:
+        context.close()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def waits_printed():
+    yield
+    load = os.getloadavg()
+    print(f"\nbrowser waits (s) at load {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min):")
+    for what, seconds in sorted(WAITED.items(), key=lambda kv: -kv[1]):
+        print(f"  {seconds:7.2f}  {what}")
 
 
 @pytest.fixture(scope="module")
@@ -94,25 +158,33 @@ def viewer(case_folder, tmp_path_factory, log):
     v.stop()
 
 
-def open_tab(browser, viewer, known: set[int]):
-    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+def new_page(browser):
+    """A page in its own context whose waits and actions default to ``STEP_S`` (page loads ``TAB_S``)."""
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    context.set_default_timeout(STEP_S * 1000)
+    context.set_default_navigation_timeout(TAB_S * 1000)
+    return context.new_page()  # the context is closed after the test (pages_closed)
+
+
+def open_tab(browser, viewer, known: set[int], heading: str = "1 · Calibrate"):
+    page = new_page(browser)
     page.goto(viewer.url)
     tab = wait_until(
         lambda: next((t for i, t in viewer.tabs.items() if i not in known), None),
-        30.0,
+        TAB_S,
         "the tab's websocket connection",
     )
     known.add(tab.client.client_id)
-    page.get_by_text("1 · Calibrate").first.wait_for(timeout=30000)
+    wait_text(page, heading, TAB_S)
     return page, tab
 
 
 def press(page, label: str) -> None:
-    page.get_by_role("button", name=label, exact=True).first.click(timeout=20000, no_wait_after=True)
+    page.get_by_role("button", name=label, exact=True).first.click(no_wait_after=True)
 
 
 def shot(page, name: str, prefix: str = "viewer") -> None:
-    time.sleep(1.5)  # the labels and textures reach the canvas a moment after the server sent them
+    drawn(page)
     page.screenshot(path=str(ARTIFACTS / f"{prefix}_{name}.png"))
 
 
@@ -149,56 +221,59 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
     truth = s.case.ground_truth
     shot(page, "1_opened")
     press(page, "Calibrate")
-    wait_until(lambda: s.calibration is not None, 120.0, "the calibration")
-    page.get_by_text("PASS").first.wait_for(timeout=30000)
+    wait_until(lambda: s.calibration is not None, COMPUTE_S, "the calibration")
+    wait_text(page, "PASS")
     shot(page, "2_calibrated")
     press(page, "Proceed to targeting")
-    wait_until(lambda: s.picks is not None, 60.0, "targeting")
+    wait_until(lambda: s.picks is not None, COMPUTE_S, "targeting")
     press(page, "Auto-label wrist markers")
     wait_until(
         lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids),
-        30.0,
+        COMPUTE_S,
         "the wrist markers labelled",
     )
     shot(page, "3_auto_labelled")
-    wait_until(lambda: camera_settled(tab), 15.0, "the picking camera")
+    wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera")
     for kind in ("entry", "target"):
         for n in s.names:
             tab.set_kind(kind)
             count = s.picks.pick_count
             click_pixel(page, tab, n, getattr(truth.views[n], f"{kind}_px"))
-            wait_until(lambda: s.picks.pick_count > count, 20.0, f"the {kind} click in {n}")
+            wait_until(lambda: s.picks.pick_count > count, STEP_S, f"the {kind} click in {n}")
             got = s.picks.get(n, kind).clicked_px
             assert np.linalg.norm(np.array(got) - getattr(truth.views[n], f"{kind}_px")) < 2.0, (kind, n, got)
             if kind == "entry" and n == s.names[0]:
                 shot(page, "4_entry_in_one_view_curve_in_the_other")
     if s.unconfirmed:
         press(page, "Confirm moved picks")
-    page.get_by_text("Insertion depth").first.wait_for(timeout=30000)
-    wait_until(lambda: s.plan is not None, 10.0, "the plan")
+    wait_text(page, "Insertion depth", COMPUTE_S)
+    wait_until(lambda: s.plan is not None, STEP_S, "the plan")
     shot(page, "5_plan_shown")
     press(page, "3D")  # one click away: the arm posed by the plan, its ghost at imaging, the target vector
-    wait_until(lambda: not camera_settled(tab), 15.0, "the 3D camera")
+    wait_until(lambda: not camera_settled(tab), STEP_S, "the 3D camera")
     shot(page, "5b_plan_in_3D")
     press(page, "needle")
     shot(page, "5c_down_the_needle")
     press(page, "2D picking")
-    wait_until(lambda: camera_settled(tab), 15.0, "the picking camera again")
+    wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera again")
     # Rehearsal: score, the truth shown; the next attempt hides it again.
     page.get_by_role("textbox").first.wait_for()
     press(page, "Score attempt")
-    wait_until(lambda: s.revealed, 20.0, "the score")
-    page.get_by_text("target miss").first.wait_for(timeout=20000)
+    wait_until(lambda: s.revealed, COMPUTE_S, "the score")
+    wait_text(page, "target miss")
     wait_until(
         lambda: tab.client.scene.get_handle_by_name(f"/picking/{s.names[0]}/marks/truth_target") is not None,
-        10.0,
+        STEP_S,
         "the truth drawn",
     )
     shot(page, "6_scored_truth_shown")
     press(page, "Start attempt")
-    wait_until(lambda: not s.revealed, 20.0, "the next attempt")
-    time.sleep(0.5)
-    assert tab.client.scene.get_handle_by_name(f"/picking/{s.names[0]}/marks/truth_target") is None
+    wait_until(lambda: not s.revealed, STEP_S, "the next attempt")
+    wait_until(
+        lambda: tab.client.scene.get_handle_by_name(f"/picking/{s.names[0]}/marks/truth_target") is None,
+        STEP_S,
+        "the truth hidden",
+    )
     assert viewer.server.scene.get_handle_by_name("/truth/target") is None
     shot(page, "7_next_attempt_truth_hidden")
     assert "Traceback" not in log.text.getvalue()
@@ -207,20 +282,20 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
 
 def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, viewer, log):
     s = viewer.session
-    wait_until(lambda: s.picks is not None, 5.0, "targeting (the previous test)")
+    assert s.picks is not None, "targeting (the previous test)"
     truth = s.case.ground_truth
     known = set(viewer.tabs)
     page1, tab1 = open_tab(browser, viewer, known)
     page2, tab2 = open_tab(browser, viewer, known)
     press(page2, "3D")
-    wait_until(lambda: not camera_settled(tab2), 15.0, "tab 2's 3D camera")
-    wait_until(lambda: camera_settled(tab1), 15.0, "tab 1's picking camera")
+    wait_until(lambda: not camera_settled(tab2), STEP_S, "tab 2's 3D camera")
+    wait_until(lambda: camera_settled(tab1), STEP_S, "tab 1's picking camera")
     shot(page2, "8_tab2_in_3D")
     assert tab1.layout == "2D picking" and tab2.layout == "3D"
     press(page2, "2D picking")
-    wait_until(lambda: camera_settled(tab2), 15.0, "tab 2's picking camera")
+    wait_until(lambda: camera_settled(tab2), STEP_S, "tab 2's picking camera")
     page2.get_by_role("button", name="+", exact=True).first.click()  # tab 2 zooms its left image; tab 1's stays fit
-    wait_until(lambda: tab2.viewports[s.names[0]].zoom == 2.0, 10.0, "tab 2's zoom")
+    wait_until(lambda: tab2.viewports[s.names[0]].zoom == 2.0, STEP_S, "tab 2's zoom")
     assert tab1.viewports[s.names[0]].zoom == 1.0
     tab1.set_kind("entry")
     tab2.set_kind("target")
@@ -228,7 +303,7 @@ def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, view
     view = s.names[1]
     click_pixel(page1, tab1, view, truth.views[view].entry_px)
     click_pixel(page2, tab2, view, truth.views[view].target_px)
-    wait_until(lambda: s.picks.pick_count >= count + 2, 20.0, "both clicks")
+    wait_until(lambda: s.picks.pick_count >= count + 2, STEP_S, "both clicks")
     assert np.linalg.norm(np.array(s.picks.get(view, "entry").clicked_px) - truth.views[view].entry_px) < 2.0
     assert np.linalg.norm(np.array(s.picks.get(view, "target").clicked_px) - truth.views[view].target_px) < 2.0
     shot(page1, "9_tab1_after_both_clicks")
@@ -241,7 +316,7 @@ def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, view
         field.fill(value)
         field.press("Enter")
         press(page1, "Submit angles")
-        page1.get_by_text(message).first.wait_for(timeout=15000)
+        wait_text(page1, message)
         shot(page1, f"11_angles_{value}_refused")
         np.testing.assert_array_equal(s.theta_imaging, before)
         field.fill(f"{before[4] if value == '400' else before[1]:g}")
@@ -250,15 +325,14 @@ def test_two_tabs_keep_their_own_layouts_and_neither_loses_a_click(browser, view
     known = set(viewer.tabs)
     page1.reload()
     tab3 = wait_until(
-        lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 30.0, "the reloaded tab"
+        lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), TAB_S, "the reloaded tab"
     )
     wait_until(
         lambda: tab3.client.scene.get_handle_by_name(f"/picking/{view}/marks/entry/ring") is not None,
-        20.0,
+        TAB_S,
         "the picks drawn again",
     )
     assert s.picks.get(view, "entry") is not None and s.picks.get(view, "target") is not None
-    time.sleep(3.0)  # a reloaded page fades the scene in
     shot(page1, "13_reloaded_picks_kept")
     assert "Traceback" not in log.text.getvalue()
     page1.close()
@@ -268,9 +342,9 @@ def test_every_button_before_calibrating_raises_nothing_on_the_server(browser, c
     v = PlannerViewer(load_case(case_folder), port=8670, history_path=tmp_path / "r.sqlite")
     try:
         page, tab = open_tab(browser, v, set())
-        wait_until(lambda: camera_settled(tab), 15.0, "the picking camera")
+        wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera")
         click_pixel(page, tab, v.session.names[0], (600.0, 500.0))  # a click on an image before calibrating
-        page.get_by_text("calibrate and proceed to targeting").first.wait_for(timeout=15000)
+        wait_text(page, "calibrate and proceed to targeting")
         buttons = page.get_by_role("button")
         pressed = 0
         for i in range(buttons.count()):
@@ -278,10 +352,10 @@ def test_every_button_before_calibrating_raises_nothing_on_the_server(browser, c
             label = button.inner_text().strip()
             if not label or label in ("Calibrate", "3D") or label.startswith("Upload") or not button.is_visible():
                 continue
-            button.click(force=True, timeout=5000)  # disabled ones too: nothing may happen, and nothing may raise
+            button.click(force=True)  # disabled ones too: nothing may happen, and nothing may raise
             pressed += 1
         assert pressed >= 15
-        time.sleep(1.0)
+        wait_until(lambda: handlers_idle(v), STEP_S, "every button's handler run")
         shot(page, "12_every_button_before_calibrating")
         assert "Traceback" not in log.text.getvalue() and "exception" not in log.text.getvalue().lower()
         assert v.session.calibration is None and v.session.picks is None
@@ -304,22 +378,19 @@ def test_pick_one_bead_in_each_real_image_see_it_triangulated_and_export_csv(bro
     viewer = PlannerViewer(load_case(assets_dir() / "cases" / "real-wrist-0002"), port=8690)
     s = viewer.session
     try:
-        page = browser.new_page(viewport={"width": 1600, "height": 1000})
         start = time.monotonic()
-        page.goto(viewer.url)
-        tab = wait_until(lambda: next(iter(viewer.tabs.values()), None), 30.0, "the tab's websocket connection")
-        page.get_by_text("2 · Pick").first.wait_for(timeout=30000)
+        page, tab = open_tab(browser, viewer, set(), "2 · Pick")
         print(f"\nreal 1760 x 1760 case: tab built {time.monotonic() - start:.2f} s after page load")
-        wait_until(lambda: camera_settled(tab), 20.0, "the picking camera")
+        wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera")
         shot(page, "1_opened", "realview")
-        beads = s.beads(timeout_s=60.0)
+        beads = s.beads(timeout_s=COMPUTE_S)
         a, b = s.names
         # A bead well inside both images, matched by ``planner3d markers`` (the detector, the epipolar match).
         match = next(m for m in beads.matched if all(200 < v < 1560 for n in (a, b) for v in m.px[n]))
         click_pixel(page, tab, a, match.px[a] + [2.5, -2.0])
         wait_until(
             lambda: s.picks.get(a, "P1") is not None and s.picks.get(a, "P1").feature == "bead",
-            30.0,
+            STEP_S,
             "the first pick snapped to its bead",
         )
         assert np.linalg.norm(s.picks.get(a, "P1").point_px - match.px[a]) < 0.5
@@ -327,7 +398,7 @@ def test_pick_one_bead_in_each_real_image_see_it_triangulated_and_export_csv(bro
         assert distance_to_polyline(match.px[b], curve) < 1.5  # the curve passes through the bead in the other image
         wait_until(
             lambda: tab.client.scene.get_handle_by_name(f"/picking/{b}/marks/P1/curve") is not None,
-            10.0,
+            STEP_S,
             "the curve drawn",
         )
         shot(page, "2_bead_in_one_view_curve_in_the_other", "realview")
@@ -335,35 +406,33 @@ def test_pick_one_bead_in_each_real_image_see_it_triangulated_and_export_csv(bro
             page.keyboard.down("Shift")
             click_pixel(page, tab, b, match.px[b])
             page.keyboard.up("Shift")
-        wait_until(lambda: tab.viewports[b].zoom == 4.0, 10.0, "the zoom about the bead")
+        wait_until(lambda: tab.viewports[b].zoom == 4.0, STEP_S, "the zoom about the bead")
         assert (
             tab.viewports[a].zoom == 1.0 and s.picks.get(b, "P1") is None
         )  # a zoom is no pick, and only its image zooms
         shot(page, "2b_other_view_zoomed_about_its_bead", "realview")
         click_pixel(page, tab, b, match.px[b] + [-2.0, 2.5])
-        wait_until(lambda: s.points()[0].world_mm is not None, 30.0, "the point triangulated")
+        wait_until(lambda: s.points()[0].world_mm is not None, STEP_S, "the point triangulated")
         point = s.points()[0]
         np.testing.assert_allclose(point.world_mm, match.world_mm, atol=1e-6)
-        page.get_by_text(", ".join(f"{v:.2f}" for v in point.world_mm)).first.wait_for(
-            timeout=15000
-        )  # in the points panel
+        wait_text(page, ", ".join(f"{v:.2f}" for v in point.world_mm))  # in the points panel
         shot(page, "3_point_in_the_panel", "realview")
         folder = page.get_by_role("textbox").nth(1)  # the panel's text fields: Name, Folder
         folder.fill(str(tmp_path))
         folder.press("Enter")
-        page.get_by_role("button", name="Export CSV", exact=True).click(timeout=10000)
-        page.get_by_text("Wrote 1 point").first.wait_for(timeout=15000)
+        page.get_by_role("button", name="Export CSV", exact=True).click()
+        wait_text(page, "Wrote 1 point")
         written = list(tmp_path.glob("real-wrist-0002-points-*.csv"))
         assert len(written) == 1
         rows = list(csv.DictReader(written[0].open()))
         assert [r["name"] for r in rows] == ["P1"]
         np.testing.assert_allclose([float(rows[0][k]) for k in ("x_mm", "y_mm", "z_mm")], match.world_mm, atol=1e-3)
         shot(page, "4_exported", "realview")
-        with page.expect_download(timeout=15000) as download:  # viser's send_file_download
-            page.get_by_role("button", name="Download CSV", exact=True).click(timeout=10000)
+        with page.expect_download() as download:  # viser's send_file_download
+            page.get_by_role("button", name="Download CSV", exact=True).click()
         assert Path(download.value.path()).read_text() == written[0].read_text()
         page.get_by_role("button", name="3D", exact=True).click()
-        wait_until(lambda: not camera_settled(tab), 15.0, "the 3D camera")
+        wait_until(lambda: not camera_settled(tab), STEP_S, "the 3D camera")
         shot(page, "5_3d_sources_frusta_point", "realview")
         page.close()
     finally:

@@ -8,7 +8,8 @@ read the same careful way:
   the open) and checked again with ``fstat`` on the open descriptor; FIFOs, devices, sockets and
   directories are refused by name;
 - a size cap per kind of file (``SIZE_CAPS``): case.json 8 MiB, CSV marker files 1 MiB, arm
-  descriptions (and other small JSON) 1 MiB, images 256 MiB (a 16-bit 8k x 8k frame is 128 MiB);
+  descriptions (and other small JSON) 1 MiB, images 256 MiB (a 16-bit 8k x 8k frame is 128 MiB),
+  other tools' calibration files 1 MiB, calibration cache entries 64 MiB;
 - text must be UTF-8 (the refusal gives the line of the first bad byte);
 - JSON is parsed with a bounded nesting depth (``MAX_JSON_DEPTH``, checked by a linear scan
   *before* ``json.loads`` recurses) and bounded numbers: integers of more than
@@ -30,7 +31,14 @@ from planner3d.errors import PlannerError
 
 MiB = 1 << 20
 #: Largest file read per kind, bytes.
-SIZE_CAPS = {"case": 8 * MiB, "csv": 1 * MiB, "json": 1 * MiB, "image": 256 * MiB}
+SIZE_CAPS = {
+    "case": 8 * MiB,
+    "csv": 1 * MiB,
+    "json": 1 * MiB,
+    "image": 256 * MiB,
+    "calibration": 1 * MiB,  # another tool's calibration file (MayaCam 2.0, DLT11: a few hundred bytes)
+    "cache": 64 * MiB,  # a calibration cache entry (plain JSON: detections, cameras, the report)
+}
 #: Deepest JSON nesting accepted (case.json needs about 6; json.loads would recurse ~1000 deep).
 MAX_JSON_DEPTH = 64
 #: Longest integer literal accepted (a float holds about 1e308).

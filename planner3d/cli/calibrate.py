@@ -72,11 +72,13 @@ def run(args: argparse.Namespace) -> int:
     from planner3d.geometry.quality import AcceptanceThresholds
     from planner3d.io.case import load_case
     from planner3d.io.json_output import dumps_strict
+    from planner3d.workflow.calibrate import require_calibration_images
     from planner3d.workflow.calibration_cache import cached_calibrate_case
 
     if args.plot:
         check_writable_destination(Path(args.plot), "the plot")
     case = load_case(resolve_case(args.case))
+    require_calibration_images(case)  # a pre-calibrated case: its files are the calibration
     thresholds = AcceptanceThresholds(
         args.max_ground_truth_std_mm, args.max_backprojection_std_px, args.max_triangulation_std_px
     )

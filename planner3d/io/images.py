@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.errors import PlannerError
+from planner3d.io.image_headers import claimed_size, truncation
 from planner3d.safe_files import read_bytes
 
 #: Suffixes read through OpenCV (lower case).
@@ -102,11 +103,14 @@ def read_image(path: str | Path) -> GreyImage:
 
 
 def _decode_raster(content: bytes, name: str, failure: str) -> GreyImage:
-    """OpenCV's decoding of an image file's bytes, grey; PlannerError ``name: failure`` if it cannot."""
-    if content[:8] == b"\x89PNG\r\n\x1a\n" and len(content) >= 24:  # IHDR: width, height (big-endian)
-        width, height = int.from_bytes(content[16:20], "big"), int.from_bytes(content[20:24], "big")
-        if width * height > MAX_PIXELS:
-            raise PlannerError(f"{name}: a {width}x{height} image is larger than the {MAX_PIXELS} pixels accepted")
+    """OpenCV's decoding of an image file's bytes, grey; PlannerError ``name: failure`` if it cannot.
+
+    The size every header claims is checked before decoding (``MAX_PIXELS``), and a visibly
+    truncated PNG or JPEG is refused before the decoder complains on stderr."""
+    check_claimed_size(content, name)
+    cut = truncation(content)
+    if cut is not None:
+        raise PlannerError(f"{name}: {failure} ({cut})")
     try:
         image = cv2.imdecode(np.frombuffer(content, np.uint8), cv2.IMREAD_UNCHANGED) if content else None
     except cv2.error:
@@ -114,6 +118,35 @@ def _decode_raster(content: bytes, name: str, failure: str) -> GreyImage:
     if image is None:
         raise PlannerError(f"{name}: {failure}")
     return to_grey(image, name)
+
+
+def check_claimed_size(content: bytes, name: str) -> tuple[int, int] | None:
+    """The (width, height) a raster file's header claims, refused beyond ``MAX_PIXELS`` or unreadable."""
+    try:
+        size = claimed_size(content)
+    except ValueError as exc:
+        raise PlannerError(f"{name}: not a readable image ({exc})") from None
+    if size is not None and size[0] * size[1] > MAX_PIXELS:
+        raise PlannerError(f"{name}: a {size[0]}x{size[1]} image is larger than the {MAX_PIXELS} pixels accepted")
+    return size
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) px of an image file from its header (nothing decoded but a DICOM's header).
+
+    Raises:
+        PlannerError: as ``read_image`` for a file that is not an image.
+    """
+    path = Path(path)
+    content = read_bytes(path, "image")
+    if path.suffix.lower() in DICOM_SUFFIXES or content[128:132] == b"DICM":
+        ds = _dicom_header(io.BytesIO(content), str(path), stop_before_pixels=True)
+        return _dicom_size(ds, str(path))[:2]
+    size = check_claimed_size(content, str(path))
+    if size is None:
+        image = read_image(path)
+        return image.shape[1], image.shape[0]
+    return size
 
 
 def to_grey(image: np.ndarray, source: str = "image") -> GreyImage:
@@ -232,18 +265,8 @@ def read_dicom(source, name: str | None = None) -> tuple[GreyImage, dict]:
     label = name or (str(source) if isinstance(source, (str, Path)) else "DICOM data")
     if isinstance(source, (str, Path)):
         source = io.BytesIO(read_bytes(source, "image"))
-    try:
-        ds = pydicom.dcmread(source)
-    except Exception as exc:  # pydicom raises several unrelated types for a bad file
-        raise PlannerError(f"{label}: not a readable DICOM file ({exc})") from None
-    try:
-        sop = str(ds.get("SOPClassUID", ""))
-    except Exception as exc:
-        raise PlannerError(f"{label}: unusable DICOM header ({exc})") from None
-    if sop not in DICOM_SOP_CLASSES:
-        raise PlannerError(
-            f"{label}: DICOM SOP class {sop or 'missing'} is not an X-ray angiographic, RF or secondary-capture image"
-        )
+    ds = _dicom_header(source, label)
+    _dicom_size(ds, label)  # refused before the (possibly compressed) pixel data is decoded
     try:
         pixels = ds.pixel_array
     except Exception as exc:
@@ -254,6 +277,42 @@ def read_dicom(source, name: str | None = None) -> tuple[GreyImage, dict]:
         raise
     except Exception as exc:  # a malformed header element (frames, bits, photometric...)
         raise PlannerError(f"{label}: unusable DICOM header ({type(exc).__name__}: {exc})") from None
+
+
+def _dicom_header(source, label: str, stop_before_pixels: bool = False):
+    """A DICOM dataset of an X-ray SOP class (its pixel data not decoded yet)."""
+    pydicom = _pydicom()
+    try:
+        ds = pydicom.dcmread(source, stop_before_pixels=stop_before_pixels)
+    except Exception as exc:  # pydicom raises several unrelated types for a bad file
+        raise PlannerError(f"{label}: not a readable DICOM file ({exc})") from None
+    try:
+        sop = str(ds.get("SOPClassUID", ""))
+    except Exception as exc:
+        raise PlannerError(f"{label}: unusable DICOM header ({exc})") from None
+    if sop not in DICOM_SOP_CLASSES:
+        raise PlannerError(
+            f"{label}: DICOM SOP class {sop or 'missing'} is not an X-ray angiographic, RF or secondary-capture image"
+        )
+    return ds
+
+
+def _dicom_size(ds, label: str) -> tuple[int, int, int]:
+    """(Columns, Rows, NumberOfFrames) of a DICOM header, refused beyond ``MAX_PIXELS`` in all."""
+    try:
+        width, height = int(ds.get("Columns", 0) or 0), int(ds.get("Rows", 0) or 0)
+        frames = int(ds.get("NumberOfFrames", 1) or 1)
+        samples = int(ds.get("SamplesPerPixel", 1) or 1)
+    except Exception as exc:  # a malformed header element
+        raise PlannerError(f"{label}: unusable DICOM header ({type(exc).__name__}: {exc})") from None
+    if width <= 0 or height <= 0 or frames <= 0 or samples <= 0:
+        raise PlannerError(f"{label}: DICOM header field Rows / Columns / NumberOfFrames is not a positive size")
+    if width * height * frames * samples > MAX_PIXELS:
+        raise PlannerError(
+            f"{label}: DICOM header claims {frames} frame(s) of {width}x{height} px ({samples} sample(s) each), "
+            f"more than the {MAX_PIXELS} pixels accepted"
+        )
+    return width, height, frames
 
 
 def _dicom_grey(ds, pixels: np.ndarray, label: str, pydicom) -> GreyImage:

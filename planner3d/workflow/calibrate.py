@@ -251,11 +251,35 @@ def calibrate_case(
             f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed"
             + (f": {swapped}" if swapped else "")
         )
+    report, coverage = judge_calibration(case, objects, results, images[names[0]].shape, thresholds, tolerances)
+    if all(coverage.values()):  # neither view matched well: were they matched with each other's pose?
+        report_progress("trying the views with their nominal poses exchanged", 0.9)
+        swapped = swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances)
+        if swapped:
+            report = replace(report, accepted=False, reasons=report.reasons + tuple(swapped))
+    missing = {name: tuple(np.array(objects.ids)[~results[name].match.found]) for name in names}
+    report_progress("done", 1.0)
     detections = {name: results[name].centres_raw_px[both] for name in names}
     views = {name: results[name].calibration for name in names}
-    coverage, geometry = plausibility_reasons(
-        case, objects, results, dict(zip(names, names)), images[names[0]].shape, tolerances
-    )
+    return CaseCalibration(views, results, tuple(np.array(objects.ids)[both]), detections, missing, report, objects)
+
+
+def judge_calibration(
+    case: RecordedCase,
+    objects: MarkerSet,
+    results: dict[str, ViewResult],
+    shape: tuple[int, int],
+    thresholds: AcceptanceThresholds,
+    tolerances: GeometryTolerances,
+) -> tuple[QualityReport, dict[str, list[str]]]:
+    """The quality report of two calibrated views (their matched spheres) with the plausibility
+    checks' reasons added, and each view's coverage reasons. What ``calibrate_case`` reports, and
+    what the calibration cache recomputes from a stored entry's detections and cameras."""
+    names = list(results)
+    both = results[names[0]].match.found & results[names[1]].match.found
+    detections = {name: results[name].centres_raw_px[both] for name in names}
+    views = {name: results[name].calibration for name in names}
+    coverage, geometry = plausibility_reasons(case, objects, results, dict(zip(names, names)), shape, tolerances)
     implausible = [reason for name in names for reason in coverage[name]] + geometry
     held_out, method = None, "in fit (not held out: the calibration failed the checks below)"
     if not implausible:
@@ -264,14 +288,9 @@ def calibrate_case(
         quality_report(objects.centres_mm[both], detections, views, thresholds, held_out_errors_mm=held_out),
         ground_truth_method=method,
     )
-    if all(coverage.values()):  # neither view matched well: were they matched with each other's pose?
-        report_progress("trying the views with their nominal poses exchanged", 0.9)
-        implausible += swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances)
     if implausible:
         report = replace(report, accepted=False, reasons=report.reasons + tuple(implausible))
-    missing = {name: tuple(np.array(objects.ids)[~results[name].match.found]) for name in names}
-    report_progress("done", 1.0)
-    return CaseCalibration(views, results, tuple(np.array(objects.ids)[both]), detections, missing, report, objects)
+    return report, coverage
 
 
 def held_out_ground_truth(

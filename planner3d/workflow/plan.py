@@ -64,6 +64,7 @@ from planner3d.targeting.registration import (
 )
 from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
+from planner3d.workflow.precalibrated import with_nominal_carm
 
 Array = npt.NDArray[np.float64]
 
@@ -317,6 +318,7 @@ def plan_case(
         PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
     """
     check_registration(registration)
+    case = with_nominal_carm(case, calibration.views)  # a pre-calibrated case may state no carm
     selections = selections if selections is not None else (case.selections or {})
     names = list(calibration.views)
     where = str(case.folder / CASE_FILE) if case.folder is not None else f"case {case.title!r}"

@@ -4,17 +4,30 @@ What ``planner3d markers`` triangulates with and what the viewer needs to draw e
 and frusta on a pre-calibrated case: per view, P (world mm -> corrected pixels, our pixel frame)
 from the view's MayaCam 2.0 or DLT11 file, and the raw <-> corrected map from its ``distortion``
 block, or none (the images are taken as already distortion-corrected, as the spec says).
+
+``precalibrated_calibration`` gives the same views as the ``CaseCalibration`` that ``plan`` and
+the viewer plan from (no spheres: nothing detected, the report's figures unknown, the verdict the
+other tool's), and ``with_nominal_carm`` the nominal C-arm values a case without ``carm`` implies
+from its cameras (focal length, source distance), which sizes the wrist markers' blobs.
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import replace
 
 import numpy as np
 
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
+from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.distortion import DistortionModel, ThesisRadial, model_from_dict
+from planner3d.geometry.markers import MarkerSet
+from planner3d.geometry.quality import QualityReport, Stats
+from planner3d.geometry.triangulation import closest_point_of_rays
 from planner3d.io.calibration_files import read_calibration_file
-from planner3d.io.case import RecordedCase
+from planner3d.io.case import CArmNominal, RecordedCase
+from planner3d.workflow.calibrate import CaseCalibration
 
 #: ``ViewCalibration.method`` of a view calibrated by another tool.
 METHOD = "pre-calibrated"
@@ -49,3 +62,58 @@ def precalibrated_views(case: RecordedCase) -> dict[str, ViewCalibration]:
         distortion = model_from_dict(dict(view.distortion)) if view.distortion is not None else no_distortion(size)
         out[view.name] = ViewCalibration(P, distortion, np.zeros((0, 2)), METHOD)
     return out
+
+
+#: ``QualityReport.ground_truth_method`` of a pre-calibrated case (no spheres, nothing measured).
+NOT_MEASURED = "not measured: another tool's calibration files (no calibration object imaged)"
+
+
+def precalibrated_calibration(case: RecordedCase) -> CaseCalibration:
+    """The case's calibration files as a ``CaseCalibration`` (what ``plan`` and the viewer use).
+
+    No spheres were detected: ``results``, ``sphere_ids``, ``detections_raw`` and ``missing`` are
+    empty, the report's figures are NaN (unknown), and it is accepted (the case states that the
+    files are its calibration; their common field was checked when the case was loaded).
+    """
+    views = precalibrated_views(case)
+    unknown = Stats(math.nan, math.nan, math.nan, math.nan)
+    report = QualityReport(
+        ground_truth_mm=unknown,
+        backprojection_px={name: unknown for name in views},
+        triangulation_px={name: unknown for name in [*views, "combined"]},
+        accepted=True,
+        reasons=(),
+        ground_truth_errors_mm=np.zeros(0),
+        triangulated_mm=np.zeros((0, 3)),
+        ground_truth_method=NOT_MEASURED,
+    )
+    nothing = MarkerSet((), np.zeros((0, 3)), np.zeros(0), (), "no calibration object")
+    return CaseCalibration(
+        views, {}, (), {name: np.zeros((0, 2)) for name in views}, {n: () for n in views}, report, nothing
+    )
+
+
+def with_nominal_carm(case: RecordedCase, views: dict[str, ViewCalibration]) -> RecordedCase:
+    """The case with ``carm`` implied by its cameras when it states none (else the case itself).
+
+    SID / pixel size = the cameras' mean focal length in px (pixel size taken as 1 mm); SOD = the
+    mean distance from each source to where the two optical axes pass closest (the middle of the
+    common field). Only the expected size of a marker's blob depends on it.
+    """
+    if case.carm is not None:
+        return case
+    names = list(views)
+    if len(names) < 2:
+        raise PlannerError(f"{case.folder}: a pre-calibrated case needs two calibrated views, got {len(names)}")
+    (K1, R1, C1), (K2, R2, C2) = (decompose_projection(views[n].P) for n in names[:2])
+    middle = closest_point_of_rays(C1, R1[2], C2, R2[2])
+    depths = [float(R[2] @ (middle - C)) for R, C in ((R1, C1), (R2, C2))]
+    focal = float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
+    if not (all(math.isfinite(d) and d > 0 for d in depths) and math.isfinite(focal) and focal > 0):
+        raise PlannerError(
+            f"{case.folder}: the calibration files' optical axes do not meet in front of both sources "
+            "(no common field to plan in)"
+        )
+    sod = float(np.mean(depths))
+    sid = max(focal, 1.01 * sod)  # the C-arm's SID lies beyond the SOD; sid / pixel_mm is the focal length
+    return replace(case, carm=CArmNominal(sid_mm=sid, sod_mm=sod, pixel_mm=sid / focal))

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import hashlib
+import json
+import os
 import pickle
 import shutil
 from pathlib import Path
@@ -12,6 +13,7 @@ import pytest
 
 import planner3d.workflow.calibration_cache as cache
 from planner3d.errors import PlannerError
+from planner3d.geometry.camera import decompose_projection
 from planner3d.io.case import load_case
 from planner3d.io.images import read_image, write_image
 from planner3d.paths import assets_dir
@@ -96,43 +98,176 @@ def test_a_changed_image_or_object_file_means_a_new_calibration(private_cache, c
     )
 
 
-def _tamper(path: Path, payload: bytes) -> None:
-    path.write_bytes(cache.FORMAT + hashlib.sha256(payload).digest() + payload)
+def _forge(entry: Path, change) -> None:
+    """Rewrite the entry's JSON through ``change(data)`` (the forger knows the format; no checksum stops them)."""
+    data = json.loads(entry.read_text())
+    change(data)
+    entry.write_text(json.dumps(data))
 
 
-class _Boom:
-    """Unpickling this would call ``print`` with a marker: a cache entry must never do so."""
+def _moved_camera(data: dict, factor: float) -> None:
+    """The 20deg camera moved ``factor`` x along the baseline from the 0deg one (K and R kept)."""
+    cal = data["calibration"]
+    P = {n: np.reshape(cal["views"][n]["P"]["values"], (3, 4)) for n in ("0deg", "20deg")}
+    C0 = decompose_projection(P["0deg"])[2]
+    K, R, C = decompose_projection(P["20deg"])
+    moved = K @ R @ np.hstack([np.eye(3), -(C0 + factor * (C - C0))[:, None]])
+    moved *= np.linalg.norm(P["20deg"]) / np.linalg.norm(moved)
+    for block in (cal["views"]["20deg"], cal["results"]["20deg"]["calibration"]):
+        block["P"]["values"] = moved.reshape(-1).tolist()
+    match = cal["results"]["20deg"]["match"]
+    if match["calibration"] is not None:
+        match["calibration"]["P"]["values"] = moved.reshape(-1).tolist()
 
-    def __reduce__(self):
-        return (print, ("UNPICKLED-CODE-RAN",))
+
+def _residuals_recomputed(data: dict, case) -> None:
+    """A careful forger also rewrites each view's residuals to match the moved camera."""
+    cal = data["calibration"]
+    result = cache.from_plain(cache.CaseCalibration, cal, "calibration")
+    objects = case.load_calibration_object()
+    for name, view in result.results.items():
+        found = view.match.found
+        residuals = view.calibration.project_raw(objects.centres_mm[found]) - view.centres_raw_px[found]
+        for block in (cal["views"][name], cal["results"][name]["calibration"]):
+            block["residuals_px"]["values"] = residuals.reshape(-1).tolist()
 
 
 @pytest.mark.parametrize(
-    "damage", ["truncated", "flipped byte", "foreign code", "wrong key", "not a calibration", "empty"]
+    "forgery",
+    [
+        "camera x1.3 along the baseline",
+        "camera x1.15, residuals recomputed",
+        "camera x0.8, residuals recomputed",
+        "rejected re-written as accepted",
+        "object constructor",
+        "old pickle entry",
+        "one detection moved",
+        "another object file",
+        "truncated",
+        "not JSON",
+        "wrong key",
+    ],
 )
-def test_a_bad_entry_is_ignored_and_rebuilt(private_cache, case_copy, counted, damage, capsys) -> None:
+def test_a_forged_or_damaged_entry_is_recomputed_not_trusted(
+    private_cache, case_copy, counted, forgery, tmp_path, capsys
+) -> None:
+    case = load_case(case_copy)
+    strict = cache.AcceptanceThresholds(1e-9, 1e-9, 1e-9) if "rejected" in forgery else None
+    thresholds = strict or cache.AcceptanceThresholds()
+    good = cache.cached_calibrate_case(case, thresholds=thresholds)
+    (entry,) = _entries(private_cache)
+    planted = tmp_path / "planted-by-the-entry"
+    if forgery == "camera x1.3 along the baseline":
+        _forge(entry, lambda d: _moved_camera(d, 1.3))
+    elif forgery.startswith("camera x1.15"):
+        _forge(entry, lambda d: (_moved_camera(d, 1.15), _residuals_recomputed(d, case)))
+    elif forgery.startswith("camera x0.8"):
+        _forge(entry, lambda d: (_moved_camera(d, 0.8), _residuals_recomputed(d, case)))
+    elif forgery == "rejected re-written as accepted":
+        assert not good.accepted
+
+        def accept(d):
+            d["calibration"]["report"]["accepted"] = True
+            d["calibration"]["report"]["reasons"] = []
+
+        _forge(entry, accept)
+    elif forgery == "object constructor":  # what the pickle loader used to build and run
+        constructor = {"__class__": "planner3d.rehearsal.history.AttemptHistory", "args": [str(planted)]}
+        _forge(entry, lambda d: d["calibration"].update(report=constructor))
+    elif forgery == "old pickle entry":
+        entry.write_bytes(b"planner3d-calibration-cache 1\n" + bytes(32) + pickle.dumps((planted, print)))
+    elif forgery == "one detection moved":
+
+        def move(d):
+            d["calibration"]["detections_raw"]["0deg"]["values"][0] += 3.0
+
+        _forge(entry, move)
+    elif forgery == "another object file":
+
+        def shift(d):
+            d["calibration"]["object"]["centres_mm"]["values"][0] += 1.0
+
+        _forge(entry, shift)
+    elif forgery == "truncated":
+        entry.write_bytes(entry.read_bytes()[:-100])
+    elif forgery == "not JSON":
+        entry.write_bytes(b"\x80\x04not json")
+    else:
+        _forge(entry, lambda d: d.update(key="0" * 64))
+    said: list[str] = []
+    again = cache.cached_calibrate_case(
+        load_case(case_copy), thresholds=thresholds, progress=lambda stage, _: said.append(stage)
+    )
+    assert len(counted) == 2, "the forged entry was trusted"
+    assert any(s.startswith("calibration cache entry ignored") and str(entry) in s for s in said), said
+    assert not planted.exists() and "planted" not in capsys.readouterr().out
+    assert again.to_dict() == good.to_dict() and again.accepted == good.accepted
+    assert cache.read_entry(entry, entry.name.removesuffix(cache.SUFFIX), case, thresholds) is not None
+
+
+def test_an_entry_holds_only_plain_data(private_cache, case_copy) -> None:
+    cache.cached_calibrate_case(load_case(case_copy))
+    (entry,) = _entries(private_cache)
+    data = json.loads(entry.read_text())
+
+    def kinds(value):
+        if isinstance(value, dict):
+            return set().union(*(kinds(v) for v in value.values()), {dict})
+        if isinstance(value, list):
+            return set().union(*(kinds(v) for v in value), {list})
+        return {type(value)}
+
+    assert kinds(data) <= {dict, list, str, int, float, bool, type(None)}
+    assert data["format"] == cache.FORMAT and set(data["calibration"]) == {
+        "views",
+        "results",
+        "sphere_ids",
+        "detections_raw",
+        "missing",
+        "report",
+        "object",
+    }
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev zero link", "3 GiB", "folder"])
+def test_an_entry_that_is_no_regular_small_file_is_refused_at_once(
+    private_cache, case_copy, counted, kind, monkeypatch
+) -> None:
     case = load_case(case_copy)
     good = cache.cached_calibrate_case(case)
     (entry,) = _entries(private_cache)
-    data = entry.read_bytes()
-    key = entry.name.removesuffix(cache.SUFFIX)
-    if damage == "truncated":
-        entry.write_bytes(data[: len(data) // 2])
-    elif damage == "flipped byte":
-        entry.write_bytes(data[:-10] + bytes([data[-10] ^ 0xFF]) + data[-9:])
-    elif damage == "foreign code":
-        _tamper(entry, pickle.dumps((key, _Boom())))
-    elif damage == "wrong key":
-        _tamper(entry, pickle.dumps(("0" * 64, good)))
-    elif damage == "not a calibration":
-        _tamper(entry, pickle.dumps((key, {"views": {}})))
+    entry.unlink()
+    if kind == "fifo":
+        os.mkfifo(entry)
+    elif kind == "dev zero link":
+        entry.symlink_to("/dev/zero")
+    elif kind == "3 GiB":
+        with open(entry, "wb") as f:
+            f.truncate(3 << 30)  # sparse: no disk used
     else:
-        entry.write_bytes(b"")
-    again = cache.cached_calibrate_case(load_case(case_copy))
-    assert len(counted) == 2, "the bad entry was trusted"
-    assert "UNPICKLED-CODE-RAN" not in capsys.readouterr().out
-    assert again.to_dict() == good.to_dict()
-    assert cache.read_entry(entry, key, case) is not None, "the rebuilt entry is valid again"
+        entry.mkdir()
+    monkeypatch.setattr(cache, "write_entry", lambda *a: None)  # keep the planted entry in place
+    said: list[str] = []
+    again = cache.cached_calibrate_case(load_case(case_copy), progress=lambda stage, _: said.append(stage))
+    assert len(counted) == 2 and again.to_dict() == good.to_dict()
+    assert any("ignored" in s and ("not a regular file" in s or "MiB allowed" in s) for s in said), said
+
+
+@pytest.mark.parametrize("kind", ["writable by others", "another user's"])
+def test_a_cache_folder_others_could_write_is_not_used(tmp_path, monkeypatch, case_copy, counted, kind) -> None:
+    folder = tmp_path / "shared-cache"
+    folder.mkdir()
+    monkeypatch.setenv("PLANNER3D_CACHE_DIR", str(folder))
+    if kind == "writable by others":
+        folder.chmod(0o777)
+    else:
+        monkeypatch.setattr(os, "getuid", lambda: os.stat(folder).st_uid + 1)
+    said: list[str] = []
+    for _ in range(2):
+        cache.cached_calibrate_case(load_case(case_copy), progress=lambda stage, _: said.append(stage))
+    assert len(counted) == 2 and not any(folder.iterdir()), "the untrusted folder was read or written"
+    expected = "writable by others" if kind == "writable by others" else "belongs to another user"
+    assert sum(s.startswith("calibration cache not used") and expected in s for s in said) == 2, said
 
 
 def test_no_cache_neither_reads_nor_writes(private_cache, case_copy, counted) -> None:

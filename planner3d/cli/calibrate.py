@@ -36,21 +36,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     limits = AcceptanceThresholds()
     parser.add_argument(
         "--max-ground-truth-std-mm",
-        type=float,
+        type=positive_limit,
         default=limits.ground_truth_std_mm,
         metavar="MM",
         help="acceptance: largest std of the ground-truth error, mm (default %(default)g)",
     )
     parser.add_argument(
         "--max-backprojection-std-px",
-        type=float,
+        type=positive_limit,
         default=limits.backprojection_std_px,
         metavar="PX",
         help="acceptance: largest std of the back-projection error in either view, px (default %(default)g)",
     )
     parser.add_argument(
         "--max-triangulation-std-px",
-        type=float,
+        type=positive_limit,
         default=limits.triangulation_std_px,
         metavar="PX",
         help="acceptance: largest std of the triangulation error, px (default %(default)g)",
@@ -68,15 +68,35 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+#: An acceptance limit beyond this is no limit (a typo: 1e308 would accept anything), mm or px.
+MAX_LIMIT = 1000.0
+
+
+def positive_limit(text: str) -> float:
+    """An acceptance limit: a finite number in (0, ``MAX_LIMIT``] (argparse names the option)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (0.0 < value <= MAX_LIMIT):
+        raise argparse.ArgumentTypeError(f"expected a number > 0 and at most {MAX_LIMIT:g}, got {text!r}")
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
     from planner3d.geometry.quality import AcceptanceThresholds
     from planner3d.io.case import load_case
+    from planner3d.io.destinations import check_outside_cases
     from planner3d.io.json_output import dumps_strict
     from planner3d.workflow.calibrate import require_calibration_images
     from planner3d.workflow.calibration_cache import cached_calibrate_case
 
     if args.plot:
         check_writable_destination(Path(args.plot), "the plot")
+        check_outside_cases(args.plot, "the calibration plot")
+    for folder in (args.export_mayacam, args.export_dlt11):
+        if folder:
+            check_outside_cases(folder, "the calibration export", is_folder=True)
     case = load_case(resolve_case(args.case))
     require_calibration_images(case)  # a pre-calibrated case: its files are the calibration
     thresholds = AcceptanceThresholds(

@@ -63,6 +63,7 @@ import numpy.typing as npt
 
 from planner3d.errors import PlannerError
 from planner3d.geometry.camera import decompose_projection, normalise_projection
+from planner3d.io.file_names import file_in, safe_stem
 from planner3d.io.images import write_bytes_atomic
 
 if TYPE_CHECKING:
@@ -356,17 +357,20 @@ def export_calibrations(
     unknown = [f for f in formats if f not in FORMATS]
     if unknown:
         raise PlannerError(f"unknown calibration format(s) {unknown} (expected {', '.join(FORMATS)})")
+    stems = {name: safe_stem(name) for name in views}  # a view name is the case's: never a path
+    if len(set(stems.values())) != len(stems):
+        raise PlannerError(f"{folder}: the view names {list(stems)} give the same file names {list(stems.values())}")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise PlannerError(f"{folder}: cannot create the export folder ({exc.strerror})") from None
     written, entries = [], []
     for name, view in views.items():
-        distortion = folder / f"{name}_distortion.json"
+        distortion = file_in(folder, f"{stems[name]}_distortion.json")
         write_bytes_atomic(distortion, (json.dumps(view.distortion.to_dict(), indent=1) + "\n").encode("utf-8"))
         written.append(distortion)
         for fmt in formats:
-            path = folder / f"{name}_{fmt}.txt"
+            path = file_in(folder, f"{stems[name]}_{fmt}.txt")
             if fmt == "mayacam2":
                 write_mayacam(path, mayacam_from_projection(view.P, image_size_px))
             else:
@@ -375,7 +379,7 @@ def export_calibrations(
         entries.append(
             {
                 "name": name,
-                "calibration": {"format": formats[0], "file": f"{name}_{formats[0]}.txt"},
+                "calibration": {"format": formats[0], "file": f"{stems[name]}_{formats[0]}.txt"},
                 "distortion": view.distortion.to_dict(),
             }
         )

@@ -9,6 +9,7 @@ import numpy as np
 
 from planner3d.errors import PlannerError
 from planner3d.io.case import RecordedCase
+from planner3d.io.destinations import check_outside_cases
 from planner3d.io.images import write_bytes_atomic
 from planner3d.workflow.calibrate import CaseCalibration
 
@@ -60,7 +61,8 @@ def residual_gain(largest_px: float) -> float:
 
 
 def write_calibration_plot(path: str | Path, case: RecordedCase, result: CaseCalibration) -> None:
-    """Write ``calibration_plot`` as a PNG, atomically."""
+    """Write ``calibration_plot`` as a PNG, atomically (never inside a case folder)."""
+    check_outside_cases(path, "the calibration plot")
     ok, data = cv2.imencode(".png", calibration_plot(case, result))
     if not ok:
         raise RuntimeError("PNG encoding failed")

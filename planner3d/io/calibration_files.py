@@ -53,6 +53,7 @@ is refused with a message naming the column count.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,6 +66,7 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.camera import decompose_projection, normalise_projection
 from planner3d.io.file_names import file_in, safe_stem
 from planner3d.io.images import write_bytes_atomic
+from planner3d.safe_files import read_text
 
 if TYPE_CHECKING:
     from planner3d.geometry.calibration import ViewCalibration
@@ -75,6 +77,12 @@ Array = npt.NDArray[np.float64]
 FORMATS = ("mayacam2", "dlt11")
 #: A MayaCam rotation must be orthonormal to this (the files hold 12 significant digits).
 ROTATION_TOLERANCE = 1e-6
+#: Largest magnitudes read: camera-matrix entries, px; translation, mm (a kilometre); DLT coefficients.
+MAX_PIXELS_MAGNITUDE = 1e7
+MAX_TRANSLATION_MM = 1e6
+MAX_DLT_MAGNITUDE = 1e12
+#: Largest image side a calibration file may state, px (as a case's ``carm.image_size_px``).
+MAX_IMAGE_SIDE_PX = 100_000
 #: Significant digits written (XMALab writes 12).
 DIGITS = 12
 
@@ -106,14 +114,13 @@ class CalibrationFileError(PlannerError):
 
 
 def _lines(path: Path) -> list[str]:
+    """The file's lines, read as untrusted (``safe_files``: a regular file, 1 MiB at most, UTF-8)."""
+    if not os.path.lexists(path):
+        raise CalibrationFileError(f"{path}: calibration file not found")
     try:
-        return path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise CalibrationFileError(f"{path}: calibration file not found") from None
-    except OSError as exc:
-        raise CalibrationFileError(f"{path}: cannot read ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise CalibrationFileError(f"{path}: not a text file (expected a MayaCam 2.0 or DLT text file)") from None
+        return read_text(path, "calibration").splitlines()
+    except PlannerError as exc:
+        raise CalibrationFileError(f"{exc} (expected a MayaCam 2.0 or DLT11 text file)") from None
 
 
 def _numbers(path: Path, lines: list[str], index: int, count: int, what: str) -> list[float]:
@@ -158,9 +165,10 @@ def read_mayacam(path: str | Path) -> MayaCam:
     lines = _lines(path)
     i = _section(path, lines, 0, "image size")
     width, height = _numbers(path, lines, i, 2, "the image size 'width,height'")
-    if not (width == int(width) > 0 and height == int(height) > 0):
+    if not (width == int(width) > 0 and height == int(height) > 0 and max(width, height) <= MAX_IMAGE_SIDE_PX):
         raise CalibrationFileError(
-            f"{path}: line {i + 1}: the image size must be two whole numbers > 0, got {lines[i].strip()!r}"
+            f"{path}: line {i + 1}: the image size must be two whole numbers in [1, {MAX_IMAGE_SIDE_PX}], "
+            f"got {lines[i].strip()[:60]!r}"
         )
     i = _section(path, lines, i + 1, "camera matrix")
     K = np.array([_numbers(path, lines, i + r, 3, f"camera-matrix row {r + 1}") for r in range(3)])
@@ -172,12 +180,33 @@ def read_mayacam(path: str | Path) -> MayaCam:
         raise CalibrationFileError(
             f"{path}: camera matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
         )
-    if np.max(np.abs(R @ R.T - np.eye(3))) > ROTATION_TOLERANCE or np.linalg.det(R) < 0:
+    with np.errstate(all="ignore"):  # entries of 1e300 overflow: not a rotation, said below
+        orthonormal = bool(np.max(np.abs(R @ R.T - np.eye(3))) <= ROTATION_TOLERANCE)
+    if not orthonormal or np.linalg.det(R) < 0:
         raise CalibrationFileError(
             f"{path}: rotation: expected a rotation matrix (orthonormal, det +1), got {R.tolist()}"
         )
+    if np.max(np.abs(K)) > MAX_PIXELS_MAGNITUDE or np.max(np.abs(t)) > MAX_TRANSLATION_MM:
+        raise CalibrationFileError(
+            f"{path}: camera matrix entries must be within ±{MAX_PIXELS_MAGNITUDE:g} px and the translation "
+            f"within ±{MAX_TRANSLATION_MM:g} mm, got K {K.tolist()}, t {t.tolist()}"
+        )
     _check_no_undistortion(path, lines, i + 3)
-    return MayaCam((int(width), int(height)), K, R, t)
+    camera = MayaCam((int(width), int(height)), K, R, t)
+    _checked_projection(path, lambda: camera.P)
+    return camera
+
+
+def _checked_projection(path: Path, make) -> Array:
+    """``make()``'s P, refused naming the file when it is no finite camera."""
+    try:
+        with np.errstate(all="ignore"):
+            P = make()
+    except (PlannerError, ValueError, np.linalg.LinAlgError) as exc:
+        raise CalibrationFileError(f"{path}: the file describes no finite camera ({exc})") from None
+    if not np.all(np.isfinite(P)):
+        raise CalibrationFileError(f"{path}: the file describes no finite camera (non-finite P)")
+    return P
 
 
 def _check_no_undistortion(path: Path, lines: list[str], index: int) -> None:
@@ -291,7 +320,9 @@ def read_dlt11(path: str | Path, image_height_px: int) -> Array:
         raise CalibrationFileError(
             f"{path}: expected the 11 DLT coefficients L1..L11, one per line (L12 = 1), got {len(values)}"
         )
-    P = projection_from_dlt11(values, image_height_px)
+    if max(abs(v) for v in values) > MAX_DLT_MAGNITUDE:
+        raise CalibrationFileError(f"{path}: DLT coefficients must be within ±{MAX_DLT_MAGNITUDE:g}, got {values}")
+    P = _checked_projection(path, lambda: projection_from_dlt11(values, image_height_px))
     if abs(np.linalg.det(P[:, :3])) <= 1e-9 * np.linalg.norm(P[:, :3]) ** 3:
         raise CalibrationFileError(f"{path}: the 11 DLT coefficients describe no finite camera (singular left 3x3)")
     return P

@@ -22,7 +22,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from planner3d.errors import PlannerError
-from planner3d.geometry.distortion import DistortionModel, model_from_dict
+from planner3d.geometry.distortion import DistortionModel
+from planner3d.io.distortion_block import read_distortion_block
 
 #: Most dimensions of an array in a record.
 MAX_NDIM = 4
@@ -120,12 +121,7 @@ def _decode(data: object, hint: object, where: str) -> object:
     if dtype is not None:
         return _decode_array(data, dtype, where)
     if hint is DistortionModel:
-        if not isinstance(data, dict):
-            raise _refuse(where, "a distortion model object", data)
-        try:
-            return model_from_dict(data)
-        except PlannerError as exc:
-            raise PlannerError(f"field {where!r}: {exc}") from None
+        return read_distortion_block(data, where)
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return _decode_record(data, hint, where)
     origin, items = typing.get_origin(hint), typing.get_args(hint)

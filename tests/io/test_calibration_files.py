@@ -147,5 +147,5 @@ def test_missing_and_binary_files_are_refused(tmp_path: Path) -> None:
     with pytest.raises(CalibrationFileError, match="not found"):
         read_mayacam(tmp_path / "none.txt")
     (tmp_path / "bin.txt").write_bytes(b"\xff\xfe\x00\x81" * 10)
-    with pytest.raises(CalibrationFileError, match="not a text file"):
+    with pytest.raises(CalibrationFileError, match="not UTF-8 text"):
         read_mayacam(tmp_path / "bin.txt")

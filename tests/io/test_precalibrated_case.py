@@ -17,6 +17,7 @@ from planner3d.io.case import CaseError, load_case
 from planner3d.paths import assets_dir
 from planner3d.workflow.precalibrated import precalibrated_views
 
+_INTENSIFIER = IntensifierDistortion((880.0, 880.0), 800.0, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0)).to_dict()
 REAL = assets_dir() / "cases" / "real-wrist-0002"
 
 
@@ -94,7 +95,19 @@ def test_views_that_see_nothing_in_common_are_refused(tmp_path: Path) -> None:
         (lambda d: d["views"][0]["calibration"].update(format="xmalab"), r"calibration.format.*'mayacam2', 'dlt11'"),
         (lambda d: d["views"][0]["calibration"].update(file="../x.txt"), r"leaves the case folder"),
         (lambda d: d["views"][0]["calibration"].update(file="none.txt"), r"calibration file not found"),
-        (lambda d: d["views"][0].update(distortion={"model": "fisheye"}), r"unknown distortion model"),
+        (lambda d: d["views"][0].update(distortion={"model": "fisheye"}), r"distortion.model.*must be one of"),
+        (
+            lambda d: d["views"][0].update(distortion={**_INTENSIFIER, "centre_px": "ab"}),
+            r"field 'views\[0\].distortion.centre_px': must be a list of 2 numbers",
+        ),
+        (
+            lambda d: d["views"][0].update(distortion={**_INTENSIFIER, "centre_px": [1, 2, 3]}),
+            r"distortion.centre_px': must be a list of 2 numbers",
+        ),
+        (
+            lambda d: d["views"][0].update(distortion={**_INTENSIFIER, "radial_k1_k2_k3": [0.1, 0.2]}),
+            r"distortion.radial_k1_k2_k3': must be a list of 3 numbers",
+        ),
         (lambda d: d["views"][0].update(calibration_image="cam01.tif"), r"calibration_image.*must be absent"),
         (
             lambda d: (

@@ -44,6 +44,7 @@ from planner3d.io.case.model import (
     ViewSelection,
     ViewTruth,
 )
+from planner3d.io.distortion_block import distortion_problems
 from planner3d.safe_files import check_regular_file
 
 _KNOWN_KEYS = {
@@ -279,6 +280,11 @@ def _parse_precalibration(v: dict, where: str, folder: Path, p: _Problems) -> tu
         return calibration, None
     if not isinstance(distortion, dict):
         p.add(f"{where}.distortion", f"must be an object in the form `calibrate --json` prints, got {distortion!r}")
+        return calibration, None
+    problems = distortion_problems(distortion, f"{where}.distortion")
+    for name, reason in problems:
+        p.add(name, reason)
+    if problems:
         return calibration, None
     try:
         model_from_dict(distortion)

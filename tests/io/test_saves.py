@@ -59,8 +59,8 @@ def test_killed_at_each_step_a_whole_case_remains(case_folder: Path, step: str) 
     assert case.title in ("NEW", json.loads((library_dir() / "rep1-run1" / "case.json").read_text())["title"])
     if step in ("new-moved", "parent-synced", "old-removed"):
         assert case.title == "NEW"
-    recover_folder(case_folder)
-    assert sorted(p.name for p in case_folder.parent.iterdir()) == ["my-case"]  # no leftovers after recovery
+    # the load alone removed the leftovers (.my-case.*.tmp, .my-case.old-PID: copies of the images)
+    assert sorted(p.name for p in case_folder.parent.iterdir()) == ["my-case"]
 
 
 def test_not_killed_the_new_case_replaces_the_old(case_folder: Path) -> None:

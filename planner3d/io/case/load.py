@@ -38,8 +38,7 @@ def load_case(folder: str | Path, *, check_images: bool = True) -> RecordedCase:
             case folder, bad types...), each as "file: field 'name': reason".
     """
     folder = Path(folder)
-    if not folder.is_dir() and not os.path.lexists(folder):
-        recover_folder(folder)  # a save killed between its renames left the case beside (io.saves)
+    recover_folder(folder)  # a killed save: the case back in place, its leftovers removed (io.saves)
     if not folder.is_dir():
         raise CaseError(folder, [f"{folder}: case folder not found"])
     try:

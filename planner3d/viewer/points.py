@@ -35,6 +35,7 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.triangulation import closest_point_of_rays
 from planner3d.io.case import RecordedCase
+from planner3d.io.csv_cells import spreadsheet_text
 from planner3d.io.images import write_bytes_atomic
 from planner3d.viewer.picking import PickSession
 from planner3d.viewer.session import CONFIRM_MOVE_PX, PlanningSession
@@ -408,7 +409,13 @@ class PointsSession:
         for p in points:
             pixels = [f"{v:.3f}" for n in self.names for v in p.px[n]]
             writer.writerow(
-                [p.name, *pixels, *(f"{v:.4f}" for v in p.world_mm), f"{p.epipolar_px:.3f}", f"{p.reprojection_px:.3f}"]
+                [
+                    spreadsheet_text(p.name),  # a name like '=HYPERLINK(...)' stays text (OWASP)
+                    *pixels,
+                    *(f"{v:.4f}" for v in p.world_mm),
+                    f"{p.epipolar_px:.3f}",
+                    f"{p.reprojection_px:.3f}",
+                ]
             )
         return out.getvalue()
 

@@ -15,6 +15,25 @@ HELP = "find the small metal markers (beads) in both target images and triangula
 #: The defaults of ``workflow.markers`` (repeated here so ``--help`` needs no numpy; a test keeps them equal).
 DEFAULT_DIAMETER_MM = 0.8
 DEFAULT_EPIPOLAR_GATE_PX = 1.5
+#: Accepted option ranges (beyond them a value is a typo: 1e6 px made OpenCV allocate 250 GB).
+DIAMETER_MM_RANGE = (0.01, 50.0)
+DIAMETER_PX_RANGE = (0.5, 256.0)
+GATE_PX_RANGE = (0.01, 100.0)
+
+
+def in_range(low: float, high: float):
+    """An argparse type: a finite number in [low, high] (argparse names the option in its refusal)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not low <= value <= high:  # also refuses nan and inf
+            raise argparse.ArgumentTypeError(f"expected a number in [{low:g}, {high:g}], got {text!r}")
+        return value
+
+    return parse
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -28,17 +47,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     size = parser.add_mutually_exclusive_group()
     size.add_argument(
         "--diameter-mm",
-        type=float,
+        type=in_range(*DIAMETER_MM_RANGE),
         default=DEFAULT_DIAMETER_MM,
         help=f"the markers' diameter, mm (default {DEFAULT_DIAMETER_MM}: implanted tantalum beads); "
         "the expected size in pixels follows from the calibration's magnification",
     )
     size.add_argument(
-        "--diameter-px", type=float, default=None, help="the markers' imaged diameter, px (instead of --diameter-mm)"
+        "--diameter-px",
+        type=in_range(*DIAMETER_PX_RANGE),
+        default=None,
+        help="the markers' imaged diameter, px (instead of --diameter-mm)",
     )
     parser.add_argument(
         "--epipolar-gate-px",
-        type=float,
+        type=in_range(*GATE_PX_RANGE),
         default=DEFAULT_EPIPOLAR_GATE_PX,
         help=f"largest distance of a match from its epipolar line, px (default {DEFAULT_EPIPOLAR_GATE_PX})",
     )

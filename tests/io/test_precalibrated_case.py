@@ -162,3 +162,12 @@ def test_a_dlt11_case_loads_without_reading_its_images(tmp_path: Path) -> None:
     with pytest.raises(CaseError, match=r"views\[1\].calibration.file.*got 10") as refused:
         load_case(folder, check_images=False)
     assert len(refused.value.problems) == 1
+
+
+def test_score_on_a_picking_and_triangulation_case_says_what_it_means(tmp_path: Path, capsys) -> None:
+    picks = tmp_path / "picks.json"
+    picks.write_text(json.dumps({"cam01": {"wrist_markers": {}, "entry": [10, 10], "target": [20, 20]}}))
+    assert main(["score", str(REAL), "--picks", str(picks)]) == 2
+    err = capsys.readouterr().err
+    assert "picking-and-triangulation case (no arm)" in err and "field 'joint_angles_deg'" in err
+    assert "not a regular file" not in err

@@ -186,6 +186,11 @@ def read_selections(path: str | Path, case: RecordedCase) -> dict[str, ViewSelec
             ("PICKS.json: field '0deg.entry': reason").
     """
     path = Path(path)
+    if not case.has_arm:
+        raise PlannerError(
+            f"{case._where()}: field 'joint_angles_deg': absent, as is 'wrist_markers': a picking-and-triangulation "
+            "case (no arm), its picks cannot be planned or scored; use `planner3d markers` or `planner3d view`"
+        )
     data = read_json(path, "json")  # a regular file, size-capped, bounded JSON
     problems = _Problems(str(path))
     if not isinstance(data, dict):
@@ -194,7 +199,7 @@ def read_selections(path: str | Path, case: RecordedCase) -> dict[str, ViewSelec
         )
     selections = _parse_selections(data, list(case.views), problems, prefix="") or {}
     markers = case.load_wrist_markers() if case.folder is not None else None
-    size = case.carm.image_size_px
+    size = case.carm.image_size_px if case.carm is not None else None
     if size is None and case.folder is not None and case.views and case.views[0].target_image is not None:
         shape = case.load_image(case.views[0].name, "target").shape
         size = (shape[1], shape[0])

@@ -279,6 +279,8 @@ class RecordedCase:
 
     def load_wrist_markers(self) -> MarkerSet:
         """The wrist markers (wrist frame, mm)."""
+        if not self.wrist_markers:
+            raise PlannerError(f"{self._where()}: field 'wrist_markers': the case names no wrist-marker file (no arm)")
         return read_wrist_markers(self._require_folder() / self.wrist_markers)
 
     def arm_path(self) -> Path | None:

@@ -171,3 +171,17 @@ def test_score_on_a_picking_and_triangulation_case_says_what_it_means(tmp_path: 
     err = capsys.readouterr().err
     assert "picking-and-triangulation case (no arm)" in err and "field 'joint_angles_deg'" in err
     assert "not a regular file" not in err
+
+
+def test_a_calibration_file_linked_out_of_the_case_is_one_problem(tmp_path: Path) -> None:
+    folder = copy_case(tmp_path)
+    outside = tmp_path / "outside.txt"
+    shutil.move(folder / "xr_calib_wrist_cam01.txt", outside)
+    (folder / "xr_calib_wrist_cam01.txt").symlink_to(outside)
+    with pytest.raises(CaseError) as refused:
+        load_case(folder)
+    assert len(refused.value.problems) == 1 and "views[0].calibration.file" in refused.value.problems[0]
+    (folder / "xr_calib_wrist_cam01.txt").unlink()
+    shutil.copy(outside, folder / "inside.txt")
+    (folder / "xr_calib_wrist_cam01.txt").symlink_to("inside.txt")  # a link inside the case: fine
+    assert load_case(folder).precalibrated

@@ -206,7 +206,7 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
         got = f"{len(value)} views" if isinstance(value, list) else repr(value)
         p.add("views", f"must be a list of at least 2 views (a stereo pair; at most {MAX_VIEWS}), got {got}")
         return []
-    views, names = [], set()
+    views, names, given = [], set(), []
     for i, v in enumerate(value):
         where = f"views[{i}]"
         if not isinstance(v, dict):
@@ -220,6 +220,9 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
             p.add(f"{where}.name", f"duplicate view name {name!r}")
         names.add(name)
         calibration, distortion = _parse_precalibration(v, where, folder, p)
+        given.append(v.get("calibration") is not None)
+        if given[-1] and calibration is None:
+            continue  # its calibration block is refused (recorded): the fields it frees are not missing
         ranges = {"orbital_deg": ORBITAL_RANGE_DEG, "lateral_mm": LATERAL_RANGE_MM}
         for key, (low, high) in ranges.items():
             if calibration is not None and v.get(key) is None:
@@ -253,7 +256,7 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
                     name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source, calibration, distortion
                 )
             )
-    if views and any(v.calibration is not None for v in views) and not all(v.calibration is not None for v in views):
+    if any(given) and not all(given):
         p.add("views", "either every view carries a 'calibration' file (pre-calibrated) or none does")
     return views
 

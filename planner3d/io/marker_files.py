@@ -23,6 +23,10 @@ MAX_MM = 10_000.0
 _CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 
 
+#: Wrist markers closer to one line than this (RMS) define no frame, mm.
+MIN_OFF_LINE_MM = 0.5
+
+
 def read_marker_file(path: str | Path, group_column: str | None = None) -> MarkerSet:
     """Read a marker CSV file.
 
@@ -105,5 +109,14 @@ def read_calibration_object(path: str | Path) -> MarkerSet:
 
 
 def read_wrist_markers(path: str | Path) -> MarkerSet:
-    """The wrist-marker file (wrist frame = DH frame 5, mm); groups are the lines l1 / l2."""
-    return read_marker_file(path, group_column="line")
+    """The wrist-marker file (wrist frame, mm); refused if its markers lie on one line (no frame)."""
+    markers = read_marker_file(path, group_column="line")
+    centred = markers.centres_mm - markers.centres_mm.mean(axis=0)
+    spread = np.linalg.svd(centred, compute_uv=False) if len(markers) >= 2 else np.zeros(1)
+    off_line = float(spread[1]) / np.sqrt(len(markers)) if len(spread) > 1 else 0.0
+    if off_line < MIN_OFF_LINE_MM:
+        raise PlannerError(
+            f"{path}: the markers {', '.join(markers.ids)} are collinear (RMS {off_line:.3g} mm off one line): "
+            "the wrist frame needs markers off a line"
+        )
+    return markers

@@ -339,3 +339,14 @@ def test_a_case_without_joint_step_takes_one_10_bit_count_of_its_own_arm_file(tm
     (folder / CASE_FILE).write_text(json.dumps(data))
     np.testing.assert_allclose(load_case(folder).joint_step_deg, np.array(ranges) / 1023)
     np.testing.assert_allclose(DEFAULT_JOINT_STEP_DEG, [270 / 1023] * 3 + [360 / 1023] * 2)
+
+
+def test_a_wrist_marker_file_on_one_line_is_refused_by_name(tmp_path) -> None:
+    from planner3d.io.marker_files import read_wrist_markers
+
+    path = tmp_path / "wrist_markers.csv"
+    path.write_text("id,x_mm,y_mm,z_mm,diameter_mm,line\nM1,0,0,0,8,a\nM2,0,0,10,8,a\nM3,0,0,20,8,b\nM4,0,0,35,8,b\n")
+    with pytest.raises(PlannerError, match=r"wrist_markers.csv: the markers M1, M2, M3, M4 are collinear"):
+        read_wrist_markers(path)
+    path.write_text("id,x_mm,y_mm,z_mm,diameter_mm,line\nM1,0,0,0,8,a\nM2,0,0,10,8,a\nM3,0,5,20,8,b\nM4,0,0,35,8,b\n")
+    assert len(read_wrist_markers(path)) == 4

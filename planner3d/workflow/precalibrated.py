@@ -38,6 +38,20 @@ def no_distortion(image_size_px: tuple[int, int]) -> DistortionModel:
     return ThesisRadial((0.5 * (image_size_px[0] - 1), 0.5 * (image_size_px[1] - 1)))
 
 
+def check_distortion_maps_image(distortion: DistortionModel, size: tuple[int, int], where: str) -> None:
+    """PlannerError (``where``: ...) unless the map takes a grid over the image to finite pixels both ways."""
+    xs, ys = np.linspace(0, size[0] - 1, 9), np.linspace(0, size[1] - 1, 9)
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    with np.errstate(all="ignore"):
+        try:
+            corrected = distortion.to_corrected(grid)
+            raw = distortion.to_raw(grid)
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError, PlannerError) as exc:
+            raise PlannerError(f"{where}: the map cannot be evaluated over the image ({exc})") from None
+    if not (np.all(np.isfinite(corrected)) and np.all(np.isfinite(raw))):
+        raise PlannerError(f"{where}: the map sends pixels of the {size[0]}x{size[1]} image to non-finite positions")
+
+
 def precalibrated_views(case: RecordedCase) -> dict[str, ViewCalibration]:
     """Each view's calibration from its file, in the case's view order.
 
@@ -55,11 +69,12 @@ def precalibrated_views(case: RecordedCase) -> dict[str, ViewCalibration]:
             f"{case.folder}: the case's views carry calibration images, not calibration files: run `planner3d calibrate`"
         )
     out = {}
-    for view in case.views:
+    for i, view in enumerate(case.views):
         image = case.load_image(view.name, "target")
         size = (image.shape[1], image.shape[0])
         P, _ = read_calibration_file(case.calibration_path(view.name), view.calibration["format"], size)
         distortion = model_from_dict(dict(view.distortion)) if view.distortion is not None else no_distortion(size)
+        check_distortion_maps_image(distortion, size, f"{case.folder / 'case.json'}: field 'views[{i}].distortion'")
         out[view.name] = ViewCalibration(P, distortion, np.zeros((0, 2)), METHOD)
     return out
 

@@ -185,3 +185,16 @@ def test_a_calibration_file_linked_out_of_the_case_is_one_problem(tmp_path: Path
     shutil.copy(outside, folder / "inside.txt")
     (folder / "xr_calib_wrist_cam01.txt").symlink_to("inside.txt")  # a link inside the case: fine
     assert load_case(folder).precalibrated
+
+
+def test_a_distortion_block_that_breaks_on_the_image_is_named(tmp_path: Path, capsys) -> None:
+    wild = {
+        **_INTENSIFIER,
+        "radius_px": 1.0,
+        "radial_k1_k2_k3": [1000.0, 1000.0, 1000.0],
+        "s_curve_rad_s1_s2": [1000.0, 0.0],
+    }
+    folder = copy_case(tmp_path, lambda d: d["views"][0].update(distortion=wild))
+    assert main(["markers", str(folder), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "case.json: field 'views[0].distortion'" in err and "RuntimeWarning" not in err

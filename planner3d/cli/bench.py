@@ -18,6 +18,7 @@ BENCHMARKS = (
     "setting",
     "malformed",
     "degenerate",
+    "hostile",
     "real",
 )
 HELP = "run a benchmark and print its figures"

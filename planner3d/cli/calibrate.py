@@ -93,10 +93,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.plot:
         check_writable_destination(Path(args.plot), "the plot")
-        check_outside_cases(args.plot, "the calibration plot")
-    for folder in (args.export_mayacam, args.export_dlt11):
+        check_outside_cases(args.plot, "the calibration plot", option="--plot")
+    for option, folder in (("--export-mayacam", args.export_mayacam), ("--export-dlt11", args.export_dlt11)):
         if folder:
-            check_outside_cases(folder, "the calibration export", is_folder=True)
+            check_outside_cases(folder, "the calibration export", is_folder=True, option=option)
     case = load_case(resolve_case(args.case))
     require_calibration_images(case)  # a pre-calibrated case: its files are the calibration
     thresholds = AcceptanceThresholds(

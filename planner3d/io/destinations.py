@@ -25,16 +25,20 @@ def case_folder_around(path: str | Path) -> Path | None:
     return None
 
 
-def check_outside_cases(path: str | Path, what: str, *, is_folder: bool = False) -> None:
+def check_outside_cases(path: str | Path, what: str, *, is_folder: bool = False, option: str | None = None) -> None:
     """Refuse to write ``what`` at ``path`` (a file, or a folder to write into) inside a case folder.
 
+    Args:
+        option: the command-line option that named ``path`` (``--plot``), for the message.
+
     Raises:
-        PlannerError: naming the case folder it would land in.
+        PlannerError: naming the option and the case folder it would land in.
     """
     start = Path(path) if is_folder else Path(path).expanduser().absolute().parent
     case = case_folder_around(start)
     if case is not None:
+        named = f"option '{option}': " if option else ""
         raise PlannerError(
-            f"{path}: refusing to write {what} inside the recorded case {case} "
+            f"{path}: {named}refusing to write {what} inside the recorded case {case} "
             "(cases are never modified); give a file or folder outside it"
         )

@@ -17,6 +17,7 @@ from planner3d.io.case import CaseError, load_case
 from planner3d.paths import assets_dir
 from planner3d.workflow.precalibrated import precalibrated_views
 
+_INTENSIFIER = IntensifierDistortion((880.0, 880.0), 800.0, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0)).to_dict()
 REAL = assets_dir() / "cases" / "real-wrist-0002"
 
 
@@ -94,7 +95,19 @@ def test_views_that_see_nothing_in_common_are_refused(tmp_path: Path) -> None:
         (lambda d: d["views"][0]["calibration"].update(format="xmalab"), r"calibration.format.*'mayacam2', 'dlt11'"),
         (lambda d: d["views"][0]["calibration"].update(file="../x.txt"), r"leaves the case folder"),
         (lambda d: d["views"][0]["calibration"].update(file="none.txt"), r"calibration file not found"),
-        (lambda d: d["views"][0].update(distortion={"model": "fisheye"}), r"unknown distortion model"),
+        (lambda d: d["views"][0].update(distortion={"model": "fisheye"}), r"distortion.model.*must be one of"),
+        (
+            lambda d: d["views"][0].update(distortion={**_INTENSIFIER, "centre_px": "ab"}),
+            r"field 'views\[0\].distortion.centre_px': must be a list of 2 numbers",
+        ),
+        (
+            lambda d: d["views"][0].update(distortion={**_INTENSIFIER, "centre_px": [1, 2, 3]}),
+            r"distortion.centre_px': must be a list of 2 numbers",
+        ),
+        (
+            lambda d: d["views"][0].update(distortion={**_INTENSIFIER, "radial_k1_k2_k3": [0.1, 0.2]}),
+            r"distortion.radial_k1_k2_k3': must be a list of 3 numbers",
+        ),
         (lambda d: d["views"][0].update(calibration_image="cam01.tif"), r"calibration_image.*must be absent"),
         (
             lambda d: (
@@ -149,3 +162,39 @@ def test_a_dlt11_case_loads_without_reading_its_images(tmp_path: Path) -> None:
     with pytest.raises(CaseError, match=r"views\[1\].calibration.file.*got 10") as refused:
         load_case(folder, check_images=False)
     assert len(refused.value.problems) == 1
+
+
+def test_score_on_a_picking_and_triangulation_case_says_what_it_means(tmp_path: Path, capsys) -> None:
+    picks = tmp_path / "picks.json"
+    picks.write_text(json.dumps({"cam01": {"wrist_markers": {}, "entry": [10, 10], "target": [20, 20]}}))
+    assert main(["score", str(REAL), "--picks", str(picks)]) == 2
+    err = capsys.readouterr().err
+    assert "picking-and-triangulation case (no arm)" in err and "field 'joint_angles_deg'" in err
+    assert "not a regular file" not in err
+
+
+def test_a_calibration_file_linked_out_of_the_case_is_one_problem(tmp_path: Path) -> None:
+    folder = copy_case(tmp_path)
+    outside = tmp_path / "outside.txt"
+    shutil.move(folder / "xr_calib_wrist_cam01.txt", outside)
+    (folder / "xr_calib_wrist_cam01.txt").symlink_to(outside)
+    with pytest.raises(CaseError) as refused:
+        load_case(folder)
+    assert len(refused.value.problems) == 1 and "views[0].calibration.file" in refused.value.problems[0]
+    (folder / "xr_calib_wrist_cam01.txt").unlink()
+    shutil.copy(outside, folder / "inside.txt")
+    (folder / "xr_calib_wrist_cam01.txt").symlink_to("inside.txt")  # a link inside the case: fine
+    assert load_case(folder).precalibrated
+
+
+def test_a_distortion_block_that_breaks_on_the_image_is_named(tmp_path: Path, capsys) -> None:
+    wild = {
+        **_INTENSIFIER,
+        "radius_px": 1.0,
+        "radial_k1_k2_k3": [1000.0, 1000.0, 1000.0],
+        "s_curve_rad_s1_s2": [1000.0, 0.0],
+    }
+    folder = copy_case(tmp_path, lambda d: d["views"][0].update(distortion=wild))
+    assert main(["markers", str(folder), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "case.json: field 'views[0].distortion'" in err and "RuntimeWarning" not in err

@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 
 from planner3d.errors import PlannerError
-from planner3d.geometry.distortion import DistortionModel, model_from_dict
+from planner3d.geometry.distortion import DistortionModel
+from planner3d.geometry.local_distortion import model_from_dict
 
 #: Pixel positions and sizes, px; dimensionless coefficients; the most control points of a spline.
 MAX_PX = 1e6

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import least_squares
 
 from planner3d.arm.description import ArmDescription
 from planner3d.arm.kinematics import forward_kinematics, frame_poses, gyro_centre, needle_direction
@@ -314,6 +313,8 @@ def _limit_reasons(arm: ArmDescription, theta: np.ndarray, joints: range, orient
 
 def _closest_position(arm: ArmDescription, target: np.ndarray, theta123: np.ndarray) -> np.ndarray:
     """θ1…θ3 within limits whose gyro-centre is nearest ``target`` (bounded least squares, several starts)."""
+    from scipy.optimize import least_squares  # imported here: only an unreachable request needs it
+
     lo, hi = arm.joint_limits_deg[:3, 0], arm.joint_limits_deg[:3, 1]
 
     def residual(t: np.ndarray) -> np.ndarray:
@@ -351,6 +352,8 @@ def _closest_direction(
     arm: ArmDescription, theta123: np.ndarray, direction: np.ndarray, theta45: np.ndarray
 ) -> np.ndarray:
     """θ4, θ5 within limits whose needle direction is nearest ``direction`` at fixed θ1…θ3."""
+    from scipy.optimize import least_squares  # imported here: only an unreachable request needs it
+
     lo, hi = arm.joint_limits_deg[3:, 0], arm.joint_limits_deg[3:, 1]
 
     def residual(t: np.ndarray) -> np.ndarray:

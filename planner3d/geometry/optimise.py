@@ -8,10 +8,14 @@ where a failed start is one candidate among several.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 from planner3d.errors import ConvergenceError
+
+if TYPE_CHECKING:  # for the annotations only: importing scipy.optimize costs about a second on a busy machine
+    from scipy.optimize import OptimizeResult
 
 
 def converged(result: OptimizeResult, max_cost: float | None = None) -> bool:

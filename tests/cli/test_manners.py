@@ -185,3 +185,21 @@ def test_every_subcommand_module_is_cheap_to_import_and_names_its_summary() -> N
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "[]"
+
+
+#: Libraries of the viewer, the arm's URDF and meshes, the serial read-out and the plots: no part of
+#: planning or calibrating a recorded case.
+EDGE_LIBRARIES = ("viser", "trimesh", "yourdfpy", "serial", "playwright", "websockets", "matplotlib")
+
+
+@pytest.mark.parametrize("argv", [["calibrate", "rep1-run1", "--json"], ["plan", "rep1-run1", "--json"]])
+def test_plan_and_calibrate_load_no_viewer_urdf_or_serial_library(argv: list[str]) -> None:
+    """The command runs in full (in a fresh interpreter) and what it imported is listed afterwards."""
+    code = (
+        "import contextlib, io, sys\nfrom planner3d.cli import main\n"
+        f"with contextlib.redirect_stdout(io.StringIO()):\n    status = main({argv!r})\n"
+        f"print(status, sorted(m for m in {EDGE_LIBRARIES!r} if m in sys.modules))"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "0 []", run.stdout  # exit status 0, and none of them loaded

@@ -73,8 +73,8 @@ def one_evaluation(monkeypatch):
         for module in modules:
             if hasattr(module, "least_squares"):
                 monkeypatch.setattr(module, "least_squares", short)
-            else:
-                monkeypatch.setattr(module.scipy.optimize, "least_squares", short)
+            else:  # ``import scipy.optimize`` at the top, or ``from scipy.optimize import ...`` where it is used
+                monkeypatch.setattr(scipy.optimize, "least_squares", short)
 
     return patch
 

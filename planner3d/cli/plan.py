@@ -34,7 +34,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--no-snap", action="store_true", help="use the entry and target clicks as recorded (no feature snap)"
     )
     parser.add_argument(
-        "--no-cache", action="store_true", help="calibrate afresh: neither read nor store the cached calibration"
+        "--no-cache",
+        action="store_true",
+        help="calibrate and detect afresh: neither read nor store the cached calibration, marker candidates and snaps",
     )
     parser.add_argument(
         "--registration",
@@ -73,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
         + ("" if args.no_snap else "entry and target snaps, ")
         + "registration, joint angles"
     )
-    plan = plan_case(case, calibration, snap=not args.no_snap, registration=args.registration)
+    plan = plan_case(
+        case, calibration, snap=not args.no_snap, registration=args.registration, use_cache=not args.no_cache
+    )
     block = parse_verify(case)
     if block is not None:
         progress_on_stderr("verifying: the arm as set, second round")

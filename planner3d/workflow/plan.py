@@ -64,6 +64,11 @@ from planner3d.targeting.registration import (
 )
 from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
+from planner3d.workflow.detection_cache import (
+    cached_marker_candidates,
+    cached_measure_clicked_marker,
+    cached_snap_entry_target,
+)
 
 Array = npt.NDArray[np.float64]
 
@@ -206,11 +211,14 @@ class Plan:
 
 
 def marker_candidates_of(
-    case: RecordedCase, image: np.ndarray, markers: MarkerSet, source: str = "target image"
+    case: RecordedCase, image: np.ndarray, markers: MarkerSet, source: str = "target image", use_cache: bool = False
 ) -> Array:
-    """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image."""
-    circle = find_viewing_circle(image, source)
-    return marker_candidates(image, circle, expected_radius_px(case, float(np.median(markers.diameters_mm))))
+    """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image
+    (``use_cache``: kept in and read from the detection cache, ``workflow.detection_cache``)."""
+    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    if use_cache:
+        return cached_marker_candidates(image, radius, source)
+    return marker_candidates(image, find_viewing_circle(image, source), radius)
 
 
 def label_markers_of(
@@ -238,13 +246,15 @@ def refine_picks(
     candidates: Array,
     snap: bool,
     radius_range_px: tuple[float, float] | None = None,
+    use_cache: bool = False,
 ) -> Picks:
     """Refine a view's picks from the image (thesis 6.2, improved).
 
     Marker clicks take the sub-pixel centre of the marker candidate within 5 px (the thesis's
     rule); a click with none is measured where it is by the model fit when the markers' imaged
     radius range is given (``feature_snap``), else it stays as clicked and is reported; entry and
-    target snap to the feature under them if ``snap``.
+    target snap to the feature under them if ``snap`` (``use_cache``: that snap kept in and read
+    from the detection cache, ``workflow.detection_cache``).
     """
     missing = [m for m in markers.ids if m not in selection.wrist_markers]
     if missing or selection.entry is None or selection.target is None:
@@ -253,12 +263,13 @@ def refine_picks(
     snaps, wrist = {}, {}
     for marker_id in markers.ids:
         snaps[marker_id] = feature_snap(
-            image, candidates, marker_id, selection.wrist_markers[marker_id], radius_range_px
+            image, candidates, marker_id, selection.wrist_markers[marker_id], radius_range_px, use_cache
         )
         wrist[marker_id] = np.array(snaps[marker_id].point_px)
     points = {name: np.asarray(getattr(selection, name), dtype=np.float64) for name in ("entry", "target")}
     if snap:  # the two snapped together: they never merge into one ring
-        snaps["entry"], snaps["target"] = snap_entry_target(image, points["entry"], points["target"])
+        snap_both = cached_snap_entry_target if use_cache else snap_entry_target
+        snaps["entry"], snaps["target"] = snap_both(image, points["entry"], points["target"])
         points = {name: np.array(snaps[name].point_px) for name in ("entry", "target")}
     return Picks(wrist, points["entry"], points["target"], snaps)
 
@@ -269,19 +280,22 @@ def feature_snap(
     kind: str,
     click_px: npt.ArrayLike,
     radius_range_px: tuple[float, float] | None = None,
+    use_cache: bool = False,
 ) -> SnapResult:
     """The feature snap of one pick, the planner's policy (thesis 6.2, improved): a wrist-marker
     click takes the marker candidate within 5 px (``candidates`` (K, 2)), or with
     ``radius_range_px`` (the markers' imaged radius range) and none there, the marker the detector
     missed measured within 5 px (``measure_clicked_marker``); an entry or target click the washer
     ring or calyx blob under it (``snap_pick``). ``feature == "none"``: nothing found, the click
-    stands. The viewer's feature snap is this function."""
+    stands. The viewer's feature snap is this function. ``use_cache``: the missed marker's
+    measurement kept in and read from the detection cache (``workflow.detection_cache``)."""
     click = np.asarray(click_px, dtype=np.float64).reshape(2)
     if kind in ("entry", "target"):
         return snap_pick(image, click, "auto")
     centre = snap_to_candidate(candidates, click)
     if centre is None and radius_range_px is not None:
-        centre = measure_clicked_marker(image, candidates, click, radius_range_px)
+        measure = cached_measure_clicked_marker if use_cache else measure_clicked_marker
+        centre = measure(image, candidates, click, radius_range_px)
     point = click if centre is None else centre
     return SnapResult(
         tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click))
@@ -297,6 +311,7 @@ def plan_case(
     registration: str = DEFAULT_REGISTRATION,
     images: dict[str, np.ndarray] | None = None,
     arm: ArmDescription | None = None,
+    use_cache: bool = False,
 ) -> Plan:
     """The five joint angles for a case (module docstring).
 
@@ -312,6 +327,8 @@ def plan_case(
             rigid fit of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
         images: view name -> target image (already loaded), else read from the case.
         arm: the arm description; None = the case's (or the bundled prototype).
+        use_cache: keep the marker candidates and the entry/target snaps in the detection cache
+            and read them back from it (``workflow.detection_cache``; ``planner3d plan``).
 
     Raises:
         PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
@@ -338,9 +355,11 @@ def plan_case(
         if lacking:
             raise PlannerError(f"{where}: field 'selections.{n}': picks missing: {', '.join(lacking)}")
     images = images or {n: case.load_image(n, "target") for n in names}
-    candidates = {n: marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))) for n in names}
+    candidates = {
+        n: marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target")), use_cache) for n in names
+    }
     radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
-    picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius) for n in names}
+    picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius, use_cache) for n in names}
     clicks = {n: selections[n].wrist_markers for n in names}
     return checked_plan(
         case, calibration, picks, clicks, candidates, np.asarray(theta, dtype=np.float64), arm, markers, registration

@@ -1,17 +1,20 @@
 """``planner3d bench cli``: how long the commands a user types take, start-up included, next to their targets.
 
 Each command runs as a fresh process (``python -m planner3d ...``, as the console script would),
-several times; printed are the median wall time (min–max) and the median CPU time of the process,
-next to the target of issue 12: ``planner3d --help`` 0.3 s, ``calibrate`` 0.8 s for a view pair,
-``plan`` 0.5 s on a bundled case once ``calibrate`` has run (cache warm). ``plan`` cold (empty
-cache) is shown for reference. The calibration cache lives in a temporary folder for the run. On a
-shared machine wall time grows with the load average, printed first: compare CPU time too.
+several times; printed are the median wall time (min-max) and the median CPU time of the process,
+next to the targets of issue 18: ``planner3d --help`` 0.3 s, ``calibrate`` 1 s for a view pair,
+``plan`` 1 s on a bundled case planned before (calibration and detections cached). For reference:
+``calibrate`` read from its cache, ``plan`` on a case calibrated but not planned before (the marker
+candidates and snaps computed and stored, ``workflow.detection_cache``), and ``plan`` with no cache
+at all. The caches live in a temporary folder for the run. On a shared machine wall time grows
+with the load average, printed before and after: compare CPU time too.
 """
 
 from __future__ import annotations
 
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -24,36 +27,51 @@ from planner3d.paths import resolve_case
 
 #: The bundled case timed by default (a full calibrate-and-target run).
 DEFAULT_CASE = "rep1-run1"
-TARGETS_S = {"--help": 0.3, "calibrate": 0.8, "plan (cache warm)": 0.5}
+TARGETS_S = {"--help": 0.3, "calibrate": 1.0, "plan (cache warm)": 1.0}
+#: The rows --quick leaves out (references, not targets).
+SLOW_REFERENCES = ("plan (cache cold)",)
 
 
 def run(quick: bool = False, case_path: str | None = None) -> int:
     case = str(resolve_case(case_path or DEFAULT_CASE))
     runs = 1 if quick else 5
-    print(f"bench cli: {runs} run(s) each, fresh processes; case {case}; load average {os.getloadavg()[0]:.2f}")
-    print(f"  {'command':<22} {'wall median':>11}  {'(min-max)':<15} {'cpu median':>10}  target")
+    print(f"bench cli: {runs} run(s) each, fresh processes; case {case}; load average {_load()}")
+    print(f"  {'command':<26} {'wall median':>11}  {'(min-max)':<15} {'cpu median':>10}  target")
     with tempfile.TemporaryDirectory(prefix="planner3d-bench-cache-") as cache:
         env = {**os.environ, "PLANNER3D_CACHE_DIR": cache}
+        detections = Path(cache) / "detections"
         commands = {
-            "--help": ["--help"],
-            "calibrate": ["calibrate", case, "--json", "--no-cache"],
-            "plan (cache cold)": ["plan", case, "--json", "--no-cache"],
-            "plan (cache warm)": ["plan", case, "--json"],
+            "--help": (["--help"], None),
+            "calibrate": (["calibrate", case, "--json", "--no-cache"], None),
+            "calibrate (cache warm)": (["calibrate", case, "--json"], None),
+            "plan (detections cold)": (["plan", case, "--json"], lambda: shutil.rmtree(detections, ignore_errors=True)),
+            "plan (cache warm)": (["plan", case, "--json"], None),
+            "plan (cache cold)": (["plan", case, "--json", "--no-cache"], None),
         }
-        _time(["calibrate", case, "--json"], env)  # fills the cache for the warm runs
-        for label, argv in commands.items():
-            if quick and label not in TARGETS_S:
-                print(f"  {label:<22} not run (--quick)   reference")
+        _time(["calibrate", case, "--json"], env)  # fills the calibration cache for the warm runs
+        for label, (argv, before_each) in commands.items():
+            if quick and label in SLOW_REFERENCES:
+                print(f"  {label:<26} not run (--quick)   reference")
                 continue
-            samples = [_time(argv, env) for _ in range(runs)]
+            samples = []
+            for _ in range(runs):
+                if before_each is not None:
+                    before_each()
+                samples.append(_time(argv, env))
             walls, cpus = [s[0] for s in samples], [s[1] for s in samples]
             wall = statistics.median(walls)
             target = TARGETS_S.get(label)
             verdict = "reference" if target is None else f"{target:.1f} s ({'met' if wall <= target else 'over'})"
-            print(
-                f"  {label:<22} {wall:>9.3f} s  ({min(walls):.3f}-{max(walls):.3f}) {statistics.median(cpus):>8.3f} s  {verdict}"
-            )
+            spread = f"({min(walls):.3f}-{max(walls):.3f})"
+            print(f"  {label:<26} {wall:>9.3f} s  {spread:<15} {statistics.median(cpus):>8.3f} s  {verdict}")
+    print(f"load average after: {_load()}")
     return 0
+
+
+def _load() -> str:
+    """The 1, 5 and 15 minute load averages, and the processors they share."""
+    one, five, fifteen = os.getloadavg()
+    return f"{one:.2f} {five:.2f} {fifteen:.2f} ({os.cpu_count()} processors)"
 
 
 def _time(argv: list[str], env: dict) -> tuple[float, float]:

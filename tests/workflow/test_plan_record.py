@@ -26,6 +26,7 @@ import argparse
 import contextlib
 import io
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ import pytest
 
 from planner3d.cli import main
 from planner3d.paths import assets_dir, bundled_case_names
+from planner3d.workflow.detection_cache import detections_dir
 
 RECORD = Path(__file__).resolve().parents[1] / "data" / "plan-record" / "record.json"
 #: How far a snapped pick may move (floating-point order only, module docstring), px.
@@ -51,8 +53,12 @@ def plannable_cases() -> list[str]:
     return names
 
 
-def plan_record(name: str) -> dict:
-    """What the record keeps of ``planner3d plan NAME --json``: EXACT_FIELDS and every view's picks."""
+def plan_record(name: str, fresh: bool = True) -> dict:
+    """What the record keeps of ``planner3d plan NAME --json``: EXACT_FIELDS and every view's picks;
+    with ``fresh`` the detections computed afresh (the detection cache emptied first; the
+    calibration may come from its cache), else read back from the detection cache where there."""
+    if fresh:
+        shutil.rmtree(detections_dir(), ignore_errors=True)
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         status = main(["plan", name, "--json"])
@@ -73,6 +79,7 @@ def test_the_record_covers_every_plannable_case(record) -> None:
 @pytest.mark.parametrize("name", plannable_cases())
 def test_plan_gives_the_recorded_readings_flags_and_snaps(record, name: str) -> None:
     before, now = record["cases"][name], plan_record(name)
+    assert plan_record(name, fresh=False) == now  # and the same again from the detection cache
     for field in EXACT_FIELDS:
         assert now[field] == before[field], f"{name}: {field}"
     assert sorted(now["picks"]) == sorted(before["picks"])

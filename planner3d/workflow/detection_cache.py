@@ -3,8 +3,9 @@ the cached calibration (issue 18: ``planner3d plan`` on a case planned before re
 
 An entry is keyed by the SHA-256 of the image's pixels (shape, dtype and bytes: its content, not
 its file name), of what was asked (the clicks and the snap's feature radius; the markers' imaged
-radius range) and of the source code the detections run (``code_fingerprint``: the detection and
-geometry packages and this module; a changed detector computes afresh). It is plain JSON (numbers and strings, never pickle), one small file per
+radius range), of the source code the detections run (``code_fingerprint``: the detection and
+geometry packages and this module) and of the numerical libraries' versions: a changed detector
+computes afresh. It is plain JSON (numbers and strings, never pickle), one small file per
 entry in ``cache_dir()/detections``, written atomically and private to the user (it derives from
 patient images); read through ``safe_files`` and used only when it holds its own key and every
 field has the expected type, shape and a finite value; anything else is ignored, computed again
@@ -56,8 +57,16 @@ def detection_key(kind: str, image: np.ndarray, asked: object) -> str:
     pixels = np.ascontiguousarray(image)
     h = hashlib.sha256(f"{FORMAT}\0{kind}\0{pixels.shape}\0{pixels.dtype.str}\0{asked!r}\0".encode())
     h.update(pixels.tobytes())
-    h.update(b"\0code\0" + code_fingerprint())
+    h.update(b"\0code\0" + code_fingerprint() + _library_versions().encode())
     return h.hexdigest()
+
+
+def _library_versions() -> str:
+    """The numerical libraries' versions (a new numpy, scipy or OpenCV may detect differently)."""
+    import cv2
+    import scipy
+
+    return f"numpy {np.__version__} scipy {scipy.__version__} opencv {cv2.__version__}"
 
 
 def cached_snap_entry_target(

@@ -23,6 +23,14 @@ def view(tmp_path, monkeypatch):
     return case.load_image("0deg", "target"), selection.entry, selection.target
 
 
+@pytest.fixture(scope="module")
+def snapped():
+    """The real entry and target snaps of ``view``, computed once for the module."""
+    case = load_case(resolve_case("rep1-run1"))
+    selection = case.selections["0deg"]
+    return cache.snap_entry_target(case.load_image("0deg", "target"), selection.entry, selection.target)
+
+
 def _refuse(*_args, **_kwargs):
     raise AssertionError("computed although cached")
 
@@ -79,17 +87,16 @@ def test_another_image_content_is_another_entry(view, monkeypatch) -> None:
         "list",
     ],
 )
-def test_a_spoilt_entry_is_ignored_and_replaced(view, monkeypatch, spoil) -> None:
+def test_a_spoilt_entry_is_ignored_and_replaced(view, snapped, monkeypatch, spoil) -> None:
     image, entry, target = view
-    computed = cache.cached_snap_entry_target(image, entry, target)
+    calls = []
+    monkeypatch.setattr(cache, "snap_entry_target", lambda *a: calls.append(a) or snapped)  # the real snaps, once
+    assert cache.cached_snap_entry_target(image, entry, target) == snapped and len(calls) == 1
     (path,) = _entries()
     path.write_text(spoil(json.loads(path.read_text())))
-    calls = []
-    real = cache.snap_entry_target
-    monkeypatch.setattr(cache, "snap_entry_target", lambda *a: calls.append(a) or real(*a))
-    assert cache.cached_snap_entry_target(image, entry, target) == computed
-    assert len(calls) == 1  # computed again
-    assert cache.cached_snap_entry_target(image, entry, target) == computed and len(calls) == 1  # and stored again
+    assert cache.cached_snap_entry_target(image, entry, target) == snapped
+    assert len(calls) == 2  # computed again
+    assert cache.cached_snap_entry_target(image, entry, target) == snapped and len(calls) == 2  # and stored again
 
 
 def test_marker_candidates_and_a_missed_marker_are_read_back_exactly(view, monkeypatch) -> None:

@@ -1,4 +1,4 @@
-"""``planner3d bench calibrate [CASE]``: detection, correspondence and calibration of a view pair.
+"""``planner3d bench calibrate [--case CASE] [--family NAME] [--sessions N]``: the calibration, timed and measured.
 
 Per stage and view, the median wall time (ms) of our pipeline next to the thesis's Canny +
 minEnclosingCircle detector, and, where the case carries ground truth, each detector's centre
@@ -8,23 +8,40 @@ Then the leave-one-out back-projection error at held-out spheres (issue 12.2): e
 turn is left out, the view calibrated on the others, and the left-out sphere predicted in the raw
 image; parametric model alone vs parametric + local residual spline, side by side, measured
 against the detected centre and (where the case has ground truth) the true blob centre.
+
+Then the calibration measured where the needle goes (issue 21.2), on fresh simulated sessions of
+every family of ``simulate.families`` (or one, ``--family``): the calibrated map world -> raw
+pixel (P and distortion) against the simulator's true one (true P, true field), on a 5 mm grid
+inside the convex hull of the calibration spheres: RMS and 95th percentile, px, for the
+parametric model alone, the shipped model (parametric + local spline), and the same two fitted to
+the true blob centres (what detection noise costs); beside them the held-out (leave-one-out)
+back-projection at the spheres that the quality report gives, which is all theatre can measure.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import Delaunay
 
 from planner3d.detection.correspondence import match_spheres
 from planner3d.detection.spheres import detect_spheres, detect_spheres_thesis
 from planner3d.detection.viewing_circle import find_viewing_circle
-from planner3d.geometry.calibration import calibrate_view
+from planner3d.geometry.calibration import ViewCalibration, calibrate_view
+from planner3d.geometry.camera import project
 from planner3d.geometry.quality import quality_report
-from planner3d.io.case import load_case
+from planner3d.io.case import load_case, write_case
 from planner3d.paths import assets_dir
-from planner3d.workflow.calibrate import expected_radius_px, nominal_projection
+from planner3d.simulate.families import FAMILIES, family_settings
+from planner3d.simulate.intensifier import IntensifierField
+from planner3d.simulate.theatre import calibration_shots, draw_session, make_case
+from planner3d.workflow.calibrate import calibrate_case, expected_radius_px, nominal_projection
 
 REPEATS = 5
 
@@ -58,7 +75,21 @@ def default_case() -> Path:
     raise SystemExit("no bundled case with calibration images under assets/cases")
 
 
-def run(quick: bool = False, case_path: str | None = None) -> int:
+def run(
+    quick: bool = False, case_path: str | None = None, sessions: int | None = None, family: str | None = None
+) -> int:
+    """The case's timing and leave-one-out tables, then the map error per family (module docstring)."""
+    if family is None or case_path is not None:
+        run_case(quick, case_path)
+    families = [family] if family else list(FAMILIES)
+    for name in families:
+        family_settings(name)  # an unknown name fails before any work
+    print_map_errors(families, sessions or (1 if quick else 3))
+    return 0
+
+
+def run_case(quick: bool = False, case_path: str | None = None) -> None:
+    """The timing and leave-one-out tables of one case (module docstring)."""
     case = load_case(case_path or default_case())
     objects = case.load_calibration_object()
     radius_range = expected_radius_px(case, float(np.median(objects.diameters_mm)))
@@ -105,7 +136,6 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         f"  ground-truth error {report.ground_truth_mm.mean:.3f} mm mean, back-projection {report.backprojection_px[n1].mean:.3f} / {report.backprojection_px[n2].mean:.3f} px mean"
     )
     print_leave_one_out(case, objects.centres_mm, centres, views, stride=5 if quick else 1)
-    return 0
 
 
 def leave_one_out_px(
@@ -147,3 +177,97 @@ def print_leave_one_out(case, X_all: np.ndarray, centres: dict, views: dict, str
             truth = np.asarray(case.ground_truth.views[name].sphere_blob_centres_px)[found][::stride]
             shift = x[::stride] - truth  # detected - true: the prediction error against the truth
             print(f"  {'':8s}{'true blob centre':>16s}  {rms(errors[False] + shift)}  {rms(errors[True] + shift)}")
+
+
+#: Step of the grid inside the calibration object's hull on which the map is measured, mm.
+GRID_STEP_MM = 5.0
+#: The first seed of the map-error sessions (each family uses the same seeds).
+MAP_SEED0 = 7000
+
+
+def hull_grid(X_world: np.ndarray, step_mm: float = GRID_STEP_MM) -> np.ndarray:
+    """(M, 3) points of a ``step_mm`` grid inside the convex hull of ``X_world`` (N, 3), mm."""
+    lo, hi = X_world.min(axis=0), X_world.max(axis=0)
+    axes = [np.arange(a, b + 1e-9, step_mm) for a, b in zip(lo, hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return grid[Delaunay(X_world).find_simplex(grid) >= 0]
+
+
+def map_error_px(view: ViewCalibration, P_true: np.ndarray, field: IntensifierField, X_world: np.ndarray) -> np.ndarray:
+    """(M,) |calibrated - true| raw pixel of world points (M, 3): the whole map, P and distortion, px."""
+    return np.linalg.norm(view.project_raw(X_world) - field.distort(project(P_true, X_world)), axis=1)
+
+
+#: The calibrations compared per view: (label, fitted to the true blob centres?, local spline?).
+MAP_VARIANTS = (
+    ("parametric", False, False),
+    ("shipped", False, None),
+    ("parametric, true centres", True, False),
+    ("shipped, true centres", True, None),
+)
+
+
+def family_map_errors(family: str, seed: int, work: str) -> dict:
+    """One fresh calibration session of ``family``: per view and variant, the map errors (M,) px,
+    and the held-out back-projection RMS of the shipped calibration (px)."""
+    session = draw_session(seed, family_settings(family))
+    shots = calibration_shots(session)
+    case, files = make_case(session, f"{family} seed {seed}", shots, None)
+    case = write_case(case, Path(work) / f"{family}-{seed}", files)
+    calibration = calibrate_case(case)
+    objects = calibration.object
+    grid = hull_grid(objects.centres_mm)
+    out = {}
+    for name, result in calibration.results.items():
+        truth = case.ground_truth.views[name]
+        field = IntensifierField.from_json(dict(truth.calibration_distortion))
+        P_true = np.asarray(truth.calibration_P)
+        found = result.match.found
+        centres = {False: result.centres_raw_px[found], True: np.asarray(truth.sphere_blob_centres_px)[found]}
+        errors = {}
+        for label, true_centres, local in MAP_VARIANTS:
+            if label == "shipped":
+                view = result.calibration
+            else:
+                view = calibrate_view(
+                    objects.centres_mm[found],
+                    centres[true_centres],
+                    result.circle.centre_px,
+                    radius_px=result.circle.radius_px,
+                    local_residual=local,
+                )
+            errors[label] = map_error_px(view, P_true, field, grid)
+        held = result.calibration.held_out_residuals_px
+        errors["held out at spheres"] = None if held is None else np.linalg.norm(held, axis=1)
+        out[name] = errors
+    return out
+
+
+def _rms(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(values**2)))
+
+
+def print_map_errors(families: list[str], sessions: int) -> None:
+    """The map error table (module docstring), per family, over ``sessions`` fresh sessions each."""
+    jobs = [(f, MAP_SEED0 + k) for f in families for k in range(sessions)]
+    with tempfile.TemporaryDirectory(prefix="planner3d-calibrate-") as work:
+        with ProcessPoolExecutor(max(1, min(2, os.cpu_count() or 1)), mp_context=get_context("spawn")) as pool:
+            results = list(pool.map(family_map_errors, *zip(*jobs), [work] * len(jobs)))
+    print(
+        f"\nMap error inside the calibrated volume (grid {GRID_STEP_MM:g} mm in the spheres' hull) against the "
+        f"simulator's true map, {sessions} session(s) per family, both views pooled: RMS / p95 px   (target: shipped "
+        f"RMS <= 0.12 px); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    labels = [v[0] for v in MAP_VARIANTS] + ["held out at spheres"]
+    print(f"  {'family':14s}" + "".join(f"{label:>26s}" for label in labels))
+    for family in families:
+        rows = [r for (f, _), r in zip(jobs, results) if f == family]
+        cells = []
+        for label in labels:
+            values = [v[label] for r in rows for v in r.values() if v[label] is not None]
+            if not values:
+                cells.append(f"{'n/a':>26s}")
+                continue
+            e = np.concatenate(values)
+            cells.append(f"{_rms(e):17.3f} /{np.percentile(e, 95):7.3f}")
+        print(f"  {family:14s}" + "".join(cells))

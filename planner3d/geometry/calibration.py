@@ -13,6 +13,13 @@ Two stages:
    leave-one-out cross-validation.
 
 ``calibrate_view`` runs both and is what the planner uses.
+
+Held-out residuals: each sphere's back-projection as it would be predicted with that sphere left
+out of the fit, without refitting: for a linear(ised) smoother x_hat = H x of the measured raw
+centres, deleting sphere i's two coordinates gives the held-out residual (I - H_ii)^-1 e_i (H_ii
+its 2 x 2 diagonal block, e_i its in-fit residual; Cook & Weisberg 1982). H is the joint
+refinement's Gauss-Newton hat matrix J (J^T W J)^-1 J^T W (W the robust loss's weights at the
+solution), composed with the local spline's smoothing matrix S as H + S (I - H).
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from planner3d.geometry.camera import (
 )
 from planner3d.geometry.checks import check_points, check_same_count
 from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
-from planner3d.geometry.local_distortion import fit_local_residual
+from planner3d.geometry.local_distortion import LocalResidualSpline, fit_local_residual, spline_hat_matrix
 from planner3d.geometry.optimise import require_converged
 from planner3d.geometry.transforms import matrix_from_rotvec, rotvec_from_matrix
 
@@ -56,12 +63,22 @@ class ViewCalibration:
         distortion: the raw <-> corrected pixel map.
         residuals_px: shape (N, 2), reprojection residual in the raw image, predicted - measured.
         method: how it was obtained (``"thesis_loop"`` or ``"joint_refinement"``).
+        held_out_residuals_px: shape (N, 2), each sphere's residual with it held out of the fit
+            (module docstring), predicted - measured, px; None where not measured.
     """
 
     P: Array
     distortion: DistortionModel
     residuals_px: Array
     method: str
+    held_out_residuals_px: Array | None = None
+
+    @property
+    def held_out_rms_px(self) -> float | None:
+        """Root-mean-square held-out residual in the raw image, px (None where not measured)."""
+        if self.held_out_residuals_px is None:
+            return None
+        return float(np.sqrt(np.mean(np.sum(self.held_out_residuals_px**2, axis=1))))
 
     @property
     def rms_px(self) -> float:
@@ -107,12 +124,40 @@ def calibrate_view(
         start = ViewCalibration(
             start.P, intensifier_from_thesis(start.distortion, radius_px), start.residuals_px, start.method
         )
-    refined = refine_view(X_world, x_raw, start, loss=loss, loss_scale_px=loss_scale_px)
+    refined, hat = _refine(X_world, x_raw, start, loss=loss, loss_scale_px=loss_scale_px)
     if not (model == IntensifierDistortion.name if local_residual is None else local_residual):
         return refined
     corrected = project(refined.P, X_world)
     distortion = fit_local_residual(refined.distortion, corrected, refined.residuals_px, radius_px)
-    return ViewCalibration(refined.P, distortion, distortion.to_raw(corrected) - x_raw, refined.method)
+    residuals = distortion.to_raw(corrected) - x_raw
+    if isinstance(distortion, LocalResidualSpline):
+        S = np.kron(spline_hat_matrix(distortion), np.eye(2))  # the spline acts on x and y alike
+        hat = hat + S @ (np.eye(len(hat)) - hat)
+    return ViewCalibration(refined.P, distortion, residuals, refined.method, held_out_residuals(residuals, hat))
+
+
+def held_out_residuals(residuals_px: Array, hat: Array) -> Array:
+    """(N, 2) held-out residuals from in-fit ones (N, 2) and the hat matrix (2N, 2N) of the
+    measured coordinates, interleaved x0, y0, x1, ... (module docstring): (I - H_ii)^-1 e_i."""
+    n = len(residuals_px)
+    blocks = hat.reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n), :]  # (n, 2, 2) diagonal blocks
+    return np.linalg.solve(np.eye(2) - blocks, residuals_px[..., None])[..., 0]
+
+
+def robust_weights(residuals: Array, loss: str, scale: float) -> Array:
+    """The IRLS weights rho'(z) (same shape) of ``least_squares``'s robust losses at the residuals, z = (r/scale)^2."""
+    z = (residuals / scale) ** 2
+    if loss == "linear":
+        return np.ones_like(z)
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    if loss == "arctan":
+        return 1.0 / (1.0 + z**2)
+    raise PlannerError(f"unknown robust loss {loss!r}")
 
 
 def calibrate_thesis_loop(
@@ -176,12 +221,20 @@ def refine_view(
     loss: str = "soft_l1",
     loss_scale_px: float = 1.0,
 ) -> ViewCalibration:
-    """Joint non-linear refinement of P and the distortion, in the raw image (robust loss).
+    """Joint non-linear refinement of P and the distortion, in the raw image (robust loss), with
+    its held-out residuals (module docstring).
 
     P is parametrised as K (fx, fy, skew, cx, cy), R (rotation vector) and C (mm): 11 parameters,
     so no gauge freedom is left. A free distortion centre gets a weak prior (``CENTRE_PRIOR_SIGMA_PX``)
     towards its starting value, since centre and decentring terms are nearly interchangeable.
     """
+    return _refine(X_world, x_raw, start, loss, loss_scale_px)[0]
+
+
+def _refine(
+    X_world: Array, x_raw: Array, start: ViewCalibration, loss: str = "soft_l1", loss_scale_px: float = 1.0
+) -> tuple[ViewCalibration, Array]:
+    """``refine_view`` and the hat matrix (2N, 2N) of its measured coordinates (module docstring)."""
     K, R, C = decompose_projection(start.P)
     camera0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], rotvec_from_matrix(R), C])
     distortion0 = start.distortion.parameters()
@@ -245,4 +298,12 @@ def refine_view(
     )
     P = normalise_projection(camera(fit.x))
     model = start.distortion.with_parameters(fit.x[11:])
-    return ViewCalibration(P, model, model.to_raw(project(P, X_world)) - x_raw, "joint_refinement")
+    residuals = model.to_raw(project(P, X_world)) - x_raw
+    # Gauss-Newton hat matrix of the measured coordinates (the prior's rows take part in the fit, not in H)
+    J = jacobian(fit.x)
+    w = robust_weights(residuals_with(fit.x, from_homogeneous(X_h @ camera(fit.x).T)), loss, loss_scale_px)
+    n = 2 * len(X_h)
+    normal = J.T @ (w[:, None] * J)
+    hat = J[:n] @ np.linalg.lstsq(normal, (w[:n, None] * J[:n]).T, rcond=None)[0]
+    calibration = ViewCalibration(P, model, residuals, "joint_refinement", held_out_residuals(residuals, hat))
+    return calibration, hat

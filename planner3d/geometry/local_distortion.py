@@ -169,6 +169,13 @@ class LocalResidualSpline:
         )
 
 
+def spline_hat_matrix(model: LocalResidualSpline) -> Array:
+    """The smoothing matrix H (N, N) of a fitted spline's control points: s(u_i) = (H y)_i."""
+    origin = np.asarray(model.origin_px)
+    u = (np.asarray(model.control_px) - origin) / model.scale_px
+    return smoothing_spline(u, np.zeros((len(u), 1)), model.smoothing)[2]
+
+
 def fit_local_residual(
     base: DistortionModel,
     corrected_px: Array,

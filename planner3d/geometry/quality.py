@@ -10,7 +10,10 @@ exceeds 2.5 mm, or any back-projection or triangulation std exceeds 2 px (thresh
 Beyond the thesis: given each sphere's error measured while it was held out of the fit
 (``geometry.plausibility.held_out_errors_mm``), the ground-truth error reported and judged is that
 one (an over-fitted camera reproduces its own fitted spheres perfectly); the in-fit error is kept
-beside it.
+beside it. Likewise, given each view's held-out residuals (``ViewCalibration.held_out_residuals_px``,
+leave-one-out in closed form), the back-projection error reported and judged is each sphere's
+with it held out of its view's fit: with the local residual spline the in-fit figure is ~0.01 px
+and says nothing about the calibration between the spheres.
 """
 
 from __future__ import annotations
@@ -66,6 +69,9 @@ class QualityReport:
         ground_truth_in_fit_mm: the thesis's ground-truth error on the fitted spheres, when
             ``ground_truth_mm`` is the held-out one (else None).
         ground_truth_method: how ``ground_truth_mm`` was measured.
+        backprojection_in_fit_px: per view, the thesis's in-fit back-projection error, when
+            ``backprojection_px`` is the held-out one (else None).
+        backprojection_method: how ``backprojection_px`` was measured.
     """
 
     ground_truth_mm: Stats
@@ -77,6 +83,8 @@ class QualityReport:
     triangulated_mm: Array = field(repr=False, compare=False, default=None)
     ground_truth_in_fit_mm: Stats | None = None
     ground_truth_method: str = "in fit"
+    backprojection_in_fit_px: dict[str, Stats] | None = None
+    backprojection_method: str = "in fit"
 
     def to_dict(self) -> dict:
         """The JSON form of ``planner3d calibrate --json`` (the spec's field names)."""
@@ -92,6 +100,12 @@ class QualityReport:
             "ground_truth_method": self.ground_truth_method,
             **in_fit,
             "backprojection_px": {k: asdict(v) for k, v in self.backprojection_px.items()},
+            "backprojection_method": self.backprojection_method,
+            **(
+                {}
+                if self.backprojection_in_fit_px is None
+                else {"backprojection_in_fit_px": {k: asdict(v) for k, v in self.backprojection_in_fit_px.items()}}
+            ),
             "triangulation_px": {k: asdict(v) for k, v in self.triangulation_px.items()},
         }
 
@@ -103,6 +117,7 @@ def quality_report(
     thresholds: AcceptanceThresholds = AcceptanceThresholds(),
     method: str = "optimal",
     held_out_errors_mm: npt.ArrayLike | None = None,
+    held_out_backprojection_px: dict[str, npt.ArrayLike] | None = None,
 ) -> QualityReport:
     """The thesis's report for two calibrated views (Section 6.1.4).
 
@@ -115,6 +130,9 @@ def quality_report(
         held_out_errors_mm: shape (N,), each sphere's ground-truth error while held out of the
             fit (``plausibility.held_out_errors_mm``): then reported and judged in place of the
             in-fit one.
+        held_out_backprojection_px: view name -> shape (N,), each sphere's back-projection error
+            (corrected px) with it held out of that view's fit (``held_out_backprojection``): then
+            reported and judged in place of the in-fit one.
     """
     X_world = check_points(X_world, 3, "X_world")
     names = list(views)
@@ -135,8 +153,47 @@ def quality_report(
         in_fit, label = Stats.of(ground_truth), "held out"
         ground_truth = np.asarray(held_out_errors_mm, dtype=np.float64).reshape(-1)
         check_same_count(X_world, ground_truth, "X_world", "held_out_errors_mm")
+    back_in_fit, back_label = None, "in fit"
+    if held_out_backprojection_px is not None:
+        back_in_fit, back_label = back, "held out (leave-one-out, closed form)"
+        back = {}
+        for name in names:
+            errors = np.asarray(held_out_backprojection_px[name], dtype=np.float64).reshape(-1)
+            check_same_count(X_world, errors, "X_world", f"held-out back-projection errors of view {name}")
+            back[name] = Stats.of(errors)
     reasons = acceptance_reasons(Stats.of(ground_truth), back, tri, thresholds)
-    return QualityReport(Stats.of(ground_truth), back, tri, not reasons, reasons, ground_truth, X_tri, in_fit, label)
+    return QualityReport(
+        Stats.of(ground_truth),
+        back,
+        tri,
+        not reasons,
+        reasons,
+        ground_truth,
+        X_tri,
+        in_fit,
+        label,
+        back_in_fit,
+        back_label,
+    )
+
+
+def held_out_backprojection(view: ViewCalibration, detections_raw: npt.ArrayLike, rows: npt.ArrayLike) -> Array | None:
+    """(N,) back-projection errors (corrected px) of detections (N, 2) with each held out of the view's fit.
+
+    Args:
+        view: the view's calibration, with ``held_out_residuals_px`` of its fitted spheres.
+        detections_raw: shape (N, 2), raw centres of the reported spheres.
+        rows: shape (N,), each reported sphere's row among the view's fitted spheres.
+
+    Returns:
+        |corrected(x + e_i) - corrected(x)| with e_i the held-out raw residual, or None when the
+        view has no held-out residuals (pre-calibrated).
+    """
+    if view.held_out_residuals_px is None:
+        return None
+    raw = check_points(detections_raw, 2, "detections_raw")
+    predicted = raw + np.asarray(view.held_out_residuals_px)[np.asarray(rows)]
+    return np.linalg.norm(view.distortion.to_corrected(predicted) - view.distortion.to_corrected(raw), axis=1)
 
 
 def acceptance_reasons(

@@ -87,11 +87,19 @@ class LocalFieldBuild:
     static_px: tuple[tuple[float, float], ...]
     per_ut_px: tuple[tuple[tuple[float, float], ...], ...]
 
-    def for_field(self, centre_px: npt.ArrayLike, b_image_ut: npt.ArrayLike) -> LocalField:
-        """The local field of one image whose tube sees the magnetic field ``b_image_ut`` (3,), µT."""
+    def for_field(
+        self, centre_px: npt.ArrayLike, b_image_ut: npt.ArrayLike, drift_px: npt.ArrayLike | None = None
+    ) -> LocalField:
+        """The local field of one image whose tube sees the magnetic field ``b_image_ut`` (3,), µT.
+
+        ``drift_px``: (K, 2) amplitudes added for this image alone (the tube's drift and hysteresis
+        between the calibration and the target images: ``drift_amplitudes``), px.
+        """
         a = np.asarray(self.static_px) + np.einsum(
             "j,jkc->kc", np.asarray(b_image_ut, dtype=np.float64), np.asarray(self.per_ut_px)
         )
+        if drift_px is not None:
+            a = a + np.asarray(drift_px, dtype=np.float64)
         return LocalField(
             tuple(float(v) for v in np.asarray(centre_px)),
             self.wavevectors_rad_per_px,
@@ -123,3 +131,8 @@ def draw_local_build(
     return LocalFieldBuild(
         as_tuple(w), tuple(float(p) for p in phases), as_tuple(static), tuple(as_tuple(m) for m in per_ut)
     )
+
+
+def drift_amplitudes(rng: np.random.Generator, rms_px: float, modes: int = MODES) -> Array:
+    """(K, 2) amplitudes of a drift of vector RMS ``rms_px`` on a build's own modes (as ``draw_local_build``)."""
+    return rng.normal(0.0, rms_px / np.sqrt(modes), (modes, 2))

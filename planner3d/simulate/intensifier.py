@@ -214,6 +214,7 @@ def field_for_pose(
     pixel_mm: float,
     R_cam_bed: npt.ArrayLike,
     edge_radius_px: float = 500.0,
+    drift_px: npt.ArrayLike | None = None,
 ) -> IntensifierField:
     """The distortion of one image, from the tube's orientation in the magnetic field and gravity.
 
@@ -224,6 +225,7 @@ def field_for_pose(
         pixel_mm: pixel pitch, mm.
         R_cam_bed: (3, 3) rotation bed -> camera (rows: image x, image y, beam, in the bed frame).
         edge_radius_px: radius of the field edge, px.
+        drift_px: (K, 2) this image's drift of the local distortion (``LocalFieldBuild.for_field``), or None.
     """
     R = np.asarray(R_cam_bed, dtype=np.float64)
     b = np.asarray(build.earth_field_ut, dtype=np.float64)
@@ -241,7 +243,7 @@ def field_for_pose(
             float(build.deflection_per_ut_px * b_img[0]),
         ),
         edge_radius_px=edge_radius_px,
-        local=None if build.local is None else build.local.for_field(image_centre_px, b_img),
+        local=None if build.local is None else build.local.for_field(image_centre_px, b_img, drift_px),
     )
 
 
@@ -259,6 +261,10 @@ class VideoChain:
         black_level, white_level: display grey of no light and of the brightest field (ABC), 0..255.
         gamma: display exponent (the TV chain's compression).
         abc_percentile: automatic brightness control brings this percentile of the field to white.
+        scatter_fraction: share of the detected light that is scatter (a broad blur of the primary).
+        scatter_sigma_px: the scatter's spread, px.
+        output_bits: the stored image's depth (8: uint8, 12: uint16 in 0..4095).
+        text_in_field: also burn an annotation line into the field itself (near its top edge).
     """
 
     photons_per_px: float = 6000.0
@@ -270,6 +276,10 @@ class VideoChain:
     white_level: float = 225.0
     gamma: float = 0.6
     abc_percentile: float = 97.0
+    scatter_fraction: float = 0.0
+    scatter_sigma_px: float = 80.0
+    output_bits: int = 8
+    text_in_field: bool = False
 
 
 def video_chain(
@@ -284,7 +294,7 @@ def video_chain(
         text: lines burned in at the top left and bottom left (outside the field).
 
     Returns:
-        (H, W) uint8: metal dark on a light background, black outside the field.
+        (H, W) uint8 (uint16 for ``output_bits`` > 8): metal dark on a light background, black outside the field.
     """
     log_t = np.asarray(log_transmission, dtype=np.float64)
     h, w = log_t.shape
@@ -300,21 +310,50 @@ def video_chain(
     expected = chain.photons_per_px * np.exp(log_t[lit])
     quanta[lit] = np.maximum(expected + np.sqrt(expected) * rng.standard_normal(expected.size), 0.0)
     light = cv2.GaussianBlur(quanta * np.float32(1.0 / chain.photons_per_px), (0, 0), chain.blur_sigma_px)
+    if chain.scatter_fraction > 0:
+        light = np.float32(1.0 - chain.scatter_fraction) * light + np.float32(chain.scatter_fraction) * scatter(
+            light, chain.scatter_sigma_px
+        )
     light *= np.float32(1.0) - np.float32(chain.vignetting) * r2
     inside = light[mask >= 1.0]
     reference = np.percentile(inside[:: max(1, inside.size // 20000)], chain.abc_percentile) if inside.size else 1.0
     level = np.clip(light * np.float32(1.0 / max(float(reference), 1e-6)), 0.0, 1.05) ** np.float32(chain.gamma)
     grey = (np.float32(chain.black_level) + np.float32(chain.white_level - chain.black_level) * level) * mask
-    image = np.clip(np.rint(grey), 0, 255).astype(np.uint8)
-    burn_in_text(image, text)
+    full = (1 << chain.output_bits) - 1
+    grey *= np.float32(full / 255.0)
+    image = np.clip(np.rint(grey), 0, full).astype(np.uint8 if chain.output_bits <= 8 else np.uint16)
+    burn_in_text(image, text, value=235 * full // 255)
+    if chain.text_in_field and text:
+        x = int(chain.field_centre_px[0] - 0.3 * chain.field_radius_px)
+        y = int(chain.field_centre_px[1] - 0.88 * chain.field_radius_px)
+        _put_text(image, text[0], (x, y), 235 * full // 255)
     return image
 
 
-def burn_in_text(image: npt.NDArray[np.uint8], lines: tuple[str, ...]) -> None:
-    """Write annotation lines into the top-left (first half) and bottom-left corners, in place."""
+def scatter(light: npt.NDArray[np.float32], sigma_px: float) -> npt.NDArray[np.float32]:
+    """The scattered part of the light: a broad Gaussian blur of it (on an 8x coarser grid), same shape."""
+    h, w = light.shape
+    small = cv2.resize(light, (max(1, w // 8), max(1, h // 8)), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma_px / 8.0)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _put_text(image: np.ndarray, line: str, origin: tuple[int, int], value: int) -> None:
+    """One anti-aliased line of grey ``value`` at ``origin``, in place, on a uint8 or uint16 image."""
+    if image.dtype == np.uint8:
+        cv2.putText(image, line, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.65, value, 1, cv2.LINE_AA)
+        return
+    ink = np.zeros(image.shape, dtype=np.uint8)  # OpenCV draws text on 8-bit images only
+    cv2.putText(ink, line, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.65, 255, 1, cv2.LINE_AA)
+    alpha = ink.astype(np.float32) / 255.0
+    image[:] = np.rint(alpha * value + (1.0 - alpha) * image).astype(image.dtype)
+
+
+def burn_in_text(image: np.ndarray, lines: tuple[str, ...], value: int = 235) -> None:
+    """Write annotation lines (grey ``value``) into the top-left (first half) and bottom-left corners, in place."""
     top, bottom = lines[: (len(lines) + 1) // 2], lines[(len(lines) + 1) // 2 :]
     for i, line in enumerate(top):
-        cv2.putText(image, line, (12, 28 + 26 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.65, 235, 1, cv2.LINE_AA)
+        _put_text(image, line, (12, 28 + 26 * i), value)
     for i, line in enumerate(bottom):
         y = image.shape[0] - 16 - 26 * (len(bottom) - 1 - i)
-        cv2.putText(image, line, (12, y), cv2.FONT_HERSHEY_SIMPLEX, 0.65, 235, 1, cv2.LINE_AA)
+        _put_text(image, line, (12, y), value)

@@ -26,7 +26,7 @@ from planner3d.arm.description import N_JOINTS, ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics, frame_poses
 from planner3d.arm.readout_mapping import joint_step_deg
 from planner3d.errors import PlannerError
-from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_camera, carm_projection
+from planner3d.geometry.carm import CArmGeometry, CArmPose, c_transform, carm_camera, carm_projection
 from planner3d.geometry.markers import MarkerSet
 from planner3d.geometry.optimise import converged
 from planner3d.geometry.transforms import invert_rigid, rotation_z, transform_from, transform_points
@@ -41,7 +41,7 @@ from planner3d.io.case import (
 from planner3d.io.marker_files import read_calibration_object, read_wrist_markers
 from planner3d.paths import assets_dir
 from planner3d.simulate.conics import raw_blob_centroid
-from planner3d.simulate.field_distortion import draw_local_build
+from planner3d.simulate.field_distortion import draw_local_build, drift_amplitudes
 from planner3d.simulate.intensifier import IntensifierBuild, VideoChain, field_for_pose
 from planner3d.simulate.render import Exposure, render_image
 from planner3d.simulate.scene import (
@@ -79,6 +79,14 @@ class TheatreSettings:
         roll_deg, roll_sd_deg: the detector's in-plane rotation (mean, spread).
         principal_sd_px: principal point vs image centre.
         reposition_orbital_sd_deg, reposition_mm: re-positioning error between calibration and targeting.
+        reposition_angulation_sd_deg: the same about the bed's x axis.
+        reposition_axis_offset_mm: the re-positioning's rotations turn about axes this far from the
+            C's pivot, in a random direction drawn per targeting (a worn bearing, a C pushed by its
+            end: ``reposition``); 0 turns them about the pivot.
+        local_correlation_px, local_static_rms_px, local_field_rms_px, local_modes: the tube's
+            local distortion (``field_distortion.draw_local_build``).
+        local_drift_rms_px: the local distortion's change between the calibration and each target
+            image (drift, hysteresis), vector RMS, px.
         placement_sd_mm, placement_yaw_sd_deg: where the calibration object lands on the bed.
         arm_set_sd_deg: how far the arm's imaging pose is from the pose pointing at the target.
         click_sd_px: an expert's click noise per coordinate.
@@ -96,11 +104,18 @@ class TheatreSettings:
     principal_sd_px: float = 3.0
     reposition_orbital_sd_deg: float = 0.25
     reposition_mm: float = 0.8
+    reposition_angulation_sd_deg: float = 0.1
+    reposition_axis_offset_mm: float = 0.0
     placement_sd_mm: float = 3.0
     placement_yaw_sd_deg: float = 1.0
     arm_set_sd_deg: float = 3.0
     click_sd_px: float = 0.6
     adc_bits: int = 10
+    local_correlation_px: float = 200.0
+    local_static_rms_px: float = 0.22
+    local_field_rms_px: float = 0.25
+    local_modes: int = 16
+    local_drift_rms_px: float = 0.0
 
 
 def stream(seed: int, *keys: int) -> np.random.Generator:
@@ -137,11 +152,21 @@ class Session:
     markers: MarkerSet
     arm: ArmDescription
 
-    def exposure(self, pose: CArmPose) -> Exposure:
-        """Camera, distortion and field stop of a true pose."""
+    def exposure(self, pose: CArmPose, drift_key: tuple[int, ...] | None = None) -> Exposure:
+        """Camera, distortion and field stop of a true pose.
+
+        ``drift_key``: keys of an image taken after the calibration (its own draw of the local
+        distortion's drift, ``TheatreSettings.local_drift_rms_px``); None for a calibration image.
+        """
         g = self.settings.geometry
         _, R_cam_bed, _ = carm_camera(g, pose)
-        fld = field_for_pose(self.build, g.image_centre_px, g.focal_px, g.pixel_mm, R_cam_bed, g.field_diameter_px / 2)
+        drift = None
+        if drift_key is not None and self.settings.local_drift_rms_px > 0 and self.build.local is not None:
+            modes = len(self.build.local.phases_rad)
+            drift = drift_amplitudes(stream(self.seed, 8, *drift_key), self.settings.local_drift_rms_px, modes)
+        fld = field_for_pose(
+            self.build, g.image_centre_px, g.focal_px, g.pixel_mm, R_cam_bed, g.field_diameter_px / 2, drift
+        )
         P = carm_projection(g, pose, self.T_world_bed)
         chain = self.settings.chain
         return Exposure(P, fld, g.width_px, g.height_px, chain.field_centre_px, chain.field_radius_px)
@@ -186,7 +211,9 @@ def draw_session(
         s_intrinsic_rad=float(rng.normal(0.003, 0.001)),
         deflection_per_ut_px=0.15,
         centre_offset_px=tuple(rng.normal(0.0, 3.0, 2)),
-        local=draw_local_build(stream(seed, 6)),  # its own stream: the rest of the session is as it was
+        local=draw_local_build(  # its own stream: the rest of the session is as it was
+            stream(seed, 6), s.local_correlation_px, s.local_static_rms_px, s.local_field_rms_px, modes=s.local_modes
+        ),
     )
     roll = rng.normal(s.roll_deg, s.roll_sd_deg)
     principal = tuple(rng.normal(0.0, s.principal_sd_px, 2))
@@ -218,15 +245,28 @@ def draw_session(
 
 
 def reposition(session: Session, pose: CArmPose, rng: np.random.Generator) -> CArmPose:
-    """The pose reached when the C is moved back to ``pose`` by its analogue scales (thesis 7.4.1)."""
+    """The pose reached when the C is moved back to ``pose`` by its analogue scales (thesis 7.4.1).
+
+    With ``reposition_axis_offset_mm`` the orbital and angulation errors turn the C about an axis
+    through a point that far from its pivot (random direction): the same rotation about the
+    pivot followed by the shift (I - dR) offset, dR the rotation's change.
+    """
     s = session.settings
-    return replace(
+    moved = replace(
         pose,
         orbital_deg=pose.orbital_deg + rng.normal(0.0, s.reposition_orbital_sd_deg),
         lateral_mm=pose.lateral_mm + rng.normal(0.0, s.reposition_mm),
-        angulation_deg=pose.angulation_deg + rng.normal(0.0, 0.1),
+        angulation_deg=pose.angulation_deg + rng.normal(0.0, s.reposition_angulation_sd_deg),
         shift_mm=tuple(np.asarray(pose.shift_mm) + rng.normal(0.0, s.reposition_mm / 2, 3)),
     )
+    if s.reposition_axis_offset_mm <= 0:
+        return moved
+    g = s.geometry
+    (R0, _), (R1, _) = c_transform(g, pose), c_transform(g, moved)
+    direction = rng.normal(0.0, 1.0, 3)
+    offset = s.reposition_axis_offset_mm * direction / np.linalg.norm(direction)
+    extra = (np.eye(3) - R1 @ R0.T) @ offset
+    return replace(moved, shift_mm=tuple(np.asarray(moved.shift_mm) + extra))
 
 
 def read_out(session: Session, theta_deg: npt.ArrayLike) -> Array:
@@ -382,7 +422,7 @@ def targeting(session: Session, scene: Scene, index: int, gyro_offset_mm: float)
     rng = stream(session.seed, 3, index)
     entry, target, T_world_base, theta_plan = plan_arm(session, scene, gyro_offset_mm, rng)
     poses = {name: reposition(session, session.calibration_poses[name], rng) for name, _, _ in NOMINAL_VIEWS}
-    exposures = {name: session.exposure(p) for name, p in poses.items()}
+    exposures = {name: session.exposure(p, (index, i)) for i, (name, p) in enumerate(poses.items())}
     for name, e in exposures.items():
         if not _in_field(e, e.raw_of_world(np.vstack([entry, target]))):
             raise PlannerError(

@@ -34,7 +34,7 @@ from planner3d.geometry.plausibility import (
     nominal_geometry_reasons,
     object_levels,
 )
-from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, quality_report
+from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, held_out_backprojection, quality_report
 from planner3d.io.case import RecordedCase
 
 Array = npt.NDArray[np.float64]
@@ -107,6 +107,10 @@ class CaseCalibration:
                 "reprojection_rms_raw_px": calibration.rms_px,
                 "backprojection_px": asdict(self.report.backprojection_px[name]),
             }
+            if self.report.backprojection_in_fit_px is not None:
+                views[name]["backprojection_in_fit_px"] = asdict(self.report.backprojection_in_fit_px[name])
+            if calibration.held_out_rms_px is not None:
+                views[name]["reprojection_held_out_rms_raw_px"] = calibration.held_out_rms_px
         data = self.report.to_dict()
         data.pop("backprojection_px")
         return {
@@ -260,8 +264,19 @@ def calibrate_case(
     held_out, method = None, "in fit (not held out: the calibration failed the checks below)"
     if not implausible:
         held_out, method, implausible = held_out_ground_truth(objects, results, names, both, tolerances.folds)
+    back = {
+        name: held_out_backprojection(views[name], detections[name], np.cumsum(results[name].match.found)[both] - 1)
+        for name in names
+    }
     report = replace(
-        quality_report(objects.centres_mm[both], detections, views, thresholds, held_out_errors_mm=held_out),
+        quality_report(
+            objects.centres_mm[both],
+            detections,
+            views,
+            thresholds,
+            held_out_errors_mm=held_out,
+            held_out_backprojection_px=None if any(b is None for b in back.values()) else back,
+        ),
         ground_truth_method=method,
     )
     if all(coverage.values()):  # neither view matched well: were they matched with each other's pose?

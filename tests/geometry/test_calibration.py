@@ -102,3 +102,40 @@ def test_calibration_refuses_bad_input(object_points):
         calibrate_view(object_points, np.zeros((34, 2)), CENTRE)
     with pytest.raises(PlannerError, match="at least 6"):
         calibrate_view(object_points[:5], np.zeros((5, 2)), CENTRE)
+
+
+def _brute_force_held_out(X, x, local: bool) -> np.ndarray:
+    """(N, 2) each sphere's residual with the view refitted without it: the oracle of the closed form."""
+    out = []
+    for i in range(len(X)):
+        keep = np.arange(len(X)) != i
+        view = calibrate_view(X[keep], x[keep], CENTRE, local_residual=local)
+        out.append(view.project_raw(X[i : i + 1])[0] - x[i])
+    return np.array(out)
+
+
+def test_held_out_residuals_match_refitting_without_each_sphere(carm_views, object_points):
+    """The closed-form leave-one-out residuals of the parametric fit against N refits (linearised:
+    within a hundredth of a pixel), and well above the in-fit residuals."""
+    P = carm_views[1]
+    raw = intensifier_truth(project(P, object_points)) + np.random.default_rng(5).normal(0, 0.15, (35, 2))
+    view = calibrate_view(object_points, raw, CENTRE, local_residual=False)
+    brute = _brute_force_held_out(object_points, raw, False)
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+    assert rms(view.held_out_residuals_px - brute) < 0.01
+    assert view.held_out_rms_px > 1.2 * view.rms_px
+
+
+def test_held_out_residuals_with_the_local_spline_track_refitting(carm_views, object_points):
+    """With a local field the spline fits the spheres to a few hundredths in sample; its closed-form
+    held-out RMS (r_i / (1 - H_ii) composed with the refinement's hat) is within 30 % of N refits."""
+    P = carm_views[0]
+    corrected = project(P, object_points)
+    local = 0.3 * np.column_stack([np.sin(corrected[:, 0] / 90.0), np.cos(corrected[:, 1] / 110.0)])
+    raw = intensifier_truth(corrected) + local + np.random.default_rng(6).normal(0, 0.05, (35, 2))
+    view = calibrate_view(object_points, raw, CENTRE)
+    assert type(view.distortion).__name__ == "LocalResidualSpline"
+    brute = _brute_force_held_out(object_points, raw, True)
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+    assert abs(view.held_out_rms_px - rms(brute)) < 0.3 * rms(brute)
+    assert view.held_out_rms_px > 2 * view.rms_px

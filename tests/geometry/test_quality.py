@@ -84,3 +84,27 @@ def test_to_dict_has_the_contract_fields(carm_views, object_points):
     assert set(data) >= {"accepted", "reasons", "ground_truth_mm", "triangulation_px"}
     assert set(data["triangulation_px"]) == {"0deg", "20deg", "combined"}
     assert set(data["ground_truth_mm"]) == {"mean", "std", "min", "max"}
+
+
+def test_held_out_back_projection_is_reported_and_judged_with_the_in_fit_kept(carm_views, object_points):
+    """A view whose held-out residuals are 4 px (an over-fitted view: exact in fit) is reported with
+    the held-out figure, refused by its std, and its in-fit figure (0 px) kept beside it."""
+    from planner3d.geometry.quality import held_out_backprojection
+
+    views = exact_views(carm_views)
+    detections = {name: project(v.P, object_points) for name, v in views.items()}
+    spread = np.zeros((35, 2))
+    spread[::2, 0] = 8.0  # half the spheres 8 px off when held out, half exact: std 4 px
+    views["0deg"] = ViewCalibration(views["0deg"].P, views["0deg"].distortion, np.zeros((35, 2)), "test", spread)
+    views["20deg"] = ViewCalibration(
+        views["20deg"].P, views["20deg"].distortion, np.zeros((35, 2)), "test", np.zeros((35, 2))
+    )
+    rows = np.arange(35)
+    held = {name: held_out_backprojection(views[name], detections[name], rows) for name in views}
+    report = quality_report(object_points, detections, views, held_out_backprojection_px=held)
+    assert report.backprojection_px["0deg"].max == pytest.approx(8.0)
+    assert report.backprojection_in_fit_px["0deg"].max < 1e-8
+    assert not report.accepted and any("view 0deg" in reason for reason in report.reasons)
+    data = report.to_dict()
+    assert data["backprojection_method"].startswith("held out")
+    assert data["backprojection_in_fit_px"]["0deg"]["max"] < 1e-8

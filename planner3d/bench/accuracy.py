@@ -34,6 +34,11 @@ Printed:
    (triangulated points, base pose).
 5. Verification before insertion (``workflow.verify``) on a verify pair rendered after the
    surgeon set the arm: predicted against true miss, and the true miss after the second round.
+
+``--family NAME`` draws the batch's sessions from that family of ``simulate.families`` (local
+intensifier fields, off-axis re-positioning, image formation; the tables, which are the bundled
+campaign of today's simulator, are then left out): the batch, the registrations and the error
+budget of that family.
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ from planner3d.geometry.markers import MARKER_IDS, MarkerSet
 from planner3d.geometry.quality import QualityReport
 from planner3d.geometry.transforms import invert_rigid, transform_points
 from planner3d.io.case import RecordedCase, load_case, write_case
+from planner3d.simulate.families import family_settings
 from planner3d.simulate.intensifier import IntensifierField
 from planner3d.simulate.library import GYRO_OFFSET_MM, LIBRARY_SEED, library_dir, library_plan, make_scene
 from planner3d.simulate.scene import Phantom1
@@ -572,15 +578,15 @@ def true_marker_picks(
     return out
 
 
-def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> GroupResult:
+def seed_run(seed: int, washer_mm: float, work: str, full: bool = True, family: str = "today") -> GroupResult:
     """One fresh session: a calibration and one targeting, every read-out, snap and budget variant.
 
     ``full=False`` (``--quick``) leaves out what needs more rendering: the re-positioning switch
-    (and so "all off") and the verify round.
+    (and so "all off") and the verify round. ``family``: the theatre (``simulate.families``).
     """
     start = time.perf_counter()
     arm = load_arm()
-    session = draw_session(seed)
+    session = draw_session(seed, family_settings(family))
     shots = calibration_shots(session)
     scene = make_scene("phantom1", session, washer_mm=washer_mm)
     target = targeting(session, scene, 0, GYRO_OFFSET_MM["phantom1"])
@@ -655,7 +661,17 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True) -> Group
     if not full:
         return GroupResult((label,), calibration.report, tuple(outcomes), time.perf_counter() - start)
     # the same targeting without C-arm re-positioning (TheatreSettings switch; same random streams)
-    still = replace(session, settings=replace(session.settings, reposition_orbital_sd_deg=0.0, reposition_mm=0.0))
+    still = replace(
+        session,
+        settings=replace(
+            session.settings,
+            reposition_orbital_sd_deg=0.0,
+            reposition_mm=0.0,
+            reposition_angulation_sd_deg=0.0,
+            reposition_axis_offset_mm=0.0,
+            local_drift_rms_px=0.0,
+        ),
+    )
     target_still = targeting(still, scene, 0, GYRO_OFFSET_MM["phantom1"])
     case_still, files_still = make_case(still, f"batch seed {seed}, no re-positioning", shots, target_still)
     case_still = write_case(case_still, Path(work) / f"seed{seed}-still", files_still)
@@ -775,7 +791,7 @@ def _stats_cell(ours: float, thesis: float) -> str:
 def print_table(key: str, title: str, group: GroupResult | None) -> None:
     print(f"\nTable {key}: {title}   (ours | thesis Table D.{key[-1]})")
     if group is None:
-        print("  not run (--quick)")
+        print("  not run (--quick or --family)")
         return
     r = group.report
     n1, n2 = list(r.backprojection_px)
@@ -927,19 +943,24 @@ def _workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def run(quick: bool = False, case_path: str | None = None, sessions: int | None = None) -> int:
+def run(
+    quick: bool = False, case_path: str | None = None, sessions: int | None = None, family: str | None = None
+) -> int:
     """Print the tables (module docstring). ``case_path``: a folder of library cases (default: bundled);
-    ``sessions``: how many fresh sessions in the batch (default 16, 1 with ``quick``)."""
+    ``sessions``: how many fresh sessions in the batch (default 16, 1 with ``quick``); ``family``:
+    the batch's theatre (``simulate.families``; the tables are then left out)."""
     start = time.perf_counter()
+    family_settings(family or "today")  # an unknown family fails before any work
+    load_start = os.getloadavg()[0]
     folder = Path(case_path) if case_path else library_dir()
-    table_keys = [k for k in TABLE_CASES if not quick or TABLE_CASES[k][1][0] in QUICK_TABLE_CASES]
+    table_keys = [k for k in TABLE_CASES if family is None and (not quick or TABLE_CASES[k][1][0] in QUICK_TABLE_CASES)]
     groups = [TABLE_CASES[k][1] for k in table_keys]
     bundled = all((folder / n / "case.json").is_file() for g in groups for n in g)
     n_seeds = sessions or (QUICK_BATCH_SEEDS if quick else BATCH_SEEDS)
     seeds = [(BATCH_SEED0 + k, WASHERS_MM[k % len(WASHERS_MM)]) for k in range(n_seeds)]
     with tempfile.TemporaryDirectory(prefix="planner3d-accuracy-") as work:
         with ProcessPoolExecutor(_workers(), mp_context=get_context("spawn")) as pool:
-            seed_jobs = [pool.submit(seed_run, s, w, work, not quick) for s, w in seeds]
+            seed_jobs = [pool.submit(seed_run, s, w, work, not quick, family or "today") for s, w in seeds]
             group_jobs = [pool.submit(library_group, g, str(folder) if bundled else None, work) for g in groups]
             tables = dict(zip(table_keys, (j.result() for j in group_jobs)))
             batch = [j.result() for j in seed_jobs]
@@ -949,6 +970,10 @@ def run(quick: bool = False, case_path: str | None = None, sessions: int | None 
         else f"the library's campaign simulated afresh (seed {LIBRARY_SEED}; no bundled cases in {folder})"
     )
     print(f"Accuracy on the simulated theatre (thesis Chapter 7): tables from {source}")
+    print(
+        f"Batch family: {family or 'today'} (simulate.families); load average {load_start:.1f} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end, on {os.cpu_count()} cores"
+    )
     print(
         "Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by the LCD (10-bit unless said)."
     )

@@ -31,6 +31,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--sessions", type=int, help="fresh simulated sessions for the benchmarks that run a batch (accuracy)"
     )
+    parser.add_argument(
+        "--family",
+        help="a simulated theatre family (simulate.families) for the benchmarks that simulate (accuracy, calibrate)",
+    )
     parser.set_defaults(func=_run)
 
 
@@ -38,4 +42,6 @@ def _run(args: argparse.Namespace) -> int:
     options = {"case_path": args.case} if args.case else {}
     if args.sessions:
         options["sessions"] = args.sessions
+    if args.family:
+        options["family"] = args.family
     return importlib.import_module(f"planner3d.bench.{args.name}").run(quick=args.quick, **options)

@@ -667,8 +667,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True, family: 
             session.settings,
             reposition_orbital_sd_deg=0.0,
             reposition_mm=0.0,
-            reposition_angulation_sd_deg=0.0,
-            reposition_axis_offset_mm=0.0,
+            reposition_angulation_sd_deg=0.0,  # with no turn the off-axis offset moves nothing (same draws)
             local_drift_rms_px=0.0,
         ),
     )

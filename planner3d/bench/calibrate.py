@@ -198,12 +198,13 @@ def map_error_px(view: ViewCalibration, P_true: np.ndarray, field: IntensifierFi
     return np.linalg.norm(view.project_raw(X_world) - field.distort(project(P_true, X_world)), axis=1)
 
 
-#: The calibrations compared per view: (label, fitted to the true blob centres?, local spline?).
+#: The calibrations compared per view: (label, fitted to the true blob centres?, ``calibrate_view`` options).
 MAP_VARIANTS = (
-    ("parametric", False, False),
+    ("parametric", False, {"local_residual": False}),
     ("shipped", False, None),
-    ("parametric, true centres", True, False),
-    ("shipped, true centres", True, None),
+    ("spline by GCV", False, {"local_criterion": "gcv"}),
+    ("param., true centres", True, {"local_residual": False}),
+    ("shipped, true centres", True, {}),
 )
 
 
@@ -225,8 +226,8 @@ def family_map_errors(family: str, seed: int, work: str) -> dict:
         found = result.match.found
         centres = {False: result.centres_raw_px[found], True: np.asarray(truth.sphere_blob_centres_px)[found]}
         errors = {}
-        for label, true_centres, local in MAP_VARIANTS:
-            if label == "shipped":
+        for label, true_centres, options in MAP_VARIANTS:
+            if options is None:
                 view = result.calibration
             else:
                 view = calibrate_view(
@@ -234,7 +235,7 @@ def family_map_errors(family: str, seed: int, work: str) -> dict:
                     centres[true_centres],
                     result.circle.centre_px,
                     radius_px=result.circle.radius_px,
-                    local_residual=local,
+                    **options,
                 )
             errors[label] = map_error_px(view, P_true, field, grid)
         held = result.calibration.held_out_residuals_px
@@ -259,15 +260,15 @@ def print_map_errors(families: list[str], sessions: int) -> None:
         f"RMS <= 0.12 px); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     labels = [v[0] for v in MAP_VARIANTS] + ["held out at spheres"]
-    print(f"  {'family':14s}" + "".join(f"{label:>26s}" for label in labels))
+    print(f"  {'family':14s}" + "".join(f"{label:>22s}" for label in labels))
     for family in families:
         rows = [r for (f, _), r in zip(jobs, results) if f == family]
         cells = []
         for label in labels:
             values = [v[label] for r in rows for v in r.values() if v[label] is not None]
             if not values:
-                cells.append(f"{'n/a':>26s}")
+                cells.append(f"{'n/a':>22s}")
                 continue
             e = np.concatenate(values)
-            cells.append(f"{_rms(e):17.3f} /{np.percentile(e, 95):7.3f}")
+            cells.append(f"{_rms(e):13.3f} /{np.percentile(e, 95):7.3f}")
         print(f"  {family:14s}" + "".join(cells))

@@ -41,7 +41,12 @@ from planner3d.geometry.camera import (
 )
 from planner3d.geometry.checks import check_points, check_same_count
 from planner3d.geometry.distortion import DistortionModel, IntensifierDistortion, ThesisRadial
-from planner3d.geometry.local_distortion import LocalResidualSpline, fit_local_residual, spline_hat_matrix
+from planner3d.geometry.local_distortion import (
+    DEFAULT_CRITERION,
+    LocalResidualSpline,
+    fit_local_residual,
+    spline_hat_matrix,
+)
 from planner3d.geometry.optimise import require_converged
 from planner3d.geometry.transforms import matrix_from_rotvec, rotvec_from_matrix
 
@@ -99,6 +104,7 @@ def calibrate_view(
     loss: str = "soft_l1",
     loss_scale_px: float = 1.0,
     local_residual: bool | None = None,
+    local_criterion: str = DEFAULT_CRITERION,
 ) -> ViewCalibration:
     """Calibrate one view: the thesis loop, the joint refinement with the chosen model, then the
     local residual spline (``local_distortion``).
@@ -113,6 +119,7 @@ def calibrate_view(
         loss_scale_px: the robust loss's inlier scale, px.
         local_residual: add the local residual spline (default: for the intensifier model; the
             thesis's radial model stays as the thesis has it).
+        local_criterion: how the spline's smoothing is chosen (``local_distortion.CRITERIA``).
     """
     if model not in MODELS:
         raise PlannerError(f"unknown distortion model {model!r} (expected one of {', '.join(MODELS)})")
@@ -128,7 +135,9 @@ def calibrate_view(
     if not (model == IntensifierDistortion.name if local_residual is None else local_residual):
         return refined
     corrected = project(refined.P, X_world)
-    distortion = fit_local_residual(refined.distortion, corrected, refined.residuals_px, radius_px)
+    distortion = fit_local_residual(
+        refined.distortion, corrected, refined.residuals_px, radius_px, criterion=local_criterion
+    )
     residuals = distortion.to_raw(corrected) - x_raw
     if isinstance(distortion, LocalResidualSpline):
         S = np.kron(spline_hat_matrix(distortion), np.eye(2))  # the spline acts on x and y alike

@@ -36,6 +36,11 @@ Array = npt.NDArray[np.float64]
 SMOOTHING_GRID = tuple(float(v) for v in np.logspace(-5.0, 1.0, 25))
 #: A smoother spline is preferred while its leave-one-out RMS is within this factor of the best.
 LOO_TOLERANCE = 1.02
+#: How the smoothing is chosen: ``"loo"`` (the smoothest within ``LOO_TOLERANCE`` of the least
+#: leave-one-out RMS) or ``"gcv"`` (the least generalised cross-validation score, Craven & Wahba
+#: 1979: N |(I - H) y|^2 / tr(I - H)^2, the leave-one-out score with every H_ii replaced by their mean).
+CRITERIA = ("loo", "gcv")
+DEFAULT_CRITERION = "loo"
 
 
 def tps_kernel(r2: Array) -> Array:
@@ -66,6 +71,12 @@ def smoothing_spline(u: Array, y: Array, smoothing: float) -> tuple[Array, Array
     coefficients = inverse @ y
     H = np.hstack([K, P]) @ inverse
     return coefficients[:n], coefficients[n:], H
+
+
+def gcv_score(y: Array, H: Array) -> float:
+    """Generalised cross-validation score N |(I - H) y|^2 / tr(I - H)^2 of a linear smoother (px^2)."""
+    n = len(y)
+    return float(n * np.sum((y - H @ y) ** 2) / (n - np.trace(H)) ** 2)
 
 
 def loo_residuals(y: Array, H: Array) -> Array:
@@ -182,6 +193,7 @@ def fit_local_residual(
     residuals_px: Array,
     scale_px: float,
     smoothing_grid: tuple[float, ...] = SMOOTHING_GRID,
+    criterion: str = DEFAULT_CRITERION,
 ) -> DistortionModel:
     """The base model with the local spline that best predicts held-out spheres, or the base alone.
 
@@ -191,6 +203,7 @@ def fit_local_residual(
         residuals_px: (N, 2) their reprojection residuals through ``base``, predicted - measured raw, px.
         scale_px: the unit of u (about the viewing circle's radius), px.
         smoothing_grid: the lambda values tried.
+        criterion: how lambda is chosen among them (``CRITERIA``).
 
     Returns:
         a ``LocalResidualSpline`` if its leave-one-out RMS beats no correction, else ``base``.
@@ -201,14 +214,20 @@ def fit_local_residual(
     origin = np.asarray(base.centre_px, dtype=np.float64)
     u = (np.asarray(corrected_px) - origin) / scale_px
     loo_base = float(np.sqrt(np.mean(np.sum(y**2, axis=1))))
+    if criterion not in CRITERIA:
+        raise ValueError(f"unknown smoothing criterion {criterion!r} (expected one of {', '.join(CRITERIA)})")
     fits = []
     for smoothing in smoothing_grid:
         weights, affine, H = smoothing_spline(u, y, smoothing)
-        fits.append((float(np.sqrt(np.mean(np.sum(loo_residuals(y, H) ** 2, axis=1)))), smoothing, weights, affine))
-    # the smoothest spline within LOO_TOLERANCE of the best (the LOO curve is flat towards
-    # interpolation when detection noise is small; the smoother fit is the more robust one)
-    least = min(f[0] for f in fits)
-    loo, smoothing, weights, affine = max((f for f in fits if f[0] <= least * LOO_TOLERANCE), key=lambda f: f[1])
+        loo = float(np.sqrt(np.mean(np.sum(loo_residuals(y, H) ** 2, axis=1))))
+        fits.append((loo, smoothing, weights, affine, gcv_score(y, H)))
+    if criterion == "gcv":
+        loo, smoothing, weights, affine, _ = min(fits, key=lambda f: f[4])
+    else:
+        # the smoothest spline within LOO_TOLERANCE of the best (the LOO curve is flat towards
+        # interpolation when detection noise is small; the smoother fit is the more robust one)
+        least = min(f[0] for f in fits)
+        loo, smoothing, weights, affine, _ = max((f for f in fits if f[0] <= least * LOO_TOLERANCE), key=lambda f: f[1])
     if loo >= loo_base:
         return base
     pairs = lambda a: tuple((float(r[0]), float(r[1])) for r in a)

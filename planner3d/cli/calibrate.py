@@ -118,8 +118,13 @@ def report_table(result: CaseCalibration) -> str:
             f"  view {name}: {int(view.match.found.sum())} spheres found (missing: {missing}), "
             f"{len(view.match.spurious)} spurious blobs, model {view.calibration.distortion.name}, "
             f"raw reprojection RMS {view.calibration.rms_px:.3f} px"
+            + (
+                ""
+                if view.calibration.held_out_rms_px is None
+                else f" (held out {view.calibration.held_out_rms_px:.3f})"
+            )
         )
-    header = f"  {'':30s}" + "".join(f"{h:>10s}" for h in ("min", "mean", "max", "std"))
+    header = f"  {'':38s}" + "".join(f"{h:>10s}" for h in ("min", "mean", "max", "std"))
     rows = [
         (
             f"ground truth, {'held out' if report.ground_truth_in_fit_mm is not None else 'in fit'} (mm)",
@@ -128,9 +133,14 @@ def report_table(result: CaseCalibration) -> str:
     ]
     if report.ground_truth_in_fit_mm is not None:
         rows.append(("ground truth, in fit (mm)", report.ground_truth_in_fit_mm))
-    rows += [(f"back-projection {n} (px)", report.backprojection_px[n]) for n in names]
+    held = report.backprojection_in_fit_px is not None
+    rows += [
+        (f"back-projection {n}, {'held out' if held else 'in fit'} (px)", report.backprojection_px[n]) for n in names
+    ]
+    if held:
+        rows += [(f"back-projection {n}, in fit (px)", report.backprojection_in_fit_px[n]) for n in names]
     rows += [(f"triangulation {n} (px)", report.triangulation_px[n]) for n in names + ["combined"]]
     lines.append(header)
     for label, s in rows:
-        lines.append(f"  {label:30s}{s.min:10.3f}{s.mean:10.3f}{s.max:10.3f}{s.std:10.3f}")
+        lines.append(f"  {label:38s}{s.min:10.3f}{s.mean:10.3f}{s.max:10.3f}{s.std:10.3f}")
     return "\n".join(lines)

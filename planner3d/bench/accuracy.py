@@ -599,8 +599,9 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True, family: 
     label = f"seed {seed}"
     outcomes = []
 
-    def reading(bits: int) -> Array:
-        return nearest_on_grid(theta_true, zero_for_bits(truth.readout_zero_deg, bits), joint_step_deg(bits))
+    def reading(bits: int, theta: Array | None = None) -> Array:
+        theta = theta_true if theta is None else theta
+        return nearest_on_grid(theta, zero_for_bits(truth.readout_zero_deg, bits), joint_step_deg(bits))
 
     def run(variant: str, inputs_of_bits, bits: int, **options) -> None:
         rng = stream(seed, 71, bits)
@@ -676,6 +677,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True, family: 
     case_still = write_case(case_still, Path(work) / f"seed{seed}-still", files_still)
     loaded_still = load_for_bench(case_still)
     picks_still = recorded_picks(case_still, loaded_still.images, loaded_still.candidates, markers, False)
+    still_theta = loaded_still.truth.theta_imaging_deg  # its arm pose may differ: drawn for other poses
     gt_still = case_still.ground_truth.views
     still_true = {n: (np.asarray(gt_still[n].entry_px), np.asarray(gt_still[n].target_px)) for n in loaded.images}
     picks_all_off = true_marker_picks(target_still, markers, arm, still_true)
@@ -685,7 +687,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True, family: 
             judge(
                 label,
                 f"reposition {bits}",
-                Inputs(calibration.views, picks_still, reading(bits)),
+                Inputs(calibration.views, picks_still, reading(bits, still_theta)),
                 case_still,
                 loaded_still.truth,
                 markers,
@@ -699,7 +701,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True, family: 
             judge(
                 label,
                 f"all_off {bits}",
-                Inputs(views_truth, picks_all_off, theta_true),
+                Inputs(views_truth, picks_all_off, still_theta),
                 case_still,
                 loaded_still.truth,
                 markers,
@@ -715,7 +717,7 @@ def seed_run(seed: int, washer_mm: float, work: str, full: bool = True, family: 
             judge(
                 label,
                 f"readout_floor {bits}",
-                Inputs(views_truth, picks_all_off, reading(bits)),
+                Inputs(views_truth, picks_all_off, reading(bits, still_theta)),
                 case_still,
                 loaded_still.truth,
                 markers,

@@ -203,6 +203,7 @@ MAP_VARIANTS = (
     ("parametric", False, {"local_residual": False}),
     ("shipped", False, None),
     ("spline by GCV", False, {"local_criterion": "gcv"}),
+    ("spline by held-out", False, {"local_criterion": "held-out"}),
     ("param., true centres", True, {"local_residual": False}),
     ("shipped, true centres", True, {}),
 )

@@ -45,6 +45,7 @@ from planner3d.geometry.local_distortion import (
     DEFAULT_CRITERION,
     LocalResidualSpline,
     fit_local_residual,
+    held_out_from_hat,
     spline_hat_matrix,
 )
 from planner3d.geometry.optimise import require_converged
@@ -136,7 +137,7 @@ def calibrate_view(
         return refined
     corrected = project(refined.P, X_world)
     distortion = fit_local_residual(
-        refined.distortion, corrected, refined.residuals_px, radius_px, criterion=local_criterion
+        refined.distortion, corrected, refined.residuals_px, radius_px, criterion=local_criterion, parametric_hat=hat
     )
     residuals = distortion.to_raw(corrected) - x_raw
     if isinstance(distortion, LocalResidualSpline):
@@ -148,9 +149,7 @@ def calibrate_view(
 def held_out_residuals(residuals_px: Array, hat: Array) -> Array:
     """(N, 2) held-out residuals from in-fit ones (N, 2) and the hat matrix (2N, 2N) of the
     measured coordinates, interleaved x0, y0, x1, ... (module docstring): (I - H_ii)^-1 e_i."""
-    n = len(residuals_px)
-    blocks = hat.reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n), :]  # (n, 2, 2) diagonal blocks
-    return np.linalg.solve(np.eye(2) - blocks, residuals_px[..., None])[..., 0]
+    return held_out_from_hat(residuals_px, hat)
 
 
 def robust_weights(residuals: Array, loss: str, scale: float) -> Array:

@@ -12,11 +12,16 @@ s over the corrected image, fitted to them, is added to the parametric model:
 
 (weights w_i (px) with sum w_i = 0 and sum w_i u_i = 0). Its smoothing lambda (the thin-plate
 bending energy's weight, ``scipy.interpolate.RBFInterpolator``'s ``smoothing``) is chosen by
-leave-one-out cross-validation in closed form: for a linear smoother y_hat = H y the held-out
-residual of point i is (y_i - y_hat_i) / (1 - H_ii) (Craven & Wahba 1979), so 35 spheres cannot be
-over-fitted (the smoothest lambda within 2 % of the best LOO is kept); where no lambda predicts held-out spheres better than no correction at all, there is
-no local model. The composed model is a ``DistortionModel`` (defined corrected -> raw), so every
-user of the raw <-> corrected map gets it.
+cross-validation in closed form: for a linear smoother y_hat = H y the held-out residual of point
+i is (y_i - y_hat_i) / (1 - H_ii) (Craven & Wahba 1979), so 35 spheres cannot be over-fitted. By
+default (``"held-out"``) the whole calibration's held-out residuals are compared: the joint
+refinement's hat matrix H_p composed with the spline's S (H_p + S (I - H_p), block formula per
+sphere), against H_p's alone for no local model, the smoothest within 2 % of the best kept (no
+local model being the smoothest). The former rule (``"loo"``: the spline's leave-one-out with the
+base held, against the base's *in-sample* residual) refused the spline where it halved the map
+error (a field of 0.4 px at 120 px correlation: 0.29 px left instead of 0.15). The composed model
+is a ``DistortionModel`` (defined corrected -> raw), so every user of the raw <-> corrected map
+gets it.
 """
 
 from __future__ import annotations
@@ -39,8 +44,11 @@ LOO_TOLERANCE = 1.02
 #: How the smoothing is chosen: ``"loo"`` (the smoothest within ``LOO_TOLERANCE`` of the least
 #: leave-one-out RMS) or ``"gcv"`` (the least generalised cross-validation score, Craven & Wahba
 #: 1979: N |(I - H) y|^2 / tr(I - H)^2, the leave-one-out score with every H_ii replaced by their mean).
-CRITERIA = ("loo", "gcv")
-DEFAULT_CRITERION = "loo"
+#: ``"held-out"``: the composite's held-out residuals (the parametric fit's hat H composed with
+#: the spline's S, ``held_out_from_hat``) against the parametric fit's own, both in closed form, so
+#: that "no local model" is judged on the same footing (the smoothest within ``LOO_TOLERANCE``).
+CRITERIA = ("loo", "gcv", "held-out")
+DEFAULT_CRITERION = "held-out"
 
 
 def tps_kernel(r2: Array) -> Array:
@@ -79,6 +87,14 @@ def gcv_score(y: Array, H: Array) -> float:
     return float(n * np.sum((y - H @ y) ** 2) / (n - np.trace(H)) ** 2)
 
 
+def held_out_from_hat(residuals_px: Array, hat: Array) -> Array:
+    """(N, 2) held-out residuals from in-fit ones (N, 2) and the hat matrix (2N, 2N) of the
+    measured coordinates, interleaved x0, y0, x1, ...: (I - H_ii)^-1 e_i (H_ii the 2 x 2 block)."""
+    n = len(residuals_px)
+    blocks = hat.reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n), :]
+    return np.linalg.solve(np.eye(2) - blocks, residuals_px[..., None])[..., 0]
+
+
 def loo_residuals(y: Array, H: Array) -> Array:
     """Leave-one-out residuals (N, C) of a linear smoother y_hat = H y: (y - y_hat) / (1 - diag H)."""
     return (y - H @ y) / (1.0 - np.diag(H))[:, None]
@@ -95,8 +111,10 @@ class LocalResidualSpline:
         weights_px: (N, 2) w_i, px.
         affine_px: (3, 2) a0, a1, a2 (rows), px.
         smoothing: lambda (u in ``scale_px`` units, px^2 of residual).
-        loo_rms_px: leave-one-out RMS of the spheres' residuals with the spline, px.
-        loo_rms_base_px: the same without it (the parametric model's in-sample residual), px.
+        loo_rms_px: held-out RMS of the spheres' residuals with the spline (by the criterion it
+            was chosen with, module docstring), px.
+        loo_rms_base_px: the same without it (``"held-out"``: the parametric fit's held-out
+            residual; ``"loo"``, ``"gcv"``: its in-sample residual), px.
     """
 
     base: DistortionModel
@@ -194,6 +212,7 @@ def fit_local_residual(
     scale_px: float,
     smoothing_grid: tuple[float, ...] = SMOOTHING_GRID,
     criterion: str = DEFAULT_CRITERION,
+    parametric_hat: Array | None = None,
 ) -> DistortionModel:
     """The base model with the local spline that best predicts held-out spheres, or the base alone.
 
@@ -204,6 +223,8 @@ def fit_local_residual(
         scale_px: the unit of u (about the viewing circle's radius), px.
         smoothing_grid: the lambda values tried.
         criterion: how lambda is chosen among them (``CRITERIA``).
+        parametric_hat: (2N, 2N) the base fit's hat matrix of the measured coordinates (needed
+            by ``"held-out"``; ``calibration.refine_view``).
 
     Returns:
         a ``LocalResidualSpline`` if its leave-one-out RMS beats no correction, else ``base``.
@@ -216,12 +237,29 @@ def fit_local_residual(
     loo_base = float(np.sqrt(np.mean(np.sum(y**2, axis=1))))
     if criterion not in CRITERIA:
         raise ValueError(f"unknown smoothing criterion {criterion!r} (expected one of {', '.join(CRITERIA)})")
+    if criterion == "held-out" and parametric_hat is None:
+        criterion = "loo"  # without the base fit's hat matrix only the spline's own leave-one-out is known
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+    if criterion == "held-out":
+        residuals = np.asarray(residuals_px, dtype=np.float64)
+        loo_base = rms(held_out_from_hat(residuals, parametric_hat))
     fits = []
     for smoothing in smoothing_grid:
         weights, affine, H = smoothing_spline(u, y, smoothing)
-        loo = float(np.sqrt(np.mean(np.sum(loo_residuals(y, H) ** 2, axis=1))))
+        if criterion == "held-out":
+            S = np.kron(H, np.eye(2))
+            composite = parametric_hat + S @ (np.eye(len(S)) - parametric_hat)
+            loo = rms(held_out_from_hat(residuals - (H @ residuals), composite))
+        else:
+            loo = rms(loo_residuals(y, H))
         fits.append((loo, smoothing, weights, affine, gcv_score(y, H)))
-    if criterion == "gcv":
+    if criterion == "held-out":
+        # "no local model" is the smoothest candidate of all: kept while within the tolerance of the best
+        least = min(f[0] for f in fits)
+        if loo_base <= least * LOO_TOLERANCE:
+            return base
+        loo, smoothing, weights, affine, _ = max((f for f in fits if f[0] <= least * LOO_TOLERANCE), key=lambda f: f[1])
+    elif criterion == "gcv":
         loo, smoothing, weights, affine, _ = min(fits, key=lambda f: f[4])
     else:
         # the smoothest spline within LOO_TOLERANCE of the best (the LOO curve is flat towards

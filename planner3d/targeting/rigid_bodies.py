@@ -32,6 +32,9 @@ Array = npt.NDArray[np.float64]
 DEFAULT_TOLERANCE_MM = 0.3
 #: A triplet spanning less than this (its shortest side) does not fix a rotation well, mm.
 MIN_TRIPLET_SIDE_MM = 2.0
+#: The most motions the search for all bodies tries before it refuses (too many coincident
+#: distances): a bound on the time of any input, far above what beads of real bones need.
+MAX_MOTIONS = 20_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,6 +79,10 @@ def group_rigid_bodies(
             pixel's index in each view, when A holds every candidate pairing of an ambiguous
             match); no two points of one body, nor of two bodies, share an owner in a column.
         owners_b: the same for B.
+
+    Raises:
+        DegenerateConfigurationError: more than ``MAX_MOTIONS`` motions tried in all (too many
+            distances agree within the tolerance to search them).
     """
     X_a = check_points(X_a, 3, "X_a")
     X_b = check_points(X_b, 3, "X_b")
@@ -83,8 +90,12 @@ def group_rigid_bodies(
     own_b = np.arange(len(X_b))[:, None] if owners_b is None else np.asarray(owners_b).reshape(len(X_b), -1)
     free_a, free_b = np.arange(len(X_a)), np.arange(len(X_b))
     bodies = []
+    motions = 0
     while len(free_a) >= min_size and len(free_b) >= min_size:
-        best = best_motion(X_a[free_a], X_b[free_b], tolerance_mm, own_a[free_a], own_b[free_b])
+        best, tried = best_motion(
+            X_a[free_a], X_b[free_b], tolerance_mm, own_a[free_a], own_b[free_b], MAX_MOTIONS - motions
+        )
+        motions += tried
         if best is None or len(best[0]) < min_size:
             break
         ia, ib = free_a[best[0]], free_b[best[1]]
@@ -102,16 +113,23 @@ def shares_owner(owner: npt.NDArray, owners: npt.NDArray) -> bool:
 
 
 def best_motion(
-    A: Array, B: Array, tolerance_mm: float, own_a: npt.NDArray, own_b: npt.NDArray
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None:
-    """The consensus (indices into A, into B) of the rigid motion that carries the most of A onto B.
+    A: Array, B: Array, tolerance_mm: float, own_a: npt.NDArray, own_b: npt.NDArray, budget: int = MAX_MOTIONS
+) -> tuple[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None, int]:
+    """The consensus (indices into A, into B) of the rigid motion that carries the most of A onto B,
+    or None; and how many motions were tried.
 
     The consensus of one motion is built greedily, closest pairs first, with no owner used twice.
+    The search stops once a consensus holds as many points as the owners allow (two identical
+    frames: the first triplet).
     """
     DA = np.linalg.norm(A[:, None] - A[None], axis=2)
     DB = np.linalg.norm(B[:, None] - B[None], axis=2)
+    largest = min(len(np.unique(column)) for column in (*own_a.T, *own_b.T))
     best: tuple[tuple[int, float], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None
+    tried = 0
     for ta in itertools.combinations(range(len(A)), 3):
+        if best is not None and len(best[1]) >= largest:
+            break
         sides = [DA[ta[0], ta[1]], DA[ta[1], ta[2]], DA[ta[0], ta[2]]]
         if min(sides) < MIN_TRIPLET_SIDE_MM:
             continue
@@ -119,6 +137,12 @@ def best_motion(
         for tb in np.argwhere(m01[:, :, None] & m12[None, :, :] & m02[:, None, :]):
             if len(set(tb.tolist())) < 3:
                 continue
+            tried += 1
+            if tried > budget:
+                raise DegenerateConfigurationError(
+                    f"rigid bodies: more than {MAX_MOTIONS} candidate motions among {len(A)} and {len(B)} points "
+                    f"(too many distances agree within {tolerance_mm} mm): a narrower tolerance, or fewer points"
+                )
             try:
                 T, _ = rigid_fit(A[list(ta)], B[list(tb)])
             except DegenerateConfigurationError:
@@ -129,7 +153,7 @@ def best_motion(
             score = (len(ia), -float(np.sum(d[ia, ib] ** 2)))
             if best is None or score > best[0]:
                 best = (score, ia, ib)
-    return None if best is None else (best[1], best[2])
+    return (None if best is None else (best[1], best[2])), tried
 
 
 def consensus(

@@ -11,11 +11,15 @@ and carries its epipolar residual and its reprojection residual.
 The expected marker size comes from the geometry: the marker's diameter in mm times the
 view's magnification (focal length in px over the distance from the source to where the two
 optical axes pass closest, the middle of the common field), unless given in pixels.
+
+The pair's consistency is checked (``pair_consistency``): images or calibration files exchanged
+between the views leave almost no marker a partner and are said so in ``reasons``. Several
+frames of one recording settle the ambiguities by the bones' rigidity: ``workflow.marker_frames``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -28,7 +32,6 @@ from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_project
 from planner3d.geometry.stereo import triangulate_raw
 from planner3d.geometry.triangulation import closest_point_of_rays, reprojection_errors
 from planner3d.io.case import RecordedCase
-from planner3d.targeting.rigid_bodies import DEFAULT_TOLERANCE_MM, RigidBody, group_rigid_bodies
 from planner3d.workflow.calibrate import calibrate_case
 from planner3d.workflow.precalibrated import precalibrated_views
 
@@ -41,6 +44,11 @@ DEFAULT_DIAMETER_MM = 0.8
 DEFAULT_EPIPOLAR_GATE_PX = 1.5
 #: A second candidate within this many gates of the line makes a match ambiguous (refused).
 AMBIGUITY_FACTOR = 2.0
+#: The two views' images (or calibration files) look exchanged when, exchanged, at least this many
+#: times as many markers (and ``MIN_PAIRED`` more) find a partner near their epipolar line.
+SWAP_FACTOR = 2.0
+#: Fewer markers than this with a partner say nothing about the pair's consistency.
+MIN_PAIRED = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +82,7 @@ class MarkerResult:
         ambiguous: (view name, index in that view's detections, indices of its candidates in the
             other view) for each marker with two or more candidates near its epipolar line.
         epipolar_gate_px: the gate used.
+        reasons: why the matches are not to be trusted (``pair_consistency``), empty when nothing is wrong.
     """
 
     detections: dict[str, BeadDetections]
@@ -81,6 +90,7 @@ class MarkerResult:
     matched: tuple[MarkerMatch, ...]
     ambiguous: tuple[tuple[str, int, tuple[int, ...]], ...]
     epipolar_gate_px: float
+    reasons: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         """The command-line contract's JSON object (spec: ``planner3d markers``), plus details."""
@@ -96,16 +106,7 @@ class MarkerResult:
         }
         return {
             "views": views,
-            "matched": [
-                {
-                    "px": {n: m.px[n].tolist() for n in names},
-                    "world_mm": m.world_mm.tolist(),
-                    "epipolar_px": m.epipolar_px,
-                    "reprojection_px": m.reprojection_px,
-                    "clipped_background": m.clipped,
-                }
-                for m in self.matched
-            ],
+            "matched": [match_dict(m, names) for m in self.matched],
             "ambiguous": [
                 {
                     "view": view,
@@ -118,7 +119,19 @@ class MarkerResult:
             "epipolar_px": {"median": float(np.median(epipolar)), "max": float(epipolar.max())}
             if len(epipolar)
             else None,
+            "reasons": list(self.reasons),
         }
+
+
+def match_dict(match: MarkerMatch, names: list[str]) -> dict:
+    """One match as the contract prints it."""
+    return {
+        "px": {n: match.px[n].tolist() for n in names},
+        "world_mm": match.world_mm.tolist(),
+        "epipolar_px": match.epipolar_px,
+        "reprojection_px": match.reprojection_px,
+        "clipped_background": match.clipped,
+    }
 
 
 def other(names: list[str], name: str) -> str:
@@ -217,8 +230,7 @@ def find_markers(
     Raises:
         PlannerError: not two views, a view without a target image, a size that is not > 0.
     """
-    if views is None:
-        views = precalibrated_views(case) if case.precalibrated else calibrate_case(case).views
+    views = case_views(case) if views is None else views
     if len(views) != 2:
         raise PlannerError(f"{case.folder}: markers are matched between exactly two views, the case has {len(views)}")
     names = list(views)
@@ -234,7 +246,49 @@ def find_markers(
     a, b = (detections[n] for n in names)
     pairs, ambiguous = match_markers(a.centres_px, b.centres_px, views[names[0]], views[names[1]], gate_px)
     matched = triangulate_matches(names, views, a, b, pairs)
-    return MarkerResult(detections, sizes, matched, tuple((names[side], i, js) for side, i, js in ambiguous), gate_px)
+    reasons = pair_consistency(names, views, a.centres_px, b.centres_px, gate_px)
+    return MarkerResult(
+        detections, sizes, matched, tuple((names[side], i, js) for side, i, js in ambiguous), gate_px, reasons
+    )
+
+
+def case_views(case: RecordedCase) -> dict[str, ViewCalibration]:
+    """A case's two views: its pre-calibrated ones, or its calibration images calibrated (``calibrate_case``)."""
+    return precalibrated_views(case) if case.precalibrated else calibrate_case(case).views
+
+
+def paired_count(a_raw: Array, b_raw: Array, view_a: ViewCalibration, view_b: ViewCalibration, gate_px: float) -> int:
+    """How many markers of either view (Na + Nb at most) have a partner within the epipolar gate."""
+    to_a, to_b = epipolar_distances(a_raw, b_raw, view_a, view_b)
+    close = (to_a <= gate_px) & (to_b <= gate_px)
+    return int(close.any(axis=1).sum() + close.any(axis=0).sum())
+
+
+def pair_consistency(
+    names: list[str], views: dict[str, ViewCalibration], a_raw: Array, b_raw: Array, gate_px: float
+) -> tuple[str, ...]:
+    """Do the two images belong to the two calibrations as given? Reasons when they look exchanged.
+
+    The markers of two images of one scene mostly find a partner near their epipolar lines.
+    Image A's markers read as view B's pixels (and B's as A's) answer the question "were the
+    images, or the calibration files, exchanged?": a swapped pair finds far more partners
+    exchanged than as given.
+
+    Args:
+        names: the two view names.  views: their calibrations.
+        a_raw: shape (Na, 2), raw pixels of view ``names[0]``'s markers.  b_raw: (Nb, 2), of ``names[1]``'s.
+        gate_px: the epipolar gate, corrected px.
+    """
+    va, vb = views[names[0]], views[names[1]]
+    given = paired_count(a_raw, b_raw, va, vb, gate_px)
+    exchanged = paired_count(b_raw, a_raw, va, vb, gate_px)
+    if exchanged >= MIN_PAIRED and exchanged >= SWAP_FACTOR * given + MIN_PAIRED:
+        return (
+            f"the target images (or the calibration files) of views {names[0]!r} and {names[1]!r} look exchanged: "
+            f"{given} of {len(a_raw) + len(b_raw)} markers have a partner near their epipolar line as given, "
+            f"{exchanged} with the two images exchanged; the matches printed are not to be trusted",
+        )
+    return ()
 
 
 def triangulate_matches(
@@ -285,80 +339,3 @@ def triangulate_pairs(
     ea, eb = reprojection_errors(va.P, vb.P, ca, cb, X)
     depth_a, depth_b = (to_homogeneous(X) @ v.P[2] for v in (va, vb))
     return X, epipolar, np.sqrt(0.5 * (ea**2 + eb**2)), (depth_a > 0) & (depth_b > 0)
-
-
-@dataclass(frozen=True, eq=False)
-class FramePair:
-    """Two frames of one recording, their markers grouped into rigid bodies (``targeting.rigid_bodies``).
-
-    Attributes:
-        results: per frame, what ``find_markers`` gives (the unambiguous matches).
-        candidates: per frame, every pairing within the epipolar gate (ambiguous ones too), triangulated.
-        pairs: per frame, shape (M, 2), the detection indices of each candidate.
-        bodies: the rigid bodies found across the frames (indices into ``candidates``).
-        confirmed: per frame, how many unambiguous matches a body holds with the same pairing.
-        contradicted: per frame, how many unambiguous matches a body pairs differently.
-    """
-
-    results: tuple[MarkerResult, MarkerResult]
-    candidates: tuple[tuple[MarkerMatch, ...], tuple[MarkerMatch, ...]]
-    pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]
-    bodies: list[RigidBody]
-    confirmed: tuple[int, int]
-    contradicted: tuple[int, int]
-
-    def check_unique(self, frame: int) -> tuple[int, int]:
-        """(confirmed, contradicted) of one frame's unambiguous matches by the bodies' pairings."""
-        placed = {pixel_key(m) for m in self.body_matches(frame)}
-        used = {(n, tuple(m.px[n])) for m in self.body_matches(frame) for n in m.px}
-        unique = self.results[frame].matched
-        confirmed = sum(pixel_key(m) in placed for m in unique)
-        contradicted = sum(
-            pixel_key(m) not in placed and any((n, tuple(m.px[n])) in used for n in m.px) for m in unique
-        )
-        return confirmed, contradicted
-
-    def body_matches(self, frame: int) -> list[MarkerMatch]:
-        """The candidates of one frame that belong to a body (pairings settled by rigidity)."""
-        index = [b.index_a if frame == 0 else b.index_b for b in self.bodies]
-        return [self.candidates[frame][k] for ks in index for k in ks]
-
-
-def rigid_frame_pair(
-    case_a: RecordedCase, case_b: RecordedCase, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM, **options
-) -> FramePair:
-    """Markers of two frames (same cameras), paired between views by epipolar geometry *and* rigidity.
-
-    Within one frame, two markers near the same epipolar line cannot be told apart; across two
-    frames, only the right pairings move rigidly with their bone. Every pairing within the gate
-    is triangulated in each frame and ``group_rigid_bodies`` keeps the ones that form rigid
-    bodies (no detection used twice).
-
-    Args:
-        case_a, case_b: the two frames' cases (pre-calibrated, same views).
-        tolerance_mm: the rigid-body tolerance.
-        **options: ``find_markers``'s keyword options (diameter, gate).
-    """
-    results, candidates, pairs = [], [], []
-    for case in (case_a, case_b):
-        views = precalibrated_views(case)
-        result = find_markers(case, views, **options)
-        names = list(views)
-        a, b = (result.detections[n] for n in names)
-        found = candidate_pairs(a.centres_px, b.centres_px, views[names[0]], views[names[1]], result.epipolar_gate_px)
-        matches = triangulate_matches(names, views, a, b, found)
-        kept = {tuple(m.px[names[0]]) for m in matches}
-        found = np.array([p for p in found if tuple(a.centres_px[p[0]]) in kept], dtype=np.int64).reshape(-1, 2)
-        results.append(result)
-        candidates.append(matches)
-        pairs.append(found)
-    X = [np.array([m.world_mm for m in c]).reshape(-1, 3) for c in candidates]
-    bodies = group_rigid_bodies(X[0], X[1], tolerance_mm, 3, pairs[0], pairs[1])
-    pair = FramePair(tuple(results), tuple(candidates), tuple(pairs), bodies, (0, 0), (0, 0))
-    checks = [pair.check_unique(frame) for frame in (0, 1)]
-    return replace(pair, confirmed=tuple(c[0] for c in checks), contradicted=tuple(c[1] for c in checks))
-
-
-def pixel_key(match: MarkerMatch) -> tuple[float, ...]:
-    """A match's pixels in all views, as a hashable key."""
-    return tuple(float(v) for n in sorted(match.px) for v in match.px[n])

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
+from planner3d.errors import DegenerateConfigurationError
 from planner3d.targeting.rigid_bodies import distance_changes, group_rigid_bodies
 
 
@@ -52,3 +54,24 @@ def test_distance_changes_of_a_rigid_motion_are_zero() -> None:
     X = np.random.default_rng(0).normal(size=(5, 3))
     moved = X @ Rotation.from_rotvec([0.1, 0.2, 0.3]).as_matrix().T + 5.0
     np.testing.assert_allclose(distance_changes(X, moved), 0.0, atol=1e-12)
+
+
+def test_two_identical_frames_stop_at_the_first_full_consensus() -> None:
+    A, _, _, _ = scene(5)
+    bodies = group_rigid_bodies(A, A, tolerance_mm=0.3)
+    assert len(bodies) == 1 and len(bodies[0].index_a) == len(A)
+    assert np.array_equal(bodies[0].index_a, bodies[0].index_b)
+
+
+def test_a_search_with_too_many_coincident_distances_is_refused(monkeypatch) -> None:
+    """A lattice (every distance repeated many times) against a turned copy plus strays: the
+    search would try a great many motions; it stops at the bound with a reason instead."""
+    import planner3d.targeting.rigid_bodies as rigid_bodies
+
+    monkeypatch.setattr(rigid_bodies, "MAX_MOTIONS", 300)
+    grid = np.stack(np.meshgrid(*(np.arange(3) * 2.5,) * 3), axis=-1).reshape(-1, 3)
+    rng = np.random.default_rng(1)
+    turned = grid @ Rotation.from_rotvec([0.3, 0.1, 0.2]).as_matrix().T + rng.uniform(0, 6, (1, 3))
+    strays = rng.uniform(0, 5, (6, 3))
+    with pytest.raises(DegenerateConfigurationError, match="candidate motions"):
+        group_rigid_bodies(np.vstack([grid, strays]), np.vstack([turned, strays + 1.0]), tolerance_mm=1.0)

@@ -22,13 +22,14 @@ _SAVE_AND_DIE = """
 import functools, os, signal, sys
 from dataclasses import replace
 import planner3d.io.case as case_io
+import planner3d.io.case.write as case_write
 from planner3d.io.saves import replace_folder
 
 def die_at(step, name):
     if name == step:
         os.kill(os.getpid(), signal.SIGKILL)
 
-case_io.replace_folder = functools.partial(replace_folder, on_step=functools.partial(die_at, sys.argv[2]))
+case_write.replace_folder = functools.partial(replace_folder, on_step=functools.partial(die_at, sys.argv[2]))
 case = case_io.load_case(sys.argv[1])
 case_io.write_case(replace(case, title="NEW"), sys.argv[1], case_io.case_files(case), overwrite=True)
 """
@@ -58,8 +59,8 @@ def test_killed_at_each_step_a_whole_case_remains(case_folder: Path, step: str) 
     assert case.title in ("NEW", json.loads((library_dir() / "rep1-run1" / "case.json").read_text())["title"])
     if step in ("new-moved", "parent-synced", "old-removed"):
         assert case.title == "NEW"
-    recover_folder(case_folder)
-    assert sorted(p.name for p in case_folder.parent.iterdir()) == ["my-case"]  # no leftovers after recovery
+    # the load alone removed the leftovers (.my-case.*.tmp, .my-case.old-PID: copies of the images)
+    assert sorted(p.name for p in case_folder.parent.iterdir()) == ["my-case"]
 
 
 def test_not_killed_the_new_case_replaces_the_old(case_folder: Path) -> None:

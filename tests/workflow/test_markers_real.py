@@ -256,3 +256,10 @@ def test_markers_command_takes_the_size_in_pixels(capsys) -> None:
     data = json.loads(capsys.readouterr().out)
     assert all(len(v["markers_px"]) <= 2 for v in data["views"].values())  # nothing that large is round and filled
     assert main(["markers", str(assets_dir() / "cases" / FRAMES[1]), "--diameter-mm", "-1"]) == 2
+
+
+def test_markers_over_frames_refuses_a_tolerance_out_of_range(capsys) -> None:
+    cases = [str(assets_dir() / "cases" / name) for name in FRAMES]
+    for bad in ("nan", "inf", "0", "-1", "5"):
+        assert main(["markers", *cases, "--rigid-tolerance-mm", bad]) == 2
+        assert "rigid tolerance" in capsys.readouterr().err

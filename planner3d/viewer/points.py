@@ -193,7 +193,8 @@ class PointsSession:
         if self._beads is None:
             return f"No bead snapping: {self._beads_error}"
         counts = ", ".join(f"{len(d)} in {n}" for n, d in self._beads.detections.items())
-        return f"Beads found: {counts}; a click within {BEAD_SNAP_RADIUS_PX:g} px of one takes its centre."
+        warning = "".join(f" Warning: {reason}." for reason in self._beads.reasons)  # e.g. images exchanged
+        return f"Beads found: {counts}; a click within {BEAD_SNAP_RADIUS_PX:g} px of one takes its centre.{warning}"
 
     def _bead_snap(self, view: str, click_px: Array, kind: str) -> tuple[Array, str] | None:
         """The feature snap: the detected bead nearest the click, if within ``BEAD_SNAP_RADIUS_PX``."""

@@ -178,3 +178,20 @@ def test_refusals_say_why(session, capsys):
         "--simulate-arm needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only"
         in capsys.readouterr().err
     )
+
+
+def test_the_panel_says_when_the_images_look_exchanged(real) -> None:
+    """The viewer shows what ``planner3d markers`` says of the pair (issue 20.7): here the
+    detections of the real case checked against the two calibrations exchanged."""
+    from dataclasses import replace
+
+    from planner3d.workflow.markers import pair_consistency
+
+    case, views, beads = real
+    names = list(views)
+    assert "Warning" not in PointsSession(case, views, beads).beads_status()
+    exchanged = {names[0]: views[names[1]], names[1]: views[names[0]]}
+    a, b = (beads.detections[n].centres_px for n in names)
+    reasons = pair_consistency(names, exchanged, a, b, beads.epipolar_gate_px)
+    status = PointsSession(case, views, replace(beads, reasons=reasons)).beads_status()
+    assert "Warning" in status and "look exchanged" in status

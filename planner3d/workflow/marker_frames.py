@@ -263,6 +263,13 @@ def track_frames(cases: list[RecordedCase], *, tolerance_mm: float = DEFAULT_TOL
     if len(cases) < 2:
         raise PlannerError("tracking beads over frames needs at least two frames")
     check_tolerance(tolerance_mm)
+    first = [v.name for v in cases[0].views]
+    for case in cases[1:]:
+        if [v.name for v in case.views] != first:
+            raise PlannerError(
+                f"{case.folder}: the frames must show the same views; its views are "
+                f"{[v.name for v in case.views]}, frame 0's ({cases[0].folder}) are {first}"
+            )
     return track_candidates(tuple(frame_candidates(case, **options) for case in cases), tolerance_mm)
 
 

@@ -196,7 +196,7 @@ def test_draw_every_match_over_the_frames(tracking) -> None:
 
 
 def mark(image: np.ndarray, beads: list, origin: tuple[int, int], scale: int) -> np.ndarray:
-    """Rings and track ids on a copy of ``image`` whose pixel (0, 0) is ``origin`` of the full image, enlarged ``scale``."""
+    """Rings and track ids on a copy of ``image``: its pixel (0, 0) is ``origin``, enlarged ``scale``."""
     out = image.copy()
     for px, track, bone, how in beads:
         colour = BONE_COLOURS[(bone - 1) % len(BONE_COLOURS)] if bone else LOOSE
@@ -263,3 +263,14 @@ def test_markers_over_frames_refuses_a_tolerance_out_of_range(capsys) -> None:
     for bad in ("nan", "inf", "0", "-1", "5"):
         assert main(["markers", *cases, "--rigid-tolerance-mm", bad]) == 2
         assert "rigid tolerance" in capsys.readouterr().err
+
+
+def test_markers_over_frames_of_different_views_is_refused(tmp_path, capsys) -> None:
+    folder = tmp_path / "renamed"
+    shutil.copytree(assets_dir() / "cases" / FRAMES[1], folder)
+    case = json.loads((folder / "case.json").read_text())
+    case["views"][0]["name"] = "lateral"
+    (folder / "case.json").write_text(json.dumps(case))
+    assert main(["markers", str(assets_dir() / "cases" / FRAMES[0]), str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "same views" in err and "lateral" in err

@@ -19,6 +19,7 @@ Printed next to the thesis's own figure for its sphere detector (Section 6.1.1: 
 from __future__ import annotations
 
 import itertools
+import os
 import time
 
 import numpy as np
@@ -122,7 +123,9 @@ def compare_with_reference(tracking: FrameTracking, frame: int) -> dict[str, int
     f = tracking.frames[frame]
     names = f.names
     a, b = (f.result.detections[n].centres_px for n in names)
-    reference, _ = differential_epipolar_pairing(a, b, f.views[names[0]], f.views[names[1]], f.result.epipolar_gate_px)
+    reference, margin = differential_epipolar_pairing(
+        a, b, f.views[names[0]], f.views[names[1]], f.result.epipolar_gate_px
+    )
     index_a = {tuple(p): i for i, p in enumerate(a)}
     index_b = {tuple(p): j for j, p in enumerate(b)}
     ours = {index_a[tuple(m.px[names[0]])]: index_b[tuple(m.px[names[1]])] for m, _, _ in tracking.matched(frame)}
@@ -132,6 +135,7 @@ def compare_with_reference(tracking: FrameTracking, frame: int) -> dict[str, int
         "agree": sum(reference.get(i) == j for i, j in ours.items()),
         "swapped": sum(i in reference and reference[i] != j for i, j in ours.items()),
         "reference_only": sum(i not in ours for i in reference),
+        "smallest_margin_px2": min((m for m in margin.values() if np.isfinite(m)), default=float("inf")),
     }
 
 
@@ -142,7 +146,10 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     start = time.perf_counter()
     tracking = track_frames(cases)
     seconds = time.perf_counter() - start
-    print(f"Real biplane X-rays ({' and '.join(FRAMES)}), {seconds:.1f} s for both frames")
+    print(
+        f"Real biplane X-rays ({' and '.join(FRAMES)}), {seconds:.1f} s for both frames "
+        f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
+    )
     for k, (name, f) in enumerate(zip(FRAMES, tracking.frames)):
         result = f.result
         found = ", ".join(f"{n} {len(d)} ({int(d.clipped.sum())} clipped bg)" for n, d in result.detections.items())
@@ -157,7 +164,8 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         c = compare_with_reference(tracking, k)
         print(
             f"    reference (differential epipolar, this frame alone): {c['reference']} pairs; ours agree on "
-            f"{c['agree']}, swapped {c['swapped']}, reference-only {c['reference_only']}"
+            f"{c['agree']}, swapped {c['swapped']}, reference-only {c['reference_only']} "
+            f"(the reference's narrowest decision: {c['smallest_margin_px2']:.2f} px² between its best two pairings)"
         )
         epipolar = np.array([m.epipolar_px for m, _, _ in matched])
         if len(epipolar):

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from planner3d.bench.real import compare_with_reference, differential_epipolar_pairing
+from planner3d.bench.real import compare_with_reference
 from planner3d.cli import main
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir, repository_root
@@ -78,12 +78,9 @@ def test_two_frames_match_every_bead_and_swap_none_against_the_reference(trackin
     for k, f in enumerate(tracking.frames):
         assert all(len(d) == BEADS for d in f.result.detections.values())
         counts = compare_with_reference(tracking, k)
+        assert counts.pop("smallest_margin_px2") > 0.05  # px²: the reference is decided, not a coin toss
         assert counts == {"reference": BEADS, "ours": BEADS, "agree": BEADS, "swapped": 0, "reference_only": 0}
         assert not tracking.undecided(k)
-        names = f.names
-        a, b = (f.result.detections[n].centres_px for n in names)
-        _, margin = differential_epipolar_pairing(a, b, f.views[names[0]], f.views[names[1]])
-        assert min(margin.values()) > 0.05  # px²: the reference is decided, not a coin toss
 
 
 def test_every_decision_carries_its_rigid_evidence(tracking) -> None:

@@ -22,11 +22,31 @@ settings.load_profile("planner3d")
 TEST_DATA = Path(__file__).resolve().parent / "data"
 
 #: The slow part of the suite, marked ``slow`` here (``pytest -m "not slow"`` leaves it out; CI runs
-#: everything): test files, or single tests, by node id prefix. Chosen from ``--durations=0`` of the
-#: whole suite on this 2-core machine under load (SLOW_MEASURED): what remains runs in under
-#: 2 minutes there.
+#: everything): test files by path, the slowest first. Chosen from ``--durations=0`` of the whole
+#: suite on this 2-core machine at load 15-25 (1735 s of tests, and the browser's 667 s): the files
+#: that took 28 s or more there; what remains took 262 s there.
 SLOW = (
     "tests/viewer/test_browser.py",
+    "tests/detection/test_wrist_markers.py",
+    "tests/io/test_saves.py",
+    "tests/cli/test_bench_cli.py",
+    "tests/rehearsal/test_score.py",
+    "tests/viewer/test_app.py",
+    "tests/packaging/test_standalone.py",
+    "tests/viewer/test_session.py",
+    "tests/workflow/test_plan.py",
+    "tests/workflow/test_degenerate.py",
+    "tests/detection/test_spheres.py",
+    "tests/simulate/test_theatre.py",
+    "tests/packaging/test_wheel.py",
+    "tests/workflow/test_calibrate.py",
+    "tests/workflow/test_accuracy.py",
+    "tests/workflow/test_calibration_cache.py",
+    "tests/detection/test_snap.py",
+    "tests/workflow/test_verify.py",
+    "tests/io/test_loader_fuzz.py",
+    "tests/workflow/test_target_views.py",
+    "tests/workflow/test_markers_real.py",
 )
 
 

@@ -30,7 +30,7 @@ from planner3d.geometry.transforms import invert_rigid
 
 Array = npt.NDArray[np.float64]
 
-#: Samples of the ten count offsets (a p95 to about 3 %; 2000 forward kinematics of three stacks take ~10 ms).
+#: Samples of the ten count offsets (a p95 to about 3 %).
 SAMPLES = 2000
 #: The sampling is fixed (the same plan always reports the same spread).
 SEED = 7

@@ -15,8 +15,7 @@ closed output pipe (``planner3d cases | head -3``) ends the command quietly.
 The command runs its linear algebra on one BLAS thread (``OPENBLAS_NUM_THREADS``, unless the
 user set it), set here before numpy is first imported: its problems are small (a few thousand
 rows, at most a few dozen columns), where a second thread has little to share and, on a busy
-machine, spins waiting for a core: with two, 32 washer snaps took 1.5x as long on the 2-core
-machine under load (8x with ``tr_solver="exact"`` in their ring fits).
+machine, spins waiting for a core.
 """
 
 from __future__ import annotations

@@ -150,8 +150,8 @@ def matrix_from_rotvec(rotvec: npt.ArrayLike) -> Array:
 
     R = I + (sin t / t) K + ((1 - cos t) / t^2) K^2, K the cross-product matrix of the vector, t its
     length; below t = 1e-4 both coefficients from their Taylor series (exact to rounding there).
-    (Written out: scipy's ``Rotation.from_rotvec`` costs ~0.2 ms a call, and the calibration's
-    refinement calls it thousands of times.)
+    (Written out: scipy's ``Rotation.from_rotvec`` carries a per-call overhead, and the
+    calibration's refinement calls it thousands of times.)
     """
     r = np.asarray(rotvec, dtype=np.float64).reshape(3)
     t2 = float(r @ r)

@@ -154,7 +154,7 @@ def write_image(path: str | Path, image: np.ndarray) -> None:
         raise PlannerError(f"{path}: cannot write {suffix!r} images (expected {', '.join(RASTER_SUFFIXES)})")
     if image.dtype == np.uint16 and suffix not in (".png", ".tif", ".tiff"):
         raise PlannerError(f"{path}: 16-bit images can only be written as PNG or TIFF")
-    params = [cv2.IMWRITE_PNG_COMPRESSION, 6] if suffix == ".png" else []  # 9 is 10x slower for 6 % less
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 6] if suffix == ".png" else []  # 9 is much slower for a few % less
     if suffix in (".jpg", ".jpeg"):
         params = [cv2.IMWRITE_JPEG_QUALITY, 95]
     ok, encoded = cv2.imencode(suffix, image, params)

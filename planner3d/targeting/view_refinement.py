@@ -24,11 +24,10 @@ detection's and the calibration's (``calibration_sigma_px``: its leave-one-out e
 spheres, correlated between nearby picks), with a tight prior (``refined-tight``), and with a
 soft-l1 loss as well (``refined``) or a soft-l1 loss and the loose prior
 (``refined-robust-loose``). Which is best depends on how good the marker centres are: with the
-markers pulled by up to 3.7 px (the former detector) the robust, calibration-weighted one did
-best; with the marker centres measured by their model fit (``detection.marker_fit``, 0.1 px RMS)
-the plain weighting with the loose prior does (``bench accuracy``, 12 sessions, target miss
-median / p95 mm: 12-bit 0.148 / 0.462 against 0.188 / 0.715 for ``refined``; 10-bit 0.717 /
-1.662 against 0.666 / 1.975, the read-out's own floor being 0.738 / 1.574).
+markers pulled by pixels (the former detector) the robust, calibration-weighted one did best;
+with the marker centres measured by their model fit (``detection.marker_fit``) the plain
+weighting with the loose prior does (``bench accuracy`` prints the weightings side by side, with
+the read-out's own floor).
 """
 
 from __future__ import annotations

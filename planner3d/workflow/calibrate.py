@@ -279,8 +279,8 @@ def held_out_ground_truth(
 ) -> tuple[Array | None, str, list[str]]:
     """Each sphere's ground-truth error with both views refitted without it (k-fold), the
     method's name, and a reason if it could not be measured. Each refit is the joint refinement
-    started from the view's full fit (the same minimum without the held-out spheres, 10x faster
-    than from scratch)."""
+    started from the view's full fit (the same minimum without the held-out spheres, in far fewer
+    iterations than from scratch)."""
     rows = np.flatnonzero(both)
 
     def refit(name: str, out: npt.NDArray[np.bool_]) -> ViewCalibration:

@@ -8,9 +8,8 @@
 2. Triangulation of all six points in the calibration's world frame.
 3. Wrist registration -> T_world_wrist: by default the marker file fitted to the markers of both
    target images while the second view's re-positioning error (thesis 7.4.1) is estimated with
-   it (``targeting.view_refinement``, beyond the thesis: on 12 fresh simulated sessions it takes
-   the median target miss from 1.18 to 0.72 mm at 10-bit read-out and from 0.77 to 0.15 mm at
-   12-bit, against the plain rigid fit); or the plain rigid fit to the triangulated markers; or the thesis's l1/l2
+   it (``targeting.view_refinement``, beyond the thesis: ``bench accuracy`` prints its target miss
+   next to the plain rigid fit's); or the plain rigid fit to the triangulated markers; or the thesis's l1/l2
    construction (5.2.2).
 4. World -> base through the wrist (eqs. 5.1, 5.3) with the joint angles read at imaging.
 5. The needle along entry -> target, the gyro-centre ``gyro_offset_mm`` before the entry, IK

@@ -9,8 +9,9 @@ angle between the needle and the true entry -> target direction (thesis 7.2's me
 targeting). So a trainee who clicks the true pixels scores what the planner itself achieves
 (calibration, re-positioning and read-out errors), not a triangulation floor.
 
-That floor is not the trainee's doing, and on the bundled 10-bit cases it is 0.2-1.7 mm at the
-target (the imaging angles are read to one LCD count, 0.26 deg, through a ~400 mm arm). Where the
+That floor is not the trainee's doing, and on the bundled 10-bit cases it is of the order of a
+millimetre at the target (the imaging angles are read to one LCD count, 0.26 deg, through a ~400 mm
+arm). Where the
 case has the true pixels of every pick, the same plan is made from them (the reference plan):
 its miss is the floor (``floor_*``), and the trainee's own part (``picks_*``) is the distance, at
 the true target and entry, between the trainee's set needle line and the reference's. A trainee

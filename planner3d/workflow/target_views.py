@@ -6,17 +6,16 @@ refined registration (``targeting.view_refinement``: view 2's small rigid correc
 with the wrist pose, from the markers, the entry and the target). The picking workspace needs
 the correction earlier: the epipolar curve it draws for the entry and the target, and the curve
 snap, must be those of the images the surgeon picks in, not of the calibration images. On the
-bundled cases (auto-labelled markers) the calibration-time curve passes a median 1.7 px (p95 7.8,
-up to 8.4 px) from the true corresponding point; the curve of the corrected views 0.5 px (p95 0.9,
-up to 1.0 px). So once the four markers are picked in both images, the correction is estimated
+bundled cases (auto-labelled markers) the calibration-time curve passes pixels from the true
+corresponding point, the curve of the corrected views much closer (tests/workflow/test_target_views.py
+bounds both). So once the four markers are picked in both images, the correction is estimated
 from them alone, with the plan's weighting, and the second view moved by it.
 
 Four markers a few centimetres apart determine the correction only roughly: where the
-re-positioning is small it can make the curve a little worse (4 of the 16 bundled cases, all
-staying under 1 px: rep1-run1, the viewer's default case, 0.2 -> 0.8 px; rep1-run3 0.5 -> 1.0;
-porcine-kidney 0.3 -> 0.6; accuracy-3mm 0.1 -> 0.4). A significance gate on the markers'
-epipolar residuals would not help (rep1-run1's markers are 1.5 px off under the calibrated
-views). The plan itself re-estimates the correction with the entry and the target too.
+re-positioning is small it can make the curve a little worse (on a few bundled cases, among them
+rep1-run1, the viewer's default case). A significance gate on the markers' epipolar residuals
+would not help (rep1-run1's markers lie well off their curves under the calibrated views, so
+the gate would let the correction through). The plan itself re-estimates the correction with the entry and the target too.
 """
 
 from __future__ import annotations

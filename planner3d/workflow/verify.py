@@ -11,16 +11,15 @@ along -x of the wrist frame. Before the needle goes in this reports
   planned (triangulated) points to the actual line, and, when the verify selections carry entry
   and target picks too, from those points triangulated again in the verify images. The second
   is the better estimate: the points share the verify pair's C-arm re-positioning with the line,
-  while the planned points carry the target pair's (measured on the simulated theatre, 16
-  sessions: |predicted - true| median 0.13 mm, max 0.41 mm re-picked; median 1.2 mm, max
-  3.0 mm at the planned points; ``planner3d bench accuracy``);
+  while the planned points carry the target pair's (``planner3d bench accuracy`` prints both
+  against the simulated truth);
 - what a second targeting round would set (the thesis's second round): the plan re-run with the
   verify images as target images and the verify joint angles as the imaging angles, and the
   change per joint from the angles now set;
 - whether that second round is worth it (``second_round_advice``): it is read and set through the
   same LCD, so it cannot get under the read-out's own spread (``arm.readout_spread``), and it adds
-  the verify pair's own picking and re-positioning errors (measured: a second round every time
-  took the median miss from 0.72 to 1.15 mm on 12 sessions at 10 bit). It is advised only when
+  the verify pair's own picking and re-positioning errors (``bench accuracy`` prints the advised
+  policy next to a second round every time). It is advised only when
   the predicted miss exceeds ``ADVISE_RATIO`` times the second round's read-out median.
 
 The ``verify`` block of ``case.json`` (an optional top-level field of the recorded-case format;

@@ -63,15 +63,12 @@ from planner3d.targeting.registration import (
 )
 from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
-<<<<<<< HEAD
-from planner3d.workflow.precalibrated import with_nominal_carm
-=======
 from planner3d.workflow.detection_cache import (
     cached_marker_candidates,
     cached_measure_clicked_marker,
     cached_snap_entry_target,
 )
->>>>>>> speed
+from planner3d.workflow.precalibrated import with_nominal_carm
 
 Array = npt.NDArray[np.float64]
 

@@ -66,7 +66,7 @@ class Scenario:
     expect: str  # "clean refusal" or "result"
     warm: bool = False  # plan the case once first (fills the cache), then damage the entry
     reference: str | None = None  # "truth" or "honest": what a plan result is compared with
-    outputs: tuple[str, ...] = field(default_factory=tuple)  # where the command may write (under ROOT)
+    outputs: tuple[str, ...] = field(default_factory=tuple)  # path prefixes under ROOT it may write or remove
 
 
 @dataclass(frozen=True)
@@ -353,7 +353,7 @@ def scenarios() -> list[Scenario]:
             _view_name("../../E04-ESCAPED"),
             [*calibrate, "--export-mayacam", "OUT"],
             "result",
-            outputs=("out",),
+            outputs=("out/",),
         ),
         Scenario(
             "view named ROOT/E04-ABSOLUTE, --export-dlt11 OUT",
@@ -361,7 +361,7 @@ def scenarios() -> list[Scenario]:
             _view_name("ROOT/E04-ABSOLUTE"),
             [*calibrate, "--export-dlt11", "OUT"],
             "result",
-            outputs=("out",),
+            outputs=("out/",),
         ),
         Scenario(
             "calibrate --plot OUT/plot.png",
@@ -369,7 +369,7 @@ def scenarios() -> list[Scenario]:
             _none,
             [*calibrate, "--plot", "OUT/plot.png"],
             "result",
-            outputs=("out",),
+            outputs=("out/",),
         ),
     ]
     out += [
@@ -497,7 +497,7 @@ def run_scenario(scenario: Scenario, root: Path, honest: dict[str, np.ndarray]) 
     if kind.startswith("refusal") and re.search(r"error: argument --|option '--", run.stderr):
         kind = "clean refusal"  # the refusal names the option (argparse's or ours)
     after = _snapshot(root)
-    allowed = tuple(f"{o}/" for o in scenario.outputs)
+    allowed = scenario.outputs
     wrote = sorted(p for p in set(before) | set(after) if before.get(p) != after.get(p) and not p.startswith(allowed))
     wrote += [str(p.relative_to(root)) for p in root.glob("E04-*")] + [
         str(p) for p in (root / "CONSTRUCTED",) if p.exists()

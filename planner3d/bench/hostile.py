@@ -571,7 +571,8 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         off = r.kind != expected[r.scenario] or r.wrote_outside or r.noisy
         if off:
             print(
-                f"  UNEXPECTED {r.scenario}: {r.kind} (expected {expected[r.scenario]}); wrote {r.wrote_outside}; {r.line[:200]}"
+                f"  UNEXPECTED {r.scenario}: {r.kind} (expected {expected[r.scenario]}); "
+                f"wrote {r.wrote_outside}; {r.line[:200]}"
             )
     bad = counts["traceback"] + counts["hang"] + counts["wrong plan"] + len(wrote)
     return 1 if bad else 0

@@ -14,10 +14,10 @@ s over the corrected image, fitted to them, is added to the parametric model:
 bending energy's weight, ``scipy.interpolate.RBFInterpolator``'s ``smoothing``) is chosen by
 cross-validation in closed form: for a linear smoother y_hat = H y the held-out residual of point
 i is (y_i - y_hat_i) / (1 - H_ii) (Craven & Wahba 1979), so 35 spheres cannot be over-fitted. By
-default (``"held-out"``) the whole calibration's held-out residuals are compared: the joint
-refinement's hat matrix H_p composed with the spline's S (H_p + S (I - H_p), block formula per
-sphere), against H_p's alone for no local model, the smoothest within 2 % of the best kept (no
-local model being the smoothest). The former rule (``"loo"``: the spline's leave-one-out with the
+default (``"gcv-held-out"``) lambda minimises the generalised cross-validation score, and the
+spline is kept only if the whole calibration's held-out residuals with it (the joint refinement's
+hat matrix H_p composed with the spline's S, H_p + S (I - H_p), block formula per sphere) beat
+H_p's alone (no local model). The former rule (``"loo"``: the spline's leave-one-out with the
 base held, against the base's *in-sample* residual) refused the spline where it halved the map
 error (a field of 0.4 px at 120 px correlation: 0.29 px left instead of 0.15). The composed model
 is a ``DistortionModel`` (defined corrected -> raw), so every user of the raw <-> corrected map
@@ -47,8 +47,10 @@ LOO_TOLERANCE = 1.02
 #: ``"held-out"``: the composite's held-out residuals (the parametric fit's hat H composed with
 #: the spline's S, ``held_out_from_hat``) against the parametric fit's own, both in closed form, so
 #: that "no local model" is judged on the same footing (the smoothest within ``LOO_TOLERANCE``).
-CRITERIA = ("loo", "gcv", "held-out")
-DEFAULT_CRITERION = "held-out"
+CRITERIA = ("loo", "gcv", "held-out", "gcv-held-out")
+#: ``"gcv-held-out"``: lambda by GCV, and the spline kept only if the composite's held-out RMS at
+#: that lambda beats the parametric fit's (the default: ``bench calibrate`` figures in its commit).
+DEFAULT_CRITERION = "gcv-held-out"
 
 
 def tps_kernel(r2: Array) -> Array:
@@ -237,16 +239,16 @@ def fit_local_residual(
     loo_base = float(np.sqrt(np.mean(np.sum(y**2, axis=1))))
     if criterion not in CRITERIA:
         raise ValueError(f"unknown smoothing criterion {criterion!r} (expected one of {', '.join(CRITERIA)})")
-    if criterion == "held-out" and parametric_hat is None:
+    if criterion in ("held-out", "gcv-held-out") and parametric_hat is None:
         criterion = "loo"  # without the base fit's hat matrix only the spline's own leave-one-out is known
     rms = lambda e: float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
-    if criterion == "held-out":
+    if criterion in ("held-out", "gcv-held-out"):
         residuals = np.asarray(residuals_px, dtype=np.float64)
         loo_base = rms(held_out_from_hat(residuals, parametric_hat))
     fits = []
     for smoothing in smoothing_grid:
         weights, affine, H = smoothing_spline(u, y, smoothing)
-        if criterion == "held-out":
+        if criterion in ("held-out", "gcv-held-out"):
             S = np.kron(H, np.eye(2))
             composite = parametric_hat + S @ (np.eye(len(S)) - parametric_hat)
             loo = rms(held_out_from_hat(residuals - (H @ residuals), composite))
@@ -259,6 +261,10 @@ def fit_local_residual(
         if loo_base <= least * LOO_TOLERANCE:
             return base
         loo, smoothing, weights, affine, _ = max((f for f in fits if f[0] <= least * LOO_TOLERANCE), key=lambda f: f[1])
+    elif criterion == "gcv-held-out":
+        loo, smoothing, weights, affine, _ = min(fits, key=lambda f: f[4])
+        if loo_base <= loo:
+            return base
     elif criterion == "gcv":
         loo, smoothing, weights, affine, _ = min(fits, key=lambda f: f[4])
     else:

@@ -18,17 +18,19 @@ Weighting (``WEIGHTINGS``): with four markers per view the correction is nearly 
 the markers of view 2, so whatever the calibration gets wrong at the markers' pixels (its local
 misfit, correlated between neighbouring pixels) is read as re-positioning, and so is a marker
 centre pulled by what it lies on. The weightings differ in what they trust: the picks' own noise
-only, with a loose prior on the correction (``refined-fixed``, the planner's default,
-``workflow.plan.DEFAULT_REGISTRATION``); the *total* predicted error at each pick, the
-detection's and the calibration's (``calibration_sigma_px``: its leave-one-out error at held-out
-spheres, correlated between nearby picks), with a tight prior (``refined-tight``), and with a
-soft-l1 loss as well (``refined``) or a soft-l1 loss and the loose prior
-(``refined-robust-loose``). Which is best depends on how good the marker centres are: with the
-markers pulled by up to 3.7 px (the former detector) the robust, calibration-weighted one did
-best; with the marker centres measured by their model fit (``detection.marker_fit``, 0.1 px RMS)
-the plain weighting with the loose prior does (``bench accuracy``, 12 sessions, target miss
-median / p95 mm: 12-bit 0.148 / 0.462 against 0.188 / 0.715 for ``refined``; 10-bit 0.717 /
-1.662 against 0.666 / 1.975, the read-out's own floor being 0.738 / 1.574).
+only, with a loose prior on the correction (``refined-fixed``); the *total* predicted error at
+each pick, the detection's and the calibration's (``calibration_sigma_px``: its leave-one-out
+error at held-out spheres, correlated between nearby picks), with a tight prior
+(``refined-tight``), and with a soft-l1 loss as well (``refined``) or a soft-l1 loss and the loose
+prior (``refined-robust-loose``, the planner's default, ``workflow.plan.DEFAULT_REGISTRATION``).
+Which is best depends on how good the marker centres are and on the theatre: with the markers
+pulled by up to 3.7 px (the former detector) the robust, calibration-weighted one did best; with
+the marker centres measured by their model fit (``detection.marker_fit``, 0.1 px RMS) the plain
+weighting with the loose prior did on today's simulator (``bench accuracy``, 12 sessions, target
+miss median / p95 mm: 12-bit 0.148 / 0.462 against 0.532 p95 for the robust-loose one); on the
+worst simulated family (``bench accuracy --family worst``: local fields, off-axis re-positioning
+at twice the spread, harder image formation) the robust one with the loose prior does best at
+both read-outs, and the planner's default is chosen there (issue 21; figures in its commit).
 """
 
 from __future__ import annotations

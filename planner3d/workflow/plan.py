@@ -69,8 +69,9 @@ Array = npt.NDArray[np.float64]
 
 REGISTRATIONS = (*WEIGHTINGS, "rigid", "thesis")
 #: The wrist registration of every plan unless told otherwise: of the variants compared by
-#: ``bench accuracy`` the best at 12 bit and in the 10-bit tail (``targeting.view_refinement``).
-DEFAULT_REGISTRATION = "refined-fixed"
+#: ``bench accuracy`` the best on the worst simulated family (``--family worst``; issue 21), at
+#: both read-outs (``targeting.view_refinement``).
+DEFAULT_REGISTRATION = "refined-robust-loose"
 #: Quality limits: a flag is raised beyond them.
 MARKER_REPROJECTION_LIMIT_PX = 1.5
 #: the C-arm is re-positioned between calibration and targeting (thesis 7.4.1): a few px are normal

@@ -18,16 +18,15 @@ Weighting (``WEIGHTINGS``): with four markers per view the correction is nearly 
 the markers of view 2, so whatever the calibration gets wrong at the markers' pixels (its local
 misfit, correlated between neighbouring pixels) is read as re-positioning, and so is a marker
 centre pulled by what it lies on. The weightings differ in what they trust: the picks' own noise
-only, with a loose prior on the correction (``refined-fixed``, the planner's default,
-``workflow.plan.DEFAULT_REGISTRATION``); the *total* predicted error at each pick, the
-detection's and the calibration's (``calibration_sigma_px``: its leave-one-out error at held-out
-spheres, correlated between nearby picks), with a tight prior (``refined-tight``), and with a
-soft-l1 loss as well (``refined``) or a soft-l1 loss and the loose prior
-(``refined-robust-loose``). Which is best depends on how good the marker centres are: with the
-markers pulled by pixels (the former detector) the robust, calibration-weighted one did best;
-with the marker centres measured by their model fit (``detection.marker_fit``) the plain
-weighting with the loose prior does (``bench accuracy`` prints the weightings side by side, with
-the read-out's own floor).
+only, with a loose prior on the correction (``refined-fixed``); the *total* predicted error at
+each pick, the detection's and the calibration's (``calibration_sigma_px``: its leave-one-out
+error at held-out spheres, correlated between nearby picks), with a tight prior
+(``refined-tight``), and with a soft-l1 loss as well (``refined``) or a soft-l1 loss and the loose
+prior (``refined-robust-loose``, the planner's default, ``workflow.plan.DEFAULT_REGISTRATION``).
+Which is best depends on how good the marker centres are and on the theatre; the default is
+chosen on the worst simulated family (``bench accuracy --family worst``: local fields, off-axis
+re-positioning at twice the spread, harder image formation), not the kindest (issue 21);
+``bench accuracy`` prints the weightings side by side, with the read-out's own floor.
 """
 
 from __future__ import annotations

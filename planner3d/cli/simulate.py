@@ -37,6 +37,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="X-ray quanta per pixel of open beam: lower is noisier (default %(default)g)",
     )
     parser.add_argument("--trainee", action="store_true", help="leave the expert's selections out")
+    parser.add_argument(
+        "--second-placement",
+        action="store_true",
+        help="a second calibration image per view, the object moved on the bed (a denser calibration)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing case folder")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.set_defaults(func=run)
@@ -65,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         settings=TheatreSettings(adc_bits=args.adc_bits, chain=VideoChain(photons_per_px=args.photons)),
         with_selections=not args.trainee,
         overwrite=args.overwrite,
+        second_placement=args.second_placement,
     )
     announce_written(case.folder, f"recorded case: {case.title}")
     if args.json:

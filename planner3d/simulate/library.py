@@ -24,6 +24,7 @@ from pathlib import Path
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, RecordedCase, load_case, load_case_json, trainee_copy, write_case
 from planner3d.paths import assets_dir
+from planner3d.simulate.placements import with_second_placement
 from planner3d.simulate.scene import Phantom1, Phantom2, PorcineKidney, centred_on_wrist
 from planner3d.simulate.theatre import (
     Session,
@@ -84,6 +85,7 @@ def simulate_case(
     settings: TheatreSettings | None = None,
     with_selections: bool = True,
     overwrite: bool = False,
+    second_placement: bool = False,
 ) -> RecordedCase:
     """Simulate one calibrate-and-target session and write it as a case folder.
 
@@ -97,6 +99,8 @@ def simulate_case(
         settings: the theatre's spreads (default ``TheatreSettings()``).
         with_selections: record the expert's picks.
         overwrite: replace an existing folder.
+        second_placement: add a second calibration image per view, the object moved on the bed
+            (``simulate.placements``, issue 21.3).
 
     Returns:
         the case as written.
@@ -112,6 +116,8 @@ def simulate_case(
         target = targeting(session, scene, 0, GYRO_OFFSET_MM[kind])
         title = f"simulated {_scene_title(scene)}, seed {seed}"
     case, files = make_case(session, title, calibration, target, with_selections=with_selections)
+    if second_placement:
+        case, files = with_second_placement(session, case, files)
     return write_case(case, folder, files, overwrite=overwrite)
 
 

@@ -36,6 +36,8 @@ from planner3d.geometry.plausibility import (
 )
 from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, held_out_backprojection, quality_report
 from planner3d.io.case import RecordedCase
+from planner3d.io.images import read_image
+from planner3d.workflow.second_placement import describe_placement, with_second_placement
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str, float], None]
@@ -246,6 +248,14 @@ def calibrate_case(
             )
             raise own_failure
     check_not_swapped(case, names, results, images[names[0]].shape)
+    for name in names:  # issue 21.3: a second placement of the object, fitted jointly with the first
+        second = case.second_calibration_path(name)
+        if second is not None:
+            report_progress(f"view {name}: the object's second placement", 0.7)
+            results[name], placement = with_second_placement(
+                results[name], read_image(second), objects, radius_range, model, str(second)
+            )
+            report_progress(f"view {name}: {describe_placement(placement)}", 0.75)
     report_progress("quality report", 0.8)
     both = results[names[0]].match.found & results[names[1]].match.found
     if both.sum() < 6:

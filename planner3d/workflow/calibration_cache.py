@@ -76,6 +76,7 @@ def calibration_key(case: RecordedCase, model: str, thresholds: AcceptanceThresh
     h = hashlib.sha256(f"{FORMAT} {VERSION}\n".encode())
     h.update(repr((model, thresholds, case.carm, [(v.name, v.orbital_deg, v.lateral_mm) for v in case.views])).encode())
     files = [case.image_path(v.name, "calibration") for v in case.views] + [case.folder / case.calibration_object]
+    files += [p for p in (case.second_calibration_path(v.name) for v in case.views) if p is not None]  # issue 21.3
     for path in files:
         h.update(b"\0file\0" + _file_digest(path))
     h.update(b"\0code\0" + code_fingerprint())

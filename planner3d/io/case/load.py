@@ -74,14 +74,18 @@ def _check_files(case: RecordedCase, folder: Path, p: _Problems, check_images: b
             p.add("arm", str(exc))
     sizes: dict[str, tuple[int, int]] = {}
     for i, view in enumerate(case.views):
-        for kind in IMAGE_KINDS:
+        for kind in (*IMAGE_KINDS, "second_calibration"):
             if kind == "target" and view.target_image is None:
                 continue
             if kind == "calibration" and view.calibration_image is None and case.calibration_from is None:
                 continue  # a bad or missing name: already reported
+            if kind == "second_calibration" and view.second_calibration_image is None:
+                continue  # optional (issue 21.3)
             field_name = f"views[{i}].{kind}_image"
             try:
-                path = case.image_path(view.name, kind)
+                path = (
+                    case.image_path(view.name, kind) if kind in IMAGE_KINDS else case.second_calibration_path(view.name)
+                )
             except PlannerError as exc:
                 p.add(field_name, str(exc))
                 continue

@@ -106,7 +106,8 @@ class CaseView:
     (``RecordedCase.calibration_from``) or when the view is pre-calibrated: then ``calibration``
     is ``{"format": "mayacam2" | "dlt11", "file": name}`` and ``distortion`` the optional
     raw <-> corrected map (``geometry.distortion.model_from_dict`` form). ``target_image`` is None
-    in a calibration-only case.
+    in a calibration-only case. ``second_calibration_image`` (optional): the calibration object
+    imaged again at a second placement on the bed, the C-arm unmoved (issue 21.3).
     """
 
     name: str
@@ -117,6 +118,7 @@ class CaseView:
     source: Mapping[str, object] | None = None
     calibration: Mapping[str, str] | None = None
     distortion: Mapping[str, object] | None = None
+    second_calibration_image: str | None = None
 
 
 @dataclass(frozen=True)
@@ -268,6 +270,23 @@ class RecordedCase:
                     raise PlannerError(problems.items[0])
                 return sibling / image
         raise PlannerError(f"{sibling / CASE_FILE}: no calibration image for view {view_name!r}")
+
+    def second_calibration_path(self, view_name: str) -> Path | None:
+        """The file of a view's second calibration image (following ``calibration_from``), or None."""
+        folder = self._require_folder()
+        if self.calibration_from is None:
+            name = self.view(view_name).second_calibration_image
+            return None if name is None else folder / name
+        sibling = folder.parent / self.calibration_from
+        views = load_case_json(sibling).get("views")
+        for v in views if isinstance(views, list) else []:
+            image = v.get("second_calibration_image") if isinstance(v, dict) and v.get("name") == view_name else None
+            if isinstance(image, str):
+                problems = _Problems(str(sibling / CASE_FILE))
+                if _relative_path(image, "second_calibration_image", sibling, problems) is None:
+                    raise PlannerError(problems.items[0])
+                return sibling / image
+        return None
 
     def load_image(self, view_name: str, kind: str) -> np.ndarray:
         """A view's image, shape (H, W), uint8 or uint16 (``read_image``)."""

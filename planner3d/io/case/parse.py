@@ -239,6 +239,12 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
             )
         elif not shared_calibration:
             cal = _relative_path(cal, f"{where}.calibration_image", folder, p)
+        second = v.get("second_calibration_image")
+        if second is not None and (calibration is not None or shared_calibration):
+            p.add(f"{where}.second_calibration_image", "must be absent: the view has no calibration image of its own")
+            second = None
+        elif second is not None:
+            second = _relative_path(second, f"{where}.second_calibration_image", folder, p)
         tgt = v.get("target_image")
         if tgt is not None:
             tgt = _relative_path(tgt, f"{where}.target_image", folder, p)
@@ -250,7 +256,15 @@ def _parse_views(value: object, folder: Path, shared_calibration: bool, p: _Prob
         if all(_is_number(v.get(key), *ranges[key]) for key in ranges):
             views.append(
                 CaseView(
-                    name, float(v["orbital_deg"]), float(v["lateral_mm"]), cal, tgt, source, calibration, distortion
+                    name,
+                    float(v["orbital_deg"]),
+                    float(v["lateral_mm"]),
+                    cal,
+                    tgt,
+                    source,
+                    calibration,
+                    distortion,
+                    second,
                 )
             )
     if views and any(v.calibration is not None for v in views) and not all(v.calibration is not None for v in views):

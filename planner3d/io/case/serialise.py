@@ -67,6 +67,8 @@ def case_to_json(case: RecordedCase) -> dict:
         view: dict = {"name": v.name, "orbital_deg": v.orbital_deg, "lateral_mm": v.lateral_mm}
         if v.calibration_image is not None:
             view["calibration_image"] = v.calibration_image
+        if v.second_calibration_image is not None:
+            view["second_calibration_image"] = v.second_calibration_image
         if v.target_image is not None:
             view["target_image"] = v.target_image
         if v.source is not None:

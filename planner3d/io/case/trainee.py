@@ -36,9 +36,10 @@ def trainee_copy(
     same_parent = source.resolve().parent == destination.resolve().parent
     if calibration_from is None and share_calibration and same_parent:
         calibration_from = source.name
-        views = tuple(replace(v, calibration_image=None) for v in views)
+        views = tuple(replace(v, calibration_image=None, second_calibration_image=None) for v in views)
         for v in case.views:
             files.pop(v.calibration_image, None)  # type: ignore[arg-type]
+            files.pop(v.second_calibration_image, None)  # type: ignore[arg-type]
     elif calibration_from is not None and not same_parent:
         raise PlannerError(
             f"{source}: takes its calibration from {calibration_from!r}; its trainee copy must be a sibling folder"

@@ -94,6 +94,6 @@ def case_files(case: RecordedCase) -> dict[str, Path]:
     folder = case._require_folder()
     names = [n for n in (case.calibration_object, case.wrist_markers) if n] + ([case.arm] if case.arm else [])
     for v in case.views:
-        names += [n for n in (v.calibration_image, v.target_image) if n is not None]
+        names += [n for n in (v.calibration_image, v.second_calibration_image, v.target_image) if n is not None]
         names += [v.calibration["file"]] if v.calibration is not None else []
     return {n: folder / n for n in names}

@@ -369,3 +369,22 @@ def test_pick_one_bead_in_each_real_image_see_it_triangulated_and_export_csv(bro
     finally:
         viewer.stop()
     assert "Traceback" not in log.text.getvalue()
+
+
+def test_a_case_with_second_calibration_images_calibrates_in_the_viewer(browser, tmp_path, log):
+    """Issue 21.3: a simulated phantom case whose views carry a second placement of the object
+    opens, calibrates from both placements (the view's method says so) and passes."""
+    from planner3d.simulate.library import simulate_case
+
+    case = simulate_case(tmp_path / "two-placements", "phantom1", 5, second_placement=True)
+    v = PlannerViewer(load_case(case.folder), port=8680, history_path=tmp_path / "r.sqlite")
+    try:
+        page, _ = open_tab(browser, v, set())
+        press(page, "Calibrate")
+        wait_until(lambda: v.session.calibration is not None, 180.0, "the calibration")
+        page.get_by_text("PASS").first.wait_for(timeout=30000)
+        shot(page, "13_calibrated_from_two_placements")
+        assert {view.method for view in v.session.calibration.views.values()} == {"two_placements"}
+        assert "Traceback" not in log.text.getvalue()
+    finally:
+        v.stop()

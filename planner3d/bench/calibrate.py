@@ -16,8 +16,9 @@ inside the convex hull of the calibration spheres: RMS and 95th percentile, px, 
 parametric model alone, the shipped model (parametric + local spline), and the same two fitted to
 the true blob centres (what detection noise costs); beside them the held-out (leave-one-out)
 back-projection at the spheres that the quality report gives, which is all theatre can measure;
-and one placement of the object against two (issue 21.3: the object turned and slid on the bed,
-``simulate.placements``), both fitted to the true blob centres of the same session.
+and one placement of the object against two (issue 21.3: the same session's case with a second
+calibration image per view, the object turned and slid on the bed, ``simulate.placements``),
+both through the shipped pipeline.
 """
 
 from __future__ import annotations
@@ -37,14 +38,13 @@ from planner3d.detection.spheres import detect_spheres, detect_spheres_thesis
 from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view
 from planner3d.geometry.camera import project
-from planner3d.geometry.placements import calibrate_view_two_placements
 from planner3d.geometry.quality import quality_report
 from planner3d.io.case import load_case, write_case
 from planner3d.paths import assets_dir
 from planner3d.simulate.families import FAMILIES, family_settings
 from planner3d.simulate.intensifier import IntensifierField
-from planner3d.simulate.placements import second_placement
-from planner3d.simulate.theatre import blob_centres_raw, calibration_shots, draw_session, make_case
+from planner3d.simulate.placements import with_second_placement
+from planner3d.simulate.theatre import calibration_shots, draw_session, make_case
 from planner3d.workflow.calibrate import calibrate_case, expected_radius_px, nominal_projection
 
 REPEATS = 5
@@ -212,6 +212,12 @@ MAP_VARIANTS = (
 )
 
 
+#: The label of the two-placement calibration (issue 21.3) in the map error table: the same
+#: session's case with a second calibration image per view (``simulate.placements``), the
+#: shipped pipeline (detection included), beside "shipped".
+TWO_PLACEMENTS = "shipped, 2 placements"
+
+
 def family_map_errors(family: str, seed: int, work: str) -> dict:
     """One fresh calibration session of ``family``: per view and variant, the map errors (M,) px,
     and the held-out back-projection RMS of the shipped calibration (px)."""
@@ -220,6 +226,8 @@ def family_map_errors(family: str, seed: int, work: str) -> dict:
     case, files = make_case(session, f"{family} seed {seed}", shots, None)
     case = write_case(case, Path(work) / f"{family}-{seed}", files)
     calibration = calibrate_case(case)
+    two_case, two_files = with_second_placement(session, *make_case(session, f"{family} seed {seed}", shots, None))
+    two_placements = calibrate_case(write_case(two_case, Path(work) / f"{family}-{seed}-two", two_files)).views
     objects = calibration.object
     grid = hull_grid(objects.centres_mm)
     out = {}
@@ -242,32 +250,11 @@ def family_map_errors(family: str, seed: int, work: str) -> dict:
                     **options,
                 )
             errors[label] = map_error_px(view, P_true, field, grid)
-        errors[TWO_PLACEMENTS] = two_placement_map_error(
-            session, name, objects.centres_mm[found], centres[True], result, grid
-        )
+        errors[TWO_PLACEMENTS] = map_error_px(two_placements[name], P_true, field, grid)
         held = result.calibration.held_out_residuals_px
         errors["held out at spheres"] = None if held is None else np.linalg.norm(held, axis=1)
         out[name] = errors
     return out
-
-
-#: The label of the two-placement calibration (issue 21.3) in the map error table.
-TWO_PLACEMENTS = "2 placements, true c."
-
-
-def two_placement_map_error(session, view: str, X1: np.ndarray, x1: np.ndarray, result, grid: np.ndarray) -> np.ndarray:
-    """(M,) map errors, px, of the view calibrated from its first placement's true blob centres and
-    a second placement's (``simulate.placements.second_placement``, its spheres inside the viewing
-    circle), on the first placement's hull grid: the same session as the one-placement columns."""
-    exposure = session.exposure(session.calibration_poses[view])  # as calibration_shots renders it
-    T = second_placement(session.spheres.centres_mm, session.T_world_bed)
-    X2 = session.spheres.centres_mm @ T[:3, :3].T + T[:3, 3]
-    x2 = blob_centres_raw(exposure, X2, session.spheres.diameters_mm)
-    seen = np.linalg.norm(x2 - result.circle.centre_px, axis=1) < 0.95 * result.circle.radius_px
-    two = calibrate_view_two_placements(
-        X1, x1, session.spheres.centres_mm[seen], x2[seen], result.circle.centre_px, radius_px=result.circle.radius_px
-    )
-    return map_error_px(two.view, exposure.P, exposure.field, grid)
 
 
 def _rms(values: np.ndarray) -> float:

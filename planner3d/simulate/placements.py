@@ -23,8 +23,8 @@ Array = npt.NDArray[np.float64]
 #: The simulator's second placement: a turn about the bed's normal, degrees, and a slide in the
 #: bed's plane (along its x and y), mm: the object stays inside the viewing circle, and the turn
 #: stays within what the sphere correspondence searches (a few degrees).
-TURN_DEG = 4.0
-SLIDE_MM = (30.0, 20.0)
+TURN_DEG = 2.0
+SLIDE_MM = (25.0, 15.0)
 #: The random stream of the second placement's images (``theatre.stream``'s first key).
 STREAM = 11
 

@@ -252,10 +252,14 @@ def calibrate_case(
         second = case.second_calibration_path(name)
         if second is not None:
             report_progress(f"view {name}: the object's second placement", 0.7)
-            results[name], placement = with_second_placement(
-                results[name], read_image(second), objects, radius_range, model, str(second)
-            )
-            report_progress(f"view {name}: {describe_placement(placement)}", 0.75)
+            try:
+                results[name], placement = with_second_placement(
+                    results[name], read_image(second), objects, radius_range, model, str(second)
+                )
+            except PlannerError as exc:  # an optional image: the first placement's calibration stands
+                report_progress(f"view {name}: the second calibration image is not used: {exc}", 0.75)
+            else:
+                report_progress(f"view {name}: {describe_placement(placement)}", 0.75)
     report_progress("quality report", 0.8)
     both = results[names[0]].match.found & results[names[1]].match.found
     if both.sum() < 6:

@@ -102,3 +102,17 @@ def test_a_case_borrowing_the_calibration_uses_the_second_images_too(case) -> No
         assert borrower.second_calibration_path(view.name) == case.folder / view.second_calibration_image
     thresholds = AcceptanceThresholds()
     assert calibration_key(borrower, "intensifier", thresholds) == calibration_key(case, "intensifier", thresholds)
+
+
+def test_a_second_image_that_does_not_match_is_left_out_with_a_word(case, tmp_path) -> None:
+    """A second image of something else (here the other view's first image, the object seen from
+    20 degrees away): the view is calibrated from its first placement, and the progress says why."""
+    folder = tmp_path / "foreign"
+    shutil.copytree(case.folder, folder)
+    first, other = case.views
+    shutil.copy(folder / other.calibration_image, folder / first.second_calibration_image)
+    said = []
+    calibration = calibrate_case(load_case(folder), progress=lambda stage, fraction: said.append(stage))
+    assert calibration.views[first.name].method != "two_placements"
+    assert calibration.views[other.name].method == "two_placements"
+    assert any("second calibration image is not used" in s for s in said)

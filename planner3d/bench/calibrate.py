@@ -216,6 +216,8 @@ MAP_VARIANTS = (
 #: session's case with a second calibration image per view (``simulate.placements``), the
 #: shipped pipeline (detection included), beside "shipped".
 TWO_PLACEMENTS = "shipped, 2 placements"
+#: Whether a view's second image was used (one that cannot be matched is left out by the workflow).
+BOTH_USED = "both placements used"
 
 
 def family_map_errors(family: str, seed: int, work: str) -> dict:
@@ -251,6 +253,7 @@ def family_map_errors(family: str, seed: int, work: str) -> dict:
                 )
             errors[label] = map_error_px(view, P_true, field, grid)
         errors[TWO_PLACEMENTS] = map_error_px(two_placements[name], P_true, field, grid)
+        errors[BOTH_USED] = np.array([float(two_placements[name].method == "two_placements")])
         held = result.calibration.held_out_residuals_px
         errors["held out at spheres"] = None if held is None else np.linalg.norm(held, axis=1)
         out[name] = errors
@@ -284,4 +287,5 @@ def print_map_errors(families: list[str], sessions: int) -> None:
                 continue
             e = np.concatenate(values)
             cells.append(f"{_rms(e):13.3f} /{np.percentile(e, 95):7.3f}")
-        print(f"  {family:14s}" + "".join(cells))
+        used = [v[BOTH_USED][0] for r in rows for v in r.values()]
+        print(f"  {family:14s}" + "".join(cells) + f"   (both placements used in {sum(used):.0f} of {len(used)} views)")

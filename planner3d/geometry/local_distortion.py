@@ -115,7 +115,7 @@ class LocalResidualSpline:
         smoothing: lambda (u in ``scale_px`` units, px^2 of residual).
         loo_rms_px: held-out RMS of the spheres' residuals with the spline (by the criterion it
             was chosen with, module docstring), px.
-        loo_rms_base_px: the same without it (``"held-out"``: the parametric fit's held-out
+        loo_rms_base_px: the same without it (``"held-out"``, ``"gcv-held-out"``: the parametric fit's held-out
             residual; ``"loo"``, ``"gcv"``: its in-sample residual), px.
     """
 

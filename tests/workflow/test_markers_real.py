@@ -252,7 +252,9 @@ def test_markers_command_takes_the_size_in_pixels(capsys) -> None:
     assert main(["markers", str(assets_dir() / "cases" / FRAMES[1]), "--json", "--diameter-px", "30"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert all(len(v["markers_px"]) <= 2 for v in data["views"].values())  # nothing that large is round and filled
-    assert main(["markers", str(assets_dir() / "cases" / FRAMES[1]), "--diameter-mm", "-1"]) == 2
+    with pytest.raises(SystemExit) as refused:  # argparse refuses it by the option's name
+        main(["markers", str(assets_dir() / "cases" / FRAMES[1]), "--diameter-mm", "-1"])
+    assert refused.value.code == 2
 
 
 def test_markers_over_frames_refuses_a_tolerance_out_of_range(capsys) -> None:

@@ -18,8 +18,8 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.detection.correspondence import SphereMatch, match_spheres
-from planner3d.detection.spheres import SphereDetections, detect_spheres
+from planner3d.detection.correspondence import match_spheres
+from planner3d.detection.spheres import detect_spheres
 from planner3d.detection.viewing_circle import ViewingCircle, find_viewing_circle
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view, refine_view
@@ -38,6 +38,7 @@ from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, held
 from planner3d.io.case import RecordedCase
 from planner3d.io.images import read_image
 from planner3d.workflow.second_placement import describe_placement, with_second_placement
+from planner3d.workflow.view_result import ViewResult
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str, float], None]
@@ -46,25 +47,6 @@ Progress = Callable[[str, float], None]
 DEPTH_RANGE_MM = 150.0
 #: A view whose beam is more than this closer to the other view's nominal beam is "swapped", degrees.
 SWAP_MARGIN_DEG = 5.0
-
-
-@dataclass(frozen=True, eq=False)
-class ViewResult:
-    """One view's calibration with what it was made from.
-
-    Attributes:
-        circle: the viewing circle found.
-        detections: every sphere blob found.
-        match: their assignment to the object's spheres.
-        calibration: P, distortion and residuals.
-        centres_raw_px: shape (M, 2), the matched detection of each sphere, NaN where missing.
-    """
-
-    circle: ViewingCircle
-    detections: SphereDetections
-    match: SphereMatch
-    calibration: ViewCalibration
-    centres_raw_px: Array
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,7 +12,6 @@ joint camera and distortion: the view's residuals and held-out residuals are tho
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,9 +23,7 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.geometry.markers import MarkerSet
 from planner3d.geometry.placements import calibrate_view_two_placements
-
-if TYPE_CHECKING:
-    from planner3d.workflow.calibrate import ViewResult
+from planner3d.workflow.view_result import ViewResult
 
 
 @dataclass(frozen=True, eq=False)

@@ -274,7 +274,8 @@ def _check_request(gyro_centre_mm: npt.ArrayLike, needle_dir: npt.ArrayLike) -> 
     direction = np.asarray(needle_dir, dtype=np.float64)
     if target.shape != (3,) or direction.shape != (3,):
         raise PlannerError(
-            f"IK request: gyro-centre and needle direction must have shape (3,), got {target.shape} and {direction.shape}"
+            "IK request: gyro-centre and needle direction must have shape (3,), "
+            f"got {target.shape} and {direction.shape}"
         )
     if not (np.all(np.isfinite(target)) and np.all(np.isfinite(direction))):
         raise PlannerError("IK request: gyro-centre and needle direction must be finite")
@@ -291,7 +292,8 @@ def _reach_reasons(arm: ArmDescription, target: np.ndarray) -> list[str]:
         return [f"too far: the gyro-centre is {distance:.1f} mm from the shoulder, the arm reaches {a2 + d4:.1f} mm"]
     if distance < abs(a2 - d4) - 1e-9:
         return [
-            f"too close: the gyro-centre is {distance:.1f} mm from the shoulder, the arm folds to {abs(a2 - d4):.1f} mm at best"
+            f"too close: the gyro-centre is {distance:.1f} mm from the shoulder, "
+            f"the arm folds to {abs(a2 - d4):.1f} mm at best"
         ]
     return []
 
@@ -333,7 +335,8 @@ def _closest_position(arm: ArmDescription, target: np.ndarray, theta123: np.ndar
     ]
     if not fits:
         raise ConvergenceError(
-            f"the closest reachable gyro-centre to {np.round(target, 1).tolist()} mm: no start of the bounded fit converged"
+            f"the closest reachable gyro-centre to {np.round(target, 1).tolist()} mm: "
+            "no start of the bounded fit converged"
         )
     return min(fits, key=lambda r: r.cost).x
 

@@ -237,10 +237,12 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
                 results[kind].append(outcome)
                 print(f"  {source.name:18s} {kind:32s} {outcome.status:10s} {outcome.reason[:110]}", flush=True)
     print(
-        f"\nDegenerate geometries on {len(cases)} case(s): per kind, refused / flagged / unflagged, and the largest true target miss of the plans made (mm)"
+        f"\nDegenerate geometries on {len(cases)} case(s): per kind, refused / flagged / unflagged, "
+        "and the largest true target miss of the plans made (mm)"
     )
     print(
-        f"  {'kind':32s}{'refused':>9s}{'flagged':>9s}{'unflagged':>11s}{'traceback':>11s}   miss max: unflagged | flagged"
+        f"  {'kind':32s}{'refused':>9s}{'flagged':>9s}{'unflagged':>11s}{'traceback':>11s}"
+        "   miss max: unflagged | flagged"
     )
     degenerate = wrong = tracebacks = 0
     for kind, outcomes in results.items():
@@ -249,7 +251,8 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
         flagged = [o.miss_mm for o in outcomes if o.status == "flagged"]
         cell = (f"{max(misses):.2f}" if misses else "-") + " | " + (f"{max(flagged):.1f}" if flagged else "-")
         print(
-            f"  {kind:32s}{count['refused']:9d}{count['flagged']:9d}{count['unflagged']:11d}{count['traceback']:11d}   {cell}"
+            f"  {kind:32s}{count['refused']:9d}{count['flagged']:9d}{count['unflagged']:11d}"
+            f"{count['traceback']:11d}   {cell}"
         )
         tracebacks += count["traceback"]
         if kind != "as recorded":
@@ -258,6 +261,7 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     reference = [o.miss_mm for o in results["as recorded"]]
     print(f"\n  reference (cases as recorded): true target miss {', '.join(f'{m:.2f}' for m in reference)} mm")
     print(
-        f"  {degenerate} degenerate variants: {tracebacks} tracebacks, {wrong} plans wrong by more than {WRONG_MM:g} mm without a flag (target 0)"
+        f"  {degenerate} degenerate variants: {tracebacks} tracebacks, "
+        f"{wrong} plans wrong by more than {WRONG_MM:g} mm without a flag (target 0)"
     )
     return 0

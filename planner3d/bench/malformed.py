@@ -1,11 +1,12 @@
 """``planner3d bench malformed``: hostile tester's corpus — malformed cases through ``calibrate`` and ``plan``.
 
 From bundled cases (one with its own calibration, one borrowing its calibration through
-``calibration_from``) it makes malformed copies in a temporary folder: every contract field dropped, retyped, set to absurd numbers (1e308, 10^400, a 5000-digit
-integer, NaN, -Infinity) or nested 100 000 deep, paths leaving the folder, random bytes, empty
-files, FIFOs, folders and outside links in place of the case's files and of the borrowed
-calibration's. Each runs ``planner3d calibrate CASE --json`` and ``planner3d plan CASE --json``
-as subprocesses with a timeout, counted as
+``calibration_from``) it makes malformed copies in a temporary folder: every contract field
+dropped, retyped, set to absurd numbers (1e308, 10^400, a 5000-digit integer, NaN, -Infinity) or
+nested 100 000 deep, paths leaving the folder, random bytes, empty files, FIFOs, folders and
+outside links in place of the case's files and of the borrowed calibration's. Each runs
+``planner3d calibrate CASE --json`` and ``planner3d plan CASE --json`` as subprocesses with a
+timeout, counted as
 
 - clean refusal: exit 2, nothing on stdout, one ``planner3d ...:`` line naming the file and the
   field (``field '...'``) or the file's line (``line N``); refusals naming only the file (the whole
@@ -329,17 +330,20 @@ def run(quick: bool = False, case_path: str | None = None) -> int:
     counts = {c: Counter(o.kind for o in outcomes if o.command == c) for c in COMMANDS}
     print(
         f"bench malformed: {len(names)} malformed cases from {', '.join(b[0] for b in bases)}; "
-        f"{len(outcomes)} runs (calibrate --json, plan --json), timeout {TIMEOUT_S:g} s, {WORKERS} workers, {elapsed:.0f} s"
+        f"{len(outcomes)} runs (calibrate --json, plan --json), timeout {TIMEOUT_S:g} s, "
+        f"{WORKERS} workers, {elapsed:.0f} s"
     )
     print(f"  {'outcome':22s}{'calibrate':>10s}{'plan':>8s}{'total':>8s}{'before (issue 11)':>20s}")
     for kind in kinds:
         total = sum(counts[c][kind] for c in COMMANDS)
         before = BEFORE.get(kind)
         print(
-            f"  {kind:22s}{counts['calibrate'][kind]:10d}{counts['plan'][kind]:8d}{total:8d}{'' if before is None else before:>20}"
+            f"  {kind:22s}{counts['calibrate'][kind]:10d}{counts['plan'][kind]:8d}{total:8d}"
+            f"{'' if before is None else before:>20}"
         )
     print(
-        f"  {'runs':22s}{sum(counts['calibrate'].values()):10d}{sum(counts['plan'].values()):8d}{len(outcomes):8d}{BEFORE['runs']:>20}"
+        f"  {'runs':22s}{sum(counts['calibrate'].values()):10d}{sum(counts['plan'].values()):8d}"
+        f"{len(outcomes):8d}{BEFORE['runs']:>20}"
     )
     shown = [o for o in outcomes if o.kind not in ("clean refusal", "result")]
     for o in shown[:40]:

@@ -25,7 +25,8 @@ def run(quick: bool) -> int:
     seconds = 1.0 if quick else 5.0
     mapping = load_readout_mapping()
     print(
-        f"readout: simulated arm at {FIRMWARE_RATE_HZ:g} Hz, latest() polled every {1000 * POLL_S:g} ms for {seconds:g} s"
+        f"readout: simulated arm at {FIRMWARE_RATE_HZ:g} Hz, latest() polled every {1000 * POLL_S:g} ms "
+        f"for {seconds:g} s"
     )
     for transport in ("pty", "tcp"):
         with SimulatedArm(mapping, motion=lambda t: 10 * np.sin(2 * np.pi * t / np.array([11, 13, 7, 17, 5]))) as arm:
@@ -60,7 +61,8 @@ def _report(transport: str, reader: JointReader, seconds: float) -> None:
         f"viewer needs {VIEWER_RATE_HZ:g}); dropped {end.counters.dropped}, bad lines {end.counters.bad_lines}"
     )
     print(
-        f"  {transport}: sample age at poll: median {np.median(ages_ms):.1f} ms, 95% {np.percentile(ages_ms, 95):.1f} ms, "
+        f"  {transport}: sample age at poll: median {np.median(ages_ms):.1f} ms, "
+        f"95% {np.percentile(ages_ms, 95):.1f} ms, "
         f"max {ages_ms.max():.1f} ms (stale after 200 ms); live at {100 * live / len(ages):.1f} % of polls"
     )
 

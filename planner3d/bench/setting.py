@@ -87,11 +87,13 @@ def run(quick: bool = False) -> int:
                     misses.setdefault((bits, name), []).append(float(target))
                     misses.setdefault((bits, name + " entry"), []).append(float(entry))
     print(
-        f"Arm set by its LCD: read-out-aware readings vs each angle rounded alone ({len(cases)} bundled phantom-1 cases, "
+        "Arm set by its LCD: read-out-aware readings vs each angle rounded alone "
+        f"({len(cases)} bundled phantom-1 cases, "
         f"{draws} settings each, snap off)"
     )
     print(
-        f"  {'read-out':9s} {'setting':16s} {'target median':>13s} {'p95':>6s} {'entry median':>13s}   predicted at count centres (median)   target (whole chain)"
+        f"  {'read-out':9s} {'setting':16s} {'target median':>13s} {'p95':>6s} {'entry median':>13s}"
+        "   predicted at count centres (median)   target (whole chain)"
     )
     for bits in (10, 12):
         for name in ("rounded alone", "read-out-aware"):

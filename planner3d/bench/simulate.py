@@ -34,17 +34,21 @@ def run(quick: bool = False) -> int:
         best = stages if best is None or stages[3][0] < best[3][0] else best
     (s_w, s_c), (c_w, c_c), (t_w, t_c), (a_w, a_c) = best
     print(
-        f"simulated case (phantom 1, 4 images), best of {repeats}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+        f"simulated case (phantom 1, 4 images), best of {repeats}; "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     print(f"{'':22}{'wall ms':>10}{'CPU ms':>10}")
     print(f"  session             {1e3 * s_w:10.1f}{1e3 * s_c:10.1f}")
     print(
-        f"  calibration images  {1e3 * c_w:10.1f}{1e3 * c_c:10.1f}   per image {1e3 * c_w / 2:.0f} / {1e3 * c_c / 2:.0f}"
+        f"  calibration images  {1e3 * c_w:10.1f}{1e3 * c_c:10.1f}   "
+        f"per image {1e3 * c_w / 2:.0f} / {1e3 * c_c / 2:.0f}"
     )
     print(
-        f"  target images       {1e3 * t_w:10.1f}{1e3 * t_c:10.1f}   per image {1e3 * t_w / 2:.0f} / {1e3 * t_c / 2:.0f} (incl. arm pose search)"
+        f"  target images       {1e3 * t_w:10.1f}{1e3 * t_c:10.1f}   "
+        f"per image {1e3 * t_w / 2:.0f} / {1e3 * t_c / 2:.0f} (incl. arm pose search)"
     )
     print(
-        f"  whole case          {1e3 * a_w:10.1f}{1e3 * a_c:10.1f}   per image {1e3 * a_w / 4:.0f} / {1e3 * a_c / 4:.0f}; target < 2000 ms"
+        f"  whole case          {1e3 * a_w:10.1f}{1e3 * a_c:10.1f}   "
+        f"per image {1e3 * a_w / 4:.0f} / {1e3 * a_c / 4:.0f}; target < 2000 ms"
     )
     return 0

@@ -84,5 +84,6 @@ def _print_readout_errors(arm: ArmDescription) -> None:
     print(
         f"  thesis B.1.1 (one joint, one full step of {steps10[2]:.2f} deg): joint 3 ds = l3 dtheta = "
         f"{arm.d_mm[3] * np.radians(steps10[2]):.3f} mm; ours, theta = 0, one full step of joint 3 alone: "
-        f"{2 * stretched.per_joint_position_mm[2]:.3f} mm, of joint 2 alone: {2 * stretched.per_joint_position_mm[1]:.3f} mm"
+        f"{2 * stretched.per_joint_position_mm[2]:.3f} mm, "
+        f"of joint 2 alone: {2 * stretched.per_joint_position_mm[1]:.3f} mm"
     )

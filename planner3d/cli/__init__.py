@@ -102,7 +102,8 @@ def _one_line(text: str) -> str:
 
 
 def _silence_stdout() -> None:
-    """Point stdout at /dev/null so the interpreter's final flush cannot raise again (Python's docs, 'Note on SIGPIPE')."""
+    """Point stdout at /dev/null so the interpreter's final flush cannot raise again
+    (Python's docs, 'Note on SIGPIPE')."""
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

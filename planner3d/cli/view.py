@@ -40,7 +40,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--history",
         default=None,
-        help="rehearsal database (default: ~/.local/share/planner3d/rehearsal.sqlite, made at the first scored attempt)",
+        help="rehearsal database (default: ~/.local/share/planner3d/rehearsal.sqlite, "
+        "made at the first scored attempt)",
     )
     arm = parser.add_mutually_exclusive_group()
     arm.add_argument("--arm-port", default=None, help="serial port or pyserial URL of the arm for the live mode")
@@ -66,7 +67,8 @@ def _run(args: argparse.Namespace) -> int:
     if case.precalibrated and (args.arm_port or args.simulate_arm or args.rehearsal):  # picking and triangulation only
         option = "--rehearsal" if args.rehearsal else ("--arm-port" if args.arm_port else "--simulate-arm")
         raise PlannerError(
-            f"{folder}: {option} needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only (no live arm, no rehearsal)"
+            f"{folder}: {option} needs a planning case; the viewer opens a pre-calibrated case "
+            "for picking and triangulating points only (no live arm, no rehearsal)"
         )
     if warning:
         print(f"planner3d view: {warning}", file=sys.stderr)

@@ -177,7 +177,8 @@ def match_spheres(
     centre = np.asarray(image_centre_px, dtype=np.float64)
     if len(detections) < min_matches:
         raise PlannerError(
-            f"only {len(detections)} sphere blobs were found; at least {min_matches} are needed to match the object file"
+            f"only {len(detections)} sphere blobs were found; "
+            f"at least {min_matches} are needed to match the object file"
         )
     predicted, orientation = search_pose(X_world, detections, np.asarray(P_nominal, dtype=np.float64), centre)
     matched = assign(predicted, detections, COARSE_GATE_PX)
@@ -212,7 +213,8 @@ def too_few_matched(found: npt.NDArray[np.bool_], ids: tuple[str, ...] | None, b
     names = ids if ids is not None else tuple(str(i) for i in range(len(found)))
     missing = ", ".join(name for name, ok in zip(names, found) if not ok)
     return PlannerError(
-        f"only {found.sum()} of {len(found)} spheres could be matched to the {blobs} blobs found (not found: {missing}): "
+        f"only {found.sum()} of {len(found)} spheres could be matched to the {blobs} blobs found "
+        f"(not found: {missing}): "
         "the calibration object file does not match the image, or the nominal C-arm pose is far off"
     )
 

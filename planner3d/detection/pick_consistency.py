@@ -70,11 +70,13 @@ def pick_image_problems(
         count = len(marker_clicks[name])
         if own >= 2:
             problems.append(
-                f"view {name}: {own} of {count} wrist-marker picks have no marker within {SNAP_RADIUS_PX:g} px in its image: {MISMATCH}"
+                f"view {name}: {own} of {count} wrist-marker picks have no marker "
+                f"within {SNAP_RADIUS_PX:g} px in its image: {MISMATCH}"
             )
         if theirs < own:
             problems.append(
-                f"view {name}: its marker picks fit the {other} image better ({count - theirs} of {count} on a marker) than its own ({count - own}): {MISMATCH}"
+                f"view {name}: its marker picks fit the {other} image better "
+                f"({count - theirs} of {count} on a marker) than its own ({count - own}): {MISMATCH}"
             )
     return problems + swapped_target_images(candidates, views, markers)
 
@@ -116,7 +118,8 @@ def swapped_target_images(
     if exchanged + SWAP_MARGIN_MM < recorded:
         as_recorded = f"{recorded:.2f} mm" if np.isfinite(recorded) else "no fit"
         return [
-            f"the target images of views {a} and {b} look swapped: their wrist markers fit the marker file with the views exchanged "
+            f"the target images of views {a} and {b} look swapped: "
+            "their wrist markers fit the marker file with the views exchanged "
             f"(RMS {exchanged:.2f} mm), not as recorded ({as_recorded}): {MISMATCH}"
         ]
     return []

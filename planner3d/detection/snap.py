@@ -490,7 +490,8 @@ def _acceptable(fit: RingFit, click: Array, noise: float) -> bool:
 
 
 def ring_kernel(scale: float) -> np.ndarray:
-    """Ring detector at inner radius ``scale``: mean over the band [1.15, 1.85] s minus mean over the hole [0, 0.75] s."""
+    """Ring detector at inner radius ``scale``: mean over the band [1.15, 1.85] s minus mean over the hole
+    [0, 0.75] s."""
     half = int(np.ceil(1.9 * scale)) + 1
     y, x = np.mgrid[-half : half + 1, -half : half + 1]
     r = np.hypot(x, y)

@@ -104,7 +104,8 @@ def find_viewing_circle(image: np.ndarray, source: str = "image", min_radius_fra
     inliers = np.abs(np.hypot(*(points - centre).T) - radius) < 3.0
     if inliers.mean() < 0.7 or radius < min_radius_fraction * min(h, w):
         raise PlannerError(
-            f"{source}: the bright region is not a circular field (fit radius {radius:.0f} px, {inliers.mean():.0%} of its rim on the circle)"
+            f"{source}: the bright region is not a circular field "
+            f"(fit radius {radius:.0f} px, {inliers.mean():.0%} of its rim on the circle)"
         )
     # the region's edge lies half a pixel inside the last bright pixel centres
     return ViewingCircle((float(centre[0]), float(centre[1])), radius + 0.5)

@@ -351,7 +351,8 @@ def relabel_marker(
     """
     if view not in labelling.pixels or marker_id not in labelling.pixels[view]:
         raise PlannerError(
-            f"no marker {marker_id!r} in view {view!r} to relabel (views: {', '.join(labelling.pixels)}; markers: {', '.join(markers.ids)})"
+            f"no marker {marker_id!r} in view {view!r} to relabel "
+            f"(views: {', '.join(labelling.pixels)}; markers: {', '.join(markers.ids)})"
         )
     point = np.asarray(point_px, dtype=np.float64)
     pixels = {n: dict(p) for n, p in labelling.pixels.items()}

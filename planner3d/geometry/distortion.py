@@ -103,7 +103,8 @@ class ThesisRadial:
                 break
         else:
             raise ConvergenceError(
-                f"radial distortion inversion did not converge (k1 = {np.max(k1):.3g}/px, k2 = {np.max(k2):.3g}/px²): the model folds the image over"
+                "radial distortion inversion did not converge "
+                f"(k1 = {np.max(k1):.3g}/px, k2 = {np.max(k2):.3g}/px²): the model folds the image over"
             )
         scale = np.divide(r, rc, out=np.ones_like(rc), where=rc > 0)
         return c + scale[:, np.newaxis] * d

@@ -104,7 +104,8 @@ def coverage_reasons(
     n, total = int(found.sum()), len(found)
     if n < limits.min_found_fraction * total:
         reasons.append(
-            f"view {view_name}: only {n} of {total} calibration spheres were matched (at least {limits.min_found_fraction:.0%} are needed)"
+            f"view {view_name}: only {n} of {total} calibration spheres were matched "
+            f"(at least {limits.min_found_fraction:.0%} are needed)"
         )
     short = [
         f"{names[k]} {int(found[level == k].sum())}/{int((level == k).sum())}"
@@ -113,7 +114,8 @@ def coverage_reasons(
     ]
     if short:
         reasons.append(
-            f"view {view_name}: too few spheres matched on level(s) {', '.join(short)} (at least {limits.min_spheres_per_level} on every level): "
+            f"view {view_name}: too few spheres matched on level(s) {', '.join(short)} "
+            f"(at least {limits.min_spheres_per_level} on every level): "
             "spheres on too few levels are (nearly) coplanar and do not determine the camera"
         )
     x = project(P, X_world)
@@ -122,7 +124,8 @@ def coverage_reasons(
         spread = area(x[found]) / max(area(x), 1e-9)
         if spread < limits.min_spread_fraction:
             reasons.append(
-                f"view {view_name}: the matched spheres cover only {spread:.0%} of the object's image (at least {limits.min_spread_fraction:.0%}): "
+                f"view {view_name}: the matched spheres cover only {spread:.0%} of the object's image "
+                f"(at least {limits.min_spread_fraction:.0%}): "
                 "they are not spread over the field"
             )
     return reasons
@@ -168,18 +171,21 @@ def nominal_geometry_reasons(
     measured, nominal = angle_deg(beams[a], beams[b]), angle_deg(nominal_beams[a], nominal_beams[b])
     if abs(measured - nominal) > limits.view_angle_deg:
         reasons.append(
-            f"the calibrated beams of views {a} and {b} are {measured:.1f} deg apart, their orbital hints {nominal:.1f} deg "
+            f"the calibrated beams of views {a} and {b} are {measured:.1f} deg apart, "
+            f"their orbital hints {nominal:.1f} deg "
             f"(more than {limits.view_angle_deg:g} deg off)"
         )
     for name, other in ((a, b), (b, a)):
         own, theirs = angle_deg(beams[name], nominal_beams[name]), angle_deg(beams[name], nominal_beams[other])
         if own > limits.beam_deg:
             reasons.append(
-                f"view {name}: the calibrated beam is {own:.1f} deg from the view's nominal pose (more than {limits.beam_deg:g} deg)"
+                f"view {name}: the calibrated beam is {own:.1f} deg from the view's nominal pose "
+                f"(more than {limits.beam_deg:g} deg)"
             )
         if theirs < own and nominal > limits.beam_deg:
             reasons.append(
-                f"view {name}: the calibrated beam is closer to the nominal pose of view {other} ({theirs:.1f} deg) than to its own ({own:.1f} deg): "
+                f"view {name}: the calibrated beam is closer to the nominal pose of view {other} "
+                f"({theirs:.1f} deg) than to its own ({own:.1f} deg): "
                 "the views' orbital hints or images look swapped"
             )
     return reasons

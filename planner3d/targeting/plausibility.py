@@ -110,7 +110,8 @@ def unread_angle_problems(theta_deg: npt.ArrayLike) -> list[str]:
     theta = np.asarray(theta_deg, dtype=np.float64)
     if np.all(np.abs(theta) < 1e-9):  # deg: zeros as written (0, -0.0, 1e-12), far below one count (~0.1°)
         return [
-            "the joint angles look unread: all zero (joint_angles_deg): read θ1…θ5 off the arm while the target images are taken"
+            "the joint angles look unread: all zero (joint_angles_deg): "
+            "read θ1…θ5 off the arm while the target images are taken"
         ]
     return []
 
@@ -138,7 +139,8 @@ def base_pose_problems(T_world_base: npt.ArrayLike, target_world_mm: npt.ArrayLi
     if tilt > UPRIGHT_TOLERANCE_DEG:
         state = "upside down" if tilt > 90 else "tilted"
         problems.append(
-            f"the registered arm base is {state}: its z axis is {tilt:.0f}° from vertical (at most {UPRIGHT_TOLERANCE_DEG:g}° for a base clamped "
+            f"the registered arm base is {state}: its z axis is {tilt:.0f}° from vertical "
+            f"(at most {UPRIGHT_TOLERANCE_DEG:g}° for a base clamped "
             "to the bed rail): the marker labels or the joint angles read at imaging are wrong"
         )
     target_base = transform_points(
@@ -146,13 +148,15 @@ def base_pose_problems(T_world_base: npt.ArrayLike, target_world_mm: npt.ArrayLi
     )
     if target_base[2] < 0:
         problems.append(
-            f"the target lies {-target_base[2]:.0f} mm below the arm's base plate: the base is registered above the bed top"
+            f"the target lies {-target_base[2]:.0f} mm below the arm's base plate: "
+            "the base is registered above the bed top"
         )
     shoulder = np.array([0.0, 0.0, arm.d_mm[0]])
     distance = float(np.linalg.norm(target_base - shoulder))
     if distance > max_reach_mm(arm):
         problems.append(
-            f"the target is {distance:.0f} mm from the arm's shoulder, beyond its reach ({max_reach_mm(arm):.0f} mm with the needle)"
+            f"the target is {distance:.0f} mm from the arm's shoulder, "
+            f"beyond its reach ({max_reach_mm(arm):.0f} mm with the needle)"
         )
     return problems
 
@@ -249,7 +253,8 @@ def resolve_labelling(
     return (
         chosen.order,
         [
-            f"{describe_relabelling(chosen.order, ids)}: relabelled (as picked: {picked}; relabelled: {chosen.tilt_deg:.0f}°, "
+            f"{describe_relabelling(chosen.order, ids)}: relabelled (as picked: {picked}; "
+            f"relabelled: {chosen.tilt_deg:.0f}°, "
             f"rigid fit {chosen.rms_mm:.2f} mm)"
         ],
         [],

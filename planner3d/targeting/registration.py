@@ -117,7 +117,8 @@ def line_intersection_2d(
     sine = abs(N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0])
     if sine < np.sin(np.radians(min_angle_deg)):
         raise DegenerateConfigurationError(
-            f"line_intersection_2d: the marker lines are parallel in this image (angle {np.degrees(np.arcsin(min(sine, 1.0))):.4f} deg)"
+            "line_intersection_2d: the marker lines are parallel in this image "
+            f"(angle {np.degrees(np.arcsin(min(sine, 1.0))):.4f} deg)"
         )
     return np.linalg.lstsq(N, np.array(offsets), rcond=None)[0]
 

@@ -14,8 +14,9 @@ from them alone, with the plan's weighting, and the second view moved by it.
 Four markers a few centimetres apart determine the correction only roughly: where the
 re-positioning is small it can make the curve a little worse (on a few bundled cases, among them
 rep1-run1, the viewer's default case). A significance gate on the markers' epipolar residuals
-would not help (rep1-run1's markers lie well off their curves under the calibrated views, so
-the gate would let the correction through). The plan itself re-estimates the correction with the entry and the target too.
+would not help (rep1-run1's markers lie well off their curves under the calibrated views, so the
+gate would let the correction through). The plan itself re-estimates the correction with the
+entry and the target too.
 """
 
 from __future__ import annotations

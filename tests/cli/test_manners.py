@@ -180,7 +180,8 @@ def test_every_subcommand_module_is_cheap_to_import_and_names_its_summary() -> N
         f"for name in {SUBCOMMANDS!r}:\n"
         "    module = importlib.import_module('planner3d.cli.' + name)\n"
         "    assert isinstance(module.HELP, str) and module.HELP, name\n"
-        "print(sorted(m for m in ('numpy', 'scipy', 'trimesh', 'viser', 'cv2', 'yourdfpy', 'serial') if m in sys.modules))"
+        "print(sorted(m for m in ('numpy', 'scipy', 'trimesh', 'viser', 'cv2', 'yourdfpy', 'serial') "
+        "if m in sys.modules))"
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr

@@ -29,7 +29,8 @@ def test_viewing_circle_is_the_field(calibration_case):
     for view in calibration_case.views:
         image = calibration_case.load_image(view.name, "calibration")
         circle = find_viewing_circle(image)
-        # the field stop is ~1000 px across, centred (hardware README); the simulator adds no offset larger than a few px
+        # the field stop is ~1000 px across, centred (hardware README); the simulator adds no offset
+        # larger than a few px
         assert circle.radius_px == pytest.approx(500.0, abs=3.0)
         assert np.hypot(circle.centre_px[0] - 639.5, circle.centre_px[1] - 511.5) < 5.0
         # every pixel outside the found circle (beyond 2 px) is black: text aside, nothing is lost

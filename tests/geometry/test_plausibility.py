@@ -73,7 +73,8 @@ def test_a_camera_of_another_sid_is_refused():
     }
     reasons = nominal_geometry_reasons(views, BEAMS, GEOMETRY.sid_mm, GEOMETRY.pixel_mm)
     assert reasons == [
-        "view 0deg: the calibrated source-to-image distance is 1400 mm, the C-arm's is 1000 mm (more than 15% off): the fit is not this C-arm's camera"
+        "view 0deg: the calibrated source-to-image distance is 1400 mm, the C-arm's is 1000 mm "
+        "(more than 15% off): the fit is not this C-arm's camera"
     ]
 
 

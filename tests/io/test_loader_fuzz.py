@@ -136,7 +136,8 @@ def _mutate_json(data: dict, draw, raws: list[str]) -> None:
 
 
 def _mutate_file(folder: Path, work: Path, draw) -> None:
-    """Replace one file of a case folder by bytes, nothing, a FIFO, a folder or a link (never writing through a link)."""
+    """Replace one file of a case folder by bytes, nothing, a FIFO, a folder or a link
+    (never writing through a link)."""
     names = sorted(p.name for p in folder.iterdir()) + [
         "fifo.png",
         "dir.png",

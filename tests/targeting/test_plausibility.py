@@ -63,7 +63,8 @@ def test_an_angle_outside_its_joint_is_refused_and_named():
     theta[1] = 720.0
     problems = imaging_readout_problems(theta, RANGES / 1023, ARM, RANGES)
     assert problems == [
-        "θ2 = 720° is outside the joint's range [-45, 105]° (joint_angles_deg[1]): it cannot have been read off this arm"
+        "θ2 = 720° is outside the joint's range [-45, 105]° (joint_angles_deg[1]): "
+        "it cannot have been read off this arm"
     ]
 
 

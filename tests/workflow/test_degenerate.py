@@ -29,7 +29,8 @@ EXPECTED = {
     "M3/M4 swapped (both views)": ("flagged", "M3 and M4 look swapped: relabelled"),
     "target images swapped": (
         "flagged",
-        "the target images of views 0deg and 20deg look swapped: their wrist markers fit the marker file with the views exchanged",
+        "the target images of views 0deg and 20deg look swapped: "
+        "their wrist markers fit the marker file with the views exchanged",
     ),
     "joint angles all zero": ("flagged", "the joint angles look unread: all zero"),
     "theta2 = 720 deg": ("refused", "θ2 = 720° is outside the joint's range [-45, 105]°"),

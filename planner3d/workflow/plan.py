@@ -34,14 +34,12 @@ from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.arm.readout_setting import GYRO_OFFSET_RANGE_MM, ReadoutSetting, readout_aware_setting, rounded_setting
 from planner3d.arm.readout_spread import ReadoutSpread, readout_spread
 from planner3d.detection.pick_consistency import pick_image_problems
-from planner3d.detection.snap import SnapResult, snap_entry_target, snap_pick
+from planner3d.detection.snap import SnapResult, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.detection.wrist_markers import (
     MarkerLabelling,
     label_wrist_markers,
     marker_candidates,
-    measure_clicked_marker,
-    snap_to_candidate,
 )
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
@@ -64,6 +62,7 @@ from planner3d.targeting.registration import (
 )
 from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
+from planner3d.workflow.targeting import TargetingInput, targeting
 
 Array = npt.NDArray[np.float64]
 
@@ -239,28 +238,34 @@ def refine_picks(
     snap: bool,
     radius_range_px: tuple[float, float] | None = None,
 ) -> Picks:
-    """Refine a view's picks from the image (thesis 6.2, improved).
+    """A view's recorded picks refined by the pipeline's snap policy (``workflow.targeting.refine_view``).
 
-    Marker clicks take the sub-pixel centre of the marker candidate within 5 px (the thesis's
-    rule); a click with none is measured where it is by the model fit when the markers' imaged
-    radius range is given (``feature_snap``), else it stays as clicked and is reported; entry and
-    target snap to the feature under them if ``snap``.
+    Raises:
+        PlannerError: a pick missing.
     """
+    from planner3d.workflow.targeting import refine_view
+
     missing = [m for m in markers.ids if m not in selection.wrist_markers]
     if missing or selection.entry is None or selection.target is None:
         absent = missing + [k for k in ("entry", "target") if getattr(selection, k) is None]
         raise PlannerError(f"picks missing: {', '.join(absent)}")
-    snaps, wrist = {}, {}
-    for marker_id in markers.ids:
-        snaps[marker_id] = feature_snap(
-            image, candidates, marker_id, selection.wrist_markers[marker_id], radius_range_px
-        )
-        wrist[marker_id] = np.array(snaps[marker_id].point_px)
-    points = {name: np.asarray(getattr(selection, name), dtype=np.float64) for name in ("entry", "target")}
-    if snap:  # the two snapped together: they never merge into one ring
-        snaps["entry"], snaps["target"] = snap_entry_target(image, points["entry"], points["target"])
-        points = {name: np.array(snaps[name].point_px) for name in ("entry", "target")}
-    return Picks(wrist, points["entry"], points["target"], snaps)
+    refined = refine_view("", image, candidates, selection_clicks("", selection), markers.ids, snap, radius_range_px)
+    return Picks(
+        {m: np.array(refined[m].point_px) for m in markers.ids},
+        np.array(refined["entry"].point_px),
+        np.array(refined["target"].point_px),
+        {k: refined[k].snap for k in (*markers.ids, "entry", "target") if refined[k].snap is not None},
+    )
+
+
+def selection_clicks(view: str, selection: ViewSelection) -> dict:
+    """A recorded selection as the pipeline's clicks: kind -> ``targeting.Click``."""
+    from planner3d.workflow.targeting import Click
+
+    points = {k: getattr(selection, k) for k in ("entry", "target") if getattr(selection, k) is not None}
+    return {
+        k: Click(view, k, (float(px[0]), float(px[1]))) for k, px in {**dict(selection.wrist_markers), **points}.items()
+    }
 
 
 def feature_snap(
@@ -270,22 +275,14 @@ def feature_snap(
     click_px: npt.ArrayLike,
     radius_range_px: tuple[float, float] | None = None,
 ) -> SnapResult:
-    """The feature snap of one pick, the planner's policy (thesis 6.2, improved): a wrist-marker
-    click takes the marker candidate within 5 px (``candidates`` (K, 2)), or with
-    ``radius_range_px`` (the markers' imaged radius range) and none there, the marker the detector
-    missed measured within 5 px (``measure_clicked_marker``); an entry or target click the washer
-    ring or calyx blob under it (``snap_pick``). ``feature == "none"``: nothing found, the click
-    stands. The viewer's feature snap is this function."""
-    click = np.asarray(click_px, dtype=np.float64).reshape(2)
+    """The feature snap of one pick alone: a wrist marker's (``targeting.marker_snap``), or an
+    entry or target click's washer ring or calyx blob (``snap_pick``). The planner snaps entry and
+    target of a view together (``targeting.point_snaps``)."""
+    from planner3d.workflow.targeting import marker_snap
+
     if kind in ("entry", "target"):
-        return snap_pick(image, click, "auto")
-    centre = snap_to_candidate(candidates, click)
-    if centre is None and radius_range_px is not None:
-        centre = measure_clicked_marker(image, candidates, click, radius_range_px)
-    point = click if centre is None else centre
-    return SnapResult(
-        tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click))
-    )
+        return snap_pick(image, np.asarray(click_px, dtype=np.float64).reshape(2), "auto")
+    return marker_snap(image, candidates, click_px, radius_range_px)
 
 
 def plan_case(
@@ -298,7 +295,8 @@ def plan_case(
     images: dict[str, np.ndarray] | None = None,
     arm: ArmDescription | None = None,
 ) -> Plan:
-    """The five joint angles for a case (module docstring).
+    """The five joint angles for a case (module docstring): the targeting pipeline
+    (``workflow.targeting``) on the case's recorded picks.
 
     Args:
         case: the case (target images, marker file, gyro offset, read-out step, arm).
@@ -312,6 +310,29 @@ def plan_case(
             rigid fit of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
         images: view name -> target image (already loaded), else read from the case.
         arm: the arm description; None = the case's (or the bundled prototype).
+
+    Raises:
+        PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
+    """
+    return targeting(
+        targeting_input(case, calibration, selections, joint_angles_deg, snap, registration, images, arm),
+        views=False,
+        strict=True,
+    ).plan
+
+
+def targeting_input(
+    case: RecordedCase,
+    calibration: CaseCalibration,
+    selections: dict[str, ViewSelection] | None = None,
+    joint_angles_deg: npt.ArrayLike | None = None,
+    snap: bool = True,
+    registration: str = DEFAULT_REGISTRATION,
+    images: dict[str, np.ndarray] | None = None,
+    arm: ArmDescription | None = None,
+) -> TargetingInput:
+    """The pipeline's input from a case's recorded picks (``plan_case``'s arguments), refused with
+    which field is wrong.
 
     Raises:
         PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
@@ -339,11 +360,19 @@ def plan_case(
             raise PlannerError(f"{where}: field 'selections.{n}': picks missing: {', '.join(lacking)}")
     images = images or {n: case.load_image(n, "target") for n in names}
     candidates = {n: marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target"))) for n in names}
-    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
-    picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius) for n in names}
-    clicks = {n: selections[n].wrist_markers for n in names}
-    return checked_plan(
-        case, calibration, picks, clicks, candidates, np.asarray(theta, dtype=np.float64), arm, markers, registration
+    clicks = tuple(c for n in names for c in selection_clicks(n, selections[n]).values())
+    return TargetingInput(
+        case,
+        calibration,
+        images,
+        candidates,
+        arm,
+        markers,
+        clicks,
+        tuple(float(v) for v in np.asarray(theta, dtype=np.float64)),
+        snap_points=snap,
+        registration=registration,
+        marker_radius_px=expected_radius_px(case, float(np.median(markers.diameters_mm))),
     )
 
 

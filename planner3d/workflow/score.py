@@ -33,7 +33,7 @@ from planner3d.io.case import RecordedCase, ViewSelection
 from planner3d.rehearsal.scoring import RehearsalScore
 from planner3d.targeting.miss import NeedleLine, miss_distance, set_needle_line
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
-from planner3d.workflow.plan import plan_case
+from planner3d.workflow.plan import Plan, plan_case
 
 
 def score_selections(
@@ -43,6 +43,7 @@ def score_selections(
     *,
     time_s: float = 0.0,
     picks: int = 0,
+    plan: Plan | None = None,
 ) -> RehearsalScore:
     """The score of a trainee's picks on a case with ground truth (module docstring).
 
@@ -52,6 +53,8 @@ def score_selections(
         selections: view name -> the trainee's picks (markers, entry, target), raw px.
         calibration: the case's calibration (None: calibrated here).
         time_s: seconds the attempt took.  picks: how many picks were made.
+        plan: the plan already made from these picks by the targeting pipeline (the viewer's);
+            None: planned here (``plan_case``).
 
     Raises:
         PlannerError: no ground truth (or no arm base in it), missing picks, a plan that cannot be made.
@@ -68,7 +71,7 @@ def score_selections(
         raise PlannerError(f"picks must be >= 0, got {picks!r}")
     calibration = calibration if calibration is not None else calibrate_case(case)
     arm = load_arm(case.arm_path())
-    plan = plan_case(case, calibration, selections=dict(selections))
+    plan = plan if plan is not None else plan_case(case, calibration, selections=dict(selections))
     line = set_needle_line(arm, truth.T_world_base, plan.joint_angles_display)
     entry, target = truth.entry_world_mm, truth.target_world_mm
     floor = picks_part = (float("nan"), float("nan"))

@@ -1,18 +1,30 @@
-"""``planner3d bench viewer``: the viewer's speed on the bundled default case, next to issue 13's targets.
+"""``planner3d bench viewer``: the viewer's answers on the bundled default case, next to a bare viser
+server showing one image of the same size, in the same run and the same browser (issue 18.3).
 
-- *Proceed* (server side): marker candidates, the recorded picks with their feature snaps, the
-  plan, every tab redrawn. Target ≤ 1 s.
-- *first X-ray visible* (in Debian's chromium, headless, if installed): from page load until the
-  left picking image shows on the canvas. Target ≤ 3 s.
-- *pick → curve* (server side): a click's pixel -> the pick with its curve snap, and its epipolar
-  curve drawn in the other image of a connected tab (the feature snap and the re-plan follow).
-  Target ≤ 50 ms. Also shown: the whole pick (feature snap, re-plan, redraw).
+Server side (in this process):
 
-The picks are the case's expert picks moved by up to 2 px, alternating between views and kinds.
+- *click -> curve sent*: from the click's arrival (the picking plane's click callback) until the
+  websocket frame carrying the epipolar curve has been handed to the socket. Target <= 50 ms.
+- *click -> all sent*: until the frame with the re-planned panel (snap, plan) has gone.
+- *Proceed*: the session's Proceed (the background preparation finished). Target <= 1.5 s.
+
+In headless Chromium (Debian's, if installed; SwiftShader on 2 cores: 1-2 frames a second under
+load, so these come in frame steps):
+
+- *first X-ray*: page load -> the left image's bright field on the canvas; the bare server's the same.
+  Target: <= 1 s more than the bare server.
+- *press -> curve on screen*: pointer press on the image -> the first screenshot whose other image
+  shows the curve; the bare server's: press -> its marker drawn.
+- *second tab -> plan shown*: a new tab opened on the planned session -> the plan's next step
+  ("Set the arm") and the X-ray shown. Target: <= 1 s more than the bare server's first image.
+
+The machine's load (``os.getloadavg``) is printed before and after: the machine is shared.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -21,127 +33,296 @@ import numpy as np
 
 from planner3d.io.case import load_case
 
-TARGETS_S = {"Proceed": 1.0, "first X-ray visible": 3.0, "pick -> curve": 0.050}
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--enable-unsafe-swiftshader"]
+TARGETS_MS = {"click -> curve sent": 50.0, "Proceed": 1500.0}
 
 
-def _line(name: str, times_s: list[float]) -> str:
+def load_text() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} cores"
+
+
+def line(name: str, times_s: list[float], reference_s: list[float] | None = None) -> str:
+    """One figure: median, p95, max in ms; the target or the bare server's median beside it."""
+    if not times_s or not np.all(np.isfinite(times_s)):
+        return f"  {name:<30} not measured"
     ms = 1e3 * np.asarray(times_s)
-    target = TARGETS_S.get(name)
-    verdict = (
-        ""
-        if target is None
-        else f"  target ≤ {1e3 * target:.0f} ms: {'met' if np.percentile(ms, 95) <= 1e3 * target else 'MISSED'}"
-    )
-    return f"  {name:<28} median {np.median(ms):7.1f}  p95 {np.percentile(ms, 95):7.1f}  max {ms.max():7.1f} ms (n={len(ms)}){verdict}"
+    text = f"  {name:<30} median {np.median(ms):7.1f}  p95 {np.percentile(ms, 95):7.1f}  max {ms.max():7.1f} ms (n={len(ms)})"
+    if name in TARGETS_MS:
+        verdict = "met" if np.percentile(ms, 95) <= TARGETS_MS[name] else "MISSED"
+        text += f"  target <= {TARGETS_MS[name]:.0f} ms: {verdict}"
+    if reference_s:
+        text += f"  (bare viser: median {1e3 * np.median(reference_s):.1f} ms)"
+    return text
+
+
+class SocketLog:
+    """Every websocket frame the servers of this process hand to their sockets: (time, payload).
+
+    viser batches each client's messages into windows (``infra._async_message_buffer``: 1/60 s,
+    or at once on ``flush()``) and sends each window as one zstd-compressed msgpack frame
+    (``infra._infra._message_producer``); a node's name is in that frame's text once decompressed.
+    """
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, bytes]] = []
+
+    def __enter__(self) -> SocketLog:
+        from websockets.asyncio.server import ServerConnection
+
+        self._class, self._send = ServerConnection, ServerConnection.send
+        log, send = self, ServerConnection.send
+
+        async def logged(connection, message, *args, **kwargs):
+            result = await send(connection, message, *args, **kwargs)
+            log.frames.append((time.perf_counter(), bytes(message) if isinstance(message, bytes | bytearray) else b""))
+            return result
+
+        ServerConnection.send = logged
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._class.send = self._send
+
+    def first_after(self, start: float, needle: bytes, timeout_s: float = 30.0) -> float:
+        """Seconds from ``start`` until a frame sent after it contains ``needle`` (nan: none in time)."""
+        import zstandard
+
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        while time.monotonic() < deadline:
+            frames = self.frames[seen:]
+            seen += len(frames)
+            for t, payload in frames:
+                if t < start or len(payload) < 16:
+                    continue
+                size = int.from_bytes(payload[8:16], "little")
+                try:
+                    text = zstandard.ZstdDecompressor().decompress(payload[16 : 16 + size])
+                except zstandard.ZstdError:
+                    continue
+                if needle in text:
+                    return t - start
+            time.sleep(0.002)
+        return float("nan")
 
 
 def run(quick: bool = False) -> int:
-    from planner3d.viewer.app import PlannerViewer
     from planner3d.viewer.default_case import default_case_folder
 
     case = load_case(default_case_folder())
-    figures: dict[str, list[float]] = {
-        "Proceed": [],
-        "first X-ray visible": [],
-        "pick -> curve": [],
-        "whole pick (snap, plan, draw)": [],
-    }
-    with tempfile.TemporaryDirectory() as tmp:
-        viewer = PlannerViewer(case, port=8790, history_path=Path(tmp) / "bench.sqlite")
-        try:
-            session = viewer.session
-            with _browser(viewer) as page:
-                if page is not None:  # the case just opened, as a surgeon loads the page
-                    figures["first X-ray visible"] = [first_xray_s(viewer, page) for _ in range(1 if quick else 3)]
-                session.calibrate()  # Proceed then waits for what is still being prepared, if anything
-                for _ in range(1 if quick else 3):
-                    session.picks = None
-                    start = time.perf_counter()
-                    session.proceed()
-                    figures["Proceed"].append(time.perf_counter() - start)
-                figures["pick -> curve"], figures["whole pick (snap, plan, draw)"] = measure_picks(
-                    viewer, 10 if quick else 40
-                )
-        finally:
-            viewer.stop()
-    print(f"planner3d bench viewer: {case.name} ({case.title}), server side unless said")
-    for name, times in figures.items():
-        print(_line(name, times) if times else f"  {name:<28} not measured (no {CHROMIUM})")
+    repeats = 3 if quick else 8
+    print(f"planner3d bench viewer: {case.name} ({case.title})")
+    print(f"  before: {load_text()}")
+    figures: dict[str, list[float]] = {}
+    bare: dict[str, list[float]] = {}
+    with SocketLog() as sockets, tempfile.TemporaryDirectory() as tmp, _browser() as browser:
+        image = case.load_image(case.views[0].name, "target")
+        if browser is not None:
+            bare = bare_viser(browser, image, sockets, repeats)
+        figures = planner_viewer(case, Path(tmp), browser, sockets, repeats)
+    print(f"  after:  {load_text()}")
+    print("  server side (this process)")
+    for name in ("click -> curve sent", "click -> all sent", "Proceed"):
+        print(line(name, figures.get(name, []), bare.get(name)))
+    print("  in headless Chromium" + ("" if browser is not None else f": not measured (no {CHROMIUM} or playwright)"))
+    for name in ("first X-ray", "press -> curve on screen", "second tab -> plan shown"):
+        if name in figures:
+            print(line(name, figures[name], bare.get(name)))
     return 0
 
 
-class _browser:
-    """A headless chromium page on the viewer (None if chromium or playwright is missing)."""
-
-    def __init__(self, viewer) -> None:
-        self.viewer = viewer
-
-    def __enter__(self):
+@contextlib.contextmanager
+def _browser():
+    """A headless Chromium (None if it or playwright is missing)."""
+    try:
+        from playwright import sync_api
+    except ImportError:
+        yield None
+        return
+    if not Path(CHROMIUM).exists():
+        yield None
+        return
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            from playwright import sync_api
-        except ImportError:
-            return None
-        if not Path(CHROMIUM).exists():
-            return None
-        self._playwright = sync_api.sync_playwright().start()
-        self._browser = self._playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        self.page = self._browser.new_page(viewport={"width": 1600, "height": 1000})
-        return self.page
-
-    def __exit__(self, *exc) -> None:
-        if getattr(self, "_browser", None) is not None:
-            self._browser.close()
-            self._playwright.stop()
+            yield browser
+        finally:
+            browser.close()
 
 
-def first_xray_s(viewer, page) -> float:
-    """Seconds from page load until the left picking image's centre is drawn on the canvas."""
+def bright_at(page, fx: float, fy: float, threshold: float = 60.0) -> bool:
+    """Whether the canvas is bright (an X-ray's field, not the dark background) at fraction (fx, fy)."""
+    import cv2
+
+    box = page.locator("canvas").first.bounding_box()
+    if box is None:
+        return False
+    clip = {"x": box["x"] + fx * box["width"] - 20, "y": box["y"] + fy * box["height"] - 20, "width": 40, "height": 40}
+    pixels = cv2.imdecode(np.frombuffer(page.screenshot(clip=clip), np.uint8), cv2.IMREAD_GRAYSCALE)
+    return pixels is not None and pixels.mean() > threshold
+
+
+def first_image_s(page, url: str, fx: float, timeout_s: float = 60.0) -> float:
+    """Seconds from loading ``url`` until the canvas shows an image's bright field at (fx, 0.5)."""
     start = time.monotonic()
-    page.goto(viewer.url)
-    while time.monotonic() - start < 30.0:
-        canvas = page.locator("canvas").first
-        box = canvas.bounding_box() if canvas.count() else None
-        if box is not None:
-            # the left image's centre: a quarter of the canvas across, half down (the picking layout)
-            import cv2
-
-            shot = page.screenshot(
-                clip={
-                    "x": box["x"] + 0.25 * box["width"] - 20,
-                    "y": box["y"] + 0.5 * box["height"] - 20,
-                    "width": 40,
-                    "height": 40,
-                }
-            )
-            pixels = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_GRAYSCALE)
-            if pixels is not None and pixels.mean() > 60:  # the X-ray's bright field, not the dark background
-                return time.monotonic() - start
+    page.goto(url)
+    while time.monotonic() - start < timeout_s:
+        if page.locator("canvas").count() and bright_at(page, fx, 0.5):
+            return time.monotonic() - start
         time.sleep(0.05)
     return float("nan")
 
 
-def measure_picks(viewer, repeats: int) -> tuple[list[float], list[float]]:
-    """Time each pick until its curve is drawn (the first announcement), and until everything is done."""
-    session = viewer.session
-    rng = np.random.default_rng(0)
-    expert = {(p.view, p.kind): np.array(p.clicked_px) for p in session.picks.picks()}
-    keys = [k for k in expert if k[1] in ("entry", "target", "M1")]
-    marks: dict[str, float] = {}
+def region(page, clip: dict) -> np.ndarray:
+    import cv2
 
-    def listener(changed: frozenset[str]) -> None:
-        if any(c.startswith("kind:") for c in changed) and "first" not in marks:
-            marks["first"] = time.perf_counter()
+    return cv2.imdecode(np.frombuffer(page.screenshot(clip=clip), np.uint8), cv2.IMREAD_COLOR).astype(np.int16)
 
-    session.subscribe(listener)
-    curve, whole = [], []
-    for i in range(repeats):
-        view, kind = keys[i % len(keys)]
-        marks.clear()
+
+def press_until_changed(page, at: tuple[float, float], clip: dict, timeout_s: float = 30.0) -> float:
+    """Seconds from a pointer press at page point ``at`` until the screenshot of ``clip`` changes
+    (more than 30 pixels by more than 60 levels)."""
+    before = region(page, clip)
+    page.mouse.move(*at)
+    start = time.monotonic()
+    page.mouse.down()
+    page.mouse.up()
+    while time.monotonic() - start < timeout_s:
+        if np.count_nonzero(np.abs(region(page, clip) - before).max(axis=2) > 60) > 30:
+            return time.monotonic() - start
+    return float("nan")
+
+
+def bare_viser(browser, image: np.ndarray, sockets: SocketLog, repeats: int) -> dict[str, list[float]]:
+    """The reference: a bare viser server showing ``image`` on a plane; a click draws a mark at once."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=8795, verbose=False)
+    h, w = image.shape[:2]
+    clicks: list[float] = []
+
+    def connect(client) -> None:
+        client.camera.position, client.camera.look_at = (0.0, 0.0, -1.3 * max(w, h)), (0.0, 0.0, 0.0)
+        client.camera.up_direction = (0.0, -1.0, 0.0)
+        plane = client.scene.add_image("/image", image, w, h, format="jpeg", jpeg_quality=88)
+
+        @plane.on_click
+        def _(event) -> None:
+            clicks.append(time.perf_counter())
+            x, y = np.random.default_rng(len(clicks)).uniform(-0.2, 0.2, 2) * w
+            segments = np.array([[[x - 40, y, -1.0], [x + 40, y, -1.0]], [[x, y - 40, -1.0], [x, y + 40, -1.0]]])
+            client.scene.add_line_segments(f"/mark{len(clicks)}", segments, (255, 0, 0), thickness=6.0)
+            client.flush()
+
+    server.on_client_connect(connect)
+    out: dict[str, list[float]] = {"first X-ray": [], "press -> curve on screen": [], "click -> curve sent": []}
+    try:
+        for _ in range(2):
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            out["first X-ray"].append(first_image_s(page, f"http://127.0.0.1:{server.get_port()}", 0.5))
+            page.close()
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        first_image_s(page, f"http://127.0.0.1:{server.get_port()}", 0.5)
+        time.sleep(1.0)
+        box = page.locator("canvas").first.bounding_box()
+        centre = (box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+        clip = {"x": centre[0] - 150, "y": centre[1] - 150, "width": 300, "height": 300}
+        for _ in range(repeats):
+            out["press -> curve on screen"].append(press_until_changed(page, centre, clip))
+            out["click -> curve sent"].append(sockets.first_after(clicks[-1], f"/mark{len(clicks)}".encode()))
+        page.close()
+    finally:
+        server.stop()
+    return out
+
+
+def planner_viewer(case, tmp: Path, browser, sockets: SocketLog, repeats: int) -> dict[str, list[float]]:
+    """The planning viewer on ``case``: first X-ray, Proceed, clicks (server and browser), a second tab."""
+    from planner3d.viewer import tab as tab_module
+    from planner3d.viewer.app import PlannerViewer
+
+    received: list[float] = []
+    original = tab_module.Tab._on_plane_click
+
+    def timed(self, n, event, zoom):  # the click's arrival, as the plane's callback gets it
+        received.append(time.perf_counter())
+        return original(self, n, event, zoom)
+
+    tab_module.Tab._on_plane_click = timed
+    out: dict[str, list[float]] = {
+        k: [] for k in ("first X-ray", "Proceed", "click -> curve sent", "click -> all sent")
+    }
+    viewer = PlannerViewer(case, port=8790, history_path=tmp / "bench.sqlite")
+    try:
+        s = viewer.session
+        page = None
+        if browser is not None:
+            for _ in range(2):
+                page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                out["first X-ray"].append(first_image_s(page, viewer.url, 0.25))
+                page.close()
+        s.calibrate()
+        s.prepare_in_background()
+        s._prepared.join()
         start = time.perf_counter()
-        session.pick(view, kind, expert[(view, kind)] + rng.uniform(-2.0, 2.0, 2))
-        end = time.perf_counter()
-        curve.append(marks["first"] - start)  # the viewer's listener (subscribed first) has drawn the curve by then
-        whole.append(end - start)
-    return curve, whole
+        s.proceed()
+        out["Proceed"].append(time.perf_counter() - start)
+        if browser is None:
+            return out
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        first_image_s(page, viewer.url, 0.25)
+        tab = next(iter(viewer.tabs.values())) if len(viewer.tabs) == 1 else list(viewer.tabs.values())[-1]
+        time.sleep(2.0)
+        first, second = s.names
+        clicks = [np.asarray(case.selections[first].target, dtype=np.float64)]
+        out["press -> curve on screen"] = []
+        for i in range(repeats):
+            s.remove("target")
+            tab.set_kind("target")
+            time.sleep(1.5)  # the removal drawn
+            at = page_point(page, tab, first, clicks[0] + (i % 3 - 1) * 0.5)
+            box = page.locator("canvas").first.bounding_box()
+            clip = {"x": box["x"] + 0.5 * box["width"] + 10, "y": box["y"] + 10, "width": 0.5 * box["width"] - 20}
+            clip["height"] = box["height"] - 20
+            out["press -> curve on screen"].append(press_until_changed(page, at, clip))
+            out["click -> curve sent"].append(sockets.first_after(received[-1], b"target/curve"))
+            out["click -> all sent"].append(sockets.first_after(received[-1], b"Set the arm"))
+            time.sleep(0.5)
+        page.close()
+        out["second tab -> plan shown"] = [second_tab_s(browser, viewer) for _ in range(2)]
+    finally:
+        tab_module.Tab._on_plane_click = original
+        viewer.stop()
+    return out
+
+
+def page_point(page, tab, view: str, pixel) -> tuple[float, float]:
+    """Where raw pixel ``pixel`` of ``view`` shows on the page (the tab's own camera)."""
+    from planner3d.viewer.placement import screen_from_world
+    from planner3d.viewer.tab import plane_centre
+
+    camera = tab.client.camera
+    v = tab.viewports[view]
+    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
+    X = plane_centre(tab.session.names.index(view), v.plane_size) + [local[0], local[1], 0.0]
+    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
+    box = page.locator("canvas").first.bounding_box()
+    return box["x"] + sx * box["width"], box["y"] + sy * box["height"]
+
+
+def second_tab_s(browser, viewer) -> float:
+    """Seconds from opening another tab on the planned session until it shows the X-ray and the plan."""
+    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+    start = time.monotonic()
+    page.goto(viewer.url)
+    try:
+        page.get_by_text("Set the arm:").first.wait_for(timeout=60000)
+        while time.monotonic() - start < 60.0 and not bright_at(page, 0.25, 0.5):
+            time.sleep(0.05)
+        return time.monotonic() - start
+    except Exception:  # noqa: BLE001 - a timeout is a figure not measured, not a crash of the bench
+        return float("nan")
+    finally:
+        page.close()

@@ -20,7 +20,7 @@ from planner3d.readout.reader import JointReader
 from planner3d.readout.simulator import SimulatedArm
 from planner3d.viewer.hosts import http_url
 from planner3d.viewer.live_arm import LiveArmFollower
-from planner3d.viewer.session import PlanningSession
+from planner3d.viewer.session import Change, Event, PlanningSession
 from planner3d.viewer.tab import Tab
 from planner3d.viewer.world import World
 
@@ -85,19 +85,20 @@ class PlannerViewer:
         self.server.stop()
 
     def _connect(self, client: viser.ClientHandle) -> None:
-        with self.session.lock:
-            self.tabs[client.client_id] = self._tab_class(client, self.session, self.world)
+        self.tabs[client.client_id] = self._tab_class(client, self.session, self.world)
         self.session.prepare_in_background()  # the X-rays are on their way: now the slow part (snaps, or the bead search)
 
-    def _draw(self, changed: frozenset[str]) -> None:
-        """A session change: the shared scene, then every tab (the session's lock is held)."""
-        self.world.draw(changed)
+    def _draw(self, event: Event) -> None:
+        """A session change: every tab (a click's pick and curve first), then the shared scene;
+        the session's lock is not held."""
         for tab in list(self.tabs.values()):
             try:
-                tab.refresh(changed)
+                tab.refresh(event)
             except Exception:  # a tab that just closed must not stop the others
                 if tab.client.client_id in self.server.get_clients():
                     raise
+        if event.changes != {Change.CLICK}:  # a click's first answer is the picking layout's alone
+            self.world.draw(event.changes)
 
     def start_live_arm(self, port: str | None = None) -> None:
         """Follow the arm on ``port`` (a device or pyserial URL); None: a simulated arm at the imaging angles."""

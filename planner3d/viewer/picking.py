@@ -81,6 +81,18 @@ class Pick:
         """shape (2,): the point used for triangulation (after every applied snap)."""
         return np.array(self.curve_px) if self.curve_px is not None else self.before_curve_px
 
+    @property
+    def moved_px(self) -> float:
+        """How far the snaps moved the point from the click, px."""
+        return float(np.linalg.norm(self.point_px - np.array(self.clicked_px)))
+
+    @property
+    def source(self) -> str:
+        """Where the point came from, as ``workflow.targeting.RefinedPick.source`` says it."""
+        if self.curve_px is not None:
+            return "curve"
+        return self.feature if self.use_feature and self.feature_px is not None and self.feature else "click"
+
 
 class PickSession:
     """The picks of one targeting, with undo.

@@ -37,7 +37,7 @@ from planner3d.geometry.triangulation import closest_point_of_rays
 from planner3d.io.case import RecordedCase
 from planner3d.io.images import write_bytes_atomic
 from planner3d.viewer.picking import PickSession
-from planner3d.viewer.session import CONFIRM_MOVE_PX, PlanningSession
+from planner3d.viewer.session import CONFIRM_MOVE_PX, Announcer, Change
 from planner3d.viewer.uploads import viewer_cases_dir
 from planner3d.workflow.markers import MarkerResult, find_markers, triangulate_pairs
 from planner3d.workflow.precalibrated import precalibrated_views
@@ -102,7 +102,7 @@ def check_point_name(name: object, taken: set[str]) -> str:
     return text
 
 
-class PointsSession:
+class PointsSession(Announcer):
     """The named points of one pre-calibrated case (module docstring); shared by every browser tab.
 
     A pre-calibrated case with an arm opens here too (its plan is ``planner3d plan``'s).
@@ -124,6 +124,7 @@ class PointsSession:
             raise PlannerError(
                 f"{case.folder}: not a pre-calibrated case (it carries calibration images): open it in the planning viewer"
             )
+        super().__init__()
         self.lock = threading.RLock()
         self.case = case
         self.views = dict(views) if views is not None else precalibrated_views(case)
@@ -138,10 +139,7 @@ class PointsSession:
         self.snap_curve = True
         self.snap_feature = True
         self.unconfirmed: dict[tuple[str, str], str] = {}
-        self.errors: dict[str, str] = {}
-        self.messages: dict[str, str] = {}
         self.last_export: Path | None = None
-        self._listeners: list = []
         self.version = 0
         self._beads = beads
         self._beads_error = ""
@@ -156,10 +154,10 @@ class PointsSession:
         """The points' ids, in order of creation."""
         return self.picks.kinds
 
-    # ---- listeners and actions: the planning session's protocol ------------------------------
-    subscribe = PlanningSession.subscribe
-    _changed = PlanningSession._changed
-    run = PlanningSession.run
+    # ---- listeners and actions: ``session.Announcer`` (the renderers' ``session.ViewerSession``) --
+    def _changed(self, *changes: Change, click: tuple[str, str] | None = None) -> None:
+        self.version += 1
+        self.announce(*changes, click=click)
 
     # ---- the beads ---------------------------------------------------------------------------
     def prepare_in_background(self) -> None:
@@ -178,7 +176,7 @@ class PointsSession:
         finally:
             self._beads_done.set()
         with self.lock:
-            self._changed("beads")
+            self._changed(Change.BEADS)
 
     def beads(self, timeout_s: float | None = None) -> MarkerResult | None:
         """``planner3d markers``'s result (waits up to ``timeout_s`` for the background search; None if not ready or failed)."""
@@ -260,7 +258,7 @@ class PointsSession:
             label = check_point_name(point_id if name is None else name, set(self.point_names.values()))
             self.picks.add_kind(point_id)
             self.point_names[point_id] = label
-            self._changed("points")
+            self._changed(Change.POINTS)
             return point_id
 
     def rename(self, kind: str, name: str) -> None:
@@ -268,7 +266,7 @@ class PointsSession:
         with self.lock:
             self._check_kind(kind)
             self.point_names[kind] = check_point_name(name, {v for k, v in self.point_names.items() if k != kind})
-            self._changed("points", "picks")
+            self._changed(Change.POINTS, Change.PICKS)
 
     def pick(self, view: str, kind: str, pixel_px: npt.ArrayLike) -> None:
         """A click at a raw pixel of ``view`` for point ``kind``: drawn at once, then snapped to a bead."""
@@ -282,31 +280,31 @@ class PointsSession:
         self.beads(timeout_s=30.0)  # the first clicks may come before the bead search ends: wait outside the lock
         with self.lock:
             self.picks.pick(view, kind, px, snap_feature=False)
-            self._changed(f"kind:{kind}")
+            self._changed(Change.CLICK, click=(view, kind))
             self.picks.refine_feature(view, kind)
             for n in self.names:  # the partner's curve snap depends on this pick
                 self._check_moved(n, kind)
-            self._changed("picks", "points")
+            self._changed(Change.PICKS, Change.POINTS)
 
     def set_snaps(self, curve: bool, feature: bool) -> None:
         """Switch the curve snap and the bead snap (for the next picks)."""
         with self.lock:
             self.snap_curve = self.picks.snap_to_curve = bool(curve)
             self.snap_feature = bool(feature)
-            self._changed("picks")
+            self._changed(Change.PICKS)
 
     def confirm(self) -> None:
         """Accept every pick the snaps moved far from its click."""
         with self.lock:
             self.unconfirmed.clear()
-            self._changed("picks", "points")
+            self._changed(Change.PICKS, Change.POINTS)
 
     def undo(self) -> None:
         with self.lock:
             if not self.picks.undo():
                 raise PlannerError("nothing to undo")
             self._recheck_all()
-            self._changed("picks", "points")
+            self._changed(Change.PICKS, Change.POINTS)
 
     def remove(self, kind: str) -> None:
         """Delete point ``kind``'s picks in both views (undoable); the name stays for a new pick."""
@@ -317,7 +315,7 @@ class PointsSession:
             for n in self.names:
                 self.picks.remove(n, kind)
             self._recheck_all()
-            self._changed("picks", "points")
+            self._changed(Change.PICKS, Change.POINTS)
 
     def _check_kind(self, kind: str) -> None:
         if kind not in self.kinds:
@@ -445,5 +443,5 @@ class PointsSession:
             self.last_export = path
             count = text.count("\n") - 1
             self.messages["export"] = f"Wrote {count} point{'s' if count != 1 else ''} to `{path}`"
-            self._changed("points")
+            self._changed(Change.POINTS)
             return path

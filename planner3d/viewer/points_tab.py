@@ -29,6 +29,7 @@ from planner3d.viewer.points import (
     common_field_centre,
     default_export_folder,
 )
+from planner3d.viewer.session import Change, Event
 from planner3d.viewer.tab import Tab
 from planner3d.viewer.world import VIEW_COLOURS, kind_colour
 
@@ -149,7 +150,7 @@ class PointsTab(Tab):
         chosen = next((k for k in self.session.kinds if self.label(k) == self.gui_kind.value), None)
         if chosen is not None and chosen != self.kind:
             self.set_kind(chosen)
-            self.refresh(frozenset({"kind"}))
+            self.refresh(Event(frozenset({Change.PICKS})))
 
     def click(self, n: str, px: npt.ArrayLike) -> None:
         """A pick of the selected point; once it is in both images, the next point is selected (a new one if none is left)."""
@@ -160,7 +161,7 @@ class PointsTab(Tab):
             if all(s.picks.get(m, kind) is not None for m in s.names):
                 missing = [k for k in s.kinds if any(s.picks.get(m, k) is None for m in s.names)]
                 self.set_kind(missing[0] if missing else s.run("new_point", s.new_point) or kind)
-            self.refresh(frozenset({"kind"}))
+            self.refresh(Event(frozenset({Change.PICKS})))
 
     def _new_point(self) -> None:
         s = self.session
@@ -168,14 +169,14 @@ class PointsTab(Tab):
             point = s.run("new_point", s.new_point)
             if point is not None:
                 self.set_kind(point)
-            self.refresh(frozenset({"kind"}))
+            self.refresh(Event(frozenset({Change.PICKS})))
 
     def _rename(self) -> None:
         s = self.session
         with s.lock:
             s.run("rename", lambda: s.rename(self.kind, self.gui_name.value))
             self.set_kind(self.kind)
-            self.refresh(frozenset({"kind"}))
+            self.refresh(Event(frozenset({Change.PICKS})))
 
     def _download(self) -> None:
         s = self.session
@@ -183,8 +184,9 @@ class PointsTab(Tab):
         if text is not None:
             name = s.csv_filename()
             self.client.send_file_download(name, text.encode("utf-8"), save_immediately=True)
-            s.messages["download"] = f"Sent `{name}` to this browser's downloads"
-            self.refresh(frozenset({"points"}))
+            with s.lock:
+                s.messages["download"] = f"Sent `{name}` to this browser's downloads"
+            self.refresh(Event(frozenset({Change.POINTS})))
 
     def _build_panel(self) -> None:
         s, gui = self.session, self.client.gui

@@ -1,22 +1,26 @@
-"""The planning session: the workflow's state machine behind the viewer (no GUI code, no viser).
+"""The planning session: a thin holder of the viewer's input and of the latest result (no viser).
 
 One ``PlanningSession`` per open case, shared by every browser tab. Its steps are the theatre's
 (thesis Chapter 6, Figure 7.2)::
 
     calibrate -> pick -> plan -> set the arm -> verify
 
-Every action is a method that tests call without a browser; every change of state happens under
-``lock`` (the live arm's thread included) and is announced to the listeners (the viser renderer,
-one per server) with the set of parts that changed. What an action may do is asked first:
-``why_not(action)`` is None when the action is possible, else the reason in words (the renderer
-disables the button and shows the reason). An action that fails keeps its message in
-``errors[action]`` (shown next to its control; other content is left alone).
+The session holds the targeting's *input* (the clicks, the snap settings, the imaging angles,
+the confirmed moves: ``workflow.targeting.TargetingInput``) and the latest *result* of the
+pipeline (``workflow.targeting.stages``) on it. An action swaps the input under ``lock`` (a few
+microseconds), then computes outside it; each stage's result is published only if no newer input
+arrived meanwhile. Everything shown is derived from the current input: the refined picks, the
+target views, the unconfirmed moves, the plan and its verdict; a verification is shown only with
+the plan it was made for. Listeners (one renderer per server) hear a typed ``Event`` after each
+change, never under the lock; the live arm's thread only swaps its reading.
 
-Every number comes from the core and ``workflow``: ``cached_calibrate_case``, ``PickSession``
-(stereo functions), ``feature_snap`` (the planner's snap policy), ``checked_plan`` (as
-``planner3d plan``: its default registration and plausibility checks), ``label_markers_of``,
-``score_selections``, ``verify_case``, ``target_views`` (the epipolar curves of the target images:
-once the four wrist markers are picked in both, the C-arm's re-positioning they show is undone).
+A click is answered at once: the click and its curve in the other image (``Change.CLICK``), then
+the snaps (``Change.PICKS``), then the plan (``Change.PLAN``).
+
+What an action may do is asked first: each control is one declaration in ``ACTIONS`` (its label,
+its ``why_not`` reason function and its handler); ``why_not(action)`` is None when the action is
+possible, else the reason in words (the renderer disables the control and shows the reason as
+its hint line). An action that fails keeps its message in ``errors[action]``.
 """
 
 from __future__ import annotations
@@ -27,56 +31,192 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from planner3d.arm.description import N_JOINTS, load_arm
 from planner3d.errors import PlannerError
-from planner3d.io.case import RecordedCase, load_case
+from planner3d.io.case import RecordedCase, ViewSelection, load_case
 from planner3d.readout.reader import Reading
 from planner3d.rehearsal.history import Attempt, AttemptHistory
-from planner3d.viewer.picking import Pick, PickSession
 from planner3d.viewer.uploads import default_copy_folder, write_case_copy
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 from planner3d.workflow.calibration_cache import cached_calibrate_case
-from planner3d.workflow.plan import Picks, Plan, checked_plan, feature_snap, label_markers_of, marker_candidates_of
+from planner3d.workflow.plan import Plan, label_markers_of, marker_candidates_of
 from planner3d.workflow.score import score_selections
-from planner3d.workflow.target_views import TargetViews, target_views
+from planner3d.workflow.targeting import (
+    CONFIRM_MOVE_PX,
+    POINT_KINDS,
+    Click,
+    RefinedPick,
+    SnapMemo,
+    TargetingInput,
+    TargetingResult,
+    Verdict,
+    depth_checks,
+    marker_snap,
+    provisional,
+    stages,
+)
 from planner3d.workflow.verify import Verification, parse_verify, verify_case
 
+__all__ = ["CONFIRM_MOVE_PX", "Verdict", "depth_checks"]
+
 Array = npt.NDArray[np.float64]
-Listener = Callable[[frozenset[str]], None]
 
 STEPS = ("calibrate", "pick", "plan", "set the arm", "verify")
-#: A pick the snaps moved farther than this from the click is shown moved and must be confirmed, px.
-CONFIRM_MOVE_PX = 3.0
-#: The actions ``why_not`` knows (the renderer has one control each).
-ACTIONS = (
-    "calibrate",
-    "proceed",
-    "pick",
-    "auto_label",
-    "accept_suggestion",
-    "undo",
-    "remove",
-    "confirm",
-    "angles",
-    "capture",
-    "save",
-    "verify",
-    "start_attempt",
-    "score",
-)
+
+
+class Change(StrEnum):
+    """What a change touched (a renderer redraws only those parts)."""
+
+    ALL = "all"
+    CLICK = "click"  # a click just received: its pick and its curve (``Event.click``), drawn at once
+    PICKS = "picks"
+    PLAN = "plan"
+    STEPS = "steps"
+    PROGRESS = "progress"
+    CALIBRATION = "calibration"
+    IMAGES = "images"
+    ERRORS = "errors"
+    MESSAGES = "messages"
+    SNAPS = "snaps"
+    ANGLES = "angles"
+    LIVE = "live"
+    REHEARSAL = "rehearsal"
+    VERIFICATION = "verification"
+    POINTS = "points"
+    BEADS = "beads"
 
 
 @dataclass(frozen=True)
-class Verdict:
-    """What the plan panel says: ``"no plan"``, ``"check picks"``, ``"not reachable"`` or ``"reachable"``, and why."""
+class Event:
+    """One change of a session, as its listeners hear it.
 
-    status: str
-    reasons: tuple[str, ...] = ()
+    Attributes:
+        changes: the parts that changed.
+        click: (view, kind) of the click a ``Change.CLICK`` is about, else None.
+        by: the tab (``Tab.id``) whose action made it, or None (the server, the live arm).
+        summary: one line on what changed, for the other tabs ("" when not worth telling).
+    """
+
+    changes: frozenset[Change]
+    click: tuple[str, str] | None = None
+    by: int | None = None
+    summary: str = ""
+
+
+Listener = Callable[[Event], None]
+
+
+class TabInputs(Protocol):
+    """What a handler may read from the tab that pressed its control."""
+
+    id: int
+    kind: str
+
+    def text(self, field: str) -> str | list[str]:
+        """A text field's value: ``"trainee"``, ``"angles"`` (five texts), ``"folder"``."""
+
+
+class ViewerSession(Protocol):
+    """What every renderer (``viewer.tab``) asks of a session: the planning session and the
+    points mode (``viewer.points``) both provide it."""
+
+    case: RecordedCase
+    names: tuple[str, ...]
+    errors: dict[str, str]
+    messages: dict[str, str]
+    snap_curve: bool
+    snap_feature: bool
+
+    @property
+    def kinds(self) -> tuple[str, ...]: ...
+
+    def subscribe(self, listener: Listener) -> None: ...
+
+    def run(self, action: str, function: Callable[[], object], by: int | None = None) -> object | None: ...
+
+    def why_not(self, action: str, kind: str | None = None) -> str | None: ...
+
+    def step(self) -> int: ...
+
+    def next_instruction(self, kind: str | None = None) -> str: ...
+
+    def pick(self, view: str, kind: str, pixel_px: npt.ArrayLike, by: int | None = None) -> object: ...
+
+    def prepare_in_background(self) -> None: ...
+
+
+class Announcer:
+    """Listeners, kept errors and messages: the part of a session every renderer relies on (the
+    planning session and the points mode each own one)."""
+
+    def __init__(self) -> None:
+        self.errors: dict[str, str] = {}
+        self.messages: dict[str, str] = {}
+        self._listeners: list[Listener] = []
+        self._error_steps: dict[str, int] = {}  # the workflow's step each kept error was made at
+
+    def step(self) -> int:
+        """Index of the workflow's step now (each session says)."""
+        raise NotImplementedError
+
+    def stale_errors(self) -> set[str]:
+        """The kept errors made at another step of the workflow than now: their cause is gone
+        (a pick refused before targeting, once targeting): not shown."""
+        step = self.step()
+        return {a for a, at in self._error_steps.items() if a in self.errors and at != step}
+
+    def subscribe(self, listener: Listener) -> None:
+        """Call ``listener(event)`` after every change."""
+        self._listeners.append(listener)
+
+    def unsubscribe(self, listener: Listener) -> None:
+        self._listeners.remove(listener)
+
+    def announce(self, *changes: Change, click: tuple[str, str] | None = None, by=None, summary: str = "") -> None:
+        """Tell every listener (never called under a session's lock)."""
+        event = Event(frozenset(changes), click, by, summary)
+        for listener in list(self._listeners):
+            listener(event)
+
+    def run(self, action: str, function: Callable[[], object], by: int | None = None) -> object | None:
+        """Run a control's action: its error (a PlannerError) is kept under ``errors[action]`` and
+        announced instead of raised; success clears it. Returns the action's result (None on error)."""
+        try:
+            result = function()
+        except PlannerError as exc:
+            self.errors[action] = str(exc)
+            self._error_steps[action] = self.step()
+            self.announce(Change.ERRORS, by=by)
+            return None
+        if self.errors.pop(action, None) is not None:
+            self.announce(Change.ERRORS, by=by)
+        return result
+
+
+@dataclass(frozen=True)
+class Action:
+    """One control of the panel: its label, why it is not possible now, and what it does.
+
+    Attributes:
+        name: the key of ``errors`` and of ``why_not``.
+        label: the button's text.
+        why_not: (session, kind) -> None if possible, else the reason in words.
+        handler: (session, the tab that pressed it) -> the session's method called with the tab's values.
+        folder: the panel's section it sits in.
+    """
+
+    name: str
+    label: str
+    why_not: Callable[[PlanningSession, str | None], str | None]
+    handler: Callable[[PlanningSession, TabInputs], object]
+    folder: str
 
 
 def dial_angles_deg(plan: Plan) -> Array:
@@ -113,21 +253,6 @@ def parse_joint_angles(values: Sequence[object], limits_deg: Array) -> Array:
     return out
 
 
-def depth_checks(depth_mm: float, needle_length_mm: float | None, gyro_offset_mm: float | None) -> tuple[str, ...]:
-    """Why an implied insertion depth (gyro-centre to target, mm) is implausible: longer than the
-    needle, or shorter than the gyro-centre's offset before the entry (the target in front of the skin)."""
-    out = []
-    if needle_length_mm is not None and depth_mm > needle_length_mm:
-        out.append(
-            f"the implied insertion depth {depth_mm:.1f} mm is longer than the {needle_length_mm:.0f} mm needle: a pick is probably wrong"
-        )
-    if gyro_offset_mm is not None and depth_mm < gyro_offset_mm:
-        out.append(
-            f"the implied insertion depth {depth_mm:.1f} mm puts the target in front of the entry ({gyro_offset_mm:.0f} mm gyro-centre offset)"
-        )
-    return tuple(out)
-
-
 def images_of(case: RecordedCase, kind: str) -> dict[str, np.ndarray]:
     """View name -> its ``"calibration"`` or ``"target"`` image, for the views that have one (a
     calibration-only case has no target images; a pre-calibrated case no calibration images)."""
@@ -156,7 +281,87 @@ def expert_selections(case: RecordedCase):
         return None
 
 
-class PlanningSession:
+class Board:
+    """The picks of one targeting result as the renderers read them (no state of its own).
+
+    Args:
+        result: the pipeline's result (possibly a click's provisional one).
+        pick_count: how many picks the attempt has made.
+    """
+
+    def __init__(self, result: TargetingResult, pick_count: int = 0) -> None:
+        self.result = result
+        self.pick_count = pick_count
+        self.views = result.input.calibration.views
+        self.curve_views = result.curve_views or dict(self.views)
+        self.kinds = result.input.kinds
+        self._curves: dict[tuple, Array | None] = {}
+        self._points: dict[str, Array] | None = None
+
+    def get(self, view: str, kind: str) -> RefinedPick | None:
+        return self.result.picks.get((view, kind))
+
+    def other(self, view: str) -> str:
+        a, b = self.views
+        return b if view == a else a
+
+    def picks(self) -> tuple[RefinedPick, ...]:
+        """Every current pick, views then kinds in order."""
+        return tuple(p for v in self.views for k in self.kinds if (p := self.get(v, k)) is not None)
+
+    def complete(self) -> bool:
+        return all(self.get(v, k) is not None for v in self.views for k in self.kinds)
+
+    def curve(self, view_to: str, kind: str, samples: int = 200) -> Array | None:
+        """The epipolar curve (M, 2) in ``view_to``'s raw image of the other view's pick of ``kind``."""
+        key = (view_to, kind, samples)
+        if key not in self._curves:
+            self._curves[key] = replace(self.result, curve_views=self.curve_views).curve(view_to, kind, samples)
+        return self._curves[key]
+
+    def triangulated_all(self) -> dict[str, Array]:
+        """kind -> world point (3,) mm of every kind picked in both views (calibrated views)."""
+        from planner3d.geometry.stereo import triangulate_raw
+
+        if self._points is None:
+            v1, v2 = self.views
+            kinds = [k for k in self.kinds if self.get(v1, k) is not None and self.get(v2, k) is not None]
+            self._points = {}
+            if kinds:
+                x1 = np.array([self.get(v1, k).point_px for k in kinds])
+                x2 = np.array([self.get(v2, k).point_px for k in kinds])
+                self._points = dict(zip(kinds, triangulate_raw(self.views[v1], self.views[v2], x1, x2)))
+        return self._points
+
+    def triangulated(self, kind: str) -> Array | None:
+        return self.triangulated_all().get(kind)
+
+    def covariance(self, kind: str, sigma_px: float) -> Array | None:
+        """The triangulated point's covariance (3, 3) mm² for a pick noise ``sigma_px``, or None."""
+        from planner3d.geometry.stereo import triangulation_covariance_raw
+
+        X = self.triangulated(kind)
+        if X is None:
+            return None
+        v1, v2 = self.views
+        return triangulation_covariance_raw(self.views[v1], self.views[v2], X[np.newaxis], sigma_px)[0]
+
+    def selections(self) -> dict[str, ViewSelection]:
+        """The picks as a case's ``selections``: the clicks as made (``planner3d plan`` snaps them as
+        the viewer did), a curve-snapped point where the curve put it."""
+        out = {}
+        for view in self.views:
+            px = {}
+            for k in self.kinds:
+                p = self.get(view, k)
+                if p is not None:
+                    px[k] = p.at_px if p.source in ("curve", "measured") else p.clicked_px
+            markers = {m: px[m] for m in self.result.input.markers.ids if m in px}
+            out[view] = ViewSelection(markers, px.get("entry"), px.get("target"))
+        return out
+
+
+class PlanningSession(Announcer):
     """One case's planning, from calibration to verification (module docstring).
 
     Args:
@@ -167,31 +372,32 @@ class PlanningSession:
     """
 
     def __init__(self, case: RecordedCase, *, history_path: str | Path | None = None, rehearsal: bool = False) -> None:
-        self.lock = threading.RLock()
+        super().__init__()
+        self.lock = threading.Lock()  # guards the swaps of input and result; never held while computing
         self.case = case
         self.arm = load_arm(case.arm_path())
         self.markers = case.load_wrist_markers()
         self.names = tuple(v.name for v in case.views)
-        self.kinds = ("entry", "target", *self.markers.ids)
         self.calibration_images = images_of(case, "calibration")
         self.target_images = images_of(case, "target")
         self.calibration: CaseCalibration | None = None
-        self.picks: PickSession | None = None
-        self.marker_candidates: dict[str, Array] = {}
-        self.target_views: TargetViews | None = None
-        self._target_views_key: tuple | None = None
-        self._target_views_for: tuple[int, int] | None = None  # (pick session, calibration) the key was made for
-        self.plan: Plan | None = None
-        self.plan_error = ""
+        self.progress: tuple[str, float] | None = None
+        # the input (swapped whole under the lock)
+        self.targeting_on = False
+        self.clicks: tuple[Click, ...] = ()
+        self.confirmed: frozenset[tuple[str, str, tuple[float, float]]] = frozenset()
+        self._history: list[tuple[tuple[Click, ...], frozenset]] = []
+        self._order = 0
+        self.pick_count = 0
         self.theta_imaging = np.array(
             case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(N_JOINTS), dtype=np.float64
         )
         self.snap_curve = True
         self.snap_feature = True
-        self.unconfirmed: dict[tuple[str, str], str] = {}
-        self.errors: dict[str, str] = {}
-        self.progress: tuple[str, float] | None = None
-        self.messages: dict[str, str] = {}
+        self.version = 0
+        # the latest result of the current input (None: not targeting)
+        self.result: TargetingResult | None = None
+        self._verification: tuple[Verification, object] | None = None  # (verification, the plan it was made for)
         # A trainee's copy (ground truth, no picks) opens in rehearsal mode.
         self.rehearsal = case.ground_truth is not None and (rehearsal or not case.selections)
         self.expert_selections = expert_selections(case)
@@ -201,104 +407,72 @@ class PlanningSession:
         self.trainee = ""
         self.attempt_started = time.monotonic()
         self.verify_block = parse_verify(case)
-        self.verification: Verification | None = None
         self.live_reading: Reading | None = None
         self.live_step_deg: Array | None = None
-        self._listeners: list[Listener] = []
-        self.version = 0
-        self._suggestions: dict[str, tuple[int, object]] = {}
-        # What Proceed needs and calibration does not (marker candidates, the recorded picks'
-        # feature snaps) is prepared in the background once the first tab shows the images (or
-        # when the calibration starts): Proceed then only assembles it.
-        self._snap_cache: dict[tuple, object] = {}
+        self._suggestions: dict[str, tuple[object, object]] = {}
+        # What Proceed needs and calibration does not (the marker candidates, the recorded picks'
+        # snaps) is prepared in the background once the first tab shows the images.
+        self.memo = SnapMemo()
+        self.candidates: dict[str, Array] = {}
+        self._prepare_error: PlannerError | None = None
         self._prepared = threading.Thread(target=self._prepare_targeting, name="prepare-targeting", daemon=True)
 
-    # ---- listeners ---------------------------------------------------------------------------
-    def subscribe(self, listener: Listener) -> None:
-        """Call ``listener(changed)`` after every change (``changed``: names of the parts that changed)."""
-        self._listeners.append(listener)
+    # ---- what the renderers read (all derived from the current result) ------------------------
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        return (*POINT_KINDS, *self.markers.ids)
 
-    def _changed(self, *parts: str) -> None:
-        self.version += 1
-        for listener in list(self._listeners):
-            listener(frozenset(parts))
+    @property
+    def picks(self) -> Board | None:
+        """The current picks (None: not targeting yet)."""
+        result = self.result
+        return None if result is None or not self.targeting_on else Board(result, self.pick_count)
 
-    def run(self, action: str, function: Callable[[], object]) -> object | None:
-        """Run a control's action: its error (a PlannerError) is kept under ``errors[action]`` and
-        announced instead of raised; success clears it. Returns the action's result (None on error)."""
-        with self.lock:
-            try:
-                result = function()
-            except PlannerError as exc:
-                self.errors[action] = str(exc)
-                self._changed("errors")
-                return None
-            if self.errors.pop(action, None) is not None:
-                self._changed("errors")
-            return result
+    @property
+    def plan(self) -> Plan | None:
+        result = self.result
+        return None if result is None else result.plan
+
+    @property
+    def plan_error(self) -> str:
+        result = self.result
+        return "" if result is None else result.plan_error
+
+    @property
+    def unconfirmed(self) -> dict[tuple[str, str], str]:
+        result = self.result
+        return {} if result is None else dict(result.unconfirmed)
+
+    @property
+    def target_views(self):
+        result = self.result
+        return None if result is None else result.target_views
+
+    @property
+    def marker_candidates(self) -> dict[str, Array]:
+        return self.candidates
+
+    @property
+    def verification(self) -> Verification | None:
+        """The verification of the current plan (none once the plan changed)."""
+        held = self._verification
+        return held[0] if held is not None and held[1] is self.plan and self.plan is not None else None
 
     # ---- what is possible --------------------------------------------------------------------
-    def why_not(self, action: str, kind: str | None = None) -> str | None:
+    def why_not(self, action: str | Action, kind: str | None = None) -> str | None:
         """None if ``action`` is possible now (for pick kind ``kind`` where it matters), else why not, in words."""
-        targeting = self.picks is not None
-        if action == "calibrate":
-            return "calibrating…" if self.progress is not None else None
-        if action == "proceed":
-            if self.calibration is None:
-                return "calibrate first"
-            if not self.calibration.accepted:
-                return "the calibration failed the error report: re-take the calibration images"
-            if len(self.target_images) != 2:
-                return "the case has no target images (a calibration-only case)"
-            return "already targeting" if targeting else None
-        if not targeting:
-            return "calibrate and proceed to targeting first"
-        picks = self.picks
-        if action == "pick":
-            return None
-        if action == "auto_label":
-            return (
-                None
-                if all(len(self.marker_candidates.get(n, ())) for n in self.names)
-                else "no marker candidates found in the target images"
-            )
-        if action == "accept_suggestion":
-            return (
-                None
-                if kind is not None and self.suggestion_for(kind) is not None
-                else f"no suggestion for {kind}: pick it in one image first"
-            )
-        if action == "undo":
-            return None if picks.can_undo() else "nothing to undo"
-        if action == "remove":
-            return None if kind is not None and any(picks.get(n, kind) for n in self.names) else f"{kind} is not picked"
-        if action == "confirm":
-            return None if self.unconfirmed else "no moved pick to confirm"
-        if action in ("angles", "capture"):
-            if action == "capture" and (self.live_reading is None or not self.live_reading.is_live):
-                return "the arm is not live"
-            return None
-        if action == "save":
-            return None if picks.picks() else "nothing picked yet"
-        if action == "verify":
-            if self.verify_block is None:
-                return "the case has no verify images"
-            return None if self.plan is not None else "make a plan first"
-        if action == "start_attempt":
-            return None if self.history is not None else "the case has no ground truth: no rehearsal"
-        if action == "score":
-            if self.history is None:
-                return "the case has no ground truth: no rehearsal"
-            if not picks.complete():
-                return "pick the four wrist markers, the entry and the target in both images first (the score is the plan's needle)"
-            return None
-        raise PlannerError(f"unknown action {action!r}")
+        name = action.name if isinstance(action, Action) else action
+        declared = ACTION_BY_NAME.get(name)
+        if declared is None:
+            raise PlannerError(f"unknown action {name!r}")
+        return declared.why_not(self, kind)
 
     def step(self) -> int:
         """Index in ``STEPS`` of the step the workflow is at."""
         if self.calibration is None or not self.calibration.accepted:
             return 0
-        if self.picks is None or not self.picks.complete():
+        picks = self.picks
+        if picks is None or not picks.complete():
             return 1
         if self.plan is None or self.verdict().status != "reachable":
             return 2
@@ -312,32 +486,34 @@ class PlanningSession:
             return "Press **Calibrate**: the planner finds the calibration object's spheres in both calibration images."
         if not self.calibration.accepted:
             return "The calibration failed the thesis's error report (see Calibration): re-take or upload the calibration images."
-        if self.picks is None:
+        picks = self.picks
+        if picks is None:
             return "Calibration passed. Press **Proceed** to open the two target images."
-        if self.unconfirmed:
-            (view, k), why = next(iter(self.unconfirmed.items()))
+        unconfirmed = self.unconfirmed
+        if unconfirmed:
+            (view, k), why = next(iter(unconfirmed.items()))
             return f"Check the **{k}** pick in {view}: {why}. Confirm it or click it again."
         missing = self.missing_picks()
         if missing:
-            views = [n for n in self.names if self.picks.get(n, kind) is None] if kind else []
+            views = [n for n in self.names if picks.get(n, kind) is None] if kind else []
             if kind and views:
-                other = self.picks.other(views[0])
+                other = picks.other(views[0])
                 hint = ""
-                if self.picks.get(other, kind) is not None:
-                    hint = " on its epipolar curve" + (
-                        f", {self.target_views.describe()}" if self.target_views is not None else ""
-                    )
+                if picks.get(other, kind) is not None:
+                    tv = self.target_views
+                    hint = " on its epipolar curve" + (f", {tv.describe()}" if tv is not None else "")
                 return f"Click the **{kind}** in the **{views[0]}** image{hint}. Still to pick: {', '.join(missing)}."
             return f"Choose a point to pick. Still to pick: {', '.join(missing)}."
         verdict = self.verdict()
         if verdict.status == "check picks":
             return "**Check the picks:** " + "; ".join(verdict.reasons)
+        if verdict.status == "no plan":
+            return "No plan yet" + (f": {verdict.reasons[0]}" if verdict.reasons else " (planning…)")
         if verdict.status != "reachable":
             return "The plan is **not reachable**: " + "; ".join(verdict.reasons)
-        dial = " · ".join(
-            f"θ{i + 1} {v:.{d}f}" for i, (v, d) in enumerate(zip(dial_angles_deg(self.plan), self.digits()))
-        )
-        text = f"Set the arm: {dial}; insertion depth {self.plan.insertion_depth_mm:.1f} mm."
+        plan = self.plan
+        dial = " · ".join(f"θ{i + 1} {v:.{d}f}" for i, (v, d) in enumerate(zip(dial_angles_deg(plan), self.digits())))
+        text = f"Set the arm: {dial}; insertion depth {plan.insertion_depth_mm:.1f} mm."
         if self.verify_block is not None:
             text += (
                 " Then take the verify pair and press **Verify**."
@@ -348,9 +524,10 @@ class PlanningSession:
 
     def missing_picks(self) -> list[str]:
         """Labels ('M2 in 20deg', 'entry', ...) of what is not picked yet."""
+        picks = self.picks
         out = []
         for k in self.kinds:
-            absent = [n for n in self.names if self.picks.get(n, k) is None]
+            absent = [n for n in self.names if picks is None or picks.get(n, k) is None]
             if len(absent) == 2:
                 out.append(k)
             elif absent:
@@ -358,22 +535,101 @@ class PlanningSession:
         return out
 
     def verdict(self) -> Verdict:
-        """The plan panel's verdict: never "reachable" while a pick is unconfirmed or a plausibility check fails."""
-        if self.plan is None:
-            return Verdict("no plan", (self.plan_error,) if self.plan_error else ())
-        checks = tuple(f"{k} in {v}: {why}" for (v, k), why in self.unconfirmed.items()) + tuple(self.plan.flags)
-        checks += depth_checks(
-            self.plan.insertion_depth_mm, self.arm.links.get("needle_length_mm"), self.case.gyro_offset_mm
-        )
-        if checks:
-            return Verdict("check picks", checks)
-        if not self.plan.reachable:
-            return Verdict("not reachable", tuple(self.plan.reasons))
-        return Verdict("reachable")
+        """The plan panel's verdict (``workflow.targeting.verdict_of``): never "reachable" while a
+        pick is unconfirmed or a plausibility check fails."""
+        result = self.result
+        if result is None or result.verdict is None:
+            return Verdict("no plan", (result.plan_error,) if result is not None and result.plan_error else ())
+        return result.verdict
+
+    def settable(self) -> bool:
+        """Whether the screen may show the plan's angles as angles to set (issue 19 item 1)."""
+        return self.plan is not None and self.verdict().settable
 
     def digits(self) -> list[int]:
         """Decimals per joint: as many as the read-out step shows."""
         return [max(0, int(np.ceil(-np.log10(s)))) for s in self.case.joint_step_deg]
+
+    # ---- the input and the computation ---------------------------------------------------------
+    def _input(self) -> TargetingInput | None:
+        """The pipeline's input now (under the lock), or None when not targeting."""
+        if not self.targeting_on or self.calibration is None:
+            return None
+        return TargetingInput(
+            self.case,
+            self.calibration,
+            self.target_images,
+            self.candidates,
+            self.arm,
+            self.markers,
+            self.clicks,
+            tuple(float(v) for v in self.theta_imaging),
+            snap_points=self.snap_feature,
+            snap_curve=self.snap_curve,
+            confirmed=frozenset((v, k) for v, k, px in self.confirmed if self._click_px(v, k) == px),
+            marker_radius_px=self._marker_radius(),
+        )
+
+    def _click_px(self, view: str, kind: str) -> tuple[float, float] | None:
+        c = next((c for c in self.clicks if c.view == view and c.kind == kind), None)
+        return None if c is None else c.px
+
+    def _marker_radius(self) -> tuple[float, float]:
+        return expected_radius_px(self.case, float(np.median(self.markers.diameters_mm)))
+
+    def _swap(
+        self,
+        change: Callable[[], None],
+        *changes: Change,
+        by: int | None = None,
+        summary: str = "",
+        click: tuple[str, str] | None = None,
+    ) -> None:
+        """Change the input (``change`` runs under the lock), announce it, then recompute outside
+        the lock; each stage's result is published only if no newer input arrived meanwhile."""
+        with self.lock:
+            change()
+            self.version += 1
+            version, inp = self.version, self._input()
+            self.result = None if inp is None else provisional(inp, self.result)  # the clicks shown at once
+        if click is not None:
+            self.announce(Change.CLICK, click=click, by=by, summary=summary)
+        if changes:
+            self.announce(*changes, by=by, summary=summary)
+        self._compute(version, inp, by)
+
+    def _compute(self, version: int, inp: TargetingInput | None, by: int | None = None) -> None:
+        if inp is None:
+            with self.lock:
+                if self.version == version:
+                    self.result = None
+            self.announce(Change.PICKS, Change.PLAN, Change.STEPS, by=by)
+            return
+        for result in stages(inp, self.memo):
+            if result.stage not in ("curves", "plan"):
+                continue
+            with self.lock:
+                if self.version != version:
+                    return  # a newer input: its own computation publishes
+                self.result = result
+            if result.stage == "curves":
+                self.announce(Change.PICKS, by=by)
+            else:
+                self.announce(Change.PICKS, Change.PLAN, Change.STEPS, by=by)
+
+    def _push(self) -> None:
+        """The input's clicks before a change, for ``undo`` (under the lock)."""
+        self._history.append((self.clicks, self.confirmed))
+        del self._history[:-200]
+
+    def _set_click(self, view: str, kind: str, px, measured: str | None = None) -> None:
+        """One click replaced (under the lock)."""
+        self._order += 1
+        new = Click(view, kind, (float(px[0]), float(px[1])), self._order, measured)
+        self.clicks = tuple(c for c in self.clicks if (c.view, c.kind) != (view, kind)) + (new,)
+
+    def _drop_click(self, view: str, kind: str) -> None:
+        self.clicks = tuple(c for c in self.clicks if (c.view, c.kind) != (view, kind))
 
     # ---- 1. calibration ----------------------------------------------------------------------
     def calibrate(self) -> CaseCalibration:
@@ -382,37 +638,56 @@ class PlanningSession:
             if self.progress is not None:
                 raise PlannerError("calibration is already running")
             self.progress = ("detecting spheres", 0.0)
-            self.prepare_in_background()
-        self._changed("progress")
+        self.prepare_in_background()
+        self.announce(Change.PROGRESS)
 
         def progress(stage: str, fraction: float) -> None:
-            self.progress = (stage, float(np.clip(fraction, 0.0, 1.0)))
-            self._changed("progress")
+            with self.lock:
+                self.progress = (stage, float(np.clip(fraction, 0.0, 1.0)))
+            self.announce(Change.PROGRESS)
 
         try:
             calibration = cached_calibrate_case(self.case, progress=progress)
-        finally:
+        except BaseException:
+            with self.lock:
+                self.progress = None
+            raise
+
+        def done() -> None:
             self.progress = None
-        with self.lock:
             self.calibration = calibration
-            self._changed("calibration", "progress", "steps")
+
+        self._swap(done, Change.CALIBRATION, Change.PROGRESS, Change.STEPS)
         return calibration
 
-    def upload_calibration_image(self, view: str, image: np.ndarray) -> None:
-        """Use an uploaded calibration image for ``view``: written as a new case (the open one is not touched)."""
+    def upload_calibration_image(self, view: str, image: np.ndarray, by: int | None = None) -> None:
+        """Use an uploaded calibration image for ``view``: written as a new case (the open one is
+        not touched); everything derived from the old calibration goes (picks, plan, verification)."""
         from planner3d.viewer.uploads import case_with_calibration_image
 
         case = case_with_calibration_image(self.case, view, image)
-        with self.lock:
+
+        def change() -> None:
             self.case = case
             self.calibration_images = images_of(case, "calibration")
             self.calibration = None
-            self.picks = None
-            self.plan = None
-            self._changed("calibration", "images", "picks", "plan", "steps")
+            self.targeting_on = False
+            self.clicks, self.confirmed, self._history = (), frozenset(), []
+            self._verification = None
+
+        self._swap(
+            change,
+            Change.CALIBRATION,
+            Change.IMAGES,
+            Change.PICKS,
+            Change.PLAN,
+            Change.STEPS,
+            by=by,
+            summary=f"a new {view} calibration image was uploaded: calibrate again",
+        )
 
     def _prepare_targeting(self) -> None:
-        """Marker candidates of both target images and the feature snaps of the recorded picks (background thread)."""
+        """Marker candidates of both target images and the snaps of the recorded picks (background thread)."""
         if len(self.target_images) != 2:
             return
         try:
@@ -423,415 +698,485 @@ class PlanningSession:
                 for n in self.names
             }
         except PlannerError as exc:
-            self._prepare_error = exc
+            with self.lock:
+                self._prepare_error = exc
             return
-        self.marker_candidates = candidates
-        for n, selection in (self.case.selections or {}).items():
-            clicks = {
-                **selection.wrist_markers,
-                **{k: getattr(selection, k) for k in ("entry", "target") if getattr(selection, k) is not None},
-            }
-            for kind, click in clicks.items():
-                self._snap(n, kind, np.asarray(click, dtype=np.float64))
+        with self.lock:
+            self.candidates = candidates
+        if self.case.selections and self.calibration is not None:
+            from planner3d.workflow.targeting import refine_clicks
+
+            clicks = recorded_clicks(self.case)
+            inp = TargetingInput(
+                self.case,
+                self.calibration,
+                self.target_images,
+                candidates,
+                self.arm,
+                self.markers,
+                clicks,
+                marker_radius_px=self._marker_radius(),
+            )
+            refine_clicks(inp, self.memo)  # remembered: Proceed then only assembles
 
     def prepare_in_background(self) -> None:
-        """Start preparing targeting (marker candidates, the recorded picks' feature snaps) if not started yet."""
+        """Start preparing targeting (marker candidates, the recorded picks' snaps) if not started yet."""
         with self.lock:
             if self._prepared.ident is None:
                 self._prepared.start()
 
-    def _snap(self, view: str, kind: str, click: Array):
-        """``feature_snap`` of one click, remembered (the same click snaps the same way)."""
-        key = (view, kind, float(click[0]), float(click[1]))
-        if key not in self._snap_cache:
-            radius = expected_radius_px(self.case, float(np.median(self.markers.diameters_mm)))
-            self._snap_cache[key] = feature_snap(
-                self.target_images[view], self.marker_candidates[view], kind, click, radius
-            )
-        return self._snap_cache[key]
-
-    def proceed(self) -> PickSession:
-        """To targeting: marker candidates, the pick session (with the case's picks unless rehearsing), the plan."""
+    def proceed(self, by: int | None = None) -> Board:
+        """To targeting: the marker candidates, the case's picks (unless rehearsing), the plan."""
+        reason = self.why_not("proceed")
+        if reason is not None:
+            raise PlannerError(reason)
         with self.lock:
-            reason = self.why_not("proceed")
-            if reason is not None:
-                raise PlannerError(reason)
             self.progress = ("finding the wrist-marker candidates", 0.1)
-            self._changed("progress")
-            try:
-                self.prepare_in_background()
-                self._prepared.join()
-                if getattr(self, "_prepare_error", None) is not None:
-                    raise self._prepare_error
-                self.progress = ("loading the picks", 0.5)
-                self._changed("progress")
-                self.picks = PickSession(
-                    self.calibration.views,
-                    self.target_images,
-                    tuple(self.markers.ids),
-                    self._feature_snapper(),
-                    self.snap_curve,
-                )
-                if self.case.selections and not self.rehearsal:
-                    self._load_recorded_selections()
+        self.announce(Change.PROGRESS)
+        self.prepare_in_background()
+        self._prepared.join()
+        try:
+            if self._prepare_error is not None:
+                raise self._prepare_error
+
+            def change() -> None:
+                self.targeting_on = True
+                self.clicks = recorded_clicks(self.case) if self.case.selections and not self.rehearsal else ()
+                self._order = len(self.clicks)
+                self.confirmed, self._history, self.pick_count = frozenset(), [], 0
+                self._verification = None
                 self.attempt_started = time.monotonic()
-                self.progress = ("planning", 0.8)
-                self._changed("progress")
-                self._replan()
-            finally:
                 self.progress = None
-            self._changed("images", "picks", "plan", "progress", "steps")
-            return self.picks
 
-    def _feature_snapper(self):
-        """The planner's feature snap (``workflow.plan.feature_snap``) as the pick session's snapper."""
-
-        def snapper(view: str, click: Array, kind: str) -> tuple[Array, str] | None:
-            result = self._snap(view, kind, click)
-            return None if result.feature == "none" else (np.array(result.point_px), result.feature)
-
-        return snapper if self.snap_feature else None
-
-    def _load_recorded_selections(self) -> None:
-        """The case's picks, as recorded (no curve snap), then feature-snapped as ``planner3d plan`` does."""
-        self.picks.snap_to_curve = False
-        for n, selection in self.case.selections.items():
-            for marker_id, px in selection.wrist_markers.items():
-                self.picks.pick(n, marker_id, px)
-            for k in ("entry", "target"):
-                if getattr(selection, k) is not None:
-                    self.picks.pick(n, k, getattr(selection, k))
-        self.picks.snap_to_curve = self.snap_curve
-        self.picks.pick_count = 0
+            self._swap(change, Change.IMAGES, Change.PICKS, Change.PROGRESS, Change.STEPS, by=by)
+        finally:
+            if self.progress is not None:
+                with self.lock:
+                    self.progress = None
+                self.announce(Change.PROGRESS)
+        return self.picks
 
     # ---- 2. targeting ------------------------------------------------------------------------
-    def pick(self, view: str, kind: str, pixel_px: npt.ArrayLike) -> Pick:
-        """A click at a raw pixel: the pick (curve snap first, announced, then the feature snap), re-plan.
+    def pick(self, view: str, kind: str, pixel_px: npt.ArrayLike, by: int | None = None) -> RefinedPick | None:
+        """A click at a raw pixel: announced at once with its curve, then snapped and planned.
 
         A wrist-marker click on a dot another marker label holds swaps the two labels in that view
         (the one-click correction of an auto-labelling). A pick moved by the snaps by more than
         ``CONFIRM_MOVE_PX`` waits for confirmation (``confirm``); until then the plan says "check picks".
         """
-        with self.lock:
-            if self.picks is None:
-                raise PlannerError("calibrate and proceed to targeting before picking")
-            px = np.asarray(pixel_px, dtype=np.float64).reshape(2)
-            if not np.all(np.isfinite(px)):
-                raise PlannerError(f"the click at {px} is not on the image")
-            before = self.picks.get(view, kind)
-            self.picks.pick(view, kind, px, snap_feature=False)
-            self._changed(f"kind:{kind}")  # the pick and its curve drawn at once
-            pick = self.picks.refine_feature(view, kind)
-            swapped = self._swap_marker_labels(view, kind, before)
-            self._check_moved(view, kind)
-            if swapped is not None:
-                self._check_moved(view, swapped)
-            self._recheck_partner(view, kind)
-            self._replan()
-            self._changed("picks", "plan", "steps")
-            return self.picks.get(view, kind) or pick
+        if not self.targeting_on:
+            raise PlannerError("calibrate and proceed to targeting before picking")
+        if view not in self.names:
+            raise PlannerError(f"unknown view {view!r} (views: {', '.join(self.names)})")
+        if kind not in self.kinds:
+            raise PlannerError(f"unknown pick kind {kind!r} (expected one of {', '.join(self.kinds)})")
+        px = np.asarray(pixel_px, dtype=np.float64).reshape(2)
+        if not np.all(np.isfinite(px)):
+            raise PlannerError(f"the click at {px} is not on the image")
+        swap_with = self._marker_on_another_label(view, kind, px)
 
-    def _swap_marker_labels(self, view: str, kind: str, before: Pick | None) -> str | None:
-        """If ``kind`` (a marker) now sits on another marker's dot in ``view``, that marker takes ``kind``'s old place."""
-        if kind not in self.markers.ids:
-            return None
-        point = self.picks.get(view, kind).point_px
-        for other in self.markers.ids:
-            held = self.picks.get(view, other)
-            if other != kind and held is not None and np.linalg.norm(held.point_px - point) < 1.0:
+        def change() -> None:
+            self._push()
+            before = self._click_px(view, kind)
+            self._set_click(view, kind, px)
+            if swap_with is not None:
                 if before is None:
-                    self.picks.remove(view, other)
+                    self._drop_click(view, swap_with)
                 else:
-                    self.picks.accept(view, other, before.point_px)
+                    self._set_click(view, swap_with, before)
+            self.pick_count += 1
+
+        self._swap(change, by=by, click=(view, kind), summary=f"{kind} picked in {view}")
+        picks = self.picks
+        return None if picks is None else picks.get(view, kind)
+
+    def _marker_on_another_label(self, view: str, kind: str, px: Array) -> str | None:
+        """The marker whose dot a marker click of ``kind`` lands on (its snap within 1 px of it), or None."""
+        result = self.result
+        if kind not in self.markers.ids or result is None or view not in self.candidates:
+            return None
+        snapped = self.memo.get(
+            ("marker", view, (float(px[0]), float(px[1]))),
+            lambda: marker_snap(self.target_images[view], self.candidates[view], px, self._marker_radius()),
+        )
+        for other in self.markers.ids:
+            held = result.picks.get((view, other))
+            if other != kind and held is not None and np.hypot(*np.subtract(held.point_px, snapped.point_px)) < 1.0:
                 return other
         return None
 
-    def _check_moved(self, view: str, kind: str) -> None:
-        pick = self.picks.get(view, kind)
-        self.unconfirmed.pop((view, kind), None)
-        if pick is None:
-            return
-        moved = float(np.linalg.norm(pick.point_px - np.array(pick.clicked_px)))
-        if moved > CONFIRM_MOVE_PX:
-            by = " and ".join(
-                w
-                for w, on in (
-                    ("the feature snap", pick.use_feature and pick.feature_px is not None),
-                    ("the epipolar-curve snap", pick.curve_px is not None),
-                )
-                if on
-            )
-            self.unconfirmed[(view, kind)] = f"moved {moved:.1f} px from the click by {by or 'the snaps'}"
-
-    def _recheck_partner(self, view: str, kind: str) -> None:
-        """The same kind in the other view: its curve snap follows this pick; recheck its move."""
-        other = self.picks.other(view)
-        if self.picks.get(other, kind) is not None and (other, kind) in self.unconfirmed:
-            self._check_moved(other, kind)
-
-    def confirm(self, view: str | None = None, kind: str | None = None) -> None:
+    def confirm(self, view: str | None = None, kind: str | None = None, by: int | None = None) -> None:
         """Accept a moved pick where the snaps put it (default: every unconfirmed pick)."""
-        with self.lock:
-            keys = [k for k in self.unconfirmed if (view is None or k[0] == view) and (kind is None or k[1] == kind)]
-            if not keys:
-                raise PlannerError("no moved pick to confirm")
-            for key in keys:
-                del self.unconfirmed[key]
-            self._changed("picks", "plan", "steps")
+        keys = [k for k in self.unconfirmed if (view is None or k[0] == view) and (kind is None or k[1] == kind)]
+        if not keys:
+            raise PlannerError("no moved pick to confirm")
 
-    def keep_as_clicked(self, view: str, kind: str) -> None:
+        def change() -> None:
+            self._push()
+            self.confirmed = self.confirmed | {(v, k, self._click_px(v, k)) for v, k in keys}
+
+        self._swap(change, Change.PICKS, Change.STEPS, by=by, summary="moved picks confirmed")
+
+    def keep_as_clicked(self, view: str, kind: str, by: int | None = None) -> None:
         """Refuse the snaps of a moved pick: the point stays where it was clicked."""
-        with self.lock:
-            pick = self.picks.get(view, kind) if self.picks else None
-            if pick is None:
-                raise PlannerError(f"{kind} is not picked in {view}")
-            self.picks.accept(view, kind, pick.clicked_px)
-            self.unconfirmed.pop((view, kind), None)
-            self._replan()
-            self._changed("picks", "plan", "steps")
+        px = self._click_px(view, kind)
+        if px is None:
+            raise PlannerError(f"{kind} is not picked in {view}")
+
+        def change() -> None:
+            self._push()
+            self._set_click(view, kind, px, measured="clicked")
+
+        self._swap(change, Change.PICKS, Change.STEPS, by=by, summary=f"{kind} in {view} kept as clicked")
 
     def suggestion_for(self, kind: str):
         """The patch-match suggestion (view, CurveMatch) for ``kind`` where it is picked in one view only, or None."""
-        if self.picks is None:
+        from planner3d.detection.epipolar_match import PATCH_RADIUS_PX, match_along_curve
+
+        picks = self.picks
+        if picks is None:
             return None
         cached = self._suggestions.get(kind)
-        if cached is not None and cached[0] == self.version:
+        if cached is not None and cached[0] is picks.result:
             return cached[1]
         found = None
         for n in self.names:
-            if self.picks.get(n, kind) is None and self.picks.get(self.picks.other(n), kind) is not None:
-                match = self.picks.suggestion(n, kind)
-                found = None if match is None else (n, match)
+            source = picks.get(picks.other(n), kind)
+            if picks.get(n, kind) is None and source is not None:
+                curve = picks.curve(n, kind)
+                if curve is not None and len(curve):
+                    try:
+                        match = match_along_curve(
+                            self.target_images[source.view],
+                            np.array(source.point_px),
+                            self.target_images[n],
+                            curve,
+                            PATCH_RADIUS_PX,
+                        )
+                    except PlannerError:
+                        match = None
+                    found = None if match is None else (n, match)
                 break
-        self._suggestions[kind] = (self.version, found)
+        self._suggestions[kind] = (picks.result, found)
         return found
 
-    def accept_suggestion(self, kind: str) -> None:
+    def accept_suggestion(self, kind: str, by: int | None = None) -> None:
         """Take the patch-match suggestion as a click in the view that lacks ``kind`` (then snapped as a click)."""
-        with self.lock:
-            reason = self.why_not("accept_suggestion", kind)
-            if reason is not None:
-                raise PlannerError(reason)
-            view, match = self.suggestion_for(kind)
-            self.pick(view, kind, match.point_px)
+        reason = self.why_not("accept_suggestion", kind)
+        if reason is not None:
+            raise PlannerError(reason)
+        view, match = self.suggestion_for(kind)
+        self.pick(view, kind, match.point_px, by=by)
 
-    def label_markers(self) -> None:
+    def label_markers(self, by: int | None = None) -> None:
         """Find and label M1-M4 in both target images as the planner does (``workflow.plan.label_markers_of``:
         a marker the detector missed is recovered where the other three put it)."""
-        with self.lock:
-            reason = self.why_not("auto_label")
-            if reason is not None:
-                raise PlannerError(reason)
-            labelling = label_markers_of(
-                self.case, self.calibration.views, self.target_images, self.marker_candidates, self.markers
-            )
+        reason = self.why_not("auto_label")
+        if reason is not None:
+            raise PlannerError(reason)
+        labelling = label_markers_of(
+            self.case, self.calibration.views, self.target_images, self.candidates, self.markers
+        )
+
+        def change() -> None:
+            self._push()
             for n in self.names:
                 for marker_id, px in labelling.pixels[n].items():
-                    self.picks.accept(n, marker_id, px, feature="marker")  # the detector's measured centre
-                    self.unconfirmed.pop((n, marker_id), None)
-            self._replan()
-            self._changed("picks", "plan", "steps")
+                    self._set_click(n, marker_id, px, measured="marker")  # the detector's measured centre
+                    self.pick_count += 1
 
-    def undo(self) -> None:
-        with self.lock:
-            if self.why_not("undo") is not None:
-                raise PlannerError(self.why_not("undo"))
-            self.picks.undo()
-            for key in list(self.unconfirmed):
-                self._check_moved(*key)
-            self._replan()
-            self._changed("picks", "plan", "steps")
+        self._swap(change, Change.PICKS, Change.STEPS, by=by, summary="wrist markers auto-labelled")
 
-    def remove(self, kind: str) -> None:
+    def undo(self, by: int | None = None) -> None:
+        if not self._history:
+            raise PlannerError("nothing to undo")
+
+        def change() -> None:
+            if self._history:
+                self.clicks, self.confirmed = self._history.pop()
+
+        self._swap(change, Change.PICKS, Change.STEPS, by=by, summary="a pick was undone")
+
+    def remove(self, kind: str, by: int | None = None) -> None:
         """Delete ``kind``'s picks in both views."""
-        with self.lock:
-            reason = self.why_not("remove", kind)
-            if reason is not None:
-                raise PlannerError(reason)
+        reason = self.why_not("remove", kind)
+        if reason is not None:
+            raise PlannerError(reason)
+
+        def change() -> None:
+            self._push()
             for n in self.names:
-                self.picks.remove(n, kind)
-                self.unconfirmed.pop((n, kind), None)
-            self._replan()
-            self._changed("picks", "plan", "steps")
+                self._drop_click(n, kind)
 
-    def set_snaps(self, curve: bool, feature: bool) -> None:
-        """Switch the curve snap and the feature snap (every pick is redone with the new setting)."""
-        with self.lock:
+        self._swap(change, Change.PICKS, Change.STEPS, by=by, summary=f"{kind} removed")
+
+    def set_snaps(self, curve: bool, feature: bool, by: int | None = None) -> None:
+        """Switch the curve snap and the entry/target feature snap (every pick is redone with the new
+        setting; wrist-marker clicks always take their blob's centre, as ``planner3d plan`` does)."""
+
+        def change() -> None:
             self.snap_curve, self.snap_feature = bool(curve), bool(feature)
-            if self.picks is not None:
-                self.picks.snap_to_curve = self.snap_curve
-                self.picks.feature_snapper = self._feature_snapper()
-                for p in self.picks.picks():
-                    if self.snap_feature and p.feature_px is None:
-                        self.picks.refine_feature(p.view, p.kind)
-                    if p.feature_px is not None or self.snap_feature:
-                        self.picks.set_use_feature(p.view, p.kind, self.snap_feature)
-                for key in list(self.unconfirmed):
-                    self._check_moved(*key)
-                self._replan()
-            self._changed("picks", "plan", "steps", "snaps")
 
-    def set_joint_angles(self, values: Sequence[object]) -> None:
+        self._swap(change, Change.SNAPS, Change.PICKS, by=by, summary="snap settings changed")
+
+    def set_joint_angles(self, values: Sequence[object], by: int | None = None) -> None:
         """The imaging-time joint angles (typed text or numbers), refused whole if any is wrong; re-plans."""
-        with self.lock:
-            theta = parse_joint_angles(values, self.arm.joint_limits_deg)
+        theta = parse_joint_angles(values, self.arm.joint_limits_deg)
+
+        def change() -> None:
             self.theta_imaging = theta
             self.case = replace(self.case, joint_angles_deg=tuple(float(v) for v in theta))
-            self._replan()
-            self._changed("angles", "plan", "steps")
 
-    def save_case(self, folder: str | Path | None = None) -> RecordedCase:
+        self._swap(change, Change.ANGLES, by=by, summary="the imaging angles were changed")
+
+    def save_case(self, folder: str | Path | None = None, by: int | None = None) -> RecordedCase:
         """Write the current picks and imaging-time angles as a new case (the open one is not touched)."""
-        with self.lock:
-            if self.why_not("save") is not None:
-                raise PlannerError(self.why_not("save"))
-            angles = tuple(float(v) for v in self.theta_imaging)
-            target = folder or default_copy_folder(self.case, "planned")
-            saved = write_case_copy(self.case, target, selections=self.picks.selections(), joint_angles_deg=angles)
-            self.messages["save"] = f"saved as `{saved.folder}`"
-            self._changed("messages")
-            return saved
+        if self.why_not("save") is not None:
+            raise PlannerError(self.why_not("save"))
+        angles = tuple(float(v) for v in self.theta_imaging)
+        target = folder or default_copy_folder(self.case, "planned")
+        saved = write_case_copy(self.case, target, selections=self.picks.selections(), joint_angles_deg=angles)
+        self.messages["save"] = f"saved as `{saved.folder}`"
+        self.announce(Change.MESSAGES, by=by)
+        return saved
 
-    # ---- 3. plan -----------------------------------------------------------------------------
-    def _update_curve_views(self) -> None:
-        """The curves and the curve snap follow the target images' geometry (``workflow.target_views``)
-        once the four wrist markers are picked and measured (feature-snapped) in both images;
-        moved curve snaps are checked again."""
-        picks = self.picks
-        # only markers measured in the image (their feature snap): a marker left as clicked carries
-        # a pixel of noise, which four markers would read as re-positioning; and never as
-        # curve-snapped (a curve snap follows these views: the views must not follow it)
-        measured = [picks.get(n, m) for n in self.names for m in self.markers.ids]
-        measured = [p for p in measured if p is not None and p.use_feature and p.feature_px is not None]
-        markers = {n: {p.kind: np.array(p.feature_px) for p in measured if p.view == n} for n in self.names}
-        key = (tuple((n, m, tuple(p)) for n in self.names for m, p in markers[n].items()), tuple(self.theta_imaging))
-        if key == self._target_views_key and self._target_views_for == (id(picks), id(self.calibration)):
-            return
-        found = None
-        if all(len(markers[n]) == len(self.markers.ids) for n in self.names):
-            try:
-                found = target_views(self.calibration.views, markers, self.markers, self.theta_imaging, self.arm)
-            except (PlannerError, ValueError, np.linalg.LinAlgError):
-                found = None  # the plan says what is wrong with the markers; the curves stay the calibration's
-        self.target_views = found
-        self._target_views_key, self._target_views_for = key, (id(picks), id(self.calibration))
-        if picks.set_curve_views(None if found is None else found.views):
-            for p in picks.picks():
-                if p.curve_px is not None:
-                    self._check_moved(p.view, p.kind)
-
-    def _replan(self) -> Plan | None:
-        """``checked_plan`` (as ``planner3d plan``) on the current picks (every kind in both views), default registration."""
-        picks = self.picks
-        if picks is not None and self.calibration is not None:
-            self._update_curve_views()
-        if picks is None or self.calibration is None or not picks.complete():
-            self.plan = None
-            self.plan_error = (
-                "" if picks is None else "pick the four wrist markers, the entry and the target in both images"
-            )
-            return None
-        refined = {
-            n: Picks(
-                {m: picks.get(n, m).point_px for m in self.markers.ids},
-                picks.get(n, "entry").point_px,
-                picks.get(n, "target").point_px,
-            )
-            for n in self.names
-        }
-        try:
-            clicks = {n: {m: picks.get(n, m).clicked_px for m in self.markers.ids} for n in self.names}
-            self.plan = checked_plan(
-                self.case,
-                self.calibration,
-                refined,
-                clicks,
-                self.marker_candidates,
-                self.theta_imaging,
-                self.arm,
-                self.markers,
-            )
-            self.plan_error = ""
-        except PlannerError as exc:
-            self.plan, self.plan_error = None, str(exc)
-        self.verification = None
-        return self.plan
-
-    def verify(self) -> Verification:
+    # ---- 3. verify ---------------------------------------------------------------------------
+    def verify(self, by: int | None = None) -> Verification:
         """The verification round (``verify_case``): the needle as set, from the verify images."""
+        if self.why_not("verify") is not None:
+            raise PlannerError(self.why_not("verify"))
+        plan = self.plan
+        verification = verify_case(self.case, self.calibration, plan, block=self.verify_block)
         with self.lock:
-            if self.why_not("verify") is not None:
-                raise PlannerError(self.why_not("verify"))
-            self.verification = verify_case(self.case, self.calibration, self.plan, block=self.verify_block)
-            self._changed("verification", "steps")
-            return self.verification
+            self._verification = (verification, plan)
+        self.announce(Change.VERIFICATION, Change.STEPS, by=by, summary="verified")
+        return verification
 
     # ---- live arm ----------------------------------------------------------------------------
     def live_update(self, reading: Reading) -> None:
-        """One reading from the live arm's thread (under the lock, like every change)."""
+        """One reading from the live arm's thread (a swap under the lock; it never waits on a computation)."""
         with self.lock:
             became_live = reading.is_live != (self.live_reading is not None and self.live_reading.is_live)
             self.live_reading = reading
-            self._changed("live", *(("steps",) if became_live else ()))
+        self.announce(Change.LIVE, *((Change.STEPS,) if became_live else ()))
 
-    def capture_imaging_angles(self) -> None:
+    def capture_imaging_angles(self, by: int | None = None) -> None:
         """Take the live arm's angles as the imaging-time angles (the arm must be live)."""
-        with self.lock:
-            reading = self.live_reading
-            if reading is None or not reading.is_live:
-                raise PlannerError(
-                    f"the arm is not live ({reading.message if reading else 'no live mode'}): nothing to capture"
-                )
-            self.set_joint_angles(list(reading.theta_deg))
+        reading = self.live_reading
+        if reading is None or not reading.is_live:
+            raise PlannerError(
+                f"the arm is not live ({reading.message if reading else 'no live mode'}): nothing to capture"
+            )
+        self.set_joint_angles(list(reading.theta_deg), by=by)
 
     # ---- rehearsal ---------------------------------------------------------------------------
-    def start_attempt(self, trainee: str | None = None) -> None:
+    def start_attempt(self, trainee: str | None = None, by: int | None = None) -> None:
         """Rehearsal: hide the truth and the expert's picks again, clear the trainee's picks, start the clock."""
-        with self.lock:
-            if self.why_not("start_attempt") is not None:
-                raise PlannerError(self.why_not("start_attempt"))
-            self.rehearsal = True
-            self.revealed = False
-            self.last_attempt = None
+        if self.why_not("start_attempt") is not None:
+            raise PlannerError(self.why_not("start_attempt"))
+
+        def change() -> None:
+            self.rehearsal, self.revealed, self.last_attempt = True, False, None
             if trainee is not None:
                 self.trainee = trainee
-            self.picks.clear()
-            self.picks.pick_count = 0
-            self.unconfirmed.clear()
+            self._push()
+            self.clicks, self.confirmed, self.pick_count = (), frozenset(), 0
             self.attempt_started = time.monotonic()
-            self._replan()
-            self._changed("picks", "plan", "rehearsal", "steps")
 
-    def score(self, trainee: str | None = None) -> Attempt:
-        """Score the trainee's picks as the needle would go (``workflow.score.score_selections``: the
-        plan from these picks, the arm set by its LCD on its true base, the miss at the true target
-        and entry), store it and reveal the truth."""
+        self._swap(change, Change.PICKS, Change.REHEARSAL, Change.STEPS, by=by, summary="a new attempt was started")
+
+    def score(self, trainee: str | None = None, by: int | None = None) -> Attempt:
+        """Score the trainee's picks as the needle would go (``workflow.score.score_selections`` on
+        the plan shown: the arm set by its LCD on its true base, the miss at the true target and
+        entry), store it and reveal the truth."""
+        if self.why_not("score") is not None:
+            raise PlannerError(self.why_not("score"))
+        picks, plan = self.picks, self.plan
+        name = (trainee if trainee is not None else self.trainee).strip() or "trainee"
+        result = score_selections(
+            self.case,
+            picks.selections(),
+            self.calibration,
+            time_s=time.monotonic() - self.attempt_started,
+            picks=self.pick_count,
+            plan=plan,
+        )
+        attempt = Attempt(
+            name,
+            self.case.name,
+            self.case.title,
+            datetime.now(UTC).isoformat(timespec="seconds"),
+            result,
+            tuple(result.joint_angles_deg),
+        )
         with self.lock:
-            if self.why_not("score") is not None:
-                raise PlannerError(self.why_not("score"))
-            name = (trainee if trainee is not None else self.trainee).strip() or "trainee"
-            result = score_selections(
-                self.case,
-                self.picks.selections(),
-                self.calibration,
-                time_s=time.monotonic() - self.attempt_started,
-                picks=self.picks.pick_count,
-            )
-            angles = tuple(result.joint_angles_deg)
-            attempt = Attempt(
-                name,
-                self.case.name,
-                self.case.title,
-                datetime.now(UTC).isoformat(timespec="seconds"),
-                result,
-                angles,
-            )
             self.trainee = name
             self.last_attempt = self.history.add(attempt)
             self.revealed = True
-            self._changed("rehearsal")
-            return self.last_attempt
+        self.announce(Change.REHEARSAL, by=by, summary=f"{name}'s attempt was scored")
+        return self.last_attempt
 
     def attempts(self) -> list[Attempt]:
         """The current trainee's attempts on this case, oldest first."""
         return [] if self.history is None else self.history.attempts(self.trainee or "trainee", self.case.name)
+
+
+def recorded_clicks(case: RecordedCase) -> tuple[Click, ...]:
+    """The case's recorded picks as the pipeline's clicks, in the order ``planner3d plan`` reads them."""
+    out, order = [], 0
+    for n, selection in (case.selections or {}).items():
+        points = {k: getattr(selection, k) for k in POINT_KINDS if getattr(selection, k) is not None}
+        for kind, px in {**dict(selection.wrist_markers), **points}.items():
+            order += 1
+            out.append(Click(n, kind, (float(px[0]), float(px[1])), order, curve_snap=False))
+    return tuple(out)
+
+
+# ---- the controls: one declaration each -------------------------------------------------------
+def _targeting_first(s: PlanningSession) -> str | None:
+    return None if s.targeting_on else "calibrate and proceed to targeting first"
+
+
+def _why_not_proceed(s: PlanningSession, kind) -> str | None:
+    if s.calibration is None:
+        return "calibrate first"
+    if not s.calibration.accepted:
+        return "the calibration failed the error report: re-take the calibration images"
+    if len(s.target_images) != 2:
+        return "the case has no target images (a calibration-only case)"
+    return "already targeting" if s.targeting_on else None
+
+
+def _why_not_auto_label(s: PlanningSession, kind) -> str | None:
+    if all(len(s.candidates.get(n, ())) for n in s.names):
+        return None
+    return "no marker candidates found in the target images"
+
+
+def _why_not_suggestion(s: PlanningSession, kind) -> str | None:
+    if kind is not None and s.suggestion_for(kind) is not None:
+        return None
+    return f"no suggestion for {kind}: pick it in one image first"
+
+
+def _why_not_remove(s: PlanningSession, kind) -> str | None:
+    picks = s.picks
+    return None if kind is not None and any(picks.get(n, kind) for n in s.names) else f"{kind} is not picked"
+
+
+def _why_not_capture(s: PlanningSession, kind) -> str | None:
+    return None if s.live_reading is not None and s.live_reading.is_live else "the arm is not live"
+
+
+def _why_not_verify(s: PlanningSession, kind) -> str | None:
+    if s.verify_block is None:
+        return "the case has no verify images"
+    return None if s.plan is not None else "make a plan first"
+
+
+def _why_not_rehearse(s: PlanningSession, kind) -> str | None:
+    return None if s.history is not None else "the case has no ground truth: no rehearsal"
+
+
+def _why_not_score(s: PlanningSession, kind) -> str | None:
+    if s.history is None:
+        return "the case has no ground truth: no rehearsal"
+    if not s.picks.complete():
+        return "pick the four wrist markers, the entry and the target in both images first (the score is the plan's needle)"
+    return None
+
+
+def _after_targeting(why: Callable[[PlanningSession, str | None], str | None]):
+    """``why`` once targeting, else "proceed first"."""
+    return lambda s, kind: _targeting_first(s) or why(s, kind)
+
+
+ACTIONS: tuple[Action, ...] = (
+    Action(
+        "calibrate",
+        "Calibrate",
+        lambda s, kind: "calibrating…" if s.progress is not None else None,
+        lambda s, tab: s.calibrate(),
+        "1 · Calibrate",
+    ),
+    Action("proceed", "Proceed to targeting", _why_not_proceed, lambda s, tab: s.proceed(by=tab.id), "1 · Calibrate"),
+    Action("pick", "Pick", _after_targeting(lambda s, kind: None), lambda s, tab: None, "2 · Pick"),
+    Action(
+        "auto_label",
+        "Auto-label wrist markers",
+        _after_targeting(_why_not_auto_label),
+        lambda s, tab: s.label_markers(by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "accept_suggestion",
+        "Accept suggestion",
+        _after_targeting(_why_not_suggestion),
+        lambda s, tab: s.accept_suggestion(tab.kind, by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "confirm",
+        "Confirm moved picks",
+        _after_targeting(lambda s, kind: None if s.unconfirmed else "no moved pick to confirm"),
+        lambda s, tab: s.confirm(by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "undo",
+        "Undo",
+        _after_targeting(lambda s, kind: None if s._history else "nothing to undo"),
+        lambda s, tab: s.undo(by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "remove",
+        "Remove selected pick",
+        _after_targeting(_why_not_remove),
+        lambda s, tab: s.remove(tab.kind, by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "angles",
+        "Submit angles",
+        _after_targeting(lambda s, kind: None),
+        lambda s, tab: s.set_joint_angles(tab.text("angles"), by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "capture",
+        "Take angles from the live arm",
+        _after_targeting(_why_not_capture),
+        lambda s, tab: s.capture_imaging_angles(by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "save",
+        "Save picks and angles as a new case",
+        _after_targeting(lambda s, kind: None if s.picks.picks() else "nothing picked yet"),
+        lambda s, tab: s.save_case(by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "verify",
+        "Verify (verify images)",
+        _after_targeting(_why_not_verify),
+        lambda s, tab: s.verify(by=tab.id),
+        "5 · Verify",
+    ),
+    Action(
+        "start_attempt",
+        "Start attempt",
+        _after_targeting(_why_not_rehearse),
+        lambda s, tab: s.start_attempt(tab.text("trainee"), by=tab.id),
+        "Rehearsal",
+    ),
+    Action(
+        "score",
+        "Score attempt",
+        _after_targeting(_why_not_score),
+        lambda s, tab: s.score(tab.text("trainee"), by=tab.id),
+        "Rehearsal",
+    ),
+)
+ACTION_BY_NAME = {a.name: a for a in ACTIONS}

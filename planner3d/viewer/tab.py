@@ -29,7 +29,7 @@ import viser
 import viser.uplot
 
 from planner3d.viewer.live_arm import joint_table_html
-from planner3d.viewer.session import STEPS, PlanningSession, dial_angles_deg
+from planner3d.viewer.session import ACTION_BY_NAME, STEPS, Change, Event, PlanningSession, dial_angles_deg
 from planner3d.viewer.text import plan_markdown, report_markdown, residual_picture, score_markdown
 from planner3d.viewer.viewport import Viewport, fitted_viewport
 from planner3d.viewer.world import NEEDLE_COLOUR, TRUTH_COLOUR, World, kind_colour, needle_world
@@ -100,6 +100,7 @@ class Tab:
 
     def __init__(self, client: viser.ClientHandle, session: PlanningSession, world: World) -> None:
         self.client = client
+        self.id = client.client_id
         self.session = session
         self.world = world
         self.layout = "2D picking"
@@ -108,6 +109,7 @@ class Tab:
         self._shown: dict[tuple[int, str], object] = {}
         self._stage = None
         self._drag_start: dict[str, Viewport] = {}
+        self.notice = ""  # what this tab must be told: another tab's change, a drawing failure
         s = session
         self.images = self._stage_images()
         self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
@@ -120,16 +122,13 @@ class Tab:
         self._build_panel()
         self.set_layout("2D picking")
         self._build_planes(preview=False)
-        self.refresh(frozenset({"all"}))
+        self.refresh(Event(frozenset({Change.ALL})))
         client.camera.on_update(self._on_camera)
 
     # ---- the picking planes ------------------------------------------------------------------
     def _stage_images(self) -> dict[str, np.ndarray]:
         s = self.session
-        targeting = s.picks is not None or len(s.calibration_images) < len(
-            s.names
-        )  # pre-calibrated: no calibration images
-        self._stage = "target" if targeting else "calibration"
+        self._stage = self._wanted_stage()
         return s.target_images if self._stage == "target" else s.calibration_images
 
     def _size(self, n: str) -> tuple[int, int]:
@@ -191,13 +190,13 @@ class Tab:
         """A pick at raw pixel ``px`` of view ``n`` with this tab's selected kind; then the next kind."""
         s = self.session
         kind = self.kind
-        s.run("pick", lambda: s.pick(n, kind, px))
-        with s.lock:
-            if s.picks is not None and all(s.picks.get(m, kind) is not None for m in s.names):
-                missing = [k for k in s.kinds if any(s.picks.get(m, k) is None for m in s.names)]
-                if missing:
-                    self.set_kind(missing[0])
-            self.refresh(frozenset({"kind"}))
+        s.run("pick", lambda: s.pick(n, kind, px, by=self.id), by=self.id)
+        picks = s.picks
+        if picks is not None and all(picks.get(m, kind) is not None for m in s.names):
+            missing = [k for k in s.kinds if any(picks.get(m, k) is None for m in s.names)]
+            if missing:
+                self.set_kind(missing[0])
+        self.refresh(Event(frozenset({Change.PICKS})))
 
     def _on_drag(self, n: str, event) -> None:
         with self.lock:
@@ -314,12 +313,28 @@ class Tab:
         button.on_click(lambda _: callback())
         return button
 
+    def _action(self, name: str, **kwargs) -> viser.GuiButtonHandle:
+        """The button of a declared action (``session.ACTIONS``: its label, its reason, its handler)."""
+        s, action = self.session, ACTION_BY_NAME[name]
+        return self._button(
+            action.label, name, lambda: s.run(name, lambda: action.handler(s, self), by=self.id), **kwargs
+        )
+
+    def text(self, field: str) -> str | list[str]:
+        """A text field of this tab (``session.TabInputs``)."""
+        if field == "angles":
+            return [h.value for h in self.gui_theta]
+        if field == "trainee":
+            return self.gui_trainee.value
+        raise KeyError(field)
+
     def _build_header(self, steps: tuple[str, ...], presets: tuple[str, ...]) -> viser.GuiButtonGroupHandle:
         """The panel's head: title, step strip, next step, layout, each image's zoom, the 3D camera presets (returned)."""
         s, gui = self.session, self.client.gui
         gui.add_markdown(f"**planner3d** · {s.case.title or s.case.name}")
         self.gui_steps = gui.add_html(steps_html(0, steps))
         self.gui_next = gui.add_markdown("")
+        self.gui_notice = gui.add_markdown("")
         layout = gui.add_button_group("Layout", ("2D picking", "3D"))
         layout.on_click(lambda _: self._guard(lambda: self.set_layout(layout.value)))
         self._layout_only = {"2D picking": [], "3D": []}
@@ -358,13 +373,11 @@ class Tab:
                 )
                 upload.on_upload(lambda _, n=n, b=upload: self._upload(n, b))
             self._errors["upload"] = gui.add_markdown("")
-            self._button("Calibrate", "calibrate", lambda: s.run("calibrate", s.calibrate), icon=viser.Icon.TARGET)
+            self._action("calibrate", icon=viser.Icon.TARGET)
             self.gui_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.gui_report = gui.add_markdown("")
             self.gui_residuals = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="residuals (x50)", visible=False)
-            self._button(
-                "Proceed to targeting", "proceed", lambda: s.run("proceed", s.proceed), icon=viser.Icon.ARROW_RIGHT
-            )
+            self._action("proceed", icon=viser.Icon.ARROW_RIGHT)
         with gui.add_folder("2 · Pick", expand_by_default=True):
             self.gui_kind = gui.add_dropdown("Pick", s.kinds, initial_value=self.kind)
             self.gui_kind.on_update(lambda _: self._guard(lambda: self._kind_chosen()))
@@ -377,51 +390,38 @@ class Tab:
             )
             for box in (self.gui_snap_curve, self.gui_snap_feature):
                 box.on_update(
-                    lambda _: s.run("pick", lambda: s.set_snaps(self.gui_snap_curve.value, self.gui_snap_feature.value))
+                    lambda _: s.run(
+                        "pick",
+                        lambda: s.set_snaps(self.gui_snap_curve.value, self.gui_snap_feature.value, by=self.id),
+                        by=self.id,
+                    )
                 )
-            self._button("Auto-label wrist markers", "auto_label", lambda: s.run("auto_label", s.label_markers))
-            self._button(
-                "Accept suggestion",
-                "accept_suggestion",
-                lambda: s.run("accept_suggestion", lambda: s.accept_suggestion(self.kind)),
-            )
-            self._button(
-                "Confirm moved picks",
-                "confirm",
-                lambda: s.run("confirm", s.confirm),
-                hint="the snaps moved a pick far from the click",
-            )
-            self._button("Undo", "undo", lambda: s.run("undo", s.undo), icon=viser.Icon.ARROW_BACK_UP)
-            self._button("Remove selected pick", "remove", lambda: s.run("remove", lambda: s.remove(self.kind)))
+            self._action("auto_label")
+            self._action("accept_suggestion")
+            self._action("confirm")
+            self._action("undo", icon=viser.Icon.ARROW_BACK_UP)
+            self._action("remove")
             self.gui_loupe = gui.add_image(
                 np.zeros((8, 16, 3), np.uint8), label="loupe: the selected pick in both images (x4)", visible=False
             )
             self.gui_picks = gui.add_markdown("")
             gui.add_markdown("Joint angles at imaging, as the LCD read them (°)")
             self.gui_theta = [gui.add_text(f"θ{i + 1}", f"{v:g}") for i, v in enumerate(s.theta_imaging)]
-            self._button(
-                "Submit angles",
-                "angles",
-                lambda: s.run("angles", lambda: s.set_joint_angles([h.value for h in self.gui_theta])),
-            )
-            self._button("Take angles from the live arm", "capture", lambda: s.run("capture", s.capture_imaging_angles))
-            self._button("Save picks and angles as a new case", "save", lambda: s.run("save", s.save_case))
+            self._action("angles")
+            self._action("capture")
+            self._action("save")
             self.gui_saved = gui.add_markdown("")
         with gui.add_folder("3 · Plan", expand_by_default=True):
             self.gui_plan = gui.add_markdown("No plan yet.")
         with gui.add_folder("4 · Set the arm", expand_by_default=False):
             self.gui_dial = gui.add_html("")
         with gui.add_folder("5 · Verify", expand_by_default=False):
-            self._button("Verify (verify images)", "verify", lambda: s.run("verify", s.verify))
+            self._action("verify")
             self.gui_verify = gui.add_markdown("")
         with gui.add_folder("Rehearsal", expand_by_default=s.rehearsal):
             self.gui_trainee = gui.add_text("Trainee", s.trainee)
-            self._button(
-                "Start attempt",
-                "start_attempt",
-                lambda: s.run("start_attempt", lambda: s.start_attempt(self.gui_trainee.value)),
-            )
-            self._button("Score attempt", "score", lambda: s.run("score", lambda: s.score(self.gui_trainee.value)))
+            self._action("start_attempt")
+            self._action("score")
             self.gui_score = gui.add_markdown(
                 "" if s.history is not None else "This case has no ground truth: no rehearsal."
             )
@@ -443,12 +443,12 @@ class Tab:
         try:
             action()
         except Exception as exc:  # noqa: BLE001 - a drawing failure must not kill the callback thread silently
-            self.session.errors["pick"] = f"{type(exc).__name__}: {exc}"
-            self.refresh(frozenset({"errors"}))
+            self.notice = f"{type(exc).__name__}: {exc}"  # this tab's own: the shared session is not touched
+            self.refresh(Event(frozenset({Change.ERRORS})))
 
     def _kind_chosen(self) -> None:
         self.kind = self.gui_kind.value
-        self.refresh(frozenset({"kind"}))
+        self.refresh(Event(frozenset({Change.PICKS})))
 
     def _upload(self, n: str, button) -> None:
         from planner3d.io.images import read_image_bytes
@@ -456,7 +456,10 @@ class Tab:
         s = self.session
         s.run(
             "upload",
-            lambda: s.upload_calibration_image(n, read_image_bytes(button.value.content, button.value.name)[0]),
+            lambda: s.upload_calibration_image(
+                n, read_image_bytes(button.value.content, button.value.name)[0], by=self.id
+            ),
+            by=self.id,
         )
 
     def _set(self, handle, attribute: str, value) -> None:
@@ -467,31 +470,47 @@ class Tab:
             setattr(handle, attribute, value)
 
     # ---- redraw ------------------------------------------------------------------------------
-    def refresh(self, changed: frozenset[str]) -> None:
-        """Draw the session's state in this tab (panel always; images when they changed)."""
+    def _wanted_stage(self) -> str:
         s = self.session
-        with s.lock, self.lock, self.client.atomic():
-            if self._stage != (
-                "target" if s.picks is not None or len(s.calibration_images) < len(s.names) else "calibration"
-            ):
+        targeting = s.picks is not None or len(s.calibration_images) < len(s.names)  # pre-calibrated: none
+        return "target" if targeting else "calibration"
+
+    def refresh(self, event: Event) -> None:
+        """Draw the session's state in this tab (panel always; images when they changed); never
+        under the session's lock (it reads the session's latest result)."""
+        s, changed = self.session, event.changes
+        with self.lock, self.client.atomic():
+            if event.by == self.id:
+                self.notice = ""
+            elif event.by is not None and event.summary:
+                self.notice = f"another tab changed the shared session: {event.summary}"  # issue 19 item 10
+            if self._stage != self._wanted_stage():
                 self.images = self._stage_images()
                 self.viewports = {n: fitted_viewport(self._size(n), PLANE_WIDTH, TEXTURE_WIDTH) for n in s.names}
                 self._build_planes(preview=False)
-            if changed == {"live"}:  # 25 times a second: only the joint table and the capture button
+            if changed == {Change.LIVE}:  # 25 times a second: only the joint table and the capture button
                 self._set(self.gui_dial, "content", self._dial_html())
                 reason = s.why_not("capture")
                 self._set(self._actions["capture"], "disabled", reason is not None)
                 return
-            first_draw = tuple(c.split(":", 1)[1] for c in changed if c.startswith("kind:"))
-            if first_draw:  # a pick's curve, at once; the rest follows with the pick's next announcement
+            if changed == {Change.CLICK}:  # a click's pick and curve, at once; the snap and the plan follow
                 for n in s.names:
-                    self._draw_marks(n, first_draw)
-                return
-            self._refresh_panel()
-            if changed & {"all", "picks", "plan", "kind", "rehearsal", "images", "calibration"}:
-                for n in s.names:
-                    self._draw_marks(n)
-                self._draw_loupe()
+                    self._draw_marks(n, (event.click[1],))
+            else:
+                self._refresh_panel()
+                if changed & {
+                    Change.ALL,
+                    Change.PICKS,
+                    Change.PLAN,
+                    Change.REHEARSAL,
+                    Change.IMAGES,
+                    Change.CALIBRATION,
+                }:
+                    for n in s.names:
+                        self._draw_marks(n)
+                    self._draw_loupe()
+        if changed == {Change.CLICK}:
+            self.client.flush()  # viser sends in windows of 1/60 s (its message buffer): this one now
 
     def _refresh_panel(self) -> None:
         s = self.session
@@ -530,41 +549,60 @@ class Tab:
         s = self.session
         self._set(self.gui_steps, "content", steps_html(s.step(), steps))
         self._set(self.gui_next, "content", "**Next:** " + s.next_instruction(self.kind))
+        notice = f"<span style='color:#f08c00'>⚠ {self.notice}</span>" if self.notice else ""
+        self._set(self.gui_notice, "content", notice)
+        reasons = {}
         for action, button in self._actions.items():
-            reason = s.why_not(action, self.kind)
-            self._set(button, "disabled", reason is not None)
-            self._set(button, "hint", reason)
+            reasons[action] = s.why_not(action, self.kind)
+            self._set(button, "disabled", reasons[action] is not None)
+            self._set(button, "hint", reasons[action])
         for action, line in self._errors.items():
+            # a control's error while it stands (a reason to refuse it now), else why it is disabled
+            # (issue 19 items 6 and 7: the reason visible without hovering; no message outliving its cause)
             error = s.errors.get(action, "")
-            self._set(line, "content", f"<span style='color:#e03131'>⚠ {error}</span>" if error else "")
+            if error and action in s.stale_errors():
+                error = ""
+            reason = reasons.get(action)
+            if error:
+                content = f"<span style='color:#e03131'>⚠ {error}</span>"
+            elif reason:
+                content = f"<span style='color:#868e96;font-size:0.85em'>{reason}</span>"
+            else:
+                content = ""
+            self._set(line, "content", content)
 
     def _picks_markdown(self) -> str:
         s = self.session
-        if s.picks is None:
+        picks = s.picks
+        if picks is None:
             return ""
+        unconfirmed = s.unconfirmed
         lines = []
-        for p in s.picks.picks():
-            moved = float(np.linalg.norm(p.point_px - np.array(p.clicked_px)))
-            snaps = ([p.feature] if p.feature and p.use_feature else []) + (
-                [f"curve {p.curve_distance_px:.1f} px"] if p.curve_px is not None else []
+        for p in picks.picks():
+            snaps = ([p.feature] if p.feature else []) + (
+                [f"curve {p.curve_distance_px:.1f} px"] if p.source == "curve" else []
             )
             warn = (
-                " **⚠ " + s.unconfirmed[(p.view, p.kind)] + "**"
-                if (p.view, p.kind) in s.unconfirmed
-                else (f" · moved {moved:.1f} px" if moved > 0.05 else "")
+                " **⚠ " + unconfirmed[(p.view, p.kind)] + "**"
+                if (p.view, p.kind) in unconfirmed
+                else (f" · moved {p.moved_px:.1f} px" if p.moved_px > 0.05 else "")
             )
-            lines.append(
-                f"- {p.view} **{p.kind}** ({p.point_px[0]:.1f}, {p.point_px[1]:.1f}) {' · '.join(snaps)}{warn}"
-            )
+            x, y = p.point_px
+            lines.append(f"- {p.view} **{p.kind}** ({x:.1f}, {y:.1f}) {' · '.join(snaps)}{warn}")
         return "\n".join(lines)
 
     def _dial_html(self) -> str:
+        """The arm's table: the angles to dial only for a plan that may be set (issue 19 item 1)."""
         s = self.session
         plan = s.plan
-        target = None if plan is None else dial_angles_deg(plan)
+        settable = s.settable()
+        target = dial_angles_deg(plan) if plan is not None and settable else None
         reading = s.live_reading
         current = reading.theta_deg if reading is not None and reading.is_live else None
-        if reading is None:
+        if plan is not None and not settable:
+            verdict = s.verdict()
+            status = f"NOT SETTABLE ({verdict.status}): " + "; ".join(verdict.reasons[:2])
+        elif reading is None:
             status = "Dial each joint until the LCD shows its number (no live arm connected)."
         else:
             status = f"live · {reading.port}" if reading.is_live else f"{reading.status.value}: {reading.message}"
@@ -611,19 +649,21 @@ class Tab:
             return
         v = self.viewports[n]
         other = picks.other(n)
+        unconfirmed = s.unconfirmed
         for kind in kinds or s.kinds:
             base = f"{root}/{kind}"
             if kinds is not None:
                 sc.remove_by_name(base)
             p = picks.get(n, kind)
-            if p is not None and v.inside(p.point_px[np.newaxis])[0]:
-                at = v.local_from_pixel(p.point_px[np.newaxis])[0]
+            point = None if p is None else np.array([p.point_px], dtype=np.float64)
+            if p is not None and v.inside(point)[0]:
+                at = v.local_from_pixel(point)[0]
                 self._segments(f"{base}/ring", circle(at, RING_RADIUS), kind_colour(kind), 2.5)
                 text = self.label(kind)
-                if (n, kind) in s.unconfirmed:
+                if (n, kind) in unconfirmed:
                     clicked = v.local_from_pixel(np.array([p.clicked_px]))[0]
                     self._segments(f"{base}/moved", np.array([[at, clicked]]), (255, 255, 255), 1.5)
-                    text += f" · moved {np.linalg.norm(p.point_px - np.array(p.clicked_px)):.0f} px?"
+                    text += f" · moved {p.moved_px:.0f} px?"
                 sx, sy, anchor = LABEL_ANCHORS.get(kind, (1.0, -1.0, "bottom-left"))
                 label_at = (*(at + 0.8 * RING_RADIUS * np.array([sx, sy])), -1.0)
                 sc.add_label(f"{base}/label", text, position=label_at, anchor=anchor, font_screen_scale=0.85)
@@ -690,16 +730,17 @@ class Tab:
     def _draw_loupe(self) -> None:
         """The selected kind's picks magnified (x4) with a crosshair, both views side by side."""
         s = self.session
-        if s.picks is None or all(s.picks.get(n, self.kind) is None for n in s.names):
+        picks = s.picks
+        if picks is None or all(picks.get(n, self.kind) is None for n in s.names):
             self._set(self.gui_loupe, "visible", False)
             return
         tiles = []
         for n in s.names:
-            pick = s.picks.get(n, self.kind)
+            pick = picks.get(n, self.kind)
             h = LOUPE_HALF_PX
             tile = np.full((2 * h * LOUPE_SCALE, 2 * h * LOUPE_SCALE, 3), 40, np.uint8)  # not picked in this view yet
             if pick is not None:
-                centre = pick.point_px
+                centre = np.array(pick.point_px, dtype=np.float64)
                 cut = Viewport(
                     self._size(n), (2.0 * h, 2.0 * h), 2 * h * LOUPE_SCALE, (float(centre[0]), float(centre[1]))
                 )

@@ -212,7 +212,8 @@ class World:
         for frame, ik in ((self.arm_plan, plan.joint_angles_display), (self.arm_imaging, self.session.theta_imaging)):
             scene.set_pose(frame[0], plan.T_world_base)
             frame[1].update_cfg(np.radians(ik))
-            frame[0].visible = self.show_arm
+            # a flagged or unreachable plan is not shown as an arm to set (issue 19 item 1)
+            frame[0].visible = self.show_arm and (frame is self.arm_imaging or self.session.settable())
 
     def _draw_truth(self) -> None:
         scene.remove(self.server, "/truth")

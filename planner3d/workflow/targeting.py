@@ -57,6 +57,7 @@ class Click:
         measured: the image feature this point was already measured on (an auto-labelled
             marker's blob centre), ``"clicked"`` for a point the user keeps as clicked, or None:
             such a point is not snapped again.
+        curve_snap: whether the curve snap may move it (a recorded pick: no, as ``planner3d plan``).
     """
 
     view: str
@@ -64,6 +65,7 @@ class Click:
     px: tuple[float, float]
     order: int = 0
     measured: str | None = None
+    curve_snap: bool = True
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,7 @@ class RefinedPick:
 
     Attributes:
         view, kind, clicked_px: as the click.
-        point_px: (x, y) the point used, raw px.
+        at_px: (x, y) the point used, raw px (``point_px`` as an array).
         source: ``"click"`` (as clicked), the feature it was snapped to (``"marker"``,
             ``"washer"``, ``"blob"``), ``"measured"`` (given measured), ``"kept"`` (kept as
             clicked by the user: no snap) or ``"curve"`` (moved onto the other view's epipolar curve).
@@ -84,11 +86,16 @@ class RefinedPick:
     view: str
     kind: str
     clicked_px: tuple[float, float]
-    point_px: tuple[float, float]
+    at_px: tuple[float, float]
     source: str
     snap: SnapResult | None = None
     curve_distance_px: float = 0.0
     sigma_px: float = PICK_SIGMA_PX
+
+    @property
+    def point_px(self) -> Array:
+        """shape (2,): the point used, raw px."""
+        return np.array(self.at_px, dtype=np.float64)
 
     @property
     def moved_px(self) -> float:
@@ -357,13 +364,13 @@ def curve_snapped(
         if a is None or b is None:
             continue
         later, earlier = (b, a) if inp.click(n2, kind).order >= inp.click(n1, kind).order else (a, b)
-        if later.source != "click":
+        if later.source != "click" or not inp.click(later.view, kind).curve_snap:
             continue  # image evidence (a feature, or a measured point) is kept where it is
         snapped, distance = snap_to_epipolar_line(
             views[earlier.view], views[later.view], earlier.point_px, later.point_px
         )
         out[(later.view, kind)] = replace(
-            later, point_px=(float(snapped[0]), float(snapped[1])), source="curve", curve_distance_px=float(distance)
+            later, at_px=(float(snapped[0]), float(snapped[1])), source="curve", curve_distance_px=float(distance)
         )
     return out
 
@@ -442,6 +449,21 @@ def plan_of(inp: TargetingInput, picks: Mapping[tuple[str, str], RefinedPick]):
         inp.registration or DEFAULT_REGISTRATION,
     )
     return plan, ""
+
+
+def provisional(inp: TargetingInput, previous: TargetingResult | None) -> TargetingResult:
+    """The result shown while ``inp`` is being computed: each click as the previous result refined
+    it if it is unchanged, else as clicked; the previous target views; no plan yet."""
+    picks = {}
+    for c in inp.clicks:
+        old = None if previous is None else previous.picks.get((c.view, c.kind))
+        if old is not None and old.clicked_px == c.px and old.source != "click":
+            picks[(c.view, c.kind)] = old
+        else:
+            picks[(c.view, c.kind)] = RefinedPick(c.view, c.kind, c.px, c.px, "click")
+    views = previous.curve_views if previous is not None and previous.curve_views else dict(inp.calibration.views)
+    target = None if previous is None else previous.target_views
+    return TargetingResult(inp, "click", picks, target_views=target, curve_views=views)
 
 
 def stages(

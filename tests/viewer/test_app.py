@@ -91,7 +91,9 @@ def test_verification_round_draws_the_needle_as_set(verify_viewer):
 def test_wrist_markers_are_auto_labelled_at_their_true_pixels(verify_viewer):
     v = verify_viewer
     s = v.session
-    s.picks.clear()
+    for m in s.markers.ids:
+        s.remove(m)
+    assert all(s.picks.get(n, m) is None for n in s.names for m in s.markers.ids)
     s.label_markers()
     for n in s.names:
         got = np.array([s.picks.get(n, m).point_px for m in s.markers.ids])

@@ -14,7 +14,14 @@ import pytest
 from planner3d.arm.kinematics import forward_kinematics, gyro_centre, needle_direction
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
-from planner3d.viewer.session import ACTIONS, PlanningSession, depth_checks, dial_angles_deg, parse_joint_angles
+from planner3d.viewer.session import (
+    ACTIONS,
+    Change,
+    PlanningSession,
+    depth_checks,
+    dial_angles_deg,
+    parse_joint_angles,
+)
 from planner3d.workflow.plan import plan_case
 from planner3d.workflow.score import score_selections
 
@@ -35,9 +42,9 @@ def point_line_distance(point, origin, direction):
 
 def test_before_calibrating_every_action_is_refused_with_a_reason_and_nothing_raises(case_folder, tmp_path):
     s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite")
-    refused = {a: s.why_not(a, "entry") for a in ACTIONS}
+    refused = {a.name: s.why_not(a, "entry") for a in ACTIONS}
     assert refused["calibrate"] is None
-    assert all(refused[a] for a in ACTIONS if a != "calibrate"), refused
+    assert all(refused[a.name] for a in ACTIONS if a.name != "calibrate"), refused
     # The buttons of the old viewer that raised AttributeError before Proceed: now a message.
     for action, call in (
         ("accept_suggestion", lambda: s.accept_suggestion("entry")),
@@ -96,6 +103,7 @@ def test_a_pick_moved_far_by_the_curve_snap_asks_for_confirmation_and_the_plan_s
     np.testing.assert_allclose(
         session.picks.get(view, "entry").point_px, np.asarray(truth.views[view].entry_px) + [0.0, 40.0]
     )
+    assert session.picks.get(view, "entry").source == "kept"
     # Far off the other pick's epipolar line: the planner's own flag keeps it at "check picks".
     assert session.verdict().status == "check picks" and any("epipolar" in r for r in session.verdict().reasons)
     session.undo()
@@ -126,7 +134,7 @@ def test_implausible_implied_depths_are_named():
 
 def test_correcting_one_marker_label_by_clicking_swaps_the_two_labels(session):
     view = session.names[0]
-    m1, m2 = session.picks.get(view, "M1").point_px, session.picks.get(view, "M2").point_px
+    m1, m2 = (np.array(session.picks.get(view, m).point_px) for m in ("M1", "M2"))
     session.pick(view, "M1", m2 + [0.7, -0.5])  # a click on M2's dot, with M1 selected
     np.testing.assert_allclose(session.picks.get(view, "M1").point_px, m2, atol=1e-9)
     np.testing.assert_allclose(session.picks.get(view, "M2").point_px, m1, atol=1e-9)
@@ -137,7 +145,7 @@ def test_correcting_one_marker_label_by_clicking_swaps_the_two_labels(session):
 def test_concurrent_clicks_from_two_tabs_are_all_kept(session):
     truth = session.case.ground_truth
     session.set_snaps(curve=False, feature=False)
-    count = session.picks.pick_count
+    count = session.pick_count
     clicks = [(n, k) for n in session.names for k in ("entry", "target")]
 
     def click(n, k):
@@ -148,7 +156,7 @@ def test_concurrent_clicks_from_two_tabs_are_all_kept(session):
         t.start()
     for t in threads:
         t.join()
-    assert session.picks.pick_count == count + len(clicks)
+    assert session.pick_count == count + len(clicks)
     for n, k in clicks:
         np.testing.assert_allclose(session.picks.get(n, k).point_px, getattr(truth.views[n], f"{k}_px"))
     session.set_snaps(curve=True, feature=True)
@@ -184,10 +192,10 @@ def test_listeners_hear_every_change_and_errors_stay_with_their_control(session)
     heard = []
     session.subscribe(heard.append)
     session.run("angles", lambda: session.set_joint_angles(["x", 0, 0, 0, 0]))
-    assert "θ1" in session.errors["angles"] and any("errors" in h for h in heard)
+    assert "θ1" in session.errors["angles"] and any(Change.ERRORS in h.changes for h in heard)
     session.run("angles", lambda: session.set_joint_angles(session.theta_imaging))
-    assert "angles" not in session.errors and any("plan" in h for h in heard)
-    session._listeners.remove(heard.append)
+    assert "angles" not in session.errors and any(Change.PLAN in h.changes for h in heard)
+    session.unsubscribe(heard.append)
 
 
 def test_auto_label_finds_every_marker_on_the_default_case(case_folder, tmp_path):
@@ -223,25 +231,120 @@ def test_curves_follow_the_target_images_once_the_markers_are_picked(case_folder
     assert "re-positioning" in s.next_instruction("entry")  # the user is told which curve this is
     s.pick(second, "entry", np.asarray(truth[second].entry_px) + [0.0, 5.0])  # off the washer's centre: no feature snap
     pick = s.picks.get(second, "entry")
-    assert pick.feature_px is None and pick.curve_px is not None
+    assert pick.source == "curve" and pick.feature is None
     moved = s.picks.curve_views
     line = epipolar_line_of_pick(moved[first], moved[second], s.picks.get(first, "entry").point_px)
     assert (
-        abs(line_distance(line[None], moved[second].distortion.to_corrected(pick.point_px[None]))[0]) < 1e-6
+        abs(line_distance(line[None], moved[second].distortion.to_corrected(np.array([pick.point_px])))[0]) < 1e-6
     )  # on the corrected curve
-    # re-planning with nothing changed keeps the views and the plan (the curve-snapped picks are
+    # re-planning with nothing changed gives the same views and plan (the curve-snapped picks are
     # never fed back into the correction)
     views, display = s.target_views, s.plan.joint_angles_display.copy()
     for _ in range(3):
         s.set_joint_angles(list(s.theta_imaging))
-        assert s.target_views is views
+        assert (s.target_views.rotation_deg, s.target_views.translation_mm) == (
+            views.rotation_deg,
+            views.translation_mm,
+        )
         np.testing.assert_array_equal(s.plan.joint_angles_display, display)
-    # markers left as clicked (feature snap off) carry a pixel of noise: no correction from them
+    # the entry/target feature snap off: the markers are still measured (as `planner3d plan` does)
     s.set_snaps(curve=True, feature=False)
-    assert s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]
-    s.set_snaps(curve=True, feature=True)
     assert s.target_views is not None
+    s.set_snaps(curve=True, feature=True)
     s.remove("M2")
     assert (
         s.target_views is None and s.picks.curve_views[second] is s.calibration.views[second]
     )  # back to the calibration's curves
+
+
+def test_a_click_is_answered_with_its_pick_and_curve_before_the_snap_and_the_plan(session):
+    """Issue 18.3: the first announcement of a click carries the click and its curve in the other
+    image; the snaps follow, then the plan."""
+    view, other = session.names
+    seen = []
+
+    def listener(event):
+        picks = session.picks
+        pick = picks.get(view, "target")
+        seen.append((event.changes, event.click, pick.source, picks.curve(other, "target") is not None))
+
+    session.subscribe(listener)
+    try:
+        session.pick(view, "target", np.add(session.case.selections[view].target, [0.3, 0.0]))  # on the washer
+    finally:
+        session.unsubscribe(listener)
+    assert seen[0] == (frozenset({Change.CLICK}), (view, "target"), "click", True)
+    later = [changes for changes, *_ in seen[1:]]
+    assert any(Change.PICKS in c and Change.PLAN not in c for c in later)  # the snaps before the plan
+    assert Change.PLAN in later[-1] and seen[-1][2] == "washer"  # snapped by the end
+
+
+def test_an_older_computation_never_publishes_over_a_newer_input(session):
+    truth = session.case.ground_truth
+    view = session.names[0]
+    with session.lock:
+        old_version, old_input = session.version, session._input()
+    session.pick(view, "entry", np.asarray(truth.views[view].entry_px) + [0.5, 0.0])
+    newest = session.result
+    session._compute(old_version, old_input)  # a slow computation of an earlier input finishing late
+    assert session.result is newest
+
+
+def test_the_live_arm_never_waits_on_a_computation(session):
+    """A reading arrives while a pick is being snapped and planned (seconds): it is taken at once."""
+    import time
+
+    from planner3d.readout.reader import LinkStatus, Reading
+
+    truth = session.case.ground_truth
+    view = session.names[1]
+    started = threading.Event()
+
+    def slow_listener(event):
+        started.set()
+
+    session.subscribe(slow_listener)
+    worker = threading.Thread(
+        target=session.pick, args=(view, "target", np.asarray(truth.views[view].target_px) + [2.0, 1.0])
+    )
+    worker.start()
+    assert started.wait(30.0)
+    took = []
+    for _ in range(5):
+        start = time.perf_counter()
+        session.live_update(Reading(LinkStatus.DISCONNECTED, "test", None, None, None, None, None, "test"))
+        took.append(time.perf_counter() - start)
+    busy = worker.is_alive()
+    worker.join()
+    session.unsubscribe(slow_listener)
+    assert busy, "the pick ended before the readings: nothing was measured"
+    assert max(took) < 0.05, took
+
+
+def test_everything_shown_is_derived_from_the_current_input(case_folder, tmp_path, monkeypatch):
+    """An upload drops the picks, the moved-pick confirmations, the target views, the plan and its
+    verification at once (issue 18.2); after Proceed nothing unconfirmed is left from before."""
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite")
+    s.calibrate()
+    s.proceed()
+    view = s.names[1]
+    s.pick(view, "entry", np.asarray(s.case.ground_truth.views[view].entry_px) + [0.0, 40.0])
+    assert s.unconfirmed and s.target_views is not None and s.plan is not None
+    s.upload_calibration_image(view, s.calibration_images[view])
+    assert s.picks is None and s.plan is None and s.unconfirmed == {} and s.target_views is None
+    assert s.verification is None and s.step() == 0
+    s.calibrate()
+    s.proceed()
+    assert s.unconfirmed == {} and s.verdict().status == "reachable", s.verdict()
+
+
+def test_a_disabled_action_says_why_and_an_error_goes_when_its_step_is_left(case_folder, tmp_path):
+    """Issue 19 items 6 and 7: every action is a declaration with a reason; a pick refused before
+    targeting is not shown any more once targeting."""
+    s = PlanningSession(load_case(case_folder), history_path=tmp_path / "r.sqlite")
+    s.run("pick", lambda: s.pick(s.names[0], "entry", (10.0, 10.0)))
+    assert "proceed" in s.errors["pick"] and "pick" not in s.stale_errors()
+    s.calibrate()
+    assert "pick" in s.stale_errors()
+    assert all(a.label and a.folder for a in ACTIONS)

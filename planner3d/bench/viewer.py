@@ -5,7 +5,7 @@ Server side (in this process):
 
 - *click -> curve sent*: from the click's arrival (the picking plane's click callback) until the
   websocket frame carrying the epipolar curve has been handed to the socket. Target <= 50 ms.
-- *click -> all sent*: until the frame with the re-planned panel (snap, plan) has gone.
+- *click -> plan sent*: until the frame with the re-planned needle (after the snap and the plan) has gone.
 - *Proceed*: the session's Proceed (the background preparation finished). Target <= 1.5 s.
 
 In headless Chromium (Debian's, if installed; SwiftShader on 2 cores: 1-2 frames a second under
@@ -45,13 +45,18 @@ def load_text() -> str:
 
 def line(name: str, times_s: list[float], reference_s: list[float] | None = None) -> str:
     """One figure: median, p95, max in ms; the target or the bare server's median beside it."""
-    if not times_s or not np.all(np.isfinite(times_s)):
-        return f"  {name:<30} not measured"
+    missed = int(np.sum(~np.isfinite(times_s))) if times_s else 0
+    times_s = [t for t in times_s if np.isfinite(t)]
+    if not times_s:
+        return f"  {name:<30} not measured" + (f" ({missed} timed out)" if missed else "")
     ms = 1e3 * np.asarray(times_s)
     text = f"  {name:<30} median {np.median(ms):7.1f}  p95 {np.percentile(ms, 95):7.1f}  max {ms.max():7.1f} ms (n={len(ms)})"
     if name in TARGETS_MS:
         verdict = "met" if np.percentile(ms, 95) <= TARGETS_MS[name] else "MISSED"
         text += f"  target <= {TARGETS_MS[name]:.0f} ms: {verdict}"
+    if missed:
+        text += f"  {missed} timed out"
+    reference_s = [t for t in reference_s or [] if np.isfinite(t)]
     if reference_s:
         text += f"  (bare viser: median {1e3 * np.median(reference_s):.1f} ms)"
     return text
@@ -124,7 +129,7 @@ def run(quick: bool = False) -> int:
         figures = planner_viewer(case, Path(tmp), browser, sockets, repeats)
     print(f"  after:  {load_text()}")
     print("  server side (this process)")
-    for name in ("click -> curve sent", "click -> all sent", "Proceed"):
+    for name in ("click -> curve sent", "click -> plan sent", "Proceed"):
         print(line(name, figures.get(name, []), bare.get(name)))
     print("  in headless Chromium" + ("" if browser is not None else f": not measured (no {CHROMIUM} or playwright)"))
     for name in ("first X-ray", "press -> curve on screen", "second tab -> plan shown"):
@@ -211,9 +216,10 @@ def bare_viser(browser, image: np.ndarray, sockets: SocketLog, repeats: int) -> 
         @plane.on_click
         def _(event) -> None:
             clicks.append(time.perf_counter())
-            x, y = np.random.default_rng(len(clicks)).uniform(-0.2, 0.2, 2) * w
-            segments = np.array([[[x - 40, y, -1.0], [x + 40, y, -1.0]], [[x, y - 40, -1.0], [x, y + 40, -1.0]]])
-            client.scene.add_line_segments(f"/mark{len(clicks)}", segments, (255, 0, 0), thickness=6.0)
+            r = 0.1 * w
+            segments = np.array([[[-r, 0.0, -1.0], [r, 0.0, -1.0]], [[0.0, -r, -1.0], [0.0, r, -1.0]]])
+            colour = ((255, 0, 0), (0, 255, 0))[len(clicks) % 2]  # each click changes what is drawn
+            client.scene.add_line_segments(f"/mark{len(clicks)}", segments, colour, thickness=8.0)
             client.flush()
 
     server.on_client_connect(connect)
@@ -252,7 +258,7 @@ def planner_viewer(case, tmp: Path, browser, sockets: SocketLog, repeats: int) -
 
     tab_module.Tab._on_plane_click = timed
     out: dict[str, list[float]] = {
-        k: [] for k in ("first X-ray", "Proceed", "click -> curve sent", "click -> all sent")
+        k: [] for k in ("first X-ray", "Proceed", "click -> curve sent", "click -> plan sent")
     }
     viewer = PlannerViewer(case, port=8790, history_path=tmp / "bench.sqlite")
     try:
@@ -288,7 +294,7 @@ def planner_viewer(case, tmp: Path, browser, sockets: SocketLog, repeats: int) -
             clip["height"] = box["height"] - 20
             out["press -> curve on screen"].append(press_until_changed(page, at, clip))
             out["click -> curve sent"].append(sockets.first_after(received[-1], b"target/curve"))
-            out["click -> all sent"].append(sockets.first_after(received[-1], b"Set the arm"))
+            out["click -> plan sent"].append(sockets.first_after(received[-1], b"/marks/needle"))
             time.sleep(0.5)
         page.close()
         out["second tab -> plan shown"] = [second_tab_s(browser, viewer) for _ in range(2)]

@@ -69,6 +69,8 @@ __all__ = ["CONFIRM_MOVE_PX", "Verdict", "depth_checks"]
 Array = npt.NDArray[np.float64]
 
 STEPS = ("calibrate", "pick", "plan", "set the arm", "verify")
+#: A typed imaging angle this many read-out counts or more from the current one must be confirmed.
+CONFIRM_ANGLE_COUNTS = 3
 
 
 class Change(StrEnum):
@@ -392,6 +394,7 @@ class PlanningSession(Announcer):
         self.theta_imaging = np.array(
             case.joint_angles_deg if case.joint_angles_deg is not None else np.zeros(N_JOINTS), dtype=np.float64
         )
+        self.pending_angles: Array | None = None  # typed angles far from the current ones, to confirm
         self.snap_curve = True
         self.snap_feature = True
         self.version = 0
@@ -703,21 +706,14 @@ class PlanningSession(Announcer):
             return
         with self.lock:
             self.candidates = candidates
-        if self.case.selections and self.calibration is not None:
-            from planner3d.workflow.targeting import refine_clicks
+        from planner3d.workflow.targeting import refine_view
 
-            clicks = recorded_clicks(self.case)
-            inp = TargetingInput(
-                self.case,
-                self.calibration,
-                self.target_images,
-                candidates,
-                self.arm,
-                self.markers,
-                clicks,
-                marker_radius_px=self._marker_radius(),
+        clicks = recorded_clicks(self.case)
+        for n in self.names:  # remembered: Proceed then only assembles (the snaps need no calibration)
+            mine = {c.kind: c for c in clicks if c.view == n}
+            refine_view(
+                n, self.target_images[n], candidates[n], mine, self.markers.ids, True, self._marker_radius(), self.memo
             )
-            refine_clicks(inp, self.memo)  # remembered: Proceed then only assembles
 
     def prepare_in_background(self) -> None:
         """Start preparing targeting (marker candidates, the recorded picks' snaps) if not started yet."""
@@ -919,15 +915,37 @@ class PlanningSession(Announcer):
 
         self._swap(change, Change.SNAPS, Change.PICKS, by=by, summary="snap settings changed")
 
-    def set_joint_angles(self, values: Sequence[object], by: int | None = None) -> None:
-        """The imaging-time joint angles (typed text or numbers), refused whole if any is wrong; re-plans."""
+    def set_joint_angles(self, values: Sequence[object], by: int | None = None, confirmed: bool = False) -> None:
+        """The imaging-time joint angles (typed text or numbers), refused whole if any is wrong; re-plans.
+
+        The images cannot reveal a mistyped angle (issue 19 item 2): a change of any angle by more
+        than ``CONFIRM_ANGLE_COUNTS`` read-out counts is kept pending and refused with the old and
+        the new value, until ``confirm_angles`` (or ``confirmed``: a reading of the live arm).
+        """
         theta = parse_joint_angles(values, self.arm.joint_limits_deg)
+        changes = angle_changes(self.theta_imaging, theta, np.asarray(self.case.joint_step_deg), self.digits())
+        if changes and not confirmed:
+            with self.lock:
+                self.pending_angles = theta
+            self.announce(Change.ANGLES, by=by)
+            raise PlannerError(
+                "check the imaging angles: " + "; ".join(changes) + " — press **Confirm new angles** to plan with them"
+            )
 
         def change() -> None:
             self.theta_imaging = theta
+            self.pending_angles = None
             self.case = replace(self.case, joint_angles_deg=tuple(float(v) for v in theta))
 
         self._swap(change, Change.ANGLES, by=by, summary="the imaging angles were changed")
+
+    def confirm_angles(self, by: int | None = None) -> None:
+        """Plan with the pending imaging angles (``set_joint_angles`` kept them for confirmation)."""
+        pending = self.pending_angles
+        if pending is None:
+            raise PlannerError("no changed angles to confirm")
+        self.errors.pop("angles", None)
+        self.set_joint_angles(list(pending), by=by, confirmed=True)
 
     def save_case(self, folder: str | Path | None = None, by: int | None = None) -> RecordedCase:
         """Write the current picks and imaging-time angles as a new case (the open one is not touched)."""
@@ -967,7 +985,7 @@ class PlanningSession(Announcer):
             raise PlannerError(
                 f"the arm is not live ({reading.message if reading else 'no live mode'}): nothing to capture"
             )
-        self.set_joint_angles(list(reading.theta_deg), by=by)
+        self.set_joint_angles(list(reading.theta_deg), by=by, confirmed=True)  # read, not typed
 
     # ---- rehearsal ---------------------------------------------------------------------------
     def start_attempt(self, trainee: str | None = None, by: int | None = None) -> None:
@@ -1019,6 +1037,17 @@ class PlanningSession(Announcer):
     def attempts(self) -> list[Attempt]:
         """The current trainee's attempts on this case, oldest first."""
         return [] if self.history is None else self.history.attempts(self.trainee or "trainee", self.case.name)
+
+
+def angle_changes(before_deg: Array, after_deg: Array, step_deg: Array, digits: list[int]) -> list[str]:
+    """'θ1 47.8° -> 0.0° (185 counts)' for each joint whose angle moves by more than
+    ``CONFIRM_ANGLE_COUNTS`` read-out counts (shapes (5,))."""
+    counts = np.abs(np.asarray(after_deg) - np.asarray(before_deg)) / np.asarray(step_deg)
+    return [
+        f"θ{i + 1} {before_deg[i]:.{digits[i]}f}° -> {after_deg[i]:.{digits[i]}f}° ({counts[i]:.0f} counts)"
+        for i in range(len(counts))
+        if counts[i] > CONFIRM_ANGLE_COUNTS
+    ]
 
 
 def recorded_clicks(case: RecordedCase) -> tuple[Click, ...]:
@@ -1141,6 +1170,13 @@ ACTIONS: tuple[Action, ...] = (
         "Submit angles",
         _after_targeting(lambda s, kind: None),
         lambda s, tab: s.set_joint_angles(tab.text("angles"), by=tab.id),
+        "2 · Pick",
+    ),
+    Action(
+        "confirm_angles",
+        "Confirm new angles",
+        _after_targeting(lambda s, kind: None if s.pending_angles is not None else "no changed angles to confirm"),
+        lambda s, tab: s.confirm_angles(by=tab.id),
         "2 · Pick",
     ),
     Action(

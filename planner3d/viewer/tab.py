@@ -408,6 +408,7 @@ class Tab:
             gui.add_markdown("Joint angles at imaging, as the LCD read them (°)")
             self.gui_theta = [gui.add_text(f"θ{i + 1}", f"{v:g}") for i, v in enumerate(s.theta_imaging)]
             self._action("angles")
+            self._action("confirm_angles")
             self._action("capture")
             self._action("save")
             self.gui_saved = gui.add_markdown("")
@@ -531,7 +532,13 @@ class Tab:
                 self._set(handle, "value", f"{value:g}")
         self._set(self.gui_picks, "content", self._picks_markdown())
         verdict = s.verdict()
-        self._set(self.gui_plan, "content", plan_markdown(s.plan, verdict, s.digits()))
+        used = ""
+        if s.plan is not None and s.result is not None:  # the angles this plan was made with (issue 19 item 2)
+            theta = s.result.input.theta_imaging_deg
+            used = "\n\nPlanned with the imaging angles " + " · ".join(
+                f"θ{i + 1} {v:.{d}f}°" for i, (v, d) in enumerate(zip(theta, s.digits()))
+            )
+        self._set(self.gui_plan, "content", plan_markdown(s.plan, verdict, s.digits()) + used)
         self._set(self.gui_dial, "content", self._dial_html())
         self._set(self.gui_saved, "content", s.messages.get("save", ""))
         v = s.verification

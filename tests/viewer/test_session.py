@@ -348,3 +348,22 @@ def test_a_disabled_action_says_why_and_an_error_goes_when_its_step_is_left(case
     s.calibrate()
     assert "pick" in s.stale_errors()
     assert all(a.label and a.folder for a in ACTIONS)
+
+
+def test_a_typed_imaging_angle_far_from_the_read_one_asks_for_confirmation(session):
+    """Issue 19 item 2: θ1 47.79 mistyped as "-0" does not go through; the refusal names the old
+    and the new value; confirmed, the plan is made with it."""
+    before = session.theta_imaging.copy()
+    plan = session.plan
+    typed = [*before]
+    typed[0] = "-0"
+    with pytest.raises(PlannerError, match=rf"θ1 {before[0]:.1f}° -> -?0\.0° \(\d+ counts\).*Confirm new angles"):
+        session.set_joint_angles(typed)
+    np.testing.assert_array_equal(session.theta_imaging, before)
+    assert session.plan is plan and session.why_not("confirm_angles") is None
+    session.set_joint_angles([*before[:4], before[4] + session.case.joint_step_deg[4]])  # one count: no question
+    session.confirm_angles() if session.pending_angles is not None else None
+    session.set_joint_angles(typed, confirmed=True)
+    assert session.theta_imaging[0] == 0.0 and session.pending_angles is None
+    session.set_joint_angles(list(before), confirmed=True)
+    np.testing.assert_array_equal(session.theta_imaging, before)

@@ -56,7 +56,6 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.arm.description import N_JOINTS
-from planner3d.detection.wrist_markers import snap_to_candidate
 from planner3d.errors import PlannerError
 from planner3d.geometry.markers import MARKER_IDS, wrist_marker_centres
 from planner3d.geometry.stereo import triangulate_raw
@@ -75,6 +74,7 @@ from planner3d.io.images import read_image
 from planner3d.targeting.miss import NeedleLine, miss_distance, needle_line_from_wrist
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan, marker_candidates_of, plan_case
+from planner3d.workflow.targeting import marker_snap
 
 Array = npt.NDArray[np.float64]
 
@@ -311,7 +311,8 @@ def verify_case(
         candidates = marker_candidates_of(case, images[name], markers, str(case.folder / block.images[name]))
         px = []
         for marker_id in MARKER_IDS:
-            centre = snap_to_candidate(candidates, block.selections[name].wrist_markers[marker_id])
+            snapped = marker_snap(images[name], candidates, block.selections[name].wrist_markers[marker_id], None)
+            centre = None if snapped.feature == "none" else np.array(snapped.point_px)  # the planner's marker snap
             if centre is None:
                 raise PlannerError(
                     f"{case.folder / block.images[name]}: no wrist-marker blob within reach of the {marker_id} click "

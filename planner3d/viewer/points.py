@@ -113,7 +113,7 @@ class PointsSession(Announcer):
         beads: ``planner3d markers``'s result for the case (default: found in the background).
     """
 
-    #: No plan, no arm, no ground truth in this mode (the renderer shared with the planning viewer asks).
+    #: No plan, no arm, no ground truth in this mode (``session.ViewerSession``: what every renderer asks).
     plan = None
     revealed = False
 

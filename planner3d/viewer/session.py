@@ -135,9 +135,24 @@ class ViewerSession(Protocol):
     messages: dict[str, str]
     snap_curve: bool
     snap_feature: bool
+    #: the plan drawn (the points mode has none: None)
+    plan: Plan | None
+    #: whether a rehearsal's truth is shown (the points mode has no truth: False)
+    revealed: bool
 
     @property
     def kinds(self) -> tuple[str, ...]: ...
+
+    @property
+    def picks(self):
+        """The picks shown: ``get(view, kind)`` -> a pick with ``point_px``, ``clicked_px``, ``source``,
+        ``moved_px``; ``picks()``, ``other(view)``, ``curve(view_to, kind)``; None before picking."""
+
+    @property
+    def unconfirmed(self) -> dict[tuple[str, str], str]: ...
+
+    def suggestion_for(self, kind: str):
+        """A (view, match) suggestion for ``kind``, or None."""
 
     def subscribe(self, listener: Listener) -> None: ...
 

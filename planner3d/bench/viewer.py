@@ -5,7 +5,8 @@ Server side (in this process):
 
 - *click -> curve sent*: from the click's arrival (the picking plane's click callback) until the
   websocket frame carrying the epipolar curve has been handed to the socket. Target <= 50 ms.
-- *click -> plan sent*: until the frame with the re-planned needle (after the snap and the plan) has gone.
+- *click -> plan sent*: the pair's second click until the frame with the re-planned needle (after
+  the snap and the plan) has gone.
 - *Proceed*: the session's Proceed (the background preparation finished). Target <= 1.5 s.
 
 In headless Chromium (Debian's, if installed; SwiftShader on 2 cores: 1-2 frames a second under
@@ -294,7 +295,11 @@ def planner_viewer(case, tmp: Path, browser, sockets: SocketLog, repeats: int) -
             clip["height"] = box["height"] - 20
             out["press -> curve on screen"].append(press_until_changed(page, at, clip))
             out["click -> curve sent"].append(sockets.first_after(received[-1], b"target/curve"))
-            out["click -> plan sent"].append(sockets.first_after(received[-1], b"/marks/needle"))
+            # the target in the other view too: the plan follows (its needle drawn on the images)
+            count = len(received)
+            page.mouse.click(*page_point(page, tab, second, case.selections[second].target))
+            wait_for(lambda c=count: len(received) > c)
+            out["click -> plan sent"].append(sockets.first_after(received[-1], b"/marks/needle", 60.0))
             time.sleep(0.5)
         page.close()
         out["second tab -> plan shown"] = [second_tab_s(browser, viewer) for _ in range(2)]
@@ -302,6 +307,13 @@ def planner_viewer(case, tmp: Path, browser, sockets: SocketLog, repeats: int) -
         tab_module.Tab._on_plane_click = original
         viewer.stop()
     return out
+
+
+def wait_for(condition, timeout_s: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not condition():
+        time.sleep(0.01)
+    return condition()
 
 
 def page_point(page, tab, view: str, pixel) -> tuple[float, float]:

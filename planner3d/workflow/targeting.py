@@ -477,7 +477,12 @@ def stages(
     picks = refine_clicks(inp, memo)
     result = TargetingResult(inp, "snaps", picks, curve_views=dict(inp.calibration.views))
     yield result
-    found = views_of(inp, picks) if views else None
+    found = None
+    if views:  # they change only with the measured markers (and the angles): remembered
+        markers = measured_markers(inp, picks)
+        key = ("views", inp.calibration, inp.theta_imaging_deg)  # by identity: the key holds it
+        key += tuple((n, m, tuple(p)) for n in inp.names for m, p in markers[n].items())
+        found = (memo or SnapMemo()).get(key, lambda: views_of(inp, picks))
     curve_views = dict(found.views) if found is not None else dict(inp.calibration.views)
     result = replace(result, stage="views", target_views=found, curve_views=curve_views)
     yield result

@@ -84,15 +84,8 @@ from planner3d.simulate.theatre import (
 )
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, expected_radius_px
-from planner3d.workflow.plan import (
-    DEFAULT_REGISTRATION,
-    REGISTRATIONS,
-    Picks,
-    Plan,
-    marker_candidates_of,
-    plan_from_picks,
-    refine_picks,
-)
+from planner3d.workflow.case_plan import marker_candidates_of, refine_picks
+from planner3d.workflow.plan import DEFAULT_REGISTRATION, REGISTRATIONS, Picks, Plan, plan_from_picks
 from planner3d.workflow.verify import parse_verify, second_round_advice, verify_case
 
 Array = npt.NDArray[np.float64]

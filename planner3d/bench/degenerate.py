@@ -31,7 +31,7 @@ from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.targeting.miss import miss_distance, set_needle_line
 from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
-from planner3d.workflow.plan import plan_case
+from planner3d.workflow.case_plan import plan_case
 
 #: Cases with their own calibration images (the variants edit them).
 CASES = ("rep1-run1", "accuracy-7mm", "phantom2-calyx1")

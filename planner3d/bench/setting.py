@@ -25,7 +25,7 @@ from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.targeting.miss import miss_distance, set_needle_line
 from planner3d.workflow.calibrate import calibrate_case
-from planner3d.workflow.plan import plan_case
+from planner3d.workflow.case_plan import plan_case
 
 #: Settings drawn per plan (where in each count the surgeon's hand stops).
 DRAWS = 200

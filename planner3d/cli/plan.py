@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from planner3d.io.case import load_case
     from planner3d.io.json_output import dumps_strict
     from planner3d.workflow.calibration_cache import cached_calibrate_case
-    from planner3d.workflow.plan import plan_case
+    from planner3d.workflow.case_plan import plan_case
     from planner3d.workflow.verify import parse_verify, verification_table, verify_case
 
     case = load_case(resolve_case(args.case))

@@ -1,6 +1,8 @@
-"""Plan the needle from a case's target images (thesis Chapter 5, Section 6.2).
+"""Plan the needle from refined picks of both target images (thesis Chapter 5, Section 6.2).
 
-``plan_case`` is what ``planner3d plan`` prints and what the viewer re-runs after every pick:
+The targeting pipeline (``workflow.targeting``) makes the plan here (``checked_plan``) from the
+picks it refined; ``workflow.case_plan.plan_case`` runs the pipeline on a case's recorded picks
+(what ``planner3d plan`` prints). The steps:
 
 1. Picks (raw pixels, both views): the four wrist markers, the entry and the target. Each is
    refined from the image first (``detection.snap``): markers to their blob centres, entry and
@@ -26,29 +28,21 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.arm.description import N_JOINTS, ArmDescription, load_arm
+from planner3d.arm.description import ArmDescription
 from planner3d.arm.inverse_kinematics import IKSolution, inverse_kinematics
 from planner3d.arm.kinematics import forward_kinematics
 from planner3d.arm.readout_mapping import load_readout_mapping
 from planner3d.arm.readout_setting import GYRO_OFFSET_RANGE_MM, ReadoutSetting, readout_aware_setting, rounded_setting
 from planner3d.arm.readout_spread import ReadoutSpread, readout_spread
 from planner3d.detection.pick_consistency import pick_image_problems
-from planner3d.detection.snap import SnapResult, snap_entry_target, snap_pick
-from planner3d.detection.viewing_circle import find_viewing_circle
-from planner3d.detection.wrist_markers import (
-    MarkerLabelling,
-    label_wrist_markers,
-    marker_candidates,
-    measure_clicked_marker,
-    snap_to_candidate,
-)
+from planner3d.detection.snap import SnapResult
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.epipolar import epipolar_lines, fundamental_from_projections, point_line_distance
 from planner3d.geometry.markers import MARKER_IDS, MarkerSet, wrist_marker_centres
 from planner3d.geometry.stereo import PICK_SIGMA_PX, triangulate_raw, triangulation_covariance_raw
 from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
-from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
+from planner3d.io.case import RecordedCase
 from planner3d.targeting.plausibility import (
     base_pose_problems,
     imaging_readout_problems,
@@ -62,13 +56,7 @@ from planner3d.targeting.registration import (
     thesis_wrist_frame,
 )
 from planner3d.targeting.view_refinement import WEIGHTINGS, refine_target_views
-from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
-from planner3d.workflow.detection_cache import (
-    cached_marker_candidates,
-    cached_measure_clicked_marker,
-    cached_snap_entry_target,
-)
-from planner3d.workflow.precalibrated import with_nominal_carm
+from planner3d.workflow.calibrate import CaseCalibration
 
 Array = npt.NDArray[np.float64]
 
@@ -212,163 +200,6 @@ class Plan:
                 for name, p in self.picks.items()
             },
         }
-
-
-def marker_candidates_of(
-    case: RecordedCase, image: np.ndarray, markers: MarkerSet, source: str = "target image", use_cache: bool = False
-) -> Array:
-    """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image
-    (``use_cache``: kept in and read from the detection cache, ``workflow.detection_cache``)."""
-    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
-    if use_cache:
-        return cached_marker_candidates(image, radius, source)
-    return marker_candidates(image, find_viewing_circle(image, source), radius)
-
-
-def label_markers_of(
-    case: RecordedCase,
-    views: dict[str, ViewCalibration],
-    images: dict[str, np.ndarray],
-    candidates: dict[str, Array],
-    markers: MarkerSet,
-) -> MarkerLabelling:
-    """M1-M4 labelled in both target images (``label_wrist_markers``), with the case's images (to
-    recover a marker the detector missed) and its arm at the imaging angles (to tell the marker
-    file's near-symmetric labellings apart)."""
-    theta = case.joint_angles_deg
-    T_base_wrist = forward_kinematics(load_arm(case.arm_path()), np.asarray(theta)) if theta is not None else None
-    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
-    return label_wrist_markers(
-        candidates, views, markers, images=images, radius_range_px=radius, T_base_wrist=T_base_wrist
-    )
-
-
-def refine_picks(
-    image: np.ndarray,
-    selection: ViewSelection,
-    markers: MarkerSet,
-    candidates: Array,
-    snap: bool,
-    radius_range_px: tuple[float, float] | None = None,
-    use_cache: bool = False,
-) -> Picks:
-    """Refine a view's picks from the image (thesis 6.2, improved).
-
-    Marker clicks take the sub-pixel centre of the marker candidate within 5 px (the thesis's
-    rule); a click with none is measured where it is by the model fit when the markers' imaged
-    radius range is given (``feature_snap``), else it stays as clicked and is reported; entry and
-    target snap to the feature under them if ``snap`` (``use_cache``: that snap kept in and read
-    from the detection cache, ``workflow.detection_cache``).
-    """
-    missing = [m for m in markers.ids if m not in selection.wrist_markers]
-    if missing or selection.entry is None or selection.target is None:
-        absent = missing + [k for k in ("entry", "target") if getattr(selection, k) is None]
-        raise PlannerError(f"picks missing: {', '.join(absent)}")
-    snaps, wrist = {}, {}
-    for marker_id in markers.ids:
-        snaps[marker_id] = feature_snap(
-            image, candidates, marker_id, selection.wrist_markers[marker_id], radius_range_px, use_cache
-        )
-        wrist[marker_id] = np.array(snaps[marker_id].point_px)
-    points = {name: np.asarray(getattr(selection, name), dtype=np.float64) for name in ("entry", "target")}
-    if snap:  # the two snapped together: they never merge into one ring
-        snap_both = cached_snap_entry_target if use_cache else snap_entry_target
-        snaps["entry"], snaps["target"] = snap_both(image, points["entry"], points["target"])
-        points = {name: np.array(snaps[name].point_px) for name in ("entry", "target")}
-    return Picks(wrist, points["entry"], points["target"], snaps)
-
-
-def feature_snap(
-    image: np.ndarray,
-    candidates: Array,
-    kind: str,
-    click_px: npt.ArrayLike,
-    radius_range_px: tuple[float, float] | None = None,
-    use_cache: bool = False,
-) -> SnapResult:
-    """The feature snap of one pick, the planner's policy (thesis 6.2, improved): a wrist-marker
-    click takes the marker candidate within 5 px (``candidates`` (K, 2)), or with
-    ``radius_range_px`` (the markers' imaged radius range) and none there, the marker the detector
-    missed measured within 5 px (``measure_clicked_marker``); an entry or target click the washer
-    ring or calyx blob under it (``snap_pick``). ``feature == "none"``: nothing found, the click
-    stands. The viewer's feature snap is this function. ``use_cache``: the missed marker's
-    measurement kept in and read from the detection cache (``workflow.detection_cache``)."""
-    click = np.asarray(click_px, dtype=np.float64).reshape(2)
-    if kind in ("entry", "target"):
-        return snap_pick(image, click, "auto")
-    centre = snap_to_candidate(candidates, click)
-    if centre is None and radius_range_px is not None:
-        measure = cached_measure_clicked_marker if use_cache else measure_clicked_marker
-        centre = measure(image, candidates, click, radius_range_px)
-    point = click if centre is None else centre
-    return SnapResult(
-        tuple(point), tuple(click), "none" if centre is None else "marker", float(np.linalg.norm(point - click))
-    )
-
-
-def plan_case(
-    case: RecordedCase,
-    calibration: CaseCalibration,
-    selections: dict[str, ViewSelection] | None = None,
-    joint_angles_deg: npt.ArrayLike | None = None,
-    snap: bool = True,
-    registration: str = DEFAULT_REGISTRATION,
-    images: dict[str, np.ndarray] | None = None,
-    arm: ArmDescription | None = None,
-    use_cache: bool = False,
-) -> Plan:
-    """The five joint angles for a case (module docstring).
-
-    Args:
-        case: the case (target images, marker file, gyro offset, read-out step, arm).
-        calibration: its calibrated views.
-        selections: view name -> picks; None = the case's recorded selections.
-        joint_angles_deg: (5,) θ1…θ5 at imaging; None = the case's.
-        snap: refine entry and target to the image feature under them.
-        registration: a weighting of ``targeting.view_refinement.WEIGHTINGS`` (the marker file
-            fitted while the second target view's re-positioning is estimated; default
-            ``DEFAULT_REGISTRATION``), ``"rigid"`` (the
-            rigid fit of the marker file to the triangulated markers) or ``"thesis"`` (5.2.2).
-        images: view name -> target image (already loaded), else read from the case.
-        arm: the arm description; None = the case's (or the bundled prototype).
-        use_cache: keep the marker candidates and the entry/target snaps in the detection cache
-            and read them back from it (``workflow.detection_cache``; ``planner3d plan``).
-
-    Raises:
-        PlannerError: missing picks, joint angles or gyro offset; an unknown registration.
-    """
-    check_registration(registration)
-    case = with_nominal_carm(case, calibration.views)  # a pre-calibrated case may state no carm
-    selections = selections if selections is not None else (case.selections or {})
-    names = list(calibration.views)
-    where = str(case.folder / CASE_FILE) if case.folder is not None else f"case {case.title!r}"
-    absent = [n for n in names if n not in selections]
-    if absent:
-        raise PlannerError(f"{where}: field 'selections': no picks for view(s) {', '.join(absent)}")
-    theta = joint_angles_deg if joint_angles_deg is not None else case.joint_angles_deg
-    if theta is None or np.shape(theta) != (N_JOINTS,):
-        raise PlannerError(
-            f"{where}: field 'joint_angles_deg': the joint angles read at imaging ({N_JOINTS} values) are needed"
-        )
-    if case.gyro_offset_mm is None:
-        raise PlannerError(f"{where}: field 'gyro_offset_mm' is needed to place the gyro-centre before the entry")
-    arm = arm or load_arm(case.arm_path())
-    markers = case.load_wrist_markers()
-    for n in names:
-        lacking = [m for m in markers.ids if m not in selections[n].wrist_markers]
-        lacking += [k for k in ("entry", "target") if getattr(selections[n], k) is None]
-        if lacking:
-            raise PlannerError(f"{where}: field 'selections.{n}': picks missing: {', '.join(lacking)}")
-    images = images or {n: case.load_image(n, "target") for n in names}
-    candidates = {
-        n: marker_candidates_of(case, images[n], markers, str(case.image_path(n, "target")), use_cache) for n in names
-    }
-    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
-    picks = {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius, use_cache) for n in names}
-    clicks = {n: selections[n].wrist_markers for n in names}
-    return checked_plan(
-        case, calibration, picks, clicks, candidates, np.asarray(theta, dtype=np.float64), arm, markers, registration
-    )
 
 
 def checked_plan(

@@ -13,7 +13,7 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.workflow.calibrate import expected_radius_px
-from planner3d.workflow.plan import feature_snap, label_markers_of, marker_candidates_of, refine_picks
+from planner3d.workflow.case_plan import feature_snap, label_markers_of, marker_candidates_of, refine_picks
 
 #: the bundled cases with the arm in view (the real pre-calibrated frames have no arm)
 BUNDLED = sorted(

@@ -17,7 +17,8 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.transforms import invert_rigid, transform_points
 from planner3d.io.case import ViewSelection, load_case
 from planner3d.workflow.calibrate import calibrate_case
-from planner3d.workflow.plan import marker_candidates_of, plan_case, plan_from_picks
+from planner3d.workflow.case_plan import marker_candidates_of, plan_case
+from planner3d.workflow.plan import plan_from_picks
 
 SEEDS = (31, 41)
 

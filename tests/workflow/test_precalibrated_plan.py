@@ -14,7 +14,7 @@ from planner3d.io.calibration_files import export_calibrations
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.workflow.calibration_cache import cached_calibrate_case
-from planner3d.workflow.plan import plan_case
+from planner3d.workflow.case_plan import plan_case
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.targeting.view_refinement import corrected_view
 from planner3d.workflow.calibration_cache import cached_calibrate_case
-from planner3d.workflow.plan import label_markers_of, marker_candidates_of
+from planner3d.workflow.case_plan import label_markers_of, marker_candidates_of
 from planner3d.workflow.target_views import target_views
 
 #: Bundled cases with small and large re-positioning (calibration-time curve 0.04 to 8.4 px off).

@@ -17,7 +17,7 @@ from planner3d.simulate.library import GYRO_OFFSET_MM, make_scene
 from planner3d.simulate.theatre import calibration_shots, draw_session, make_case, stream, targeting
 from planner3d.targeting.miss import miss_distance, set_needle_line
 from planner3d.workflow.calibrate import calibrate_case
-from planner3d.workflow.plan import plan_case
+from planner3d.workflow.case_plan import plan_case
 from planner3d.workflow.verify import parse_verify, second_round_advice, verify_case
 
 SEED = 4242

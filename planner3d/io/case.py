@@ -1230,6 +1230,13 @@ def case_files(case: RecordedCase) -> dict[str, Path]:
     for v in case.views:
         names += [n for n in (v.calibration_image, v.target_image) if n is not None]
         names += [v.calibration["file"]] if v.calibration is not None else []
+    verify = case.extra.get("verify")  # workflow.verify's block: its images are the case's files too
+    if isinstance(verify, dict) and isinstance(verify.get("views"), dict):
+        names += [
+            v["target_image"]
+            for v in verify["views"].values()
+            if isinstance(v, dict) and isinstance(v.get("target_image"), str)
+        ]
     return {n: folder / n for n in names}
 
 

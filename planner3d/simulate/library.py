@@ -13,32 +13,46 @@ can be re-made bit for bit (``planner3d cases --rebuild``):
 
 Each case has its ground truth and the expert's selections; each has a ``-trainee`` sibling
 without selections, which takes its calibration images from the expert's case.
+
+One case (``VERIFIED_CASE``, and so its trainee copy) also carries a verification pair
+(``workflow.verify``'s ``verify`` block): the surgeon set the arm by its LCD to the pose through
+the true entry and target (``simulate.verify_pair.set_arm``) and took a new stereo pair; the arm's
+true angles as set are the block's ground truth. A trainee's verification measures the same arm as
+set against the trainee's own planned points.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Collection
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
+from planner3d.arm.readout_mapping import joint_step_deg, nearest_on_grid
 from planner3d.errors import PlannerError
 from planner3d.io.case import CASE_FILE, RecordedCase, load_case, load_case_json, trainee_copy, write_case
 from planner3d.paths import assets_dir
 from planner3d.simulate.scene import Phantom1, Phantom2, PorcineKidney, centred_on_wrist
 from planner3d.simulate.theatre import (
     Session,
+    Targeting,
     TheatreSettings,
     calibration_shots,
     draw_session,
     make_case,
+    stream,
     targeting,
 )
+from planner3d.simulate.verify_pair import SET_STREAM, VERIFY_IMAGES, set_arm, verify_shots
 
 SCENES = ("calibration", "phantom1", "phantom2", "porcine")
 #: Gyro-centre distance before the entry: 40 mm over the washers, more where an abdomen is in the way.
 GYRO_OFFSET_MM = {"phantom1": 40.0, "phantom2": 110.0, "porcine": 110.0}
 LIBRARY_SEED = 2026
 TRAINEE_SUFFIX = "-trainee"
+#: The library's case with a verification pair (self-calibrated: its trainee copy borrows the calibration).
+VERIFIED_CASE = "rep1-run3"
 
 
 def library_dir() -> Path:
@@ -209,8 +223,12 @@ def build_library(
     seed: int = LIBRARY_SEED,
     overwrite: bool = False,
     progress: Callable[[str], None] = lambda _: None,
+    only: Collection[str] | None = None,
 ) -> list[Path]:
     """Make the bundled library (module docstring) in ``folder`` (default ``assets/cases``).
+
+    ``only``: make just these cases (and their trainee copies; each needs its calibration's owner
+    made too, or already in ``folder``); None: all.
 
     Returns:
         the case folders written (experts' and trainees'), in order.
@@ -229,6 +247,8 @@ def build_library(
         scene = make_scene(
             planned.kind, session, washer_mm=planned.washer_mm, calyx=planned.calyx, position_mm=planned.position_mm
         )
+        if only is not None and planned.name not in only:
+            continue
         target = targeting(session, scene, planned.index, GYRO_OFFSET_MM[planned.kind])
         case, files = make_case(
             session,
@@ -237,11 +257,44 @@ def build_library(
             target,
             calibration_from=planned.calibration_from,
         )
+        if planned.name == VERIFIED_CASE:
+            block, images = verify_block(session, target)
+            case = replace(case, extra={**case.extra, "verify": block})
+            files = {**files, **images}
         written.append(write_case(case, folder / planned.name, files, overwrite=overwrite).folder)
         trainee = trainee_copy(folder / planned.name, folder / (planned.name + TRAINEE_SUFFIX), overwrite=overwrite)
         written.append(trainee.folder)
         progress(f"{planned.name}: written with its trainee copy")
     return written
+
+
+def verify_block(session: Session, target: Targeting) -> tuple[dict, dict]:
+    """The ``verify`` block (``workflow.verify``'s format) and its images for one targeting.
+
+    The surgeon sets the arm by its LCD to the pose through the true entry and target
+    (``theta_plan_deg``); the LCD reading at the verify images is the nearest grid value.
+
+    Returns:
+        (the block as written in ``case.json``, file name -> image (H, W)).
+    """
+    step = np.asarray(joint_step_deg(session.settings.adc_bits))
+    zero = session.readout_zero_deg
+    theta_set = set_arm(target.theta_plan_deg, zero, step, stream(session.seed, SET_STREAM, 0))
+    shots, selections = verify_shots(session, target, theta_set)
+    block = {
+        "views": {name: {"target_image": VERIFY_IMAGES[name]} for name in shots},
+        "joint_angles_deg": [round(float(v), 4) for v in nearest_on_grid(theta_set, zero, step)],
+        "selections": {
+            name: {
+                "wrist_markers": {k: list(v) for k, v in s.wrist_markers.items()},
+                "entry": list(s.entry),
+                "target": list(s.target),
+            }
+            for name, s in selections.items()
+        },
+        "ground_truth": {"joint_angles_deg": [float(v) for v in theta_set]},
+    }
+    return block, {VERIFY_IMAGES[name]: shot.image for name, shot in shots.items()}
 
 
 @dataclass(frozen=True)

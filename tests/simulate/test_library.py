@@ -136,3 +136,33 @@ def test_expert_picks_triangulate_onto_the_truth() -> None:
     assert np.median(true_errors) < 0.6 and max(true_errors) < 2.0
     assert np.median(calibration_errors) > np.median(true_errors)  # re-positioning adds error
     assert np.median(calibration_errors) < 4.0  # "a fraction of a degree, about a millimetre"
+
+
+def test_the_verified_case_and_its_trainee_carry_a_verification_pair_true_to_the_simulator(bundled_calibration):
+    """The verify pair's LCD reading lies on the read-out grid within half a count of the true angles
+    as set, and the verification's predicted miss (entry and target re-picked in the verify pair)
+    agrees with the simulator's true miss of the arm as set (ground truth: base pose and angles)."""
+    from planner3d.arm.readout_mapping import joint_step_deg
+    from planner3d.simulate.library import VERIFIED_CASE
+    from planner3d.targeting.miss import miss_distance, set_needle_line
+    from planner3d.workflow.plan import plan_case
+    from planner3d.workflow.verify import parse_verify, verify_case
+
+    expert, trainee = (load_case(LIBRARY / n) for n in (VERIFIED_CASE, VERIFIED_CASE + TRAINEE_SUFFIX))
+    assert trainee.selections is None and trainee.calibration_from == VERIFIED_CASE
+    block = parse_verify(expert)
+    assert parse_verify(trainee) == block and block.has_entry_target
+    for case in (expert, trainee):
+        assert all((case.folder / path).is_file() for path in block.images.values())
+    truth = expert.ground_truth
+    read, true = np.array(block.joint_angles_deg), np.array(block.true_joint_angles_deg)
+    assert np.all(np.abs(read - true) <= 0.5 * np.array(joint_step_deg(10)) + 1e-4)
+    calibration = bundled_calibration(expert)
+    plan = plan_case(expert, calibration)
+    verification = verify_case(expert, calibration, plan, block=block)
+    true_line = set_needle_line(load_arm(expert.arm_path()), truth.T_world_base, true)
+    true_target_miss = float(miss_distance(true_line, truth.target_world_mm))
+    assert abs(verification.miss_target_repicked_mm - true_target_miss) < 0.6, (
+        verification.miss_target_repicked_mm,
+        true_target_miss,
+    )

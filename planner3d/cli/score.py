@@ -3,7 +3,9 @@
 PICKS.json holds one object in the form of ``case.json``'s ``selections`` (a trainee's picks), checked
 as the case's own picks are (``io.case.read_selections``). The score is ``workflow.score``'s: the plan
 from the picks, the arm set to its LCD angles on its true base, the needle line's miss at the true
-target and entry. A tutor scores a class's saved picks in batch by running it once per file.
+target and entry. The text output puts the trainee's own part first, the system's floor beside it
+(``rehearsal.scoring.score_lines``), and "not settable" instead of a miss for a plan the arm
+cannot be set to. A tutor scores a class's saved picks in batch by running it once per file.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from planner3d.io.case import load_case, read_selections
     from planner3d.io.json_output import dumps_strict
+    from planner3d.rehearsal.scoring import score_lines
     from planner3d.workflow.calibration_cache import cached_calibrate_case
     from planner3d.workflow.score import score_selections
 
@@ -46,16 +49,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps_strict(score.to_dict()))
         return 0
-    print(
-        f"Needle as set: target miss {score.target_miss_mm:.2f} mm, entry miss {score.entry_miss_mm:.2f} mm, angle error {score.angle_error_deg:.2f} deg"
-    )
-    if score.floor_target_miss_mm == score.floor_target_miss_mm:
-        print(
-            f"  the planner from the true pixels: target {score.floor_target_miss_mm:.2f} mm, entry {score.floor_entry_miss_mm:.2f} mm"
-        )
-        print(
-            f"  the picks' own part: target {score.picks_target_miss_mm:.2f} mm, entry {score.picks_entry_miss_mm:.2f} mm"
-        )
+    for line in score_lines(score):
+        print(line)
     for view, errors in score.pick_errors_px.items():
         print(f"  {view}: " + ", ".join(f"{name} {px:.1f} px" for name, px in errors.items()))
     return 0

@@ -5,6 +5,11 @@ One table, one row per scored attempt. The default file is
 the environment variable ``PLANNER3D_REHEARSAL_DB`` or an explicit path overrides it. Every call
 opens its own connection (the viewer calls from several threads), and each write is one
 transaction, so a crash never leaves half an attempt.
+
+Schema 2 (issue 19.3) keeps what makes a score fair: the trainee's own part and the system's
+floor (``RehearsalScore.picks_*`` and ``floor_*``), and whether the plan was settable with its
+reasons. A schema-1 file is migrated in place on opening, in one transaction: its rows are kept
+and get NULL (unknown) for the new columns, which read back as NaN and "reachable".
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from planner3d.errors import PlannerError
 from planner3d.rehearsal.scoring import RehearsalScore
 
 ENVIRONMENT_VARIABLE = "PLANNER3D_REHEARSAL_DB"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS attempts (
@@ -42,6 +47,19 @@ CREATE TABLE IF NOT EXISTS attempts (
 );
 CREATE INDEX IF NOT EXISTS attempts_by_trainee_case ON attempts (trainee, case_name, id);
 """
+#: Schema 2's columns (name, SQL type), added to a schema-1 table by ``ALTER TABLE``; NULL is unknown.
+_SPLIT_COLUMNS = (
+    ("floor_target_miss_mm", "REAL"),
+    ("floor_entry_miss_mm", "REAL"),
+    ("picks_target_miss_mm", "REAL"),
+    ("picks_entry_miss_mm", "REAL"),
+    ("reachable", "INTEGER"),
+    ("reasons", "TEXT"),
+)
+_COLUMNS = (
+    "id, trainee, case_name, case_title, finished_utc, target_miss_mm, entry_miss_mm, angle_error_deg, time_s,"
+    " picks, joint_angles_deg, " + ", ".join(name for name, _ in _SPLIT_COLUMNS)
+)
 
 
 @dataclass(frozen=True)
@@ -102,6 +120,10 @@ class AttemptHistory:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with self._connect() as db:
                 db.executescript(_SCHEMA)
+                have = {row[1] for row in db.execute("PRAGMA table_info(attempts)")}
+                for name, kind in _SPLIT_COLUMNS:
+                    if name not in have:  # a schema-1 file: its rows stay, the new columns NULL
+                        db.execute(f"ALTER TABLE attempts ADD COLUMN {name} {kind}")
                 db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         except (OSError, sqlite3.Error) as exc:
             raise PlannerError(f"{self.path}: cannot open the rehearsal database ({exc})") from None
@@ -122,13 +144,17 @@ class AttemptHistory:
             s.time_s,
             s.picks,
             json.dumps([float(v) for v in attempt.joint_angles_deg]),
+            *(None if v != v else v for v in (s.floor_target_miss_mm, s.floor_entry_miss_mm)),
+            *(None if v != v else v for v in (s.picks_target_miss_mm, s.picks_entry_miss_mm)),
+            int(bool(s.reachable)),
+            json.dumps(list(s.reasons)),
         )
         self._create()
         try:
             with self._connect() as db:
+                names = _COLUMNS.removeprefix("id, ")
                 cursor = db.execute(
-                    "INSERT INTO attempts (trainee, case_name, case_title, finished_utc, target_miss_mm, entry_miss_mm,"
-                    " angle_error_deg, time_s, picks, joint_angles_deg) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    f"INSERT INTO attempts ({names}) VALUES ({', '.join('?' * len(row))})",
                     row,
                 )
                 row_id = cursor.lastrowid
@@ -148,22 +174,16 @@ class AttemptHistory:
         """Every attempt of one trainee on one case, oldest first."""
         if not self.path.exists():
             return []
+        self._create()  # migrates a schema-1 file
         try:
             with self._connect() as db:
                 rows = db.execute(
-                    "SELECT id, trainee, case_name, case_title, finished_utc, target_miss_mm, entry_miss_mm,"
-                    " angle_error_deg, time_s, picks, joint_angles_deg FROM attempts"
-                    " WHERE trainee = ? AND case_name = ? ORDER BY id",
+                    f"SELECT {_COLUMNS} FROM attempts WHERE trainee = ? AND case_name = ? ORDER BY id",
                     (trainee.strip(), case_name),
                 ).fetchall()
         except sqlite3.Error as exc:
             raise PlannerError(f"{self.path}: cannot read the attempts ({exc})") from None
-        return [
-            Attempt(
-                r[1], r[2], r[3], r[4], RehearsalScore(r[5], r[6], r[7], r[8], r[9]), tuple(json.loads(r[10])), r[0]
-            )
-            for r in rows
-        ]
+        return [_attempt_of_row(r) for r in rows]
 
     @contextlib.contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:
@@ -176,6 +196,17 @@ class AttemptHistory:
             db.close()
 
 
+def _attempt_of_row(r: tuple) -> Attempt:
+    """An attempt from a row selected as ``_COLUMNS``: NULL (a migrated schema-1 row) is unknown,
+    left at ``RehearsalScore``'s default (NaN, reachable, no reasons)."""
+    split = {name: value for (name, _), value in zip(_SPLIT_COLUMNS, r[11:]) if value is not None}
+    if "reachable" in split:
+        split["reachable"] = bool(split["reachable"])
+    if "reasons" in split:
+        split["reasons"] = tuple(json.loads(split["reasons"]))
+    return Attempt(r[1], r[2], r[3], r[4], RehearsalScore(*r[5:10], **split), tuple(json.loads(r[10])), r[0])
+
+
 @dataclass(frozen=True, eq=False)
 class HistorySeries:
     """A trainee's attempts on one case as plot data, oldest first.
@@ -183,7 +214,11 @@ class HistorySeries:
     Attributes:
         attempt: (N,) attempt numbers 1…N.  finished_utc: (N,) ISO 8601 times.
         elapsed_days: (N,) days since the first attempt (NaN where a time does not parse).
-        target_miss_mm, entry_miss_mm, angle_error_deg, time_s: (N,) the scores.
+        target_miss_mm, entry_miss_mm, angle_error_deg, time_s: (N,) the scores (the misses NaN
+            where the plan was not settable: it has no miss).
+        picks_target_miss_mm, floor_target_miss_mm: (N,) the trainee's own part and the system's
+            floor at the target (NaN where unknown or not settable).
+        reachable: (N,) bool, whether each attempt's plan was settable.
     """
 
     attempt: np.ndarray
@@ -193,6 +228,9 @@ class HistorySeries:
     entry_miss_mm: np.ndarray
     angle_error_deg: np.ndarray
     time_s: np.ndarray
+    picks_target_miss_mm: np.ndarray
+    floor_target_miss_mm: np.ndarray
+    reachable: np.ndarray
 
 
 def history_series(attempts: list[Attempt]) -> HistorySeries:
@@ -205,13 +243,18 @@ def history_series(attempts: list[Attempt]) -> HistorySeries:
             times.append(np.nan)
     t = np.array(times, dtype=np.float64)
     first = t[np.isfinite(t)][0] if np.isfinite(t).any() else np.nan
+    reachable = np.array([bool(a.score.reachable) for a in attempts], dtype=bool)
     column = lambda name: np.array([getattr(a.score, name) for a in attempts], dtype=np.float64)
+    settable = lambda name: np.where(reachable, column(name), np.nan)
     return HistorySeries(
         attempt=np.arange(1, len(attempts) + 1),
         finished_utc=tuple(a.finished_utc for a in attempts),
         elapsed_days=(t - first) / 86400.0,
-        target_miss_mm=column("target_miss_mm"),
-        entry_miss_mm=column("entry_miss_mm"),
-        angle_error_deg=column("angle_error_deg"),
+        target_miss_mm=settable("target_miss_mm"),
+        entry_miss_mm=settable("entry_miss_mm"),
+        angle_error_deg=settable("angle_error_deg"),
         time_s=column("time_s"),
+        picks_target_miss_mm=settable("picks_target_miss_mm"),
+        floor_target_miss_mm=settable("floor_target_miss_mm"),
+        reachable=reachable,
     )

@@ -38,6 +38,7 @@ class RehearsalScore:
             pixels (what the planner itself leaves), mm; NaN without them.
         picks_target_miss_mm, picks_entry_miss_mm: the trainee's own part: how far the trainee's
             line passes from the reference line at the true target and entry, mm; NaN without it.
+        reasons: why the plan is not reachable (the plan's reasons; empty when reachable).
     """
 
     target_miss_mm: float
@@ -53,6 +54,13 @@ class RehearsalScore:
     floor_entry_miss_mm: float = float("nan")
     picks_target_miss_mm: float = float("nan")
     picks_entry_miss_mm: float = float("nan")
+    reasons: tuple[str, ...] = ()
+
+    @property
+    def has_split(self) -> bool:
+        """Whether the miss is split into the trainee's own part and the system's floor."""
+        known = lambda v: v == v  # NaN is unknown
+        return known(self.floor_target_miss_mm) and known(self.picks_target_miss_mm)
 
     def to_dict(self) -> dict:
         """The JSON object of ``planner3d score --json`` (assets/spec/recorded-case.md)."""
@@ -64,6 +72,7 @@ class RehearsalScore:
             "joint_angles_deg": list(self.joint_angles_deg),
             "insertion_depth_mm": number(self.insertion_depth_mm),
             "reachable": self.reachable,
+            "reasons": list(self.reasons),
             "floor_target_miss_mm": number(self.floor_target_miss_mm),
             "floor_entry_miss_mm": number(self.floor_entry_miss_mm),
             "picks_target_miss_mm": number(self.picks_target_miss_mm),
@@ -72,6 +81,41 @@ class RehearsalScore:
             "time_s": self.time_s,
             "picks": self.picks,
         }
+
+
+#: Why the trainee's part and the floor need not add up to the miss (one line, shown with every split score).
+WHY_NOT_ADDITIVE = (
+    "The parts need not add up: the own part is measured from the needle the true pixels would set, "
+    "not from the truth, and the two errors have directions: they partly add and partly cancel "
+    "(the miss is at most their sum)."
+)
+
+
+def score_lines(score: RehearsalScore) -> list[str]:
+    """The score as the trainee reads it, plain text, most telling first (``planner3d score`` and the viewer).
+
+    The trainee's own part first, the system's floor beside it and why the two need not add up;
+    for a plan the arm cannot be set to, "not settable" with the reasons instead of a miss (the
+    arm would not be set to it, so its line has no miss to score).
+    """
+    if not score.reachable:
+        why = "; ".join(score.reasons) if score.reasons else "the plan is not reachable"
+        return [f"not settable: {why} (no miss is scored: the arm cannot be set to this plan)"]
+    if score.has_split:
+        return [
+            f"your picks' own part: target {score.picks_target_miss_mm:.2f} mm,"
+            f" entry {score.picks_entry_miss_mm:.2f} mm"
+            f" · the system's floor (the same plan from the true pixels): target {score.floor_target_miss_mm:.2f} mm,"
+            f" entry {score.floor_entry_miss_mm:.2f} mm",
+            f"needle as set: target miss {score.target_miss_mm:.2f} mm, entry miss {score.entry_miss_mm:.2f} mm,"
+            f" angle error {score.angle_error_deg:.2f} deg",
+            WHY_NOT_ADDITIVE,
+        ]
+    return [
+        f"needle as set: target miss {score.target_miss_mm:.2f} mm, entry miss {score.entry_miss_mm:.2f} mm,"
+        f" angle error {score.angle_error_deg:.2f} deg (no split into your part and the system's floor:"
+        " the case lacks the true pixels of some pick)"
+    ]
 
 
 def score_attempt(

@@ -30,7 +30,14 @@ import viser.uplot
 
 from planner3d.viewer.live_arm import joint_table_html
 from planner3d.viewer.session import STEPS, PlanningSession, dial_angles_deg
-from planner3d.viewer.text import plan_markdown, report_markdown, residual_picture, score_markdown
+from planner3d.viewer.text import (
+    HISTORY_SERIES,
+    history_plot_data,
+    plan_markdown,
+    report_markdown,
+    residual_picture,
+    score_markdown,
+)
 from planner3d.viewer.viewport import Viewport, fitted_viewport
 from planner3d.viewer.world import NEEDLE_COLOUR, TRUTH_COLOUR, World, kind_colour, needle_world
 
@@ -426,12 +433,9 @@ class Tab:
                 "" if s.history is not None else "This case has no ground truth: no rehearsal."
             )
             self.gui_history = gui.add_uplot(
-                (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
-                (
-                    viser.uplot.Series(label="attempt"),
-                    viser.uplot.Series(label="target miss mm", stroke="red", width=2),
-                    viser.uplot.Series(label="entry miss mm", stroke="green", width=2),
-                ),
+                (np.array([0.0, 1.0]),) + tuple(np.array([np.nan, np.nan]) for _ in HISTORY_SERIES),
+                (viser.uplot.Series(label="attempt"),)
+                + tuple(viser.uplot.Series(label=label, stroke=colour, width=2) for label, colour in HISTORY_SERIES),
                 title="attempts (mm)",
                 aspect=1.6,
                 visible=False,
@@ -585,12 +589,7 @@ class Tab:
         )
         attempts = s.attempts()
         if len(attempts) >= 1:
-            x = np.arange(1, len(attempts) + 1, dtype=np.float64)
-            data = (
-                x,
-                np.array([a.score.target_miss_mm for a in attempts]),
-                np.array([a.score.entry_miss_mm for a in attempts]),
-            )
+            data = history_plot_data(attempts)
             key = tuple(a.id for a in attempts)
             if self._shown.get((id(self.gui_history), "data")) != key:
                 self._shown[(id(self.gui_history), "data")] = key

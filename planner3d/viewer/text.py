@@ -7,7 +7,8 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.io.case import RecordedCase
-from planner3d.rehearsal.scoring import RehearsalScore
+from planner3d.rehearsal.history import Attempt, history_series
+from planner3d.rehearsal.scoring import RehearsalScore, score_lines
 from planner3d.viewer.session import Verdict, dial_angles_deg
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan
@@ -78,12 +79,31 @@ def residual_picture(case: RecordedCase, calibration: CaseCalibration, width_px:
 
 
 def score_markdown(score: RehearsalScore) -> str:
-    """The score as the trainee reads it: the needle's miss, and each pick's distance from the truth."""
-    text = (
-        f"**Score** (the needle a plan from these picks would set) · target miss {score.target_miss_mm:.2f} mm · "
-        f"entry miss {score.entry_miss_mm:.2f} mm · angle error {score.angle_error_deg:.2f}° · {score.time_s:.0f} s · {score.picks} picks"
+    """The score as the trainee reads it (``score_lines``: the own part first, the floor beside it, or
+    "not settable"), then each pick's distance from the truth."""
+    first, *rest = score_lines(score)
+    head = "**Score** (the needle a plan from these picks would set) · "
+    text = head + first.replace("not settable:", "**not settable:**", 1).replace(
+        "your picks' own part:", "**your picks' own part:**", 1
     )
+    text += "".join(f"\n\n{line}" for line in rest) + f"\n\n{score.time_s:.0f} s · {score.picks} picks"
     errors = [
         f"{view} {name} {px:.1f} px" for view, names in score.pick_errors_px.items() for name, px in names.items()
     ]
     return text + ("\n\nPicks from the truth: " + ", ".join(errors) if errors else "")
+
+
+#: The attempt plot's series after the x axis: (label, colour); the own part first, the floor beside it.
+HISTORY_SERIES = (
+    ("your part at the target, mm", "#d62728"),
+    ("system floor at the target, mm", "#7f7f7f"),
+    ("needle's target miss, mm", "#ff9f1c"),
+)
+
+
+def history_plot_data(attempts: list[Attempt]) -> tuple[np.ndarray, ...]:
+    """The attempt plot's data (x = attempt number, then ``HISTORY_SERIES``): a plan that was not
+    settable has no point (NaN: a gap), it has no miss."""
+    series = history_series(attempts)
+    x = series.attempt.astype(np.float64)
+    return (x, series.picks_target_miss_mm, series.floor_target_miss_mm, series.target_miss_mm)

@@ -88,6 +88,7 @@ def score_selections(
         joint_angles_deg=tuple(float(v) for v in plan.joint_angles_display),
         insertion_depth_mm=float(plan.insertion_depth_mm),
         reachable=bool(plan.reachable),
+        reasons=tuple(plan.reasons) if not plan.reachable else (),
         pick_errors_px=pick_errors_px(case, selections),
         floor_target_miss_mm=floor[0],
         floor_entry_miss_mm=floor[1],

@@ -138,3 +138,44 @@ def test_history_series_is_the_attempts_in_order():
     assert np.isnan(series.elapsed_days[2])
     np.testing.assert_array_equal(series.target_miss_mm, [3.0, 1.5, 0.5])
     assert history_series([]).attempt.size == 0
+
+
+def shifted_target(case, dx_px: float) -> dict:
+    """The true picks with the target moved ``dx_px`` right and down in 0deg, right and up in 20deg
+    (off the epipolar curve: the plan's needle direction tilts)."""
+    return {
+        v: {
+            "wrist_markers": dict(s.wrist_markers),
+            "entry": list(s.entry),
+            "target": [s.target[0] + dx_px, s.target[1] + (dx_px if v == "0deg" else -dx_px)],
+        }
+        for v, s in true_selections(case).items()
+    }
+
+
+def test_cli_score_text_puts_the_own_part_first_and_says_not_settable_for_an_unreachable_plan(tmp_path):
+    """Issue 19.3: the trainee's own part first, the floor beside it, why they need not add up; a plan
+    the arm cannot be set to (here: theta5 beyond its range) gets "not settable" and no miss."""
+    case = trainee("rep1-run1-trainee")
+    outputs = {}
+    for dx in (0.0, 30.0):
+        path = tmp_path / f"picks{dx:g}.json"
+        path.write_text(json.dumps(shifted_target(case, dx)))
+        for form in ("text", "json"):
+            run = subprocess.run(
+                [sys.executable, "-m", "planner3d", "score", str(case.folder), "--picks", str(path)]
+                + (["--json"] if form == "json" else []),
+                capture_output=True,
+                text=True,
+            )
+            assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr
+            outputs[dx, form] = run.stdout
+    good, good_json = outputs[0.0, "text"].splitlines(), json.loads(outputs[0.0, "json"])
+    assert good[0].startswith("your picks' own part: target") and "system's floor" in good[0]
+    assert f"{good_json['floor_target_miss_mm']:.2f} mm" in good[0] and "need not add up" in good[2]
+    assert good_json["reachable"] and good_json["reasons"] == []
+    bad, bad_json = outputs[30.0, "text"].splitlines(), json.loads(outputs[30.0, "json"])
+    assert not bad_json["reachable"] and bad_json["reasons"]  # the contract's fields stay, "reasons" added
+    assert {"target_miss_mm", "entry_miss_mm", "angle_error_deg"} <= set(bad_json)
+    assert bad[0].startswith("not settable: ") and bad_json["reasons"][0] in bad[0]
+    assert "target miss" not in outputs[30.0, "text"] and f"{bad_json['target_miss_mm']:.2f}" not in bad[0]

@@ -13,12 +13,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.simulate.library import VERIFIED_CASE
 from planner3d.viewer.app import PlannerViewer
+from planner3d.viewer.placement import screen_from_world
+from planner3d.viewer.tab import PICKING_ORIGIN, plane_centre
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
@@ -109,6 +112,44 @@ def calibrate_and_proceed(page, session) -> None:
     wait_until(lambda: session.picks is not None, 60.0, "targeting")
 
 
+def camera_settled(tab) -> bool:
+    """The tab's echoed camera looks at the picking planes (the layout reached the browser)."""
+    try:
+        camera = tab.client.camera
+        return (
+            np.linalg.norm(camera.look_at - PICKING_ORIGIN) < 1.0 and abs(camera.position[2] - PICKING_ORIGIN[2]) > 100
+        )
+    except AssertionError:
+        return False
+
+
+def click_pixel(page, tab, view: str, pixel) -> None:
+    """Click where raw pixel ``pixel`` of ``view`` shows on this tab's canvas (from the tab's camera)."""
+    camera = tab.client.camera
+    v = tab.viewports[view]
+    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
+    X = plane_centre(tab.session.names.index(view), v.plane_size) + [local[0], local[1], 0.0]
+    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
+    box = page.locator("canvas").first.bounding_box()
+    assert 0.0 < sx < 1.0 and 0.0 < sy < 1.0, (sx, sy)
+    page.mouse.click(box["x"] + sx * box["width"], box["y"] + sy * box["height"])
+
+
+def pick_entry_and_target(page, tab, pixels: dict) -> None:
+    """Click entry and target in both views at ``pixels[view][kind]``; confirm moved picks if asked."""
+    s = tab.session
+    wait_until(lambda: camera_settled(tab), 20.0, "the picking camera")
+    for kind in ("entry", "target"):
+        for n in s.names:
+            tab.set_kind(kind)
+            count = s.picks.pick_count
+            click_pixel(page, tab, n, pixels[n][kind])
+            wait_until(lambda: s.picks.pick_count > count, 20.0, f"the {kind} click in {n}")
+    if s.unconfirmed:
+        press(page, "Confirm moved picks")
+    wait_until(lambda: s.plan is not None and not s.unconfirmed, 60.0, "the plan")
+
+
 def no_traceback(log) -> None:
     assert "Traceback" not in log.text.getvalue()
 
@@ -134,6 +175,60 @@ def test_the_verification_round_can_be_tried_on_a_bundled_case(browser, log, tmp
         result.wait_for(timeout=30000)
         result.scroll_into_view_if_needed()
         shot(page, "11_verified")
+        no_traceback(log)
+    finally:
+        viewer.stop()
+
+
+def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unreachable_plan(browser, log, tmp_path):
+    """Issue 19.3: a near-perfect attempt reads its own part first with the system's floor beside
+    it (and why they need not add up); an attempt whose plan the arm cannot reach reads "not
+    settable" with the reason, not a miss. (Before: "target miss 0.81 mm" alone, and a plain miss
+    for the unreachable plan.)"""
+    viewer = open_viewer("rep1-run2-trainee", tmp_path, PORT + 1, rehearsal=True)
+    try:
+        page = open_page(browser, viewer)
+        s = viewer.session
+        truth = s.case.ground_truth
+        calibrate_and_proceed(page, s)
+        press(page, "Auto-label wrist markers")
+        wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+        true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
+        pick_entry_and_target(page, tab := next(iter(viewer.tabs.values())), true_px)
+        press(page, "Score attempt")
+        wait_until(lambda: s.last_attempt is not None, 60.0, "the score")
+        own = page.get_by_text("your picks' own part", exact=False).first
+        own.wait_for(timeout=20000)
+        own.scroll_into_view_if_needed()
+        panel = tab.gui_score.content
+        assert panel.index("your picks' own part") < panel.index("system's floor") < panel.index("target miss")
+        assert "need not add up" in panel
+        why = page.get_by_text("need not add up", exact=False).first
+        why.wait_for(timeout=20000)
+        why.scroll_into_view_if_needed()
+        shot(page, "3_score_own_part_first")
+        # Second attempt: the target picked where a point 8 mm off it images (in both views, so no
+        # curve snap moves it): the needle would need theta5 beyond its range.
+        press(page, "Start attempt")
+        wait_until(lambda: s.last_attempt is None, 20.0, "the next attempt")
+        press(page, "Auto-label wrist markers")
+        wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+        X = truth.target_world_mm + [0.0, 8.0, 0.0]
+        off = {
+            n: {"entry": true_px[n]["entry"], "target": s.calibration.views[n].project_raw(X[None])[0]} for n in s.names
+        }
+        pick_entry_and_target(page, tab, off)
+        assert not s.plan.reachable, s.plan.reasons
+        press(page, "Score attempt")
+        wait_until(lambda: s.last_attempt is not None, 60.0, "the second score")
+        settable = page.get_by_text("not settable:", exact=False).first
+        settable.wait_for(timeout=20000)
+        settable.scroll_into_view_if_needed()
+        panel = tab.gui_score.content
+        assert "not settable:" in panel and s.plan.reasons[0] in panel and "target miss" not in panel
+        shot(page, "3_score_not_settable")
+        data = tab.gui_history.data  # the attempt plot: the unsettable attempt has no point
+        assert len(data) == 4 and np.isfinite(data[1][0]) and np.isnan(data[1][1]) and np.isnan(data[3][1])
         no_traceback(log)
     finally:
         viewer.stop()

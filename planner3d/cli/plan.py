@@ -110,6 +110,8 @@ def plan_table(plan: Plan, step_deg) -> str:
         f"The LCD's resolution alone (each angle read and set anywhere within its count) leaves a miss at the target of "
         f"{spread.target_median_mm:.2f} mm median, {spread.target_p95_mm:.2f} mm in 95 % of settings"
     )
+    if plan.predicted_miss is not None:
+        lines.append(plan.predicted_miss.summary())
     lines.append(
         "Reachable: yes"
         if plan.reachable

@@ -68,6 +68,8 @@ def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str
         f"\n\nMiss from the LCD's resolution alone (perfect images): median {spread.target_median_mm:.1f} mm at the target, "
         f"95 % under {spread.target_p95_mm:.1f} mm"
     )
+    if plan.predicted_miss is not None:
+        text += "\n\n" + plan.predicted_miss.summary().replace("EXCEEDS", "**EXCEEDS**")
     return text
 
 

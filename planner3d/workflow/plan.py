@@ -50,6 +50,7 @@ from planner3d.geometry.markers import MARKER_IDS, MarkerSet, wrist_marker_centr
 from planner3d.geometry.stereo import PICK_SIGMA_PX, triangulate_raw, triangulation_covariance_raw
 from planner3d.geometry.transforms import invert_rigid, rigid_fit, transform_points
 from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
+from planner3d.targeting.pick_uncertainty import PredictedMiss, predicted_pick_miss
 from planner3d.targeting.plausibility import (
     base_pose_problems,
     imaging_readout_problems,
@@ -140,6 +141,7 @@ class Plan:
     setting: ReadoutSetting
     rounding: ReadoutSetting
     readout_spread: ReadoutSpread
+    predicted_miss: PredictedMiss | None = None  # the picks' uncertainty (targeting.pick_uncertainty)
 
     @property
     def gyro_centre_base_mm(self) -> Array:
@@ -190,6 +192,7 @@ class Plan:
             "marker_reprojection_px": self.marker_reprojection_px,
             "epipolar_px": self.epipolar_px,
             "flags": list(self.flags),
+            "predicted_miss": None if self.predicted_miss is None else self.predicted_miss.to_dict(),
             "picks": {
                 name: {
                     "wrist_markers": {k: v.tolist() for k, v in p.wrist_markers.items()},
@@ -385,7 +388,18 @@ def checked_plan(
         [] if calibration.accepted else ["the calibration was rejected: " + "; ".join(calibration.report.reasons)]
     )
     snaps = {n: picks[n].snaps for n in picks if picks[n].snaps}
-    return flagged(plan, rejected + pick_image_problems(marker_clicks, candidates, snaps, views, markers))
+    predicted = predicted_pick_miss(
+        views,
+        picks,
+        MARKER_IDS,
+        wrist_marker_centres(markers),
+        plan.readout_spread,
+        case.extra.get("target_radius_mm"),
+        registration,
+    )
+    plan = replace(plan, predicted_miss=predicted)
+    problems = rejected + pick_image_problems(marker_clicks, candidates, snaps, views, markers)
+    return flagged(plan, problems, [predicted.flag] if predicted.flag else [])
 
 
 def check_registration(registration: str) -> None:

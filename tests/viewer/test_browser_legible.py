@@ -232,3 +232,37 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         no_traceback(log)
     finally:
         viewer.stop()
+
+
+def test_the_plan_shows_the_picks_predicted_miss_and_flags_one_past_the_target_radius(browser, log, tmp_path):
+    """Issue 19.4: the plan shows the miss the picks' uncertainty predicts; on a case whose target is
+    1 mm in radius, the expert's plan (about 2 mm at 95 %) is flagged "check picks" with the reason.
+    (Before: only the read-out's miss was shown, and nothing was flagged.)"""
+    from dataclasses import replace
+
+    from planner3d.io.case import case_files, write_case
+
+    source = load_case(CASES / "rep1-run1")
+    small = write_case(
+        replace(source, extra={**source.extra, "target_radius_mm": 1.0}, folder=None),
+        tmp_path / "c",
+        case_files(source),
+    )
+    viewer = PlannerViewer(small, port=PORT + 2, history_path=tmp_path / "r.sqlite")
+    try:
+        page = open_page(browser, viewer)
+        s = viewer.session
+        calibrate_and_proceed(page, s)
+        wait_until(lambda: s.plan is not None, 60.0, "the plan from the recorded picks")
+        line = page.get_by_text("Predicted miss at the target (the picks' uncertainty", exact=False).first
+        line.wait_for(timeout=30000)
+        line.scroll_into_view_if_needed()
+        predicted = s.plan.predicted_miss
+        assert predicted.exceeds_target and predicted.target_p95_mm > 1.0
+        page.get_by_text("CHECK PICKS").first.wait_for(timeout=20000)
+        page.get_by_text("exceeds the target's radius of 1.0 mm", exact=False).first.wait_for(timeout=20000)
+        assert f"95 % under {predicted.target_p95_mm:.1f} mm" in line.inner_text()
+        shot(page, "4_predicted_miss_flagged")
+        no_traceback(log)
+    finally:
+        viewer.stop()

@@ -151,3 +151,63 @@ def look_from(eye_mm: npt.ArrayLike, target_mm: npt.ArrayLike, down: npt.ArrayLi
         y = np.eye(3)[np.argmin(np.abs(z))] - z * z[np.argmin(np.abs(z))]
     y /= np.linalg.norm(y)
     return eye, wxyz_from_matrix(np.column_stack([np.cross(y, z), y, z]))
+
+
+#: A label's box per character and its height, as fractions of the font height (a sans-serif
+#: glyph averages under 0.62 of the height; the box adds a margin).
+LABEL_CHAR_WIDTH = 0.62
+LABEL_BOX_HEIGHT = 1.3
+
+
+def label_size(text: str, font_height: float) -> tuple[float, float]:
+    """The box (width, height) a one-line label of ``text`` takes at ``font_height``, same units."""
+    return (LABEL_CHAR_WIDTH * font_height * (len(text) + 1), LABEL_BOX_HEIGHT * font_height)
+
+
+def boxes_overlap(a_centre: Array, a_size: Array, b_centre: Array, b_size: Array) -> bool:
+    """Whether two axis-aligned boxes (centre (2,), size (2,)) overlap (touching is not overlapping)."""
+    return bool(np.all(np.abs(np.asarray(a_centre) - b_centre) < (np.asarray(a_size) + b_size) / 2.0))
+
+
+def place_labels(anchors: npt.ArrayLike, sizes: npt.ArrayLike, clearance: float, rings: int = 12) -> Array:
+    """Label boxes that never overlap each other or any anchor's mark (greedy, in the given order).
+
+    Each label is tried beside its own anchor first, in eight directions (right, left, below,
+    above, then the diagonals) just clear of its mark (a square of half-side ``clearance`` about
+    the anchor), then on rings further out (steps of one box height); the first free place is
+    taken. A label placed away from its anchor is for a leader line from the mark to it.
+
+    Args:
+        anchors: (N, 2) where each label's point is (x right, y down, any units).
+        sizes: (N, 2) each label's box (width, height), same units (``label_size``).
+        clearance: half-side of the square kept free about every anchor (its ring), same units.
+        rings: how many rings further out to try before stacking the label below everything.
+
+    Returns:
+        (N, 2) each label box's centre.
+    """
+    anchors = check_points(anchors, 2, "anchors")
+    sizes = check_points(sizes, 2, "sizes")
+    marks = np.full(2, 2.0 * clearance)
+    directions = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [-1, 1], [1, -1], [-1, -1]], dtype=np.float64)
+    placed: list[tuple[Array, Array]] = []
+    out = np.zeros_like(anchors)
+    for i, (anchor, size) in enumerate(zip(anchors, sizes)):
+        half = size / 2.0
+        choice = None
+        for ring in range(rings + 1):
+            for d in directions:
+                centre = anchor + d * (clearance + half + ring * size[1])
+                free = not any(boxes_overlap(centre, size, c, s) for c, s in placed)
+                free = free and not any(boxes_overlap(centre, size, a, marks) for a in anchors)
+                if free:
+                    choice = centre
+                    break
+            if choice is not None:
+                break
+        if choice is None:  # below everything placed so far
+            lowest = max([anchors[:, 1].max() + clearance] + [c[1] + s[1] / 2.0 for c, s in placed])
+            choice = np.array([anchor[0], lowest + half[1]])
+        placed.append((choice, size))
+        out[i] = choice
+    return out

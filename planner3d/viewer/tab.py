@@ -29,6 +29,7 @@ import viser
 import viser.uplot
 
 from planner3d.viewer.live_arm import joint_table_html
+from planner3d.viewer.placement import label_size, place_labels
 from planner3d.viewer.session import STEPS, PlanningSession, dial_angles_deg
 from planner3d.viewer.text import (
     HISTORY_SERIES,
@@ -39,7 +40,7 @@ from planner3d.viewer.text import (
     score_markdown,
 )
 from planner3d.viewer.viewport import Viewport, fitted_viewport
-from planner3d.viewer.world import NEEDLE_COLOUR, TRUTH_COLOUR, World, kind_colour, needle_world
+from planner3d.viewer.world import NEEDLE_COLOUR, TRUTH_COLOUR, World, kind_colour, needle_world, overview_camera
 
 Array = npt.NDArray[np.float64]
 
@@ -52,8 +53,11 @@ PREVIEW_WIDTH = 256
 PICKING_FOV_RAD = np.radians(30.0)
 #: A pick's ring on the picking planes, in screen-ish units (plane units at zoom 1).
 RING_RADIUS = 13.0
-#: Where each kind's label sits next to its ring (entry and target are often close together).
-LABEL_ANCHORS = {"entry": (-1.0, -1.0, "bottom-right"), "target": (1.0, 1.0, "top-left")}
+#: The picking planes' label font height and the square kept free about each mark, plane units
+#: (a plane is PLANE_WIDTH wide: at 1600 x 1000 about 11 screen px); labels never overlap
+#: (``placement.place_labels``).
+PICK_LABEL_HEIGHT = 20.0
+LABEL_CLEARANCE = 1.4 * RING_RADIUS
 LOUPE_HALF_PX = 24
 LOUPE_SCALE = 4
 
@@ -287,13 +291,8 @@ class Tab:
             position, look, fov = entry - 250.0 * axis, target, np.radians(40.0)
             up = -np.cross(axis, [1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else -np.cross(axis, [0.0, 1.0, 0.0])
         else:
-            sources = np.array([p.source_mm for p in world.placements.values()])
-            detectors = np.array([p.centre_mm for p in world.placements.values()])
-            beam = detectors.mean(0) - sources.mean(0)
-            side = np.cross(beam, [0.0, 1.0, 0.0])
-            position = centre + 1700.0 * side / max(np.linalg.norm(side), 1e-9) + [0.0, -900.0, 0.0]
             look, fov = centre, np.radians(50.0)
-            up = beam / np.linalg.norm(beam) * -1.0
+            position, up = overview_camera(world.placements.values(), centre, fov, self._aspect or 1.5)
         with self.client.atomic():
             camera.min_orbit_distance = 0.01
             camera.max_orbit_distance = 1e5
@@ -610,6 +609,7 @@ class Tab:
             return
         v = self.viewports[n]
         other = picks.other(n)
+        labels = self._placed_labels(n)
         for kind in kinds or s.kinds:
             base = f"{root}/{kind}"
             if kinds is not None:
@@ -618,14 +618,10 @@ class Tab:
             if p is not None and v.inside(p.point_px[np.newaxis])[0]:
                 at = v.local_from_pixel(p.point_px[np.newaxis])[0]
                 self._segments(f"{base}/ring", circle(at, RING_RADIUS), kind_colour(kind), 2.5)
-                text = self.label(kind)
                 if (n, kind) in s.unconfirmed:
                     clicked = v.local_from_pixel(np.array([p.clicked_px]))[0]
                     self._segments(f"{base}/moved", np.array([[at, clicked]]), (255, 255, 255), 1.5)
-                    text += f" · moved {np.linalg.norm(p.point_px - np.array(p.clicked_px)):.0f} px?"
-                sx, sy, anchor = LABEL_ANCHORS.get(kind, (1.0, -1.0, "bottom-left"))
-                label_at = (*(at + 0.8 * RING_RADIUS * np.array([sx, sy])), -1.0)
-                sc.add_label(f"{base}/label", text, position=label_at, anchor=anchor, font_screen_scale=0.85)
+                self._draw_label(f"{base}/label", *labels[kind])
             active = kind == self.kind
             if picks.get(other, kind) is not None and (active or p is not None):
                 curve = picks.curve(n, kind)
@@ -662,14 +658,45 @@ class Tab:
                         TRUTH_COLOUR,
                         2.0,
                     )
-                    label_at = (*(at + [r, -r]), -1.0)
-                    sc.add_label(
-                        f"{root}/truth_label_{k}",
-                        f"true {k}",
-                        position=label_at,
-                        anchor="bottom-left",
-                        font_screen_scale=0.8,
-                    )
+                    self._draw_label(f"{root}/truth_label_{k}", *labels[f"true {k}"])
+
+    def _placed_labels(self, n: str) -> dict[str, tuple[str, Array, Array]]:
+        """Every label on view ``n``'s plane (picks, and the truth once revealed) placed so that none
+        overlaps another or a mark (``placement.place_labels``): key -> (text, box centre, anchor), plane-local."""
+        s, v = self.session, self.viewports[n]
+        items = []
+        for kind in s.kinds:
+            p = s.picks.get(n, kind)
+            if p is not None and v.inside(p.point_px[np.newaxis])[0]:
+                text = self.label(kind)
+                if (n, kind) in s.unconfirmed:
+                    text += f" · moved {np.linalg.norm(p.point_px - np.array(p.clicked_px)):.0f} px?"
+                items.append((kind, text, p.point_px))
+        truth = s.case.ground_truth
+        if s.revealed and truth is not None and n in truth.views:
+            for k in ("entry", "target"):
+                px = np.asarray(getattr(truth.views[n], f"{k}_px"), dtype=np.float64)
+                if v.inside(px[np.newaxis])[0]:
+                    items.append((f"true {k}", f"true {k}", px))
+        if not items:
+            return {}
+        anchors = v.local_from_pixel(np.array([px for _, _, px in items]))
+        sizes = np.array([label_size(text, PICK_LABEL_HEIGHT) for _, text, _ in items])
+        centres = place_labels(anchors, sizes, LABEL_CLEARANCE)
+        return {key: (text, c, a) for (key, text, _), c, a in zip(items, centres, anchors)}
+
+    def _draw_label(self, name: str, text: str, centre: Array, anchor: Array) -> None:
+        """A placed label (``_placed_labels``), with a leader line from its mark when it had to move away."""
+        self.client.scene.add_label(
+            name,
+            text,
+            position=(*centre, -1.0),
+            anchor="center-center",
+            font_size_mode="scene",
+            font_scene_height=PICK_LABEL_HEIGHT,
+        )
+        if np.max(np.abs(centre - anchor)) > LABEL_CLEARANCE + 2.5 * PICK_LABEL_HEIGHT + 1e-6:
+            self._segments(f"{name}_leader", np.array([[anchor, centre]]), (200, 200, 200), 1.0)
 
     def _segments(self, name: str, segments_local: Array, colours, thickness: float) -> None:
         """Segments (N, 2, 2) in plane-local units, drawn just in front of their plane (``name`` is under the plane's node)."""

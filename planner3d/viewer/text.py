@@ -12,7 +12,7 @@ from planner3d.rehearsal.scoring import RehearsalScore, score_lines
 from planner3d.viewer.session import Verdict, dial_angles_deg
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan
-from planner3d.workflow.plots import calibration_plot
+from planner3d.workflow.plots import calibration_plot, plot_captions
 
 
 def error_colours(errors_mm: npt.ArrayLike, full_scale_mm: float) -> npt.NDArray[np.uint8]:
@@ -74,10 +74,45 @@ def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str
 
 
 def residual_picture(case: RecordedCase, calibration: CaseCalibration, width_px: int = 480) -> npt.NDArray[np.uint8]:
-    """The command line's ``--plot`` picture (thesis Figure 6.3), RGB, ``width_px`` wide."""
-    picture = calibration_plot(case, calibration)[:, :, ::-1]
-    height = int(round(picture.shape[0] * width_px / picture.shape[1]))
-    return np.ascontiguousarray(cv2.resize(picture, (width_px, height), interpolation=cv2.INTER_AREA))
+    """The command line's ``--plot`` picture (thesis Figure 6.3), RGB, ``width_px`` wide: the views
+    one above the other (each twice as wide as side by side), each with its captions set at a size
+    readable in the panel (wrapped), not shrunk with the plot."""
+    picture = calibration_plot(case, calibration, captions=False)[:, :, ::-1]
+    captions = plot_captions(calibration)
+    n = len(captions)
+    width = picture.shape[1] // n
+    out = []
+    for i, lines in enumerate(captions.values()):
+        panel = picture[:, i * width : (i + 1) * width]
+        height = int(round(panel.shape[0] * width_px / panel.shape[1]))
+        out.append(cv2.resize(panel, (width_px, height), interpolation=cv2.INTER_AREA))
+        out.append(caption_block(lines, width_px))
+    return np.ascontiguousarray(np.vstack(out))
+
+
+#: The residual plot's caption size: a glyph about 13 px tall at the panel's width.
+CAPTION_SCALE = 0.5
+
+
+def caption_block(lines: tuple[str, ...], width_px: int) -> npt.NDArray[np.uint8]:
+    """Caption lines (RGB, white on black text) wrapped at word boundaries to ``width_px``."""
+    font, scale, thickness = cv2.FONT_HERSHEY_SIMPLEX, CAPTION_SCALE, 1
+    wrapped: list[str] = []
+    for line in lines:
+        current = ""
+        for word in line.split():
+            candidate = f"{current} {word}".strip()
+            if current and cv2.getTextSize(candidate, font, scale, thickness)[0][0] > width_px - 12:
+                wrapped.append(current)
+                current = word
+            else:
+                current = candidate
+        wrapped.append(current)
+    step = cv2.getTextSize("Ag", font, scale, thickness)[0][1] + 8
+    block = np.full((step * len(wrapped) + 8, width_px, 3), 255, np.uint8)
+    for k, text in enumerate(wrapped):
+        cv2.putText(block, text, (6, step * (k + 1)), font, scale, (0, 0, 0), thickness, cv2.LINE_AA)
+    return block
 
 
 def score_markdown(score: RehearsalScore) -> str:

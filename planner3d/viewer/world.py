@@ -33,7 +33,10 @@ KIND_COLOURS = {
     "M4": (190, 90, 255),
 }
 TRUTH_COLOUR = (255, 0, 255)
+#: The planned needle and its depth ticks (the legend's swatch), in both layouts.
 NEEDLE_COLOUR = (120, 255, 255)
+#: The target vector (entry -> target): a colour of its own, none of the picks' (M2 is orange).
+TARGET_VECTOR_COLOUR = (255, 255, 255)
 #: Depth ticks along the planned needle, every this many mm.
 TICK_MM = 10.0
 
@@ -97,6 +100,7 @@ class World:
                 self._draw_picks()
             if changed & {"plan", "picks", "angles"}:
                 self._draw_plan()
+                self._draw_calibration_volume()  # its caption keeps off the plan
             if "rehearsal" in changed or "picks" in changed:
                 self._draw_truth()
             if "verification" in changed or "plan" in changed:
@@ -159,10 +163,12 @@ class World:
         self.server.scene.add_box(
             "/calibration/box", (120, 120, 120), tuple(hi - lo + 20.0), wireframe=True, position=(lo + hi) / 2
         )
+        plan = self.session.plan
+        avoid = np.array([plan.entry_world_mm, plan.target_world_mm]) if plan is not None else (lo + hi)[None] / 2
         self.server.scene.add_label(
             "/calibration/label",
             f"calibrated volume ({', '.join(c.views)}): triangulated spheres grey (0 mm) to white (1 mm error)",
-            position=hi + 10.0,
+            position=caption_corner(lo - 10.0, hi + 10.0, avoid),
         )
 
     def _draw_picks(self) -> None:
@@ -197,16 +203,16 @@ class World:
             self.arm_plan[0].visible = self.arm_imaging[0].visible = False
             return
         scene.world_segments(
-            self.server, "/plan/target_vector", plan.entry_world_mm, plan.target_world_mm, (255, 140, 0), 4.0
+            self.server, "/plan/target_vector", plan.entry_world_mm, plan.target_world_mm, TARGET_VECTOR_COLOUR, 4.0
         )
         gyro, tip = needle_world(self.session)
-        scene.world_segments(self.server, "/plan/needle", gyro, tip, (30, 30, 30), 2.0)
+        scene.world_segments(self.server, "/plan/needle", gyro, tip, NEEDLE_COLOUR, 3.0)
         direction = (tip - gyro) / np.linalg.norm(tip - gyro)
         ticks = np.arange(TICK_MM, plan.insertion_depth_mm, TICK_MM)
         if len(ticks):
-            across = 3.0 * perpendicular(direction)
+            across = 4.0 * perpendicular(direction)
             centres = gyro + ticks[:, np.newaxis] * direction
-            scene.world_segments(self.server, "/plan/ticks", centres - across, centres + across, (30, 30, 30), 2.0)
+            scene.world_segments(self.server, "/plan/ticks", centres - across, centres + across, NEEDLE_COLOUR, 3.0)
         self.server.scene.add_icosphere("/plan/gyro_centre", radius=2.5, color=(255, 200, 0), position=gyro)
         self.server.scene.add_label("/plan/depth_label", f"depth {plan.insertion_depth_mm:.1f} mm", position=gyro)
         for frame, ik in ((self.arm_plan, plan.joint_angles_display), (self.arm_imaging, self.session.theta_imaging)):
@@ -255,3 +261,58 @@ def perpendicular(v: Array) -> Array:
     other = np.eye(3)[np.argmin(np.abs(v))]
     p = np.cross(v, other)
     return p / np.linalg.norm(p)
+
+
+def caption_corner(lo: Array, hi: Array, avoid_mm: Array) -> Array:
+    """Where the volume's caption sits clear of the points ``avoid_mm`` (N, 3) (the planned entry,
+    target and needle, inside the volume): below the box ``lo``..``hi`` (3,) by a quarter of its
+    height (the plan lies above the box's floor, the arm above it), at the bottom corner farthest
+    from those points."""
+    z = lo[2] - 0.25 * (hi[2] - lo[2])
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    clearance = np.min(np.linalg.norm(corners[:, None] - np.asarray(avoid_mm)[None], axis=2), axis=1)
+    return corners[int(np.argmax(np.round(clearance, 3)))]
+
+
+def overview_camera(
+    placements, centre_mm: Array, fov_rad: float, aspect: float, margin: float = 1.1
+) -> tuple[Array, Array]:
+    """The 3D overview's camera (position (3,), up (3,)) looking at ``centre_mm`` (3,).
+
+    ``placements``: the views' ``DetectorImage`` s. Up is the beam's direction, source -> detector
+    (the sources below, the detectors above, as the C-arm geometry has them: the tube under the
+    table, the intensifier over it). The camera looks along the C's orbital axis (across the
+    sources' baseline), from a little above, and stands back far enough that every source and
+    every image's corners are in frame (``margin`` about them) for a vertical field of view
+    ``fov_rad`` and the canvas's ``aspect`` (width / height).
+    """
+    placements = list(placements)
+    sources = np.array([p.source_mm for p in placements])
+    detectors = np.array([p.centre_mm for p in placements])
+    corners = np.array(
+        [
+            p.centre_mm
+            + 0.5 * (a * p.render_width_mm * p.R_world_image[:, 0] + b * p.render_height_mm * p.R_world_image[:, 1])
+            for p in placements
+            for a in (-1, 1)
+            for b in (-1, 1)
+        ]
+    )
+    beam = detectors.mean(0) - sources.mean(0)
+    up = beam / max(np.linalg.norm(beam), 1e-9)
+    baseline = sources[-1] - sources[0] if len(sources) > 1 else np.zeros(3)
+    baseline -= (baseline @ up) * up
+    if np.linalg.norm(baseline) < 1e-6:
+        baseline = perpendicular(up)
+    side = np.cross(up, baseline / np.linalg.norm(baseline))
+    eye = side + 0.35 * up  # from centre towards the camera: along the orbital axis, a little from above
+    eye /= np.linalg.norm(eye)
+    forward = -eye
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    q = np.vstack([sources, corners]) - centre_mm
+    ty = np.tan(fov_rad / 2.0) / margin
+    tx = ty * aspect
+    distance = float(np.max(np.maximum(np.abs(q @ right) / tx, np.abs(q @ true_up) / ty) - q @ forward))
+    return centre_mm + max(distance, 1.0) * eye, up

@@ -18,11 +18,12 @@ RESIDUAL_ARROW_PX = 30.0
 BLUE, RED, GREEN, GREY = (200, 80, 0), (0, 0, 220), (0, 150, 0), (120, 120, 120)
 
 
-def calibration_plot(case: RecordedCase, result: CaseCalibration) -> np.ndarray:
+def calibration_plot(case: RecordedCase, result: CaseCalibration, captions: bool = True) -> np.ndarray:
     """Thesis Figure 6.3 for both views: detected centres (blue circles), their distortion-corrected
     positions (red crosses, joined to the detection), and each sphere's reprojection residual in
     the raw image (green arrows, magnified so the largest is clearly visible: the legend gives the
-    gain). Returns a BGR image."""
+    gain). Returns a BGR image, the views side by side; ``captions=False`` leaves each panel's two
+    caption lines (``plot_captions``) out, for an edge that sets them at its own size."""
     panels = []
     for name, calibration in result.views.items():
         view = result.results[name]
@@ -42,12 +43,30 @@ def calibration_plot(case: RecordedCase, result: CaseCalibration) -> np.ndarray:
             cv2.drawMarker(panel, _pt(k), RED, cv2.MARKER_CROSS, 8, 1, cv2.LINE_AA)
         for d, r in zip(detected * SCALE, residuals * SCALE * gain):  # on top, so short arrows stay visible
             cv2.arrowedLine(panel, _pt(d), _pt(d + r), GREEN, 2, cv2.LINE_AA, tipLength=0.3)
-        text = f"{name}: {found.sum()} spheres, model {calibration.distortion.name}, RMS {calibration.rms_px:.3f} px"
-        cv2.putText(panel, text, (8, panel.shape[0] - 22), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        legend = f"blue: detected  red: corrected  green: reprojection residual x{gain:g} (largest {largest:.3f} px)"
-        cv2.putText(panel, legend, (8, panel.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        text, legend = plot_captions(result)[name]
+        if captions:
+            cv2.putText(
+                panel, text, (8, panel.shape[0] - 22), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA
+            )
+            cv2.putText(
+                panel, legend, (8, panel.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA
+            )
         panels.append(panel)
     return np.hstack(panels)
+
+
+def plot_captions(result: CaseCalibration) -> dict[str, tuple[str, str]]:
+    """View name -> the two caption lines of its panel in ``calibration_plot``: what it shows, the legend."""
+    out = {}
+    for name, calibration in result.views.items():
+        found = result.results[name].match.found
+        largest = float(np.max(np.linalg.norm(calibration.residuals_px, axis=1), initial=0.0))
+        out[name] = (
+            f"{name}: {found.sum()} spheres, model {calibration.distortion.name}, RMS {calibration.rms_px:.3f} px",
+            f"blue: detected  red: corrected  green: reprojection residual x{residual_gain(largest):g} "
+            f"(largest {largest:.3f} px)",
+        )
+    return out
 
 
 def residual_gain(largest_px: float) -> float:

@@ -100,7 +100,7 @@ def press(page, label: str) -> None:
 def shot(page, name: str) -> str:
     time.sleep(1.0)  # labels and textures reach the canvas a moment after the server sent them
     path = str(ARTIFACTS / f"legible_{name}.png")
-    page.screenshot(path=path)
+    page.screenshot(path=path, timeout=120000)  # software WebGL under load: the 3D scene takes a while
     return path
 
 
@@ -263,6 +263,152 @@ def test_the_plan_shows_the_picks_predicted_miss_and_flags_one_past_the_target_r
         page.get_by_text("exceeds the target's radius of 1.0 mm", exact=False).first.wait_for(timeout=20000)
         assert f"95 % under {predicted.target_p95_mm:.1f} mm" in line.inner_text()
         shot(page, "4_predicted_miss_flagged")
+        no_traceback(log)
+    finally:
+        viewer.stop()
+
+
+def canvas_xy(tab, points_mm) -> np.ndarray:
+    """Where world points (N, 3) appear on this tab's canvas, fractions of its width and height (N, 2)."""
+    c = tab.client.camera
+    return screen_from_world(c.position, c.wxyz, c.fov, c.aspect, np.atleast_2d(points_mm))
+
+
+def open_3d(page, tab) -> None:
+    press(page, "3D")
+    wait_until(lambda: not camera_settled(tab), 20.0, "the 3D camera")
+    time.sleep(1.0)  # the camera's echo settles
+
+
+def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_marks(browser, log, tmp_path):
+    """Issue 19.9: sources below the detectors (the tube under the table), every source in frame,
+    the needle and its ticks in the legend's colour, the target vector in a colour of its own, the
+    volume's caption off the needle and target, a residual plot whose captions are set, not shrunk.
+    (Before: the theatre upside down, a near-black needle, an orange (M2's) target vector, the
+    caption on the plan, captions at a third of their size.)"""
+    from planner3d.viewer.world import KIND_COLOURS, NEEDLE_COLOUR, needle_world
+
+    viewer = open_viewer("rep1-run1", tmp_path, PORT + 3)
+    try:
+        page = open_page(browser, viewer)
+        s, tab = viewer.session, next(iter(viewer.tabs.values()))
+        calibrate_and_proceed(page, s)
+        wait_until(lambda: s.plan is not None, 60.0, "the plan from the recorded picks")
+        residuals = tab.gui_residuals.image
+        assert residuals.shape[0] > residuals.shape[1]  # the views one above the other, full width each
+        box = page.locator("canvas").first.bounding_box()
+        open_3d(page, tab)
+        sources = np.array([p.source_mm for p in viewer.world.placements.values()])
+        detectors = np.array([p.centre_mm for p in viewer.world.placements.values()])
+        xy_s, xy_d = canvas_xy(tab, sources), canvas_xy(tab, detectors)
+        assert np.all((xy_s > 0.0) & (xy_s < 1.0)), xy_s
+        assert np.all(xy_s[:, 1] > xy_d[:, 1]), (xy_s, xy_d)  # screen y down: the sources lower
+        scene = viewer.server.scene
+        needle, ticks = (scene.get_handle_by_name(f"/plan/{k}") for k in ("needle", "ticks"))
+        assert tuple(needle.colors.reshape(-1, 3)[0]) == NEEDLE_COLOUR == tuple(ticks.colors.reshape(-1, 3)[0])
+        vector = tuple(scene.get_handle_by_name("/plan/target_vector").colors.reshape(-1, 3)[0])
+        assert vector not in KIND_COLOURS.values() and vector != NEEDLE_COLOUR
+        caption = scene.get_handle_by_name("/calibration/label").position
+        plan_xy = canvas_xy(tab, np.vstack([s.plan.entry_world_mm, s.plan.target_world_mm, *needle_world(s)]))
+        gap_px = np.min(np.linalg.norm((plan_xy - canvas_xy(tab, caption)) * [box["width"], box["height"]], axis=1))
+        assert gap_px > 60.0, gap_px
+        shot(page, "9_overview")
+        no_traceback(log)
+    finally:
+        viewer.stop()
+
+
+def test_the_real_wrist_overview_has_every_source_in_frame(browser, log, tmp_path):
+    """Issue 19.9 on real-wrist-0002 (a biplane recording): both sources and detectors in frame,
+    and every image whole. (Before: cam01's source out of frame.)"""
+    viewer = open_viewer("real-wrist-0002", tmp_path, PORT + 4)
+    try:
+        page = open_page(browser, viewer)
+        tab = next(iter(viewer.tabs.values()))
+        wait_until(lambda: camera_settled(tab), 30.0, "the picking camera")
+        open_3d(page, tab)
+        places = list(viewer.world.placements.values())
+        sources = np.array([p.source_mm for p in places])
+        corners = np.array(
+            [
+                p.centre_mm
+                + 0.5 * (a * p.render_width_mm * p.R_world_image[:, 0] + b * p.render_height_mm * p.R_world_image[:, 1])
+                for p in places
+                for a in (-1, 1)
+                for b in (-1, 1)
+            ]
+        )  # the images' corners, as a person sees the whole X-ray
+        for xy in (canvas_xy(tab, sources), canvas_xy(tab, corners)):
+            assert np.all((xy > 0.0) & (xy < 1.0)), xy
+        shot(page, "9_real_wrist_overview")
+        no_traceback(log)
+    finally:
+        viewer.stop()
+
+
+def label_boxes(tab, n: str) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The labels on view ``n``'s picking plane as drawn: (text, box centre, box size), plane units."""
+    from planner3d.viewer.placement import label_size
+    from planner3d.viewer.tab import PICK_LABEL_HEIGHT
+
+    out = []
+    v = tab.viewports[n]
+    kinds = [f"{k}/label" for k in tab.session.kinds] + ["truth_label_entry", "truth_label_target"]
+    for key in kinds:
+        handle = tab.client.scene.get_handle_by_name(f"/picking/{n}/marks/{key}")
+        if handle is None or not handle.visible:
+            continue
+        text, anchor = handle.text, getattr(handle, "anchor", "center-center")
+        size = np.array(label_size(text, PICK_LABEL_HEIGHT))
+        centre = np.array(handle.position[:2], dtype=np.float64)
+        vertical, horizontal = anchor.split("-")
+        centre += [{"left": 0.5, "center": 0.0, "right": -0.5}[horizontal] * size[0], 0.0]
+        centre += [0.0, {"top": 0.5, "center": 0.0, "bottom": -0.5}[vertical] * size[1]]
+        if np.all(np.abs(centre) < np.array(v.plane_size) / 2):
+            out.append((text, centre, size))
+    return out
+
+
+def assert_no_overlap(boxes) -> None:
+    from itertools import combinations
+
+    from planner3d.viewer.placement import boxes_overlap
+
+    for (ta, ca, sa), (tb, cb, sb) in combinations(boxes, 2):
+        assert not boxes_overlap(ca, sa, cb, sb), (ta, tb, ca, cb)
+
+
+def test_labels_never_overlap_after_a_score_at_fit_zoom_and_at_x4(browser, log, tmp_path):
+    """Issue 19.5: entry, target, the markers and, after scoring, 'true entry' / 'true target': no
+    two labels overlap, at fit zoom and zoomed x4 (leader lines where a label had to move away).
+    (Before: each label at a fixed corner of its ring: 'entry', 'M4', 'M2', 'target' collided.)"""
+    viewer = open_viewer("rep1-run2-trainee", tmp_path, PORT + 5, rehearsal=True)
+    try:
+        page = open_page(browser, viewer)
+        s, tab = viewer.session, next(iter(viewer.tabs.values()))
+        truth = s.case.ground_truth
+        calibrate_and_proceed(page, s)
+        press(page, "Auto-label wrist markers")
+        wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+        true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
+        pick_entry_and_target(page, tab, true_px)
+        press(page, "Score attempt")
+        wait_until(lambda: s.revealed, 60.0, "the score and the truth")
+        n = s.names[0]
+        wait_until(lambda: len(label_boxes(tab, n)) == 8, 20.0, "eight labels on the first image")
+        assert_no_overlap(label_boxes(tab, n))
+        assert_no_overlap(label_boxes(tab, s.names[1]))
+        shot(page, "5_labels_fit")
+        for _ in range(2):
+            zoom = tab.viewports[n].zoom
+            page.get_by_role("button", name="+", exact=True).first.click(no_wait_after=True)
+            wait_until(lambda z=zoom: tab.viewports[n].zoom > z, 20.0, "the zoom")
+        time.sleep(1.0)
+        assert tab.viewports[n].zoom == 4.0
+        boxes = label_boxes(tab, n)
+        assert len(boxes) >= 4 and any(t == "true target" for t, _, _ in boxes)
+        assert_no_overlap(boxes)
+        shot(page, "5_labels_x4")
         no_traceback(log)
     finally:
         viewer.stop()

@@ -96,3 +96,63 @@ def test_uploaded_calibration_image_makes_a_new_case_and_leaves_the_original(cas
     np.testing.assert_array_equal(copy.load_image("20deg", "calibration"), flipped)
     np.testing.assert_array_equal(copy.load_image("0deg", "calibration"), case.load_image("0deg", "calibration"))
     np.testing.assert_array_equal(load_case(case_folder).load_image("20deg", "calibration"), original)
+
+
+def test_labels_never_overlap_on_the_bundled_cases_picks_at_fit_zoom_and_at_x4():
+    """Every bundled case with picks (the expert's, and the truth's 'true entry' / 'true target' as
+    after a score), each view, at fit zoom and at x4 about the target: no two label boxes overlap,
+    and no label covers a pick's mark."""
+    from itertools import combinations
+
+    from planner3d.io.case import load_case
+    from planner3d.simulate.library import library_dir, list_cases
+    from planner3d.viewer.placement import boxes_overlap, label_size, place_labels
+    from planner3d.viewer.tab import LABEL_CLEARANCE, PICK_LABEL_HEIGHT, PLANE_WIDTH, TEXTURE_WIDTH
+    from planner3d.viewer.viewport import fitted_viewport
+
+    checked = 0
+    for summary in list_cases():
+        if not summary.has_selections or summary.scene in ("real", "pre-calibrated"):
+            continue
+        case = load_case(library_dir() / summary.name, check_images=False)
+        for view, selection in case.selections.items():
+            points = {**selection.wrist_markers, "entry": selection.entry, "target": selection.target}
+            truth = case.ground_truth.views[view]
+            points |= {"true entry": truth.entry_px, "true target": truth.target_px}
+            size = case.carm.image_size_px or (1280, 1024)
+            fit = fitted_viewport(tuple(size), PLANE_WIDTH, TEXTURE_WIDTH)
+            for v in (fit, fit.zoomed(4.0, selection.target)):
+                px = np.array([points[k] for k in points], dtype=np.float64)
+                keep = v.inside(px)
+                names = [k for k, inside in zip(points, keep) if inside]
+                anchors = v.local_from_pixel(px[keep])
+                sizes = np.array([label_size(k, PICK_LABEL_HEIGHT) for k in names])
+                centres = place_labels(anchors, sizes, LABEL_CLEARANCE)
+                for i, j in combinations(range(len(names)), 2):
+                    assert not boxes_overlap(centres[i], sizes[i], centres[j], sizes[j]), (
+                        summary.name,
+                        view,
+                        names[i],
+                        names[j],
+                    )
+                marks = np.full(2, 2 * LABEL_CLEARANCE)
+                for i in range(len(names)):
+                    assert not any(boxes_overlap(centres[i], sizes[i], a, marks) for a in anchors), (
+                        summary.name,
+                        names[i],
+                    )
+                    assert np.linalg.norm(centres[i] - anchors[i]) < 12 * PICK_LABEL_HEIGHT  # near its mark
+                checked += 1
+    assert checked >= 4 * 16
+
+
+def test_place_labels_keeps_a_free_label_beside_its_mark_and_moves_a_crowded_one_away():
+    from planner3d.viewer.placement import boxes_overlap, place_labels
+
+    anchors = np.array([[0.0, 0.0], [3.0, 1.0], [500.0, 500.0]])  # two marks nearly on top of each other
+    sizes = np.array([[60.0, 20.0], [60.0, 20.0], [60.0, 20.0]])
+    centres = place_labels(anchors, sizes, clearance=10.0)
+    np.testing.assert_allclose(centres[2], [500.0 + 10.0 + 30.0, 500.0])  # alone: right beside its mark
+    assert not boxes_overlap(centres[0], sizes[0], centres[1], sizes[1])
+    with pytest.raises(Exception, match="anchors"):
+        place_labels(np.zeros((2, 3)), sizes[:2], 10.0)

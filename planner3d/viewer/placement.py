@@ -78,6 +78,13 @@ def detector_image(P: npt.ArrayLike, image_size: tuple[int, int], distance_mm: f
     )
 
 
+def image_corners(image: DetectorImage) -> Array:
+    """The four corners (4, 3) of an image's rectangle on its detector plane, world mm."""
+    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+    half = 0.5 * signs * [image.render_width_mm, image.render_height_mm]
+    return image.centre_mm + half @ image.R_world_image[:, :2].T
+
+
 def local_from_pixel(image: DetectorImage, pixels: npt.ArrayLike) -> Array:
     """Pixels (N, 2) -> points (N, 2) in the image node's frame, mm (pixel centres at integers)."""
     px = check_points(pixels, 2, "pixels")

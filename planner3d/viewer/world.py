@@ -15,7 +15,7 @@ import viser
 
 from planner3d.geometry.stereo import PICK_SIGMA_PX
 from planner3d.viewer import scene
-from planner3d.viewer.placement import DetectorImage, detector_image, world_from_pixel
+from planner3d.viewer.placement import DetectorImage, detector_image, image_corners, world_from_pixel
 from planner3d.viewer.session import PlanningSession
 from planner3d.viewer.text import error_colours
 from planner3d.workflow.calibrate import nominal_projection
@@ -289,15 +289,7 @@ def overview_camera(
     placements = list(placements)
     sources = np.array([p.source_mm for p in placements])
     detectors = np.array([p.centre_mm for p in placements])
-    corners = np.array(
-        [
-            p.centre_mm
-            + 0.5 * (a * p.render_width_mm * p.R_world_image[:, 0] + b * p.render_height_mm * p.R_world_image[:, 1])
-            for p in placements
-            for a in (-1, 1)
-            for b in (-1, 1)
-        ]
-    )
+    corners = np.vstack([image_corners(p) for p in placements])
     beam = detectors.mean(0) - sources.mean(0)
     up = beam / max(np.linalg.norm(beam), 1e-9)
     baseline = sources[-1] - sources[0] if len(sources) > 1 else np.zeros(3)

@@ -20,7 +20,7 @@ from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.simulate.library import VERIFIED_CASE
 from planner3d.viewer.app import PlannerViewer
-from planner3d.viewer.placement import screen_from_world
+from planner3d.viewer.placement import image_corners, screen_from_world
 from planner3d.viewer.tab import PICKING_ORIGIN, plane_centre
 
 CHROMIUM = "/usr/bin/chromium"
@@ -89,6 +89,13 @@ def open_page(browser, viewer, size=(1600, 1000)):
     return page
 
 
+def close_pages(browser) -> None:
+    """Close this test's pages (an open page keeps rendering its WebGL canvas, starving the next)."""
+    for context in browser.contexts:
+        for page in context.pages:
+            page.close()
+
+
 def button(page, label: str):
     return page.get_by_role("button", name=label, exact=True).first
 
@@ -150,6 +157,13 @@ def pick_entry_and_target(page, tab, pixels: dict) -> None:
     wait_until(lambda: s.plan is not None and not s.unconfirmed, 60.0, "the plan")
 
 
+def auto_label(page, session) -> None:
+    """Press Auto-label and wait for every wrist marker labelled in both images."""
+    press(page, "Auto-label wrist markers")
+    s = session
+    wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+
+
 def no_traceback(log) -> None:
     assert "Traceback" not in log.text.getvalue()
 
@@ -177,6 +191,7 @@ def test_the_verification_round_can_be_tried_on_a_bundled_case(browser, log, tmp
         shot(page, "11_verified")
         no_traceback(log)
     finally:
+        close_pages(browser)
         viewer.stop()
 
 
@@ -191,8 +206,7 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         s = viewer.session
         truth = s.case.ground_truth
         calibrate_and_proceed(page, s)
-        press(page, "Auto-label wrist markers")
-        wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+        auto_label(page, s)
         true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
         pick_entry_and_target(page, tab := next(iter(viewer.tabs.values())), true_px)
         press(page, "Score attempt")
@@ -211,8 +225,7 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         # curve snap moves it): the needle would need theta5 beyond its range.
         press(page, "Start attempt")
         wait_until(lambda: s.last_attempt is None, 20.0, "the next attempt")
-        press(page, "Auto-label wrist markers")
-        wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+        auto_label(page, s)
         X = truth.target_world_mm + [0.0, 8.0, 0.0]
         off = {
             n: {"entry": true_px[n]["entry"], "target": s.calibration.views[n].project_raw(X[None])[0]} for n in s.names
@@ -231,6 +244,7 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         assert len(data) == 4 and np.isfinite(data[1][0]) and np.isnan(data[1][1]) and np.isnan(data[3][1])
         no_traceback(log)
     finally:
+        close_pages(browser)
         viewer.stop()
 
 
@@ -265,6 +279,7 @@ def test_the_plan_shows_the_picks_predicted_miss_and_flags_one_past_the_target_r
         shot(page, "4_predicted_miss_flagged")
         no_traceback(log)
     finally:
+        close_pages(browser)
         viewer.stop()
 
 
@@ -315,6 +330,7 @@ def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_
         shot(page, "9_overview")
         no_traceback(log)
     finally:
+        close_pages(browser)
         viewer.stop()
 
 
@@ -329,20 +345,13 @@ def test_the_real_wrist_overview_has_every_source_in_frame(browser, log, tmp_pat
         open_3d(page, tab)
         places = list(viewer.world.placements.values())
         sources = np.array([p.source_mm for p in places])
-        corners = np.array(
-            [
-                p.centre_mm
-                + 0.5 * (a * p.render_width_mm * p.R_world_image[:, 0] + b * p.render_height_mm * p.R_world_image[:, 1])
-                for p in places
-                for a in (-1, 1)
-                for b in (-1, 1)
-            ]
-        )  # the images' corners, as a person sees the whole X-ray
+        corners = np.vstack([image_corners(p) for p in places])  # as a person sees each whole X-ray
         for xy in (canvas_xy(tab, sources), canvas_xy(tab, corners)):
             assert np.all((xy > 0.0) & (xy < 1.0)), xy
         shot(page, "9_real_wrist_overview")
         no_traceback(log)
     finally:
+        close_pages(browser)
         viewer.stop()
 
 
@@ -388,8 +397,7 @@ def test_labels_never_overlap_after_a_score_at_fit_zoom_and_at_x4(browser, log, 
         s, tab = viewer.session, next(iter(viewer.tabs.values()))
         truth = s.case.ground_truth
         calibrate_and_proceed(page, s)
-        press(page, "Auto-label wrist markers")
-        wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+        auto_label(page, s)
         true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
         pick_entry_and_target(page, tab, true_px)
         press(page, "Score attempt")
@@ -411,4 +419,5 @@ def test_labels_never_overlap_after_a_score_at_fit_zoom_and_at_x4(browser, log, 
         shot(page, "5_labels_x4")
         no_traceback(log)
     finally:
+        close_pages(browser)
         viewer.stop()

@@ -156,3 +156,13 @@ def test_place_labels_keeps_a_free_label_beside_its_mark_and_moves_a_crowded_one
     assert not boxes_overlap(centres[0], sizes[0], centres[1], sizes[1])
     with pytest.raises(Exception, match="anchors"):
         place_labels(np.zeros((2, 3)), sizes[:2], 10.0)
+
+
+def test_image_corners_are_the_outer_pixel_edges_on_the_detector_plane(view):
+    from planner3d.viewer.placement import image_corners
+
+    image = detector_image(view.P, (WIDTH, HEIGHT), 1000.0)
+    edges = np.array([[-0.5, -0.5], [WIDTH - 0.5, -0.5], [WIDTH - 0.5, HEIGHT - 0.5], [-0.5, HEIGHT - 0.5]])
+    np.testing.assert_allclose(image_corners(image), world_from_pixel(image, edges), atol=1e-9)
+    # each corner images (OpenCV's projection, the oracle) at the pixel edge it stands for
+    np.testing.assert_allclose(project_opencv(view.P, image_corners(image)), edges, atol=1e-6)

@@ -292,7 +292,11 @@ class Tab:
             up = -np.cross(axis, [1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else -np.cross(axis, [0.0, 1.0, 0.0])
         else:
             look, fov = centre, np.radians(50.0)
-            position, up = overview_camera(world.placements.values(), centre, fov, self._aspect or 1.5)
+            try:
+                aspect = float(np.clip(camera.aspect, 0.3, 4.0))  # the canvas now (a tab's first echo may be 0)
+            except (AssertionError, ZeroDivisionError):
+                aspect = 1.5
+            position, up = overview_camera(world.placements.values(), centre, fov, aspect)
         with self.client.atomic():
             camera.min_orbit_distance = 0.01
             camera.max_orbit_distance = 1e5

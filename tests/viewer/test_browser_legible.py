@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner3d.geometry.transforms import matrix_from_wxyz
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.simulate.library import VERIFIED_CASE
@@ -290,9 +291,24 @@ def canvas_xy(tab, points_mm) -> np.ndarray:
 
 
 def open_3d(page, tab) -> None:
+    """Press 3D; wait until the tab's echoed camera looks at the world's centre from the overview."""
     press(page, "3D")
-    wait_until(lambda: not camera_settled(tab), 20.0, "the 3D camera")
-    time.sleep(1.0)  # the camera's echo settles
+
+    def at_overview() -> bool:
+        try:
+            c = tab.client.camera
+            look = np.linalg.norm(c.look_at - tab.world.centre()) < 1.0
+            view = (c.look_at - c.position) / np.linalg.norm(c.look_at - c.position)
+            facing = matrix_from_wxyz(c.wxyz)[:, 2] @ view > 0.999  # the orientation's echo too
+            return look and facing and np.linalg.norm(c.position - c.look_at) < 20000.0
+        except AssertionError:
+            return False
+
+    wait_until(at_overview, 30.0, "the 3D overview camera")
+    time.sleep(1.0)
+    press(page, "overview")  # as a person would: the preset again, once the layout has settled
+    time.sleep(1.0)
+    wait_until(at_overview, 30.0, "the 3D overview camera, again")
 
 
 def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_marks(browser, log, tmp_path):
@@ -317,6 +333,7 @@ def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_
         detectors = np.array([p.centre_mm for p in viewer.world.placements.values()])
         xy_s, xy_d = canvas_xy(tab, sources), canvas_xy(tab, detectors)
         assert np.all((xy_s > 0.0) & (xy_s < 1.0)), xy_s
+        assert np.ptp(np.vstack([xy_s, xy_d])[:, 1]) > 0.3, (xy_s, xy_d)  # framed, not a speck at the centre
         assert np.all(xy_s[:, 1] > xy_d[:, 1]), (xy_s, xy_d)  # screen y down: the sources lower
         scene = viewer.server.scene
         needle, ticks = (scene.get_handle_by_name(f"/plan/{k}") for k in ("needle", "ticks"))
@@ -326,7 +343,7 @@ def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_
         caption = scene.get_handle_by_name("/calibration/label").position
         plan_xy = canvas_xy(tab, np.vstack([s.plan.entry_world_mm, s.plan.target_world_mm, *needle_world(s)]))
         gap_px = np.min(np.linalg.norm((plan_xy - canvas_xy(tab, caption)) * [box["width"], box["height"]], axis=1))
-        assert gap_px > 60.0, gap_px
+        assert gap_px > 60.0, (gap_px, caption)
         shot(page, "9_overview")
         no_traceback(log)
     finally:

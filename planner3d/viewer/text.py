@@ -7,11 +7,12 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.io.case import RecordedCase
-from planner3d.rehearsal.scoring import RehearsalScore
+from planner3d.rehearsal.history import Attempt, history_series
+from planner3d.rehearsal.scoring import RehearsalScore, score_lines
 from planner3d.viewer.session import Verdict, dial_angles_deg
 from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.plan import Plan
-from planner3d.workflow.plots import calibration_plot
+from planner3d.workflow.plots import calibration_plot, plot_captions
 
 
 def error_colours(errors_mm: npt.ArrayLike, full_scale_mm: float) -> npt.NDArray[np.uint8]:
@@ -67,23 +68,79 @@ def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str
         f"\n\nMiss from the LCD's resolution alone (perfect images): median {spread.target_median_mm:.1f} mm at the target, "
         f"95 % under {spread.target_p95_mm:.1f} mm"
     )
+    if plan.predicted_miss is not None:
+        text += "\n\n" + plan.predicted_miss.summary().replace("EXCEEDS", "**EXCEEDS**")
     return text
 
 
 def residual_picture(case: RecordedCase, calibration: CaseCalibration, width_px: int = 480) -> npt.NDArray[np.uint8]:
-    """The command line's ``--plot`` picture (thesis Figure 6.3), RGB, ``width_px`` wide."""
-    picture = calibration_plot(case, calibration)[:, :, ::-1]
-    height = int(round(picture.shape[0] * width_px / picture.shape[1]))
-    return np.ascontiguousarray(cv2.resize(picture, (width_px, height), interpolation=cv2.INTER_AREA))
+    """The command line's ``--plot`` picture (thesis Figure 6.3), RGB, ``width_px`` wide: the views
+    one above the other (each twice as wide as side by side), each with its captions set at a size
+    readable in the panel (wrapped), not shrunk with the plot."""
+    picture = calibration_plot(case, calibration, captions=False)[:, :, ::-1]
+    captions = plot_captions(calibration)
+    n = len(captions)
+    width = picture.shape[1] // n
+    out = []
+    for i, lines in enumerate(captions.values()):
+        panel = picture[:, i * width : (i + 1) * width]
+        height = int(round(panel.shape[0] * width_px / panel.shape[1]))
+        out.append(cv2.resize(panel, (width_px, height), interpolation=cv2.INTER_AREA))
+        out.append(caption_block(lines, width_px))
+    return np.ascontiguousarray(np.vstack(out))
+
+
+#: The residual plot's caption size: a glyph about 13 px tall at the panel's width.
+CAPTION_SCALE = 0.5
+
+
+def caption_block(lines: tuple[str, ...], width_px: int) -> npt.NDArray[np.uint8]:
+    """Caption lines (RGB, white on black text) wrapped at word boundaries to ``width_px``."""
+    font, scale, thickness = cv2.FONT_HERSHEY_SIMPLEX, CAPTION_SCALE, 1
+    wrapped: list[str] = []
+    for line in lines:
+        current = ""
+        for word in line.split():
+            candidate = f"{current} {word}".strip()
+            if current and cv2.getTextSize(candidate, font, scale, thickness)[0][0] > width_px - 12:
+                wrapped.append(current)
+                current = word
+            else:
+                current = candidate
+        wrapped.append(current)
+    step = cv2.getTextSize("Ag", font, scale, thickness)[0][1] + 8
+    block = np.full((step * len(wrapped) + 8, width_px, 3), 255, np.uint8)
+    for k, text in enumerate(wrapped):
+        cv2.putText(block, text, (6, step * (k + 1)), font, scale, (0, 0, 0), thickness, cv2.LINE_AA)
+    return block
 
 
 def score_markdown(score: RehearsalScore) -> str:
-    """The score as the trainee reads it: the needle's miss, and each pick's distance from the truth."""
-    text = (
-        f"**Score** (the needle a plan from these picks would set) · target miss {score.target_miss_mm:.2f} mm · "
-        f"entry miss {score.entry_miss_mm:.2f} mm · angle error {score.angle_error_deg:.2f}° · {score.time_s:.0f} s · {score.picks} picks"
+    """The score as the trainee reads it (``score_lines``: the own part first, the floor beside it, or
+    "not settable"), then each pick's distance from the truth."""
+    first, *rest = score_lines(score)
+    head = "**Score** (the needle a plan from these picks would set) · "
+    text = head + first.replace("not settable:", "**not settable:**", 1).replace(
+        "your picks' own part:", "**your picks' own part:**", 1
     )
+    text += "".join(f"\n\n{line}" for line in rest) + f"\n\n{score.time_s:.0f} s · {score.picks} picks"
     errors = [
         f"{view} {name} {px:.1f} px" for view, names in score.pick_errors_px.items() for name, px in names.items()
     ]
     return text + ("\n\nPicks from the truth: " + ", ".join(errors) if errors else "")
+
+
+#: The attempt plot's series after the x axis: (label, colour); the own part first, the floor beside it.
+HISTORY_SERIES = (
+    ("your part at the target, mm", "#d62728"),
+    ("system floor at the target, mm", "#7f7f7f"),
+    ("needle's target miss, mm", "#ff9f1c"),
+)
+
+
+def history_plot_data(attempts: list[Attempt]) -> tuple[np.ndarray, ...]:
+    """The attempt plot's data (x = attempt number, then ``HISTORY_SERIES``): a plan that was not
+    settable has no point (NaN: a gap), it has no miss."""
+    series = history_series(attempts)
+    x = series.attempt.astype(np.float64)
+    return (x, series.picks_target_miss_mm, series.floor_target_miss_mm, series.target_miss_mm)

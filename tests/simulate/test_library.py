@@ -145,7 +145,7 @@ def test_the_verified_case_and_its_trainee_carry_a_verification_pair_true_to_the
     from planner3d.arm.readout_mapping import joint_step_deg
     from planner3d.simulate.library import VERIFIED_CASE
     from planner3d.targeting.miss import miss_distance, set_needle_line
-    from planner3d.workflow.plan import plan_case
+    from planner3d.workflow.case_plan import plan_case
     from planner3d.workflow.verify import parse_verify, verify_case
 
     expert, trainee = (load_case(LIBRARY / n) for n in (VERIFIED_CASE, VERIFIED_CASE + TRAINEE_SUFFIX))

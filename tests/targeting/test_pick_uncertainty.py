@@ -144,7 +144,7 @@ def test_the_predicted_miss_grows_with_a_pick_off_its_curve_and_flags_past_the_t
 
 def test_plan_json_carries_the_predicted_miss_and_a_small_target_flags_the_plan(tmp_path, bundled_calibration):
     from planner3d.io.case import case_files, write_case
-    from planner3d.workflow.plan import plan_case
+    from planner3d.workflow.case_plan import plan_case
 
     case = load_case(CASE)
     calibration = bundled_calibration(case)

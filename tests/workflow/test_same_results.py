@@ -66,9 +66,12 @@ def record_of(name: str) -> dict:
 
 
 def assert_same(new, old, where: str = "") -> None:
-    """Equal structure; strings and booleans exact; numbers within 1e-6 (relative or absolute)."""
+    """Equal structure; strings and booleans exact; numbers within 1e-6 (relative or absolute). A
+    dict may have gained keys (the JSON contract grows only backward-compatibly), never lost one."""
     if isinstance(old, dict):
-        assert isinstance(new, dict) and set(new) == set(old), f"{where}: keys {sorted(new)} != {sorted(old)}"
+        assert isinstance(new, dict) and set(old) <= set(new), (
+            f"{where}: keys {sorted(new)} lack {sorted(set(old) - set(new))}"
+        )
         for k in old:
             assert_same(new[k], old[k], f"{where}.{k}")
     elif isinstance(old, list):

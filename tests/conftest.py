@@ -26,7 +26,7 @@ TEST_DATA = Path(__file__).resolve().parent / "data"
 #: suite on this 2-core machine at load 15-25 (1735 s of tests, and the browser's 667 s): the files
 #: that took 28 s or more there; what remains took 262 s there.
 SLOW = (
-    "tests/viewer/test_browser.py",
+    "tests/viewer/test_browser",  # every browser test file (test_browser*.py)
     "tests/detection/test_wrist_markers.py",
     "tests/io/test_saves.py",
     "tests/cli/test_bench_cli.py",
@@ -47,6 +47,11 @@ SLOW = (
     "tests/io/test_loader_fuzz.py",
     "tests/workflow/test_target_views.py",
     "tests/workflow/test_markers_real.py",
+    # added with the merge of issues 18-21 (not yet in a measured --durations run): the record of
+    # every bundled case's plan, the detection cache's real snaps, and the second placement's fits
+    "tests/workflow/test_same_results.py",
+    "tests/workflow/test_detection_cache.py",
+    "tests/geometry/test_placements.py",
 )
 
 

@@ -3,12 +3,16 @@ with recorded picks, the same LCD readings, flags, snap results and plan as ``pl
 computed on main before the pipeline existed; the target views from the expert's markers; and the
 rehearsal score of the expert's picks on a few cases.
 
-The record ``tests/data/targeting-record.json`` was made from main's code (commit 5436e67, before
-the pipeline) with::
+The record ``tests/data/targeting-record.json`` was first made from main's code (commit 5436e67,
+before the pipeline) with::
 
     python tests/workflow/test_same_results.py --write
 
-Re-make it only for an intended change of results, and say so in the commit.
+and the merged pipeline, detection cache, hostile-input checks, second placement and predicted miss
+reproduced it on all 16 cases with the calibration's and the registration's former defaults
+(``local_distortion.DEFAULT_CRITERION = "loo"``, ``DEFAULT_REGISTRATION = "refined-fixed"``). It was
+then re-made once for the intended change of those two defaults (issue 21: chosen on the worst
+simulated family). Re-make it only for an intended change of results, and say so in the commit.
 """
 
 from __future__ import annotations

@@ -416,7 +416,8 @@ def load_for_bench(case: RecordedCase) -> Loaded:
 
 
 def table_outcomes(label: str, loaded: Loaded, calibration: CaseCalibration, arm: ArmDescription) -> list[Outcome]:
-    """A library case as recorded (10-bit): snap off and on with the planner's default registration, and the rigid fit."""
+    """A library case as recorded (10-bit): snap off and on with the planner's default registration, and the rigid
+    fit."""
     out = []
     theta = np.asarray(loaded.case.joint_angles_deg)
     bits = 12 if loaded.case.joint_step_deg[0] < 0.1 else 10
@@ -806,8 +807,10 @@ def print_table(key: str, title: str, group: GroupResult | None) -> None:
         for o in (o for o in group.outcomes if o.case == name):
             verdict = ("success" if o.success else "FAIL") + ("" if o.reachable else "*")
             print(
-                f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:15s} {verdict:8s} {o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
-                f"   ({o.washer_offsets_mm[0]:.2f}, {o.washer_offsets_mm[1]:.2f})      {THESIS_INSERTIONS.get(name, '')}"
+                f"    {name:14s}{o.washer_mm:4.0f} mm  {o.variant:15s} {verdict:8s} "
+                f"{o.miss_target_mm:5.2f} / {o.miss_entry_mm:5.2f}"
+                f"   ({o.washer_offsets_mm[0]:.2f}, {o.washer_offsets_mm[1]:.2f})      "
+                f"{THESIS_INSERTIONS.get(name, '')}"
             )
             if not o.reachable:
                 print(
@@ -825,7 +828,8 @@ def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
         f"<= {TARGETS_MM[10][0]} / {TARGETS_MM[10][1]} (10-bit), <= {TARGETS_MM[12][0]} / {TARGETS_MM[12][1]} (12-bit)"
     )
     print(
-        f"  {'read-out':9s}{'snap (registration)':15s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success by washer (n ok / n)"
+        f"  {'read-out':9s}{'snap (registration)':15s}{'median':>8s}{'p95':>8s}{'max':>8s}{'entry med':>11s}   success "
+        "by washer (n ok / n)"
     )
     for bits in (10, 12):
         for snap, prefix in (
@@ -844,14 +848,15 @@ def print_batch(outcomes: list[Outcome], n_seeds: int) -> None:
             )
             flagged = sum(not o.reachable for o in rows)
             print(
-                f"  {bits:2d}-bit   {snap:15s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}{_pct(e, 50):11.3f}   {by}"
-                + (f"   (IK flagged {flagged} unreachable)" if flagged else "")
+                f"  {bits:2d}-bit   {snap:15s}{_pct(t, 50):8.3f}{_pct(t, 95):8.3f}{max(t, default=math.nan):8.3f}"
+                f"{_pct(e, 50):11.3f}   {by}" + (f"   (IK flagged {flagged} unreachable)" if flagged else "")
             )
 
 
 def print_registrations(outcomes: list[Outcome], n_seeds: int) -> None:
     print(
-        f"\nWrist registration variants, snap off, {n_seeds} session(s): target miss (mm)   (default {DEFAULT_REGISTRATION!r})"
+        f"\nWrist registration variants, snap off, {n_seeds} session(s): target miss (mm)   (default "
+        f"{DEFAULT_REGISTRATION!r})"
     )
     print(
         f"  {'registration':16s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   10-bit success by washer"
@@ -874,7 +879,8 @@ def print_registrations(outcomes: list[Outcome], n_seeds: int) -> None:
 def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
     print(f"\nError budget: target miss (mm) with one source off at a time, snap off, {n_seeds} session(s)")
     print(
-        f"  {'':50s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   {'gain 10/12 (median of per-case drop)':s}"
+        f"  {'':50s}{'10-bit med':>11s}{'p95':>7s}{'12-bit med':>12s}{'p95':>7s}   "
+        f"{'gain 10/12 (median of per-case drop)':s}"
     )
     base = {bits: {o.case: o.miss_target_mm for o in outcomes if o.variant == f"base {bits}"} for bits in (10, 12)}
     for title, key in BUDGET:
@@ -894,8 +900,8 @@ def print_budget(outcomes: list[Outcome], n_seeds: int) -> None:
         be = np.array([o.base_error_mm for o in rows])
         print(
             "  plan error terms (median, all sources on): triangulated entry/target vs truth "
-            f"{np.median(pe[:, 0]):.2f} / {np.median(pe[:, 1]):.2f} mm; the same in the base frame (after registration) "
-            f"{np.median(be[:, 0]):.2f} / {np.median(be[:, 1]):.2f} mm"
+            f"{np.median(pe[:, 0]):.2f} / {np.median(pe[:, 1]):.2f} mm; the same in the base frame (after "
+            f"registration) {np.median(be[:, 0]):.2f} / {np.median(be[:, 1]):.2f} mm"
         )
 
 
@@ -909,7 +915,8 @@ def print_verify(verifications: list[VerifyOutcome]) -> None:
     rep_snap = np.array([v.repicked_snap_mm for v in verifications])
     second = np.array([v.second_round_mm for v in verifications])
     print(
-        f"\nVerification before insertion ({len(verifications)} session(s), 10-bit, snap off): |predicted - true| miss, mm"
+        f"\nVerification before insertion ({len(verifications)} session(s), 10-bit, snap off): |predicted - true| "
+        "miss, mm"
     )
     print(f"  {'':44s}{'target med':>11s}{'max':>7s}{'entry med':>11s}{'max':>7s}")
     for title, values in (
@@ -923,13 +930,14 @@ def print_verify(verifications: list[VerifyOutcome]) -> None:
         )
     print(
         f"  true miss at the target: first round median {np.median(true[:, 0]):.3f} (max {true[:, 0].max():.3f}), "
-        f"after the second round (plan re-run on the verify pair) median {np.median(second[:, 0]):.3f} (max {second[:, 0].max():.3f})"
+        f"after the second round (plan re-run on the verify pair) median {np.median(second[:, 0]):.3f} (max "
+        f"{second[:, 0].max():.3f})"
     )
     advised = np.array([v.advised for v in verifications])
     chosen = np.where(advised, second[:, 0], true[:, 0])
     print(
-        f"  the second round only where the verification advised it ({advised.sum()} of {len(advised)}): median {np.median(chosen):.3f} "
-        f"(max {chosen.max():.3f})"
+        f"  the second round only where the verification advised it ({advised.sum()} of {len(advised)}): median "
+        f"{np.median(chosen):.3f} (max {chosen.max():.3f})"
     )
 
 
@@ -969,10 +977,12 @@ def run(
         f"{os.getloadavg()[0]:.1f} at the end, on {os.cpu_count()} cores"
     )
     print(
-        "Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by the LCD (10-bit unless said)."
+        "Success = the set needle line crosses both washer planes within the inner radius (thin needle); angles set by "
+        "the LCD (10-bit unless said)."
     )
     print(
-        f"Registration: the planner's default ({DEFAULT_REGISTRATION!r}) unless a row says 'rigid' (the plain marker fit)."
+        f"Registration: the planner's default ({DEFAULT_REGISTRATION!r}) unless a row says 'rigid' (the plain marker "
+        "fit)."
     )
     for key, (title, _) in TABLE_CASES.items():
         print_table(key, title, tables.get(key))
@@ -982,6 +992,7 @@ def run(
     print_budget(outcomes, len(batch))
     print_verify([v for g in batch for v in g.verifications])
     print(
-        f"\n({time.perf_counter() - start:.0f} s wall, {_workers()} worker(s); per session {np.median([g.seconds for g in batch]):.0f} s)"
+        f"\n({time.perf_counter() - start:.0f} s wall, {_workers()} worker(s); per session "
+        f"{np.median([g.seconds for g in batch]):.0f} s)"
     )
     return 0

@@ -99,7 +99,8 @@ def run_case(quick: bool = False, case_path: str | None = None) -> None:
     radius_range = expected_radius_px(case, float(np.median(objects.diameters_mm)))
     print(f"Case {case.name}: {len(objects)} spheres, median of {REPEATS} runs (ms)")
     print(
-        f"  {'view':8s}{'circle':>9s}{'ours':>9s}{'thesis':>9s}{'match':>9s}{'calib':>9s}   centre error RMS px (misses): ours | thesis"
+        f"  {'view':8s}{'circle':>9s}{'ours':>9s}{'thesis':>9s}{'match':>9s}{'calib':>9s}   centre error RMS px "
+        "(misses): ours | thesis"
     )
     total, views, centres = 0.0, {}, {}
     for view in case.views:
@@ -137,7 +138,8 @@ def run_case(quick: bool = False, case_path: str | None = None) -> None:
     report = quality_report(objects.centres_mm[both], rows, views)
     print(f"  pair total (ours: circle + detection + correspondence + calibration): {total:.0f} ms (target < 1000 ms)")
     print(
-        f"  ground-truth error {report.ground_truth_mm.mean:.3f} mm mean, back-projection {report.backprojection_px[n1].mean:.3f} / {report.backprojection_px[n2].mean:.3f} px mean"
+        f"  ground-truth error {report.ground_truth_mm.mean:.3f} mm mean, back-projection "
+        f"{report.backprojection_px[n1].mean:.3f} / {report.backprojection_px[n2].mean:.3f} px mean"
     )
     print_leave_one_out(case, objects.centres_mm, centres, views, stride=5 if quick else 1)
 
@@ -157,10 +159,12 @@ def leave_one_out_px(
 def print_leave_one_out(case, X_all: np.ndarray, centres: dict, views: dict, stride: int = 1) -> None:
     """The leave-one-out back-projection table (module docstring)."""
     print(
-        f"  leave-one-out back-projection at held-out spheres (every {stride}{'st' if stride == 1 else 'th'}), RMS / max px:"
+        f"  leave-one-out back-projection at held-out spheres (every {stride}{'st' if stride == 1 else 'th'}), RMS / "
+        "max px:"
     )
     print(
-        f"  {'view':8s}{'against':>16s}{'parametric':>18s}{'param + local':>18s}   local model (smoothing, in-sample LOO px)"
+        f"  {'view':8s}{'against':>16s}{'parametric':>18s}{'param + local':>18s}   local model (smoothing, in-sample "
+        "LOO px)"
     )
     rms = lambda e: f"{np.sqrt(np.mean(np.sum(e**2, axis=1))):8.3f} /{np.max(np.linalg.norm(e, axis=1)):6.3f}  "
     for name, (found, x) in centres.items():

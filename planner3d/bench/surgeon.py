@@ -42,7 +42,8 @@ def write_verify_case(
     """
     if source.calibration_from is not None:
         raise PlannerError(
-            f"{source.folder}: takes its calibration from {source.calibration_from!r}; write verify cases of self-calibrated cases"
+            f"{source.folder}: takes its calibration from {source.calibration_from!r}; write verify cases of "
+            "self-calibrated cases"
         )
     files: dict = dict(case_files(source))
     for name, shot in shots.items():

@@ -51,7 +51,10 @@ def line(name: str, times_s: list[float], reference_s: list[float] | None = None
     if not times_s:
         return f"  {name:<30} not measured" + (f" ({missed} timed out)" if missed else "")
     ms = 1e3 * np.asarray(times_s)
-    text = f"  {name:<30} median {np.median(ms):7.1f}  p95 {np.percentile(ms, 95):7.1f}  max {ms.max():7.1f} ms (n={len(ms)})"
+    text = (
+        f"  {name:<30} median {np.median(ms):7.1f}  p95 {np.percentile(ms, 95):7.1f}  max {ms.max():7.1f} ms "
+        f"(n={len(ms)})"
+    )
     if name in TARGETS_MS:
         verdict = "met" if np.percentile(ms, 95) <= TARGETS_MS[name] else "MISSED"
         text += f"  target <= {TARGETS_MS[name]:.0f} ms: {verdict}"

@@ -118,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
             for path in export_calibrations(folder, result.views, (image.shape[1], image.shape[0]), (fmt,)):
                 announce_written(path, f"{fmt} calibration")
             progress_on_stderr(
-                f"{fmt}: P maps to distortion-corrected pixels; undistort the raw images with each view's *_distortion.json first"
+                f"{fmt}: P maps to distortion-corrected pixels; undistort the raw images with each view's "
+                "*_distortion.json first"
             )
     if args.json:
         print(dumps_strict(result.to_dict()))

@@ -115,7 +115,8 @@ def report(result: MarkerResult) -> str:
     """The markers as a table: pixels in each view, world position, residuals."""
     names = list(result.detections)
     lines = [
-        f"{n}: {len(d)} markers ({int(d.clipped.sum())} on a clipped background), expected {result.diameter_px[n]:.1f} px across"
+        f"{n}: {len(d)} markers ({int(d.clipped.sum())} on a clipped background), expected {result.diameter_px[n]:.1f} "
+        "px across"
         for n, d in result.detections.items()
     ]
     lines.append(

@@ -42,10 +42,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--registration",
         choices=REGISTRATIONS,
         default=DEFAULT_REGISTRATION,
-        help=f"wrist registration (default {DEFAULT_REGISTRATION}; refined-*: the marker fit with the target views' re-positioning estimated, "
-        "refined-fixed weighting the picks by their own noise with a loose re-positioning prior, refined-tight adding the "
-        "calibration's predicted error with a tight prior, refined a robust loss on that, refined-robust-loose a robust loss "
-        "with the loose prior; rigid: the plain fit; thesis: 5.2.2)",
+        help=f"wrist registration (default {DEFAULT_REGISTRATION}; refined-*: the marker fit with the target views' "
+        "re-positioning estimated, refined-fixed weighting the picks by their own noise with a loose re-positioning "
+        "prior, refined-tight adding the calibration's predicted error with a tight prior, refined a robust loss on "
+        "that, refined-robust-loose a robust loss with the loose prior; rigid: the plain fit; thesis: 5.2.2)",
     )
     parser.set_defaults(func=run)
 
@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         )
     if not case.selections:
         raise PlannerError(
-            f"{case.folder / 'case.json'}: field 'selections': the case has no recorded selections (a trainee's copy?): pick them in `planner3d view`"
+            f"{case.folder / 'case.json'}: field 'selections': the case has no recorded selections (a trainee's "
+            "copy?): pick them in `planner3d view`"
         )
     calibration = cached_calibrate_case(case, progress=progress_on_stderr, use_cache=not args.no_cache)
     if not calibration.accepted:
@@ -111,8 +112,8 @@ def plan_table(plan: Plan, step_deg) -> str:
     )
     spread = plan.readout_spread
     lines.append(
-        f"The LCD's resolution alone (each angle read and set anywhere within its count) leaves a miss at the target of "
-        f"{spread.target_median_mm:.2f} mm median, {spread.target_p95_mm:.2f} mm in 95 % of settings"
+        "The LCD's resolution alone (each angle read and set anywhere within its count) leaves a miss at the target "
+        f"of {spread.target_median_mm:.2f} mm median, {spread.target_p95_mm:.2f} mm in 95 % of settings"
     )
     if plan.predicted_miss is not None:
         lines.append(plan.predicted_miss.summary())
@@ -122,7 +123,8 @@ def plan_table(plan: Plan, step_deg) -> str:
         else "NOT REACHABLE: " + "; ".join(plan.reasons) + " (angles shown are the closest reachable alternative)"
     )
     lines.append(
-        f"Wrist markers: {plan.marker_reprojection_px:.2f} px (RMS) from their picks after registration; rigid-fit residual {plan.registration_rms_mm:.2f} mm"
+        f"Wrist markers: {plan.marker_reprojection_px:.2f} px (RMS) from their picks after registration; rigid-fit "
+        f"residual {plan.registration_rms_mm:.2f} mm"
     )
     lines += [f"  warning: {flag}" for flag in plan.flags]
     return "\n".join(lines)

@@ -180,8 +180,8 @@ class LocalResidualSpline:
             "loo_rms_base_px": self.loo_rms_base_px,
             "equation": (
                 "raw = base.to_raw(corrected) + s(corrected); s = sum_i w_i phi(|u - u_i|) + a0 + a1 u_x + a2 u_y, "
-                "phi(r) = r^2 ln r, u = (corrected - origin_px)/scale_px, u_i = (control_points_px[i] - origin_px)/scale_px; "
-                "w_i and a rows in px (x, y)"
+                "phi(r) = r^2 ln r, u = (corrected - origin_px)/scale_px, "
+                "u_i = (control_points_px[i] - origin_px)/scale_px; w_i and a rows in px (x, y)"
             ),
         }
 
@@ -307,5 +307,6 @@ def model_from_dict(data: dict) -> DistortionModel:
     except (KeyError, TypeError, ValueError) as exc:
         raise PlannerError(f"distortion description is incomplete or malformed: {exc!r}") from None
     raise PlannerError(
-        f"unknown distortion model {data.get('model')!r} (expected {ThesisRadial.name}, {IntensifierDistortion.name} or local_spline)"
+        f"unknown distortion model {data.get('model')!r} (expected {ThesisRadial.name}, {IntensifierDistortion.name} "
+        "or local_spline)"
     )

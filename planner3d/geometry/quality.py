@@ -206,7 +206,8 @@ def acceptance_reasons(
     for name, stats in back.items():
         if stats.std > limits.backprojection_std_px:
             reasons.append(
-                f"back-projection error std of view {name} {stats.std:.2f} px exceeds {limits.backprojection_std_px:g} px"
+                f"back-projection error std of view {name} {stats.std:.2f} px exceeds "
+                f"{limits.backprojection_std_px:g} px"
             )
     for name, stats in tri.items():
         if stats.std > limits.triangulation_std_px:

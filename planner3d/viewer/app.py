@@ -86,7 +86,8 @@ class PlannerViewer:
 
     def _connect(self, client: viser.ClientHandle) -> None:
         self.tabs[client.client_id] = self._tab_class(client, self.session, self.world)
-        self.session.prepare_in_background()  # the X-rays are on their way: now the slow part (snaps, or the bead search)
+        # the X-rays are on their way: now the slow part (snaps, or the bead search)
+        self.session.prepare_in_background()
 
     def _draw(self, event: Event) -> None:
         """A session change: every tab (a click's pick and curve first), then the shared scene;

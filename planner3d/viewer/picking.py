@@ -120,7 +120,8 @@ class PickSession:
     ) -> None:
         if len(views) != 2 or set(views) != set(images):
             raise PlannerError(
-                f"picking needs two calibrated views with their images, got views {list(views)} and images {list(images)}"
+                f"picking needs two calibrated views with their images, got views {list(views)} and images "
+                f"{list(images)}"
             )
         self.views = dict(views)
         self.curve_views = dict(views)
@@ -172,7 +173,8 @@ class PickSession:
         return self._picks[(view, kind)]
 
     def refine_feature(self, view: str, kind: str) -> Pick | None:
-        """Apply the feature snap to a pick's click (then its curve snap again); part of the same pick, not undone separately."""
+        """Apply the feature snap to a pick's click (then its curve snap again); part of the same pick, not undone
+        separately."""
         current = self._picks.get((view, kind))
         if current is None or self.feature_snapper is None:
             return current

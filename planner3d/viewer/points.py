@@ -123,7 +123,8 @@ class PointsSession(Announcer):
     ) -> None:
         if not case.precalibrated:
             raise PlannerError(
-                f"{case.folder}: not a pre-calibrated case (it carries calibration images): open it in the planning viewer"
+                f"{case.folder}: not a pre-calibrated case (it carries calibration images): open it in the planning "
+                "viewer"
             )
         super().__init__()
         self.lock = threading.RLock()
@@ -180,7 +181,8 @@ class PointsSession(Announcer):
             self._changed(Change.BEADS)
 
     def beads(self, timeout_s: float | None = None) -> MarkerResult | None:
-        """``planner3d markers``'s result (waits up to ``timeout_s`` for the background search; None if not ready or failed)."""
+        """``planner3d markers``'s result (waits up to ``timeout_s`` for the background search; None if not ready or
+        failed)."""
         self.prepare_in_background()
         self._beads_done.wait(timeout_s)
         return self._beads
@@ -215,7 +217,10 @@ class PointsSession(Announcer):
             return f"pre-calibrated ({formats} files): nothing to calibrate"
         if action == "plan":
             if self.case.has_arm:
-                return f"the viewer plans the cases it calibrates: plan this pre-calibrated case with `planner3d plan {self.case.folder}`"
+                return (
+                    "the viewer plans the cases it calibrates: plan this pre-calibrated case with `planner3d plan "
+                    f"{self.case.folder}`"
+                )
             return "this case has no arm: it is for picking and triangulating points, not for planning a needle"
         if action in ("pick", "new_point", "rename"):
             return None
@@ -330,7 +335,8 @@ class PointsSession(Announcer):
             moved = float(np.linalg.norm(pick.point_px - np.array(pick.clicked_px)))
             if moved > CONFIRM_MOVE_PX:
                 self.unconfirmed[(view, kind)] = (
-                    f"moved {moved:.1f} px by the {'bead' if pick.feature_px is not None and pick.use_feature else 'curve'} snap"
+                    f"moved {moved:.1f} px by the "
+                    f"{'bead' if pick.feature_px is not None and pick.use_feature else 'curve'} snap"
                 )
 
     def _recheck_all(self) -> None:
@@ -439,7 +445,8 @@ class PointsSession(Announcer):
                 raise PlannerError(f"the export folder {target} does not exist (or is not a folder)")
             if self.case.folder is not None and target.resolve().is_relative_to(Path(self.case.folder).resolve()):
                 raise PlannerError(
-                    f"{target} is inside the case's folder {self.case.folder}, which is never modified: choose another folder"
+                    f"{target} is inside the case's folder {self.case.folder}, which is never modified: choose another "
+                    "folder"
                 )
             path = target / self.csv_filename()
             if path.exists():

@@ -72,9 +72,9 @@ def points_html(points: tuple[NamedPoint, ...], names: tuple[str, ...], unconfir
         + "".join(rows)
         + "</table>"
     )
-    return (
-        table
-        + "<div style='font-size:0.7em;color:#adb5bd'>epi: distance from the other view's epipolar line; reproj: RMS reprojection error (both corrected px).</div>"
+    return table + (
+        "<div style='font-size:0.7em;color:#adb5bd'>epi: distance from the other view's epipolar line; "
+        "reproj: RMS reprojection error (both corrected px).</div>"
     )
 
 
@@ -153,7 +153,8 @@ class PointsTab(Tab):
             self.refresh(Event(frozenset({Change.PICKS})))
 
     def click(self, n: str, px: npt.ArrayLike) -> None:
-        """A pick of the selected point; once it is in both images, the next point is selected (a new one if none is left)."""
+        """A pick of the selected point; once it is in both images, the next point is selected (a new one if none is
+        left)."""
         s = self.session
         kind = self.kind
         s.run("pick", lambda: s.pick(n, kind, px))

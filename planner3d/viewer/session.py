@@ -504,7 +504,10 @@ class PlanningSession(Announcer):
         if self.calibration is None:
             return "Press **Calibrate**: the planner finds the calibration object's spheres in both calibration images."
         if not self.calibration.accepted:
-            return "The calibration failed the thesis's error report (see Calibration): re-take or upload the calibration images."
+            return (
+                "The calibration failed the thesis's error report (see Calibration): re-take or upload the calibration "
+                "images."
+            )
         picks = self.picks
         if picks is None:
             return "Calibration passed. Press **Proceed** to open the two target images."
@@ -1127,7 +1130,10 @@ def _why_not_score(s: PlanningSession, kind) -> str | None:
     if s.history is None:
         return "the case has no ground truth: no rehearsal"
     if not s.picks.complete():
-        return "pick the four wrist markers, the entry and the target in both images first (the score is the plan's needle)"
+        return (
+            "pick the four wrist markers, the entry and the target in both images first (the score is the plan's "
+            "needle)"
+        )
     return None
 
 

@@ -87,7 +87,8 @@ def legend_html(kinds: tuple[str, ...]) -> str:
         ("truth", TRUTH_COLOUR),
     ]
     cells = "".join(
-        f"<span style='margin-right:9px;white-space:nowrap'><span style='display:inline-block;width:10px;height:10px;border-radius:5px;"
+        "<span style='margin-right:9px;white-space:nowrap'><span "
+        "style='display:inline-block;width:10px;height:10px;border-radius:5px;"
         f"background:rgb{c};margin-right:3px'></span>{k}</span>"
         for k, c in items
     )
@@ -339,7 +340,8 @@ class Tab:
         raise KeyError(field)
 
     def _build_header(self, steps: tuple[str, ...], presets: tuple[str, ...]) -> viser.GuiButtonGroupHandle:
-        """The panel's head: title, step strip, next step, layout, each image's zoom, the 3D camera presets (returned)."""
+        """The panel's head: title, step strip, next step, layout, each image's zoom, the 3D camera presets
+        (returned)."""
         s, gui = self.session, self.client.gui
         gui.add_markdown(f"**planner3d** · {s.case.title or s.case.name}")
         self.gui_steps = gui.add_html(steps_html(0, steps))
@@ -751,7 +753,8 @@ class Tab:
             self._segments(f"{name}_leader", np.array([[anchor, centre]]), (200, 200, 200), 1.0)
 
     def _segments(self, name: str, segments_local: Array, colours, thickness: float) -> None:
-        """Segments (N, 2, 2) in plane-local units, drawn just in front of their plane (``name`` is under the plane's node)."""
+        """Segments (N, 2, 2) in plane-local units, drawn just in front of their plane (``name`` is under the plane's
+        node)."""
         lift = np.full(segments_local.shape[:2] + (1,), -0.5)
         self.client.scene.add_line_segments(
             name, np.concatenate([segments_local, lift], axis=2), colours, thickness=thickness, thickness_units="screen"

@@ -1,4 +1,5 @@
-"""What the viewer's panel says and shows: the thesis's report and residual plot, the plan and its verdict, a rehearsal score, error colours."""
+"""What the viewer's panel says and shows: the thesis's report and residual plot, the plan and its verdict, a rehearsal
+score, error colours."""
 
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ def report_markdown(calibration: CaseCalibration) -> str:
     r = calibration.report
     verdict = "**PASS**" if r.accepted else "**FAIL**"
     rows = [
-        f"| ground truth (mm) | {r.ground_truth_mm.mean:.3f} | {r.ground_truth_mm.std:.3f} | {r.ground_truth_mm.max:.3f} |"
+        f"| ground truth (mm) | {r.ground_truth_mm.mean:.3f} | {r.ground_truth_mm.std:.3f} | "
+        f"{r.ground_truth_mm.max:.3f} |"
     ]
     rows += [
         f"| back-projection {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |"
@@ -39,7 +41,8 @@ def report_markdown(calibration: CaseCalibration) -> str:
     reasons = "\n".join(f"- {reason}" for reason in r.reasons)
     missing = "; ".join(f"{n}: {', '.join(ids)}" for n, ids in calibration.missing.items() if ids)
     return (
-        f"{verdict} · {len(calibration.sphere_ids)} spheres in both views\n\n| error | mean | std | max |\n|---|---|---|---|\n"
+        f"{verdict} · {len(calibration.sphere_ids)} spheres in both views\n\n"
+        "| error | mean | std | max |\n|---|---|---|---|\n"
         + "\n".join(rows)
         + (f"\n\n{reasons}" if reasons else "")
         + (f"\n\nnot found: {missing}" if missing else "")
@@ -62,11 +65,14 @@ def plan_markdown(plan: Plan | None, verdict: Verdict, digits: list[int]) -> str
         text += "**NOT reachable:** " + "; ".join(verdict.reasons)
     else:
         text += "**reachable**"
-    text += f"\n\nInsertion depth **{plan.insertion_depth_mm:.1f} mm** · wrist markers {plan.marker_reprojection_px:.2f} px from their picks (rms)"
+    text += (
+        f"\n\nInsertion depth **{plan.insertion_depth_mm:.1f} mm** · wrist markers {plan.marker_reprojection_px:.2f} "
+        "px from their picks (rms)"
+    )
     spread = plan.readout_spread
     text += (
-        f"\n\nMiss from the LCD's resolution alone (perfect images): median {spread.target_median_mm:.1f} mm at the target, "
-        f"95 % under {spread.target_p95_mm:.1f} mm"
+        f"\n\nMiss from the LCD's resolution alone (perfect images): median {spread.target_median_mm:.1f} mm at the "
+        f"target, 95 % under {spread.target_p95_mm:.1f} mm"
     )
     if plan.predicted_miss is not None:
         text += "\n\n" + plan.predicted_miss.summary().replace("EXCEEDS", "**EXCEEDS**")

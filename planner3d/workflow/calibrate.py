@@ -172,7 +172,8 @@ def require_calibration_images(case: RecordedCase) -> None:
     """PlannerError for a case whose views are pre-calibrated (nothing to calibrate)."""
     if case.precalibrated:
         raise PlannerError(
-            f"{case.folder}: the views are pre-calibrated (calibration files, no calibration images): nothing to calibrate"
+            f"{case.folder}: the views are pre-calibrated (calibration files, no calibration images): nothing to "
+            "calibrate"
         )
 
 
@@ -208,7 +209,8 @@ def calibrate_case(
     names = [view.name for view in case.views]
     if np.array_equal(images[names[0]], images[names[1]]):
         raise PlannerError(
-            f"the calibration images of views {names[0]} and {names[1]} are identical: two different C-arm poses are needed"
+            f"the calibration images of views {names[0]} and {names[1]} are identical: two different C-arm poses are "
+            "needed"
         )
     results = {}
     for i, (name, other) in enumerate(zip(names, names[::-1])):
@@ -248,8 +250,8 @@ def calibrate_case(
         missing = ", ".join(np.array(objects.ids)[~both])
         swapped = "; ".join(swapped_hint_reasons(case, objects, images, names, radius_range, model, tolerances))
         raise PlannerError(
-            f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are needed"
-            + (f": {swapped}" if swapped else "")
+            f"only {both.sum()} spheres were found in both views (missing in one or both: {missing}); at least 6 are "
+            "needed" + (f": {swapped}" if swapped else "")
         )
     report, coverage = judge_calibration(case, objects, results, images[names[0]].shape, thresholds, tolerances)
     if all(coverage.values()):  # neither view matched well: were they matched with each other's pose?
@@ -392,9 +394,10 @@ def swapped_hint_reasons(
     a, b = names
     found = {name: int(result.match.found.sum()) for name, result in results.items()}
     return [
-        f"the orbital hints of views {a} and {b} look swapped (orbital_deg {case.view(a).orbital_deg:g} and {case.view(b).orbital_deg:g}): "
-        f"with the two views' nominal poses exchanged every check passes ({found[a]} and {found[b]} spheres matched): "
-        "correct orbital_deg / lateral_mm in case.json (or the calibration images are in the wrong views)"
+        f"the orbital hints of views {a} and {b} look swapped (orbital_deg {case.view(a).orbital_deg:g} and "
+        f"{case.view(b).orbital_deg:g}): with the two views' nominal poses exchanged every check passes ({found[a]} "
+        f"and {found[b]} spheres matched): correct orbital_deg / lateral_mm in case.json (or the calibration images "
+        "are in the wrong views)"
     ]
 
 
@@ -426,6 +429,6 @@ def check_not_swapped(
     other = [angle(beams[n], nominal[m]) for n, m in zip(names, names[::-1])]
     if all(o + SWAP_MARGIN_DEG < w for o, w in zip(other, own)):
         raise PlannerError(
-            f"views {names[0]} and {names[1]} appear swapped: the {names[0]} image was taken from the {names[1]} pose and vice versa "
-            f"(beam {own[0]:.0f} deg from its own nominal pose, {other[0]:.0f} deg from the other's)"
+            f"views {names[0]} and {names[1]} appear swapped: the {names[0]} image was taken from the {names[1]} pose "
+            f"and vice versa (beam {own[0]:.0f} deg from its own nominal pose, {other[0]:.0f} deg from the other's)"
         )

@@ -427,13 +427,14 @@ def quality_flags(
     flags = []
     if marker_reprojection_px > MARKER_REPROJECTION_LIMIT_PX:
         flags.append(
-            f"the wrist markers' picks are {marker_reprojection_px:.1f} px (RMS) from where the registered wrist puts them: "
-            "check the marker picks"
+            f"the wrist markers' picks are {marker_reprojection_px:.1f} px (RMS) from where the registered wrist puts "
+            "them: check the marker picks"
         )
     for name, distance in epipolar_px.items():
         if distance > EPIPOLAR_LIMIT_PX:
             flags.append(
-                f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same point"
+                f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same "
+                "point"
             )
     return tuple(flags + entry_target_problems(entry_target_mm))
 

@@ -71,7 +71,8 @@ def plot_captions(result: CaseCalibration) -> dict[str, tuple[str, str]]:
 
 
 def residual_gain(largest_px: float) -> float:
-    """A round magnification (1, 2 or 5 times a power of ten) that draws ``largest_px`` about ``RESIDUAL_ARROW_PX`` long."""
+    """A round magnification (1, 2 or 5 times a power of ten) that draws ``largest_px`` about ``RESIDUAL_ARROW_PX``
+    long."""
     if not largest_px > 0:
         return 1.0
     wanted = RESIDUAL_ARROW_PX / (largest_px * SCALE)

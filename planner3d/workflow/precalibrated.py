@@ -67,7 +67,8 @@ def precalibrated_views(case: RecordedCase) -> dict[str, ViewCalibration]:
     """
     if not case.precalibrated:
         raise PlannerError(
-            f"{case.folder}: the case's views carry calibration images, not calibration files: run `planner3d calibrate`"
+            f"{case.folder}: the case's views carry calibration images, not calibration files: run `planner3d "
+            "calibrate`"
         )
     out = {}
     for i, view in enumerate(case.views):

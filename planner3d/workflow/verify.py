@@ -136,7 +136,8 @@ def parse_verify(case: RecordedCase) -> VerifyBlock | None:
     p = FieldProblems(where)
     if not isinstance(data, dict):
         raise PlannerError(
-            f"{where}: field 'verify': must be an object with 'views', 'joint_angles_deg' and 'selections', got {data!r}"
+            f"{where}: field 'verify': must be an object with 'views', 'joint_angles_deg' and 'selections', got "
+            f"{data!r}"
         )
     unknown = sorted(set(data) - {"views", "joint_angles_deg", "selections", "ground_truth"})
     if unknown:
@@ -182,7 +183,8 @@ def require_verify(case: RecordedCase) -> VerifyBlock:
     block = parse_verify(case)
     if block is None:
         raise PlannerError(
-            f"{case.folder / CASE_FILE if case.folder else case.title}: field 'verify': missing (no verify images to check the set arm)"
+            f"{case.folder / CASE_FILE if case.folder else case.title}: field 'verify': missing (no verify images to "
+            "check the set arm)"
         )
     return block
 
@@ -256,19 +258,20 @@ def second_round_advice(verification: Verification) -> tuple[bool, str]:
         why = "; ".join(v.second_round.reasons if not v.second_round.reachable else v.second_round.flags)
         return (
             False,
-            f"the second round's plan is {'not reachable' if not v.second_round.reachable else 'flagged'} ({why}): check it before setting it",
+            f"the second round's plan is {'not reachable' if not v.second_round.reachable else 'flagged'} ({why}): "
+            "check it before setting it",
         )
     predicted = v.miss_target_repicked_mm
     floor = v.second_round.readout_spread.target_median_mm
     if predicted > ADVISE_RATIO * floor:
         return True, (
-            f"the predicted miss at the target, {predicted:.2f} mm, is well above what the read-out alone leaves a second round "
-            f"({floor:.2f} mm median): set the second round's angles"
+            f"the predicted miss at the target, {predicted:.2f} mm, is well above what the read-out alone leaves a "
+            f"second round ({floor:.2f} mm median): set the second round's angles"
         )
     return False, (
-        f"the predicted miss at the target, {predicted:.2f} mm, is within what the read-out alone would leave a second round "
-        f"({floor:.2f} mm median, {v.second_round.readout_spread.target_p95_mm:.2f} mm in 95 %): a second round is not "
-        "expected to do better"
+        f"the predicted miss at the target, {predicted:.2f} mm, is within what the read-out alone would leave a second "
+        f"round ({floor:.2f} mm median, {v.second_round.readout_spread.target_p95_mm:.2f} mm in 95 %): a second round "
+        "is not expected to do better"
     )
 
 

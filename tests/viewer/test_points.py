@@ -175,8 +175,8 @@ def test_refusals_say_why(session, capsys):
         PointsSession(load_case(assets_dir() / "cases" / "rep1-run1"))
     assert main(["view", str(CASE), "--simulate-arm", "--duration", "0.1"]) == 2
     assert (
-        "--simulate-arm needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating points only"
-        in capsys.readouterr().err
+        "--simulate-arm needs a planning case; the viewer opens a pre-calibrated case for picking and triangulating "
+        "points only" in capsys.readouterr().err
     )
 
 

@@ -199,7 +199,8 @@ def read_selections(path: str | Path, case: RecordedCase) -> dict[str, ViewSelec
     problems = _Problems(str(path))
     if not isinstance(data, dict):
         raise PlannerError(
-            f"{path}: must hold one JSON object keyed by view name (the form of case.json's selections), got {type(data).__name__}"
+            f"{path}: must hold one JSON object keyed by view name (the form of case.json's selections), got "
+            f"{type(data).__name__}"
         )
     selections = _parse_selections(data, list(case.views), problems, prefix="") or {}
     markers = case.load_wrist_markers() if case.folder is not None else None

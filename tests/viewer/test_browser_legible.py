@@ -24,6 +24,10 @@ from planner3d.viewer.app import PlannerViewer
 from planner3d.viewer.placement import image_corners, screen_from_world
 from planner3d.viewer.tab import PICKING_ORIGIN, plane_centre
 
+#: The budgets of every wait, measured on a loaded 2-core machine (``test_browser.STEP_S``, ``TAB_S``):
+#: a wait ends as soon as its condition holds, the budget only bounds a failure.
+STEP_MS = 100_000
+TAB_S = 100.0
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
@@ -84,9 +88,10 @@ def open_viewer(name: str, tmp_path, port: int, **options) -> PlannerViewer:
 
 def open_page(browser, viewer, size=(1600, 1000)):
     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
-    page.goto(viewer.url)
-    wait_until(lambda: viewer.tabs, 30.0, "the tab's websocket connection")
-    page.get_by_text("1 · Calibrate").first.wait_for(timeout=30000)
+    page.set_default_timeout(STEP_MS)
+    page.goto(viewer.url, timeout=1000 * TAB_S)
+    wait_until(lambda: viewer.tabs, TAB_S, "the tab's websocket connection")
+    page.get_by_text("1 · Calibrate").first.wait_for(timeout=STEP_MS)
     return page
 
 
@@ -102,7 +107,7 @@ def button(page, label: str):
 
 
 def press(page, label: str) -> None:
-    button(page, label).click(timeout=20000, no_wait_after=True)
+    button(page, label).click(timeout=STEP_MS, no_wait_after=True)
 
 
 def shot(page, name: str) -> str:
@@ -115,9 +120,9 @@ def shot(page, name: str) -> str:
 def calibrate_and_proceed(page, session) -> None:
     press(page, "Calibrate")
     wait_until(lambda: session.calibration is not None, 180.0, "the calibration")
-    page.get_by_text("PASS").first.wait_for(timeout=30000)
+    page.get_by_text("PASS").first.wait_for(timeout=STEP_MS)
     press(page, "Proceed to targeting")
-    wait_until(lambda: session.picks is not None, 60.0, "targeting")
+    wait_until(lambda: session.picks is not None, STEP_MS / 1000, "targeting")
 
 
 def camera_settled(tab) -> bool:
@@ -146,23 +151,25 @@ def click_pixel(page, tab, view: str, pixel) -> None:
 def pick_entry_and_target(page, tab, pixels: dict) -> None:
     """Click entry and target in both views at ``pixels[view][kind]``; confirm moved picks if asked."""
     s = tab.session
-    wait_until(lambda: camera_settled(tab), 20.0, "the picking camera")
+    wait_until(lambda: camera_settled(tab), STEP_MS / 1000, "the picking camera")
     for kind in ("entry", "target"):
         for n in s.names:
             tab.set_kind(kind)
             count = s.picks.pick_count
             click_pixel(page, tab, n, pixels[n][kind])
-            wait_until(lambda: s.picks.pick_count > count, 20.0, f"the {kind} click in {n}")
+            wait_until(lambda: s.picks.pick_count > count, STEP_MS / 1000, f"the {kind} click in {n}")
     if s.unconfirmed:
         press(page, "Confirm moved picks")
-    wait_until(lambda: s.plan is not None and not s.unconfirmed, 60.0, "the plan")
+    wait_until(lambda: s.plan is not None and not s.unconfirmed, STEP_MS / 1000, "the plan")
 
 
 def auto_label(page, session) -> None:
     """Press Auto-label and wait for every wrist marker labelled in both images."""
     press(page, "Auto-label wrist markers")
     s = session
-    wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), 60.0, "markers")
+    wait_until(
+        lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), STEP_MS / 1000, "markers"
+    )
 
 
 def no_traceback(log) -> None:
@@ -178,16 +185,16 @@ def test_the_verification_round_can_be_tried_on_a_bundled_case(browser, log, tmp
         s = viewer.session
         assert s.verify_block is not None, f"{VERIFIED_CASE} carries no verification pair"
         calibrate_and_proceed(page, s)
-        wait_until(lambda: s.plan is not None, 60.0, "the plan from the recorded picks")
-        page.get_by_text("Insertion depth").first.wait_for(timeout=30000)
+        wait_until(lambda: s.plan is not None, STEP_MS / 1000, "the plan from the recorded picks")
+        page.get_by_text("Insertion depth").first.wait_for(timeout=STEP_MS)
         page.get_by_text("5 · Verify").first.click()
         verify = button(page, "Verify (verify images)")
-        wait_until(verify.is_enabled, 20.0, "the Verify button enabled")
+        wait_until(verify.is_enabled, STEP_MS / 1000, "the Verify button enabled")
         shot(page, "11_verify_enabled")
         verify.click(no_wait_after=True)
         wait_until(lambda: s.verification is not None, 120.0, "the verification")
         result = page.get_by_text("predicted miss at the target").first
-        result.wait_for(timeout=30000)
+        result.wait_for(timeout=STEP_MS)
         result.scroll_into_view_if_needed()
         shot(page, "11_verified")
         no_traceback(log)
@@ -211,21 +218,21 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
         pick_entry_and_target(page, tab := next(iter(viewer.tabs.values())), true_px)
         press(page, "Score attempt")
-        wait_until(lambda: s.last_attempt is not None, 60.0, "the score")
+        wait_until(lambda: s.last_attempt is not None, STEP_MS / 1000, "the score")
         own = page.get_by_text("your picks' own part", exact=False).first
-        own.wait_for(timeout=20000)
+        own.wait_for(timeout=STEP_MS)
         own.scroll_into_view_if_needed()
         panel = tab.gui_score.content
         assert panel.index("your picks' own part") < panel.index("system's floor") < panel.index("target miss")
         assert "need not add up" in panel
         why = page.get_by_text("need not add up", exact=False).first
-        why.wait_for(timeout=20000)
+        why.wait_for(timeout=STEP_MS)
         why.scroll_into_view_if_needed()
         shot(page, "3_score_own_part_first")
         # Second attempt: the target picked where a point 8 mm off it images (in both views, so no
         # curve snap moves it): the needle would need theta5 beyond its range.
         press(page, "Start attempt")
-        wait_until(lambda: s.last_attempt is None, 20.0, "the next attempt")
+        wait_until(lambda: s.last_attempt is None, STEP_MS / 1000, "the next attempt")
         auto_label(page, s)
         X = truth.target_world_mm + [0.0, 8.0, 0.0]
         off = {
@@ -234,9 +241,9 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         pick_entry_and_target(page, tab, off)
         assert not s.plan.reachable, s.plan.reasons
         press(page, "Score attempt")
-        wait_until(lambda: s.last_attempt is not None, 60.0, "the second score")
+        wait_until(lambda: s.last_attempt is not None, STEP_MS / 1000, "the second score")
         settable = page.get_by_text("not settable:", exact=False).first
-        settable.wait_for(timeout=20000)
+        settable.wait_for(timeout=STEP_MS)
         settable.scroll_into_view_if_needed()
         panel = tab.gui_score.content
         assert "not settable:" in panel and s.plan.reasons[0] in panel and "target miss" not in panel
@@ -268,14 +275,14 @@ def test_the_plan_shows_the_picks_predicted_miss_and_flags_one_past_the_target_r
         page = open_page(browser, viewer)
         s = viewer.session
         calibrate_and_proceed(page, s)
-        wait_until(lambda: s.plan is not None, 60.0, "the plan from the recorded picks")
+        wait_until(lambda: s.plan is not None, STEP_MS / 1000, "the plan from the recorded picks")
         line = page.get_by_text("Predicted miss at the target (the picks' uncertainty", exact=False).first
-        line.wait_for(timeout=30000)
+        line.wait_for(timeout=STEP_MS)
         line.scroll_into_view_if_needed()
         predicted = s.plan.predicted_miss
         assert predicted.exceeds_target and predicted.target_p95_mm > 1.0
-        page.get_by_text("CHECK PICKS").first.wait_for(timeout=20000)
-        page.get_by_text("exceeds the target's radius of 1.0 mm", exact=False).first.wait_for(timeout=20000)
+        page.get_by_text("CHECK PICKS").first.wait_for(timeout=STEP_MS)
+        page.get_by_text("exceeds the target's radius of 1.0 mm", exact=False).first.wait_for(timeout=STEP_MS)
         assert f"95 % under {predicted.target_p95_mm:.1f} mm" in line.inner_text()
         shot(page, "4_predicted_miss_flagged")
         no_traceback(log)
@@ -324,7 +331,7 @@ def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_
         page = open_page(browser, viewer)
         s, tab = viewer.session, next(iter(viewer.tabs.values()))
         calibrate_and_proceed(page, s)
-        wait_until(lambda: s.plan is not None, 60.0, "the plan from the recorded picks")
+        wait_until(lambda: s.plan is not None, STEP_MS / 1000, "the plan from the recorded picks")
         residuals = tab.gui_residuals.image
         assert residuals.shape[0] > residuals.shape[1]  # the views one above the other, full width each
         box = page.locator("canvas").first.bounding_box()
@@ -418,16 +425,16 @@ def test_labels_never_overlap_after_a_score_at_fit_zoom_and_at_x4(browser, log, 
         true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
         pick_entry_and_target(page, tab, true_px)
         press(page, "Score attempt")
-        wait_until(lambda: s.revealed, 60.0, "the score and the truth")
+        wait_until(lambda: s.revealed, STEP_MS / 1000, "the score and the truth")
         n = s.names[0]
-        wait_until(lambda: len(label_boxes(tab, n)) == 8, 20.0, "eight labels on the first image")
+        wait_until(lambda: len(label_boxes(tab, n)) == 8, STEP_MS / 1000, "eight labels on the first image")
         assert_no_overlap(label_boxes(tab, n))
         assert_no_overlap(label_boxes(tab, s.names[1]))
         shot(page, "5_labels_fit")
         for _ in range(2):
             zoom = tab.viewports[n].zoom
             page.get_by_role("button", name="+", exact=True).first.click(no_wait_after=True)
-            wait_until(lambda z=zoom: tab.viewports[n].zoom > z, 20.0, "the zoom")
+            wait_until(lambda z=zoom: tab.viewports[n].zoom > z, STEP_MS / 1000, "the zoom")
         time.sleep(1.0)
         assert tab.viewports[n].zoom == 4.0
         boxes = label_boxes(tab, n)

@@ -9,7 +9,6 @@ import numpy.typing as npt
 
 from planner3d.arm.description import N_JOINTS, ArmDescription, load_arm
 from planner3d.arm.kinematics import forward_kinematics
-from planner3d.detection.snap import SnapResult, snap_pick
 from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.detection.wrist_markers import MarkerLabelling, label_wrist_markers, marker_candidates
 from planner3d.errors import PlannerError
@@ -20,9 +19,14 @@ from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 from planner3d.workflow.detection_cache import cached_marker_candidates
 from planner3d.workflow.plan import DEFAULT_REGISTRATION, Picks, Plan, check_registration
 from planner3d.workflow.precalibrated import with_nominal_carm
-from planner3d.workflow.targeting import Click, TargetingInput, marker_snap, refine_view, targeting
+from planner3d.workflow.targeting import Click, TargetingInput, refine_view, targeting
 
 Array = npt.NDArray[np.float64]
+
+
+def marker_radius_px(case: RecordedCase, markers: MarkerSet) -> tuple[float, float]:
+    """The wrist markers' imaged radius range in the case's target images (their median diameter), px."""
+    return expected_radius_px(case, float(np.median(markers.diameters_mm)))
 
 
 def marker_candidates_of(
@@ -30,7 +34,7 @@ def marker_candidates_of(
 ) -> Array:
     """Sub-pixel centres (K, 2) of every blob of the wrist markers' size in a target image
     (``use_cache``: kept in and read from the detection cache, ``workflow.detection_cache``)."""
-    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    radius = marker_radius_px(case, markers)
     if use_cache:
         return cached_marker_candidates(image, radius, source)
     return marker_candidates(image, find_viewing_circle(image, source), radius)
@@ -48,7 +52,7 @@ def label_markers_of(
     file's near-symmetric labellings apart)."""
     theta = case.joint_angles_deg
     T_base_wrist = forward_kinematics(load_arm(case.arm_path()), np.asarray(theta)) if theta is not None else None
-    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    radius = marker_radius_px(case, markers)
     return label_wrist_markers(
         candidates, views, markers, images=images, radius_range_px=radius, T_base_wrist=T_base_wrist
     )
@@ -86,21 +90,6 @@ def selection_clicks(view: str, selection: ViewSelection) -> dict:
     return {
         k: Click(view, k, (float(px[0]), float(px[1]))) for k, px in {**dict(selection.wrist_markers), **points}.items()
     }
-
-
-def feature_snap(
-    image: np.ndarray,
-    candidates: Array,
-    kind: str,
-    click_px: npt.ArrayLike,
-    radius_range_px: tuple[float, float] | None = None,
-) -> SnapResult:
-    """The feature snap of one pick alone: a wrist marker's (``targeting.marker_snap``), or an
-    entry or target click's washer ring or calyx blob (``snap_pick``). The planner snaps entry and
-    target of a view together (``targeting.point_snaps``)."""
-    if kind in ("entry", "target"):
-        return snap_pick(image, np.asarray(click_px, dtype=np.float64).reshape(2), "auto")
-    return marker_snap(image, candidates, click_px, radius_range_px)
 
 
 def plan_case(
@@ -197,6 +186,6 @@ def targeting_input(
         tuple(float(v) for v in np.asarray(theta, dtype=np.float64)),
         snap_points=snap,
         registration=registration,
-        marker_radius_px=expected_radius_px(case, float(np.median(markers.diameters_mm))),
+        marker_radius_px=marker_radius_px(case, markers),
         detection_cache=use_cache,
     )

@@ -13,7 +13,8 @@ from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.workflow.calibrate import expected_radius_px
-from planner3d.workflow.case_plan import feature_snap, label_markers_of, marker_candidates_of, refine_picks
+from planner3d.workflow.case_plan import label_markers_of, marker_candidates_of, refine_picks
+from planner3d.workflow.targeting import marker_snap
 
 #: the bundled cases with the arm in view (the real pre-calibrated frames have no arm)
 BUNDLED = sorted(
@@ -136,10 +137,10 @@ def test_a_marker_click_the_detector_missed_is_measured_where_it_is():
     click = case.selections["20deg"].wrist_markers["M4"]
     truth = case.ground_truth.views["20deg"].marker_blob_centres_px[markers.ids.index("M4")]
     assert np.min(np.linalg.norm(candidates - truth, axis=1)) > 5.0  # missed by the detector
-    measured = feature_snap(image, candidates, "M4", click, expected_radius_px(case, 3.0))
+    measured = marker_snap(image, candidates, click, expected_radius_px(case, 3.0))
     assert measured.feature == "marker" and np.linalg.norm(np.array(measured.point_px) - truth) < 0.1
     assert np.linalg.norm(np.asarray(click) - truth) > 0.3
-    assert feature_snap(image, candidates, "M4", click).feature == "none"
+    assert marker_snap(image, candidates, click, None).feature == "none"
 
 
 @pytest.mark.parametrize("name", ["rep1-run1", "rep2-pos2", "phantom2-calyx1"])

@@ -83,8 +83,8 @@ from planner3d.simulate.theatre import (
     targeting,
 )
 from planner3d.targeting.miss import miss_distance, plane_crossing_offset, set_needle_line
-from planner3d.workflow.calibrate import CaseCalibration, calibrate_case, expected_radius_px
-from planner3d.workflow.case_plan import marker_candidates_of, refine_picks
+from planner3d.workflow.calibrate import CaseCalibration, calibrate_case
+from planner3d.workflow.case_plan import marker_candidates_of, marker_radius_px, refine_picks
 from planner3d.workflow.plan import DEFAULT_REGISTRATION, REGISTRATIONS, Picks, Plan, plan_from_picks
 from planner3d.workflow.verify import parse_verify, second_round_advice, verify_case
 
@@ -393,7 +393,7 @@ def recorded_picks(
 ) -> dict[str, Picks]:
     """The case's recorded (or the given) selections refined as ``plan_case`` does."""
     selections = selections if selections is not None else case.selections
-    radius = expected_radius_px(case, float(np.median(markers.diameters_mm)))
+    radius = marker_radius_px(case, markers)
     return {n: refine_picks(images[n], selections[n], markers, candidates[n], snap, radius) for n in images}
 
 

@@ -44,9 +44,9 @@ from planner3d.io.case import RecordedCase, ViewSelection, load_case
 from planner3d.readout.reader import Reading
 from planner3d.rehearsal.history import Attempt, AttemptHistory
 from planner3d.viewer.uploads import default_copy_folder, write_case_copy
-from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
+from planner3d.workflow.calibrate import CaseCalibration
 from planner3d.workflow.calibration_cache import cached_calibrate_case
-from planner3d.workflow.case_plan import label_markers_of, marker_candidates_of
+from planner3d.workflow.case_plan import label_markers_of, marker_candidates_of, marker_radius_px
 from planner3d.workflow.plan import Plan
 from planner3d.workflow.score import score_selections
 from planner3d.workflow.targeting import (
@@ -597,7 +597,7 @@ class PlanningSession(Announcer):
         return None if c is None else c.px
 
     def _marker_radius(self) -> tuple[float, float]:
-        return expected_radius_px(self.case, float(np.median(self.markers.diameters_mm)))
+        return marker_radius_px(self.case, self.markers)
 
     def _swap(
         self,

@@ -55,10 +55,20 @@ SLOW = (
 )
 
 
+#: Tests that run one after another in one worker process when the suite runs in parallel
+#: (``-n auto --dist loadgroup`` in pyproject.toml): each browser test drives a headless Chromium
+#: that itself needs both cores (SwiftShader renders on the CPU), so two at once only slow each
+#: other past their waits; the rest of the suite runs beside them on the other worker.
+ONE_AT_A_TIME = {"browser": ("tests/viewer/test_browser",)}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.nodeid.startswith(SLOW):
             item.add_marker(pytest.mark.slow)
+        for group, prefixes in ONE_AT_A_TIME.items():
+            if item.nodeid.startswith(prefixes):
+                item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture(scope="session")

@@ -444,8 +444,9 @@ class PlanningSession(Announcer):
     @property
     def picks(self) -> Board | None:
         """The current picks (None: not targeting yet)."""
-        result = self.result
-        return None if result is None or not self.targeting_on else Board(result, self.pick_count)
+        with self.lock:  # the count and the result of one input (a click swaps both under the lock)
+            result, count = self.result, self.pick_count
+        return None if result is None or not self.targeting_on else Board(result, count)
 
     @property
     def plan(self) -> Plan | None:

@@ -336,14 +336,9 @@ def plan_from_picks(
         )
     setting = setting or rounding
     covariance = triangulation_covariance_raw(v1, v2, X[4:], PICK_SIGMA_PX)
-    flags = quality_flags(marker_px, epipolar, length)
+    flags = quality_flags(marker_px, epipolar)
     flags += tuple(sorted({f"{name}: {s.reason}" for name, p in picks.items() for s in p.snaps.values() if s.reason}))
-    problems = (
-        unread_angle_problems(theta_imaging_deg)
-        + base_pose_problems(T_world_base, target, arm)
-        + label_problems
-        + entry_target_problems(length)
-    )
+    problems = unread_angle_problems(theta_imaging_deg) + base_pose_problems(T_world_base, target, arm) + label_problems
     return flagged(
         Plan(
             joint_angles_deg=ik.theta_deg,
@@ -420,9 +415,7 @@ def marker_reprojection_rms(
     return float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
 
 
-def quality_flags(
-    marker_reprojection_px: float, epipolar_px: dict[str, float], entry_target_mm: float
-) -> tuple[str, ...]:
+def quality_flags(marker_reprojection_px: float, epipolar_px: dict[str, float]) -> tuple[str, ...]:
     """Warnings a surgeon should see before setting the arm."""
     flags = []
     if marker_reprojection_px > MARKER_REPROJECTION_LIMIT_PX:
@@ -436,11 +429,4 @@ def quality_flags(
                 f"{name}: the two picks are {distance:.1f} px off each other's epipolar line: they may not be the same "
                 "point"
             )
-    return tuple(flags + entry_target_problems(entry_target_mm))
-
-
-def entry_target_problems(entry_target_mm: float) -> list[str]:
-    """Entry and target too close to give the needle a direction (a flag, and the plan not reachable)."""
-    if entry_target_mm < MIN_ENTRY_TARGET_MM:
-        return [f"entry and target are only {entry_target_mm:.1f} mm apart: the needle direction is poorly determined"]
-    return []
+    return tuple(flags)

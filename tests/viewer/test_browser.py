@@ -239,11 +239,22 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
             tab.set_kind(kind)
             count = s.picks.pick_count
             click_pixel(page, tab, n, getattr(truth.views[n], f"{kind}_px"))
-            wait_until(lambda: s.picks.pick_count > count, STEP_S, f"the {kind} click in {n}")
+            # the count is the input's, at once; the pick is in the result once it is published
+            wait_until(
+                lambda: s.picks.pick_count > count and s.picks.get(n, kind) is not None,
+                STEP_S,
+                f"the {kind} click in {n}",
+            )
             got = s.picks.get(n, kind).clicked_px
             assert np.linalg.norm(np.array(got) - getattr(truth.views[n], f"{kind}_px")) < 2.0, (kind, n, got)
             if kind == "entry" and n == s.names[0]:
                 shot(page, "4_entry_in_one_view_curve_in_the_other")
+    last = s.picks.get(n, kind).clicked_px  # the last click's plan, not a provisional result's
+    wait_until(
+        lambda: s.result.stage == "plan" and s.result.picks[(n, kind)].clicked_px == last,
+        COMPUTE_S,
+        "the last click planned",
+    )
     if s.unconfirmed:
         press(page, "Confirm moved picks")
     wait_text(page, "Insertion depth", COMPUTE_S)
@@ -274,7 +285,7 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
         STEP_S,
         "the truth hidden",
     )
-    assert viewer.server.scene.get_handle_by_name("/truth/target") is None
+    wait_until(lambda: viewer.server.scene.get_handle_by_name("/truth/target") is None, STEP_S, "the 3D truth hidden")
     shot(page, "7_next_attempt_truth_hidden")
     assert "Traceback" not in log.text.getvalue()
     page.close()

@@ -157,7 +157,17 @@ def pick_entry_and_target(page, tab, pixels: dict) -> None:
             tab.set_kind(kind)
             count = s.picks.pick_count
             click_pixel(page, tab, n, pixels[n][kind])
-            wait_until(lambda: s.picks.pick_count > count, STEP_MS / 1000, f"the {kind} click in {n}")
+            wait_until(
+                lambda: s.picks.pick_count > count and s.picks.get(n, kind) is not None,
+                STEP_MS / 1000,
+                f"the {kind} click in {n}",
+            )
+    last = s.picks.get(n, kind).clicked_px  # the last click's plan, not a provisional result's
+    wait_until(
+        lambda: s.result.stage == "plan" and s.result.picks[(n, kind)].clicked_px == last,
+        STEP_MS / 1000,
+        "the last click planned",
+    )
     if s.unconfirmed:
         press(page, "Confirm moved picks")
     wait_until(lambda: s.plan is not None and not s.unconfirmed, STEP_MS / 1000, "the plan")

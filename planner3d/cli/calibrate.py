@@ -34,27 +34,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--model", choices=MODELS, default="intensifier", help="distortion model (default: intensifier)"
     )
     limits = AcceptanceThresholds()
-    parser.add_argument(
-        "--max-ground-truth-std-mm",
-        type=positive_limit,
-        default=limits.ground_truth_std_mm,
-        metavar="MM",
-        help="acceptance: largest std of the ground-truth error, mm (default %(default)g)",
-    )
-    parser.add_argument(
-        "--max-backprojection-std-px",
-        type=positive_limit,
-        default=limits.backprojection_std_px,
-        metavar="PX",
-        help="acceptance: largest std of the back-projection error in either view, px (default %(default)g)",
-    )
-    parser.add_argument(
-        "--max-triangulation-std-px",
-        type=positive_limit,
-        default=limits.triangulation_std_px,
-        metavar="PX",
-        help="acceptance: largest std of the triangulation error, px (default %(default)g)",
-    )
+    for field, unit, what in (
+        ("ground_truth_std_mm", "MM", "std of the ground-truth error, mm"),
+        ("backprojection_std_px", "PX", "std of the back-projection error in either view, px"),
+        ("triangulation_std_px", "PX", "std of the triangulation error, px"),
+    ):
+        parser.add_argument(
+            f"--max-{field[:-3].replace('_', '-')}-{unit.lower()}",
+            type=positive_limit,
+            default=getattr(limits, field),
+            metavar=unit,
+            help=f"acceptance: largest {what} (default %(default)g)",
+        )
     parser.add_argument(
         "--export-mayacam",
         metavar="DIR",

@@ -81,6 +81,8 @@ ROTATION_TOLERANCE = 1e-6
 MAX_PIXELS_MAGNITUDE = 1e7
 MAX_TRANSLATION_MM = 1e6
 MAX_DLT_MAGNITUDE = 1e12
+#: Smallest focal length a MayaCam camera matrix may state, px (below it the camera is at infinity).
+MIN_FOCAL_PX = 1.0
 #: Largest image side a calibration file may state, px (as a case's ``carm.image_size_px``).
 MAX_IMAGE_SIDE_PX = 100_000
 #: Significant digits written (XMALab writes 12).
@@ -178,34 +180,52 @@ def read_mayacam(path: str | Path) -> MayaCam:
     t = np.array([_numbers(path, lines, i + r, 1, f"translation component {'xyz'[r]} (mm)")[0] for r in range(3)])
     if not (np.allclose(K[2], [0, 0, 1]) and abs(K[1, 0]) <= 1e-9 * K[1, 1] and K[0, 0] > 0 and K[1, 1] > 0):
         raise CalibrationFileError(
-            f"{path}: camera matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+            f"{path}: field 'camera matrix': expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
+            f"got {K.tolist()}"
+        )
+    if min(K[0, 0], K[1, 1]) < MIN_FOCAL_PX:
+        raise CalibrationFileError(
+            f"{path}: field 'camera matrix': expected focal lengths fx, fy of at least {MIN_FOCAL_PX:g} px "
+            f"(a C-arm's are thousands), got fx {K[0, 0]:g}, fy {K[1, 1]:g}"
         )
     with np.errstate(all="ignore"):  # entries of 1e300 overflow: not a rotation, said below
         orthonormal = bool(np.max(np.abs(R @ R.T - np.eye(3))) <= ROTATION_TOLERANCE)
     if not orthonormal or np.linalg.det(R) < 0:
         raise CalibrationFileError(
-            f"{path}: rotation: expected a rotation matrix (orthonormal, det +1), got {R.tolist()}"
+            f"{path}: field 'rotation': expected a rotation matrix (orthonormal, det +1), got {R.tolist()}"
         )
-    if np.max(np.abs(K)) > MAX_PIXELS_MAGNITUDE or np.max(np.abs(t)) > MAX_TRANSLATION_MM:
+    if np.max(np.abs(K)) > MAX_PIXELS_MAGNITUDE:
         raise CalibrationFileError(
-            f"{path}: camera matrix entries must be within ±{MAX_PIXELS_MAGNITUDE:g} px and the translation "
-            f"within ±{MAX_TRANSLATION_MM:g} mm, got K {K.tolist()}, t {t.tolist()}"
+            f"{path}: field 'camera matrix': expected entries within ±{MAX_PIXELS_MAGNITUDE:g} px, got {K.tolist()}"
+        )
+    if np.max(np.abs(t)) > MAX_TRANSLATION_MM:
+        raise CalibrationFileError(
+            f"{path}: field 'translation': expected components within ±{MAX_TRANSLATION_MM:g} mm, got {t.tolist()}"
         )
     _check_no_undistortion(path, lines, i + 3)
     camera = MayaCam((int(width), int(height)), K, R, t)
-    _checked_projection(path, lambda: camera.P)
+    _checked_projection(path, lambda: camera.P, "'camera matrix', 'rotation' and 'translation'")
     return camera
 
 
-def _checked_projection(path: Path, make) -> Array:
-    """``make()``'s P, refused naming the file when it is no finite camera."""
+def _checked_projection(path: Path, make, fields: str) -> Array:
+    """``make()``'s P, refused naming the file and its ``fields`` when it is no finite camera: P finite,
+    its left 3x3 well away from singular (as ``decompose_projection`` needs: a camera centre not at
+    infinity), so that nothing deeper in the planner meets a camera it cannot use."""
     try:
         with np.errstate(all="ignore"):
             P = make()
-    except (PlannerError, ValueError, np.linalg.LinAlgError) as exc:
-        raise CalibrationFileError(f"{path}: the file describes no finite camera ({exc})") from None
+            if np.all(np.isfinite(P)):
+                decompose_projection(P)
+    except (PlannerError, ValueError, np.linalg.LinAlgError):
+        raise CalibrationFileError(
+            f"{path}: field {fields}: expected a finite camera (its source not at infinity), got a projection "
+            "whose left 3x3 is singular"
+        ) from None
     if not np.all(np.isfinite(P)):
-        raise CalibrationFileError(f"{path}: the file describes no finite camera (non-finite P)")
+        raise CalibrationFileError(
+            f"{path}: field {fields}: expected a finite camera, got a projection matrix with non-finite entries"
+        )
     return P
 
 
@@ -322,10 +342,7 @@ def read_dlt11(path: str | Path, image_height_px: int) -> Array:
         )
     if max(abs(v) for v in values) > MAX_DLT_MAGNITUDE:
         raise CalibrationFileError(f"{path}: DLT coefficients must be within ±{MAX_DLT_MAGNITUDE:g}, got {values}")
-    P = _checked_projection(path, lambda: projection_from_dlt11(values, image_height_px))
-    if abs(np.linalg.det(P[:, :3])) <= 1e-9 * np.linalg.norm(P[:, :3]) ** 3:
-        raise CalibrationFileError(f"{path}: the 11 DLT coefficients describe no finite camera (singular left 3x3)")
-    return P
+    return _checked_projection(path, lambda: projection_from_dlt11(values, image_height_px), "'L1..L11'")
 
 
 def dlt11_text(P: npt.ArrayLike, image_height_px: int) -> str:

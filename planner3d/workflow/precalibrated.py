@@ -40,17 +40,20 @@ def no_distortion(image_size_px: tuple[int, int]) -> DistortionModel:
 
 
 def check_distortion_maps_image(distortion: DistortionModel, size: tuple[int, int], where: str) -> None:
-    """PlannerError (``where``: ...) unless the map takes a grid over the image to finite pixels both ways."""
-    xs, ys = np.linspace(0, size[0] - 1, 9), np.linspace(0, size[1] - 1, 9)
+    """PlannerError (``where``: expected ..., got ...) unless the map takes a grid over the image
+    (17 x 17 points, corners and edges included) to finite pixels both ways."""
+    xs, ys = np.linspace(0, size[0] - 1, 17), np.linspace(0, size[1] - 1, 17)
     grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    expected = f"expected a map that takes every pixel of the {size[0]}x{size[1]} image to a finite pixel and back"
     with np.errstate(all="ignore"):
         try:
             corrected = distortion.to_corrected(grid)
             raw = distortion.to_raw(grid)
         except (ValueError, FloatingPointError, np.linalg.LinAlgError, PlannerError) as exc:
-            raise PlannerError(f"{where}: the map cannot be evaluated over the image ({exc})") from None
+            got = "one that sends pixels to non-finite positions" if "non-finite" in str(exc) else f"one where {exc}"
+            raise PlannerError(f"{where}: {expected}, got {got}") from None
     if not (np.all(np.isfinite(corrected)) and np.all(np.isfinite(raw))):
-        raise PlannerError(f"{where}: the map sends pixels of the {size[0]}x{size[1]} image to non-finite positions")
+        raise PlannerError(f"{where}: {expected}, got one that sends pixels to non-finite positions")
 
 
 def precalibrated_views(case: RecordedCase) -> dict[str, ViewCalibration]:

@@ -108,7 +108,7 @@ def test_dlt11_needs_L12_normalisable_camera() -> None:
             lambda lines: [line.replace("rotation", "rotations") for line in lines],
             r"line 9: expected the section title 'rotation'",
         ),
-        (lambda lines: lines[:9] + ["1,0,0", "0,1,0", "0,0,-1"] + lines[12:], r"rotation: expected a rotation matrix"),
+        (lambda lines: lines[:9] + ["1,0,0", "0,1,0", "0,0,-1"] + lines[12:], r"rotation.: expected a rotation matrix"),
         (lambda lines: lines + ["", "undistortion", "0.1", "0", "0", "0", "0", "0", "0", "0"], r"undistortion"),
         (lambda lines: lines[:-1], r"line 17: expected translation component z"),
     ],
@@ -133,7 +133,7 @@ def test_zero_undistortion_block_is_accepted(tmp_path: Path) -> None:
         ("1\n" * 10, r"expected the 11 DLT coefficients .* got 10"),
         ("1\n" * 5 + "abc\n" + "1\n" * 5, r"line 6: expected DLT coefficient L6"),
         ("1,2\n" * 11, r"line 1: expected one DLT coefficient per line, got 2"),
-        ("0\n" * 11, r"no finite camera"),
+        ("0\n" * 11, r"expected a finite camera"),
     ],
 )
 def test_malformed_dlt11_is_refused(tmp_path: Path, text: str, message: str) -> None:
@@ -149,3 +149,34 @@ def test_missing_and_binary_files_are_refused(tmp_path: Path) -> None:
     (tmp_path / "bin.txt").write_bytes(b"\xff\xfe\x00\x81" * 10)
     with pytest.raises(CalibrationFileError, match="not UTF-8 text"):
         read_mayacam(tmp_path / "bin.txt")
+
+
+@pytest.mark.parametrize(
+    "row, field",
+    [
+        ("1e-300,0,880", "camera matrix"),  # a focal length of nothing: the source at infinity
+        ("1e-12,0,880", "camera matrix"),
+        ("0.5,0,880", "camera matrix"),
+        ("6000,0,9e6", "camera matrix"),  # a principal point 9e6 px away: P's left 3x3 singular
+        ("6000,9e6,880", "camera matrix"),
+    ],
+)
+def test_a_mayacam_camera_at_infinity_is_refused_naming_file_and_field(tmp_path: Path, row: str, field: str) -> None:
+    lines = FILES[0].read_text().splitlines()
+    at = lines.index("camera matrix") + 1
+    bad = tmp_path / "cam.txt"
+    bad.write_text("\n".join(lines[:at] + [row] + lines[at + 1 :]) + "\n")
+    with pytest.raises(CalibrationFileError) as refused:
+        read_mayacam(bad)
+    message = str(refused.value)
+    assert str(bad) in message and f"'{field}'" in message and "expected" in message
+    assert "P[:, :3]" not in message and "non-finite values" not in message
+
+
+def test_a_dlt11_camera_at_infinity_is_refused_naming_file_and_field(tmp_path: Path) -> None:
+    path = tmp_path / "cam.dlt"
+    path.write_text("1\n2\n3\n4\n2\n4\n6\n8\n0\n0\n0\n")  # rows 1 and 2 parallel: no camera centre
+    with pytest.raises(CalibrationFileError) as refused:
+        read_dlt11(path, 1760)
+    assert str(path) in str(refused.value) and "'L1..L11'" in str(refused.value)
+    assert "P[:, :3]" not in str(refused.value)

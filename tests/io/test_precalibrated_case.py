@@ -198,3 +198,18 @@ def test_a_distortion_block_that_breaks_on_the_image_is_named(tmp_path: Path, ca
     assert main(["markers", str(folder), "--json"]) == 2
     err = capsys.readouterr().err
     assert "case.json: field 'views[0].distortion'" in err and "RuntimeWarning" not in err
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"radius_px": 1.0, "radial_k1_k2_k3": [1000.0, 1000.0, 1000.0], "s_curve_rad_s1_s2": [1000.0, 0.0]},
+        {"s_curve_rad_s1_s2": [1000.0, 1000.0]},
+    ],
+)
+def test_a_distortion_to_non_finite_pixels_says_what_was_expected(tmp_path: Path, capsys, change) -> None:
+    folder = copy_case(tmp_path, lambda d: d["views"][0].update(distortion={**_INTENSIFIER, **change}))
+    assert main(["markers", str(folder), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "case.json: field 'views[0].distortion': expected a map that takes every pixel" in err
+    assert "contains non-finite values" not in err and "RuntimeWarning" not in err

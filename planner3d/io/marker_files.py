@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import re
 from collections import Counter
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -108,15 +109,32 @@ def read_calibration_object(path: str | Path) -> MarkerSet:
     return read_marker_file(path, group_column="level")
 
 
+def _off_line_mm(points: np.ndarray) -> float:
+    """RMS distance of ``points`` (N, 3) from their best-fit line, mm."""
+    centred = points - points.mean(axis=0)
+    spread = np.linalg.svd(centred, compute_uv=False) if len(points) >= 2 else np.zeros(1)
+    return float(spread[1]) / np.sqrt(len(points)) if len(spread) > 1 else 0.0
+
+
 def read_wrist_markers(path: str | Path) -> MarkerSet:
-    """The wrist-marker file (wrist frame, mm); refused if its markers lie on one line (no frame)."""
+    """The wrist-marker file (wrist frame, mm); refused if its markers lie on one line (no frame),
+    or if any three of them do (a marker missed in an image leaves the other three to fix the
+    frame: ``detection.wrist_markers`` fits them alone)."""
     markers = read_marker_file(path, group_column="line")
-    centred = markers.centres_mm - markers.centres_mm.mean(axis=0)
-    spread = np.linalg.svd(centred, compute_uv=False) if len(markers) >= 2 else np.zeros(1)
-    off_line = float(spread[1]) / np.sqrt(len(markers)) if len(spread) > 1 else 0.0
+    off_line = _off_line_mm(markers.centres_mm)
     if off_line < MIN_OFF_LINE_MM:
         raise PlannerError(
             f"{path}: the markers {', '.join(markers.ids)} are collinear (RMS {off_line:.3g} mm off one line): "
             "the wrist frame needs markers off a line"
         )
+    if len(markers) > 3:
+        for triple in combinations(range(len(markers)), 3):
+            off_line = _off_line_mm(markers.centres_mm[list(triple)])
+            if off_line < MIN_OFF_LINE_MM:
+                ids = ", ".join(markers.ids[k] for k in triple)
+                raise PlannerError(
+                    f"{path}: field 'x_mm, y_mm, z_mm': the markers {ids} are collinear (RMS {off_line:.3g} mm off "
+                    "one line): expected every three markers off a line (with one marker missed in an image, the "
+                    "other three fix the wrist frame)"
+                )
     return markers

@@ -72,13 +72,14 @@ def imaging_readout_problems(
         slack = step[i] if np.isfinite(step[i]) and 0 < step[i] < 1 else 0.0  # one count of read-out noise
         if not np.isfinite(value) or not low - slack <= value <= high + slack:
             problems.append(
-                f"{_theta(i)} = {value:g}° is outside the joint's range [{low:g}, {high:g}]° (joint_angles_deg[{i}]): "
-                "it cannot have been read off this arm"
+                f"field 'joint_angles_deg[{i}]': {_theta(i)} = {value:g}° is outside the joint's range "
+                f"[{low:g}, {high:g}]°: it cannot have been read off this arm"
             )
     if range_deg is None:
         bad = [i for i, s in enumerate(step) if not (np.isfinite(s) and 0 < s <= 1.0)]
         problems += [
-            f"joint_step_deg[{i}] = {step[i]:g}° is not a read-out step (expected a fraction of a degree)" for i in bad
+            f"field 'joint_step_deg[{i}]': {step[i]:g}° is not a read-out step (expected a fraction of a degree)"
+            for i in bad
         ]
         return problems
     ranges = np.asarray(range_deg, dtype=np.float64)
@@ -97,11 +98,12 @@ def imaging_readout_problems(
             f"{span:g}°/{(1 << b) - 1}" for span in dict.fromkeys(ranges[wrong].tolist()) for b in ADC_BITS
         )
         problems.append(
-            f"joint_step_deg {', '.join(f'[{i}] = {step[i]:g}°' for i in wrong)} does not match the arm's read-out "
+            f"field 'joint_step_deg': joint_step_deg {', '.join(f'[{i}] = {step[i]:g}°' for i in wrong)} does not "
+            "match the arm's read-out "
             f"(one count of its potentiometers at 10 or 12 bits: {counts})"
         )
     elif not common:
-        problems.append("joint_step_deg mixes 10-bit and 12-bit steps: one converter reads every joint")
+        problems.append("field 'joint_step_deg': it mixes 10-bit and 12-bit steps: one converter reads every joint")
     return problems
 
 

@@ -15,9 +15,10 @@ from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.markers import MarkerSet
 from planner3d.io.case import CASE_FILE, RecordedCase, ViewSelection
+from planner3d.targeting.plausibility import imaging_readout_problems
 from planner3d.workflow.calibrate import CaseCalibration, expected_radius_px
 from planner3d.workflow.detection_cache import cached_marker_candidates
-from planner3d.workflow.plan import DEFAULT_REGISTRATION, Picks, Plan, check_registration
+from planner3d.workflow.plan import DEFAULT_REGISTRATION, Picks, Plan, check_registration, readout_range_deg
 from planner3d.workflow.precalibrated import with_nominal_carm
 from planner3d.workflow.targeting import Click, TargetingInput, refine_view, targeting
 
@@ -164,6 +165,10 @@ def targeting_input(
     if case.gyro_offset_mm is None:
         raise PlannerError(f"{where}: field 'gyro_offset_mm' is needed to place the gyro-centre before the entry")
     arm = arm or load_arm(case.arm_path())
+    if joint_angles_deg is None:  # the case's own read-out: refused naming the case file (issue 20.5)
+        refused = imaging_readout_problems(theta, case.joint_step_deg, arm, readout_range_deg(arm))
+        if refused:
+            raise PlannerError(f"{where}: " + "; ".join(refused))
     markers = case.load_wrist_markers()
     for n in names:
         lacking = [m for m in markers.ids if m not in selections[n].wrist_markers]

@@ -348,5 +348,16 @@ def test_a_wrist_marker_file_on_one_line_is_refused_by_name(tmp_path) -> None:
     path.write_text("id,x_mm,y_mm,z_mm,diameter_mm,line\nM1,0,0,0,8,a\nM2,0,0,10,8,a\nM3,0,0,20,8,b\nM4,0,0,35,8,b\n")
     with pytest.raises(PlannerError, match=r"wrist_markers.csv: the markers M1, M2, M3, M4 are collinear"):
         read_wrist_markers(path)
-    path.write_text("id,x_mm,y_mm,z_mm,diameter_mm,line\nM1,0,0,0,8,a\nM2,0,0,10,8,a\nM3,0,5,20,8,b\nM4,0,0,35,8,b\n")
+    path.write_text("id,x_mm,y_mm,z_mm,diameter_mm,line\nM1,0,0,0,8,a\nM2,0,0,10,8,a\nM3,0,5,20,8,b\nM4,8,0,35,8,b\n")
     assert len(read_wrist_markers(path)) == 4
+
+
+def test_three_wrist_markers_on_one_line_are_refused_by_name(tmp_path) -> None:
+    """With one marker missed in an image the other three fix the wrist frame: on one line they
+    cannot (this reached ``rigid_fit: the source points are collinear``, naming nothing)."""
+    from planner3d.io.marker_files import read_wrist_markers
+
+    path = tmp_path / "wrist_markers.csv"
+    path.write_text("id,x_mm,y_mm,z_mm,diameter_mm,line\nM1,0,0,0,8,a\nM2,0,0,10,8,a\nM3,0,5,20,8,b\nM4,0,0,35,8,b\n")
+    with pytest.raises(PlannerError, match=r"wrist_markers.csv: field 'x_mm, y_mm, z_mm': the markers M1, M2, M4 are"):
+        read_wrist_markers(path)

@@ -54,7 +54,7 @@ def test_a_step_that_is_not_one_count_is_refused(step):
 def test_mixed_converters_are_refused():
     steps = np.concatenate([RANGES[:3] / 1023, RANGES[3:] / 4095])
     assert imaging_readout_problems(THETA, steps, ARM, RANGES) == [
-        "joint_step_deg mixes 10-bit and 12-bit steps: one converter reads every joint"
+        "field 'joint_step_deg': it mixes 10-bit and 12-bit steps: one converter reads every joint"
     ]
 
 
@@ -63,7 +63,7 @@ def test_an_angle_outside_its_joint_is_refused_and_named():
     theta[1] = 720.0
     problems = imaging_readout_problems(theta, RANGES / 1023, ARM, RANGES)
     assert problems == [
-        "θ2 = 720° is outside the joint's range [-45, 105]° (joint_angles_deg[1]): "
+        "field 'joint_angles_deg[1]': θ2 = 720° is outside the joint's range [-45, 105]°: "
         "it cannot have been read off this arm"
     ]
 
@@ -78,7 +78,7 @@ def test_an_angle_within_one_count_of_its_limit_passes():
 
 def test_without_a_readout_section_only_absurd_steps_are_refused():
     assert imaging_readout_problems(THETA, RANGES / 1023, ARM, None) == []
-    assert "joint_step_deg[0] = 5°" in imaging_readout_problems(THETA, np.full(5, 5.0), ARM, None)[0]
+    assert "field 'joint_step_deg[0]': 5°" in imaging_readout_problems(THETA, np.full(5, 5.0), ARM, None)[0]
 
 
 def test_all_zero_angles_look_unread():
@@ -170,3 +170,27 @@ def test_two_labellings_that_both_fit_an_upright_base_are_flagged(markers_world)
         and problems[0].startswith("two marker labellings fit the marker file and an upright base")
         and "M1 and M2 look swapped" in problems[0]
     )
+
+
+@pytest.mark.parametrize("theta2", [720.0, -720.0])
+def test_a_recorded_angle_off_the_arm_is_refused_naming_the_case_file_and_field(tmp_path, theta2) -> None:
+    """θ2 = 720° named its field but not the file it came from (issue 20.5)."""
+    import json
+    import shutil
+    from types import SimpleNamespace
+
+    from planner3d.errors import PlannerError
+    from planner3d.io.case import load_case
+    from planner3d.paths import assets_dir
+    from planner3d.workflow.case_plan import targeting_input
+
+    folder = tmp_path / "case"
+    shutil.copytree(assets_dir() / "cases" / "rep1-run1", folder)
+    data = json.loads((folder / "case.json").read_text())
+    data["joint_angles_deg"][1] = theta2
+    (folder / "case.json").write_text(json.dumps(data))
+    case = load_case(folder, check_images=False)
+    calibration = SimpleNamespace(views={v.name: None for v in case.views})  # refused before any camera is used
+    with pytest.raises(PlannerError) as refused:
+        targeting_input(case, calibration)
+    assert str(refused.value).startswith(f"{folder / 'case.json'}: field 'joint_angles_deg[1]': θ2 = {theta2:g}°")

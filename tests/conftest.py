@@ -52,6 +52,7 @@ SLOW = (
     "tests/workflow/test_same_results.py",
     "tests/workflow/test_detection_cache.py",
     "tests/geometry/test_placements.py",
+    "tests/bench/test_hostile_slow.py",  # bench hostile's scenarios on a calibrated case (a plan each)
 )
 
 

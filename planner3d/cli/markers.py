@@ -26,6 +26,7 @@ DEFAULT_RIGID_TOLERANCE_MM = 0.3
 DIAMETER_MM_RANGE = (0.01, 50.0)
 DIAMETER_PX_RANGE = (0.5, 256.0)
 GATE_PX_RANGE = (0.01, 100.0)
+RIGID_TOLERANCE_MM_RANGE = (0.001, 50.0)
 
 
 def in_range(low: float, high: float):
@@ -76,7 +77,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--rigid-tolerance-mm",
-        type=float,
+        type=in_range(*RIGID_TOLERANCE_MM_RANGE),
         default=DEFAULT_RIGID_TOLERANCE_MM,
         help="several frames: beads of one bone keep their distances within this, mm "
         f"(default {DEFAULT_RIGID_TOLERANCE_MM})",

@@ -210,7 +210,7 @@ def decompose_projection(P: npt.ArrayLike) -> tuple[Array, Array, Array]:
     """
     P = check_matrix(P, (3, 4), "P")
     M = P[:, :3]
-    if abs(np.linalg.det(M)) < DEGENERACY_TOLERANCE * np.linalg.norm(M) ** 3:
+    if not abs(np.linalg.det(M)) > DEGENERACY_TOLERANCE * np.linalg.norm(M) ** 3:  # a zero M too
         raise DegenerateConfigurationError("P[:, :3] is singular: the camera centre is at infinity")
     if np.linalg.det(M) < 0:
         P = -P

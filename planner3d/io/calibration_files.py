@@ -220,7 +220,7 @@ def _checked_projection(path: Path, make, fields: str) -> Array:
     except (PlannerError, ValueError, np.linalg.LinAlgError):
         raise CalibrationFileError(
             f"{path}: field {fields}: expected a finite camera (its source not at infinity), got a projection "
-            "whose left 3x3 is singular"
+            "whose left 3x3 has no usable inverse (no camera centre)"
         ) from None
     if not np.all(np.isfinite(P)):
         raise CalibrationFileError(

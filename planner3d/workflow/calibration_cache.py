@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from planner3d.errors import PlannerError
+from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.plausibility import GeometryTolerances
 from planner3d.geometry.quality import AcceptanceThresholds, QualityReport
 from planner3d.io.case import RecordedCase
@@ -49,7 +50,7 @@ from planner3d.workflow.calibrate import (
     check_not_swapped,
     judge_calibration,
 )
-from planner3d.workflow.precalibrated import precalibrated_calibration
+from planner3d.workflow.precalibrated import check_distortion_maps_image, precalibrated_calibration
 
 #: Changes whenever the entry layout changes (old entries are then ignored).
 FORMAT = "planner3d-calibration-cache"
@@ -219,9 +220,10 @@ def entry_problem(
     if result.object != objects:
         return "field 'calibration.object': not the case's calibration-object file", None
     ids = np.array(objects.ids)
+    size = image_size(case.image_path(names[0], "calibration"))
     found = {}
     for name in names:
-        problem = _view_problem(name, result, objects)
+        problem = _view_problem(name, result, objects) or _camera_problem(name, result.views[name], size)
         if problem is not None:
             return problem, None
         found[name] = result.results[name].match.found
@@ -235,8 +237,9 @@ def entry_problem(
             return f"field 'calibration.detections_raw.{name}': not the view's matched detections", None
     shape = image_size(case.image_path(names[0], "calibration"))[::-1]
     try:
-        check_not_swapped(case, names, result.results, shape)
-        report, _ = judge_calibration(case, objects, result.results, shape, thresholds, tolerances)
+        with np.errstate(all="ignore"):  # a forged camera's rays may be parallel: said below, not warned
+            check_not_swapped(case, names, result.results, shape)
+            report, _ = judge_calibration(case, objects, result.results, shape, thresholds, tolerances)
     except (PlannerError, ValueError, np.linalg.LinAlgError) as exc:
         return f"its cameras do not give a quality report ({exc})", None
     return _report_problem(result.report, report), report
@@ -272,6 +275,21 @@ def _view_problem(name: str, result: CaseCalibration, objects) -> str | None:
             f"field 'calibration.views.{name}': its camera and distortion do not give its stored residuals "
             f"for its detections (up to {worst:.3g} px apart)"
         )
+    return None
+
+
+def _camera_problem(name: str, view, size: tuple[int, int]) -> str | None:
+    """Why a stored view is no camera the planner can use over the image (its source at infinity, a
+    distortion that sends pixels to non-finite positions), or None: said before the report is
+    recomputed, so that no deeper check meets it."""
+    try:
+        decompose_projection(view.P)
+    except (PlannerError, np.linalg.LinAlgError):
+        return f"field 'calibration.views.{name}.P': expected a finite camera, got one whose source is at infinity"
+    try:
+        check_distortion_maps_image(view.distortion, size, f"field 'calibration.views.{name}.distortion'")
+    except PlannerError as exc:
+        return str(exc)
     return None
 
 

@@ -16,11 +16,14 @@ from planner3d.cli import main
         ("--diameter-mm", "1e308"),
         ("--diameter-mm", "-1"),
         ("--epipolar-gate-px", "inf"),
+        ("--rigid-tolerance-mm", "inf"),
+        ("--rigid-tolerance-mm", "-1"),
+        ("--rigid-tolerance-mm", "nan"),
     ],
 )
 def test_markers_refuses_an_absurd_option_by_its_name(option, capsys) -> None:
     with pytest.raises(SystemExit) as exit_:
-        main(["markers", "real-wrist-0002", *option])
+        main(["markers", "real-wrist-0002", f"{option[0]}={option[1]}"])
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and f"argument {option[0]}" in err and "Traceback" not in err
 

@@ -111,3 +111,13 @@ def test_dlt_fits_merton_college_within_0_3_px(merton, view):
     assert rms_published < 0.2  # the data's own figure (0.15-0.19 px)
     assert rms_ours < 0.3
     assert rms_ours < 1.1 * rms_published  # the algebraic DLT comes within 10% of the published (geometric) fit
+
+
+def test_a_zero_left_3x3_is_singular_not_a_linalg_error() -> None:
+    """A forged cache camera with P[:, :3] = 0 passed ``det < tol * |M|^3`` (0 < 0) and died in solve."""
+    from planner3d.errors import DegenerateConfigurationError
+    from planner3d.geometry.camera import decompose_projection
+
+    P = np.hstack([np.zeros((3, 3)), np.ones((3, 1))])
+    with pytest.raises(DegenerateConfigurationError, match="singular"):
+        decompose_projection(P)

@@ -9,6 +9,7 @@ the repository, beside ``planner3d/``. The mapping is in ``pyproject.toml``.
 from __future__ import annotations
 
 import difflib
+import glob
 from importlib.resources import files
 from pathlib import Path
 
@@ -31,6 +32,15 @@ def bundled_case_names() -> list[str]:
     return sorted(p.parent.name for p in (assets_dir() / "cases").glob("*/case.json"))
 
 
+def _killed_save_beside(path: Path) -> bool:
+    """Whether a save of ``path`` was killed with its old case moved aside (``.NAME.old-PID`` beside it)."""
+    return (
+        path.name not in ("", ".", "..")
+        and path.parent.is_dir()
+        and any(path.parent.glob(f".{glob.escape(path.name)}.old-*"))
+    )
+
+
 def resolve_case(text: str | Path) -> Path:
     """The case folder a user means: ``text`` as a path if it exists, else the bundled case of that name.
 
@@ -39,8 +49,8 @@ def resolve_case(text: str | Path) -> Path:
             nearest bundled names.
     """
     path = Path(text).expanduser()
-    if path.exists():
-        return path
+    if path.exists() or _killed_save_beside(path):
+        return path  # a killed save's old case beside it: ``load_case`` puts it back (io.saves)
     name = str(text)
     names = bundled_case_names()
     if name in names:

@@ -150,3 +150,18 @@ def test_a_borrowed_calibration_fifo_is_refused(tmp_path: Path) -> None:
     os.mkfifo(source / "cal_20.png")
     with pytest.raises(CaseError, match=r"views\[1\].calibration_image': .*rep2-pos1/cal_20.png: is a FIFO"):
         load_case(borrowing)
+
+
+def test_a_save_killed_with_the_old_case_moved_aside_is_recovered_by_the_command(tmp_path: Path, capsys) -> None:
+    """Killed between 'old-moved' and 'new-moved' (io.saves): no case at NAME, only '.NAME.old-PID'.
+    The command line refused 'case folder not found' before load_case could put the old case back."""
+    from planner3d.cli import main
+
+    folder = _case(tmp_path, "real-wrist-0002")
+    files = sorted(p.name for p in folder.iterdir())
+    dead = 2**22 + 12345
+    shutil.copytree(folder, folder.parent / f".{folder.name}.{dead}.abc.tmp")
+    folder.rename(folder.parent / f".{folder.name}.old-{dead}")
+    assert main(["markers", str(folder), "--json"]) == 0, capsys.readouterr().err
+    assert sorted(p.name for p in folder.iterdir()) == files
+    assert not list(folder.parent.glob(f".{folder.name}.*"))

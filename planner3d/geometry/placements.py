@@ -135,7 +135,7 @@ def calibrate_view_two_placements(
     X_world = np.vstack([X1, X2 @ T[:3, :3].T + T[:3, 3]])
     corrected = project(refined.P, X_world)
     distortion = fit_local_residual(
-        refined.distortion, corrected, refined.residuals_px, radius_px, criterion=local_criterion
+        refined.distortion, corrected, refined.residuals_px, radius_px, criterion=local_criterion, parametric_hat=hat
     )
     residuals = distortion.to_raw(corrected) - np.vstack([x1, x2])
     if isinstance(distortion, LocalResidualSpline):

@@ -1,8 +1,13 @@
 """A second placement of the calibration object on the bed (issue 21.3): the truth of the move.
 
-The C-arm stays at each calibration pose; the object is turned on the bed about the bed's normal
-through its middle and slid along the bed. The move is the truth a two-placement calibration
-(``geometry.placements``) must recover.
+The C-arm stays at each calibration pose; the radiographer slides the object along the bed by
+about half the imaged spacing of its spheres, so that the second image's spheres fall between the
+first's (what a second placement adds to the local field's sampling), turning it a little as a
+hand does. The object's spheres lie on a 10 mm grid and image about 5 px/mm apart, some 100 px
+from their nearest neighbour: a 10 mm slide moves them about 50 px. Of the four ways along the
+bed's axes the simulator slides the object the way that keeps the most spheres inside the field
+in both views (the radiographer looks at the screen). The move is the truth a two-placement
+calibration (``geometry.placements``) must recover.
 """
 
 from __future__ import annotations
@@ -16,15 +21,16 @@ from scipy.spatial.transform import Rotation
 from planner3d.io.case import RecordedCase
 from planner3d.simulate.render import render_image
 from planner3d.simulate.scene import bed_bodies, calibration_object_bodies
-from planner3d.simulate.theatre import NOMINAL_VIEWS, Session, Shot, stream
+from planner3d.simulate.theatre import NOMINAL_VIEWS, SPHERE_MARGIN_PX, Session, Shot, stream
 
 Array = npt.NDArray[np.float64]
 
-#: The simulator's second placement: a turn about the bed's normal, degrees, and a slide in the
-#: bed's plane (along its x and y), mm: the object stays inside the viewing circle, and the turn
-#: stays within what the sphere correspondence searches (a few degrees).
+#: The simulator's second placement: a turn about the bed's normal, degrees (a hand's, within
+#: what the sphere correspondence searches), and the slide along the bed, mm (module docstring).
 TURN_DEG = 2.0
-SLIDE_MM = (25.0, 15.0)
+SLIDE_MM = 10.0
+#: The slides tried, in the bed's (x, y) axes, mm: the first that keeps the most spheres in the field.
+SLIDES_MM = ((SLIDE_MM, 0.0), (-SLIDE_MM, 0.0), (0.0, SLIDE_MM), (0.0, -SLIDE_MM))
 #: The random stream of the second placement's images (``theatre.stream``'s first key).
 STREAM = 11
 
@@ -33,7 +39,7 @@ def second_placement(
     centres_mm: npt.ArrayLike,
     T_world_bed: npt.ArrayLike,
     turn_deg: float = TURN_DEG,
-    slide_mm: tuple[float, float] = SLIDE_MM,
+    slide_mm: tuple[float, float] = SLIDES_MM[0],
 ) -> Array:
     """(4, 4) pose of the moved object in the world (= first placement) frame, mm.
 
@@ -50,6 +56,25 @@ def second_placement(
     T[:3, :3] = R
     T[:3, 3] = middle - R @ middle + slide_mm[0] * bed[:3, 0] + slide_mm[1] * bed[:3, 1]
     return T
+
+
+def spheres_in_field(session: Session, T_world_second: Array, margin_px: float = SPHERE_MARGIN_PX) -> int:
+    """How many of the moved object's spheres image inside the field in the worse calibration view."""
+    centres = session.spheres.centres_mm @ T_world_second[:3, :3].T + T_world_second[:3, 3]
+    counts = []
+    for pose in session.calibration_poses.values():
+        e = session.exposure(pose)
+        r = np.linalg.norm(e.raw_of_world(centres) - np.asarray(e.field_centre_px), axis=1)
+        counts.append(int(np.sum(r < e.field_radius_px - margin_px)))
+    return min(counts)
+
+
+def session_second_placement(session: Session) -> Array:
+    """(4, 4) the session's second placement: the slide of ``SLIDES_MM`` that keeps the most spheres
+    inside the field of both views (the first of equals), with the turn ``TURN_DEG``."""
+    moves = [second_placement(session.spheres.centres_mm, session.T_world_bed, slide_mm=s) for s in SLIDES_MM]
+    counts = [spheres_in_field(session, T) for T in moves]
+    return moves[int(np.argmax(counts))]
 
 
 def second_placement_shots(session: Session, T_world_second: Array) -> dict[str, Shot]:
@@ -69,7 +94,7 @@ def second_placement_shots(session: Session, T_world_second: Array) -> dict[str,
 
 def with_second_placement(session: Session, case: RecordedCase, files: dict) -> tuple[RecordedCase, dict]:
     """A simulated case (``theatre.make_case``'s case and files) with a second calibration image per view."""
-    T = second_placement(session.spheres.centres_mm, session.T_world_bed)
+    T = session_second_placement(session)
     shots = second_placement_shots(session, T)
     files = dict(files)
     views = []

@@ -18,7 +18,12 @@ the true blob centres (what detection noise costs); beside them the held-out (le
 back-projection at the spheres that the quality report gives, which is all theatre can measure;
 and one placement of the object against two (issue 21.3: the same session's case with a second
 calibration image per view, the object turned and slid on the bed, ``simulate.placements``),
-both through the shipped pipeline.
+both through the shipped pipeline. Beside them the sampling's floor: the best estimate of the
+true local field any method could make from its exact values at the spheres (the Gaussian-process
+posterior mean with the family's true covariance, squared-exponential of its correlation length:
+the least mean-square error of any estimator of a Gaussian field), with one placement and with
+two, and the share of the field's energy above the spheres' Nyquist frequency (pi / their median
+nearest-neighbour spacing in the image).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import Delaunay
+from scipy.spatial import Delaunay, cKDTree
 
 from planner3d.detection.correspondence import match_spheres
 from planner3d.detection.spheres import detect_spheres, detect_spheres_thesis
@@ -42,9 +47,10 @@ from planner3d.geometry.quality import quality_report
 from planner3d.io.case import load_case, write_case
 from planner3d.paths import assets_dir
 from planner3d.simulate.families import FAMILIES, family_settings
+from planner3d.simulate.field_distortion import LocalField
 from planner3d.simulate.intensifier import IntensifierField
-from planner3d.simulate.placements import with_second_placement
-from planner3d.simulate.theatre import calibration_shots, draw_session, make_case
+from planner3d.simulate.placements import session_second_placement, with_second_placement
+from planner3d.simulate.theatre import SPHERE_MARGIN_PX, calibration_shots, draw_session, make_case
 from planner3d.workflow.calibrate import calibrate_case, expected_radius_px, nominal_projection
 
 REPEATS = 5
@@ -225,6 +231,35 @@ TWO_PLACEMENTS = "shipped, 2 placements"
 BOTH_USED = "both placements used"
 
 
+#: The labels of the sampling floor (module docstring), one placement and two.
+FLOOR_ONE, FLOOR_TWO = "floor: exact samples, 1", "floor: exact samples, 2"
+#: The share of the local field's energy above the spheres' Nyquist frequency.
+ABOVE_NYQUIST = "energy above Nyquist"
+
+
+def sampling_floor_px(
+    local: LocalField, correlation_px: float, samples_px: np.ndarray, grid_px: np.ndarray
+) -> np.ndarray:
+    """(M,) |estimate - true| local displacement at ideal pixels ``grid_px`` (M, 2), px: the
+    Gaussian-process posterior mean from the exact displacements at ``samples_px`` (N, 2) with the
+    field's own covariance (squared-exponential, ``correlation_px``; module docstring)."""
+    a = np.asarray(local.amplitudes_px)
+    variance = float(np.sum(a**2)) / 4  # per component: E|d|^2 = sum |a_k|^2 / 2 over two components
+    kernel = lambda A, B: np.exp(-np.sum((A[:, None] - B[None]) ** 2, axis=2) / (2 * correlation_px**2))
+    K = variance * kernel(samples_px, samples_px) + 1e-9 * variance * np.eye(len(samples_px))
+    estimate = variance * kernel(grid_px, samples_px) @ np.linalg.solve(K, local.displacement(samples_px))
+    return np.linalg.norm(estimate - local.displacement(grid_px), axis=1)
+
+
+def energy_above_nyquist(local: LocalField, samples_px: np.ndarray) -> float:
+    """The share of ``local``'s energy in modes above pi / h, h the samples' (N, 2) median
+    nearest-neighbour spacing, px."""
+    h = float(np.median(cKDTree(samples_px).query(samples_px, k=2)[0][:, 1]))
+    energy = np.sum(np.asarray(local.amplitudes_px) ** 2, axis=1)
+    fast = np.linalg.norm(np.asarray(local.wavevectors_rad_per_px), axis=1) > np.pi / h
+    return float(energy[fast].sum() / energy.sum())
+
+
 def family_map_errors(family: str, seed: int, work: str) -> dict:
     """One fresh calibration session of ``family``: per view and variant, the map errors (M,) px,
     and the held-out back-projection RMS of the shipped calibration (px)."""
@@ -237,6 +272,8 @@ def family_map_errors(family: str, seed: int, work: str) -> dict:
     two_placements = calibrate_case(write_case(two_case, Path(work) / f"{family}-{seed}-two", two_files)).views
     objects = calibration.object
     grid = hull_grid(objects.centres_mm)
+    T_second = session_second_placement(session)
+    second_centres = objects.centres_mm @ T_second[:3, :3].T + T_second[:3, 3]
     out = {}
     for name, result in calibration.results.items():
         truth = case.ground_truth.views[name]
@@ -259,6 +296,16 @@ def family_map_errors(family: str, seed: int, work: str) -> dict:
             errors[label] = map_error_px(view, P_true, field, grid)
         errors[TWO_PLACEMENTS] = map_error_px(two_placements[name], P_true, field, grid)
         errors[BOTH_USED] = np.array([float(two_placements[name].method == "two_placements")])
+        if field.local is not None:  # the sampling's floor, at the spheres each placement showed
+            firsts = project(P_true, objects.centres_mm[found])
+            seconds = project(P_true, second_centres)
+            r = np.linalg.norm(field.distort(seconds) - result.circle.centre_px, axis=1)
+            both = np.vstack([firsts, seconds[r < result.circle.radius_px - SPHERE_MARGIN_PX]])
+            ideal_grid = project(P_true, grid)
+            correlation = FAMILIES[family].local_correlation_px
+            errors[FLOOR_ONE] = sampling_floor_px(field.local, correlation, firsts, ideal_grid)
+            errors[FLOOR_TWO] = sampling_floor_px(field.local, correlation, both, ideal_grid)
+            errors[ABOVE_NYQUIST] = np.array([energy_above_nyquist(field.local, firsts)])
         held = result.calibration.held_out_residuals_px
         errors["held out at spheres"] = None if held is None else np.linalg.norm(held, axis=1)
         out[name] = errors
@@ -280,17 +327,23 @@ def print_map_errors(families: list[str], sessions: int) -> None:
         f"simulator's true map, {sessions} session(s) per family, both views pooled: RMS / p95 px   (target: shipped "
         f"RMS <= 0.12 px); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
-    labels = [v[0] for v in MAP_VARIANTS] + [TWO_PLACEMENTS, "held out at spheres"]
+    labels = [v[0] for v in MAP_VARIANTS] + [TWO_PLACEMENTS, FLOOR_ONE, FLOOR_TWO, "held out at spheres"]
     print(f"  {'family':14s}" + "".join(f"{label:>22s}" for label in labels))
     for family in families:
         rows = [r for (f, _), r in zip(jobs, results) if f == family]
         cells = []
         for label in labels:
-            values = [v[label] for r in rows for v in r.values() if v[label] is not None]
+            values = [v[label] for r in rows for v in r.values() if v.get(label) is not None]
             if not values:
                 cells.append(f"{'n/a':>22s}")
                 continue
             e = np.concatenate(values)
             cells.append(f"{_rms(e):13.3f} /{np.percentile(e, 95):7.3f}")
         used = [v[BOTH_USED][0] for r in rows for v in r.values()]
-        print(f"  {family:14s}" + "".join(cells) + f"   (both placements used in {sum(used):.0f} of {len(used)} views)")
+        above = [v[ABOVE_NYQUIST][0] for r in rows for v in r.values() if ABOVE_NYQUIST in v]
+        nyquist = f"; local field's energy above the spheres' Nyquist {np.mean(above):.0%}" if above else ""
+        print(
+            f"  {family:14s}"
+            + "".join(cells)
+            + f"   (both placements used in {sum(used):.0f} of {len(used)} views{nyquist})"
+        )

@@ -31,8 +31,9 @@ def report_markdown(calibration: CaseCalibration) -> str:
         f"| ground truth (mm) | {r.ground_truth_mm.mean:.3f} | {r.ground_truth_mm.std:.3f} | "
         f"{r.ground_truth_mm.max:.3f} |"
     ]
+    held = ", held out" if r.backprojection_in_fit_px is not None else ""  # each sphere left out of its fit
     rows += [
-        f"| back-projection {n} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |"
+        f"| back-projection {n}{held} (px) | {s.mean:.3f} | {s.std:.3f} | {s.max:.3f} |"
         for n, s in r.backprojection_px.items()
     ]
     rows += [

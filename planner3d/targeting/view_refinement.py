@@ -127,9 +127,14 @@ def whitening(weighting: Weighting, view: ViewCalibration, picks_corrected_px: A
 def calibration_sigma_px(view: ViewCalibration) -> float:
     """The calibration's predicted error of one image coordinate away from its spheres, px (1 sigma).
 
-    The local residual spline's leave-one-out RMS at held-out spheres where there is one; else
-    the reprojection RMS corrected for the parameters fitted (N / (N - p)).
+    The held-out (leave-one-out) RMS at its spheres (``ViewCalibration.held_out_rms_px``: the
+    whole fit's, the local spline's included, issue 21.2) where the view has it; else the local
+    spline's own leave-one-out figure; else the reprojection RMS corrected for the parameters
+    fitted (N / (N - p)).
     """
+    held = view.held_out_rms_px
+    if held is not None:
+        return held / np.sqrt(2.0)
     loo = getattr(view.distortion, "loo_rms_px", None)
     if loo is not None:
         return float(loo) / np.sqrt(2.0)

@@ -82,3 +82,17 @@ def test_whitening_is_the_square_root_of_the_picks_inverse_covariance():
     assert C[0, 2] < 0.02 * sigma**2  # 360 px apart: nearly independent
     W = whitening(replace(w, correlation_px=None), view, picks, 4)
     np.testing.assert_allclose(np.linalg.inv(W.T @ W), np.diag(np.diag(C)), atol=1e-12)  # independent errors
+
+
+def test_the_calibrations_predicted_error_is_its_held_out_figure():
+    """With held-out residuals (issue 21.2) the predicted error is their RMS per coordinate, not
+    the in-fit residuals' (here 0.1 px in the fit, 0.4 px held out, as a spline that fits the
+    spheres closely but not the field between them)."""
+    from planner3d.targeting.view_refinement import calibration_sigma_px
+
+    P = carm_projection(CArmGeometry(), CArmPose(0.0, 0.0))
+    rng = np.random.default_rng(5)
+    in_fit, held = rng.normal(0.0, 0.1, (35, 2)), rng.normal(0.0, 0.4, (35, 2))
+    view = ViewCalibration(P, ThesisRadial((639.5, 511.5)), in_fit, "test", held)
+    np.testing.assert_allclose(calibration_sigma_px(view), np.sqrt(np.mean(np.sum(held**2, axis=1)) / 2), rtol=1e-12)
+    assert calibration_sigma_px(replace(view, held_out_residuals_px=None)) < 0.15  # the in-fit figure, inflated

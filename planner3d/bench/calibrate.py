@@ -232,7 +232,7 @@ BOTH_USED = "both placements used"
 
 
 #: The labels of the sampling floor (module docstring), one placement and two.
-FLOOR_ONE, FLOOR_TWO = "floor: exact samples, 1", "floor: exact samples, 2"
+FLOOR_ONE, FLOOR_TWO = "floor, 1 placement", "floor, 2 placements"
 #: The share of the local field's energy above the spheres' Nyquist frequency.
 ABOVE_NYQUIST = "energy above Nyquist"
 

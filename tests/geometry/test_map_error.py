@@ -3,6 +3,8 @@ the simulator's true map on a grid inside the calibration object's hull (issue 2
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial import ConvexHull
 
@@ -42,3 +44,27 @@ def test_map_error_is_zero_for_the_truth_and_shows_the_local_field() -> None:
     local_rms = float(np.sqrt(np.mean(np.sum(exposure.field.local.displacement(centres) ** 2, axis=1))))
     assert rms[True] < 0.8 * rms[False]
     assert rms[True] < 0.5 * local_rms
+
+
+def test_the_sampling_floor_is_nil_where_sampled_and_the_field_between_sparse_samples() -> None:
+    """The Gaussian-process floor from exact samples: 0 at the samples themselves, the field's own
+    size far from every sample, and in between on a session's spheres it lies under the field and
+    over 0; the share above Nyquist is 0 for modes slower than pi / spacing and 1 for faster ones."""
+    from planner3d.bench.calibrate import energy_above_nyquist, sampling_floor_px
+    from planner3d.simulate.field_distortion import draw_local_build
+
+    build = draw_local_build(np.random.default_rng(2), correlation_px=50.0, modes=64)
+    local = build.for_field((640.0, 512.0), np.zeros(3))
+    rng = np.random.default_rng(3)
+    samples = rng.uniform(200.0, 1000.0, (40, 2))
+    far = rng.uniform(3000.0, 4000.0, (400, 2))  # many correlation lengths from every sample
+    np.testing.assert_allclose(sampling_floor_px(local, 50.0, samples, samples), 0.0, atol=1e-4)
+    size = np.sqrt(np.mean(np.sum(local.displacement(far) ** 2, axis=1)))
+    np.testing.assert_allclose(np.sqrt(np.mean(sampling_floor_px(local, 50.0, samples, far) ** 2)), size, rtol=1e-6)
+    between = rng.uniform(300.0, 900.0, (400, 2))
+    floor = np.sqrt(np.mean(sampling_floor_px(local, 50.0, samples, between) ** 2))
+    assert 0.2 * size < floor < 1.2 * size
+    grid = np.stack(np.meshgrid(np.arange(0.0, 500.0, 100.0), np.arange(0.0, 500.0, 100.0)), -1).reshape(-1, 2)
+    slow = replace(local, wavevectors_rad_per_px=tuple((0.5 * np.pi / 100.0, 0.0) for _ in local.phases_rad))
+    fast = replace(local, wavevectors_rad_per_px=tuple((0.0, 1.5 * np.pi / 100.0) for _ in local.phases_rad))
+    assert energy_above_nyquist(slow, grid) == 0.0 and energy_above_nyquist(fast, grid) == 1.0

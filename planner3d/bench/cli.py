@@ -8,6 +8,11 @@ next to the targets of issue 18: ``planner3d --help`` 0.3 s, ``calibrate`` 1 s f
 candidates and snaps computed and stored, ``workflow.detection_cache``), and ``plan`` with no cache
 at all. The caches live in a temporary folder for the run. On a shared machine wall time grows
 with the load average, printed before and after: compare CPU time too.
+
+The commands' compiled bytecode is kept for the run too (``PYTHONPYCACHEPREFIX`` in the temporary
+folder, filled by the first run; ``PYTHONDONTWRITEBYTECODE`` dropped for the children), as an
+installed package has it: otherwise a shell that forbids writing bytecode would time the
+compilation of the planner's own modules on every run, which no user's installed command pays.
 """
 
 from __future__ import annotations
@@ -35,10 +40,11 @@ SLOW_REFERENCES = ("plan (cache cold)",)
 def run(quick: bool = False, case_path: str | None = None) -> int:
     case = str(resolve_case(case_path or DEFAULT_CASE))
     runs = 1 if quick else 5
-    print(f"bench cli: {runs} run(s) each, fresh processes; case {case}; load average {_load()}")
+    print(f"bench cli: {runs} run(s) each, fresh processes, bytecode cached; case {case}; load average {_load()}")
     print(f"  {'command':<26} {'wall median':>11}  {'(min-max)':<15} {'cpu median':>10}  target")
     with tempfile.TemporaryDirectory(prefix="planner3d-bench-cache-") as cache:
-        env = {**os.environ, "PLANNER3D_CACHE_DIR": cache}
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env.update(PLANNER3D_CACHE_DIR=cache, PYTHONPYCACHEPREFIX=str(Path(cache) / "bytecode"))
         detections = Path(cache) / "detections"
         commands = {
             "--help": (["--help"], None),

@@ -75,12 +75,51 @@ def attenuation_image(image: np.ndarray, max_radius_px: float) -> Array:
     factor = BACKGROUND_REDUCTION if min(h, w) >= 64 * BACKGROUND_REDUCTION else 1
     small = cv2.resize(grey, (w // factor, h // factor), interpolation=cv2.INTER_AREA) if factor > 1 else grey
     size = int(2 * np.ceil((max_radius_px + 4.0) / factor) + 1)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
-    background = cv2.morphologyEx(small, cv2.MORPH_CLOSE, kernel)
+    background = elliptical_closing(small, size)
     background = cv2.GaussianBlur(background, (0, 0), max(2.0 / factor, 0.8))
     if factor > 1:
         background = cv2.resize(background, (w, h), interpolation=cv2.INTER_LINEAR)
     return np.maximum(np.log(np.maximum(background, grey)) - np.log(grey), 0.0).astype(np.float64)
+
+
+def elliptical_closing(image: npt.NDArray[np.float32], size: int) -> npt.NDArray[np.float32]:
+    """The grey-level closing of ``image`` (H, W) by OpenCV's elliptical element of ``size`` x ``size``
+    (odd), the same values as ``cv2.morphologyEx(image, cv2.MORPH_CLOSE, element)``.
+
+    The ellipse is the union of its rows, each a centred horizontal segment: the dilation is the
+    largest, over the rows, of the image dilated by the row's segment and shifted by the row's
+    offset, and each segment's dilation grows from the previous one by one pixel either side (the
+    erosion alike with the smallest). Pixels beyond the border take no part, as in OpenCV. Only
+    maxima and minima are taken, so the values are OpenCV's exactly; a snap's window (a washer's
+    element is about 100 px wide on a window about 170 px wide) is closed several times faster.
+    """
+    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    half = size // 2
+    widths = [int(np.flatnonzero(row).max()) - half if row.any() else -1 for row in element]  # per row
+    return _segment_morphology(_segment_morphology(image, widths, np.maximum, -np.inf), widths, np.minimum, np.inf)
+
+
+def _segment_morphology(image: np.ndarray, widths: list[int], best, fill: float) -> np.ndarray:
+    """``best`` (np.maximum: dilation, np.minimum: erosion) over the element's rows: row j, of half
+    width ``widths[j]`` (-1: empty), offset j - len(widths) // 2; pixels beyond the border are
+    ``fill`` (they never win)."""
+    h, w = image.shape
+    half, reach = len(widths) // 2, max(widths)
+    padded = np.full((h, w + 2 * max(reach, 0)), fill, dtype=image.dtype)
+    padded[:, reach : reach + w] = image
+    out = np.full((h, w), fill, dtype=image.dtype)
+    segment = image.copy()  # the dilation (erosion) by the segment of half width k, k = 0, 1, ...
+    for k in range(reach + 1):
+        if k > 0:
+            best(segment, padded[:, reach - k : reach - k + w], out=segment)
+            best(segment, padded[:, reach + k : reach + k + w], out=segment)
+        for j in (j for j, width in enumerate(widths) if width == k and abs(j - half) < h):
+            dy = j - half  # the element's row j reads the image's row y + dy
+            if dy >= 0:
+                best(out[: h - dy], segment[dy:], out=out[: h - dy])
+            else:
+                best(out[-dy:], segment[: h + dy], out=out[-dy:])
+    return out
 
 
 def smooth_wide(image: npt.NDArray[np.float32], sigma: float) -> npt.NDArray[np.float32]:

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
-from planner3d.detection.spheres import detect_spheres, detect_spheres_thesis
+from planner3d.detection.spheres import detect_spheres, detect_spheres_thesis, elliptical_closing
 from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.errors import PlannerError
 from planner3d.io.case import load_case
+from planner3d.paths import resolve_case
 from planner3d.workflow.calibrate import expected_radius_px
 
 SEEDS = (11, 12, 13)
@@ -107,3 +109,19 @@ def test_an_image_without_a_circular_field_is_refused():
         find_viewing_circle(grey, "plain.png")
     with pytest.raises(PlannerError, match="black"):
         find_viewing_circle(np.zeros((1024, 1280), np.uint8), "black.png")
+
+
+@pytest.mark.parametrize("size", [1, 3, 9, 27, 105, 131])
+def test_elliptical_closing_is_opencvs(size):
+    """The closing by rows gives OpenCV's values exactly: on noise and on a blurred image, a window
+    narrower than the element among them, and a window of a bundled X-ray."""
+    rng = np.random.default_rng(size)
+    images = [(rng.random((h, w)) * 4000 + 1).astype(np.float32) for h, w in ((171, 171), (40, 230), (7, 300))]
+    images.append(cv2.GaussianBlur(images[0], (0, 0), 3.0))
+    case = load_case(resolve_case("rep1-run1"))
+    xray = case.load_image(case.views[1].name, "target").astype(np.float32) + 1.0
+    images.append(np.ascontiguousarray(xray[400:571, 500:671]))
+    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    for image in images:
+        expected = cv2.morphologyEx(image, cv2.MORPH_CLOSE, element)
+        assert np.array_equal(elliptical_closing(image, size), expected), (image.shape, size)

@@ -259,6 +259,22 @@ def snap_entry_target(
     """
     entry, target = (np.asarray(p, dtype=np.float64).reshape(2) for p in (entry_px, target_px))
     a, b = snap_pick(image, entry, "auto", feature_radius_px), snap_pick(image, target, "auto", feature_radius_px)
+    return entry_target_from_singles(image, entry, target, a, b, feature_radius_px)
+
+
+def entry_target_from_singles(
+    image: np.ndarray,
+    entry_px: npt.ArrayLike,
+    target_px: npt.ArrayLike,
+    entry_alone: SnapResult,
+    target_alone: SnapResult,
+    feature_radius_px: float = 48.0,
+) -> tuple[SnapResult, SnapResult]:
+    """``snap_entry_target`` from the two clicks' own snaps (``snap_pick(image, click, "auto",
+    feature_radius_px)`` of each, made before): a caller that keeps them (the viewer: one click
+    moved, the other's snap unchanged) snaps only the moved one again."""
+    entry, target = (np.asarray(p, dtype=np.float64).reshape(2) for p in (entry_px, target_px))
+    a, b = entry_alone, target_alone
     apart = float(np.linalg.norm(np.subtract(a.point_px, b.point_px)))
     if a.feature != "washer" or b.feature != "washer" or apart > MERGE_PX or np.linalg.norm(entry - target) <= MERGE_PX:
         return a, b

@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription
-from planner3d.detection.snap import SnapResult, snap_entry_target, snap_pick
+from planner3d.detection.snap import SnapResult, entry_target_from_singles, snap_pick
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.markers import MarkerSet
@@ -271,18 +271,28 @@ def point_snaps(
     cached: bool = False,
 ) -> dict[str, SnapResult]:
     """Entry and target of one view snapped by the one policy: together when both are clicked
-    (``snap_entry_target``), else the one alone (``snap_pick``, as ``snap_entry_target`` starts).
-    ``cached``: the pair's snaps kept in and read from the detection cache."""
+    (``snap_entry_target``; without ``cached``, from each click's own snap kept in ``memo``, so a
+    moved click is the only one snapped again), else the one alone (``snap_pick``, as
+    ``snap_entry_target`` starts). ``cached``: the pair's snaps kept in and read from the
+    detection cache."""
     memo = memo or SnapMemo()
+
+    def alone(click: Click) -> SnapResult:
+        return memo.get(("one", view, click.px), lambda: snap_pick(image, np.array(click.px), "auto"))
+
     if entry is not None and target is not None:
         key = ("pair", view, entry.px, target.px)
-        snap_both = cached_snap_entry_target if cached else snap_entry_target
-        a, b = memo.get(key, lambda: snap_both(image, np.array(entry.px), np.array(target.px)))
+        if cached:
+            a, b = memo.get(key, lambda: cached_snap_entry_target(image, np.array(entry.px), np.array(target.px)))
+        else:  # from each click's own snap, kept: a moved click is the only one snapped again
+            a, b = memo.get(
+                key, lambda: entry_target_from_singles(image, entry.px, target.px, alone(entry), alone(target))
+            )
         return {"entry": a, "target": b}
     one = entry or target
     if one is None:
         return {}
-    return {one.kind: memo.get(("one", view, one.px), lambda: snap_pick(image, np.array(one.px), "auto"))}
+    return {one.kind: alone(one)}
 
 
 def refine_view(

@@ -48,6 +48,7 @@ def pick_image_problems(
     snaps: dict[str, dict[str, SnapResult]],
     views: dict[str, ViewCalibration],
     markers: MarkerSet,
+    swapped: list[str] | None = None,
 ) -> list[str]:
     """Reasons the picks do not belong to these target images (module docstring).
 
@@ -57,6 +58,8 @@ def pick_image_problems(
         snaps: view name -> pick name -> its snap (``Picks.snaps``).
         views: the calibrated views (two, the same names).
         markers: the wrist-marker file.
+        swapped: ``swapped_target_images(candidates, views, markers)`` when the caller kept it (it
+            needs no picks: the viewer computes it once for its images), else computed here.
     """
     problems = []
     results = [s for view in snaps.values() for s in view.values()]
@@ -78,7 +81,7 @@ def pick_image_problems(
                 f"view {name}: its marker picks fit the {other} image better "
                 f"({count - theirs} of {count} on a marker) than its own ({count - own}): {MISMATCH}"
             )
-    return problems + swapped_target_images(candidates, views, markers)
+    return problems + (swapped_target_images(candidates, views, markers) if swapped is None else list(swapped))
 
 
 def labelling_rms(

@@ -215,6 +215,7 @@ def checked_plan(
     arm: ArmDescription,
     markers: MarkerSet,
     registration: str = DEFAULT_REGISTRATION,
+    swapped_images: list[str] | None = None,
 ) -> Plan:
     """``plan_from_picks`` with the case's read-out set-up, flagged by the checks that need the case:
     the calibration's verdict and whether the picks belong to these images
@@ -225,6 +226,8 @@ def checked_plan(
         marker_clicks: view name -> marker id -> (2,) the marker clicks as made, raw px.
         candidates: view name -> (K, 2) the marker blobs of that view's target image.
         theta_imaging_deg: (5,) the joint angles read at imaging.
+        swapped_images: the target images' swap check (``pick_consistency.swapped_target_images``
+            of ``candidates``), when the caller kept it; else computed.
     """
     offset_range = GYRO_OFFSET_RANGE_MM if case.gyro_offset_range_mm is None else case.gyro_offset_range_mm
     views = calibration.views
@@ -253,7 +256,7 @@ def checked_plan(
         registration,
     )
     plan = replace(plan, predicted_miss=predicted)
-    problems = rejected + pick_image_problems(marker_clicks, candidates, snaps, views, markers)
+    problems = rejected + pick_image_problems(marker_clicks, candidates, snaps, views, markers, swapped_images)
     return flagged(plan, problems, [predicted.flag] if predicted.flag else [])
 
 

@@ -30,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner3d.arm.description import ArmDescription
+from planner3d.detection.pick_consistency import swapped_target_images
 from planner3d.detection.snap import SnapResult, entry_target_from_singles, snap_pick
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
@@ -453,8 +454,9 @@ def verdict_of(inp: TargetingInput, plan, plan_error: str, unconfirmed: Mapping[
     return Verdict("reachable")
 
 
-def plan_of(inp: TargetingInput, picks: Mapping[tuple[str, str], RefinedPick]):
-    """Stage 4: ``checked_plan`` (as ``planner3d plan``) on the refined picks -> (plan, error).
+def plan_of(inp: TargetingInput, picks: Mapping[tuple[str, str], RefinedPick], memo: SnapMemo | None = None):
+    """Stage 4: ``checked_plan`` (as ``planner3d plan``) on the refined picks -> (plan, error); the
+    target images' swap check, which needs no picks, remembered in ``memo``.
 
     Raises:
         PlannerError: only what ``checked_plan`` raises for input no viewer could fix (the CLI's
@@ -472,16 +474,31 @@ def plan_of(inp: TargetingInput, picks: Mapping[tuple[str, str], RefinedPick]):
         for n in inp.names
     }
     clicks = {n: {m: inp.click(n, m).px for m in inp.markers.ids} for n in inp.names}
+    candidates = dict(inp.candidates)
+    wrist = inp.markers  # the calibration by identity (the key holds it), the markers and blobs by value
+    key = (
+        "swapped",
+        inp.calibration,
+        wrist.ids,
+        wrist.groups,
+        wrist.centres_mm.tobytes(),
+        wrist.diameters_mm.tobytes(),
+    )
+    key += tuple((n, np.asarray(candidates[n], dtype=np.float64).tobytes()) for n in inp.names)
+    swapped = (memo or SnapMemo()).get(
+        key, lambda: swapped_target_images(candidates, inp.calibration.views, inp.markers)
+    )
     plan = checked_plan(
         inp.case,
         inp.calibration,
         refined,
         clicks,
-        dict(inp.candidates),
+        candidates,
         np.asarray(inp.theta_imaging_deg, dtype=np.float64),
         inp.arm,
         inp.markers,
         inp.registration or DEFAULT_REGISTRATION,
+        swapped,
     )
     return plan, ""
 
@@ -526,7 +543,7 @@ def stages(
     result = replace(result, stage="curves", picks=picks, unconfirmed=unconfirmed)
     yield result
     try:
-        made, error = plan_of(inp, picks)
+        made, error = plan_of(inp, picks, memo)
     except PlannerError as exc:
         if strict:
             raise

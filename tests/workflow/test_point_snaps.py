@@ -32,3 +32,28 @@ def test_a_moved_target_snaps_only_itself_and_the_pair_is_as_computed_afresh(vie
         fresh = snap_entry_target(image, np.array(entry.px), np.array(click.px))
         assert (snaps["entry"], snaps["target"]) == fresh
         assert snaps["target"].feature == "washer" and snaps["target"].click_px == click.px
+
+
+def test_the_swap_check_of_the_target_images_is_made_once_per_session(bundled_calibration, monkeypatch):
+    """It needs no picks: a moved target re-plans without it, and the plan's flags are as afresh."""
+    from dataclasses import replace
+
+    from planner3d.workflow.case_plan import targeting_input
+
+    case = load_case(resolve_case("rep1-run1"))
+    inp = targeting_input(case, bundled_calibration(case))
+    calls = []
+    check = targeting.swapped_target_images
+    monkeypatch.setattr(targeting, "swapped_target_images", lambda *a: calls.append(1) or check(*a))
+    memo = targeting.SnapMemo()
+    first = targeting.targeting(inp, memo, views=False)
+    view = inp.names[0]
+    clicks = tuple(
+        replace(c, px=(c.px[0] + 0.7, c.px[1])) if (c.view, c.kind) == (view, "target") else c for c in inp.clicks
+    )
+    moved = replace(inp, clicks=clicks)
+    again = targeting.targeting(moved, memo, views=False)
+    assert len(calls) == 1 and first.plan is not None and again.plan is not None
+    fresh = targeting.targeting(moved, views=False)
+    assert len(calls) == 2
+    assert again.plan.flags == fresh.plan.flags and again.plan.to_dict() == fresh.plan.to_dict()

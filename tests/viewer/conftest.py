@@ -1,13 +1,21 @@
-"""A synthetic calibrated stereo pair with known world points, for the viewer's handler tests.
+"""The viewer's fixtures: a synthetic calibrated stereo pair, and the browser tests' helpers.
 
-Two C-arm views from the simulator's nominal C-arm model (2 x 2 binned images),
+The stereo pair: two C-arm views from the simulator's nominal C-arm model (2 x 2 binned images),
 each with an image-intensifier distortion, and target images with dark blobs where the entry,
 target and wrist markers project, so that feature snapping and patch matching have something to find.
+
+The browser (test_browser*.py): Debian's chromium through Playwright, the server's log kept
+(``log``), and one budget for every wait, measured on a loaded 2-core machine: a wait ends as soon
+as its condition holds, the budget only bounds a failure. Each wait's time is kept in ``WAITED``.
 """
 
 from __future__ import annotations
 
+import io
+import sys
+import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,6 +25,8 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.geometry.distortion import IntensifierDistortion
+from planner3d.viewer.placement import screen_from_world
+from planner3d.viewer.tab import PICKING_ORIGIN, plane_centre
 
 WIDTH, HEIGHT = 640, 512
 PIXEL_MM = 0.61  # 1280 x 1024 at 0.305 mm, binned 2 x 2
@@ -87,3 +97,137 @@ def case_folder():
     if not (folder / "case.json").is_file():
         pytest.fail(f"{folder} is missing: the bundled case library (planner3d cases --rebuild) is needed")
     return folder
+
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--enable-unsafe-swiftshader",
+]
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+
+# Budgets, measured with the browser tests on this 2-core machine at load 15-25 (seven developers
+# running tests at once; `-s` prints every wait). Each is about three times the slowest wait it
+# covers there, so a wait that runs out means something is wrong, not slow.
+#: One UI step: a click or key sent, the server answering, the browser showing it; Playwright's
+#: default for every wait and action of a page. Slowest measured: a frame of the 3D view 26-33 s
+#: (SwiftShader), a click on a page drawing it > 30 s (it ran out at Playwright's 30 s).
+STEP_S = 100.0
+#: A tab built: page load, websocket, the panel drawn (measured: websocket 22 s, panel 17 s).
+TAB_S = 100.0
+#: A computation behind a button: calibrating both views, proceeding, scoring, the real case's
+#: bead detection (slowest measured: the score, 27 s; the calibration 9 s).
+COMPUTE_S = 120.0
+#: Polling interval of the server-side waits.
+POLL_S = 0.05
+#: Every wait's time: what -> seconds (test_browser.py prints them at the end).
+WAITED: dict[str, float] = {}
+
+
+class Tee(io.TextIOBase):
+    """stderr kept as well as shown: the server's log."""
+
+    def __init__(self, stream) -> None:
+        self.stream, self.text = stream, io.StringIO()
+
+    def write(self, s: str) -> int:
+        self.text.write(s)
+        return self.stream.write(s)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+@pytest.fixture(scope="module")
+def log():
+    tee = Tee(sys.stderr)
+    sys.stderr = tee
+    yield tee
+    sys.stderr = tee.stream
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright import sync_api
+
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: .ci/install installs Debian's chromium for this test")
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_api.sync_playwright() as playwright:
+        b = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def wait_until(condition, timeout_s: float, what: str):
+    """The condition's first truthy value, polled within ``timeout_s`` (a budget above)."""
+    start = time.monotonic()
+    while time.monotonic() < start + timeout_s:
+        value = condition()
+        if value:
+            WAITED[what] = max(WAITED.get(what, 0.0), time.monotonic() - start)
+            return value
+        time.sleep(POLL_S)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def new_page(browser, size=(1600, 1000)):
+    """A page in its own context whose waits and actions default to ``STEP_S`` (page loads ``TAB_S``)."""
+    context = browser.new_context(viewport={"width": size[0], "height": size[1]})
+    context.set_default_timeout(STEP_S * 1000)
+    context.set_default_navigation_timeout(TAB_S * 1000)
+    return context.new_page()
+
+
+def press(page, label: str) -> None:
+    page.get_by_role("button", name=label, exact=True).first.click(no_wait_after=True)
+
+
+def drawn(page) -> None:
+    """Until the browser's next frame: the messages the server sent before are handled (the
+    screenshot then draws them)."""
+    start = time.monotonic()
+    page.evaluate("() => new Promise(done => requestAnimationFrame(() => done()))")
+    WAITED["the next frame"] = max(WAITED.get("the next frame", 0.0), time.monotonic() - start)
+
+
+def shot(page, name: str, prefix: str = "viewer") -> str:
+    """A screenshot of the next frame, tests/artifacts/PREFIX_NAME.png (its path)."""
+    drawn(page)
+    path = str(ARTIFACTS / f"{prefix}_{name}.png")
+    page.screenshot(path=path)
+    return path
+
+
+def camera_settled(tab) -> bool:
+    """The tab's echoed camera looks at the picking planes (the layout reached the browser)."""
+    try:
+        camera = tab.client.camera
+        return (
+            np.linalg.norm(camera.look_at - PICKING_ORIGIN) < 1.0 and abs(camera.position[2] - PICKING_ORIGIN[2]) > 100
+        )
+    except AssertionError:
+        return False
+
+
+def canvas_from_pixel(page, tab, view: str, pixel) -> tuple[float, float]:
+    """Where raw pixel ``pixel`` of ``view`` shows on this tab's canvas: page px (from the tab's camera)."""
+    camera = tab.client.camera
+    v = tab.viewports[view]
+    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
+    X = plane_centre(tab.session.names.index(view), v.plane_size) + [local[0], local[1], 0.0]
+    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
+    box = page.locator("canvas").first.bounding_box()
+    assert 0.0 < sx < 1.0 and 0.0 < sy < 1.0, (sx, sy)
+    return box["x"] + sx * box["width"], box["y"] + sy * box["height"]
+
+
+def click_pixel(page, tab, view: str, pixel) -> None:
+    """Click where raw pixel ``pixel`` of ``view`` shows on this tab's canvas."""
+    page.mouse.click(*canvas_from_pixel(page, tab, view, pixel))

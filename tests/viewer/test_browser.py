@@ -7,7 +7,7 @@ log (its stderr) must stay free of tracebacks. Screenshots of each step go to te
 last test opens a real pre-calibrated case (real-wrist-0002) in the points mode.
 
 Every wait is for a condition, within a budget sized from measurement on a loaded 2-core machine
-(``STEP_S`` and the heavier budgets below; Playwright's own waits default to ``STEP_S`` through the
+(``STEP_S`` and the heavier budgets in conftest.py; Playwright's own waits default to ``STEP_S`` through the
 context, never to its 5 s); no fixed sleeps. Each wait's time is printed at the end (``-s``), with
 the load, to size the budgets again.
 """
@@ -15,77 +15,29 @@ the load, to size the budgets again.
 from __future__ import annotations
 
 import csv
-import io
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from playwright import sync_api
 
 from planner3d.io.case import load_case
 from planner3d.paths import assets_dir
 from planner3d.viewer.app import PlannerViewer
-from planner3d.viewer.placement import screen_from_world
-from planner3d.viewer.tab import plane_centre
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--enable-unsafe-swiftshader",
-]
-ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
-
-# Budgets, measured with these tests on this 2-core machine at load 15-25 (seven developers running
-# tests at once; `-s` prints every wait). Each is about three times the slowest wait it covers
-# there, so a wait that runs out means something is wrong, not slow.
-#: One UI step: a click or key sent, the server answering, the browser showing it; Playwright's
-#: default for every wait and action of a page. Slowest measured: a frame of the 3D view 26-33 s
-#: (SwiftShader), a click on a page drawing it > 30 s (it ran out at Playwright's 30 s).
-STEP_S = 100.0
-#: A tab built: page load, websocket, the panel drawn (measured: websocket 22 s, panel 17 s).
-TAB_S = 100.0
-#: A computation behind a button: calibrating both views, proceeding, scoring, the real case's
-#: bead detection (slowest measured: the score, 27 s; the calibration 9 s).
-COMPUTE_S = 120.0
-#: Polling interval of the server-side waits.
-POLL_S = 0.05
-#: Every wait's time: what -> seconds (printed at the end).
-WAITED: dict[str, float] = {}
-
-
-class Tee(io.TextIOBase):
-    """stderr kept as well as shown: the server's log."""
-
-    def __init__(self, stream) -> None:
-        self.stream, self.text = stream, io.StringIO()
-
-    def write(self, s: str) -> int:
-        self.text.write(s)
-        return self.stream.write(s)
-
-    def flush(self) -> None:
-        self.stream.flush()
-
-
-def wait_until(condition, timeout_s: float, what: str):
-    """The condition's first truthy value, polled within ``timeout_s`` (a budget above)."""
-    start = time.monotonic()
-    while time.monotonic() < start + timeout_s:
-        value = condition()
-        if value:
-            WAITED[what] = max(WAITED.get(what, 0.0), time.monotonic() - start)
-            return value
-        time.sleep(POLL_S)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+from .conftest import (
+    COMPUTE_S,
+    STEP_S,
+    TAB_S,
+    WAITED,
+    camera_settled,
+    click_pixel,
+    new_page,
+    press,
+    shot,
+    wait_until,
+)
 
 
 def wait_text(page, text: str, timeout_s: float = STEP_S) -> None:
@@ -93,14 +45,6 @@ def wait_text(page, text: str, timeout_s: float = STEP_S) -> None:
     start = time.monotonic()
     page.get_by_text(text).first.wait_for(timeout=timeout_s * 1000)
     WAITED[f"text {text!r}"] = max(WAITED.get(f"text {text!r}", 0.0), time.monotonic() - start)
-
-
-def drawn(page) -> None:
-    """Until the browser's next frame: the messages the server sent before are handled (the
-    screenshot then draws them)."""
-    start = time.monotonic()
-    page.evaluate("() => new Promise(done => requestAnimationFrame(() => done()))")
-    WAITED["the next frame"] = max(WAITED.get("the next frame", 0.0), time.monotonic() - start)
 
 
 def handlers_idle(viewer) -> bool:
@@ -128,25 +72,6 @@ def waits_printed():
 
 
 @pytest.fixture(scope="module")
-def log():
-    tee = Tee(sys.stderr)
-    sys.stderr = tee
-    yield tee
-    sys.stderr = tee.stream
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"{CHROMIUM} is missing: .ci/install installs Debian's chromium for this test")
-    ARTIFACTS.mkdir(exist_ok=True)
-    with sync_api.sync_playwright() as playwright:
-        b = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
 def viewer(case_folder, tmp_path_factory, log):
     """A trainee's copy (ground truth, no picks) of rep1-run2, whose eight marker blobs are all detected."""
     v = PlannerViewer(
@@ -156,14 +81,6 @@ def viewer(case_folder, tmp_path_factory, log):
     )
     yield v
     v.stop()
-
-
-def new_page(browser):
-    """A page in its own context whose waits and actions default to ``STEP_S`` (page loads ``TAB_S``)."""
-    context = browser.new_context(viewport={"width": 1600, "height": 1000})
-    context.set_default_timeout(STEP_S * 1000)
-    context.set_default_navigation_timeout(TAB_S * 1000)
-    return context.new_page()  # the context is closed after the test (pages_closed)
 
 
 def open_tab(browser, viewer, known: set[int], heading: str = "1 · Calibrate"):
@@ -177,41 +94,6 @@ def open_tab(browser, viewer, known: set[int], heading: str = "1 · Calibrate"):
     known.add(tab.client.client_id)
     wait_text(page, heading, TAB_S)
     return page, tab
-
-
-def press(page, label: str) -> None:
-    page.get_by_role("button", name=label, exact=True).first.click(no_wait_after=True)
-
-
-def shot(page, name: str, prefix: str = "viewer") -> None:
-    drawn(page)
-    page.screenshot(path=str(ARTIFACTS / f"{prefix}_{name}.png"))
-
-
-def click_pixel(page, tab, view: str, pixel) -> None:
-    """Click where raw pixel ``pixel`` of ``view`` shows on this tab's canvas."""
-    camera = tab.client.camera
-    i = tab.session.names.index(view)
-    v = tab.viewports[view]
-    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
-    X = plane_centre(i, v.plane_size) + [local[0], local[1], 0.0]
-    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
-    box = page.locator("canvas").first.bounding_box()
-    assert 0.0 < sx < 1.0 and 0.0 < sy < 1.0, (sx, sy)
-    page.mouse.click(box["x"] + sx * box["width"], box["y"] + sy * box["height"])
-
-
-def camera_settled(tab) -> bool:
-    """The tab's echoed camera looks at the picking planes (the layout reached the browser)."""
-    from planner3d.viewer.tab import PICKING_ORIGIN
-
-    try:
-        return (
-            np.linalg.norm(tab.client.camera.look_at - PICKING_ORIGIN) < 1.0
-            and abs(tab.client.camera.position[2] - PICKING_ORIGIN[2]) > 100
-        )
-    except AssertionError:
-        return False
 
 
 def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser, viewer, log):

@@ -8,13 +8,9 @@ shows), each with its budget. The server's log must stay free of tracebacks.
 
 from __future__ import annotations
 
-import io
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-import pytest
 
 from planner3d.geometry.transforms import matrix_from_wxyz
 from planner3d.io.case import load_case
@@ -22,64 +18,13 @@ from planner3d.paths import assets_dir
 from planner3d.simulate.library import VERIFIED_CASE
 from planner3d.viewer.app import PlannerViewer
 from planner3d.viewer.placement import image_corners, screen_from_world
-from planner3d.viewer.tab import PICKING_ORIGIN, plane_centre
 
-#: The budgets of every wait, measured on a loaded 2-core machine (``test_browser.STEP_S``, ``TAB_S``):
-#: a wait ends as soon as its condition holds, the budget only bounds a failure.
-STEP_MS = 100_000
-TAB_S = 100.0
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
-ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+from .conftest import STEP_S, TAB_S, camera_settled, click_pixel, new_page, press, wait_until
+from .conftest import shot as conftest_shot
+
 CASES = assets_dir() / "cases"
 #: Ports of this file's viewers (viser moves on to the next free one when taken).
 PORT = 8730
-
-
-class Tee(io.TextIOBase):
-    """stderr kept as well as shown: the server's log."""
-
-    def __init__(self, stream) -> None:
-        self.stream, self.text = stream, io.StringIO()
-
-    def write(self, s: str) -> int:
-        self.text.write(s)
-        return self.stream.write(s)
-
-    def flush(self) -> None:
-        self.stream.flush()
-
-
-def wait_until(condition, timeout_s: float, what: str):
-    """The condition's first truthy value, polled every 50 ms, within ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-
-
-@pytest.fixture(scope="module")
-def log():
-    tee = Tee(sys.stderr)
-    sys.stderr = tee
-    yield tee
-    sys.stderr = tee.stream
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright import sync_api
-
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"{CHROMIUM} is missing: .ci/install installs Debian's chromium for this test")
-    ARTIFACTS.mkdir(exist_ok=True)
-    with sync_api.sync_playwright() as playwright:
-        b = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def open_viewer(name: str, tmp_path, port: int, **options) -> PlannerViewer:
@@ -87,89 +32,56 @@ def open_viewer(name: str, tmp_path, port: int, **options) -> PlannerViewer:
 
 
 def open_page(browser, viewer, size=(1600, 1000)):
-    page = browser.new_page(viewport={"width": size[0], "height": size[1]})
-    page.set_default_timeout(STEP_MS)
-    page.goto(viewer.url, timeout=1000 * TAB_S)
+    page = new_page(browser, size)
+    page.goto(viewer.url)
     wait_until(lambda: viewer.tabs, TAB_S, "the tab's websocket connection")
-    page.get_by_text("1 · Calibrate").first.wait_for(timeout=STEP_MS)
+    page.get_by_text("1 · Calibrate").first.wait_for()
     return page
 
 
 def close_pages(browser) -> None:
     """Close this test's pages (an open page keeps rendering its WebGL canvas, starving the next)."""
     for context in browser.contexts:
-        for page in context.pages:
-            page.close()
+        context.close()
 
 
 def button(page, label: str):
     return page.get_by_role("button", name=label, exact=True).first
 
 
-def press(page, label: str) -> None:
-    button(page, label).click(timeout=STEP_MS, no_wait_after=True)
-
-
 def shot(page, name: str) -> str:
     time.sleep(1.0)  # labels and textures reach the canvas a moment after the server sent them
-    path = str(ARTIFACTS / f"legible_{name}.png")
-    page.screenshot(path=path, timeout=120000)  # software WebGL under load: the 3D scene takes a while
-    return path
+    return conftest_shot(page, name, "legible")
 
 
 def calibrate_and_proceed(page, session) -> None:
     press(page, "Calibrate")
     wait_until(lambda: session.calibration is not None, 180.0, "the calibration")
-    page.get_by_text("PASS").first.wait_for(timeout=STEP_MS)
+    page.get_by_text("PASS").first.wait_for(timeout=STEP_S * 1000)
     press(page, "Proceed to targeting")
-    wait_until(lambda: session.picks is not None, STEP_MS / 1000, "targeting")
-
-
-def camera_settled(tab) -> bool:
-    """The tab's echoed camera looks at the picking planes (the layout reached the browser)."""
-    try:
-        camera = tab.client.camera
-        return (
-            np.linalg.norm(camera.look_at - PICKING_ORIGIN) < 1.0 and abs(camera.position[2] - PICKING_ORIGIN[2]) > 100
-        )
-    except AssertionError:
-        return False
-
-
-def click_pixel(page, tab, view: str, pixel) -> None:
-    """Click where raw pixel ``pixel`` of ``view`` shows on this tab's canvas (from the tab's camera)."""
-    camera = tab.client.camera
-    v = tab.viewports[view]
-    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
-    X = plane_centre(tab.session.names.index(view), v.plane_size) + [local[0], local[1], 0.0]
-    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
-    box = page.locator("canvas").first.bounding_box()
-    assert 0.0 < sx < 1.0 and 0.0 < sy < 1.0, (sx, sy)
-    page.mouse.click(box["x"] + sx * box["width"], box["y"] + sy * box["height"])
+    wait_until(lambda: session.picks is not None, STEP_S, "targeting")
 
 
 def pick_entry_and_target(page, tab, pixels: dict) -> None:
     """Click entry and target in both views at ``pixels[view][kind]``; confirm moved picks if asked."""
     s = tab.session
-    wait_until(lambda: camera_settled(tab), STEP_MS / 1000, "the picking camera")
+    wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera")
     for kind in ("entry", "target"):
         for n in s.names:
             tab.set_kind(kind)
             count = s.picks.pick_count
             click_pixel(page, tab, n, pixels[n][kind])
-            wait_until(lambda: s.picks.pick_count > count, STEP_MS / 1000, f"the {kind} click in {n}")
+            wait_until(lambda: s.picks.pick_count > count, STEP_S, f"the {kind} click in {n}")
     if s.unconfirmed:
         press(page, "Confirm moved picks")
-    wait_until(lambda: s.plan is not None and not s.unconfirmed, STEP_MS / 1000, "the plan")
+    wait_until(lambda: s.plan is not None and not s.unconfirmed, STEP_S, "the plan")
 
 
 def auto_label(page, session) -> None:
     """Press Auto-label and wait for every wrist marker labelled in both images."""
     press(page, "Auto-label wrist markers")
     s = session
-    wait_until(
-        lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), STEP_MS / 1000, "markers"
-    )
+    wait_until(lambda: all(s.picks.get(n, m) is not None for n in s.names for m in s.markers.ids), STEP_S, "markers")
 
 
 def no_traceback(log) -> None:
@@ -185,16 +97,16 @@ def test_the_verification_round_can_be_tried_on_a_bundled_case(browser, log, tmp
         s = viewer.session
         assert s.verify_block is not None, f"{VERIFIED_CASE} carries no verification pair"
         calibrate_and_proceed(page, s)
-        wait_until(lambda: s.plan is not None, STEP_MS / 1000, "the plan from the recorded picks")
-        page.get_by_text("Insertion depth").first.wait_for(timeout=STEP_MS)
+        wait_until(lambda: s.plan is not None, STEP_S, "the plan from the recorded picks")
+        page.get_by_text("Insertion depth").first.wait_for(timeout=STEP_S * 1000)
         page.get_by_text("5 · Verify").first.click()
         verify = button(page, "Verify (verify images)")
-        wait_until(verify.is_enabled, STEP_MS / 1000, "the Verify button enabled")
+        wait_until(verify.is_enabled, STEP_S, "the Verify button enabled")
         shot(page, "11_verify_enabled")
         verify.click(no_wait_after=True)
         wait_until(lambda: s.verification is not None, 120.0, "the verification")
         result = page.get_by_text("predicted miss at the target").first
-        result.wait_for(timeout=STEP_MS)
+        result.wait_for(timeout=STEP_S * 1000)
         result.scroll_into_view_if_needed()
         shot(page, "11_verified")
         no_traceback(log)
@@ -218,21 +130,21 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
         pick_entry_and_target(page, tab := next(iter(viewer.tabs.values())), true_px)
         press(page, "Score attempt")
-        wait_until(lambda: s.last_attempt is not None, STEP_MS / 1000, "the score")
+        wait_until(lambda: s.last_attempt is not None, STEP_S, "the score")
         own = page.get_by_text("your picks' own part", exact=False).first
-        own.wait_for(timeout=STEP_MS)
+        own.wait_for(timeout=STEP_S * 1000)
         own.scroll_into_view_if_needed()
         panel = tab.gui_score.content
         assert panel.index("your picks' own part") < panel.index("system's floor") < panel.index("target miss")
         assert "need not add up" in panel
         why = page.get_by_text("need not add up", exact=False).first
-        why.wait_for(timeout=STEP_MS)
+        why.wait_for(timeout=STEP_S * 1000)
         why.scroll_into_view_if_needed()
         shot(page, "3_score_own_part_first")
         # Second attempt: the target picked where a point 8 mm off it images (in both views, so no
         # curve snap moves it): the needle would need theta5 beyond its range.
         press(page, "Start attempt")
-        wait_until(lambda: s.last_attempt is None, STEP_MS / 1000, "the next attempt")
+        wait_until(lambda: s.last_attempt is None, STEP_S, "the next attempt")
         auto_label(page, s)
         X = truth.target_world_mm + [0.0, 8.0, 0.0]
         off = {
@@ -241,9 +153,9 @@ def test_the_score_shows_the_trainees_own_part_first_and_not_settable_for_an_unr
         pick_entry_and_target(page, tab, off)
         assert not s.plan.reachable, s.plan.reasons
         press(page, "Score attempt")
-        wait_until(lambda: s.last_attempt is not None, STEP_MS / 1000, "the second score")
+        wait_until(lambda: s.last_attempt is not None, STEP_S, "the second score")
         settable = page.get_by_text("not settable:", exact=False).first
-        settable.wait_for(timeout=STEP_MS)
+        settable.wait_for(timeout=STEP_S * 1000)
         settable.scroll_into_view_if_needed()
         panel = tab.gui_score.content
         assert "not settable:" in panel and s.plan.reasons[0] in panel and "target miss" not in panel
@@ -275,14 +187,14 @@ def test_the_plan_shows_the_picks_predicted_miss_and_flags_one_past_the_target_r
         page = open_page(browser, viewer)
         s = viewer.session
         calibrate_and_proceed(page, s)
-        wait_until(lambda: s.plan is not None, STEP_MS / 1000, "the plan from the recorded picks")
+        wait_until(lambda: s.plan is not None, STEP_S, "the plan from the recorded picks")
         line = page.get_by_text("Predicted miss at the target (the picks' uncertainty", exact=False).first
-        line.wait_for(timeout=STEP_MS)
+        line.wait_for(timeout=STEP_S * 1000)
         line.scroll_into_view_if_needed()
         predicted = s.plan.predicted_miss
         assert predicted.exceeds_target and predicted.target_p95_mm > 1.0
-        page.get_by_text("CHECK PICKS").first.wait_for(timeout=STEP_MS)
-        page.get_by_text("exceeds the target's radius of 1.0 mm", exact=False).first.wait_for(timeout=STEP_MS)
+        page.get_by_text("CHECK PICKS").first.wait_for(timeout=STEP_S * 1000)
+        page.get_by_text("exceeds the target's radius of 1.0 mm", exact=False).first.wait_for(timeout=STEP_S * 1000)
         assert f"95 % under {predicted.target_p95_mm:.1f} mm" in line.inner_text()
         shot(page, "4_predicted_miss_flagged")
         no_traceback(log)
@@ -331,7 +243,7 @@ def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_
         page = open_page(browser, viewer)
         s, tab = viewer.session, next(iter(viewer.tabs.values()))
         calibrate_and_proceed(page, s)
-        wait_until(lambda: s.plan is not None, STEP_MS / 1000, "the plan from the recorded picks")
+        wait_until(lambda: s.plan is not None, STEP_S, "the plan from the recorded picks")
         residuals = tab.gui_residuals.image
         assert residuals.shape[0] > residuals.shape[1]  # the views one above the other, full width each
         box = page.locator("canvas").first.bounding_box()
@@ -425,16 +337,16 @@ def test_labels_never_overlap_after_a_score_at_fit_zoom_and_at_x4(browser, log, 
         true_px = {n: {k: getattr(truth.views[n], f"{k}_px") for k in ("entry", "target")} for n in s.names}
         pick_entry_and_target(page, tab, true_px)
         press(page, "Score attempt")
-        wait_until(lambda: s.revealed, STEP_MS / 1000, "the score and the truth")
+        wait_until(lambda: s.revealed, STEP_S, "the score and the truth")
         n = s.names[0]
-        wait_until(lambda: len(label_boxes(tab, n)) == 8, STEP_MS / 1000, "eight labels on the first image")
+        wait_until(lambda: len(label_boxes(tab, n)) == 8, STEP_S, "eight labels on the first image")
         assert_no_overlap(label_boxes(tab, n))
         assert_no_overlap(label_boxes(tab, s.names[1]))
         shot(page, "5_labels_fit")
         for _ in range(2):
             zoom = tab.viewports[n].zoom
             page.get_by_role("button", name="+", exact=True).first.click(no_wait_after=True)
-            wait_until(lambda z=zoom: tab.viewports[n].zoom > z, STEP_MS / 1000, "the zoom")
+            wait_until(lambda z=zoom: tab.viewports[n].zoom > z, STEP_S, "the zoom")
         time.sleep(1.0)
         assert tab.viewports[n].zoom == 4.0
         boxes = label_boxes(tab, n)

@@ -3,14 +3,12 @@
 Driven as a person would (buttons by their labels, clicks on the images where a pixel shows, text
 typed into the fields); each step's screenshot goes to tests/artifacts/safety_*.png. Each test
 fails on the viewer before its fix: the texts it waits for were not on the screen then.
-The browser helpers are ``test_browser.py``'s (loaded from beside this file).
+The browser helpers are conftest.py's.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,20 +16,12 @@ import pytest
 from planner3d.io.case import load_case
 from planner3d.viewer.app import PlannerViewer
 
-_spec = importlib.util.spec_from_file_location("browser_helpers", Path(__file__).with_name("test_browser.py"))
-helpers = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(helpers)
-browser, log = helpers.browser, helpers.log  # the fixtures
-press, click_pixel, wait_until, camera_settled = (
-    helpers.press,
-    helpers.click_pixel,
-    helpers.wait_until,
-    helpers.camera_settled,
-)
+from .conftest import camera_settled, click_pixel, new_page, press, wait_until
+from .conftest import shot as conftest_shot
 
 
 def shot(page, name: str) -> None:
-    helpers.shot(page, name, prefix="safety")
+    conftest_shot(page, name, prefix="safety")
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +43,7 @@ def first(browser, viewer):
 
 def open_patiently(browser, viewer, known: set[int]):
     """``open_tab`` with two minutes for the page (the machine is shared)."""
-    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+    page = new_page(browser)
     page.goto(viewer.url)
     tab = wait_until(lambda: next((t for i, t in viewer.tabs.items() if i not in known), None), 120.0, "the tab")
     known.add(tab.client.client_id)

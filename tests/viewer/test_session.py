@@ -367,3 +367,44 @@ def test_a_typed_imaging_angle_far_from_the_read_one_asks_for_confirmation(sessi
     assert session.theta_imaging[0] == 0.0 and session.pending_angles is None
     session.set_joint_angles(list(before), confirmed=True)
     np.testing.assert_array_equal(session.theta_imaging, before)
+
+
+def test_the_viewers_predicted_miss_is_the_command_lines_for_the_same_clicks(case_folder, tmp_path, capsys):
+    """Issue 19 (the viewer's predicted miss): the same clicks made in the viewer and recorded in a
+    case for ``planner3d plan --json`` give the same predicted miss, pick by pick (each pick's
+    uncertainty follows its snap: a marker's fitted centre, a washer ring, a bare click)."""
+    import json
+
+    from planner3d.cli import main
+    from planner3d.io.case import ViewSelection
+    from planner3d.viewer.uploads import write_case_copy
+
+    case = load_case(case_folder.parent / "rep1-run2-trainee")
+    s = PlanningSession(case, history_path=tmp_path / "r.sqlite")
+    s.calibrate()
+    s.proceed()
+    s.set_snaps(curve=False, feature=True)  # the command line never moves a recorded pick onto a curve
+    truth, rng = case.ground_truth, np.random.default_rng(3)
+    selections = {}
+    for n in s.names:
+        vt = truth.views[n]
+        clicks = {m: tuple(px + rng.uniform(-1.5, 1.5, 2)) for m, px in zip(s.markers.ids, vt.marker_centres_px)}
+        entry, target = (tuple(np.asarray(px) + rng.uniform(-1.5, 1.5, 2)) for px in (vt.entry_px, vt.target_px))
+        for kind, px in (*clicks.items(), ("entry", entry), ("target", target)):
+            s.pick(n, kind, px)
+        selections[n] = ViewSelection(clicks, entry, target)
+    assert s.plan is not None and s.result.stage == "plan"
+    sources = {p.source for p in s.result.picks.values()}
+    assert "marker" in sources and len(sources) > 1, sources  # snap provenance differs between picks
+    copy = write_case_copy(
+        case, tmp_path / "same-clicks", selections=selections, joint_angles_deg=tuple(s.theta_imaging)
+    )
+    capsys.readouterr()
+    assert main(["plan", str(copy.folder), "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)["predicted_miss"]
+    viewer = s.plan.predicted_miss.to_dict()
+    assert viewer["target_p95_mm"] == pytest.approx(cli["target_p95_mm"], rel=1e-9)
+    for n in s.names:
+        assert viewer["pick_sigma_px"][n] == pytest.approx(cli["pick_sigma_px"][n], rel=1e-9)
+    for point in ("entry", "target"):
+        assert viewer["picks"][point] == pytest.approx(cli["picks"][point], rel=1e-9)

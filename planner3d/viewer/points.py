@@ -15,6 +15,14 @@ case's folder: recorded cases are never modified in place).
 The beads are ``planner3d markers``'s detections (``workflow.markers.find_markers``), found in
 the background once the first tab is drawn (``prepare_in_background``, as the planning session
 prepares its snaps); a click within ``BEAD_SNAP_RADIUS_PX`` of one takes its sub-pixel centre.
+
+A snap that moved a click more than ``CONFIRM_MOVE_PX`` *screen* pixels asks for confirmation: the
+tab says how many image pixels one screen pixel showed at the click (at fit zoom about three on a
+1760 px image), so a click a few image pixels off a bead is no surprise.
+
+Like the planning session, an action swaps the picks under ``lock`` (a short lock: the snaps are
+look-ups), the points are triangulated outside it and published only if no newer change arrived
+meanwhile, and the listeners are called outside the lock.
 """
 
 from __future__ import annotations
@@ -77,6 +85,11 @@ class NamedPoint:
     epipolar_px: float | None
     reprojection_px: float | None
 
+    @property
+    def on_curve(self) -> bool:
+        """One pick was put on the other's epipolar curve: its residuals are zero by construction."""
+        return self.world_mm is not None and "curve" in self.snap.values()
+
 
 def common_field_centre(views: dict[str, ViewCalibration]) -> Array:
     """shape (3,): where the two views' optical axes pass closest (the middle of the common field), world mm."""
@@ -127,7 +140,7 @@ class PointsSession(Announcer):
                 "viewer"
             )
         super().__init__()
-        self.lock = threading.RLock()
+        self.lock = threading.Lock()  # guards the swaps of the picks and the points; never held while announcing
         self.case = case
         self.views = dict(views) if views is not None else precalibrated_views(case)
         if len(self.views) != 2:
@@ -143,6 +156,8 @@ class PointsSession(Announcer):
         self.unconfirmed: dict[tuple[str, str], str] = {}
         self.last_export: Path | None = None
         self.version = 0
+        self._points: tuple[NamedPoint, ...] = ()
+        self._scale: dict[tuple[str, str], float] = {}  # (view, kind) -> image px per screen px at the click
         self._beads = beads
         self._beads_error = ""
         self._beads_done = threading.Event()
@@ -156,10 +171,29 @@ class PointsSession(Announcer):
         """The points' ids, in order of creation."""
         return self.picks.kinds
 
-    # ---- listeners and actions: ``session.Announcer`` (the renderers' ``session.ViewerSession``) --
-    def _changed(self, *changes: Change, click: tuple[str, str] | None = None) -> None:
-        self.version += 1
-        self.announce(*changes, click=click)
+    # ---- the swap: ``session.Announcer`` (the renderers' ``session.ViewerSession``) -----------
+    def _swap(self, change, *changes: Change, click: tuple[str, str] | None = None):
+        """Run ``change`` under the lock (it returns the action's result), announce the click, then
+        triangulate outside the lock and publish the points unless a newer change arrived; then
+        announce ``changes``."""
+        with self.lock:
+            result = change()
+            self.version += 1
+            version, snapshot = self.version, self._snapshot()
+        if click is not None:
+            self.announce(Change.CLICK, click=click)
+        points = solve_points(self.views, *snapshot)
+        with self.lock:
+            if self.version != version:
+                return result  # a newer change: its own swap publishes
+            self._points = points
+        self.announce(*changes)
+        return result
+
+    def _snapshot(self):
+        """What the points follow from (under the lock): the ids, names and picks."""
+        picks = {(n, k): self.picks.get(n, k) for n in self.names for k in self.kinds}
+        return self.names, self.kinds, dict(self.point_names), picks
 
     # ---- the beads ---------------------------------------------------------------------------
     def prepare_in_background(self) -> None:
@@ -177,8 +211,7 @@ class PointsSession(Announcer):
             self._beads_error = str(exc)
         finally:
             self._beads_done.set()
-        with self.lock:
-            self._changed(Change.BEADS)
+        self.announce(Change.BEADS)
 
     def beads(self, timeout_s: float | None = None) -> MarkerResult | None:
         """``planner3d markers``'s result (waits up to ``timeout_s`` for the background search; None if not ready or
@@ -198,8 +231,9 @@ class PointsSession(Announcer):
         return f"Beads found: {counts}; a click within {BEAD_SNAP_RADIUS_PX:g} px of one takes its centre.{warning}"
 
     def _bead_snap(self, view: str, click_px: Array, kind: str) -> tuple[Array, str] | None:
-        """The feature snap: the detected bead nearest the click, if within ``BEAD_SNAP_RADIUS_PX``."""
-        beads = self.beads(timeout_s=30.0)
+        """The feature snap: the detected bead nearest the click, if within ``BEAD_SNAP_RADIUS_PX``
+        (a look-up: ``pick`` waits for the bead search before it takes the lock)."""
+        beads = self._beads
         if beads is None or not self.snap_feature:
             return None
         centres = beads.detections[view].centres_px
@@ -256,8 +290,13 @@ class PointsSession(Announcer):
 
     # ---- actions -----------------------------------------------------------------------------
     def new_point(self, name: str | None = None) -> str:
-        """A new point to pick (named ``name``, default the next free ``P<n>``); returns its id."""
-        with self.lock:
+        """A point to pick; returns its id. Unnamed: the first point picked in neither image, if
+        there is one, else a new one named the next free ``P<n>``; named: always a new one."""
+
+        def change() -> str:
+            empty = [k for k in self.kinds if all(self.picks.get(v, k) is None for v in self.names)]
+            if name is None and empty:
+                return empty[0]
             n = len(self.kinds) + 1
             while f"P{n}" in self.kinds or f"P{n}" in self.point_names.values():
                 n += 1
@@ -265,18 +304,25 @@ class PointsSession(Announcer):
             label = check_point_name(point_id if name is None else name, set(self.point_names.values()))
             self.picks.add_kind(point_id)
             self.point_names[point_id] = label
-            self._changed(Change.POINTS)
             return point_id
+
+        return self._swap(change, Change.POINTS)
 
     def rename(self, kind: str, name: str) -> None:
         """Give point ``kind`` the name ``name`` (unique, printable)."""
-        with self.lock:
+
+        def change() -> None:
             self._check_kind(kind)
             self.point_names[kind] = check_point_name(name, {v for k, v in self.point_names.items() if k != kind})
-            self._changed(Change.POINTS, Change.PICKS)
 
-    def pick(self, view: str, kind: str, pixel_px: npt.ArrayLike) -> None:
-        """A click at a raw pixel of ``view`` for point ``kind``: drawn at once, then snapped to a bead."""
+        self._swap(change, Change.POINTS, Change.PICKS)
+
+    def pick(self, view: str, kind: str, pixel_px: npt.ArrayLike, image_px_per_screen_px: float = 1.0) -> None:
+        """A click at a raw pixel of ``view`` for point ``kind``, snapped to a bead (else onto the curve).
+
+        ``image_px_per_screen_px``: how many image pixels one screen pixel showed at the click (the
+        tab's zoom); a snap is judged in screen pixels (``CONFIRM_MOVE_PX``).
+        """
         px = np.asarray(pixel_px, dtype=np.float64).reshape(2)
         if not np.all(np.isfinite(px)):
             raise PlannerError(f"the click at {px} is not on the image")
@@ -284,45 +330,50 @@ class PointsSession(Announcer):
         w, h = self.picks.image_size(view)
         if not (-0.5 <= px[0] <= w - 0.5 and -0.5 <= px[1] <= h - 0.5):
             raise PlannerError(f"the click at ({px[0]:.1f}, {px[1]:.1f}) is outside {view}'s {w} x {h} image")
+        scale = float(image_px_per_screen_px) if np.isfinite(image_px_per_screen_px) else 1.0
         self.beads(timeout_s=30.0)  # the first clicks may come before the bead search ends: wait outside the lock
-        with self.lock:
-            self.picks.pick(view, kind, px, snap_feature=False)
-            self._changed(Change.CLICK, click=(view, kind))
-            self.picks.refine_feature(view, kind)
+
+        def change() -> None:
+            self._scale[(view, kind)] = max(scale, 1e-6)
+            self.picks.pick(view, kind, px)
             for n in self.names:  # the partner's curve snap depends on this pick
                 self._check_moved(n, kind)
-            self._changed(Change.PICKS, Change.POINTS)
+
+        self._swap(change, Change.PICKS, Change.POINTS, click=(view, kind))
 
     def set_snaps(self, curve: bool, feature: bool) -> None:
         """Switch the curve snap and the bead snap (for the next picks)."""
-        with self.lock:
+
+        def change() -> None:
             self.snap_curve = self.picks.snap_to_curve = bool(curve)
             self.snap_feature = bool(feature)
-            self._changed(Change.PICKS)
+
+        self._swap(change, Change.PICKS)
 
     def confirm(self) -> None:
         """Accept every pick the snaps moved far from its click."""
-        with self.lock:
-            self.unconfirmed.clear()
-            self._changed(Change.PICKS, Change.POINTS)
+        self._swap(self.unconfirmed.clear, Change.PICKS, Change.POINTS)
 
     def undo(self) -> None:
-        with self.lock:
+        def change() -> None:
             if not self.picks.undo():
                 raise PlannerError("nothing to undo")
             self._recheck_all()
-            self._changed(Change.PICKS, Change.POINTS)
+
+        self._swap(change, Change.PICKS, Change.POINTS)
 
     def remove(self, kind: str) -> None:
         """Delete point ``kind``'s picks in both views (undoable); the name stays for a new pick."""
-        with self.lock:
+
+        def change() -> None:
             reason = self.why_not("remove", kind)
             if reason is not None:
                 raise PlannerError(reason)
             for n in self.names:
                 self.picks.remove(n, kind)
             self._recheck_all()
-            self._changed(Change.PICKS, Change.POINTS)
+
+        self._swap(change, Change.PICKS, Change.POINTS)
 
     def _check_kind(self, kind: str) -> None:
         if kind not in self.kinds:
@@ -332,10 +383,10 @@ class PointsSession(Announcer):
         pick = self.picks.get(view, kind)
         self.unconfirmed.pop((view, kind), None)
         if pick is not None:
-            moved = float(np.linalg.norm(pick.point_px - np.array(pick.clicked_px)))
-            if moved > CONFIRM_MOVE_PX:
+            on_screen = pick.moved_px / self._scale.get((view, kind), 1.0)
+            if on_screen > CONFIRM_MOVE_PX:
                 self.unconfirmed[(view, kind)] = (
-                    f"moved {moved:.1f} px by the "
+                    f"moved {pick.moved_px:.1f} px by the "
                     f"{'bead' if pick.feature_px is not None and pick.use_feature else 'curve'} snap"
                 )
 
@@ -349,49 +400,8 @@ class PointsSession(Announcer):
         """No patch-match suggestion in this mode (beads snap instead); asked by the shared renderer."""
 
     def points(self) -> tuple[NamedPoint, ...]:
-        """Every named point with its pixels, 3D position and residuals (``triangulate_pairs``)."""
-        with self.lock:
-            both = [k for k in self.kinds if all(self.picks.get(n, k) is not None for n in self.names)]
-            solved: dict[str, tuple[Array, float, float]] = {}
-            if both:
-                a, b = self.names
-                xa = np.array([self.picks.get(a, k).point_px for k in both])
-                xb = np.array([self.picks.get(b, k).point_px for k in both])
-                X, epipolar, reprojection, in_front = triangulate_pairs(self.views[a], self.views[b], xa, xb)
-                solved = {
-                    k: (X[i], float(epipolar[i]), float(reprojection[i])) for i, k in enumerate(both) if in_front[i]
-                }
-            out = []
-            for k in self.kinds:
-                picks = {n: self.picks.get(n, k) for n in self.names}
-                snap = {
-                    n: None
-                    if p is None
-                    else (
-                        "bead"
-                        if p.use_feature and p.feature_px is not None
-                        else ("curve" if p.curve_px is not None else None)
-                    )
-                    for n, p in picks.items()
-                }
-                moved = {
-                    n: 0.0 if p is None else float(np.linalg.norm(p.point_px - np.array(p.clicked_px)))
-                    for n, p in picks.items()
-                }
-                X, e, r = solved.get(k, (None, None, None))
-                out.append(
-                    NamedPoint(
-                        k,
-                        self.point_names[k],
-                        {n: None if p is None else p.point_px for n, p in picks.items()},
-                        snap,
-                        moved,
-                        X,
-                        e,
-                        r,
-                    )
-                )
-            return tuple(out)
+        """Every named point with its pixels, 3D position and residuals, as last published."""
+        return self._points
 
     def csv_text(self) -> str:
         """The points picked in both views as CSV: name, pixel per view, world mm, residuals px."""
@@ -432,31 +442,59 @@ class PointsSession(Announcer):
         """Write the points' CSV atomically into ``folder`` (default ``default_export_folder()``, made
         if missing); returns the file. Refused: a folder that does not exist (other than the default),
         the case's own folder or one inside it, a file of that name already there."""
-        with self.lock:
-            text = self.csv_text()
-            target = (
-                default_export_folder()
-                if folder is None or not str(folder).strip()
-                else Path(str(folder).strip()).expanduser()
+        text = self.csv_text()
+        target = (
+            default_export_folder()
+            if folder is None or not str(folder).strip()
+            else Path(str(folder).strip()).expanduser()
+        )
+        if folder is None or not str(folder).strip():
+            target.mkdir(parents=True, exist_ok=True)
+        elif not target.is_dir():
+            raise PlannerError(f"the export folder {target} does not exist (or is not a folder)")
+        if self.case.folder is not None and target.resolve().is_relative_to(Path(self.case.folder).resolve()):
+            raise PlannerError(
+                f"{target} is inside the case's folder {self.case.folder}, which is never modified: choose another "
+                "folder"
             )
-            if folder is None or not str(folder).strip():
-                target.mkdir(parents=True, exist_ok=True)
-            elif not target.is_dir():
-                raise PlannerError(f"the export folder {target} does not exist (or is not a folder)")
-            if self.case.folder is not None and target.resolve().is_relative_to(Path(self.case.folder).resolve()):
-                raise PlannerError(
-                    f"{target} is inside the case's folder {self.case.folder}, which is never modified: choose another "
-                    "folder"
-                )
-            path = target / self.csv_filename()
-            if path.exists():
-                raise PlannerError(f"{path} already exists: wait a second or choose another folder")
-            try:
-                write_bytes_atomic(path, text.encode("utf-8"))
-            except OSError as exc:
-                raise PlannerError(f"could not write {path}: {exc.strerror or exc}") from exc
+        path = target / self.csv_filename()
+        if path.exists():
+            raise PlannerError(f"{path} already exists: wait a second or choose another folder")
+        try:
+            write_bytes_atomic(path, text.encode("utf-8"))
+        except OSError as exc:
+            raise PlannerError(f"could not write {path}: {exc.strerror or exc}") from exc
+        count = text.count("\n") - 1
+        with self.lock:
             self.last_export = path
-            count = text.count("\n") - 1
             self.messages["export"] = f"Wrote {count} point{'s' if count != 1 else ''} to `{path}`"
-            self._changed(Change.POINTS)
-            return path
+        self.announce(Change.POINTS)
+        return path
+
+
+def solve_points(
+    views: dict[str, ViewCalibration],
+    names: tuple[str, ...],
+    kinds: tuple[str, ...],
+    point_names: dict[str, str],
+    picks: dict,
+) -> tuple[NamedPoint, ...]:
+    """Every named point from its picks ((view, id) -> ``picking.Pick`` or None), triangulated with
+    its residuals by ``triangulate_pairs`` (the function ``planner3d markers`` uses)."""
+    a, b = names
+    both = [k for k in kinds if picks[(a, k)] is not None and picks[(b, k)] is not None]
+    solved: dict[str, tuple[Array, float, float]] = {}
+    if both:
+        xa = np.array([picks[(a, k)].point_px for k in both])
+        xb = np.array([picks[(b, k)].point_px for k in both])
+        X, epipolar, reprojection, in_front = triangulate_pairs(views[a], views[b], xa, xb)
+        solved = {k: (X[i], float(epipolar[i]), float(reprojection[i])) for i, k in enumerate(both) if in_front[i]}
+    out = []
+    for k in kinds:
+        mine = {n: picks[(n, k)] for n in names}
+        snap = {n: None if p is None or p.source == "click" else p.source for n, p in mine.items()}
+        moved = {n: 0.0 if p is None else p.moved_px for n, p in mine.items()}
+        X, e, r = solved.get(k, (None, None, None))
+        px = {n: None if p is None else p.point_px for n, p in mine.items()}
+        out.append(NamedPoint(k, point_names[k], px, snap, moved, X, e, r))
+    return tuple(out)

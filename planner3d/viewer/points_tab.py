@@ -42,39 +42,43 @@ DETECTOR_FACTOR = 2.0
 
 
 def points_html(points: tuple[NamedPoint, ...], names: tuple[str, ...], unconfirmed: dict[tuple[str, str], str]) -> str:
-    """The points panel: per point its name, pixel in each view (snap, moved), 3D position (mm) and residuals (px)."""
-    head = "".join(f"<th>{html.escape(n)} px</th>" for n in names)
+    """The points panel, one short line each (legible in a narrow panel): per point its name, its
+    pixel in each view (how the snap placed it), its 3D position (mm) and residuals (px)."""
+
+    def row(what: str, value: str, note: str = "", grey: bool = False) -> str:
+        colour = "color:#868e96;" if grey else ""
+        return (
+            f"<tr><td style='padding-right:8px'>{what}</td><td style='{colour}padding-right:8px'>{value}</td>"
+            f"<td style='color:#868e96'>{note}</td></tr>"
+        )
+
     rows = []
     for p in points:
-        cells = []
+        rows.append(
+            f"<tr><td colspan=3 style='white-space:normal;padding-top:4px'><b>{html.escape(p.name)}</b></td></tr>"
+        )
         for n in names:
             if p.px[n] is None:
-                cells.append("<td style='color:#868e96'>–</td>")
+                rows.append(row(html.escape(n), "–", grey=True))
                 continue
             note = p.snap[n] or "click"
-            warn = unconfirmed.get((n, p.id))
-            note += (
-                f" · <b style='color:#f08c00'>⚠ {html.escape(warn)}</b>"
-                if warn
-                else (f" · moved {p.moved_px[n]:.1f}" if p.moved_px[n] > 0.05 else "")
-            )
-            cells.append(f"<td>{p.px[n][0]:.2f}, {p.px[n][1]:.2f}<br><span style='color:#adb5bd'>{note}</span></td>")
-        if p.world_mm is not None:
-            X = ", ".join(f"{v:.2f}" for v in p.world_mm)
-            solved = f"<td>{X}</td><td>{p.epipolar_px:.2f}</td><td>{p.reprojection_px:.2f}</td>"
-        else:
+            if (n, p.id) in unconfirmed:
+                note += f" · <b style='color:#f08c00'>⚠ moved {p.moved_px[n]:.1f}</b>"
+            elif p.moved_px[n] > 0.05:
+                note += f" · moved {p.moved_px[n]:.1f}"
+            rows.append(row(html.escape(n), f"{p.px[n][0]:.2f}, {p.px[n][1]:.2f}", note))
+        if p.world_mm is None:
             reason = "behind a source" if all(p.px[n] is not None for n in names) else "pick in both"
-            solved = f"<td colspan=3 style='color:#868e96'>{reason}</td>"
-        rows.append(f"<tr><td><b>{html.escape(p.name)}</b></td>{''.join(cells)}{solved}</tr>")
-    table = (
-        "<table style='font-size:0.72em;border-collapse:collapse;width:100%' cellpadding=2>"
-        f"<tr style='text-align:left'><th>point</th>{head}<th>x, y, z mm</th><th>epi px</th><th>reproj px</th></tr>"
-        + "".join(rows)
-        + "</table>"
-    )
+            rows.append(row("3D", reason, grey=True))
+        elif p.on_curve:  # a pick put on the other's curve: both residuals are zero by construction
+            rows.append(row("3D mm", ", ".join(f"{v:.2f}" for v in p.world_mm), "on the curve by construction"))
+        else:
+            residuals = f"epi {p.epipolar_px:.2f} · reproj {p.reprojection_px:.2f}"
+            rows.append(row("3D mm", ", ".join(f"{v:.2f}" for v in p.world_mm), residuals))
+    table = "<table style='font-size:0.78em;border-collapse:collapse;white-space:nowrap'>" + "".join(rows) + "</table>"
     return table + (
-        "<div style='font-size:0.7em;color:#adb5bd'>epi: distance from the other view's epipolar line; "
-        "reproj: RMS reprojection error (both corrected px).</div>"
+        "<div style='font-size:0.72em;color:#adb5bd'>px: raw image pixels (moved: by the snap). epi: distance "
+        "from the other view's epipolar line; reproj: RMS reprojection error (both corrected px).</div>"
     )
 
 
@@ -153,31 +157,27 @@ class PointsTab(Tab):
             self.refresh(Event(frozenset({Change.PICKS})))
 
     def click(self, n: str, px: npt.ArrayLike) -> None:
-        """A pick of the selected point; once it is in both images, the next point is selected (a new one if none is
-        left)."""
+        """A pick of the selected point (its move judged at this tab's zoom); once it is in both
+        images, the next point is selected (a new one if none is left)."""
         s = self.session
         kind = self.kind
-        s.run("pick", lambda: s.pick(n, kind, px))
-        with s.lock:
-            if all(s.picks.get(m, kind) is not None for m in s.names):
-                missing = [k for k in s.kinds if any(s.picks.get(m, k) is None for m in s.names)]
-                self.set_kind(missing[0] if missing else s.run("new_point", s.new_point) or kind)
-            self.refresh(Event(frozenset({Change.PICKS})))
+        s.run("pick", lambda: s.pick(n, kind, px, self.image_px_per_screen_px(n)))
+        if all(s.picks.get(m, kind) is not None for m in s.names):
+            missing = [k for k in s.kinds if any(s.picks.get(m, k) is None for m in s.names)]
+            self.set_kind(missing[0] if missing else s.run("new_point", s.new_point) or kind)
+        self.refresh(Event(frozenset({Change.PICKS})))
 
     def _new_point(self) -> None:
-        s = self.session
-        with s.lock:
-            point = s.run("new_point", s.new_point)
-            if point is not None:
-                self.set_kind(point)
-            self.refresh(Event(frozenset({Change.PICKS})))
+        point = self.session.run("new_point", self.session.new_point)
+        if point is not None:
+            self.set_kind(point)
+        self.refresh(Event(frozenset({Change.PICKS})))
 
     def _rename(self) -> None:
         s = self.session
-        with s.lock:
-            s.run("rename", lambda: s.rename(self.kind, self.gui_name.value))
-            self.set_kind(self.kind)
-            self.refresh(Event(frozenset({Change.PICKS})))
+        s.run("rename", lambda: s.rename(self.kind, self.gui_name.value))
+        self.set_kind(self.kind)
+        self.refresh(Event(frozenset({Change.PICKS})))
 
     def _download(self) -> None:
         s = self.session
@@ -185,8 +185,7 @@ class PointsTab(Tab):
         if text is not None:
             name = s.csv_filename()
             self.client.send_file_download(name, text.encode("utf-8"), save_immediately=True)
-            with s.lock:
-                s.messages["download"] = f"Sent `{name}` to this browser's downloads"
+            s.messages["download"] = f"Sent `{name}` to this browser's downloads"
             self.refresh(Event(frozenset({Change.POINTS})))
 
     def _build_panel(self) -> None:

@@ -210,6 +210,18 @@ class Tab:
                 self.set_kind(missing[0])
         self.refresh(Event(frozenset({Change.PICKS})))
 
+    def image_px_per_screen_px(self, n: str) -> float:
+        """How many of view ``n``'s image pixels one screen pixel shows now (its zoom, the canvas)."""
+        camera = self.client.camera
+        try:
+            height, distance = camera.image_height, abs(PICKING_ORIGIN[2] - camera.position[2])
+        except AssertionError:  # no camera echoed yet
+            return 1.0
+        if height <= 0:
+            return 1.0
+        plane_units_per_screen_px = 2.0 * distance * np.tan(camera.fov / 2.0) / height
+        return float(plane_units_per_screen_px / self.viewports[n].units_per_px)
+
     def _on_drag(self, n: str, event) -> None:
         with self.lock:
             if event.phase == "start" or n not in self._drag_start:

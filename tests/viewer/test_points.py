@@ -195,3 +195,46 @@ def test_the_panel_says_when_the_images_look_exchanged(real) -> None:
     reasons = pair_consistency(names, exchanged, a, b, beads.epipolar_gate_px)
     status = PointsSession(case, views, replace(beads, reasons=reasons)).beads_status()
     assert "Warning" in status and "look exchanged" in status
+
+
+def test_a_snap_is_judged_in_screen_pixels_and_new_point_reuses_an_empty_one(session, real):
+    """Issue 19.8: a bead 4 image px from the click asks for confirmation only where that is more
+    than ``CONFIRM_MOVE_PX`` on the screen (at fit zoom one screen px shows about three image px);
+    an unnamed "New point" takes the first point picked nowhere before making another."""
+    from planner3d.viewer.session import CONFIRM_MOVE_PX
+
+    _, _, beads = real
+    a, b = session.names
+    m = beads.matched[0]
+    session.pick(a, "P1", m.px[a] + [4.0, 0.0], image_px_per_screen_px=3.1)  # 1.3 screen px
+    assert session.picks.get(a, "P1").moved_px > CONFIRM_MOVE_PX and session.unconfirmed == {}
+    session.pick(a, "P1", m.px[a] + [4.0, 0.0], image_px_per_screen_px=1.0)  # zoomed in: 4 screen px
+    assert list(session.unconfirmed) == [(a, "P1")]
+    assert session.new_point() == "P2" and session.new_point() == "P2" and session.kinds == ("P1", "P2")
+    assert session.new_point("ulna") == "P3"  # a name asked for: a new point
+
+
+def test_listeners_are_told_outside_the_lock(session, real):
+    """Issue 18.2 for the points mode: every change is announced with the session's lock free (a
+    listener that draws may take as long as it likes; another thread's click is not held up)."""
+    import threading
+
+    free = []
+
+    def listener(event) -> None:
+        got = []
+        t = threading.Thread(target=lambda: got.append(session.lock.acquire(timeout=1.0)))
+        t.start()
+        t.join()
+        if got[0]:
+            session.lock.release()
+        free.append(got[0])
+
+    session.subscribe(listener)
+    _, _, beads = real
+    m = beads.matched[0]
+    session.pick(session.names[0], "P1", m.px[session.names[0]])
+    session.rename("P1", "radius")
+    session.new_point()
+    session.undo()
+    assert free and all(free), free

@@ -51,6 +51,8 @@ PLANE_GAP = 24.0
 TEXTURE_WIDTH = 1024
 PREVIEW_WIDTH = 256
 PICKING_FOV_RAD = np.radians(30.0)
+#: The fitted planes' margin on the canvas (a fraction over their size).
+FIT_MARGIN = 1.005
 #: A pick's ring on the picking planes, in screen-ish units (plane units at zoom 1).
 RING_RADIUS = 13.0
 #: The picking planes' label font height and the square kept free about each mark, plane units
@@ -60,6 +62,8 @@ PICK_LABEL_HEIGHT = 20.0
 LABEL_CLEARANCE = 1.4 * RING_RADIUS
 LOUPE_HALF_PX = 24
 LOUPE_SCALE = 4
+#: The step whose section opens itself when the step strip reaches it.
+ARM_FOLDER = "4 · Set the arm"
 
 
 def plane_centre(index: int, plane_size: tuple[float, float]) -> Array:
@@ -259,7 +263,8 @@ class Tab:
             self.camera_preset("overview")
 
     def fit_camera(self) -> None:
-        """The tab's camera straight at the two planes, both filling the canvas."""
+        """The tab's camera straight at the two planes, side by side, as large as the canvas lets
+        two whole images be (its width or its height, whichever binds, less half a per cent)."""
         camera = self.client.camera
         try:
             aspect = camera.aspect
@@ -268,7 +273,7 @@ class Tab:
         v = next(iter(self.viewports.values()))
         width, height = 2 * v.plane_size[0] + PLANE_GAP, v.plane_size[1]
         t = np.tan(PICKING_FOV_RAD / 2.0)
-        distance = max(1.03 * height / (2 * t), 1.02 * width / (2 * t * aspect))
+        distance = FIT_MARGIN * max(height / (2 * t), width / (2 * t * aspect))
         self._aspect = aspect
         with self.client.atomic():
             camera.max_orbit_distance = 1e6
@@ -438,8 +443,9 @@ class Tab:
             self.gui_saved = gui.add_markdown("")
         with gui.add_folder("3 · Plan", expand_by_default=True):
             self.gui_plan = gui.add_markdown("No plan yet.")
-        with gui.add_folder("4 · Set the arm", expand_by_default=False):
+        with gui.add_folder(ARM_FOLDER, expand_by_default=False) as self.folder_arm:
             self.gui_dial = gui.add_html("")
+        self._arm_opened = False
         with gui.add_folder("5 · Verify", expand_by_default=False):
             self._action("verify")
             self.gui_verify = gui.add_markdown("")
@@ -560,6 +566,7 @@ class Tab:
                 f"θ{i + 1} {v:.{d}f}°" for i, (v, d) in enumerate(zip(theta, s.digits()))
             )
         self._set(self.gui_plan, "content", plan_markdown(s.plan, verdict, s.digits()) + used)
+        self._open_arm_folder(s.step() == STEPS.index("set the arm"))
         self._set(self.gui_dial, "content", self._dial_html())
         self._set(self.gui_saved, "content", s.messages.get("save", ""))
         v = s.verification
@@ -571,6 +578,18 @@ class Tab:
             "" if v is None else "```\n" + verification_table(v, s.case.joint_step_deg) + "\n```",
         )
         self._refresh_rehearsal()
+
+    def _open_arm_folder(self, highlighted: bool) -> None:
+        """Open the arm's section the first time the step strip highlights it (viser opens a folder
+        only as it is made: it is made again, open, in its place); the surgeon may close it again."""
+        if highlighted and not self._arm_opened:
+            order, old = self.folder_arm.order, self.gui_dial
+            self.folder_arm.remove()
+            self._shown = {key: v for key, v in self._shown.items() if key[0] != id(old)}
+            gui = self.client.gui
+            with gui.add_folder(ARM_FOLDER, order=order, expand_by_default=True) as self.folder_arm:
+                self.gui_dial = gui.add_html("")
+            self._arm_opened = True
 
     def _refresh_controls(self, steps: tuple[str, ...]) -> None:
         """The step strip, the next step, each button enabled or not (the reason as its hint), each control's error."""

@@ -165,10 +165,13 @@ class World:
         )
         plan = self.session.plan
         avoid = np.array([plan.entry_world_mm, plan.target_world_mm]) if plan is not None else (lo + hi)[None] / 2
+        corner = caption_corner(lo - 10.0, hi + 10.0, avoid)
+        right = overview_axes(self.placements.values())[2]
         self.server.scene.add_label(
             "/calibration/label",
-            f"calibrated volume ({', '.join(c.views)}): triangulated spheres grey (0 mm) to white (1 mm error)",
-            position=caption_corner(lo - 10.0, hi + 10.0, avoid),
+            "calibrated volume: triangulated spheres grey (0 mm) to white (1 mm error)",
+            position=corner,
+            anchor="top-right" if (corner - self.centre()) @ right > 0 else "top-left",  # towards the middle
         )
 
     def _draw_picks(self) -> None:
@@ -275,6 +278,27 @@ def caption_corner(lo: Array, hi: Array, avoid_mm: Array) -> Array:
     return corners[int(np.argmax(np.round(clearance, 3)))]
 
 
+def overview_axes(placements) -> tuple[Array, Array, Array, Array]:
+    """The 3D overview's directions, world (3,) each: ``up`` (the beam's, source -> detector),
+    ``eye`` (from the centre towards the camera: along the C's orbital axis, across the sources'
+    baseline, a little from above), and the screen's ``right`` and ``true_up``."""
+    placements = list(placements)
+    sources = np.array([p.source_mm for p in placements])
+    detectors = np.array([p.centre_mm for p in placements])
+    beam = detectors.mean(0) - sources.mean(0)
+    up = beam / max(np.linalg.norm(beam), 1e-9)
+    baseline = sources[-1] - sources[0] if len(sources) > 1 else np.zeros(3)
+    baseline -= (baseline @ up) * up
+    if np.linalg.norm(baseline) < 1e-6:
+        baseline = perpendicular(up)
+    side = np.cross(up, baseline / np.linalg.norm(baseline))
+    eye = side + 0.35 * up
+    eye /= np.linalg.norm(eye)
+    right = np.cross(-eye, up)
+    right /= np.linalg.norm(right)
+    return up, eye, right, np.cross(right, -eye)
+
+
 def overview_camera(
     placements, centre_mm: Array, fov_rad: float, aspect: float, margin: float = 1.1
 ) -> tuple[Array, Array]:
@@ -283,27 +307,15 @@ def overview_camera(
     ``placements``: the views' ``DetectorImage`` s. Up is the beam's direction, source -> detector
     (the sources below, the detectors above, as the C-arm geometry has them: the tube under the
     table, the intensifier over it). The camera looks along the C's orbital axis (across the
-    sources' baseline), from a little above, and stands back far enough that every source and
-    every image's corners are in frame (``margin`` about them) for a vertical field of view
-    ``fov_rad`` and the canvas's ``aspect`` (width / height).
+    sources' baseline), from a little above (``overview_axes``), and stands back far enough that
+    every source and every image's corners are in frame (``margin`` about them) for a vertical
+    field of view ``fov_rad`` and the canvas's ``aspect`` (width / height).
     """
     placements = list(placements)
     sources = np.array([p.source_mm for p in placements])
-    detectors = np.array([p.centre_mm for p in placements])
     corners = np.vstack([image_corners(p) for p in placements])
-    beam = detectors.mean(0) - sources.mean(0)
-    up = beam / max(np.linalg.norm(beam), 1e-9)
-    baseline = sources[-1] - sources[0] if len(sources) > 1 else np.zeros(3)
-    baseline -= (baseline @ up) * up
-    if np.linalg.norm(baseline) < 1e-6:
-        baseline = perpendicular(up)
-    side = np.cross(up, baseline / np.linalg.norm(baseline))
-    eye = side + 0.35 * up  # from centre towards the camera: along the orbital axis, a little from above
-    eye /= np.linalg.norm(eye)
+    up, eye, right, true_up = overview_axes(placements)
     forward = -eye
-    right = np.cross(forward, up)
-    right /= np.linalg.norm(right)
-    true_up = np.cross(right, forward)
     q = np.vstack([sources, corners]) - centre_mm
     ty = np.tan(fov_rad / 2.0) / margin
     tx = ty * aspect

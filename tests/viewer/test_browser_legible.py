@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from planner3d.geometry.transforms import matrix_from_wxyz
 from planner3d.io.case import load_case
@@ -19,10 +20,13 @@ from planner3d.simulate.library import VERIFIED_CASE
 from planner3d.viewer.app import PlannerViewer
 from planner3d.viewer.placement import image_corners, screen_from_world
 
-from .conftest import STEP_S, TAB_S, camera_settled, click_pixel, new_page, press, wait_until
+from .conftest import STEP_S, TAB_S, camera_settled, canvas_from_pixel, click_pixel, new_page, press, wait_until
 from .conftest import shot as conftest_shot
 
 CASES = assets_dir() / "cases"
+#: A screen-sized 3D label's width per character, px (measured on the screenshots: "source 20deg",
+#: 12 characters, 84 px with its padding).
+CAPTION_CHAR_PX = 7.0
 #: Ports of this file's viewers (viser moves on to the next free one when taken).
 PORT = 8730
 
@@ -263,6 +267,13 @@ def test_the_3d_overview_is_right_way_up_with_every_source_in_frame_and_legible_
         plan_xy = canvas_xy(tab, np.vstack([s.plan.entry_world_mm, s.plan.target_world_mm, *needle_world(s)]))
         gap_px = np.min(np.linalg.norm((plan_xy - canvas_xy(tab, caption)) * [box["width"], box["height"]], axis=1))
         assert gap_px > 60.0, (gap_px, caption)
+        # The caption (drawn in screen pixels, about CAPTION_CHAR_PX a character) stays on the canvas,
+        # never under the control panel at its right.
+        label = scene.get_handle_by_name("/calibration/label")
+        x = canvas_xy(tab, caption)[0, 0] * box["width"]
+        extent = CAPTION_CHAR_PX * len(label.text)
+        left, right = (x - extent, x) if label.anchor.endswith("right") else (x, x + extent)
+        assert 0.0 < left and right < box["width"], (left, right, box["width"], label.anchor)
         shot(page, "9_overview")
         no_traceback(log)
     finally:
@@ -353,6 +364,53 @@ def test_labels_never_overlap_after_a_score_at_fit_zoom_and_at_x4(browser, log, 
         assert len(boxes) >= 4 and any(t == "true target" for t, _, _ in boxes)
         assert_no_overlap(boxes)
         shot(page, "5_labels_x4")
+        no_traceback(log)
+    finally:
+        close_pages(browser)
+        viewer.stop()
+
+
+@pytest.mark.parametrize("size", [(1600, 1000), (1280, 720)])
+def test_each_xray_is_as_large_as_the_canvas_lets_two_whole_images_be(browser, log, tmp_path, size):
+    """Issue 19.9: at fit zoom the two X-rays side by side fill the canvas's binding dimension, less
+    their gap (before: 560 px of a possible 578 at 1600 x 1000, the fit's margins 2-3 %)."""
+    from planner3d.viewer.tab import PLANE_GAP
+
+    viewer = open_viewer("rep1-run1", tmp_path, PORT + 6)
+    try:
+        page = open_page(browser, viewer, size)
+        tab = next(iter(viewer.tabs.values()))
+        wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera")
+        box = page.locator("canvas").first.bounding_box()
+        for n in viewer.session.names:
+            v = tab.viewports[n]
+            w, h = v.image_size
+            ends = np.array([canvas_from_pixel(page, tab, n, (x, (h - 1) / 2)) for x in (-0.5, w - 0.5)])
+            shown = float(np.linalg.norm(ends[1] - ends[0]))
+            plane_w, plane_h = v.plane_size
+            largest = min(box["width"] / (2.0 + PLANE_GAP / plane_w), box["height"] * plane_w / plane_h)
+            assert shown > 0.985 * largest, (n, shown, largest, box)
+        shot(page, f"9_xrays_fit_{size[0]}x{size[1]}")
+        no_traceback(log)
+    finally:
+        close_pages(browser)
+        viewer.stop()
+
+
+def test_set_the_arm_opens_when_the_step_strip_highlights_it(browser, log, tmp_path):
+    """Issue 19.9: once planned, the step strip highlights "4 set the arm" and its section is open,
+    the dial table visible without a click (before: the section stayed collapsed)."""
+    viewer = open_viewer("rep1-run1", tmp_path, PORT + 7)
+    try:
+        page = open_page(browser, viewer)
+        s = viewer.session
+        calibrate_and_proceed(page, s)
+        wait_until(lambda: s.plan is not None and s.step() == 3, STEP_S, "the plan, step 4 highlighted")
+        dial = page.get_by_text("Dial each joint", exact=False).first
+        dial.wait_for(state="visible")
+        dial.scroll_into_view_if_needed()
+        assert dial.is_visible()
+        shot(page, "9_set_the_arm_open")
         no_traceback(log)
     finally:
         close_pages(browser)

@@ -87,8 +87,7 @@ def test_a_flagged_plan_gives_no_angles_to_dial(first, viewer, log):
     s = viewer.session
     wait_until(lambda: s.plan is not None, 120.0, "the plan")
     wait_until(lambda: camera_settled(tab), 60.0, "the picking camera")
-    page.get_by_text("4 · Set the arm").first.click()  # open the section, as the surgeon does
-    assert visible(page, "Dial each joint")
+    assert visible(page, "Dial each joint")  # the section opened itself when planned
     tab.set_kind("target")
     far = np.asarray(s.case.selections[s.names[0]].target) + [150.0, 120.0]
     count = s.pick_count

@@ -321,14 +321,7 @@ def wait_for(condition, timeout_s: float = 30.0) -> bool:
 
 def page_point(page, tab, view: str, pixel) -> tuple[float, float]:
     """Where raw pixel ``pixel`` of ``view`` shows on the page (the tab's own camera)."""
-    from planner3d.viewer.placement import screen_from_world
-    from planner3d.viewer.tab import plane_centre
-
-    camera = tab.client.camera
-    v = tab.viewports[view]
-    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
-    X = plane_centre(tab.session.names.index(view), v.plane_size) + [local[0], local[1], 0.0]
-    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
+    sx, sy = tab.canvas_fraction(view, pixel)
     box = page.locator("canvas").first.bounding_box()
     return box["x"] + sx * box["width"], box["y"] + sy * box["height"]
 

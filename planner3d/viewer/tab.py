@@ -29,7 +29,7 @@ import viser
 import viser.uplot
 
 from planner3d.viewer.live_arm import joint_table_html
-from planner3d.viewer.placement import label_size, place_labels
+from planner3d.viewer.placement import label_size, place_labels, screen_from_world
 from planner3d.viewer.session import ACTION_BY_NAME, STEPS, Change, Event, PlanningSession, dial_angles_deg
 from planner3d.viewer.text import (
     HISTORY_SERIES,
@@ -213,6 +213,15 @@ class Tab:
             if missing:
                 self.set_kind(missing[0])
         self.refresh(Event(frozenset({Change.PICKS})))
+
+    def canvas_fraction(self, n: str, pixel: npt.ArrayLike) -> Array:
+        """shape (2,): where raw pixel ``pixel`` of view ``n`` shows on this tab's canvas now, as
+        fractions of its width and height (from the tab's camera; (0, 0) top-left)."""
+        camera = self.client.camera
+        v = self.viewports[n]
+        local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
+        X = plane_centre(self.session.names.index(n), v.plane_size) + [local[0], local[1], 0.0]
+        return screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
 
     def image_px_per_screen_px(self, n: str) -> float:
         """How many of view ``n``'s image pixels one screen pixel shows now (its zoom, the canvas)."""

@@ -25,8 +25,7 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.geometry.distortion import IntensifierDistortion
-from planner3d.viewer.placement import screen_from_world
-from planner3d.viewer.tab import PICKING_ORIGIN, plane_centre
+from planner3d.viewer.tab import PICKING_ORIGIN
 
 WIDTH, HEIGHT = 640, 512
 PIXEL_MM = 0.61  # 1280 x 1024 at 0.305 mm, binned 2 x 2
@@ -218,11 +217,7 @@ def camera_settled(tab) -> bool:
 
 def canvas_from_pixel(page, tab, view: str, pixel) -> tuple[float, float]:
     """Where raw pixel ``pixel`` of ``view`` shows on this tab's canvas: page px (from the tab's camera)."""
-    camera = tab.client.camera
-    v = tab.viewports[view]
-    local = v.local_from_pixel(np.asarray(pixel, dtype=np.float64)[np.newaxis])[0]
-    X = plane_centre(tab.session.names.index(view), v.plane_size) + [local[0], local[1], 0.0]
-    sx, sy = screen_from_world(camera.position, camera.wxyz, camera.fov, camera.aspect, X[np.newaxis])[0]
+    sx, sy = tab.canvas_fraction(view, pixel)
     box = page.locator("canvas").first.bounding_box()
     assert 0.0 < sx < 1.0 and 0.0 < sy < 1.0, (sx, sy)
     return box["x"] + sx * box["width"], box["y"] + sy * box["height"]

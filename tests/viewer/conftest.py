@@ -25,7 +25,7 @@ from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.camera import decompose_projection
 from planner3d.geometry.carm import CArmGeometry, CArmPose, carm_projection
 from planner3d.geometry.distortion import IntensifierDistortion
-from planner3d.viewer.tab import PICKING_ORIGIN
+from planner3d.viewer.tab import PICKING_FOV_RAD, PICKING_ORIGIN
 
 WIDTH, HEIGHT = 640, 512
 PIXEL_MM = 0.61  # 1280 x 1024 at 0.305 mm, binned 2 x 2
@@ -205,11 +205,14 @@ def shot(page, name: str, prefix: str = "viewer") -> str:
 
 
 def camera_settled(tab) -> bool:
-    """The tab's echoed camera looks at the picking planes (the layout reached the browser)."""
+    """The tab's echoed camera looks at the picking planes with the picking field of view (the
+    layout reached the browser: a 3D layout's wider view echoed late would put a click elsewhere)."""
     try:
         camera = tab.client.camera
         return (
-            np.linalg.norm(camera.look_at - PICKING_ORIGIN) < 1.0 and abs(camera.position[2] - PICKING_ORIGIN[2]) > 100
+            np.linalg.norm(camera.look_at - PICKING_ORIGIN) < 1.0
+            and abs(camera.position[2] - PICKING_ORIGIN[2]) > 100
+            and abs(camera.fov - PICKING_FOV_RAD) < 1e-3
         )
     except AssertionError:
         return False

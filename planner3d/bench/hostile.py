@@ -515,7 +515,7 @@ def _item2() -> list[Scenario]:
         "a/../../E04-DOTS",
         "E04\\..\\..\\WIN",
         "~/E04-HOME",
-        "E04-" + "x" * 300,
+        "long-" + "x" * 300,
         "E04\u0000NUL",
         "",
     ):

@@ -34,7 +34,8 @@ def check_outside_cases(path: str | Path, what: str, *, is_folder: bool = False,
     Raises:
         PlannerError: naming the option and the case folder it would land in.
     """
-    start = Path(path) if is_folder else Path(path).expanduser().absolute().parent
+    target = Path(path).expanduser().absolute()
+    start = target if is_folder or target.is_dir() else target.parent  # a case folder given as the file too
     case = case_folder_around(start)
     if case is not None:
         named = f"option '{option}': " if option else ""

@@ -283,7 +283,8 @@ def _camera_problem(name: str, view, size: tuple[int, int]) -> str | None:
     distortion that sends pixels to non-finite positions), or None: said before the report is
     recomputed, so that no deeper check meets it."""
     try:
-        decompose_projection(view.P)
+        with np.errstate(all="ignore"):  # entries of 1e300 overflow: no camera, said below
+            decompose_projection(view.P)
     except (PlannerError, np.linalg.LinAlgError):
         return f"field 'calibration.views.{name}.P': expected a finite camera, got one whose source is at infinity"
     try:

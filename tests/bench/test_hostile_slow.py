@@ -2,7 +2,7 @@
 
 Each found a fault before its fix: a forged camera whose left 3x3 is zero gave
 ``LinAlgError: Singular matrix``; forged cameras and distortions printed numpy RuntimeWarnings
-and quoted ``corrected_px contains non-finite values``; θ2 = 720° did not name case.json.
+(a P of 1e300 overflowing) and quoted ``corrected_px contains non-finite values``; θ2 = 720° did not name case.json.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from planner3d.bench import hostile
 SCENARIOS = (
     ("cache: 20deg P left 3x3 zero, residuals re-written", "result"),
     ("cache: 20deg focal x1.1, residuals re-written", "result"),
+    ("cache: 20deg P x1e300, residuals re-written", "result"),
     ("cache: 20deg distortion s-curve 1e3, residuals re-written", "result"),
     ("cache: 20deg camera x1.3 along the baseline, residuals re-written", "result"),
     ("theta2 = 720 deg", "clean refusal"),

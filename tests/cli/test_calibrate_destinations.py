@@ -32,6 +32,7 @@ def _snapshot(root: Path) -> dict[str, bytes]:
     [
         ["--plot", "CASE/tgt_0.png"],
         ["--plot", "CASE/sub/plot.png"],
+        ["--plot", "CASE"],  # the case folder itself as the plot file: refused as inside, by its option
         ["--export-mayacam", "CASE"],
         ["--export-dlt11", "CASE/exports"],
     ],
@@ -42,6 +43,7 @@ def test_nothing_is_written_into_a_case_folder(case_copy, option, capsys) -> Non
     assert main(["calibrate", str(case_copy), "--json", *args]) == 2
     err = capsys.readouterr().err
     assert "inside the recorded case" in err and str(case_copy) in err and "Traceback" not in err
+    assert f"option '{option[0]}'" in err
     assert _snapshot(case_copy) == before
     load_case(case_copy)  # still loads
 

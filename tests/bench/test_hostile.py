@@ -9,16 +9,13 @@ import pytest
 
 from planner3d.bench import hostile
 
-#: Cheap ones (no calibration): one or more of each reader and edge check.
+#: Cheap ones (no calibration), one per reader or edge check; the fixes each scenario found have
+#: their own unit tests (tests/io, tests/cli), so few run here (the suite's time).
 CHEAP = (
     "calibrate --export-mayacam CASE",
     "markers --diameter-px inf",
-    "markers --rigid-tolerance-mm -1",
     "MayaCam file as fifo",
     'distortion centre_px = "ab"',
-    "distortion s-curve 1e3",
-    "MayaCam camera matrix row 1 = 6000,0,9e6",
-    "DLT11 rows 1 and 2 parallel",
     "TIFF claiming 16000x16000",
 )
 

@@ -2,7 +2,7 @@
 
 Each found a fault before its fix: a forged camera whose left 3x3 is zero gave
 ``LinAlgError: Singular matrix``; forged cameras and distortions printed numpy RuntimeWarnings
-(a P of 1e300 overflowing) and quoted ``corrected_px contains non-finite values``; θ2 = 720° did not name case.json.
+(a P of 1e300 overflowing) and quoted ``corrected_px contains non-finite values``.
 """
 
 from __future__ import annotations
@@ -16,9 +16,6 @@ SCENARIOS = (
     ("cache: 20deg focal x1.1, residuals re-written", "result"),
     ("cache: 20deg P x1e300, residuals re-written", "result"),
     ("cache: 20deg distortion s-curve 1e3, residuals re-written", "result"),
-    ("cache: 20deg camera x1.3 along the baseline, residuals re-written", "result"),
-    ("theta2 = 720 deg", "clean refusal"),
-    ("wrist markers M1, M2, M3 on one line", "clean refusal"),
 )
 
 

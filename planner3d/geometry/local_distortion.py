@@ -17,12 +17,9 @@ i is (y_i - y_hat_i) / (1 - H_ii) (Craven & Wahba 1979), so 35 spheres cannot be
 default (``"gcv-held-out"``) lambda minimises the generalised cross-validation score, and the
 spline is kept only if the whole calibration's held-out residuals with it (the joint refinement's
 hat matrix H_p composed with the spline's S, H_p + S (I - H_p), block formula per sphere) beat
-H_p's alone (no local model), both over the spheres inside the others' hull in the image
-(``interior_points``): a sphere on the rim held out is predicted by extrapolation, which one such
-sphere's leverage near 1 can blow up, while the needle's volume lies inside the object's hull.
-The former rule (``"loo"``: the spline's leave-one-out with the base held, against the base's
-*in-sample* residual) refused the spline where it halved the map error (a field of 0.4 px at
-120 px correlation: 0.29 px left instead of 0.15). The composed model
+H_p's alone (no local model). The former rule (``"loo"``: the spline's leave-one-out with the
+base held, against the base's *in-sample* residual) refused the spline where it halved the map
+error (a field of 0.4 px at 120 px correlation: 0.29 px left instead of 0.15). The composed model
 is a ``DistortionModel`` (defined corrected -> raw), so every user of the raw <-> corrected map
 gets it.
 """
@@ -34,7 +31,6 @@ from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import ConvexHull, QhullError
 
 from planner3d.errors import PlannerError
 from planner3d.geometry.checks import check_points
@@ -119,8 +115,7 @@ class LocalResidualSpline:
         affine_px: (3, 2) a0, a1, a2 (rows), px.
         smoothing: lambda (u in ``scale_px`` units, px^2 of residual).
         loo_rms_px: held-out RMS of the spheres' residuals with the spline (by the criterion it
-            was chosen with, module docstring; ``"held-out"``, ``"gcv-held-out"``: over the spheres
-            inside the others' hull), px.
+            was chosen with, module docstring), px.
         loo_rms_base_px: the same without it (``"held-out"``, ``"gcv-held-out"``: the parametric fit's held-out
             residual; ``"loo"``, ``"gcv"``: its in-sample residual), px.
     """
@@ -213,17 +208,6 @@ def spline_hat_matrix(model: LocalResidualSpline) -> Array:
     return smoothing_spline(u, np.zeros((len(u), 1)), model.smoothing)[2]
 
 
-def interior_points(points_px: Array) -> npt.NDArray[np.bool_]:
-    """(N,) True for the points (N, 2) that are not vertices of their convex hull: where a held-out
-    point's prediction is interpolation between the others (all True if fewer than 3 would remain)."""
-    inside = np.ones(len(points_px), dtype=bool)
-    try:
-        inside[ConvexHull(points_px).vertices] = False
-    except QhullError:  # collinear or too few points: no hull to leave out
-        return np.ones(len(points_px), dtype=bool)
-    return inside if inside.sum() >= 3 else np.ones(len(points_px), dtype=bool)
-
-
 def fit_local_residual(
     base: DistortionModel,
     corrected_px: Array,
@@ -259,18 +243,16 @@ def fit_local_residual(
     if criterion in ("held-out", "gcv-held-out") and parametric_hat is None:
         criterion = "loo"  # without the base fit's hat matrix only the spline's own leave-one-out is known
     rms = lambda e: float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
-    inside = slice(None)
     if criterion in ("held-out", "gcv-held-out"):
         residuals = np.asarray(residuals_px, dtype=np.float64)
-        inside = interior_points(np.asarray(corrected_px, dtype=np.float64))
-        loo_base = rms(held_out_from_hat(residuals, parametric_hat)[inside])
+        loo_base = rms(held_out_from_hat(residuals, parametric_hat))
     fits = []
     for smoothing in smoothing_grid:
         weights, affine, H = smoothing_spline(u, y, smoothing)
         if criterion in ("held-out", "gcv-held-out"):
             S = np.kron(H, np.eye(2))
             composite = parametric_hat + S @ (np.eye(len(S)) - parametric_hat)
-            loo = rms(held_out_from_hat(residuals - (H @ residuals), composite)[inside])
+            loo = rms(held_out_from_hat(residuals - (H @ residuals), composite))
         else:
             loo = rms(loo_residuals(y, H))
         fits.append((loo, smoothing, weights, affine, gcv_score(y, H)))

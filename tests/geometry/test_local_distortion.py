@@ -75,32 +75,3 @@ def test_pure_noise_gets_no_local_model() -> None:
     model = fit_local_residual(BASE, corrected, noise - noise.mean(axis=0), 500.0)
     if isinstance(model, LocalResidualSpline):  # a very smooth spline may still win by a hair
         assert model.loo_rms_px > 0.95 * model.loo_rms_base_px
-
-
-def test_the_spline_is_kept_where_only_a_rim_spheres_extrapolation_argues_against_it() -> None:
-    """Worst simulated family, true blob centres with 0.05 px noise: in these three views the
-    held-out residual of a rim sphere (predicted by extrapolation) once refused the spline. Judged
-    on the spheres inside the others' hull, the spline is kept, and the map inside the volume
-    against the simulator's true map is better than half the parametric model's."""
-    from planner3d.bench.calibrate import hull_grid, map_error_px
-    from planner3d.geometry.calibration import calibrate_view
-    from planner3d.geometry.local_distortion import interior_points
-    from planner3d.simulate.families import family_settings
-    from planner3d.simulate.theatre import blob_centres_raw, draw_session
-
-    for seed, view in ((7000, "20deg"), (7003, "0deg"), (7004, "0deg")):
-        session = draw_session(seed, family_settings("worst"))
-        C, d = session.spheres.centres_mm, session.spheres.diameters_mm
-        rng = np.random.default_rng(seed)
-        if view == "20deg":
-            rng.normal(0.0, 0.05, (len(C), 2))  # the 0deg view's draw, as the measurement was made
-        e = session.exposure(session.calibration_poses[view])
-        x = blob_centres_raw(e, C, d) + rng.normal(0.0, 0.05, (len(C), 2))
-        inside = interior_points(x)
-        assert 0 < (~inside).sum() < len(x) // 2  # the hull's vertices only
-        grid = hull_grid(C)
-        shipped = calibrate_view(C, x, e.field_centre_px, radius_px=500.0)
-        parametric = calibrate_view(C, x, e.field_centre_px, radius_px=500.0, local_residual=False)
-        assert isinstance(shipped.distortion, LocalResidualSpline), (seed, view)
-        rms = lambda v: float(np.sqrt(np.mean(map_error_px(v, e.P, e.field, grid) ** 2)))
-        assert rms(shipped) < 0.5 * rms(parametric), (seed, view, rms(shipped), rms(parametric))

@@ -259,9 +259,13 @@ def test_markers_command_takes_the_size_in_pixels(capsys) -> None:
 
 def test_markers_over_frames_refuses_a_tolerance_out_of_range(capsys) -> None:
     cases = [str(assets_dir() / "cases" / name) for name in FRAMES]
-    for bad in ("nan", "inf", "0", "-1", "5"):
-        assert main(["markers", *cases, "--rigid-tolerance-mm", bad]) == 2
-        assert "rigid tolerance" in capsys.readouterr().err
+    for bad in ("nan", "inf", "0", "-1"):  # not a tolerance at all: argparse refuses it, naming the option
+        with pytest.raises(SystemExit) as refused:
+            main(["markers", *cases, "--rigid-tolerance-mm", bad])
+        assert refused.value.code == 2
+        assert "--rigid-tolerance-mm" in capsys.readouterr().err
+    assert main(["markers", *cases, "--rigid-tolerance-mm", "5"]) == 2  # a number, too large for beads of one bone
+    assert "rigid tolerance" in capsys.readouterr().err
 
 
 def test_markers_over_frames_of_different_views_is_refused(tmp_path, capsys) -> None:

@@ -229,3 +229,28 @@ def canvas_from_pixel(page, tab, view: str, pixel) -> tuple[float, float]:
 def click_pixel(page, tab, view: str, pixel) -> None:
     """Click where raw pixel ``pixel`` of ``view`` shows on this tab's canvas."""
     page.mouse.click(*canvas_from_pixel(page, tab, view, pixel))
+
+
+def pick_at(page, tab, view: str, kind: str, pixel, timeout_s: float):
+    """Pick ``kind`` at raw ``pixel`` of ``view`` by a click; returns the pick once it is in the published
+    result (the input's pick count moves at once, the result follows)."""
+    s = tab.session
+    tab.set_kind(kind)
+    count = s.picks.pick_count
+    click_pixel(page, tab, view, pixel)
+    wait_until(
+        lambda: s.picks.pick_count > count and s.picks.get(view, kind) is not None,
+        timeout_s,
+        f"the {kind} click in {view}",
+    )
+    return s.picks.get(view, kind)
+
+
+def wait_planned(session, view: str, kind: str, timeout_s: float) -> None:
+    """Wait for the plan of the last click (``kind`` in ``view``), not a provisional result's."""
+    last = session.picks.get(view, kind).clicked_px
+    wait_until(
+        lambda: session.result.stage == "plan" and session.result.picks[(view, kind)].clicked_px == last,
+        timeout_s,
+        "the last click planned",
+    )

@@ -34,8 +34,10 @@ from .conftest import (
     camera_settled,
     click_pixel,
     new_page,
+    pick_at,
     press,
     shot,
+    wait_planned,
     wait_until,
 )
 
@@ -118,25 +120,11 @@ def test_the_whole_targeting_workflow_by_clicks_then_a_rehearsal_attempt(browser
     wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera")
     for kind in ("entry", "target"):
         for n in s.names:
-            tab.set_kind(kind)
-            count = s.picks.pick_count
-            click_pixel(page, tab, n, getattr(truth.views[n], f"{kind}_px"))
-            # the count is the input's, at once; the pick is in the result once it is published
-            wait_until(
-                lambda: s.picks.pick_count > count and s.picks.get(n, kind) is not None,
-                STEP_S,
-                f"the {kind} click in {n}",
-            )
-            got = s.picks.get(n, kind).clicked_px
+            got = pick_at(page, tab, n, kind, getattr(truth.views[n], f"{kind}_px"), STEP_S).clicked_px
             assert np.linalg.norm(np.array(got) - getattr(truth.views[n], f"{kind}_px")) < 2.0, (kind, n, got)
             if kind == "entry" and n == s.names[0]:
                 shot(page, "4_entry_in_one_view_curve_in_the_other")
-    last = s.picks.get(n, kind).clicked_px  # the last click's plan, not a provisional result's
-    wait_until(
-        lambda: s.result.stage == "plan" and s.result.picks[(n, kind)].clicked_px == last,
-        COMPUTE_S,
-        "the last click planned",
-    )
+    wait_planned(s, n, kind, COMPUTE_S)
     if s.unconfirmed:
         press(page, "Confirm moved picks")
     wait_text(page, "Insertion depth", COMPUTE_S)

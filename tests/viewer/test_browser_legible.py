@@ -20,7 +20,17 @@ from planner3d.simulate.library import VERIFIED_CASE
 from planner3d.viewer.app import PlannerViewer
 from planner3d.viewer.placement import image_corners, screen_from_world
 
-from .conftest import STEP_S, TAB_S, camera_settled, canvas_from_pixel, click_pixel, new_page, press, wait_until
+from .conftest import (
+    STEP_S,
+    TAB_S,
+    camera_settled,
+    canvas_from_pixel,
+    new_page,
+    pick_at,
+    press,
+    wait_planned,
+    wait_until,
+)
 from .conftest import shot as conftest_shot
 
 CASES = assets_dir() / "cases"
@@ -72,20 +82,8 @@ def pick_entry_and_target(page, tab, pixels: dict) -> None:
     wait_until(lambda: camera_settled(tab), STEP_S, "the picking camera")
     for kind in ("entry", "target"):
         for n in s.names:
-            tab.set_kind(kind)
-            count = s.picks.pick_count
-            click_pixel(page, tab, n, pixels[n][kind])
-            wait_until(
-                lambda: s.picks.pick_count > count and s.picks.get(n, kind) is not None,
-                STEP_S,
-                f"the {kind} click in {n}",
-            )
-    last = s.picks.get(n, kind).clicked_px  # the last click's plan, not a provisional result's
-    wait_until(
-        lambda: s.result.stage == "plan" and s.result.picks[(n, kind)].clicked_px == last,
-        STEP_S,
-        "the last click planned",
-    )
+            pick_at(page, tab, n, kind, pixels[n][kind], STEP_S)
+    wait_planned(s, n, kind, STEP_S)
     if s.unconfirmed:
         press(page, "Confirm moved picks")
     wait_until(lambda: s.plan is not None and not s.unconfirmed, STEP_S, "the plan")

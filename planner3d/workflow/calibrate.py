@@ -18,9 +18,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from planner3d.detection.correspondence import match_spheres
-from planner3d.detection.spheres import detect_spheres
-from planner3d.detection.viewing_circle import ViewingCircle, find_viewing_circle
+from planner3d.detection.viewing_circle import ViewingCircle
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration, calibrate_view, refine_view
 from planner3d.geometry.camera import decompose_projection
@@ -38,7 +36,7 @@ from planner3d.geometry.quality import AcceptanceThresholds, QualityReport, held
 from planner3d.io.case import RecordedCase
 from planner3d.io.images import read_image
 from planner3d.workflow.second_placement import describe_placement, with_second_placement
-from planner3d.workflow.view_result import ViewResult
+from planner3d.workflow.view_result import ViewResult, detect_and_match
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str, float], None]
@@ -139,19 +137,7 @@ def calibrate_view_image(
     source: str,
 ) -> ViewResult:
     """One view: viewing circle, spheres, correspondence, calibration."""
-    circle = find_viewing_circle(image, source)
-    detections = detect_spheres(image, circle, radius_range_px)
-    try:
-        match = match_spheres(
-            objects.centres_mm,
-            detections.centres_px,
-            P_nominal,
-            circle.centre_px,
-            ids=objects.ids,
-            radius_px=circle.radius_px,
-        )
-    except PlannerError as exc:
-        raise PlannerError(f"{source}: {exc}") from None
+    circle, detections, match = detect_and_match(image, objects, P_nominal, radius_range_px, source)
     found = match.found
     centres = np.full((len(objects), 2), np.nan)
     centres[found] = detections.centres_px[match.detection_of_sphere[found]]

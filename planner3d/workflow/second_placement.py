@@ -15,15 +15,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner3d.detection.correspondence import match_spheres
-from planner3d.detection.spheres import detect_spheres
-from planner3d.detection.viewing_circle import find_viewing_circle
 from planner3d.errors import PlannerError
 from planner3d.geometry.calibration import ViewCalibration
 from planner3d.geometry.distortion import IntensifierDistortion
 from planner3d.geometry.markers import MarkerSet
 from planner3d.geometry.placements import calibrate_view_two_placements
-from planner3d.workflow.view_result import ViewResult
+from planner3d.workflow.view_result import ViewResult, detect_and_match
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,19 +54,7 @@ def with_second_placement(
     """
     if model != IntensifierDistortion.name:
         raise PlannerError(f"{source}: a second placement is fitted with the intensifier model only, not {model!r}")
-    circle = find_viewing_circle(image, source)
-    detections = detect_spheres(image, circle, radius_range_px)
-    try:
-        match = match_spheres(
-            objects.centres_mm,
-            detections.centres_px,
-            result.calibration.P,
-            circle.centre_px,
-            ids=objects.ids,
-            radius_px=circle.radius_px,
-        )
-    except PlannerError as exc:
-        raise PlannerError(f"{source}: {exc}") from None
+    _, detections, match = detect_and_match(image, objects, result.calibration.P, radius_range_px, source)
     first, second = result.match.found, match.found
     x2 = detections.centres_px[match.detection_of_sphere[second]]
     two = calibrate_view_two_placements(
